@@ -1,0 +1,1 @@
+"""mas-rukf-env."""

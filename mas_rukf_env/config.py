@@ -1,0 +1,630 @@
+"""Frozen, validated configuration of one scenario.
+
+A :class:`ScenarioConfig` is composed of small frozen dataclasses, one per concern (plant,
+measurement, graph, faults, controller, filters, covariance grid, tuning, AUKF, domain
+randomisation). Each validates itself in ``__post_init__`` and raises ``ValueError`` naming the
+field and the bad value. Variants are made with :func:`dataclasses.replace` or with
+:func:`mas_rukf_env.scenarios.get_scenario` overrides.
+
+Matrices are stored as nested tuples (hashable, immutable); a 1-D sequence given for a
+covariance is read as its diagonal. ``as_array`` turns them back into ``numpy`` arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "AUKFConfig",
+    "ControllerConfig",
+    "FaultConfig",
+    "FilterConfig",
+    "GraphConfig",
+    "GridConfig",
+    "MeasurementConfig",
+    "PlantConfig",
+    "RandomizationConfig",
+    "ScenarioConfig",
+    "TuningConfig",
+    "as_array",
+]
+
+Matrix = tuple[tuple[float, ...], ...]
+Vector = tuple[float, ...]
+
+
+def as_array(value: Any) -> np.ndarray:
+    """Return a float64 copy of a config matrix or vector."""
+    return np.array(value, dtype=np.float64)
+
+
+def _set(obj: Any, name: str, value: Any) -> None:
+    object.__setattr__(obj, name, value)
+
+
+def _fail(owner: str, name: str, value: Any, why: str) -> None:
+    raise ValueError(f"{owner}.{name}={value!r}: {why}")
+
+
+def _vector(owner: str, name: str, value: Any, length: int | None = None) -> Vector:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        _fail(owner, name, value, "must be a sequence of numbers")
+    if arr.ndim != 1:
+        _fail(owner, name, value, "must be one-dimensional")
+    if length is not None and arr.shape[0] != length:
+        _fail(owner, name, value, f"must have length {length}, got {arr.shape[0]}")
+    if not np.all(np.isfinite(arr)):
+        _fail(owner, name, value, "must be finite")
+    return tuple(float(v) for v in arr)
+
+
+def _matrix(owner: str, name: str, value: Any, n: int | None = None) -> Matrix:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        _fail(owner, name, value, "must be a matrix of numbers")
+    if arr.ndim == 1:
+        arr = np.diag(arr)
+    if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
+        _fail(owner, name, value, "must be a square matrix or the diagonal of one")
+    if n is not None and arr.shape[0] != n:
+        _fail(owner, name, value, f"must be {n}x{n}, got {arr.shape[0]}x{arr.shape[1]}")
+    if not np.all(np.isfinite(arr)):
+        _fail(owner, name, value, "must be finite")
+    return tuple(tuple(float(v) for v in row) for row in arr)
+
+
+def _covariance(owner: str, name: str, value: Any, n: int, definite: bool = True) -> Matrix:
+    mat = _matrix(owner, name, value, n)
+    arr = np.array(mat)
+    if not np.allclose(arr, arr.T, rtol=1e-10, atol=1e-14):
+        _fail(owner, name, value, "must be symmetric")
+    eig = np.linalg.eigvalsh(arr)
+    if definite and eig.min() <= 0.0:
+        _fail(owner, name, value, f"must be positive definite (smallest eigenvalue {eig.min():.3g})")
+    if not definite and eig.min() < -1e-14 * max(1.0, abs(eig.max())):
+        _fail(owner, name, value, f"must be positive semi-definite (smallest eigenvalue {eig.min():.3g})")
+    return mat
+
+
+def _positive(owner: str, name: str, value: Any, strict: bool = True) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        _fail(owner, name, value, "must be a number")
+    if not math.isfinite(v) or (v <= 0.0 if strict else v < 0.0):
+        _fail(owner, name, value, "must be finite and " + ("> 0" if strict else ">= 0"))
+    return v
+
+
+def _probability(owner: str, name: str, value: Any) -> float:
+    v = _positive(owner, name, value, strict=False)
+    if v > 1.0:
+        _fail(owner, name, value, "must be a probability in [0, 1]")
+    return v
+
+
+def _choice(owner: str, name: str, value: Any, options: Sequence[str]) -> str:
+    if value not in options:
+        _fail(owner, name, value, f"must be one of {list(options)}")
+    return str(value)
+
+
+def _range(owner: str, name: str, value: Any) -> tuple[float, float]:
+    lo, hi = _vector(owner, name, value, 2)
+    if lo > hi:
+        _fail(owner, name, value, "must be (low, high) with low <= high")
+    return (lo, hi)
+
+
+# Table 2 of the paper: nominal initial states [x1, x2, v1, v2].
+PAPER_X_INIT: Matrix = (
+    (1.0, 0.5, 0.0, 0.0),
+    (1.8, -1.2, 0.0, 0.0),
+    (2.2, -2.5, 0.0, 0.0),
+    (-1.1, 0.2, 0.0, 0.0),
+    (-4.6, 1.8, 0.0, 0.0),
+    (1.0, -1.7, 0.0, 0.0),
+)
+# Table 3.
+PAPER_H1: Vector = (0.6, -0.2, 0.4, -0.3, 0.5, 0.5)
+PAPER_H2: Vector = (0.3, 0.4, -0.4, -0.7, -0.2, -0.5)
+# Table 1: gains (a1, a2) of f = [a1 x2 sin(pi/4 + h1 v1 / 2), a2 x1 cos(h2 v2 / 2)] per interval.
+PAPER_F_GAINS: Matrix = ((4.0, 4.0), (12.0, 12.0), (5.0, -4.0), (4.0, 4.0))
+# Eq. (26).
+PAPER_ADJACENCY: Matrix = (
+    (0.0, 0.7, 0.0, 0.0, 0.0, 0.0),
+    (0.7, 0.0, 0.6, 0.0, 0.0, 0.0),
+    (0.0, 0.6, 0.0, 0.7, 0.0, 0.0),
+    (0.0, 0.0, 0.7, 0.0, 0.8, 0.0),
+    (0.0, 0.0, 0.0, 0.8, 0.0, 0.9),
+    (0.0, 0.0, 0.0, 0.0, 0.9, 0.0),
+)
+PAPER_LEADER_GAINS: Vector = (0.8, 0.0, 0.0, 0.0, 0.0, 0.9)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Agents' true dynamics, Eqs. (1)-(2) with Tables 1-3.
+
+    Attributes:
+        dt: integration step in seconds (RK4; the paper's Ts).
+        horizon: episode length in seconds.
+        x_init: ``(A, 4)`` initial true states ``[x1, x2, v1, v2]`` (Table 2).
+        h1, h2: ``(A,)`` Table 3 parameters.
+        switch_times: the instants (s) at which Table 1 switches rows.
+        f_gains: ``(4, 2)`` gains ``(a1, a2)`` of each Table 1 row.
+        disturbance_amp, disturbance_freq: ``d_i = amp [sin(freq t), cos(freq t)]``.
+        Q_true: ``(4, 4)`` covariance of the additive process noise per step.
+        filter_model: the process model inside the filters: ``"nominal"`` (Table 1 row 1 at all
+            times; the filter does not know of the faults), ``"true"`` (knows the switching) or
+            ``"kinematic"`` (f = 0, only control and disturbance).
+        filter_knows_disturbance: whether the filter's model includes ``d_i``.
+        divergence_bound: the loop is lost when an agent's true distance to the leader exceeds
+            this many metres (or any value is non-finite).
+    """
+
+    dt: float = 0.01
+    horizon: float = 50.0
+    x_init: Matrix = PAPER_X_INIT
+    h1: Vector = PAPER_H1
+    h2: Vector = PAPER_H2
+    switch_times: Vector = (5.0, 10.0, 15.0)
+    f_gains: Matrix = PAPER_F_GAINS
+    disturbance_amp: float = 0.1
+    disturbance_freq: float = 0.5
+    Q_true: Matrix = ((1e-6, 0, 0, 0), (0, 1e-6, 0, 0), (0, 0, 1e-4, 0), (0, 0, 0, 1e-4))
+    filter_model: str = "nominal"
+    filter_knows_disturbance: bool = False
+    divergence_bound: float = 10.0
+
+    def __post_init__(self) -> None:
+        o = "PlantConfig"
+        _set(self, "dt", _positive(o, "dt", self.dt))
+        _set(self, "horizon", _positive(o, "horizon", self.horizon))
+        steps = self.horizon / self.dt
+        if abs(steps - round(steps)) > 1e-6:
+            _fail(o, "horizon", self.horizon, f"must be a whole number of dt={self.dt} steps")
+        try:
+            xi = np.asarray(self.x_init, dtype=np.float64)
+        except (TypeError, ValueError):
+            _fail(o, "x_init", self.x_init, "must be an (A, 4) matrix")
+        if xi.ndim != 2 or xi.shape[1] != 4 or xi.shape[0] < 1 or not np.all(np.isfinite(xi)):
+            _fail(o, "x_init", self.x_init, "must be a finite (A, 4) matrix with A >= 1")
+        _set(self, "x_init", tuple(tuple(float(v) for v in row) for row in xi))
+        n = xi.shape[0]
+        _set(self, "h1", _vector(o, "h1", self.h1, n))
+        _set(self, "h2", _vector(o, "h2", self.h2, n))
+        st = _vector(o, "switch_times", self.switch_times, 3)
+        if not (0.0 <= st[0] <= st[1] <= st[2]):
+            _fail(o, "switch_times", self.switch_times, "must be sorted and non-negative")
+        _set(self, "switch_times", st)
+        g = np.asarray(self.f_gains, dtype=np.float64)
+        if g.shape != (4, 2) or not np.all(np.isfinite(g)):
+            _fail(o, "f_gains", self.f_gains, "must be a finite (4, 2) matrix")
+        _set(self, "f_gains", tuple(tuple(float(v) for v in row) for row in g))
+        _set(self, "disturbance_amp", _positive(o, "disturbance_amp", self.disturbance_amp, False))
+        _set(self, "disturbance_freq", _positive(o, "disturbance_freq", self.disturbance_freq, False))
+        _set(self, "Q_true", _covariance(o, "Q_true", self.Q_true, 4, definite=False))
+        _choice(o, "filter_model", self.filter_model, ("nominal", "true", "kinematic"))
+        _set(self, "divergence_bound", _positive(o, "divergence_bound", self.divergence_bound))
+
+    @property
+    def n_agents(self) -> int:
+        return len(self.x_init)
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.horizon / self.dt))
+
+
+@dataclass(frozen=True)
+class MeasurementConfig:
+    """Measurement model y = h(x, v) + noise, Eq. (3), and measurement dropouts (Appendix A).
+
+    Attributes:
+        model: ``"position"`` (y = x, linear) or ``"range-bearing"`` from the origin
+            (nonlinear; bearing residuals are wrapped to (-pi, pi], means are circular).
+        R_true: ``(2, 2)`` true measurement noise covariance (the paper: std 0.1).
+        dropout_prob: probability that a measurement is missing (gamma_k = 0).
+    """
+
+    model: str = "position"
+    R_true: Matrix = ((1e-2, 0.0), (0.0, 1e-2))
+    dropout_prob: float = 0.0
+
+    def __post_init__(self) -> None:
+        o = "MeasurementConfig"
+        _choice(o, "model", self.model, ("position", "range-bearing"))
+        _set(self, "R_true", _covariance(o, "R_true", self.R_true, 2))
+        _set(self, "dropout_prob", _probability(o, "dropout_prob", self.dropout_prob))
+
+
+def _connected(adj: np.ndarray) -> bool:
+    n = adj.shape[0]
+    seen = {0}
+    frontier = [0]
+    while frontier:
+        i = frontier.pop()
+        for j in np.nonzero(adj[i] > 0)[0]:
+            if int(j) not in seen:
+                seen.add(int(j))
+                frontier.append(int(j))
+    return len(seen) == n
+
+
+@dataclass(frozen=True)
+class GraphConfig:
+    """Undirected weighted communication graph: A and B of Eq. (26).
+
+    Attributes:
+        adjacency: ``(A, A)`` symmetric, non-negative, zero diagonal, connected.
+        leader_gains: ``(A,)`` b_i >= 0, at least one positive (the leader is reachable).
+    """
+
+    adjacency: Matrix = PAPER_ADJACENCY
+    leader_gains: Vector = PAPER_LEADER_GAINS
+
+    def __post_init__(self) -> None:
+        o = "GraphConfig"
+        mat = _matrix(o, "adjacency", self.adjacency)
+        adj = np.array(mat)
+        if np.any(adj < 0) or np.any(np.diag(adj) != 0) or not np.allclose(adj, adj.T):
+            _fail(o, "adjacency", self.adjacency, "must be symmetric, non-negative, zero diagonal")
+        if not _connected(adj):
+            _fail(o, "adjacency", self.adjacency, "graph must be connected")
+        _set(self, "adjacency", mat)
+        b = _vector(o, "leader_gains", self.leader_gains, adj.shape[0])
+        if min(b) < 0 or max(b) <= 0:
+            _fail(o, "leader_gains", self.leader_gains, "must be >= 0 with at least one leader link")
+        _set(self, "leader_gains", b)
+
+    @property
+    def n_agents(self) -> int:
+        return len(self.adjacency)
+
+
+# Table 4 of the paper, written as amp * sin(freq * t + phase).
+PAPER_DELTA = ((0.4, 1.0, 0.0), (0.3, 1.0, math.pi / 2), (0.3, 2.0, 0.0),
+               (0.4, 1.0, math.pi / 2), (0.5, 1.0, 0.0), (0.4, 1.0, math.pi / 2))
+PAPER_DELAY = ((0.4, 1.0, -5.0), (0.3, 1.0, math.pi / 2 - 3.0), (0.3, 2.0, -5.0),
+               (0.4, 1.0, math.pi / 2 - 1.0), (0.5, 1.0, -5.0), (0.4, 1.0, math.pi / 2 - 6.0))
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    """Communication faults, Eqs. (4)-(5) read as Eq. (10)-(11) times (1 + Delta_i(t)), Table 4.
+
+    Attributes:
+        mode: ``"none"``; ``"uncertainty"`` (Delta_i(t) from Table 4 col. 1); ``"delay"`` (a
+            real time-varying delay tau_i(t) = |Table 4 col. 2| seconds on neighbour data,
+            interpolated from a history buffer); ``"phase"`` (Table 4 col. 2 read as a
+            phase-shifted multiplicative uncertainty Delta_i(t)).
+        uncertainty: ``(A, 3)`` rows ``(amp, freq, phase)`` of Delta_i(t) = amp sin(freq t + phase).
+        delay: ``(A, 3)`` rows of the delay profile, same form (absolute value taken).
+        scale: multiplies every fault magnitude (domain randomisation scales it further).
+        link_dropout_prob: per-edge, per-step probability that a neighbour's message is lost
+            (the receiver keeps the last value it got).
+    """
+
+    mode: str = "none"
+    uncertainty: Matrix = PAPER_DELTA
+    delay: Matrix = PAPER_DELAY
+    scale: float = 1.0
+    link_dropout_prob: float = 0.0
+
+    def __post_init__(self) -> None:
+        o = "FaultConfig"
+        _choice(o, "mode", self.mode, ("none", "uncertainty", "delay", "phase"))
+        for name in ("uncertainty", "delay"):
+            arr = np.asarray(getattr(self, name), dtype=np.float64)
+            if arr.ndim != 2 or arr.shape[1] != 3 or not np.all(np.isfinite(arr)):
+                _fail(o, name, getattr(self, name), "must be a finite (A, 3) matrix of (amp, freq, phase)")
+            if np.any(arr[:, 0] < 0):
+                _fail(o, name, getattr(self, name), "amplitudes must be >= 0")
+            _set(self, name, tuple(tuple(float(v) for v in row) for row in arr))
+        _set(self, "scale", _positive(o, "scale", self.scale, strict=False))
+        _set(self, "link_dropout_prob", _probability(o, "link_dropout_prob", self.link_dropout_prob))
+
+    @property
+    def max_delay(self) -> float:
+        if self.mode != "delay":
+            return 0.0
+        return float(max(row[0] for row in self.delay)) * self.scale
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """CNN + terminal sliding mode controller, Eqs. (7)-(9), (27), (C.20)-(C.36).
+
+    Attributes:
+        p, q: fractional power nu = p / q of the terminal terms.
+        sigma1, sigma2: sliding manifold gains, Eq. (C.20).
+        mu: width of the C1 patch of beta near zero, Eq. (C.21).
+        K1, K2: ``(2,)`` diagonal gains of Eq. (7).
+        k_robust, eps, k_u: robust term psi = k tanh(m k_u k s / eps), Eq. (8).
+        delta: adaptation gain of Eq. (27).
+        cnn_order: Chebyshev order N2 (C.32); N1 = 2 m N2 + 1 basis functions.
+        cnn_norm: the CNN input is (x, v) / cnn_norm (Remark 4).
+        cnn_clip: clip the normalised inputs to [-1, 1] (the polynomials' domain).
+        W_min, W_max, eps_w: the smooth projection of (C.35)-(C.36).
+        feedback: ``"estimate"`` (the paper: the controller sees the output filter) or
+            ``"true"`` (true-state feedback, for testing the controller alone).
+    """
+
+    p: float = 3.0
+    q: float = 5.0
+    sigma1: float = 2.0
+    sigma2: float = 0.2
+    mu: float = 0.01
+    K1: Vector = (4.0, 4.0)
+    K2: Vector = (1.0, 1.0)
+    k_robust: float = 0.5
+    eps: float = 0.01
+    k_u: float = 0.2785
+    delta: float = 100.0
+    cnn_order: int = 2
+    cnn_norm: float = 5.0
+    cnn_clip: bool = True
+    W_min: float = -100.0
+    W_max: float = 100.0
+    eps_w: float = 1.0
+    feedback: str = "estimate"
+
+    def __post_init__(self) -> None:
+        o = "ControllerConfig"
+        for name in ("p", "q", "sigma1", "mu", "eps", "k_u", "cnn_norm", "eps_w"):
+            _set(self, name, _positive(o, name, getattr(self, name)))
+        for name in ("sigma2", "k_robust", "delta"):
+            _set(self, name, _positive(o, name, getattr(self, name), strict=False))
+        if not self.p < self.q:
+            _fail(o, "p", self.p, f"must be < q={self.q} (0 < nu = p/q < 1)")
+        _set(self, "K1", _vector(o, "K1", self.K1, 2))
+        _set(self, "K2", _vector(o, "K2", self.K2, 2))
+        if min(self.K1) <= 0 or min(self.K2) < 0:
+            _fail(o, "K1", (self.K1, self.K2), "K1 must be > 0 and K2 >= 0")
+        if not isinstance(self.cnn_order, int | np.integer) or not 1 <= int(self.cnn_order) <= 8:
+            _fail(o, "cnn_order", self.cnn_order, "must be an integer in [1, 8]")
+        _set(self, "cnn_order", int(self.cnn_order))
+        if not (math.isfinite(self.W_min) and math.isfinite(self.W_max) and self.W_min < self.W_max):
+            _fail(o, "W_min", (self.W_min, self.W_max), "must be finite with W_min < W_max")
+        _choice(o, "feedback", self.feedback, ("estimate", "true"))
+
+    @property
+    def nu(self) -> float:
+        return self.p / self.q
+
+    @property
+    def n_basis(self) -> int:
+        return 2 * 2 * self.cnn_order + 1
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """The UKFs: weights, initialisation, nominal covariances, consensus term.
+
+    Attributes:
+        alpha, beta, kappa: unscented transform parameters (the paper: 1, 2, 1).
+        P0: ``(4, 4)`` initial covariance.
+        init_error: ``"sampled"`` (x_hat(0) = x(0) + N(0, P0), a consistent start) or ``"zero"``.
+        Q_nominal, R_nominal: the nominal UKF's (mis-specified) covariances.
+        consensus_gain: C_k of Algorithm 1 line 11 (0 = off).
+        redraw_sigma: redraw sigma points from (x^-, P^-) before the update (FilterPy 2.0
+            behaviour; exact for linear h) instead of reusing the propagated points.
+        jitter: relative diagonal jitter added when a Cholesky factorisation fails.
+    """
+
+    alpha: float = 1.0
+    beta: float = 2.0
+    kappa: float = 1.0
+    P0: Matrix = ((0.1, 0, 0, 0), (0, 0.1, 0, 0), (0, 0, 0.1, 0), (0, 0, 0, 0.1))
+    init_error: str = "sampled"
+    Q_nominal: Matrix = ((1e-7, 0, 0, 0), (0, 1e-7, 0, 0), (0, 0, 1e-5, 0), (0, 0, 0, 1e-5))
+    R_nominal: Matrix = ((1.0, 0.0), (0.0, 1.0))
+    consensus_gain: float = 0.0
+    redraw_sigma: bool = True
+    jitter: float = 1e-9
+
+    def __post_init__(self) -> None:
+        o = "FilterConfig"
+        _set(self, "alpha", _positive(o, "alpha", self.alpha))
+        _set(self, "beta", _positive(o, "beta", self.beta, strict=False))
+        kappa = float(self.kappa)
+        if not math.isfinite(kappa) or self.alpha**2 * (4 + kappa) <= 0:
+            _fail(o, "kappa", self.kappa, "alpha^2 (n + kappa) must be > 0")
+        _set(self, "kappa", kappa)
+        _set(self, "P0", _covariance(o, "P0", self.P0, 4))
+        _choice(o, "init_error", self.init_error, ("sampled", "zero"))
+        _set(self, "Q_nominal", _covariance(o, "Q_nominal", self.Q_nominal, 4))
+        _set(self, "R_nominal", _covariance(o, "R_nominal", self.R_nominal, 2))
+        _set(self, "consensus_gain", _positive(o, "consensus_gain", self.consensus_gain, False))
+        _set(self, "jitter", _positive(o, "jitter", self.jitter))
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    """The (Q, R) design grid of Fig. 1(a): cell (i, j) uses Q = q_i Q_shape, R = r_j R_shape.
+
+    Attributes:
+        q_values: ``(C,)`` increasing positive scales of ``Q_shape``.
+        r_values: ``(D,)`` increasing positive scales of ``R_shape``.
+        Q_shape, R_shape: structure matrices (positive definite).
+        init_cell: the starting cell ``(i, j)``.
+    """
+
+    q_values: Vector = tuple(float(v) for v in np.logspace(-5, 2, 4))
+    r_values: Vector = tuple(float(v) for v in np.logspace(-5, 2, 4))
+    Q_shape: Matrix = ((1.0, 0, 0, 0), (0, 1.0, 0, 0), (0, 0, 1.0, 0), (0, 0, 0, 1.0))
+    R_shape: Matrix = ((1.0, 0.0), (0.0, 1.0))
+    init_cell: tuple[int, int] = (0, 0)
+
+    def __post_init__(self) -> None:
+        o = "GridConfig"
+        for name in ("q_values", "r_values"):
+            vals = _vector(o, name, getattr(self, name))
+            if len(vals) < 1 or min(vals) <= 0 or any(b <= a for a, b in zip(vals, vals[1:], strict=False)):
+                _fail(o, name, getattr(self, name), "must be positive and strictly increasing")
+            _set(self, name, vals)
+        _set(self, "Q_shape", _covariance(o, "Q_shape", self.Q_shape, 4))
+        _set(self, "R_shape", _covariance(o, "R_shape", self.R_shape, 2))
+        cell = tuple(int(c) for c in self.init_cell)
+        if len(cell) != 2 or not (0 <= cell[0] < len(self.q_values) and 0 <= cell[1] < len(self.r_values)):
+            _fail(o, "init_cell", self.init_cell, "must be (i, j) inside the grid")
+        _set(self, "init_cell", cell)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (len(self.q_values), len(self.r_values))
+
+
+@dataclass(frozen=True)
+class TuningConfig:
+    """How the RUKF trio of Algorithm 1 is wired and rewarded.
+
+    Attributes:
+        mode: ``"safe"`` (the output filter keeps its cell for the period; the grid UKF probes a
+            neighbouring cell and is reset to the output filter every period; exploration never
+            reaches the controller) or ``"literal"`` (Algorithm 1 as written: grid UKF and output
+            filter both use the explored cell s'; the grid UKF is reset to the nominal UKF).
+        period: T, plant steps per decision period.
+        reward: ``"log-ratio"`` (log of the ratio of innovation energies of the paired filters)
+            or ``"paper"`` (line 14: sum of nu_nom' nu_nom - nu_g' nu_g).
+        probe: ``"random-move"`` (safe mode: probe s + a, a uniform over the 5 moves) or
+            ``"same"`` (probe the output filter's cell).
+        alpha, gamma, epsilon: Q-learning rate, discount and exploration (Algorithms 1-2).
+    """
+
+    mode: str = "literal"
+    period: int = 10
+    reward: str = "paper"
+    probe: str = "random-move"
+    alpha: float = 0.2
+    gamma: float = 0.9
+    epsilon: float = 0.1
+
+    def __post_init__(self) -> None:
+        o = "TuningConfig"
+        _choice(o, "mode", self.mode, ("safe", "literal"))
+        if not isinstance(self.period, int | np.integer) or self.period < 1:
+            _fail(o, "period", self.period, "must be an integer >= 1")
+        _set(self, "period", int(self.period))
+        _choice(o, "reward", self.reward, ("log-ratio", "paper"))
+        _choice(o, "probe", self.probe, ("random-move", "same"))
+        _set(self, "alpha", _probability(o, "alpha", self.alpha))
+        _set(self, "gamma", _probability(o, "gamma", self.gamma))
+        _set(self, "epsilon", _probability(o, "epsilon", self.epsilon))
+
+
+@dataclass(frozen=True)
+class AUKFConfig:
+    """Adaptive UKF baseline: windowed covariance matching with an adaptive fading factor.
+
+    Attributes:
+        window: N, innovations kept for covariance matching (the paper: 50).
+        threshold: the fading factor is used when the window's mean NIS exceeds
+            ``threshold * m`` (the paper's "adaptive threshold factor", 3).
+        fading_max: upper bound of the fading factor (our reading of the paper's 6000).
+    """
+
+    window: int = 50
+    threshold: float = 3.0
+    fading_max: float = 6000.0
+
+    def __post_init__(self) -> None:
+        o = "AUKFConfig"
+        if not isinstance(self.window, int | np.integer) or self.window < 2:
+            _fail(o, "window", self.window, "must be an integer >= 2")
+        _set(self, "window", int(self.window))
+        _set(self, "threshold", _positive(o, "threshold", self.threshold))
+        fm = _positive(o, "fading_max", self.fading_max)
+        if fm < 1:
+            _fail(o, "fading_max", self.fading_max, "must be >= 1")
+        _set(self, "fading_max", fm)
+
+
+@dataclass(frozen=True)
+class RandomizationConfig:
+    """Per-episode domain randomisation of the true noise levels and fault magnitudes.
+
+    Ranges are ``(low, high)`` of log10 of a scale applied to the scenario's value (the noise
+    scales multiply the *shape* of R_true and the velocity block of Q_true). ``split`` picks the
+    training or the held-out test ranges. With ``enabled=False`` nothing is drawn.
+    """
+
+    enabled: bool = False
+    split: str = "train"
+    log10_r_train: tuple[float, float] = (-3.0, -1.0)
+    log10_r_test: tuple[float, float] = (-3.5, -0.5)
+    log10_qv_train: tuple[float, float] = (-5.0, -3.0)
+    log10_qv_test: tuple[float, float] = (-5.5, -2.5)
+    fault_scale_train: tuple[float, float] = (0.5, 1.5)
+    fault_scale_test: tuple[float, float] = (0.25, 2.0)
+
+    def __post_init__(self) -> None:
+        o = "RandomizationConfig"
+        _choice(o, "split", self.split, ("train", "test"))
+        for f in fields(self):
+            if f.name.startswith(("log10_", "fault_")):
+                _set(self, f.name, _range(o, f.name, getattr(self, f.name)))
+        for name in ("fault_scale_train", "fault_scale_test"):
+            if getattr(self, name)[0] < 0:
+                _fail(o, name, getattr(self, name), "must be >= 0")
+
+    def ranges(self) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
+        if self.split == "train":
+            return self.log10_r_train, self.log10_qv_train, self.fault_scale_train
+        return self.log10_r_test, self.log10_qv_test, self.fault_scale_test
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """One whole scenario. ``name`` is informational; everything else defines the system."""
+
+    name: str = "custom"
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
+    graph: GraphConfig = field(default_factory=GraphConfig)
+    fault: FaultConfig = field(default_factory=FaultConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    grid: GridConfig = field(default_factory=GridConfig)
+    tuning: TuningConfig = field(default_factory=TuningConfig)
+    aukf: AUKFConfig = field(default_factory=AUKFConfig)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+
+    def __post_init__(self) -> None:
+        o = "ScenarioConfig"
+        parts = {
+            "plant": PlantConfig, "measurement": MeasurementConfig, "graph": GraphConfig,
+            "fault": FaultConfig, "controller": ControllerConfig, "filter": FilterConfig,
+            "grid": GridConfig, "tuning": TuningConfig, "aukf": AUKFConfig,
+            "randomization": RandomizationConfig,
+        }
+        for name, cls in parts.items():
+            if not isinstance(getattr(self, name), cls):
+                _fail(o, name, getattr(self, name), f"must be a {cls.__name__}")
+        n = self.plant.n_agents
+        if self.graph.n_agents != n:
+            _fail(o, "graph.adjacency", self.graph.n_agents, f"has {self.graph.n_agents} agents, plant has {n}")
+        for name in ("uncertainty", "delay"):
+            rows = len(getattr(self.fault, name))
+            if self.fault.mode != "none" and rows != n:
+                _fail(o, f"fault.{name}", rows, f"needs one row per agent ({n})")
+        if self.plant.n_steps % self.tuning.period != 0:
+            _fail(o, "tuning.period", self.tuning.period,
+                  f"must divide the horizon's {self.plant.n_steps} steps")
+
+    @property
+    def n_agents(self) -> int:
+        return self.plant.n_agents
+
+    @property
+    def n_periods(self) -> int:
+        return self.plant.n_steps // self.tuning.period

@@ -1,0 +1,351 @@
+"""The closed loop as a pure function: ``init(cfg, streams) -> SimState`` and
+``step(state, choice, streams, cfg) -> (SimState, PeriodOutput)``.
+
+One ``step`` advances every scenario of the batch by one decision period (T plant steps) in a
+single call of the fused kernel (:func:`mas_rukf_env.core.kernel.run_period`). Every front end
+(the PettingZoo and Gymnasium environments, the vector env, ``simulate`` and the benchmarks)
+calls this function; none re-implements the loop.
+
+Shapes: B scenarios, A agents, T steps per period. Filters are indexed NOM = 0 (nominal UKF),
+PROBE = 1 (grid UKF), OUT = 2 (output filter, feeds the controller).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from ..config import ScenarioConfig, as_array
+from . import kernel as K
+from .rng import NoiseStreams
+
+__all__ = ["CoreParams", "FilterChoice", "PeriodOutput", "SimState", "core_params", "init", "step"]
+
+_MEAS = {"position": K.POSITION, "range-bearing": K.RANGE_BEARING}
+_FMODEL = {"nominal": K.FM_NOMINAL, "true": K.FM_TRUE, "kinematic": K.FM_KINEMATIC}
+_FAULT = {"none": K.FAULT_NONE, "uncertainty": K.FAULT_UNCERTAINTY, "delay": K.FAULT_DELAY,
+          "phase": K.FAULT_PHASE}
+
+
+@dataclass(frozen=True)
+class CoreParams:
+    """Arrays derived once from a :class:`ScenarioConfig` for the kernel."""
+
+    h1: np.ndarray
+    h2: np.ndarray
+    gains: np.ndarray
+    switch: np.ndarray
+    adj: np.ndarray
+    bl: np.ndarray
+    fprof: np.ndarray
+    K1: np.ndarray
+    K2: np.ndarray
+    Wm: np.ndarray
+    Wc: np.ndarray
+    csig: float
+    Qnom: np.ndarray
+    Rnom: np.ndarray
+    n_hist: int
+
+
+@lru_cache(maxsize=64)
+def core_params(cfg: ScenarioConfig) -> CoreParams:
+    p, f, c = cfg.plant, cfg.fault, cfg.controller
+    if f.mode == "delay":
+        prof = as_array(f.delay)
+    elif f.mode in ("uncertainty", "phase"):
+        prof = as_array(f.uncertainty if f.mode == "uncertainty" else f.delay)
+    else:
+        prof = np.zeros((cfg.n_agents, 3))
+    prof = prof.copy()
+    prof[:, 0] *= f.scale
+    Wm, Wc, csig = K.ut_weights(4, cfg.filter.alpha, cfg.filter.beta, cfg.filter.kappa)
+    # history long enough for the largest delay any fault scale of the randomisation may give
+    fs_hi = max(cfg.randomization.fault_scale_train[1], cfg.randomization.fault_scale_test[1], 1.0)
+    max_delay = f.max_delay * (fs_hi if cfg.randomization.enabled else 1.0)
+    n_hist = int(math.ceil(max_delay / p.dt)) + 3
+    out = CoreParams(
+        h1=as_array(p.h1), h2=as_array(p.h2), gains=as_array(p.f_gains),
+        switch=as_array(p.switch_times), adj=as_array(cfg.graph.adjacency),
+        bl=as_array(cfg.graph.leader_gains), fprof=prof, K1=as_array(c.K1), K2=as_array(c.K2),
+        Wm=Wm, Wc=Wc, csig=float(csig), Qnom=as_array(cfg.filter.Q_nominal),
+        Rnom=as_array(cfg.filter.R_nominal), n_hist=n_hist,
+    )
+    for fld in dataclasses.fields(out):
+        v = getattr(out, fld.name)
+        if isinstance(v, np.ndarray):
+            v.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True)
+class SimState:
+    """Everything that evolves, batch first. Treat as immutable: ``step`` returns a new one.
+
+    Attributes (B scenarios, A agents, H history slots, Nb CNN basis, Nw AUKF window):
+        k: ``(B,)`` plant step index.
+        x: ``(B, A, 4)`` true states [x1, x2, v1, v2].
+        W: ``(B, A, 2, Nb)`` CNN weights (before projection).
+        xf, Pf: ``(B, A, 3, 4)``, ``(B, A, 3, 4, 4)`` the three filters.
+        hist: ``(B, H, A, 4)`` ring buffer of output estimates (communication delay).
+        recv: ``(B, A, A, 4)`` last neighbour estimate each agent received.
+        Qa, Ra, win, wcount, fade: AUKF state of the output filter.
+        aukf: ``(B,)`` whether the output filter is the AUKF.
+        status: ``(B,)`` 0 = running, else divergence bits (1 non-finite, 2 bound).
+        t_div: ``(B,)`` divergence time (s), ``nan`` while running.
+        resets: ``(B, A, 3)`` how often a side filter was restarted after breaking.
+        Q_true, R_true: ``(B, 4, 4)``, ``(B, 2, 2)`` this episode's true noise.
+        LQ, LR: their Cholesky factors; fault_scale: ``(B,)``.
+    """
+
+    k: np.ndarray
+    x: np.ndarray
+    W: np.ndarray
+    xf: np.ndarray
+    Pf: np.ndarray
+    hist: np.ndarray
+    recv: np.ndarray
+    Qa: np.ndarray
+    Ra: np.ndarray
+    win: np.ndarray
+    wcount: np.ndarray
+    fade: np.ndarray
+    aukf: np.ndarray
+    status: np.ndarray
+    t_div: np.ndarray
+    resets: np.ndarray
+    Q_true: np.ndarray
+    R_true: np.ndarray
+    LQ: np.ndarray
+    LR: np.ndarray
+    fault_scale: np.ndarray
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.k.shape[0])
+
+    @property
+    def diverged(self) -> np.ndarray:
+        return self.status != K.ST_OK
+
+    def copy(self) -> SimState:
+        return SimState(**{f.name: getattr(self, f.name).copy() for f in dataclasses.fields(self)})
+
+    def take(self, index: np.ndarray | Sequence[int]) -> SimState:
+        """The sub-batch ``index``."""
+        idx = np.asarray(index)
+        return SimState(**{f.name: getattr(self, f.name)[idx] for f in dataclasses.fields(self)})
+
+    def put(self, index: np.ndarray | Sequence[int], other: SimState) -> SimState:
+        """A copy with the sub-batch ``index`` replaced by ``other``."""
+        idx = np.asarray(index)
+        out = self.copy()
+        for f in dataclasses.fields(self):
+            getattr(out, f.name)[idx] = getattr(other, f.name)
+        return out
+
+
+@dataclass(frozen=True)
+class FilterChoice:
+    """Covariances of the probe and output filters for one period.
+
+    Q_out, Q_probe: ``(B, A, 4, 4)``; R_out, R_probe: ``(B, A, 2, 2)``.
+    """
+
+    Q_out: np.ndarray
+    R_out: np.ndarray
+    Q_probe: np.ndarray
+    R_probe: np.ndarray
+
+
+@dataclass(frozen=True)
+class PeriodOutput:
+    """What happened in one period. All values are finite (sanitised after divergence).
+
+    energy: ``(B, A, 3)`` sum of nu' nu per filter; nis: ``(B, A, 3)`` mean NIS;
+    n_meas: ``(B, A)`` measurements received; rmse: ``(B, A)`` true position RMSE of the output
+    filter over the period; nees: ``(B, A)`` mean NEES of the output filter; steps: ``(B,)``
+    plant steps actually run; diverged: ``(B,)``; t_div: ``(B,)`` (``nan`` while running);
+    t: ``(T,)`` times at the end of each step; records (only with ``record=True``, else
+    ``None``): x, x_hat ``(B, T, A, 4)``, u ``(B, T, A, 2)``.
+    """
+
+    energy: np.ndarray
+    nis: np.ndarray
+    n_meas: np.ndarray
+    rmse: np.ndarray
+    nees: np.ndarray
+    steps: np.ndarray
+    diverged: np.ndarray
+    newly_diverged: np.ndarray
+    t_div: np.ndarray
+    t: np.ndarray
+    x: np.ndarray | None = None
+    x_hat: np.ndarray | None = None
+    u: np.ndarray | None = None
+
+
+def _chol(M: np.ndarray) -> np.ndarray:
+    """Cholesky of a PSD batch, tolerating exact zeros (noise-free components)."""
+    eps = 1e-300
+    return np.linalg.cholesky(M + eps * np.eye(M.shape[-1]))
+
+
+def _episode_noise(cfg: ScenarioConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
+    Q = as_array(cfg.plant.Q_true)
+    R = as_array(cfg.measurement.R_true)
+    fs = 1.0
+    rc = cfg.randomization
+    if rc.enabled:
+        (r_lo, r_hi), (q_lo, q_hi), (f_lo, f_hi) = rc.ranges()
+        lr = rng.uniform(r_lo, r_hi)
+        lq = rng.uniform(q_lo, q_hi)
+        fs = float(rng.uniform(f_lo, f_hi))
+        R = 10.0**lr * R / R[0, 0]
+        Q = Q.copy()
+        if Q[2, 2] > 0:
+            Q[2:, 2:] = 10.0**lq * Q[2:, 2:] / Q[2, 2]
+        else:
+            Q[2:, 2:] = 10.0**lq * np.eye(2)
+    return Q, R, fs
+
+
+def init(cfg: ScenarioConfig, streams: Sequence[NoiseStreams], aukf: bool | Sequence[bool] = False) -> SimState:
+    """A fresh batch of ``len(streams)`` episodes at t = 0.
+
+    Each scenario draws its episode noise levels (domain randomisation) from ``streams[b].domain``
+    and its initial estimation error from ``streams[b].init``.
+    """
+    B = len(streams)
+    A = cfg.n_agents
+    cp = core_params(cfg)
+    nb = cfg.controller.n_basis
+    x0 = np.broadcast_to(as_array(cfg.plant.x_init), (B, A, 4)).copy()
+    P0 = as_array(cfg.filter.P0)
+    L0 = np.linalg.cholesky(P0)
+    Qt = np.empty((B, 4, 4))
+    Rt = np.empty((B, 2, 2))
+    fs = np.empty(B)
+    xh = np.empty((B, A, 4))
+    for b, st in enumerate(streams):
+        Qt[b], Rt[b], fs[b] = _episode_noise(cfg, st.domain)
+        if cfg.filter.init_error == "sampled":
+            xh[b] = x0[b] + st.init.standard_normal((A, 4)) @ L0.T
+        else:
+            xh[b] = x0[b]
+    xf = np.repeat(xh[:, :, None, :], 3, axis=2)
+    Pf = np.broadcast_to(P0, (B, A, 3, 4, 4)).copy()
+    hist = np.repeat(xh[:, None, :, :], cp.n_hist, axis=1)
+    recv = np.repeat(xh[:, None, :, :], A, axis=1)  # recv[b, i, j] = x_hat_j
+    aukf_arr = np.broadcast_to(np.asarray(aukf, dtype=bool), (B,)).copy()
+    Qa = np.broadcast_to(cp.Qnom, (B, A, 4, 4)).copy()
+    Ra = np.broadcast_to(cp.Rnom, (B, A, 2, 2)).copy()
+    return SimState(
+        k=np.zeros(B, dtype=np.int64), x=x0, W=np.zeros((B, A, 2, nb)), xf=xf, Pf=Pf,
+        hist=hist, recv=recv, Qa=Qa, Ra=Ra, win=np.zeros((B, A, cfg.aukf.window, 8)),
+        wcount=np.zeros((B, A)), fade=np.ones((B, A)), aukf=aukf_arr,
+        status=np.zeros(B, dtype=np.int64), t_div=np.full(B, np.nan),
+        resets=np.zeros((B, A, 3), dtype=np.int64), Q_true=Qt, R_true=Rt, LQ=_chol(Qt),
+        LR=_chol(Rt), fault_scale=fs,
+    )
+
+
+def _draw(cfg: ScenarioConfig, streams: Sequence[NoiseStreams], T: int, A: int):
+    B = len(streams)
+    wz = np.empty((B, T, A, 4))
+    vz = np.empty((B, T, A, 2))
+    pm = cfg.measurement.dropout_prob
+    pl = cfg.fault.link_dropout_prob
+    mu = np.ones((B, T, A)) if pm > 0 else np.ones((B, 1, 1))
+    lu = np.ones((B, T, A, A)) if pl > 0 else np.ones((B, 1, 1, 1))
+    for b, st in enumerate(streams):
+        st.process.standard_normal(out=wz[b])
+        st.measurement.standard_normal(out=vz[b])
+        if pm > 0:
+            st.meas_dropout.random(out=mu[b])
+        if pl > 0:
+            st.link_dropout.random(out=lu[b])
+    return wz, vz, mu, lu
+
+
+def _sanitise(a: np.ndarray, big: float = 1e12) -> np.ndarray:
+    return np.nan_to_num(a, nan=big, posinf=big, neginf=-big)
+
+
+def step(state: SimState, choice: FilterChoice, streams: Sequence[NoiseStreams], cfg: ScenarioConfig,
+         run_nominal: bool = True, run_probe: bool = True, record: bool = False) -> tuple[SimState, PeriodOutput]:
+    """Advance every scenario by one decision period (``cfg.tuning.period`` plant steps).
+
+    Scenarios that already diverged are left as they are. ``run_nominal``/``run_probe`` skip the
+    side filters when a caller does not need them (a fixed-cell or AUKF run).
+    """
+    B, A = state.x.shape[:2]
+    if len(streams) != B:
+        raise ValueError(f"streams: need one NoiseStreams per scenario ({B}), got {len(streams)}")
+    for name in ("Q_out", "Q_probe"):
+        if getattr(choice, name).shape != (B, A, 4, 4):
+            raise ValueError(f"choice.{name}: expected shape {(B, A, 4, 4)}, got {getattr(choice, name).shape}")
+    for name in ("R_out", "R_probe"):
+        if getattr(choice, name).shape != (B, A, 2, 2):
+            raise ValueError(f"choice.{name}: expected shape {(B, A, 2, 2)}, got {getattr(choice, name).shape}")
+    T = cfg.tuning.period
+    cp = core_params(cfg)
+    p, c = cfg.plant, cfg.controller
+    s = state.copy()
+    was = s.status != K.ST_OK
+    Qsel = np.empty((B, A, 3, 4, 4))
+    Rsel = np.empty((B, A, 3, 2, 2))
+    Qsel[:, :, 0] = cp.Qnom
+    Rsel[:, :, 0] = cp.Rnom
+    Qsel[:, :, 1] = choice.Q_probe
+    Rsel[:, :, 1] = choice.R_probe
+    Qsel[:, :, 2] = choice.Q_out
+    Rsel[:, :, 2] = choice.R_out
+    wz, vz, mu, lu = _draw(cfg, streams, T, A)
+    energy = np.zeros((B, A, 3))
+    nis = np.zeros((B, A, 3))
+    n_meas = np.zeros((B, A))
+    se = np.zeros((B, A))
+    nees = np.zeros((B, A))
+    rshape = (B, T, A) if record else (B, 1, 1)
+    rec_x = np.zeros(rshape + (4,))
+    rec_xh = np.zeros(rshape + (4,))
+    rec_u = np.zeros(rshape + (2,))
+    k_before = s.k.copy()
+    K.run_period(
+        T, k_before, p.dt, p.n_steps,
+        cp.h1, cp.h2, cp.gains, cp.switch, p.disturbance_amp, p.disturbance_freq,
+        _FMODEL[p.filter_model], p.filter_knows_disturbance, p.divergence_bound,
+        _MEAS[cfg.measurement.model], cfg.measurement.dropout_prob,
+        cp.adj, cp.bl, _FAULT[cfg.fault.mode], cp.fprof * 1.0, cfg.fault.link_dropout_prob,
+        c.nu, c.sigma1, c.sigma2, c.mu, cp.K1, cp.K2, c.k_robust, c.eps, c.k_u, c.delta,
+        c.cnn_order, c.cnn_norm, c.cnn_clip, c.W_min, c.W_max, c.eps_w, c.feedback == "true",
+        cp.Wm, cp.Wc, cp.csig, cfg.filter.jitter, cfg.filter.redraw_sigma, cfg.filter.consensus_gain,
+        cp.Qnom, cp.Rnom, run_nominal, run_probe, s.aukf, cfg.aukf.window, cfg.aukf.threshold,
+        cfg.aukf.fading_max,
+        s.LQ, s.LR, s.fault_scale, Qsel, Rsel, wz, vz, mu, lu,
+        s.x, s.W, s.xf, s.Pf, s.hist, s.recv, s.Qa, s.Ra, s.win, s.wcount, s.fade,
+        s.status, s.t_div, s.resets,
+        energy, nis, n_meas, se, nees, rec_x, rec_xh, rec_u, record,
+    )
+    # steps actually run (the horizon or a divergence can end a period early)
+    end = np.minimum(k_before + T, p.n_steps)
+    div = s.status != K.ST_OK
+    end_div = np.round(np.nan_to_num(s.t_div, nan=0.0) / p.dt).astype(np.int64)
+    steps = np.where(was, 0, np.where(div, end_div, end) - k_before)
+    s.k[:] = np.where(was, k_before, k_before + steps)
+    nm = np.maximum(n_meas, 1.0)
+    st = np.maximum(steps, 1)[:, None].astype(np.float64)
+    t = (np.arange(T) + 1) * p.dt
+    out = PeriodOutput(
+        energy=_sanitise(energy), nis=_sanitise(nis / nm[..., None]), n_meas=n_meas,
+        rmse=_sanitise(np.sqrt(np.maximum(se, 0.0) / st)), nees=_sanitise(nees / st), steps=steps,
+        diverged=div, newly_diverged=div & ~was, t_div=s.t_div.copy(), t=t,
+        x=rec_x if record else None, x_hat=rec_xh if record else None, u=rec_u if record else None,
+    )
+    return s, out

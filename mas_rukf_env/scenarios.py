@@ -1,0 +1,131 @@
+"""Named scenario presets (data) and ``get_scenario(name, **overrides)``.
+
+``paper/*`` are the paper's literal parameters (Section IV). ``default/*`` are the same system
+with the grid, noise levels and learner settings under which the covariance-tuning question is
+meaningful (see ``docs/modelling.md``). Every preset exists with both measurement models:
+append ``+range-bearing`` to a name (``default/uncertain-dynamics+range-bearing``).
+
+Overrides use ``section__field`` keys (``tuning__period=10``, ``measurement__model="range-bearing"``)
+or whole sections (``grid=GridConfig(...)``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from typing import Any
+
+import numpy as np
+
+from .config import (
+    FaultConfig,
+    GridConfig,
+    MeasurementConfig,
+    PlantConfig,
+    ScenarioConfig,
+    TuningConfig,
+)
+
+__all__ = ["get_scenario", "list_scenarios", "register_scenario"]
+
+_FAULTS = {
+    "uncertain-dynamics": FaultConfig(mode="none"),
+    "comm-uncertainty": FaultConfig(mode="uncertainty"),
+    "comm-delay": FaultConfig(mode="delay"),
+}
+
+# Range-bearing noise: range std 0.1 m (as the paper's measurement error), bearing std 0.05 rad.
+_RB_R = ((1e-2, 0.0), (0.0, 2.5e-3))
+
+
+def _paper(fault: FaultConfig, name: str) -> ScenarioConfig:
+    return ScenarioConfig(
+        name=name,
+        plant=PlantConfig(),
+        measurement=MeasurementConfig(model="position", R_true=((1e-2, 0.0), (0.0, 1e-2))),
+        fault=fault,
+        grid=GridConfig(),  # q*I4, r*I2 with q, r in logspace(-5, 2, 4)
+        tuning=TuningConfig(mode="literal", period=10, reward="paper", alpha=0.2, gamma=0.9, epsilon=0.1),
+    )
+
+
+def _default(fault: FaultConfig, name: str) -> ScenarioConfig:
+    return ScenarioConfig(
+        name=name,
+        plant=PlantConfig(),
+        measurement=MeasurementConfig(model="position", R_true=((1e-2, 0.0), (0.0, 1e-2))),
+        fault=fault,
+        grid=GridConfig(
+            q_values=(1e-4, 1e-3, 1e-2, 1e-1),
+            r_values=tuple(float(v) for v in np.logspace(-3, -1.5, 4)),
+            Q_shape=((1e-2, 0, 0, 0), (0, 1e-2, 0, 0), (0, 0, 1.0, 0), (0, 0, 0, 1.0)),
+            init_cell=(0, 3),
+        ),
+        tuning=TuningConfig(mode="safe", period=10, reward="log-ratio", probe="random-move",
+                            alpha=0.2, gamma=0.9, epsilon=0.0),
+    )
+
+
+def _range_bearing(cfg: ScenarioConfig) -> ScenarioConfig:
+    return dataclasses.replace(
+        cfg, name=cfg.name + "+range-bearing",
+        measurement=dataclasses.replace(cfg.measurement, model="range-bearing", R_true=_RB_R),
+        grid=dataclasses.replace(cfg.grid, R_shape=((1.0, 0.0), (0.0, 0.25))),
+    )
+
+
+_PRESETS: dict[str, ScenarioConfig] = {}
+for _fname, _fault in _FAULTS.items():
+    for _family, _make in (("paper", _paper), ("default", _default)):
+        _cfg = _make(_fault, f"{_family}/{_fname}")
+        _PRESETS[_cfg.name] = _cfg
+        _PRESETS[_cfg.name + "+range-bearing"] = _range_bearing(_cfg)
+
+
+def register_scenario(cfg: ScenarioConfig, name: str | None = None) -> None:
+    """Add a preset under ``name`` (default ``cfg.name``) so that every front end can use it."""
+    key = name or cfg.name
+    if not isinstance(cfg, ScenarioConfig):
+        raise ValueError(f"cfg={cfg!r}: must be a ScenarioConfig")
+    _PRESETS[key] = dataclasses.replace(cfg, name=key)
+
+
+def list_scenarios() -> list[str]:
+    """Names of all presets."""
+    return sorted(_PRESETS)
+
+
+def get_scenario(name: str | ScenarioConfig, **overrides: Any) -> ScenarioConfig:
+    """A preset by name with overrides applied (``section__field=value`` or ``section=Config``).
+
+    Raises ``KeyError`` for an unknown name (with the closest names) and ``ValueError`` for an
+    unknown override or a bad value.
+    """
+    if isinstance(name, ScenarioConfig):
+        cfg = name
+    else:
+        if name not in _PRESETS:
+            close = difflib.get_close_matches(str(name), list(_PRESETS), n=3, cutoff=0.3)
+            hint = f"; did you mean {close}?" if close else f"; known: {list_scenarios()}"
+            raise KeyError(f"unknown scenario {name!r}{hint}")
+        cfg = _PRESETS[name]
+    sections: dict[str, dict[str, Any]] = {}
+    top: dict[str, Any] = {}
+    section_names = {f.name for f in dataclasses.fields(ScenarioConfig)}
+    for key, value in overrides.items():
+        if "__" in key:
+            sec, fld = key.split("__", 1)
+            if sec not in section_names or sec == "name":
+                raise ValueError(f"override {key}={value!r}: unknown section {sec!r}")
+            sub = getattr(cfg, sec)
+            if fld not in {f.name for f in dataclasses.fields(sub)}:
+                raise ValueError(f"override {key}={value!r}: {type(sub).__name__} has no field {fld!r}")
+            sections.setdefault(sec, {})[fld] = value
+        elif key in section_names:
+            top[key] = value
+        else:
+            raise ValueError(f"override {key}={value!r}: use 'section__field' (sections: {sorted(section_names)})")
+    for sec, vals in sections.items():
+        base = top.get(sec, getattr(cfg, sec))
+        top[sec] = dataclasses.replace(base, **vals)
+    return dataclasses.replace(cfg, **top) if top else cfg
