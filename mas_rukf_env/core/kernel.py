@@ -401,6 +401,31 @@ def fault_value(amp: float, freq: float, phase: float, t: float) -> float:
 
 
 @njit(cache=True)
+def delayed_read(hist: np.ndarray, k: int, lag: float, j: int, out: np.ndarray) -> None:
+    """Agent j's entry of the ring buffer ``hist (H, A, 4)`` at step ``k - lag``.
+
+    Slot ``s % H`` holds the value written at step s. Fractional lags interpolate linearly
+    between the two neighbouring steps; a lag reaching before step 0 returns step 0's value.
+    """
+    H = hist.shape[0]
+    kk = k - lag
+    if kk < 0.0:
+        kk = 0.0
+    i0 = int(math.floor(kk))
+    fr = kk - i0
+    if i0 >= k:
+        i0 = k
+        fr = 0.0
+    s0 = i0 % H
+    s1 = (i0 + 1) % H
+    for q in range(out.shape[0]):
+        if fr > 0.0:
+            out[q] = (1.0 - fr) * hist[s0, j, q] + fr * hist[s1, j, q]
+        else:
+            out[q] = hist[s0, j, q]
+
+
+@njit(cache=True)
 def run_period(
     T: int, k0: np.ndarray, dt: float, n_total: int,
     # plant constants
@@ -430,7 +455,7 @@ def run_period(
     Qa: np.ndarray, Ra: np.ndarray, win: np.ndarray, wcount: np.ndarray, fade: np.ndarray,
     status: np.ndarray, t_div: np.ndarray, resets: np.ndarray,
     # outputs
-    energy: np.ndarray, nis_sum: np.ndarray, n_meas: np.ndarray, se_out: np.ndarray,
+    energy: np.ndarray, nis_sum: np.ndarray, n_meas: np.ndarray, msgs: np.ndarray, se_out: np.ndarray,
     nees_sum: np.ndarray, rec_x: np.ndarray, rec_xh: np.ndarray, rec_u: np.ndarray,
     record: bool,
 ) -> None:
@@ -450,7 +475,8 @@ def run_period(
         Qa (B, A, 4, 4), Ra (B, A, 2, 2) AUKF estimates; win (B, A, Nw, 8) window of
         (nu, post-fit residual, K nu); wcount (B, A); fade (B, A);
         status (B,) int; t_div (B,); resets (B, A, 3) int;
-        energy, nis_sum (B, A, 3); n_meas (B, A); se_out, nees_sum (B, A);
+        energy, nis_sum (B, A, 3); n_meas, msgs (B, A) measurements and neighbour messages
+        received; se_out, nees_sum (B, A);
         rec_x, rec_xh (B, T, A, 4); rec_u (B, T, A, 2).
     """
     B = x.shape[0]
@@ -488,6 +514,7 @@ def run_period(
     for b in range(B):
         for a in range(A):
             n_meas[b, a] = 0.0
+            msgs[b, a] = 0.0
             se_out[b, a] = 0.0
             nees_sum[b, a] = 0.0
             for f in range(3):
@@ -503,19 +530,9 @@ def run_period(
             sc = fscale[b]
             # ---- communication: delayed, possibly dropped neighbour data -------------------
             for i in range(A):
-                fr = 0.0
-                s0 = k % H
-                s1 = s0
+                tau = 0.0
                 if fault_mode == FAULT_DELAY:
                     tau = abs(fault_value(fprof[i, 0], fprof[i, 1], fprof[i, 2], t)) * sc
-                    kk = k - tau / dt
-                    if kk < 0.0:
-                        kk = 0.0
-                    i0 = int(math.floor(kk))
-                    fr = kk - i0
-                    i1 = i0 + 1 if i0 < k else i0
-                    s0 = i0 % H
-                    s1 = i1 % H
                 for j in range(A):
                     if adj[i, j] <= 0.0:
                         continue
@@ -524,11 +541,8 @@ def run_period(
                         ii = i if j > i else j
                         if lu_drop[b, step, ii, jj] < p_link_drop:
                             continue
-                    for q in range(NX):
-                        if fault_mode == FAULT_DELAY:
-                            recv[b, i, j, q] = (1.0 - fr) * hist[b, s0, j, q] + fr * hist[b, s1, j, q]
-                        else:
-                            recv[b, i, j, q] = hist[b, k % H, j, q]
+                    delayed_read(hist[b], k, tau / dt, j, recv[b, i, j])
+                    msgs[b, i] += 1.0
                 if fault_mode == FAULT_UNCERTAINTY or fault_mode == FAULT_PHASE:
                     delta_f[i] = fault_value(fprof[i, 0], fprof[i, 1], fprof[i, 2], t) * sc
                 else:

@@ -24,7 +24,7 @@ from ..config import ScenarioConfig, as_array
 from . import kernel as K
 from .rng import NoiseStreams
 
-__all__ = ["CoreParams", "FilterChoice", "PeriodOutput", "SimState", "core_params", "init", "step"]
+__all__ = ["CoreParams", "FilterChoice", "PeriodOutput", "SimState", "core_params", "init", "step", "sync_filter"]
 
 _MEAS = {"position": K.POSITION, "range-bearing": K.RANGE_BEARING}
 _FMODEL = {"nominal": K.FM_NOMINAL, "true": K.FM_TRUE, "kinematic": K.FM_KINEMATIC}
@@ -168,16 +168,17 @@ class PeriodOutput:
     """What happened in one period. All values are finite (sanitised after divergence).
 
     energy: ``(B, A, 3)`` sum of nu' nu per filter; nis: ``(B, A, 3)`` mean NIS;
-    n_meas: ``(B, A)`` measurements received; rmse: ``(B, A)`` true position RMSE of the output
+    n_meas: ``(B, A)`` measurements received; msgs: ``(B, A)`` neighbour messages received; rmse: ``(B, A)`` true position RMSE of the output
     filter over the period; nees: ``(B, A)`` mean NEES of the output filter; steps: ``(B,)``
     plant steps actually run; diverged: ``(B,)``; t_div: ``(B,)`` (``nan`` while running);
-    t: ``(T,)`` times at the end of each step; records (only with ``record=True``, else
+    t: ``(T,)`` offsets (s) of the end of each step from the period start; records (only with ``record=True``, else
     ``None``): x, x_hat ``(B, T, A, 4)``, u ``(B, T, A, 2)``.
     """
 
     energy: np.ndarray
     nis: np.ndarray
     n_meas: np.ndarray
+    msgs: np.ndarray
     rmse: np.ndarray
     nees: np.ndarray
     steps: np.ndarray
@@ -310,6 +311,7 @@ def step(state: SimState, choice: FilterChoice, streams: Sequence[NoiseStreams],
     energy = np.zeros((B, A, 3))
     nis = np.zeros((B, A, 3))
     n_meas = np.zeros((B, A))
+    msgs = np.zeros((B, A))
     se = np.zeros((B, A))
     nees = np.zeros((B, A))
     rshape = (B, T, A) if record else (B, 1, 1)
@@ -331,7 +333,7 @@ def step(state: SimState, choice: FilterChoice, streams: Sequence[NoiseStreams],
         s.LQ, s.LR, s.fault_scale, Qsel, Rsel, wz, vz, mu, lu,
         s.x, s.W, s.xf, s.Pf, s.hist, s.recv, s.Qa, s.Ra, s.win, s.wcount, s.fade,
         s.status, s.t_div, s.resets,
-        energy, nis, n_meas, se, nees, rec_x, rec_xh, rec_u, record,
+        energy, nis, n_meas, msgs, se, nees, rec_x, rec_xh, rec_u, record,
     )
     # steps actually run (the horizon or a divergence can end a period early)
     end = np.minimum(k_before + T, p.n_steps)
@@ -343,9 +345,18 @@ def step(state: SimState, choice: FilterChoice, streams: Sequence[NoiseStreams],
     st = np.maximum(steps, 1)[:, None].astype(np.float64)
     t = (np.arange(T) + 1) * p.dt
     out = PeriodOutput(
-        energy=_sanitise(energy), nis=_sanitise(nis / nm[..., None]), n_meas=n_meas,
+        energy=_sanitise(energy), nis=_sanitise(nis / nm[..., None]), n_meas=n_meas, msgs=msgs,
         rmse=_sanitise(np.sqrt(np.maximum(se, 0.0) / st)), nees=_sanitise(nees / st), steps=steps,
         diverged=div, newly_diverged=div & ~was, t_div=s.t_div.copy(), t=t,
-        x=rec_x if record else None, x_hat=rec_xh if record else None, u=rec_u if record else None,
+        x=_sanitise(rec_x) if record else None, x_hat=_sanitise(rec_xh) if record else None,
+        u=_sanitise(rec_u) if record else None,
     )
     return s, out
+
+
+def sync_filter(state: SimState, dst: int, src: int) -> SimState:
+    """A copy of ``state`` with filter ``dst``'s (x, P) set to filter ``src``'s (Algorithm 1 line 20)."""
+    out = dataclasses.replace(state, xf=state.xf.copy(), Pf=state.Pf.copy())
+    out.xf[:, :, dst] = state.xf[:, :, src]
+    out.Pf[:, :, dst] = state.Pf[:, :, src]
+    return out

@@ -1,0 +1,38 @@
+"""Period rewards of the RUKF trio (Algorithm 1 line 14) in the paper's and the log-ratio form."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..config import ScenarioConfig
+from .kernel import NOM, OUT, PROBE
+from .sim import PeriodOutput
+
+__all__ = ["LOG_CLIP", "probe_advantage", "reference_filter"]
+
+LOG_CLIP = 50.0
+_TINY = 1e-300
+
+
+def reference_filter(cfg: ScenarioConfig) -> int:
+    """The filter the probe is compared with: the nominal UKF (literal) or the output filter (safe)."""
+    return NOM if cfg.tuning.mode == "literal" else OUT
+
+
+def probe_advantage(out: PeriodOutput, cfg: ScenarioConfig, form: str | None = None) -> np.ndarray:
+    """How much better the grid UKF's innovations were than the reference filter's, ``(B, A)``.
+
+    ``"paper"``: sum(nu_ref' nu_ref) - sum(nu_g' nu_g) (line 14); ``"log-ratio"``:
+    log(sum nu_ref' nu_ref / sum nu_g' nu_g), a paired comparison that stays informative when one
+    filter's innovations grow without bound. Zero for an agent that got no measurement.
+    """
+    form = form or cfg.tuning.reward
+    ref = out.energy[..., reference_filter(cfg)]
+    g = out.energy[..., PROBE]
+    if form == "paper":
+        r = ref - g
+    elif form == "log-ratio":
+        r = np.clip(np.log((ref + _TINY) / (g + _TINY)), -LOG_CLIP, LOG_CLIP)
+    else:
+        raise ValueError(f"form={form!r}: must be 'paper' or 'log-ratio'")
+    return np.where(out.n_meas > 0, r, 0.0)
