@@ -208,8 +208,7 @@ def simulate(cfg: ScenarioConfig | str, estimator: Any = "rukf", seed: int = 0, 
         x = np.zeros((0, A, 4))
         xh = np.zeros((0, A, 4))
         u = np.zeros((0, A, 2))
-        if record:
-            t = t[:0]
+        t = t[:0]
     x0, _ = M.leader(t)
     n_p = p + 1
     return SimResult(

@@ -135,59 +135,89 @@ def interval(t: float, switch: np.ndarray) -> int:
 
 
 @njit(cache=True)
+def stage_inputs(t: float, dt: float, gains: np.ndarray, switch: np.ndarray, fmode: int,
+                 damp: float, dfreq: float, G: np.ndarray, D: np.ndarray) -> None:
+    """Per-stage Table 1 gains ``G (3, 2)`` and disturbance ``D (3, 2)`` at t, t + dt/2, t + dt.
+
+    They are the same for every sigma point and agent, so they are computed once per step.
+    ``fmode``: 0 = Table 1 row 1 always, 1 = switching rows, 2 = f = 0. ``damp = 0`` drops d.
+    """
+    for st in range(3):
+        ts = t + 0.5 * dt * st
+        if fmode == 2:
+            G[st, 0] = 0.0
+            G[st, 1] = 0.0
+        else:
+            r = 0 if fmode == 0 else interval(ts, switch)
+            G[st, 0] = gains[r, 0]
+            G[st, 1] = gains[r, 1]
+        if damp != 0.0:
+            D[st, 0] = damp * math.sin(dfreq * ts)
+            D[st, 1] = damp * math.cos(dfreq * ts)
+        else:
+            D[st, 0] = 0.0
+            D[st, 1] = 0.0
+
+
+@njit(cache=True)
+def rk4_staged(X: np.ndarray, out: np.ndarray, dt: float, u1: float, u2: float,
+               h1: float, h2: float, G: np.ndarray, D: np.ndarray) -> None:
+    """RK4 of x' = v, v' = f(x, v) + u + d with the stage inputs of :func:`stage_inputs`."""
+    x1, x2, v1, v2 = X[0], X[1], X[2], X[3]
+    hh1 = 0.5 * h1
+    hh2 = 0.5 * h2
+    q = 0.25 * math.pi
+    # stage 1 (t)
+    a1 = v1
+    a2 = v2
+    b1 = G[0, 0] * x2 * math.sin(q + hh1 * v1) + u1 + D[0, 0]
+    b2 = G[0, 1] * x1 * math.cos(hh2 * v2) + u2 + D[0, 1]
+    # stage 2 (t + dt/2)
+    y1 = x1 + 0.5 * dt * a1
+    y2 = x2 + 0.5 * dt * a2
+    w1 = v1 + 0.5 * dt * b1
+    w2 = v2 + 0.5 * dt * b2
+    c1 = w1
+    c2 = w2
+    d1 = G[1, 0] * y2 * math.sin(q + hh1 * w1) + u1 + D[1, 0]
+    d2 = G[1, 1] * y1 * math.cos(hh2 * w2) + u2 + D[1, 1]
+    # stage 3 (t + dt/2)
+    y1 = x1 + 0.5 * dt * c1
+    y2 = x2 + 0.5 * dt * c2
+    w1 = v1 + 0.5 * dt * d1
+    w2 = v2 + 0.5 * dt * d2
+    e1 = w1
+    e2 = w2
+    f1 = G[1, 0] * y2 * math.sin(q + hh1 * w1) + u1 + D[1, 0]
+    f2 = G[1, 1] * y1 * math.cos(hh2 * w2) + u2 + D[1, 1]
+    # stage 4 (t + dt)
+    y1 = x1 + dt * e1
+    y2 = x2 + dt * e2
+    w1 = v1 + dt * f1
+    w2 = v2 + dt * f2
+    g1 = w1
+    g2 = w2
+    k1 = G[2, 0] * y2 * math.sin(q + hh1 * w1) + u1 + D[2, 0]
+    k2 = G[2, 1] * y1 * math.cos(hh2 * w2) + u2 + D[2, 1]
+    h6 = dt / 6.0
+    out[0] = x1 + h6 * (a1 + 2.0 * c1 + 2.0 * e1 + g1)
+    out[1] = x2 + h6 * (a2 + 2.0 * c2 + 2.0 * e2 + g2)
+    out[2] = v1 + h6 * (b1 + 2.0 * d1 + 2.0 * f1 + k1)
+    out[3] = v2 + h6 * (b2 + 2.0 * d2 + 2.0 * f2 + k2)
+
+
+@njit(cache=True)
 def rk4(X: np.ndarray, out: np.ndarray, t: float, dt: float, u1: float, u2: float,
         h1: float, h2: float, gains: np.ndarray, switch: np.ndarray, fmode: int,
         damp: float, dfreq: float) -> None:
-    """One RK4 step of x' = v, v' = f(x, v, t) + u + d(t) with u held over the step.
+    """One RK4 step of x' = v, v' = f(x, v, t) + u + d(t) with u held over the step (ZOH).
 
     ``fmode``: 0 = Table 1 row 1 always, 1 = switching rows, 2 = f = 0. ``damp`` = 0 drops d.
     """
-    x1, x2, v1, v2 = X[0], X[1], X[2], X[3]
-    kx1 = 0.0
-    kx2 = 0.0
-    kv1 = 0.0
-    kv2 = 0.0
-    sx1 = 0.0
-    sx2 = 0.0
-    sv1 = 0.0
-    sv2 = 0.0
-    for stage in range(4):
-        if stage == 0:
-            ts = t
-            y1, y2, w1, w2 = x1, x2, v1, v2
-        elif stage < 3:
-            ts = t + 0.5 * dt
-            y1 = x1 + 0.5 * dt * kx1
-            y2 = x2 + 0.5 * dt * kx2
-            w1 = v1 + 0.5 * dt * kv1
-            w2 = v2 + 0.5 * dt * kv2
-        else:
-            ts = t + dt
-            y1 = x1 + dt * kx1
-            y2 = x2 + dt * kx2
-            w1 = v1 + dt * kv1
-            w2 = v2 + dt * kv2
-        if fmode == 2:
-            f1 = 0.0
-            f2 = 0.0
-        else:
-            r = 0 if fmode == 0 else interval(ts, switch)
-            f1, f2 = plant_f(y1, y2, w1, w2, gains[r, 0], gains[r, 1], h1, h2)
-        d1 = damp * math.sin(dfreq * ts)
-        d2 = damp * math.cos(dfreq * ts)
-        kx1 = w1
-        kx2 = w2
-        kv1 = f1 + u1 + d1
-        kv2 = f2 + u2 + d2
-        wgt = 1.0 if (stage == 0 or stage == 3) else 2.0
-        sx1 += wgt * kx1
-        sx2 += wgt * kx2
-        sv1 += wgt * kv1
-        sv2 += wgt * kv2
-    out[0] = x1 + dt * sx1 / 6.0
-    out[1] = x2 + dt * sx2 / 6.0
-    out[2] = v1 + dt * sv1 / 6.0
-    out[3] = v2 + dt * sv2 / 6.0
+    G = np.empty((3, 2))
+    D = np.empty((3, 2))
+    stage_inputs(t, dt, gains, switch, fmode, damp, dfreq, G, D)
+    rk4_staged(X, out, dt, u1, u2, h1, h2, G, D)
 
 
 @njit(cache=True)
@@ -202,11 +232,10 @@ def measure(X: np.ndarray, mtype: int, z: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def ukf_predict(x: np.ndarray, P: np.ndarray, Q: np.ndarray, fade: float, t: float, dt: float,
-                u1: float, u2: float, h1: float, h2: float, gains: np.ndarray,
-                switch: np.ndarray, fmode: int, damp: float, dfreq: float,
-                Wm: np.ndarray, Wc: np.ndarray, c: float, jitter: float,
-                L: np.ndarray, X: np.ndarray, Xf: np.ndarray) -> bool:
+def ukf_predict_staged(x: np.ndarray, P: np.ndarray, Q: np.ndarray, fade: float, dt: float,
+                       u1: float, u2: float, h1: float, h2: float, G: np.ndarray, D: np.ndarray,
+                       Wm: np.ndarray, Wc: np.ndarray, c: float, jitter: float,
+                       L: np.ndarray, X: np.ndarray, Xf: np.ndarray) -> bool:
     """Unscented time update in place: (x, P) <- (x^-, P^-), Eqs. (A.4)-(A.6).
 
     P^- = fade * sum_i Wc_i dX_i dX_i' + Q. Returns False when P cannot be factorised.
@@ -215,7 +244,7 @@ def ukf_predict(x: np.ndarray, P: np.ndarray, Q: np.ndarray, fade: float, t: flo
         return False
     sigma_points(x, L, c, X)
     for i in range(NSIG):
-        rk4(X[i], Xf[i], t, dt, u1, u2, h1, h2, gains, switch, fmode, damp, dfreq)
+        rk4_staged(X[i], Xf[i], dt, u1, u2, h1, h2, G, D)
     for k in range(NX):
         s = 0.0
         for i in range(NSIG):
@@ -230,6 +259,19 @@ def ukf_predict(x: np.ndarray, P: np.ndarray, Q: np.ndarray, fade: float, t: flo
             P[a, b] = s
             P[b, a] = s
     return True
+
+
+@njit(cache=True)
+def ukf_predict(x: np.ndarray, P: np.ndarray, Q: np.ndarray, fade: float, t: float, dt: float,
+                u1: float, u2: float, h1: float, h2: float, gains: np.ndarray,
+                switch: np.ndarray, fmode: int, damp: float, dfreq: float,
+                Wm: np.ndarray, Wc: np.ndarray, c: float, jitter: float,
+                L: np.ndarray, X: np.ndarray, Xf: np.ndarray) -> bool:
+    """:func:`ukf_predict_staged` with the stage inputs computed from t (see :func:`rk4`)."""
+    G = np.empty((3, 2))
+    D = np.empty((3, 2))
+    stage_inputs(t, dt, gains, switch, fmode, damp, dfreq, G, D)
+    return ukf_predict_staged(x, P, Q, fade, dt, u1, u2, h1, h2, G, D, Wm, Wc, c, jitter, L, X, Xf)
 
 
 @njit(cache=True)
@@ -504,6 +546,10 @@ def run_period(
     Qf = np.empty((NX, NX))
     Rf = np.empty((NZ, NZ))
     Ltmp = np.empty((NX, NX))
+    Gp = np.empty((3, 2))
+    Dp = np.empty((3, 2))
+    Gf = np.empty((3, 2))
+    Df = np.empty((3, 2))
     for a in range(A):
         c = 0.0
         for j in range(A):
@@ -613,11 +659,13 @@ def run_period(
                     z3 = (e3 - L[3, 0] * z0 - L[3, 1] * z1 - L[3, 2] * z2) / L[3, 3]
                     nees_sum[b, i] += z0 * z0 + z1 * z1 + z2 * z2 + z3 * z3
             # ---- plant: RK4 + process noise -------------------------------------------------
+            stage_inputs(t, dt, gains, switch, FM_TRUE, damp, dfreq, Gp, Dp)
+            stage_inputs(t, dt, gains, switch, fmode, damp if fdist else 0.0, dfreq, Gf, Df)
             bad = False
             for i in range(A):
                 for q in range(NX):
                     Xs[0, q] = x[b, i, q]
-                rk4(Xs[0], xn, t, dt, u[i, 0], u[i, 1], h1[i], h2[i], gains, switch, 1, damp, dfreq)
+                rk4_staged(Xs[0], xn, dt, u[i, 0], u[i, 1], h1[i], h2[i], Gp, Dp)
                 for p in range(NX):
                     w = 0.0
                     for q in range(p + 1):
@@ -668,9 +716,8 @@ def run_period(
                     fd = fade[b, i] if use_aukf else 1.0
                     xv = xf[b, i, f]
                     Pv = Pf[b, i, f]
-                    ok = ukf_predict(xv, Pv, Qf, fd, t, dt, u[i, 0], u[i, 1], h1[i], h2[i], gains,
-                                     switch, fmode, damp if fdist else 0.0, dfreq, Wm, Wc, csig,
-                                     jitter, L, Xs, Xf)
+                    ok = ukf_predict_staged(xv, Pv, Qf, fd, dt, u[i, 0], u[i, 1], h1[i], h2[i], Gf,
+                                            Df, Wm, Wc, csig, jitter, L, Xs, Xf)
                     nis = 0.0
                     if ok and has_y:
                         ok, nis = ukf_update(xv, Pv, Rf, y, mtype, Wm, Wc, csig, jitter,

@@ -275,6 +275,8 @@ def _draw(cfg: ScenarioConfig, streams: Sequence[NoiseStreams], T: int, A: int):
 
 
 def _sanitise(a: np.ndarray, big: float = 1e12) -> np.ndarray:
+    if np.isfinite(a).all():
+        return a
     return np.nan_to_num(a, nan=big, posinf=big, neginf=-big)
 
 
