@@ -53,8 +53,23 @@ class CoreParams:
     n_hist: int
 
 
-@lru_cache(maxsize=64)
+_PARAMS: dict[int, tuple[ScenarioConfig, CoreParams]] = {}
+
+
 def core_params(cfg: ScenarioConfig) -> CoreParams:
+    """The kernel arrays of ``cfg``, cached by identity (hashing a whole config costs ~10 us)."""
+    hit = _PARAMS.get(id(cfg))
+    if hit is not None and hit[0] is cfg:
+        return hit[1]
+    out = _core_params(cfg)
+    if len(_PARAMS) > 256:
+        _PARAMS.clear()
+    _PARAMS[id(cfg)] = (cfg, out)
+    return out
+
+
+@lru_cache(maxsize=64)
+def _core_params(cfg: ScenarioConfig) -> CoreParams:
     p, f, c = cfg.plant, cfg.fault, cfg.controller
     if f.mode == "delay":
         prof = as_array(f.delay)
@@ -136,6 +151,11 @@ class SimState:
     def copy(self) -> SimState:
         return SimState(**{f.name: getattr(self, f.name).copy() for f in dataclasses.fields(self)})
 
+    def evolve(self) -> SimState:
+        """A copy of the parts that a period changes; the per-episode constants are shared."""
+        return SimState(**{name: (v.copy() if name not in _EPISODE_CONSTANTS else v)
+                           for name, v in self.__dict__.items()})
+
     def take(self, index: np.ndarray | Sequence[int]) -> SimState:
         """The sub-batch ``index``."""
         idx = np.asarray(index)
@@ -148,6 +168,9 @@ class SimState:
         for f in dataclasses.fields(self):
             getattr(out, f.name)[idx] = getattr(other, f.name)
         return out
+
+
+_EPISODE_CONSTANTS = frozenset({"aukf", "Q_true", "R_true", "LQ", "LR", "fault_scale"})
 
 
 @dataclass(frozen=True)
@@ -299,7 +322,7 @@ def step(state: SimState, choice: FilterChoice, streams: Sequence[NoiseStreams],
     T = cfg.tuning.period
     cp = core_params(cfg)
     p, c = cfg.plant, cfg.controller
-    s = state.copy()
+    s = state.evolve()
     was = s.status != K.ST_OK
     Qsel = np.empty((B, A, 3, 4, 4))
     Rsel = np.empty((B, A, 3, 2, 2))
@@ -340,7 +363,7 @@ def step(state: SimState, choice: FilterChoice, streams: Sequence[NoiseStreams],
     # steps actually run (the horizon or a divergence can end a period early)
     end = np.minimum(k_before + T, p.n_steps)
     div = s.status != K.ST_OK
-    end_div = np.round(np.nan_to_num(s.t_div, nan=0.0) / p.dt).astype(np.int64)
+    end_div = np.round(np.where(div, s.t_div, 0.0) / p.dt).astype(np.int64)
     steps = np.where(was, 0, np.where(div, end_div, end) - k_before)
     s.k[:] = np.where(was, k_before, k_before + steps)
     nm = np.maximum(n_meas, 1.0)

@@ -1,0 +1,49 @@
+"""``mas-rukf``: the package's command line. Each sub-command has ``--help``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from typing import Any
+
+from .args import add_dataclass_args, from_namespace
+
+
+def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
+    from .bench import BenchArgs, run_bench
+    from .simulate_cmd import SimulateArgs, run_simulate
+
+    cmds: dict[str, tuple[type, Callable[[Any], Any], str]] = {
+        "simulate": (SimulateArgs, run_simulate, "run one episode of a built-in estimator and print its metrics"),
+        "bench": (BenchArgs, run_bench, "time whole episodes of the closed-loop core"),
+    }
+    try:
+        from .reproduce import ReproduceArgs, run_reproduce
+
+        cmds["reproduce"] = (ReproduceArgs, run_reproduce, "regenerate the paper's figures and results table")
+    except ImportError:  # pragma: no cover - optional during development
+        pass
+    return cmds
+
+
+def main(argv: list[str] | None = None) -> int:
+    cmds = _commands()
+    parser = argparse.ArgumentParser(prog="mas-rukf", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, (cls, _, help_) in cmds.items():
+        p = sub.add_parser(name, help=help_, description=help_)
+        add_dataclass_args(p, cls)
+    ns = parser.parse_args(argv)
+    cls, fn, _ = cmds[ns.command]
+    try:
+        args = from_namespace(cls, ns)
+        fn(args)
+    except (ValueError, KeyError) as err:
+        print(f"mas-rukf {ns.command}: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
