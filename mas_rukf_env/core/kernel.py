@@ -443,6 +443,20 @@ def fault_value(amp: float, freq: float, phase: float, t: float) -> float:
 
 
 @njit(cache=True)
+def hph_trace(Pzz: np.ndarray, S: np.ndarray, R: np.ndarray) -> float:
+    """tr(Pzz S^-1 R): the measurement-space posterior covariance H P+ H' of a 2-D update."""
+    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+    si00 = S[1, 1] / det
+    si11 = S[0, 0] / det
+    si01 = -S[0, 1] / det
+    m00 = Pzz[0, 0] * si00 + Pzz[0, 1] * si01
+    m01 = Pzz[0, 0] * si01 + Pzz[0, 1] * si11
+    m10 = Pzz[1, 0] * si00 + Pzz[1, 1] * si01
+    m11 = Pzz[1, 0] * si01 + Pzz[1, 1] * si11
+    return m00 * R[0, 0] + m01 * R[1, 0] + m10 * R[0, 1] + m11 * R[1, 1]
+
+
+@njit(cache=True)
 def delayed_read(hist: np.ndarray, k: int, lag: float, j: int, out: np.ndarray) -> None:
     """Agent j's entry of the ring buffer ``hist (H, A, 4)`` at step ``k - lag``.
 
@@ -497,7 +511,8 @@ def run_period(
     Qa: np.ndarray, Ra: np.ndarray, win: np.ndarray, wcount: np.ndarray, fade: np.ndarray,
     status: np.ndarray, t_div: np.ndarray, resets: np.ndarray,
     # outputs
-    energy: np.ndarray, nis_sum: np.ndarray, n_meas: np.ndarray, msgs: np.ndarray, se_out: np.ndarray,
+    energy: np.ndarray, nis_sum: np.ndarray, n_meas: np.ndarray, msgs: np.ndarray,
+    post_sum: np.ndarray, hph_sum: np.ndarray, se_out: np.ndarray,
     nees_sum: np.ndarray, rec_x: np.ndarray, rec_xh: np.ndarray, rec_u: np.ndarray,
     record: bool,
 ) -> None:
@@ -518,7 +533,8 @@ def run_period(
         (nu, post-fit residual, K nu); wcount (B, A); fade (B, A);
         status (B,) int; t_div (B,); resets (B, A, 3) int;
         energy, nis_sum (B, A, 3); n_meas, msgs (B, A) measurements and neighbour messages
-        received; se_out, nees_sum (B, A);
+        received; post_sum, hph_sum (B, A) output filter's post-fit residual energy and
+        tr(H P+ H') = tr(Pzz S^-1 R); se_out, nees_sum (B, A);
         rec_x, rec_xh (B, T, A, 4); rec_u (B, T, A, 2).
     """
     B = x.shape[0]
@@ -561,6 +577,8 @@ def run_period(
         for a in range(A):
             n_meas[b, a] = 0.0
             msgs[b, a] = 0.0
+            post_sum[b, a] = 0.0
+            hph_sum[b, a] = 0.0
             se_out[b, a] = 0.0
             nees_sum[b, a] = 0.0
             for f in range(3):
@@ -747,6 +765,9 @@ def run_period(
                     if has_y:
                         energy[b, i, f] += nu[0] * nu[0] + nu[1] * nu[1]
                         nis_sum[b, i, f] += nis
+                        if f == OUT:
+                            post_sum[b, i] += post[0] * post[0] + post[1] * post[1]
+                            hph_sum[b, i] += hph_trace(Pzz, S, Rf)
                     if use_aukf and has_y:
                         # windowed covariance matching (diagonal), then the fading factor
                         slot = int(wcount[b, i]) % a_win

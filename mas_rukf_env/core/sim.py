@@ -191,7 +191,9 @@ class PeriodOutput:
     """What happened in one period. All values are finite (sanitised after divergence).
 
     energy: ``(B, A, 3)`` sum of nu' nu per filter; nis: ``(B, A, 3)`` mean NIS;
-    n_meas: ``(B, A)`` measurements received; msgs: ``(B, A)`` neighbour messages received; rmse: ``(B, A)`` true position RMSE of the output
+    n_meas: ``(B, A)`` measurements received; msgs: ``(B, A)`` neighbour messages received;
+    postfit: ``(B, A)`` output filter's mean post-fit residual energy eps' eps; hph: ``(B, A)`` its mean
+    tr(H P+ H') (together a covariance-matching estimate of tr R); rmse: ``(B, A)`` true position RMSE of the output
     filter over the period; nees: ``(B, A)`` mean NEES of the output filter; steps: ``(B,)``
     plant steps actually run; diverged: ``(B,)``; t_div: ``(B,)`` (``nan`` while running);
     t: ``(T,)`` offsets (s) of the end of each step from the period start; records (only with ``record=True``, else
@@ -202,6 +204,8 @@ class PeriodOutput:
     nis: np.ndarray
     n_meas: np.ndarray
     msgs: np.ndarray
+    postfit: np.ndarray
+    hph: np.ndarray
     rmse: np.ndarray
     nees: np.ndarray
     steps: np.ndarray
@@ -337,6 +341,8 @@ def step(state: SimState, choice: FilterChoice, streams: Sequence[NoiseStreams],
     nis = np.zeros((B, A, 3))
     n_meas = np.zeros((B, A))
     msgs = np.zeros((B, A))
+    post = np.zeros((B, A))
+    hph = np.zeros((B, A))
     se = np.zeros((B, A))
     nees = np.zeros((B, A))
     rshape = (B, T, A) if record else (B, 1, 1)
@@ -358,7 +364,7 @@ def step(state: SimState, choice: FilterChoice, streams: Sequence[NoiseStreams],
         s.LQ, s.LR, s.fault_scale, Qsel, Rsel, wz, vz, mu, lu,
         s.x, s.W, s.xf, s.Pf, s.hist, s.recv, s.Qa, s.Ra, s.win, s.wcount, s.fade,
         s.status, s.t_div, s.resets,
-        energy, nis, n_meas, msgs, se, nees, rec_x, rec_xh, rec_u, record,
+        energy, nis, n_meas, msgs, post, hph, se, nees, rec_x, rec_xh, rec_u, record,
     )
     # steps actually run (the horizon or a divergence can end a period early)
     end = np.minimum(k_before + T, p.n_steps)
@@ -371,6 +377,7 @@ def step(state: SimState, choice: FilterChoice, streams: Sequence[NoiseStreams],
     t = (np.arange(T) + 1) * p.dt
     out = PeriodOutput(
         energy=_sanitise(energy), nis=_sanitise(nis / nm[..., None]), n_meas=n_meas, msgs=msgs,
+        postfit=_sanitise(post / nm), hph=_sanitise(hph / nm),
         rmse=_sanitise(np.sqrt(np.maximum(se, 0.0) / st)), nees=_sanitise(nees / st), steps=steps,
         diverged=div, newly_diverged=div & ~was, t_div=s.t_div.copy(), t=t,
         x=_sanitise(rec_x) if record else None, x_hat=_sanitise(rec_xh) if record else None,

@@ -103,7 +103,7 @@ def test_delayed_read_never_reads_the_future() -> None:
 
 
 def _fixed_choice(cfg, B: int = 1):
-    cells = np.broadcast_to(np.array([1, 2]), (B, cfg.n_agents, 2))
+    cells = np.broadcast_to(np.array([2, 1]), (B, cfg.n_agents, 2))  # robust to dropouts
     Q, R = G.cell_matrices(cfg.grid, cells)
     return sim.FilterChoice(Q, R, Q, R)
 
