@@ -292,10 +292,22 @@ class GraphConfig:
 
 
 # Table 4 of the paper, written as amp * sin(freq * t + phase).
-PAPER_DELTA = ((0.4, 1.0, 0.0), (0.3, 1.0, math.pi / 2), (0.3, 2.0, 0.0),
-               (0.4, 1.0, math.pi / 2), (0.5, 1.0, 0.0), (0.4, 1.0, math.pi / 2))
-PAPER_DELAY = ((0.4, 1.0, -5.0), (0.3, 1.0, math.pi / 2 - 3.0), (0.3, 2.0, -5.0),
-               (0.4, 1.0, math.pi / 2 - 1.0), (0.5, 1.0, -5.0), (0.4, 1.0, math.pi / 2 - 6.0))
+PAPER_DELTA = (
+    (0.4, 1.0, 0.0),
+    (0.3, 1.0, math.pi / 2),
+    (0.3, 2.0, 0.0),
+    (0.4, 1.0, math.pi / 2),
+    (0.5, 1.0, 0.0),
+    (0.4, 1.0, math.pi / 2),
+)
+PAPER_DELAY = (
+    (0.4, 1.0, -5.0),
+    (0.3, 1.0, math.pi / 2 - 3.0),
+    (0.3, 2.0, -5.0),
+    (0.4, 1.0, math.pi / 2 - 1.0),
+    (0.5, 1.0, -5.0),
+    (0.4, 1.0, math.pi / 2 - 6.0),
+)
 
 
 @dataclass(frozen=True)
@@ -602,9 +614,15 @@ class ScenarioConfig:
     def __post_init__(self) -> None:
         o = "ScenarioConfig"
         parts = {
-            "plant": PlantConfig, "measurement": MeasurementConfig, "graph": GraphConfig,
-            "fault": FaultConfig, "controller": ControllerConfig, "filter": FilterConfig,
-            "grid": GridConfig, "tuning": TuningConfig, "aukf": AUKFConfig,
+            "plant": PlantConfig,
+            "measurement": MeasurementConfig,
+            "graph": GraphConfig,
+            "fault": FaultConfig,
+            "controller": ControllerConfig,
+            "filter": FilterConfig,
+            "grid": GridConfig,
+            "tuning": TuningConfig,
+            "aukf": AUKFConfig,
             "randomization": RandomizationConfig,
         }
         for name, cls in parts.items():
@@ -612,14 +630,20 @@ class ScenarioConfig:
                 _fail(o, name, getattr(self, name), f"must be a {cls.__name__}")
         n = self.plant.n_agents
         if self.graph.n_agents != n:
-            _fail(o, "graph.adjacency", self.graph.n_agents, f"has {self.graph.n_agents} agents, plant has {n}")
+            _fail(
+                o, "graph.adjacency", self.graph.n_agents, f"has {self.graph.n_agents} agents, plant has {n}"
+            )
         for name in ("uncertainty", "delay"):
             rows = len(getattr(self.fault, name))
             if self.fault.mode != "none" and rows != n:
                 _fail(o, f"fault.{name}", rows, f"needs one row per agent ({n})")
         if self.plant.n_steps % self.tuning.period != 0:
-            _fail(o, "tuning.period", self.tuning.period,
-                  f"must divide the horizon's {self.plant.n_steps} steps")
+            _fail(
+                o,
+                "tuning.period",
+                self.tuning.period,
+                f"must divide the horizon's {self.plant.n_steps} steps",
+            )
 
     @property
     def n_agents(self) -> int:

@@ -61,14 +61,16 @@ def _default(fault: FaultConfig, name: str) -> ScenarioConfig:
             Q_shape=((1e-2, 0, 0, 0), (0, 1e-2, 0, 0), (0, 0, 1.0, 0), (0, 0, 0, 1.0)),
             init_cell=(0, 3),
         ),
-        tuning=TuningConfig(mode="safe", period=10, reward="log-ratio", probe="random-move",
-                            alpha=0.2, gamma=0.9, epsilon=0.0),
+        tuning=TuningConfig(
+            mode="safe", period=10, reward="log-ratio", probe="random-move", alpha=0.2, gamma=0.9, epsilon=0.0
+        ),
     )
 
 
 def _range_bearing(cfg: ScenarioConfig) -> ScenarioConfig:
     return dataclasses.replace(
-        cfg, name=cfg.name + "+range-bearing",
+        cfg,
+        name=cfg.name + "+range-bearing",
         measurement=dataclasses.replace(cfg.measurement, model="range-bearing", R_true=_RB_R),
         grid=dataclasses.replace(cfg.grid, R_shape=((1.0, 0.0), (0.0, 0.25))),
     )
@@ -124,7 +126,9 @@ def get_scenario(name: str | ScenarioConfig, **overrides: Any) -> ScenarioConfig
         elif key in section_names:
             top[key] = value
         else:
-            raise ValueError(f"override {key}={value!r}: use 'section__field' (sections: {sorted(section_names)})")
+            raise ValueError(
+                f"override {key}={value!r}: use 'section__field' (sections: {sorted(section_names)})"
+            )
     for sec, vals in sections.items():
         base = top.get(sec, getattr(cfg, sec))
         top[sec] = dataclasses.replace(base, **vals)

@@ -107,8 +107,13 @@ def parse_estimator(estimator: str, cfg: ScenarioConfig) -> tuple[str, tuple[int
     )
 
 
-def simulate(cfg: ScenarioConfig | str, estimator: Any = "rukf", seed: int = 0, record: bool = True,
-             q_table: np.ndarray | None = None) -> SimResult:
+def simulate(
+    cfg: ScenarioConfig | str,
+    estimator: Any = "rukf",
+    seed: int = 0,
+    record: bool = True,
+    q_table: np.ndarray | None = None,
+) -> SimResult:
     """Run one whole episode of ``cfg`` with ``estimator`` (see module docstring).
 
     ``q_table`` (``(A, C, D, 5)``) warm-starts the ``rukf`` learners (learning across episodes).
@@ -124,7 +129,6 @@ def simulate(cfg: ScenarioConfig | str, estimator: Any = "rukf", seed: int = 0, 
     C, D = cfg.grid.shape
     streams = [make_streams(seed)]
     state = sim.init(cfg, streams, aukf=(kind == "aukf"))
-    T = cfg.tuning.period
     n_periods = cfg.n_periods
     cells = np.full((n_periods, A, 2), -1, dtype=np.int64)
     probe_cells = np.full((n_periods, A, 2), -1, dtype=np.int64)
@@ -154,9 +158,10 @@ def simulate(cfg: ScenarioConfig | str, estimator: Any = "rukf", seed: int = 0, 
     n_done = 0
     for p in range(n_periods):
         if fixed_choice is not None:
-            state, out = sim.step(state, fixed_choice, streams, cfg, run_nominal=False, run_probe=False,
-                                  record=record)
-            if kind == "fixed":
+            state, out = sim.step(
+                state, fixed_choice, streams, cfg, run_nominal=False, run_probe=False, record=record
+            )
+            if cell is not None:
                 cells[p] = cell
         else:
             if tuning.mode == "literal":
@@ -167,7 +172,11 @@ def simulate(cfg: ScenarioConfig | str, estimator: Any = "rukf", seed: int = 0, 
                 out_cell = s_next
             else:
                 # safe: the probe tries s + a (a uniform), the output filter keeps s this period
-                a = streams[0].probe.integers(0, 5, size=A) if tuning.probe == "random-move" else np.full(A, 4)
+                a = (
+                    streams[0].probe.integers(0, 5, size=A)
+                    if tuning.probe == "random-move"
+                    else np.full(A, 4)
+                )
                 probe = G.apply_move(s_out, a, (C, D))
                 out_cell = s_out
                 state = sim.sync_filter(state, PROBE, OUT)
@@ -190,6 +199,7 @@ def simulate(cfg: ScenarioConfig | str, estimator: Any = "rukf", seed: int = 0, 
         nees[p] = out.nees[0]
         n = int(out.steps[0])
         if record and n > 0:
+            assert out.x is not None and out.x_hat is not None and out.u is not None
             recs_x.append(out.x[0, :n])
             recs_xh.append(out.x_hat[0, :n])
             recs_u.append(out.u[0, :n])
@@ -212,12 +222,32 @@ def simulate(cfg: ScenarioConfig | str, estimator: Any = "rukf", seed: int = 0, 
     x0, _ = M.leader(t)
     n_p = p + 1
     return SimResult(
-        estimator=estimator, scenario=cfg.name, seed=seed, t=t, x=x, x_hat=xh, u=u, x0=x0,
-        aem=M.aem(xh, x0), rem=M.rem(xh), aem_true=M.aem(x, x0), rem_true=M.rem(x),
-        rmse=M.rmse(x, xh), tracking=M.tracking_error(x, x0), cells=cells[:n_p],
-        probe_cells=probe_cells[:n_p], rewards=rewards[:n_p], nis=nis[:n_p], nees=nees[:n_p],
-        diverged=bool(state.diverged[0]), t_div=float(state.t_div[0]), wall_time=wall,
+        estimator=estimator,
+        scenario=cfg.name,
+        seed=seed,
+        t=t,
+        x=x,
+        x_hat=xh,
+        u=u,
+        x0=x0,
+        aem=M.aem(xh, x0),
+        rem=M.rem(xh),
+        aem_true=M.aem(x, x0),
+        rem_true=M.rem(x),
+        rmse=M.rmse(x, xh),
+        tracking=M.tracking_error(x, x0),
+        cells=cells[:n_p],
+        probe_cells=probe_cells[:n_p],
+        rewards=rewards[:n_p],
+        nis=nis[:n_p],
+        nees=nees[:n_p],
+        diverged=bool(state.diverged[0]),
+        t_div=float(state.t_div[0]),
+        wall_time=wall,
         q_table=table if kind == "rukf" else None,
-        extra={"resets": state.resets[0].copy(), "Q_true": state.Q_true[0].copy(),
-               "R_true": state.R_true[0].copy()},
+        extra={
+            "resets": state.resets[0].copy(),
+            "Q_true": state.Q_true[0].copy(),
+            "R_true": state.R_true[0].copy(),
+        },
     )

@@ -23,12 +23,16 @@ __all__ = ["BenchArgs", "run_bench"]
 class BenchArgs:
     scenarios: tuple[str, ...] = field(
         default=("paper/uncertain-dynamics", "default/uncertain-dynamics"),
-        metadata={"help": "scenario presets to time (paper/* episodes end when the loop is lost)"})
+        metadata={"help": "scenario presets to time (paper/* episodes end when the loop is lost)"},
+    )
     repeats: int = field(default=7, metadata={"help": "episodes per estimator (the median is reported)"})
-    estimators: tuple[str, ...] = field(default=("rukf", "aukf", "nominal", "fixed:1,1"),
-                                        metadata={"help": "estimators to time"})
-    startup: bool = field(default=True, metadata={"help": "also time a cold (empty compile cache) "
-                                                          "and a warm start in fresh processes"})
+    estimators: tuple[str, ...] = field(
+        default=("rukf", "aukf", "nominal", "fixed:1,1"), metadata={"help": "estimators to time"}
+    )
+    startup: bool = field(
+        default=True,
+        metadata={"help": "also time a cold (empty compile cache) and a warm start in fresh processes"},
+    )
     json_out: str | None = field(default=None, metadata={"help": "write the figures as JSON to this path"})
 
 
@@ -43,8 +47,9 @@ def _startup(cache_dir: str | None) -> tuple[float, float]:
     env = dict(os.environ)
     if cache_dir is not None:
         env["NUMBA_CACHE_DIR"] = cache_dir
-    out = subprocess.run([sys.executable, "-c", _STARTUP_SNIPPET], capture_output=True, text=True,
-                         env=env, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", _STARTUP_SNIPPET], capture_output=True, text=True, env=env, check=True
+    )
     imp, first = (float(v) for v in out.stdout.split())
     return imp, first
 
@@ -71,8 +76,10 @@ def run_bench(args: BenchArgs) -> dict:
         cfg = mre.get_scenario(name)
         A = cfg.n_agents
         print(f"\nscenario {name}: {A} agents, {cfg.plant.n_steps} plant steps, period {cfg.tuning.period}")
-        print(f"{'estimator':12s} {'filters':>7s} {'median s':>9s} {'min s':>8s} {'steps run':>9s} "
-              f"{'us/filter-step':>15s} {'survived':>8s}")
+        print(
+            f"{'estimator':12s} {'filters':>7s} {'median s':>9s} {'min s':>8s} {'steps run':>9s} "
+            f"{'us/filter-step':>15s} {'survived':>8s}"
+        )
         for est in args.estimators:
             n_filters = 3 if est == "rukf" else 1
             times, per_step, n_steps = [], [], []
@@ -88,17 +95,30 @@ def run_bench(args: BenchArgs) -> dict:
             med = float(np.median(times))
             per = float(np.median(per_step))
             results["episodes"][f"{name}|{est}"] = {
-                "scenario": name, "estimator": est, "median_s": med, "min_s": float(min(times)),
-                "median_steps": float(np.median(n_steps)), "filters_per_agent": n_filters,
-                "us_per_filter_step": per, "survived": survived, "repeats": args.repeats}
-            print(f"{est:12s} {n_filters:7d} {med:9.4f} {min(times):8.4f} {np.median(n_steps):9.0f} "
-                  f"{per:15.3f} {survived:5d}/{args.repeats}")
+                "scenario": name,
+                "estimator": est,
+                "median_s": med,
+                "min_s": float(min(times)),
+                "median_steps": float(np.median(n_steps)),
+                "filters_per_agent": n_filters,
+                "us_per_filter_step": per,
+                "survived": survived,
+                "repeats": args.repeats,
+            }
+            print(
+                f"{est:12s} {n_filters:7d} {med:9.4f} {min(times):8.4f} {np.median(n_steps):9.0f} "
+                f"{per:15.3f} {survived:5d}/{args.repeats}"
+            )
     if args.startup:
         with tempfile.TemporaryDirectory() as d:
             imp_c, first_c = _startup(d)
             imp_w, first_w = _startup(d)
-        results["startup"] = {"cold_import_s": imp_c, "cold_first_episode_s": first_c,
-                              "warm_import_s": imp_w, "warm_first_episode_s": first_w}
+        results["startup"] = {
+            "cold_import_s": imp_c,
+            "cold_first_episode_s": first_c,
+            "warm_import_s": imp_w,
+            "warm_first_episode_s": first_w,
+        }
         print(f"cold start (empty compile cache): import {imp_c:.2f} s + first RUKF episode {first_c:.2f} s")
         print(f"warm start (compile cache hit):   import {imp_w:.2f} s + first RUKF episode {first_w:.2f} s")
     if args.json_out:

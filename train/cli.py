@@ -15,7 +15,11 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
     from .simulate_cmd import SimulateArgs, run_simulate
 
     cmds: dict[str, tuple[type, Callable[[Any], Any], str]] = {
-        "simulate": (SimulateArgs, run_simulate, "run one episode of a built-in estimator and print its metrics"),
+        "simulate": (
+            SimulateArgs,
+            run_simulate,
+            "run one episode of a built-in estimator and print its metrics",
+        ),
         "bench": (BenchArgs, run_bench, "time whole episodes of the closed-loop core"),
     }
     try:
@@ -37,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     ns = parser.parse_args(argv)
     cls, fn, _ = cmds[ns.command]
     try:
-        args = from_namespace(cls, ns)
+        args: Any = from_namespace(cls, ns)
         fn(args)
     except (ValueError, KeyError) as err:
         print(f"mas-rukf {ns.command}: error: {err}", file=sys.stderr)

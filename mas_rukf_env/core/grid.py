@@ -6,8 +6,16 @@ import numpy as np
 
 from ..config import GridConfig, as_array
 
-__all__ = ["MOVES", "MOVE_NAMES", "apply_move", "cell_index", "cell_matrices", "index_cell",
-           "log_range", "scale_matrices"]
+__all__ = [
+    "MOVES",
+    "MOVE_NAMES",
+    "apply_move",
+    "cell_index",
+    "cell_matrices",
+    "index_cell",
+    "log_range",
+    "scale_matrices",
+]
 
 # Action order of the "move" action mode. "up"/"down" change the Q index, "left"/"right" the R
 # index (Fig. 1(a) draws Q along rows and R along columns); "stay" is the fifth action the

@@ -116,11 +116,11 @@ def sigma_points(x: np.ndarray, L: np.ndarray, c: float, X: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def plant_f(x1: float, x2: float, v1: float, v2: float, a1: float, a2: float,
-            h1: float, h2: float) -> tuple[float, float]:
+def plant_f(
+    x1: float, x2: float, v1: float, v2: float, a1: float, a2: float, h1: float, h2: float
+) -> tuple[float, float]:
     """Table 1: f = [a1 x2 sin(pi/4 + h1 v1 / 2), a2 x1 cos(h2 v2 / 2)]."""
-    return (a1 * x2 * math.sin(0.25 * math.pi + 0.5 * h1 * v1),
-            a2 * x1 * math.cos(0.5 * h2 * v2))
+    return (a1 * x2 * math.sin(0.25 * math.pi + 0.5 * h1 * v1), a2 * x1 * math.cos(0.5 * h2 * v2))
 
 
 @njit(cache=True)
@@ -135,8 +135,17 @@ def interval(t: float, switch: np.ndarray) -> int:
 
 
 @njit(cache=True)
-def stage_inputs(t: float, dt: float, gains: np.ndarray, switch: np.ndarray, fmode: int,
-                 damp: float, dfreq: float, G: np.ndarray, D: np.ndarray) -> None:
+def stage_inputs(
+    t: float,
+    dt: float,
+    gains: np.ndarray,
+    switch: np.ndarray,
+    fmode: int,
+    damp: float,
+    dfreq: float,
+    G: np.ndarray,
+    D: np.ndarray,
+) -> None:
     """Per-stage Table 1 gains ``G (3, 2)`` and disturbance ``D (3, 2)`` at t, t + dt/2, t + dt.
 
     They are the same for every sigma point and agent, so they are computed once per step.
@@ -160,8 +169,17 @@ def stage_inputs(t: float, dt: float, gains: np.ndarray, switch: np.ndarray, fmo
 
 
 @njit(cache=True)
-def rk4_staged(X: np.ndarray, out: np.ndarray, dt: float, u1: float, u2: float,
-               h1: float, h2: float, G: np.ndarray, D: np.ndarray) -> None:
+def rk4_staged(
+    X: np.ndarray,
+    out: np.ndarray,
+    dt: float,
+    u1: float,
+    u2: float,
+    h1: float,
+    h2: float,
+    G: np.ndarray,
+    D: np.ndarray,
+) -> None:
     """RK4 of x' = v, v' = f(x, v) + u + d with the stage inputs of :func:`stage_inputs`."""
     x1, x2, v1, v2 = X[0], X[1], X[2], X[3]
     hh1 = 0.5 * h1
@@ -207,9 +225,21 @@ def rk4_staged(X: np.ndarray, out: np.ndarray, dt: float, u1: float, u2: float,
 
 
 @njit(cache=True)
-def rk4(X: np.ndarray, out: np.ndarray, t: float, dt: float, u1: float, u2: float,
-        h1: float, h2: float, gains: np.ndarray, switch: np.ndarray, fmode: int,
-        damp: float, dfreq: float) -> None:
+def rk4(
+    X: np.ndarray,
+    out: np.ndarray,
+    t: float,
+    dt: float,
+    u1: float,
+    u2: float,
+    h1: float,
+    h2: float,
+    gains: np.ndarray,
+    switch: np.ndarray,
+    fmode: int,
+    damp: float,
+    dfreq: float,
+) -> None:
     """One RK4 step of x' = v, v' = f(x, v, t) + u + d(t) with u held over the step (ZOH).
 
     ``fmode``: 0 = Table 1 row 1 always, 1 = switching rows, 2 = f = 0. ``damp`` = 0 drops d.
@@ -232,10 +262,26 @@ def measure(X: np.ndarray, mtype: int, z: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def ukf_predict_staged(x: np.ndarray, P: np.ndarray, Q: np.ndarray, fade: float, dt: float,
-                       u1: float, u2: float, h1: float, h2: float, G: np.ndarray, D: np.ndarray,
-                       Wm: np.ndarray, Wc: np.ndarray, c: float, jitter: float,
-                       L: np.ndarray, X: np.ndarray, Xf: np.ndarray) -> bool:
+def ukf_predict_staged(
+    x: np.ndarray,
+    P: np.ndarray,
+    Q: np.ndarray,
+    fade: float,
+    dt: float,
+    u1: float,
+    u2: float,
+    h1: float,
+    h2: float,
+    G: np.ndarray,
+    D: np.ndarray,
+    Wm: np.ndarray,
+    Wc: np.ndarray,
+    c: float,
+    jitter: float,
+    L: np.ndarray,
+    X: np.ndarray,
+    Xf: np.ndarray,
+) -> bool:
     """Unscented time update in place: (x, P) <- (x^-, P^-), Eqs. (A.4)-(A.6).
 
     P^- = fade * sum_i Wc_i dX_i dX_i' + Q. Returns False when P cannot be factorised.
@@ -262,11 +308,30 @@ def ukf_predict_staged(x: np.ndarray, P: np.ndarray, Q: np.ndarray, fade: float,
 
 
 @njit(cache=True)
-def ukf_predict(x: np.ndarray, P: np.ndarray, Q: np.ndarray, fade: float, t: float, dt: float,
-                u1: float, u2: float, h1: float, h2: float, gains: np.ndarray,
-                switch: np.ndarray, fmode: int, damp: float, dfreq: float,
-                Wm: np.ndarray, Wc: np.ndarray, c: float, jitter: float,
-                L: np.ndarray, X: np.ndarray, Xf: np.ndarray) -> bool:
+def ukf_predict(
+    x: np.ndarray,
+    P: np.ndarray,
+    Q: np.ndarray,
+    fade: float,
+    t: float,
+    dt: float,
+    u1: float,
+    u2: float,
+    h1: float,
+    h2: float,
+    gains: np.ndarray,
+    switch: np.ndarray,
+    fmode: int,
+    damp: float,
+    dfreq: float,
+    Wm: np.ndarray,
+    Wc: np.ndarray,
+    c: float,
+    jitter: float,
+    L: np.ndarray,
+    X: np.ndarray,
+    Xf: np.ndarray,
+) -> bool:
     """:func:`ukf_predict_staged` with the stage inputs computed from t (see :func:`rk4`)."""
     G = np.empty((3, 2))
     D = np.empty((3, 2))
@@ -275,10 +340,27 @@ def ukf_predict(x: np.ndarray, P: np.ndarray, Q: np.ndarray, fade: float, t: flo
 
 
 @njit(cache=True)
-def ukf_update(x: np.ndarray, P: np.ndarray, R: np.ndarray, y: np.ndarray, mtype: int,
-               Wm: np.ndarray, Wc: np.ndarray, c: float, jitter: float, redraw: bool,
-               L: np.ndarray, X: np.ndarray, Z: np.ndarray, K: np.ndarray, nu: np.ndarray,
-               S: np.ndarray, Pzz: np.ndarray, dx: np.ndarray, post: np.ndarray) -> tuple[bool, float]:
+def ukf_update(
+    x: np.ndarray,
+    P: np.ndarray,
+    R: np.ndarray,
+    y: np.ndarray,
+    mtype: int,
+    Wm: np.ndarray,
+    Wc: np.ndarray,
+    c: float,
+    jitter: float,
+    redraw: bool,
+    L: np.ndarray,
+    X: np.ndarray,
+    Z: np.ndarray,
+    K: np.ndarray,
+    nu: np.ndarray,
+    S: np.ndarray,
+    Pzz: np.ndarray,
+    dx: np.ndarray,
+    post: np.ndarray,
+) -> tuple[bool, float]:
     """Unscented measurement update in place, Algorithm 1 line 11 step 4.
 
     With ``redraw`` the sigma points are drawn anew from (x^-, P^-); otherwise ``X`` must hold
@@ -365,8 +447,9 @@ def ukf_update(x: np.ndarray, P: np.ndarray, R: np.ndarray, y: np.ndarray, mtype
         x[a] += dx[a]
     for a in range(NX):
         for b in range(a + 1):
-            ks = (K[a, 0] * (S[0, 0] * K[b, 0] + S[0, 1] * K[b, 1])
-                  + K[a, 1] * (S[1, 0] * K[b, 0] + S[1, 1] * K[b, 1]))
+            ks = K[a, 0] * (S[0, 0] * K[b, 0] + S[0, 1] * K[b, 1]) + K[a, 1] * (
+                S[1, 0] * K[b, 0] + S[1, 1] * K[b, 1]
+            )
             v = P[a, b] - ks
             P[a, b] = v
             P[b, a] = v
@@ -380,8 +463,9 @@ def ukf_update(x: np.ndarray, P: np.ndarray, R: np.ndarray, y: np.ndarray, mtype
 
 
 @njit(cache=True)
-def cheb_basis(x1: float, x2: float, v1: float, v2: float, norm: float, order: int,
-               clip: bool, xi: np.ndarray) -> None:
+def cheb_basis(
+    x1: float, x2: float, v1: float, v2: float, norm: float, order: int, clip: bool, xi: np.ndarray
+) -> None:
     """Chebyshev basis (C.32)-(C.33) of (x, v) / norm: [1, T1..TN(X1), ..., T1..TN(X4)]."""
     xi[0] = 1.0
     idx = 1
@@ -483,37 +567,100 @@ def delayed_read(hist: np.ndarray, k: int, lag: float, j: int, out: np.ndarray) 
 
 @njit(cache=True)
 def run_period(
-    T: int, k0: np.ndarray, dt: float, n_total: int,
+    T: int,
+    k0: np.ndarray,
+    dt: float,
+    n_total: int,
     # plant constants
-    h1: np.ndarray, h2: np.ndarray, gains: np.ndarray, switch: np.ndarray,
-    damp: float, dfreq: float, fmode: int, fdist: bool, bound: float,
+    h1: np.ndarray,
+    h2: np.ndarray,
+    gains: np.ndarray,
+    switch: np.ndarray,
+    damp: float,
+    dfreq: float,
+    fmode: int,
+    fdist: bool,
+    bound: float,
     # measurement
-    mtype: int, p_meas_drop: float,
+    mtype: int,
+    p_meas_drop: float,
     # graph
-    adj: np.ndarray, bl: np.ndarray,
+    adj: np.ndarray,
+    bl: np.ndarray,
     # faults
-    fault_mode: int, fprof: np.ndarray, p_link_drop: float,
+    fault_mode: int,
+    fprof: np.ndarray,
+    p_link_drop: float,
     # controller
-    nu_c: float, sigma1: float, sigma2: float, mu: float, K1: np.ndarray, K2: np.ndarray,
-    krob: float, eps: float, k_u: float, delta: float, order: int, cnorm: float, cclip: bool,
-    wmin: float, wmax: float, epsw: float, true_fb: bool,
+    nu_c: float,
+    sigma1: float,
+    sigma2: float,
+    mu: float,
+    K1: np.ndarray,
+    K2: np.ndarray,
+    krob: float,
+    eps: float,
+    k_u: float,
+    delta: float,
+    order: int,
+    cnorm: float,
+    cclip: bool,
+    wmin: float,
+    wmax: float,
+    epsw: float,
+    true_fb: bool,
     # filters
-    Wm: np.ndarray, Wc: np.ndarray, csig: float, jitter: float, redraw: bool, cgain: float,
-    Qnom: np.ndarray, Rnom: np.ndarray, run_nom: bool, run_probe: bool,
-    aukf: np.ndarray, a_win: int, a_thr: float, a_fmax: float,
+    Wm: np.ndarray,
+    Wc: np.ndarray,
+    csig: float,
+    jitter: float,
+    redraw: bool,
+    cgain: float,
+    Qnom: np.ndarray,
+    Rnom: np.ndarray,
+    run_nom: bool,
+    run_probe: bool,
+    aukf: np.ndarray,
+    a_win: int,
+    a_thr: float,
+    a_fmax: float,
     # per-scenario inputs
-    LQ: np.ndarray, LR: np.ndarray, fscale: np.ndarray,
-    Qsel: np.ndarray, Rsel: np.ndarray,
-    wz: np.ndarray, vz: np.ndarray, mu_drop: np.ndarray, lu_drop: np.ndarray,
+    LQ: np.ndarray,
+    LR: np.ndarray,
+    fscale: np.ndarray,
+    Qsel: np.ndarray,
+    Rsel: np.ndarray,
+    wz: np.ndarray,
+    vz: np.ndarray,
+    mu_drop: np.ndarray,
+    lu_drop: np.ndarray,
     # state (modified in place)
-    x: np.ndarray, W: np.ndarray, xf: np.ndarray, Pf: np.ndarray,
-    hist: np.ndarray, recv: np.ndarray,
-    Qa: np.ndarray, Ra: np.ndarray, win: np.ndarray, wcount: np.ndarray, fade: np.ndarray,
-    status: np.ndarray, t_div: np.ndarray, resets: np.ndarray,
+    x: np.ndarray,
+    W: np.ndarray,
+    xf: np.ndarray,
+    Pf: np.ndarray,
+    hist: np.ndarray,
+    recv: np.ndarray,
+    Qa: np.ndarray,
+    Ra: np.ndarray,
+    win: np.ndarray,
+    wcount: np.ndarray,
+    fade: np.ndarray,
+    status: np.ndarray,
+    t_div: np.ndarray,
+    resets: np.ndarray,
     # outputs
-    energy: np.ndarray, nis_sum: np.ndarray, n_meas: np.ndarray, msgs: np.ndarray,
-    post_sum: np.ndarray, hph_sum: np.ndarray, se_out: np.ndarray,
-    nees_sum: np.ndarray, rec_x: np.ndarray, rec_xh: np.ndarray, rec_u: np.ndarray,
+    energy: np.ndarray,
+    nis_sum: np.ndarray,
+    n_meas: np.ndarray,
+    msgs: np.ndarray,
+    post_sum: np.ndarray,
+    hph_sum: np.ndarray,
+    se_out: np.ndarray,
+    nees_sum: np.ndarray,
+    rec_x: np.ndarray,
+    rec_xh: np.ndarray,
+    rec_u: np.ndarray,
     record: bool,
 ) -> None:
     """Advance every live scenario of the batch by T plant steps.
@@ -734,13 +881,49 @@ def run_period(
                     fd = fade[b, i] if use_aukf else 1.0
                     xv = xf[b, i, f]
                     Pv = Pf[b, i, f]
-                    ok = ukf_predict_staged(xv, Pv, Qf, fd, dt, u[i, 0], u[i, 1], h1[i], h2[i], Gf,
-                                            Df, Wm, Wc, csig, jitter, L, Xs, Xf)
+                    ok = ukf_predict_staged(
+                        xv,
+                        Pv,
+                        Qf,
+                        fd,
+                        dt,
+                        u[i, 0],
+                        u[i, 1],
+                        h1[i],
+                        h2[i],
+                        Gf,
+                        Df,
+                        Wm,
+                        Wc,
+                        csig,
+                        jitter,
+                        L,
+                        Xs,
+                        Xf,
+                    )
                     nis = 0.0
                     if ok and has_y:
-                        ok, nis = ukf_update(xv, Pv, Rf, y, mtype, Wm, Wc, csig, jitter,
-                                             redraw, L, Xf if not redraw else Xs, Z, Kg, nu, S, Pzz,
-                                             dxv, post)
+                        ok, nis = ukf_update(
+                            xv,
+                            Pv,
+                            Rf,
+                            y,
+                            mtype,
+                            Wm,
+                            Wc,
+                            csig,
+                            jitter,
+                            redraw,
+                            L,
+                            Xf if not redraw else Xs,
+                            Z,
+                            Kg,
+                            nu,
+                            S,
+                            Pzz,
+                            dxv,
+                            post,
+                        )
                     if ok and cgain > 0.0:
                         for q in range(NX):
                             xv[q] += cgain * (csum[i, q] - ncount[i] * xv[q])
@@ -821,7 +1004,8 @@ def run_period(
                             nis_w = (cn0 + cn1) / (S[0, 0] + S[1, 1]) * 2.0
                             if nis_w > a_thr * 2.0:
                                 lam = (cn0 + cn1 - Ra[b, i, 0, 0] - Ra[b, i, 1, 1]) / max(
-                                    Pzz[0, 0] + Pzz[1, 1], 1e-300)
+                                    Pzz[0, 0] + Pzz[1, 1], 1e-300
+                                )
                                 fade[b, i] = min(max(lam, 1.0), a_fmax)
                             else:
                                 fade[b, i] = 1.0

@@ -21,7 +21,8 @@ def value(table: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """V(s) = max_a Q(s, a) (Algorithm 1 line 18) for cells ``(..., 2)``."""
     return np.take_along_axis(
         table.reshape(*table.shape[:-3], -1, N_MOVES),
-        (cells[..., 0] * table.shape[-2] + cells[..., 1])[..., None, None], axis=-2,
+        (cells[..., 0] * table.shape[-2] + cells[..., 1])[..., None, None],
+        axis=-2,
     )[..., 0, :].max(axis=-1)
 
 
@@ -48,15 +49,18 @@ def greedy(table: np.ndarray, cells: np.ndarray, rng: np.random.Generator | None
     return np.argmax(np.where(is_best, noise, -1.0), axis=-1)
 
 
-def epsilon_greedy(table: np.ndarray, cells: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
+def epsilon_greedy(
+    table: np.ndarray, cells: np.ndarray, epsilon: float, rng: np.random.Generator
+) -> np.ndarray:
     """Algorithm 2: a random move with probability epsilon, else greedy with random ties."""
     explore = rng.random(cells.shape[:-1]) < epsilon
     rand = rng.integers(0, N_MOVES, size=cells.shape[:-1])
     return np.where(explore, rand, greedy(table, cells, rng))
 
 
-def q_update(table: np.ndarray, cells: np.ndarray, moves: np.ndarray, reward: np.ndarray,
-             alpha: float, gamma: float) -> np.ndarray:
+def q_update(
+    table: np.ndarray, cells: np.ndarray, moves: np.ndarray, reward: np.ndarray, alpha: float, gamma: float
+) -> np.ndarray:
     """Q(s,a) <- Q(s,a) + alpha (r + gamma V(s') - Q(s,a)) with s' = s + a (line 17).
 
     ``table (..., C, D, 5)``, ``cells (..., 2)``, ``moves (...)``, ``reward (...)``. Returns a new table.

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["NoiseStreams", "SOURCES", "make_streams"]
+__all__ = ["SOURCES", "NoiseStreams", "make_streams"]
 
 SOURCES = ("init", "domain", "process", "measurement", "meas_dropout", "link_dropout", "probe", "policy")
 

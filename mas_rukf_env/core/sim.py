@@ -24,12 +24,25 @@ from ..config import ScenarioConfig, as_array
 from . import kernel as K
 from .rng import NoiseStreams
 
-__all__ = ["CoreParams", "FilterChoice", "PeriodOutput", "SimState", "core_params", "init", "step", "sync_filter"]
+__all__ = [
+    "CoreParams",
+    "FilterChoice",
+    "PeriodOutput",
+    "SimState",
+    "core_params",
+    "init",
+    "step",
+    "sync_filter",
+]
 
 _MEAS = {"position": K.POSITION, "range-bearing": K.RANGE_BEARING}
 _FMODEL = {"nominal": K.FM_NOMINAL, "true": K.FM_TRUE, "kinematic": K.FM_KINEMATIC}
-_FAULT = {"none": K.FAULT_NONE, "uncertainty": K.FAULT_UNCERTAINTY, "delay": K.FAULT_DELAY,
-          "phase": K.FAULT_PHASE}
+_FAULT = {
+    "none": K.FAULT_NONE,
+    "uncertainty": K.FAULT_UNCERTAINTY,
+    "delay": K.FAULT_DELAY,
+    "phase": K.FAULT_PHASE,
+}
 
 
 @dataclass(frozen=True)
@@ -85,11 +98,21 @@ def _core_params(cfg: ScenarioConfig) -> CoreParams:
     max_delay = f.max_delay * (fs_hi if cfg.randomization.enabled else 1.0)
     n_hist = int(math.ceil(max_delay / p.dt)) + 3
     out = CoreParams(
-        h1=as_array(p.h1), h2=as_array(p.h2), gains=as_array(p.f_gains),
-        switch=as_array(p.switch_times), adj=as_array(cfg.graph.adjacency),
-        bl=as_array(cfg.graph.leader_gains), fprof=prof, K1=as_array(c.K1), K2=as_array(c.K2),
-        Wm=Wm, Wc=Wc, csig=float(csig), Qnom=as_array(cfg.filter.Q_nominal),
-        Rnom=as_array(cfg.filter.R_nominal), n_hist=n_hist,
+        h1=as_array(p.h1),
+        h2=as_array(p.h2),
+        gains=as_array(p.f_gains),
+        switch=as_array(p.switch_times),
+        adj=as_array(cfg.graph.adjacency),
+        bl=as_array(cfg.graph.leader_gains),
+        fprof=prof,
+        K1=as_array(c.K1),
+        K2=as_array(c.K2),
+        Wm=Wm,
+        Wc=Wc,
+        csig=float(csig),
+        Qnom=as_array(cfg.filter.Q_nominal),
+        Rnom=as_array(cfg.filter.R_nominal),
+        n_hist=n_hist,
     )
     for fld in dataclasses.fields(out):
         v = getattr(out, fld.name)
@@ -153,8 +176,9 @@ class SimState:
 
     def evolve(self) -> SimState:
         """A copy of the parts that a period changes; the per-episode constants are shared."""
-        return SimState(**{name: (v.copy() if name not in _EPISODE_CONSTANTS else v)
-                           for name, v in self.__dict__.items()})
+        return SimState(
+            **{name: (v.copy() if name not in _EPISODE_CONSTANTS else v) for name, v in self.__dict__.items()}
+        )
 
     def take(self, index: np.ndarray | Sequence[int]) -> SimState:
         """The sub-batch ``index``."""
@@ -192,12 +216,13 @@ class PeriodOutput:
 
     energy: ``(B, A, 3)`` sum of nu' nu per filter; nis: ``(B, A, 3)`` mean NIS;
     n_meas: ``(B, A)`` measurements received; msgs: ``(B, A)`` neighbour messages received;
-    postfit: ``(B, A)`` output filter's mean post-fit residual energy eps' eps; hph: ``(B, A)`` its mean
-    tr(H P+ H') (together a covariance-matching estimate of tr R); rmse: ``(B, A)`` true position RMSE of the output
-    filter over the period; nees: ``(B, A)`` mean NEES of the output filter; steps: ``(B,)``
-    plant steps actually run; diverged: ``(B,)``; t_div: ``(B,)`` (``nan`` while running);
-    t: ``(T,)`` offsets (s) of the end of each step from the period start; records (only with ``record=True``, else
-    ``None``): x, x_hat ``(B, T, A, 4)``, u ``(B, T, A, 2)``.
+    postfit: ``(B, A)`` output filter's mean post-fit residual energy eps' eps; hph: ``(B, A)``
+    its mean tr(H P+ H') (together a covariance-matching estimate of tr R); rmse: ``(B, A)``
+    true position RMSE of the output filter over the period; nees: ``(B, A)`` mean NEES of the
+    output filter; steps: ``(B,)`` plant steps actually run; diverged: ``(B,)``; t_div:
+    ``(B,)`` (``nan`` while running); t: ``(T,)`` offsets (s) of the end of each step from the
+    period start; records (only with ``record=True``, else ``None``): x, x_hat
+    ``(B, T, A, 4)``, u ``(B, T, A, 2)``.
     """
 
     energy: np.ndarray
@@ -243,7 +268,9 @@ def _episode_noise(cfg: ScenarioConfig, rng: np.random.Generator) -> tuple[np.nd
     return Q, R, fs
 
 
-def init(cfg: ScenarioConfig, streams: Sequence[NoiseStreams], aukf: bool | Sequence[bool] = False) -> SimState:
+def init(
+    cfg: ScenarioConfig, streams: Sequence[NoiseStreams], aukf: bool | Sequence[bool] = False
+) -> SimState:
     """A fresh batch of ``len(streams)`` episodes at t = 0.
 
     Each scenario draws its episode noise levels (domain randomisation) from ``streams[b].domain``
@@ -274,12 +301,27 @@ def init(cfg: ScenarioConfig, streams: Sequence[NoiseStreams], aukf: bool | Sequ
     Qa = np.broadcast_to(cp.Qnom, (B, A, 4, 4)).copy()
     Ra = np.broadcast_to(cp.Rnom, (B, A, 2, 2)).copy()
     return SimState(
-        k=np.zeros(B, dtype=np.int64), x=x0, W=np.zeros((B, A, 2, nb)), xf=xf, Pf=Pf,
-        hist=hist, recv=recv, Qa=Qa, Ra=Ra, win=np.zeros((B, A, cfg.aukf.window, 8)),
-        wcount=np.zeros((B, A)), fade=np.ones((B, A)), aukf=aukf_arr,
-        status=np.zeros(B, dtype=np.int64), t_div=np.full(B, np.nan),
-        resets=np.zeros((B, A, 3), dtype=np.int64), Q_true=Qt, R_true=Rt, LQ=_chol(Qt),
-        LR=_chol(Rt), fault_scale=fs,
+        k=np.zeros(B, dtype=np.int64),
+        x=x0,
+        W=np.zeros((B, A, 2, nb)),
+        xf=xf,
+        Pf=Pf,
+        hist=hist,
+        recv=recv,
+        Qa=Qa,
+        Ra=Ra,
+        win=np.zeros((B, A, cfg.aukf.window, 8)),
+        wcount=np.zeros((B, A)),
+        fade=np.ones((B, A)),
+        aukf=aukf_arr,
+        status=np.zeros(B, dtype=np.int64),
+        t_div=np.full(B, np.nan),
+        resets=np.zeros((B, A, 3), dtype=np.int64),
+        Q_true=Qt,
+        R_true=Rt,
+        LQ=_chol(Qt),
+        LR=_chol(Rt),
+        fault_scale=fs,
     )
 
 
@@ -307,8 +349,15 @@ def _sanitise(a: np.ndarray, big: float = 1e12) -> np.ndarray:
     return np.nan_to_num(a, nan=big, posinf=big, neginf=-big)
 
 
-def step(state: SimState, choice: FilterChoice, streams: Sequence[NoiseStreams], cfg: ScenarioConfig,
-         run_nominal: bool = True, run_probe: bool = True, record: bool = False) -> tuple[SimState, PeriodOutput]:
+def step(
+    state: SimState,
+    choice: FilterChoice,
+    streams: Sequence[NoiseStreams],
+    cfg: ScenarioConfig,
+    run_nominal: bool = True,
+    run_probe: bool = True,
+    record: bool = False,
+) -> tuple[SimState, PeriodOutput]:
     """Advance every scenario by one decision period (``cfg.tuning.period`` plant steps).
 
     Scenarios that already diverged are left as they are. ``run_nominal``/``run_probe`` skip the
@@ -319,10 +368,14 @@ def step(state: SimState, choice: FilterChoice, streams: Sequence[NoiseStreams],
         raise ValueError(f"streams: need one NoiseStreams per scenario ({B}), got {len(streams)}")
     for name in ("Q_out", "Q_probe"):
         if getattr(choice, name).shape != (B, A, 4, 4):
-            raise ValueError(f"choice.{name}: expected shape {(B, A, 4, 4)}, got {getattr(choice, name).shape}")
+            raise ValueError(
+                f"choice.{name}: expected shape {(B, A, 4, 4)}, got {getattr(choice, name).shape}"
+            )
     for name in ("R_out", "R_probe"):
         if getattr(choice, name).shape != (B, A, 2, 2):
-            raise ValueError(f"choice.{name}: expected shape {(B, A, 2, 2)}, got {getattr(choice, name).shape}")
+            raise ValueError(
+                f"choice.{name}: expected shape {(B, A, 2, 2)}, got {getattr(choice, name).shape}"
+            )
     T = cfg.tuning.period
     cp = core_params(cfg)
     p, c = cfg.plant, cfg.controller
@@ -351,20 +404,92 @@ def step(state: SimState, choice: FilterChoice, streams: Sequence[NoiseStreams],
     rec_u = np.zeros(rshape + (2,))
     k_before = s.k.copy()
     K.run_period(
-        T, k_before, p.dt, p.n_steps,
-        cp.h1, cp.h2, cp.gains, cp.switch, p.disturbance_amp, p.disturbance_freq,
-        _FMODEL[p.filter_model], p.filter_knows_disturbance, p.divergence_bound,
-        _MEAS[cfg.measurement.model], cfg.measurement.dropout_prob,
-        cp.adj, cp.bl, _FAULT[cfg.fault.mode], cp.fprof * 1.0, cfg.fault.link_dropout_prob,
-        c.nu, c.sigma1, c.sigma2, c.mu, cp.K1, cp.K2, c.k_robust, c.eps, c.k_u, c.delta,
-        c.cnn_order, c.cnn_norm, c.cnn_clip, c.W_min, c.W_max, c.eps_w, c.feedback == "true",
-        cp.Wm, cp.Wc, cp.csig, cfg.filter.jitter, cfg.filter.redraw_sigma, cfg.filter.consensus_gain,
-        cp.Qnom, cp.Rnom, run_nominal, run_probe, s.aukf, cfg.aukf.window, cfg.aukf.threshold,
+        T,
+        k_before,
+        p.dt,
+        p.n_steps,
+        cp.h1,
+        cp.h2,
+        cp.gains,
+        cp.switch,
+        p.disturbance_amp,
+        p.disturbance_freq,
+        _FMODEL[p.filter_model],
+        p.filter_knows_disturbance,
+        p.divergence_bound,
+        _MEAS[cfg.measurement.model],
+        cfg.measurement.dropout_prob,
+        cp.adj,
+        cp.bl,
+        _FAULT[cfg.fault.mode],
+        cp.fprof * 1.0,
+        cfg.fault.link_dropout_prob,
+        c.nu,
+        c.sigma1,
+        c.sigma2,
+        c.mu,
+        cp.K1,
+        cp.K2,
+        c.k_robust,
+        c.eps,
+        c.k_u,
+        c.delta,
+        c.cnn_order,
+        c.cnn_norm,
+        c.cnn_clip,
+        c.W_min,
+        c.W_max,
+        c.eps_w,
+        c.feedback == "true",
+        cp.Wm,
+        cp.Wc,
+        cp.csig,
+        cfg.filter.jitter,
+        cfg.filter.redraw_sigma,
+        cfg.filter.consensus_gain,
+        cp.Qnom,
+        cp.Rnom,
+        run_nominal,
+        run_probe,
+        s.aukf,
+        cfg.aukf.window,
+        cfg.aukf.threshold,
         cfg.aukf.fading_max,
-        s.LQ, s.LR, s.fault_scale, Qsel, Rsel, wz, vz, mu, lu,
-        s.x, s.W, s.xf, s.Pf, s.hist, s.recv, s.Qa, s.Ra, s.win, s.wcount, s.fade,
-        s.status, s.t_div, s.resets,
-        energy, nis, n_meas, msgs, post, hph, se, nees, rec_x, rec_xh, rec_u, record,
+        s.LQ,
+        s.LR,
+        s.fault_scale,
+        Qsel,
+        Rsel,
+        wz,
+        vz,
+        mu,
+        lu,
+        s.x,
+        s.W,
+        s.xf,
+        s.Pf,
+        s.hist,
+        s.recv,
+        s.Qa,
+        s.Ra,
+        s.win,
+        s.wcount,
+        s.fade,
+        s.status,
+        s.t_div,
+        s.resets,
+        energy,
+        nis,
+        n_meas,
+        msgs,
+        post,
+        hph,
+        se,
+        nees,
+        rec_x,
+        rec_xh,
+        rec_u,
+        record,
     )
     # steps actually run (the horizon or a divergence can end a period early)
     end = np.minimum(k_before + T, p.n_steps)
@@ -376,11 +501,21 @@ def step(state: SimState, choice: FilterChoice, streams: Sequence[NoiseStreams],
     st = np.maximum(steps, 1)[:, None].astype(np.float64)
     t = (np.arange(T) + 1) * p.dt
     out = PeriodOutput(
-        energy=_sanitise(energy), nis=_sanitise(nis / nm[..., None]), n_meas=n_meas, msgs=msgs,
-        postfit=_sanitise(post / nm), hph=_sanitise(hph / nm),
-        rmse=_sanitise(np.sqrt(np.maximum(se, 0.0) / st)), nees=_sanitise(nees / st), steps=steps,
-        diverged=div, newly_diverged=div & ~was, t_div=s.t_div.copy(), t=t,
-        x=_sanitise(rec_x) if record else None, x_hat=_sanitise(rec_xh) if record else None,
+        energy=_sanitise(energy),
+        nis=_sanitise(nis / nm[..., None]),
+        n_meas=n_meas,
+        msgs=msgs,
+        postfit=_sanitise(post / nm),
+        hph=_sanitise(hph / nm),
+        rmse=_sanitise(np.sqrt(np.maximum(se, 0.0) / st)),
+        nees=_sanitise(nees / st),
+        steps=steps,
+        diverged=div,
+        newly_diverged=div & ~was,
+        t_div=s.t_div.copy(),
+        t=t,
+        x=_sanitise(rec_x) if record else None,
+        x_hat=_sanitise(rec_xh) if record else None,
         u=_sanitise(rec_u) if record else None,
     )
     return s, out

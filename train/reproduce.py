@@ -1,0 +1,499 @@
+"""``mas-rukf reproduce``: regenerate the paper's evidence, with honest numbers.
+
+Reads top to bottom:
+1. a fixed-cell scan of the grid per scenario (RMSE and survival per cell, heatmaps) that also
+   picks the best fixed cell;
+2. a tabular-Q warm start per scenario: the safe learner trained over a few episodes;
+3. every estimator on every scenario over the seeds (a progress bar over runs);
+4. the paper's Figures 3-7 (on estimates, as in the paper) with companion panels of the *true*
+   errors, the results table (mean and 95% bootstrap CI), CSV and JSON beside the figures.
+
+The same seeds reproduce the same numbers (all randomness comes from per-run seeds).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["ESTIMATORS", "ReproduceArgs", "bootstrap_ci", "run_reproduce"]
+
+FAMILIES = ("paper", "default")
+FAULTS = ("uncertain-dynamics", "comm-uncertainty", "comm-delay")
+ESTIMATORS = (
+    "nominal",
+    "oracle",
+    "best-fixed",
+    "aukf",
+    "rukf-literal",
+    "rukf-safe",
+    "heuristic",
+    "tabular-q",
+)
+FIG_TITLES = {
+    "uncertain-dynamics": "uncertain dynamics",
+    "comm-uncertainty": "communication uncertainty",
+    "comm-delay": "communication delay",
+}
+
+
+@dataclass(frozen=True)
+class ReproduceArgs:
+    seeds: int = field(
+        default=3, metadata={"help": "evaluation seeds per (scenario, estimator); the full run uses 10"}
+    )
+    scan_seeds: int = field(default=2, metadata={"help": "seeds per cell of the fixed-cell scan"})
+    train_episodes: int = field(default=4, metadata={"help": "training episodes of the tabular-Q warm start"})
+    families: tuple[str, ...] = field(default=FAMILIES, metadata={"help": "preset families: paper, default"})
+    faults: tuple[str, ...] = field(default=FAULTS, metadata={"help": "scenarios within each family"})
+    estimators: tuple[str, ...] = field(default=ESTIMATORS, metadata={"help": "estimators to compare"})
+    out: str = field(default="results/reproduce", metadata={"help": "output folder for figures, CSV, JSON"})
+    workers: int = field(default=2, metadata={"help": "worker processes"})
+    docs: bool = field(default=False, metadata={"help": "also write docs/results.md and docs/figures/"})
+    seed_offset: int = field(
+        default=1000,
+        metadata={"help": "evaluation seeds are offset+0..offset+n-1 (training and scan seeds come before)"},
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# estimators as (config override, simulate estimator)
+
+
+def estimator_setup(name: str, cfg: Any, best_cell: tuple[int, int] | None) -> tuple[Any, Any]:
+    """Config variant and ``simulate`` estimator for a table row name."""
+    import mas_rukf_env as mre
+
+    if name in ("nominal", "oracle", "aukf"):
+        return cfg, name
+    if name == "best-fixed":
+        if best_cell is None:
+            raise ValueError("best-fixed needs the scan")
+        return cfg, f"fixed:{best_cell[0]},{best_cell[1]}"
+    if name == "rukf-literal":
+        return mre.get_scenario(
+            cfg, tuning__mode="literal", tuning__reward="paper", tuning__epsilon=0.1
+        ), "rukf"
+    if name in ("rukf-safe", "tabular-q"):
+        return mre.get_scenario(
+            cfg, tuning__mode="safe", tuning__reward="log-ratio", tuning__probe="random-move"
+        ), "rukf"
+    if name == "heuristic":
+        from agents.heuristic import NisBandTuner
+
+        return cfg, NisBandTuner()
+    raise ValueError(f"estimator {name!r}: must be one of {ESTIMATORS}")
+
+
+def summarise(res: Any, horizon: float) -> dict[str, float]:
+    return {
+        "rmse_0_50": res.window_rms("rmse", 0.0, horizon),
+        "rmse_15_50": res.window_rms("rmse", 15.0, horizon),
+        "aem_5": res.at("aem", 5.0),
+        "aem_15": res.at("aem", 15.0),
+        "aem_30": res.at("aem", 30.0),
+        "aem_50": res.at("aem", horizon),
+        "rem_15": res.at("rem", 15.0),
+        "rem_50": res.at("rem", horizon),
+        "aem_true_50": res.at("aem_true", horizon),
+        "tracking_15_50": res.window_rms("tracking", 15.0, horizon),
+        "survived": float(not res.diverged),
+        "t_div": res.t_div,
+        "wall_s": res.wall_time,
+    }
+
+
+def _job(job: dict) -> dict:
+    """One episode (runs in a worker)."""
+    import mas_rukf_env as mre
+
+    cfg = mre.get_scenario(job["scenario"])
+    cfg_e, est = estimator_setup(job["estimator"], cfg, job.get("best_cell"))
+    q_table = np.array(job["q_table"]) if job.get("q_table") is not None else None
+    res = mre.simulate(cfg_e, est, seed=job["seed"], record=True, q_table=q_table)
+    row = {
+        "scenario": job["scenario"],
+        "estimator": job["estimator"],
+        "seed": job["seed"],
+        **summarise(res, cfg.plant.horizon),
+    }
+    if job.get("series"):
+        k = 5  # keep every 5th step for the figures
+        row["series"] = {
+            "t": res.t[::k].tolist(),
+            "aem": res.aem[::k].tolist(),
+            "rem": res.rem[::k].tolist(),
+            "aem_true": res.aem_true[::k].tolist(),
+            "rem_true": res.rem_true[::k].tolist(),
+            "rmse": res.rmse[::k].tolist(),
+            "tracking": res.tracking[::k].tolist(),
+            "e_est": (res.x_hat[::k, :, :2] - res.x0[::k, None, :]).tolist(),
+            "e_true": (res.x_hat[::k, :, :2] - res.x[::k, :, :2]).tolist(),
+            "e_track": (res.x[::k, :, :2] - res.x0[::k, None, :]).tolist(),
+        }
+    if job.get("return_table") and res.q_table is not None:
+        row["q_table"] = res.q_table.tolist()
+    return row
+
+
+def _scan_job(job: dict) -> dict:
+    import mas_rukf_env as mre
+
+    cfg = mre.get_scenario(job["scenario"])
+    i, j = job["cell"]
+    res = mre.simulate(cfg, f"fixed:{i},{j}", seed=job["seed"], record=True)
+    return {
+        "scenario": job["scenario"],
+        "cell": [i, j],
+        "seed": job["seed"],
+        **summarise(res, cfg.plant.horizon),
+    }
+
+
+def _train_job(job: dict) -> dict:
+    """Tabular-Q warm start: the safe learner over ``episodes`` training episodes."""
+    import mas_rukf_env as mre
+
+    cfg = mre.get_scenario(job["scenario"])
+    cfg_e, _ = estimator_setup("tabular-q", cfg, None)
+    table = None
+    for ep in range(job["episodes"]):
+        res = mre.simulate(cfg_e, "rukf", seed=job["seed0"] + ep, record=False, q_table=table)
+        table = res.q_table
+    return {"scenario": job["scenario"], "q_table": None if table is None else table.tolist()}
+
+
+def _pmap(fn, jobs: list[dict], workers: int, desc: str) -> list[dict]:
+    from tqdm import tqdm
+
+    if workers <= 1:
+        return [fn(j) for j in tqdm(jobs, desc=desc, unit="run")]
+    with ProcessPoolExecutor(max_workers=workers) as ex:
+        return list(tqdm(ex.map(fn, jobs, chunksize=1), total=len(jobs), desc=desc, unit="run"))
+
+
+# ---------------------------------------------------------------------------------------------
+# statistics
+
+
+def bootstrap_ci(
+    values: np.ndarray, n_boot: int = 2000, level: float = 0.95, seed: int = 0
+) -> tuple[float, float, float]:
+    """Mean and percentile-bootstrap CI of the mean of the finite ``values`` (nan if none)."""
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    if v.size == 1:
+        return float(v[0]), float(v[0]), float(v[0])
+    rng = np.random.default_rng(seed)
+    means = v[rng.integers(0, v.size, size=(n_boot, v.size))].mean(axis=1)
+    lo, hi = np.quantile(means, [(1 - level) / 2, 1 - (1 - level) / 2])
+    return float(v.mean()), float(lo), float(hi)
+
+
+METRICS = (
+    "rmse_0_50",
+    "rmse_15_50",
+    "aem_5",
+    "aem_15",
+    "aem_30",
+    "aem_50",
+    "rem_15",
+    "rem_50",
+    "tracking_15_50",
+    "survived",
+    "t_div",
+    "wall_s",
+)
+
+
+def aggregate(rows: list[dict]) -> list[dict]:
+    out = []
+    keys = sorted(
+        {(r["scenario"], r["estimator"]) for r in rows},
+        key=lambda k: (k[0], ESTIMATORS.index(k[1]) if k[1] in ESTIMATORS else 99),
+    )
+    for sc, est in keys:
+        sel = [r for r in rows if r["scenario"] == sc and r["estimator"] == est]
+        agg: dict[str, Any] = {"scenario": sc, "estimator": est, "n": len(sel)}
+        for m in METRICS:
+            vals = np.array([r[m] for r in sel], dtype=np.float64)
+            mean, lo, hi = bootstrap_ci(vals)
+            agg[m] = mean
+            agg[m + "_lo"] = lo
+            agg[m + "_hi"] = hi
+            agg[m + "_n"] = int(np.isfinite(vals).sum())
+        out.append(agg)
+    return out
+
+
+def _fmt(agg: dict, m: str, digits: int = 3) -> str:
+    mean = agg[m]
+    if not np.isfinite(mean):
+        return "—"
+    if m == "survived":
+        return f"{mean:.2f}"
+    s = f"{mean:.{digits}f} [{agg[m + '_lo']:.{digits}f}, {agg[m + '_hi']:.{digits}f}]"
+    if agg[m + "_n"] < agg["n"]:
+        s += f" (n={agg[m + '_n']})"
+    return s
+
+
+def markdown_table(aggs: list[dict]) -> str:
+    head = (
+        "| scenario | estimator | survival | t_div (s) | RMSE 0-50 | RMSE 15-50 | AEM_est 15 s "
+        "| AEM_est 50 s "
+        "| REM_est 15 s | REM_est 50 s | time/episode (s) |"
+    )
+    lines = [head, "|" + "---|" * 11]
+    for a in aggs:
+        lines.append(
+            f"| {a['scenario']} | {a['estimator']} | {_fmt(a, 'survived')} | {_fmt(a, 't_div', 2)} "
+            f"| {_fmt(a, 'rmse_0_50')} | {_fmt(a, 'rmse_15_50')} | {_fmt(a, 'aem_15')} | {_fmt(a, 'aem_50')} "
+            f"| {_fmt(a, 'rem_15')} | {_fmt(a, 'rem_50')} | {_fmt(a, 'wall_s')} |"
+        )
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# figures
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def fig_errors(series: dict, title: str, path: str) -> None:
+    """Figures 3/4: e_x_hat = x_hat - x0 per agent (the paper's panels) plus the true errors."""
+    plt = _plt()
+    t = np.array(series["t"])
+    fig, axes = plt.subplots(3, 2, figsize=(11, 9), sharex=True)
+    for row, (key, label) in enumerate(
+        (
+            ("e_est", r"$\hat x_i - x_0$ (paper, on estimates)"),
+            ("e_true", r"$\hat x_i - x_i$ (true estimation error)"),
+            ("e_track", r"$x_i - x_0$ (true tracking error)"),
+        )
+    ):
+        e = np.array(series[key])
+        for comp in range(2):
+            ax = axes[row, comp]
+            if e.size:
+                for a in range(e.shape[1]):
+                    ax.plot(t, e[:, a, comp], lw=0.8, label=f"agent {a + 1}")
+            ax.set_title(f"{label}, component {comp + 1}", fontsize=9)
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7, ncol=3)
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def fig_metrics(series_by_est: dict[str, dict], title: str, path: str) -> None:
+    """Figures 5-7: AEM_est and REM_est per estimator, plus true AEM, REM and RMSE."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    panels = (
+        ("aem", "AEM_est (Eq. 28, on estimates)"),
+        ("rem", "REM_est (Eq. 29, on estimates)"),
+        ("aem_true", "AEM on true states"),
+        ("rmse", "true position estimation RMSE"),
+    )
+    for ax, (key, label) in zip(axes.flat, panels):
+        for est, s in series_by_est.items():
+            t = np.array(s["t"])
+            if t.size:
+                ax.plot(t, np.array(s[key]), lw=1.0, label=est)
+        ax.set_title(label, fontsize=9)
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    fig.suptitle(title + " (seed 0; a curve that stops lost the plant)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def fig_scan(scan: dict[str, np.ndarray], cfg: Any, title: str, path: str) -> None:
+    plt = _plt()
+    rmse, surv = scan["rmse"], scan["survival"]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    q = cfg.grid.q_values
+    r = cfg.grid.r_values
+    for ax, data, label in (
+        (axes[0], np.log10(rmse), "log10 RMSE 15-50 s (survivors)"),
+        (axes[1], surv, "survival fraction"),
+    ):
+        im = ax.imshow(data, origin="lower", cmap="viridis")
+        ax.set_xticks(range(len(r)), [f"{v:.2g}" for v in r])
+        ax.set_yticks(range(len(q)), [f"{v:.2g}" for v in q])
+        ax.set_xlabel("r (R = r R_shape)")
+        ax.set_ylabel("q (Q = q Q_shape)")
+        ax.set_title(label, fontsize=9)
+        for i in range(data.shape[0]):
+            for j in range(data.shape[1]):
+                val = data[i, j]
+                ax.text(
+                    j,
+                    i,
+                    "—" if not np.isfinite(val) else f"{val:.2f}",
+                    ha="center",
+                    va="center",
+                    color="w",
+                    fontsize=8,
+                )
+        fig.colorbar(im, ax=ax)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------------
+# main
+
+
+def run_reproduce(args: ReproduceArgs) -> dict:
+    import mas_rukf_env as mre
+
+    t_start = time.perf_counter()
+    for e in args.estimators:
+        if e not in ESTIMATORS:
+            raise ValueError(f"estimators: {e!r} is not one of {ESTIMATORS}")
+    os.makedirs(args.out, exist_ok=True)
+    scenarios = [f"{fam}/{f}" for fam in args.families for f in args.faults]
+    for sc in scenarios:
+        mre.get_scenario(sc)  # fail early on a bad name
+    mre.simulate("paper/uncertain-dynamics", "nominal", seed=0)  # compile once before forking
+
+    # 1. fixed-cell scan -> best fixed cell per scenario
+    scan_jobs = []
+    for sc in scenarios:
+        C, D = mre.get_scenario(sc).grid.shape
+        for i in range(C):
+            for j in range(D):
+                for s in range(args.scan_seeds):
+                    scan_jobs.append({"scenario": sc, "cell": (i, j), "seed": 100 + s})
+    scan_rows = _pmap(_scan_job, scan_jobs, args.workers, "fixed-cell scan")
+    best: dict[str, tuple[int, int]] = {}
+    scans: dict[str, dict[str, np.ndarray]] = {}
+    for sc in scenarios:
+        C, D = mre.get_scenario(sc).grid.shape
+        rm = np.full((C, D), np.nan)
+        sv = np.zeros((C, D))
+        for i in range(C):
+            for j in range(D):
+                sel = [r for r in scan_rows if r["scenario"] == sc and tuple(r["cell"]) == (i, j)]
+                sv[i, j] = np.mean([r["survived"] for r in sel])
+                vals = [r["rmse_15_50"] for r in sel if np.isfinite(r["rmse_15_50"])]
+                rm[i, j] = np.mean(vals) if vals else np.nan
+        # best: highest survival, then lowest RMSE; a grid where nothing survives picks the
+        # longest-surviving cell
+        tdiv = np.zeros((C, D))
+        for i in range(C):
+            for j in range(D):
+                sel = [r for r in scan_rows if r["scenario"] == sc and tuple(r["cell"]) == (i, j)]
+                tdiv[i, j] = np.mean([r["t_div"] if np.isfinite(r["t_div"]) else 1e9 for r in sel])
+        key = np.lexsort((np.nan_to_num(rm, nan=np.inf).ravel(), -tdiv.ravel(), -sv.ravel()))
+        best[sc] = (int(key[0] // D), int(key[0] % D))
+        scans[sc] = {"rmse": rm, "survival": sv}
+        fig_scan(
+            scans[sc],
+            mre.get_scenario(sc),
+            f"{sc}: fixed-cell scan ({args.scan_seeds} seeds)",
+            os.path.join(args.out, f"scan_{sc.replace('/', '_')}.png"),
+        )
+
+    # 2. tabular-Q warm start (training seeds 200..)
+    tables: dict[str, Any] = {}
+    if "tabular-q" in args.estimators and args.train_episodes > 0:
+        train_rows = _pmap(
+            _train_job,
+            [{"scenario": sc, "episodes": args.train_episodes, "seed0": 200} for sc in scenarios],
+            args.workers,
+            "tabular-Q training",
+        )
+        tables = {r["scenario"]: r["q_table"] for r in train_rows}
+
+    # 3. evaluation
+    jobs = []
+    for sc in scenarios:
+        for est in args.estimators:
+            for s in range(args.seeds):
+                jobs.append(
+                    {
+                        "scenario": sc,
+                        "estimator": est,
+                        "seed": args.seed_offset + s,
+                        "best_cell": best[sc],
+                        "series": s == 0,
+                        "q_table": tables.get(sc) if est == "tabular-q" else None,
+                    }
+                )
+    rows = _pmap(_job, jobs, args.workers, "evaluation")
+    aggs = aggregate(rows)
+
+    # 4. figures, tables, files
+    figures = []
+    for sc in scenarios:
+        fam, fault = sc.split("/")
+        series = {r["estimator"]: r["series"] for r in rows if r["scenario"] == sc and "series" in r}
+        n = {"uncertain-dynamics": 5, "comm-uncertainty": 6, "comm-delay": 7}[fault]
+        p = os.path.join(args.out, f"fig{n}_{fam}_{fault}.png")
+        fig_metrics(series, f"Fig. {n} ({fam}/*): {FIG_TITLES[fault]}", p)
+        figures.append(p)
+        if fault == "uncertain-dynamics":
+            for num, est in ((3, "aukf"), (4, "rukf-literal" if fam == "paper" else "rukf-safe")):
+                if est in series:
+                    p = os.path.join(args.out, f"fig{num}_{fam}_{est}.png")
+                    fig_errors(
+                        series[est], f"Fig. {num} ({fam}/*): estimation errors, {est}, uncertain dynamics", p
+                    )
+                    figures.append(p)
+    flat = [{k: v for k, v in r.items() if k not in ("series", "q_table")} for r in rows]
+    with open(os.path.join(args.out, "runs.csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(flat[0]))
+        w.writeheader()
+        w.writerows(flat)
+    with open(os.path.join(args.out, "summary.csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(aggs[0]))
+        w.writeheader()
+        w.writerows(aggs)
+    table_md = markdown_table(aggs)
+    with open(os.path.join(args.out, "table.md"), "w") as f:
+        f.write(table_md + "\n")
+    wall = time.perf_counter() - t_start
+    summary = {
+        "args": dataclasses.asdict(args),
+        "best_cells": {k: list(v) for k, v in best.items()},
+        "scan": {k: {m: np.where(np.isfinite(v[m]), v[m], -1).tolist() for m in v} for k, v in scans.items()},
+        "aggregate": aggs,
+        "wall_s": wall,
+    }
+    with open(os.path.join(args.out, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=1, default=float)
+    print(table_md)
+    print(f"\nbest fixed cells: {best}")
+    print(f"figures: {', '.join(figures)}")
+    print(f"tables:  {os.path.join(args.out, 'table.md')}, summary.csv, runs.csv, summary.json in {args.out}")
+    print(f"wall time: {wall:.1f} s")
+    return summary
