@@ -540,8 +540,9 @@ class AUKFConfig:
 
     Attributes:
         window: N, innovations kept for covariance matching (the paper: 50).
-        threshold: the fading factor is used when the window's mean NIS exceeds
-            ``threshold * m`` (the paper's "adaptive threshold factor", 3).
+        threshold: the fading factor is used when the window's innovations are too large for
+            their predicted covariance: ``m * sum(mean nu_k^2) / tr(S) > threshold * m`` (a
+            trace-ratio form of the mean-NIS test; the paper's "adaptive threshold factor", 3).
         fading_max: upper bound of the fading factor (our reading of the paper's 6000).
     """
 

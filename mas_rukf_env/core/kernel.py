@@ -33,13 +33,13 @@ FM_NOMINAL, FM_TRUE, FM_KINEMATIC = 0, 1, 2
 FAULT_NONE, FAULT_UNCERTAINTY, FAULT_DELAY, FAULT_PHASE = 0, 1, 2, 3
 
 # status bits of a scenario
-ST_OK, ST_NONFINITE, ST_BOUND, ST_FILTER = 0, 1, 2, 4
+ST_OK, ST_NONFINITE, ST_BOUND = 0, 1, 2
 
 
 @njit(cache=True)
 def wrap_angle(a: float) -> float:
     """Wrap to (-pi, pi]."""
-    return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
+    return a + 2.0 * math.pi * math.floor((math.pi - a) / (2.0 * math.pi))
 
 
 @njit(cache=True)
@@ -925,8 +925,10 @@ def run_period(
                             post,
                         )
                     if ok and cgain > 0.0:
+                        # Algorithm 1 line 11: + C_k sum_j (x_j(k-1) - x^-), x^- = x+ - K nu
                         for q in range(NX):
-                            xv[q] += cgain * (csum[i, q] - ncount[i] * xv[q])
+                            xprior = xv[q] - dxv[q] if has_y else xv[q]
+                            xv[q] += cgain * (csum[i, q] - ncount[i] * xprior)
                     fin = ok
                     for p in range(NX):
                         if not math.isfinite(xv[p]):

@@ -66,6 +66,9 @@ def q_update(
     ``table (..., C, D, 5)``, ``cells (..., 2)``, ``moves (...)``, ``reward (...)``. Returns a new table.
     """
     shape = table.shape[-3:-1]
+    lead = int(np.prod(table.shape[:-3], dtype=np.int64))
+    if cells.reshape(-1, 2).shape[0] != lead:
+        raise ValueError(f"cells: expected {lead} learners, got {cells.reshape(-1, 2).shape[0]}")
     nxt = apply_move(cells, moves, shape)
     out = table.copy()
     flat = out.reshape(-1, *table.shape[-3:])
@@ -73,9 +76,6 @@ def q_update(
     m = np.asarray(moves).reshape(-1)
     r = np.asarray(reward, dtype=np.float64).reshape(-1)
     v = value(table, nxt).reshape(-1)
-    lead = flat.shape[0]
-    if c.shape[0] != lead:
-        raise ValueError(f"cells: expected {lead} learners, got {c.shape[0]}")
     idx = np.arange(lead)
     q = flat[idx, c[:, 0], c[:, 1], m]
     flat[idx, c[:, 0], c[:, 1], m] = q + alpha * (r + gamma * v - q)

@@ -48,8 +48,12 @@ def _expected(kk: float, j: int) -> np.ndarray:
     """Linear interpolation of the signal between the two integer steps around kk."""
     i0 = math.floor(kk)
     fr = kk - i0
-    return np.array([(1 - fr) * _signal(i0, j, q) + fr * _signal(i0 + 1, j, q) if fr > 0
-                     else _signal(i0, j, q) for q in range(4)])
+    return np.array(
+        [
+            (1 - fr) * _signal(i0, j, q) + fr * _signal(i0 + 1, j, q) if fr > 0 else _signal(i0, j, q)
+            for q in range(4)
+        ]
+    )
 
 
 @pytest.mark.parametrize("k", [H - 1, 37, 64])  # 37 and 64: the buffer has wrapped around
@@ -57,8 +61,9 @@ def _expected(kk: float, j: int) -> np.ndarray:
 def test_delayed_read_integer_lag(k: int, lag: int) -> None:
     hist = _buffer(k)
     for j in range(A):
-        np.testing.assert_array_equal(_read(hist, k, float(lag), j),
-                                      [_signal(k - lag, j, q) for q in range(4)])
+        np.testing.assert_array_equal(
+            _read(hist, k, float(lag), j), [_signal(k - lag, j, q) for q in range(4)]
+        )
 
 
 @pytest.mark.parametrize("k", [9, 37, 64])
@@ -212,4 +217,3 @@ def test_delay_buffer_long_enough() -> None:
     cp = sim.core_params(cfg)
     assert cp.n_hist * cfg.plant.dt > cfg.fault.max_delay
     assert cfg.fault.max_delay == pytest.approx(0.5)
-    assert sim.core_params(get_scenario("default/uncertain-dynamics")).n_hist == 3

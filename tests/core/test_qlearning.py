@@ -37,8 +37,13 @@ def test_q_update_scripted_sequence() -> None:
     table[0, 1, 1, DOWN] = -1.0
     table[0, 1, 1, LEFT] = 0.4
     start = table.copy()
-    script = [((0, 0), RIGHT, 1.0), ((0, 1), UP, -0.5), ((1, 1), UP, 2.0), ((1, 1), STAY, 1.0),
-              ((1, 1), STAY, 0.0)]
+    script = [
+        ((0, 0), RIGHT, 1.0),
+        ((0, 1), UP, -0.5),
+        ((1, 1), UP, 2.0),
+        ((1, 1), STAY, 1.0),
+        ((1, 1), STAY, 0.0),
+    ]
     tables = []
     for cell, move, r in script:
         new = QL.q_update(table, np.array([cell]), np.array([move]), np.array([r]), 0.5, 0.9)
@@ -85,19 +90,26 @@ def test_q_update_batched_learners_are_independent() -> None:
 
 def test_q_update_rejects_one_cell_for_many_learners() -> None:
     with pytest.raises(ValueError, match="cells"):
-        QL.q_update(np.zeros((3, 2, 2, 5)), np.zeros((1, 2), dtype=np.int64), np.zeros(1, dtype=np.int64),
-                    np.zeros(1), 0.1, 0.9)
+        QL.q_update(
+            np.zeros((3, 2, 2, 5)),
+            np.zeros((1, 2), dtype=np.int64),
+            np.zeros(1, dtype=np.int64),
+            np.zeros(1),
+            0.1,
+            0.9,
+        )
 
 
-@pytest.mark.xfail(
-    strict=True, raises=IndexError,
-    reason="bug: q_update calls value(table, next_cells) before its learner-count check, so 2 cells "
-    "for 3 tables raise numpy's IndexError instead of the intended ValueError('cells: ...')",
-)
 def test_q_update_rejects_mismatched_learners() -> None:
     with pytest.raises(ValueError, match="cells"):
-        QL.q_update(np.zeros((3, 2, 2, 5)), np.zeros((2, 2), dtype=np.int64), np.zeros(2, dtype=np.int64),
-                    np.zeros(2), 0.1, 0.9)
+        QL.q_update(
+            np.zeros((3, 2, 2, 5)),
+            np.zeros((2, 2), dtype=np.int64),
+            np.zeros(2, dtype=np.int64),
+            np.zeros(2),
+            0.1,
+            0.9,
+        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -218,8 +230,9 @@ def test_cell_index_roundtrip_and_matrices() -> None:
     cells = G.index_cell(idx, shape)
     np.testing.assert_array_equal(G.cell_index(cells, shape), idx)
     np.testing.assert_array_equal(cells[7], [1, 2])
-    grid = GridConfig(q_values=(1e-3, 1e-2), r_values=(0.1, 0.2, 0.4), Q_shape=(1.0, 2.0, 3.0, 4.0),
-                      R_shape=(1.0, 0.5))
+    grid = GridConfig(
+        q_values=(1e-3, 1e-2), r_values=(0.1, 0.2, 0.4), Q_shape=(1.0, 2.0, 3.0, 4.0), R_shape=(1.0, 0.5)
+    )
     Q, R = G.cell_matrices(grid, np.array([[1, 2], [0, 0]]))
     np.testing.assert_allclose(Q[0], np.diag([1e-2, 2e-2, 3e-2, 4e-2]))
     np.testing.assert_allclose(R[0], np.diag([0.4, 0.2]))

@@ -15,8 +15,9 @@ from mas_rukf_env.core.kernel import NOM, OUT, PROBE, ST_BOUND, ST_NONFINITE
 from mas_rukf_env.core.rng import make_streams
 
 STATE_FIELDS = [f.name for f in dataclasses.fields(sim.SimState)]
-OUT_ARRAYS = ["energy", "nis", "n_meas", "msgs", "rmse", "nees", "steps", "diverged", "newly_diverged",
-              "t_div", "t"]
+RECORDS = ("x", "x_hat", "u")
+# every array PeriodOutput reports (taken from the dataclass, so new fields are covered too)
+OUT_ARRAYS = [f.name for f in dataclasses.fields(sim.PeriodOutput) if f.name not in RECORDS]
 
 
 def _cell_choice(cfg, out_cells: np.ndarray, probe_cells: np.ndarray) -> sim.FilterChoice:
@@ -37,8 +38,12 @@ def _assert_state_equal(a: sim.SimState, b: sim.SimState) -> None:
 
 def test_batched_equals_looped() -> None:
     cfg = get_scenario(
-        "default/uncertain-dynamics", measurement__dropout_prob=0.1, fault__link_dropout_prob=0.1,
-        fault__mode="delay", randomization__enabled=True, filter__consensus_gain=0.01,
+        "default/uncertain-dynamics",
+        measurement__dropout_prob=0.1,
+        fault__link_dropout_prob=0.1,
+        fault__mode="delay",
+        randomization__enabled=True,
+        filter__consensus_gain=0.01,
     )
     seeds = [0, 11, 222, 3333]
     B, A = len(seeds), cfg.n_agents
@@ -54,8 +59,9 @@ def test_batched_equals_looped() -> None:
     outs = []
     for p in range(n_periods):
         state = sim.sync_filter(state, PROBE, OUT)
-        state, out = sim.step(state, _cell_choice(cfg, out_cells[p], probe_cells[p]), streams, cfg,
-                              record=True)
+        state, out = sim.step(
+            state, _cell_choice(cfg, out_cells[p], probe_cells[p]), streams, cfg, record=True
+        )
         outs.append(out)
     # the scenarios really are different (seeds, domain randomisation, choices)
     assert not np.allclose(state.x[0], state.x[1])
@@ -66,9 +72,14 @@ def test_batched_equals_looped() -> None:
         s1 = sim.init(cfg, st1, aukf=aukf[b])
         for p in range(n_periods):
             s1 = sim.sync_filter(s1, PROBE, OUT)
-            s1, o1 = sim.step(s1, _cell_choice(cfg, out_cells[p, b : b + 1], probe_cells[p, b : b + 1]),
-                              st1, cfg, record=True)
-            for name in [*OUT_ARRAYS, "x", "x_hat", "u"]:
+            s1, o1 = sim.step(
+                s1,
+                _cell_choice(cfg, out_cells[p, b : b + 1], probe_cells[p, b : b + 1]),
+                st1,
+                cfg,
+                record=True,
+            )
+            for name in [*OUT_ARRAYS, *RECORDS]:
                 full = getattr(outs[p], name)
                 one = getattr(o1, name)
                 ref = full if name == "t" else full[b : b + 1]
@@ -80,8 +91,25 @@ def test_batched_equals_looped() -> None:
 # (b) determinism
 # --------------------------------------------------------------------------------------------
 
-RESULT_ARRAYS = ["t", "x", "x_hat", "u", "x0", "aem", "rem", "aem_true", "rem_true", "rmse", "tracking",
-                 "cells", "probe_cells", "rewards", "nis", "nees", "q_table"]
+RESULT_ARRAYS = [
+    "t",
+    "x",
+    "x_hat",
+    "u",
+    "x0",
+    "aem",
+    "rem",
+    "aem_true",
+    "rem_true",
+    "rmse",
+    "tracking",
+    "cells",
+    "probe_cells",
+    "rewards",
+    "nis",
+    "nees",
+    "q_table",
+]
 
 
 def test_same_seed_bit_identical_different_seed_differs() -> None:
@@ -154,13 +182,13 @@ def test_nominal_ukf_loses_the_plant(seed: int) -> None:
 
 
 def _assert_output_finite(out: sim.PeriodOutput, record: bool = True) -> None:
-    for name in [*OUT_ARRAYS, "x", "x_hat", "u"]:
+    for name in [*OUT_ARRAYS, *RECORDS]:
         v = getattr(out, name)
         if name == "t_div":
             # nan while running, by contract; a time once diverged
             assert np.array_equal(np.isnan(v), ~out.diverged)
             continue
-        if name in ("x", "x_hat", "u") and not record:
+        if name in RECORDS and not record:
             assert v is None
             continue
         assert v is not None
@@ -310,3 +338,89 @@ def test_init_shapes_and_consistency() -> None:
     np.testing.assert_allclose(np.einsum("bij,bkj->bik", st.LQ, st.LQ), st.Q_true, atol=1e-280)
     np.testing.assert_allclose(np.einsum("bij,bkj->bik", st.LR, st.LR), st.R_true, rtol=1e-12)
     assert not st.diverged.any() and np.all(np.isnan(st.t_div))
+
+
+# --------------------------------------------------------------------------------------------
+# period outputs against the recorded trajectories, and the metrics
+# --------------------------------------------------------------------------------------------
+
+
+def test_period_rmse_matches_records() -> None:
+    cfg = get_scenario("default/uncertain-dynamics")
+    streams = [make_streams(3), make_streams(4)]
+    state = sim.init(cfg, streams)
+    cells = np.broadcast_to(np.array([2, 1]), (2, cfg.n_agents, 2))
+    choice = _cell_choice(cfg, cells, cells)
+    for _ in range(3):
+        state, out = sim.step(state, choice, streams, cfg, record=True)
+        se = ((out.x[..., :2] - out.x_hat[..., :2]) ** 2).sum(-1)  # (B, T, A)
+        np.testing.assert_allclose(out.rmse, np.sqrt(se.mean(axis=1)), rtol=1e-12)
+        np.testing.assert_allclose(out.t, (np.arange(cfg.tuning.period) + 1) * cfg.plant.dt)
+        assert np.all(out.nees > 0) and np.all(out.nis[..., OUT] > 0)
+        # the side filters were not run in a fixed-cell simulate(), but they are here
+        assert np.all(out.energy > 0)
+    # the records continue the state
+    np.testing.assert_array_equal(out.x[:, -1], state.x)
+    np.testing.assert_array_equal(out.x_hat[:, -1], state.xf[:, :, OUT])
+
+
+def test_skipped_side_filters_report_nothing() -> None:
+    cfg = get_scenario("default/uncertain-dynamics")
+    streams = [make_streams(0)]
+    state = sim.init(cfg, streams)
+    cells = np.broadcast_to(np.array([2, 1]), (1, cfg.n_agents, 2))
+    s1, out = sim.step(
+        state, _cell_choice(cfg, cells, cells), streams, cfg, run_nominal=False, run_probe=False
+    )
+    np.testing.assert_array_equal(out.energy[..., NOM], 0.0)
+    np.testing.assert_array_equal(out.energy[..., PROBE], 0.0)
+    assert np.all(out.energy[..., OUT] > 0)
+    np.testing.assert_array_equal(s1.xf[:, :, NOM], state.xf[:, :, NOM])
+    np.testing.assert_array_equal(s1.xf[:, :, PROBE], state.xf[:, :, PROBE])
+
+
+def test_metrics_closed_forms() -> None:
+    from mas_rukf_env.core import metrics as M
+
+    x0, dx0 = M.leader(np.array([0.0, np.pi / 2]))
+    np.testing.assert_allclose(x0, [[0.5, 0.0], [0.0, 0.5]], atol=1e-15)
+    np.testing.assert_allclose(dx0, [[0.0, 0.5], [-0.5, 0.0]], atol=1e-15)
+    pos = np.array([[[3.0, 4.0, 9.0, 9.0], [0.0, 0.0, 1.0, 1.0], [0.0, 1.0, 0.0, 0.0]]])  # (1, 3, 4)
+    lead = np.array([[0.0, 0.0]])
+    assert M.aem(pos, lead)[0] == pytest.approx(math.sqrt(25 + 0 + 1))
+    # pairs: |p0-p1|^2 = 25, |p0-p2|^2 = 9 + 9 = 18, |p1-p2|^2 = 1
+    assert M.rem(pos)[0] == pytest.approx(math.sqrt(25 + 18 + 1))
+    assert M.tracking_error(pos, lead)[0] == pytest.approx(math.sqrt(26 / 3))
+    hat = pos.copy()
+    hat[0, 0, :2] = [3.0, 5.0]
+    assert M.rmse(pos, hat)[0] == pytest.approx(math.sqrt(1 / 3))
+
+
+def test_horizon_end_stops_the_clock() -> None:
+    cfg = get_scenario("default/uncertain-dynamics", plant__horizon=0.5)
+    streams = [make_streams(0)]
+    state = sim.init(cfg, streams)
+    cells = np.broadcast_to(np.array([2, 1]), (1, cfg.n_agents, 2))
+    choice = _cell_choice(cfg, cells, cells)
+    for p in range(cfg.n_periods):
+        state, out = sim.step(state, choice, streams, cfg)
+        assert out.steps[0] == cfg.tuning.period and state.k[0] == (p + 1) * cfg.tuning.period
+    before = state.copy()
+    state, out = sim.step(state, choice, streams, cfg)
+    assert out.steps[0] == 0 and not out.diverged[0]
+    np.testing.assert_array_equal(out.n_meas, 0.0)
+    _assert_state_equal(state, before)
+    res = simulate(cfg, "rukf", seed=0)
+    assert len(res.t) == 50 and res.cells.shape == (5, cfg.n_agents, 2)
+
+
+def test_take_and_put_sub_batches() -> None:
+    cfg = get_scenario("default/uncertain-dynamics")
+    full = sim.init(cfg, [make_streams(s) for s in range(3)])
+    one = sim.init(cfg, [make_streams(7)])
+    sub = full.take([1])
+    _assert_state_equal(sub, sim.init(cfg, [make_streams(1)]))
+    merged = full.put([1], one)
+    _assert_state_equal(merged.take([1]), one)
+    _assert_state_equal(merged.take([0, 2]), full.take([0, 2]))
+    assert not np.array_equal(full.xf[1], one.xf[0])  # put did not modify full

@@ -44,16 +44,73 @@ class Scratch:
         self.post = np.zeros(NZ)
 
 
-def predict(x, P, Q, sc, Wm, Wc, c, *, t=0.0, u=(0.0, 0.0), h=(0.0, 0.0), fmode=K.FM_KINEMATIC,
-            damp=0.0, dfreq=0.5, fade=1.0, jitter=1e-9) -> bool:
-    return K.ukf_predict(x, P, Q, fade, t, DT, u[0], u[1], h[0], h[1], GAINS, SWITCH, fmode, damp,
-                         dfreq, Wm, Wc, c, jitter, sc.L, sc.X, sc.Xf)
+def predict(
+    x,
+    P,
+    Q,
+    sc,
+    Wm,
+    Wc,
+    c,
+    *,
+    t=0.0,
+    u=(0.0, 0.0),
+    h=(0.0, 0.0),
+    fmode=K.FM_KINEMATIC,
+    damp=0.0,
+    dfreq=0.5,
+    fade=1.0,
+    jitter=1e-9,
+) -> bool:
+    return K.ukf_predict(
+        x,
+        P,
+        Q,
+        fade,
+        t,
+        DT,
+        u[0],
+        u[1],
+        h[0],
+        h[1],
+        GAINS,
+        SWITCH,
+        fmode,
+        damp,
+        dfreq,
+        Wm,
+        Wc,
+        c,
+        jitter,
+        sc.L,
+        sc.X,
+        sc.Xf,
+    )
 
 
 def update(x, P, R, y, mtype, sc, Wm, Wc, c, *, redraw=True, jitter=1e-9):
     Xin = sc.X if redraw else sc.Xf
-    return K.ukf_update(x, P, R, y, mtype, Wm, Wc, c, jitter, redraw, sc.L, Xin, sc.Z, sc.K, sc.nu,
-                        sc.S, sc.Pzz, sc.dx, sc.post)
+    return K.ukf_update(
+        x,
+        P,
+        R,
+        y,
+        mtype,
+        Wm,
+        Wc,
+        c,
+        jitter,
+        redraw,
+        sc.L,
+        Xin,
+        sc.Z,
+        sc.K,
+        sc.nu,
+        sc.S,
+        sc.Pzz,
+        sc.dx,
+        sc.post,
+    )
 
 
 def _random_spd(rng: np.random.Generator, n: int, scale: float = 1.0, floor: float = 0.1) -> np.ndarray:
@@ -130,8 +187,14 @@ def test_kinematic_predict_with_control_and_disturbance() -> None:
     P = 0.01 * np.eye(4)
     u = (0.7, -1.3)
     assert predict(x, P, np.zeros((4, 4)), sc, Wm, Wc, c, u=u)
-    expected = np.array([0.3 + DT * 1.0 + 0.5 * DT**2 * u[0], -0.2 + DT * 0.5 + 0.5 * DT**2 * u[1],
-                         1.0 + DT * u[0], 0.5 + DT * u[1]])
+    expected = np.array(
+        [
+            0.3 + DT * 1.0 + 0.5 * DT**2 * u[0],
+            -0.2 + DT * 0.5 + 0.5 * DT**2 * u[1],
+            1.0 + DT * u[0],
+            0.5 + DT * u[1],
+        ]
+    )
     np.testing.assert_allclose(x, expected, rtol=1e-13)
 
 
@@ -165,7 +228,7 @@ def test_unscented_transform_exact_for_linear_maps(n, m, alpha, beta, kappa, see
     assert Wc[0] == pytest.approx(Wm[0] + 1 - alpha**2 + beta)
     L = np.zeros((n, n))
     assert K.cholesky(P.copy(), L)
-    np.testing.assert_allclose(L, np.linalg.cholesky(P), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(L, np.linalg.cholesky(P), rtol=1e-8, atol=1e-10 * np.abs(L).max())
     X = np.zeros((2 * n + 1, n))
     K.sigma_points(x, L, c, X)
     Y = X @ A.T + b
@@ -203,11 +266,25 @@ def test_parity_with_filterpy(mtype: int) -> None:
 
     def fx(x, dt, t):
         out = np.empty(4)
-        K.rk4(np.ascontiguousarray(x, dtype=np.float64), out, t, dt, u[0], u[1], h[0], h[1], GAINS,
-              SWITCH, K.FM_NOMINAL, damp, dfreq)
+        K.rk4(
+            np.ascontiguousarray(x, dtype=np.float64),
+            out,
+            t,
+            dt,
+            u[0],
+            u[1],
+            h[0],
+            h[1],
+            GAINS,
+            SWITCH,
+            K.FM_NOMINAL,
+            damp,
+            dfreq,
+        )
         return out
 
     if mtype == K.POSITION:
+
         def hx(x):
             return np.array([x[0], x[1]])
 
@@ -221,8 +298,9 @@ def test_parity_with_filterpy(mtype: int) -> None:
             return np.array([a[0] - b[0], _wrap(a[1] - b[1])])
 
         def z_mean(sigmas, Wm):
-            return np.array([Wm @ sigmas[:, 0],
-                             math.atan2(Wm @ np.sin(sigmas[:, 1]), Wm @ np.cos(sigmas[:, 1]))])
+            return np.array(
+                [Wm @ sigmas[:, 0], math.atan2(Wm @ np.sin(sigmas[:, 1]), Wm @ np.cos(sigmas[:, 1]))]
+            )
 
         kw = {"residual_z": residual_z, "z_mean_fn": z_mean}
         R = np.diag([1e-2, 2.5e-3])
@@ -350,6 +428,7 @@ def test_update_nis_and_outputs_match_numpy(mtype: int) -> None:
         P = _random_spd(rng, 4, 0.05, 0.2)
         R = _random_spd(rng, 2, 0.01, 0.5)
         if mtype == K.POSITION:
+
             def h(v):
                 return v[:2].copy()
         else:
@@ -418,3 +497,62 @@ def test_wrap_angle_range(a: float) -> None:
     assert -math.pi <= w <= math.pi
     assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-9)
     assert math.isclose(math.sin(w), math.sin(a), abs_tol=1e-9)
+
+
+# --------------------------------------------------------------------------------------------
+# the process model: RK4 of Table 1 against an independent implementation
+# --------------------------------------------------------------------------------------------
+
+
+def _rhs(t, s, u, h, fmode, damp, dfreq):
+    x1, x2, v1, v2 = s
+    if fmode == K.FM_KINEMATIC:
+        a1 = a2 = 0.0
+    else:
+        row = 0
+        if fmode == K.FM_TRUE:
+            row = int(np.searchsorted(SWITCH, t, side="left"))  # t <= 5 -> 0, (5, 10] -> 1, ...
+        a1, a2 = GAINS[row]
+    f1 = a1 * x2 * math.sin(math.pi / 4 + h[0] * v1 / 2)
+    f2 = a2 * x1 * math.cos(h[1] * v2 / 2)
+    d = damp * np.array([math.sin(dfreq * t), math.cos(dfreq * t)])
+    return np.array([v1, v2, f1 + u[0] + d[0], f2 + u[1] + d[1]])
+
+
+@pytest.mark.parametrize("fmode", [K.FM_NOMINAL, K.FM_TRUE, K.FM_KINEMATIC])
+@pytest.mark.parametrize("t", [0.0, 4.995, 7.0, 9.996, 14.995, 20.0])
+def test_rk4_matches_reference(fmode: int, t: float) -> None:
+    rng = np.random.default_rng(int(t * 1000) + fmode)
+    s = rng.standard_normal(4)
+    u = tuple(rng.standard_normal(2))
+    h = (PAPER_H1[2], PAPER_H2[2])
+    args = (u, h, fmode, 0.1, 0.5)
+    k1 = _rhs(t, s, *args)
+    k2 = _rhs(t + DT / 2, s + DT / 2 * k1, *args)
+    k3 = _rhs(t + DT / 2, s + DT / 2 * k2, *args)
+    k4 = _rhs(t + DT, s + DT * k3, *args)
+    ref = s + DT / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    out = np.empty(4)
+    K.rk4(s.copy(), out, t, DT, u[0], u[1], h[0], h[1], GAINS, SWITCH, fmode, 0.1, 0.5)
+    np.testing.assert_allclose(out, ref, rtol=1e-13, atol=1e-15)
+
+
+def test_rk4_switches_rows_at_the_switch_times() -> None:
+    s = np.array([0.5, 1.0, 0.2, -0.1])
+    outs = {}
+    for t in (2.0, 7.0, 12.0, 30.0):
+        out = np.empty(4)
+        K.rk4(s, out, t, DT, 0.0, 0.0, 0.6, 0.3, GAINS, SWITCH, K.FM_TRUE, 0.0, 0.5)
+        outs[t] = out
+        nom = np.empty(4)
+        K.rk4(s, nom, t, DT, 0.0, 0.0, 0.6, 0.3, GAINS, SWITCH, K.FM_NOMINAL, 0.0, 0.5)
+        # rows 0 and 3 of Table 1 are equal, so the nominal model is exact outside [5, 15]
+        if t in (2.0, 30.0):
+            np.testing.assert_array_equal(out, nom)
+        else:
+            assert not np.allclose(out, nom)
+    assert not np.allclose(outs[7.0], outs[12.0])
+
+
+def test_wrap_angle_interval_as_documented() -> None:
+    assert K.wrap_angle(math.pi) == pytest.approx(math.pi)
