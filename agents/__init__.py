@@ -1,0 +1,25 @@
+"""Built-in covariance tuners that drive the environments like any other policy.
+
+Every tuner has ``reset(env)`` and ``act(observations, infos) -> actions`` over the PettingZoo
+``ParallelEnv`` (dicts keyed by agent name); ``infos`` are those of the last ``reset``/``step``.
+
+* :class:`TabularQTuner`: the grid Q-learner of Algorithms 1-2 (literal and safe wiring).
+* :class:`NisBandTuner`: a NIS-band heuristic with covariance-matched R.
+* :class:`FixedCellTuner`, :class:`NearestOracleTuner`, :class:`RandomTuner`: baselines.
+"""
+
+from .base import Tuner
+from .baselines import FixedCellTuner, NearestOracleTuner, RandomTuner
+from .heuristic import NisBandTuner
+from .tabular_q import TabularQTuner, load_q_tables, save_q_tables
+
+__all__ = [
+    "FixedCellTuner",
+    "NearestOracleTuner",
+    "NisBandTuner",
+    "RandomTuner",
+    "TabularQTuner",
+    "Tuner",
+    "load_q_tables",
+    "save_q_tables",
+]

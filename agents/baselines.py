@@ -1,0 +1,101 @@
+"""Baseline tuners: a fixed cell, the nearest-cell oracle, random moves."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .base import core_of, require_action_mode
+
+__all__ = ["FixedCellTuner", "NearestOracleTuner", "RandomTuner"]
+
+def _towards(cell: tuple[int, int], target: tuple[int, int]) -> int:
+    """The move index that brings ``cell`` one step closer to ``target`` (Q first)."""
+    i, j = cell
+    ti, tj = target
+    if ti > i:
+        return 0
+    if ti < i:
+        return 1
+    if tj < j:
+        return 2
+    if tj > j:
+        return 3
+    return 4
+
+class FixedCellTuner:
+    """Hold one cell: ``action_mode="cell"`` sets it at once, ``"move"`` walks there and stays."""
+
+    def __init__(self, cell: tuple[int, int]) -> None:
+        self.cell = (int(cell[0]), int(cell[1]))
+
+    def reset(self, env: Any) -> None:
+        self.mode = require_action_mode(env, ("cell", "move"), "FixedCellTuner")
+        core = core_of(env)
+        C, D = core.grid_shape
+        if not (0 <= self.cell[0] < C and 0 <= self.cell[1] < D):
+            raise ValueError(f"cell={self.cell}: outside the {C}x{D} grid")
+        self.D = D
+
+    def act(self, observations: dict[str, Any], infos: dict[str, dict[str, Any]]) -> dict[str, Any]:
+        if self.mode == "cell":
+            return {a: self.cell[0] * self.D + self.cell[1] for a in observations}
+        return {a: _towards(tuple(infos[a]["cell"]), self.cell) for a in observations}
+
+class NearestOracleTuner:
+    """The grid cell (or, in continuous mode, the log scales) nearest the episode's true Q and R.
+
+    Privileged: it reads the true noise of the running episode from the env's core. On the
+    velocity-structured default grid the true Q is a multiple of Q_shape; where it is not (the
+    paper's q*I4 grid) the scale is the geometric mean of diag(Q_true) / diag(Q_shape). The
+    exact oracle (the true matrices themselves) is ``simulate(cfg, "oracle")``.
+    """
+
+    def reset(self, env: Any) -> None:
+        self.mode = require_action_mode(env, ("cell", "move", "continuous"), "NearestOracleTuner")
+        self.core = core_of(env)
+        self.env = env
+
+    def _target(self) -> tuple[np.ndarray, np.ndarray]:
+        cfg = self.core.cfg
+        st = self.core.state
+        Qs = np.diag(np.asarray(cfg.grid.Q_shape))
+        Rs = np.diag(np.asarray(cfg.grid.R_shape))
+        q = np.diag(st.Q_true[0])
+        r = np.diag(st.R_true[0])
+        with np.errstate(divide="ignore"):
+            lq = float(np.mean(np.log10(np.maximum(q, 1e-300) / Qs)))
+            lr = float(np.mean(np.log10(np.maximum(r, 1e-300) / Rs)))
+        log_q = np.log10(np.asarray(cfg.grid.q_values))
+        log_r = np.log10(np.asarray(cfg.grid.r_values))
+        return np.array([lq, lr]), np.array([int(np.argmin(np.abs(log_q - lq))), int(np.argmin(np.abs(log_r - lr)))])
+
+    def act(self, observations: dict[str, Any], infos: dict[str, dict[str, Any]]) -> dict[str, Any]:
+        logs, cell = self._target()
+        if self.mode == "cell":
+            D = self.core.grid_shape[1]
+            return {a: int(cell[0] * D + cell[1]) for a in observations}
+        if self.mode == "move":
+            return {a: _towards(tuple(infos[a]["cell"]), (int(cell[0]), int(cell[1]))) for a in observations}
+        lo = self.core._lo
+        hi = self.core._hi
+        act = np.clip(2.0 * (logs - lo) / (hi - lo) - 1.0, -1.0, 1.0).astype(np.float32)
+        return {a: act.copy() for a in observations}
+
+class RandomTuner:
+    """Uniformly random actions from the env's action space, from its own seeded generator."""
+
+    def __init__(self, seed: int | None = 0) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, env: Any) -> None:
+        self.space = env.action_space(env.possible_agents[0])
+        self.mode = core_of(env).action_mode
+
+    def act(self, observations: dict[str, Any], infos: dict[str, dict[str, Any]]) -> dict[str, Any]:
+        if self.mode == "continuous":
+            return {a: self.rng.uniform(-1, 1, 2).astype(np.float32) for a in observations}
+        n = int(self.space.n)
+        return {a: int(self.rng.integers(0, n)) for a in observations}
+
