@@ -10,6 +10,7 @@ from .base import core_of, require_action_mode
 
 __all__ = ["FixedCellTuner", "NearestOracleTuner", "RandomTuner"]
 
+
 def _towards(cell: tuple[int, int], target: tuple[int, int]) -> int:
     """The move index that brings ``cell`` one step closer to ``target`` (Q first)."""
     i, j = cell
@@ -23,6 +24,7 @@ def _towards(cell: tuple[int, int], target: tuple[int, int]) -> int:
     if tj > j:
         return 3
     return 4
+
 
 class FixedCellTuner:
     """Hold one cell: ``action_mode="cell"`` sets it at once, ``"move"`` walks there and stays."""
@@ -42,6 +44,7 @@ class FixedCellTuner:
         if self.mode == "cell":
             return {a: self.cell[0] * self.D + self.cell[1] for a in observations}
         return {a: _towards(tuple(infos[a]["cell"]), self.cell) for a in observations}
+
 
 class NearestOracleTuner:
     """The grid cell (or, in continuous mode, the log scales) nearest the episode's true Q and R.
@@ -69,7 +72,9 @@ class NearestOracleTuner:
             lr = float(np.mean(np.log10(np.maximum(r, 1e-300) / Rs)))
         log_q = np.log10(np.asarray(cfg.grid.q_values))
         log_r = np.log10(np.asarray(cfg.grid.r_values))
-        return np.array([lq, lr]), np.array([int(np.argmin(np.abs(log_q - lq))), int(np.argmin(np.abs(log_r - lr)))])
+        return np.array([lq, lr]), np.array(
+            [int(np.argmin(np.abs(log_q - lq))), int(np.argmin(np.abs(log_r - lr)))]
+        )
 
     def act(self, observations: dict[str, Any], infos: dict[str, dict[str, Any]]) -> dict[str, Any]:
         logs, cell = self._target()
@@ -82,6 +87,7 @@ class NearestOracleTuner:
         hi = self.core._hi
         act = np.clip(2.0 * (logs - lo) / (hi - lo) - 1.0, -1.0, 1.0).astype(np.float32)
         return {a: act.copy() for a in observations}
+
 
 class RandomTuner:
     """Uniformly random actions from the env's action space, from its own seeded generator."""
@@ -98,4 +104,3 @@ class RandomTuner:
             return {a: self.rng.uniform(-1, 1, 2).astype(np.float32) for a in observations}
         n = int(self.space.n)
         return {a: int(self.rng.integers(0, n)) for a in observations}
-

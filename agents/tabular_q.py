@@ -44,8 +44,15 @@ class TabularQTuner:
         seed: seed of the learner's own generator (epsilon-greedy draws and random ties).
     """
 
-    def __init__(self, shared: bool = False, alpha: float | None = None, gamma: float | None = None,
-                 epsilon: float | None = None, learn: bool = True, seed: int | None = 0) -> None:
+    def __init__(
+        self,
+        shared: bool = False,
+        alpha: float | None = None,
+        gamma: float | None = None,
+        epsilon: float | None = None,
+        learn: bool = True,
+        seed: int | None = 0,
+    ) -> None:
         for name, v in (("alpha", alpha), ("gamma", gamma), ("epsilon", epsilon)):
             if v is not None and not (0.0 <= float(v) <= 1.0):
                 raise ValueError(f"{name}={v!r}: must lie in [0, 1]")
@@ -75,14 +82,20 @@ class TabularQTuner:
 
     def _per_agent(self) -> np.ndarray:
         assert self.tables is not None
-        return np.broadcast_to(self.tables, (len(self.agents), *self.tables.shape[1:])) if self.shared else self.tables
+        return (
+            np.broadcast_to(self.tables, (len(self.agents), *self.tables.shape[1:]))
+            if self.shared
+            else self.tables
+        )
 
     def _update(self, s: np.ndarray, a: np.ndarray, r: np.ndarray) -> None:
         assert self.tables is not None
         if self.shared:
             # agents update the shared table one after another (deterministic order)
             for k in range(s.shape[0]):
-                self.tables = QL.q_update(self.tables, s[k : k + 1], a[k : k + 1], r[k : k + 1], self.alpha, self.gamma)
+                self.tables = QL.q_update(
+                    self.tables, s[k : k + 1], a[k : k + 1], r[k : k + 1], self.alpha, self.gamma
+                )
         else:
             self.tables = QL.q_update(self.tables, s, a, r, self.alpha, self.gamma)
 
@@ -118,8 +131,12 @@ def save_q_tables(path: str, tuner: TabularQTuner, meta: dict[str, Any] | None =
     """Write the tuner's tables atomically (temporary file, then rename) as ``.npz``."""
     if tuner.tables is None:
         raise ValueError("tuner has no tables yet: run it on an env first")
-    header = {"format_version": FORMAT_VERSION, "shared": tuner.shared, "shape": list(tuner.tables.shape),
-              **(meta or {})}
+    header = {
+        "format_version": FORMAT_VERSION,
+        "shared": tuner.shared,
+        "shape": list(tuner.tables.shape),
+        **(meta or {}),
+    }
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=d, suffix=".npz.tmp")
@@ -150,9 +167,13 @@ def load_q_tables(path: str, tuner: TabularQTuner | None = None) -> TabularQTune
     except Exception as e:  # zipfile.BadZipFile, KeyError, EOFError, json errors, ...
         raise ValueError(f"{path}: not a readable Q-table file ({type(e).__name__}: {e})") from None
     if header.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{path}: format version {header.get('format_version')!r}, expected {FORMAT_VERSION}")
+        raise ValueError(
+            f"{path}: format version {header.get('format_version')!r}, expected {FORMAT_VERSION}"
+        )
     if list(tables.shape) != header.get("shape") or tables.ndim != 4 or tables.shape[-1] != 5:
-        raise ValueError(f"{path}: table shape {tables.shape} does not match its header {header.get('shape')}")
+        raise ValueError(
+            f"{path}: table shape {tables.shape} does not match its header {header.get('shape')}"
+        )
     if not np.all(np.isfinite(tables)):
         raise ValueError(f"{path}: tables contain non-finite values")
     tuner = tuner or TabularQTuner(shared=bool(header.get("shared", False)))

@@ -6,9 +6,13 @@ Public API::
     mre.list_scenarios()
     cfg = mre.get_scenario("default/uncertain-dynamics", tuning__period=10)
     res = mre.simulate(cfg, estimator="rukf", seed=0)
+    par = mre.parallel_env(scenario="paper/comm-delay", action_mode="move")   # PettingZoo
+    env = gymnasium.make("mas_rukf_env/CovarianceTuning-v0", action_mode="cell")
 """
 
 from __future__ import annotations
+
+import gymnasium
 
 from .config import (
     AUKFConfig,
@@ -23,12 +27,23 @@ from .config import (
     ScenarioConfig,
     TuningConfig,
 )
+from .envs.parallel import env, parallel_env, raw_env
 from .scenarios import get_scenario, list_scenarios, register_scenario
 from .simulate import SimResult, simulate
 
 __version__ = "0.1.0"
 
+ENV_ID = "mas_rukf_env/CovarianceTuning-v0"
+if ENV_ID not in gymnasium.registry:
+    gymnasium.register(
+        ENV_ID,
+        entry_point="mas_rukf_env.envs.gym_env:CovarianceTuningEnv",
+        vector_entry_point="mas_rukf_env.envs.vector:CovarianceTuningVectorEnv",
+        max_episode_steps=None,  # the environment truncates itself at the horizon
+    )
+
 __all__ = [
+    "ENV_ID",
     "AUKFConfig",
     "ControllerConfig",
     "FaultConfig",
@@ -42,8 +57,11 @@ __all__ = [
     "SimResult",
     "TuningConfig",
     "__version__",
+    "env",
     "get_scenario",
     "list_scenarios",
+    "parallel_env",
+    "raw_env",
     "register_scenario",
     "simulate",
 ]

@@ -43,7 +43,8 @@ class SimResult:
     aem_true, rem_true ``(N,)`` the same on true states; rmse ``(N,)`` true position estimation
     RMSE over agents; tracking ``(N,)`` true tracking error over agents;
     cells ``(P, A, 2)`` output filter's grid cell per period (-1 when not a grid cell);
-    probe_cells ``(P, A, 2)``; rewards ``(P, A)`` learner rewards; nis, nees ``(P, A)`` output
+    probe_cells ``(P, A, 2)``; rewards ``(P, A)`` the learner's rewards (``rukf``) or the
+    env's rewards (a policy); nis, nees ``(P, A)`` output
     filter's mean NIS/NEES per period; diverged, t_div; wall_time (s, the episode loop only);
     q_table ``(A, C, D, 5)`` for ``rukf``.
     """

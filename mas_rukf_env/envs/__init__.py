@@ -1,0 +1,54 @@
+"""Environment front ends, all thin adapters over :class:`~mas_rukf_env.envs.base.TuningCore`.
+
+* :class:`MasRukfParallelEnv` (PettingZoo ``ParallelEnv``), :func:`parallel_env`, :func:`env`,
+  :func:`raw_env` (AEC).
+* :class:`CovarianceTuningEnv` (Gymnasium, centralised), ``"mas_rukf_env/CovarianceTuning-v0"``.
+* :class:`CovarianceTuningVectorEnv` (native Gymnasium ``VectorEnv``).
+* :class:`SB3ParameterSharingVecEnv`, :func:`make_sb3_env` (Stable-Baselines3; imported lazily
+  because it imports torch).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .base import (
+    ACTION_MODES,
+    OBS_DIM,
+    OBS_FEATURES,
+    OBS_HIGH,
+    OBS_LOW,
+    REWARD_MODES,
+    TuningCore,
+    make_config,
+)
+from .gym_env import CovarianceTuningEnv
+from .parallel import MasRukfParallelEnv, env, parallel_env, raw_env
+from .vector import CovarianceTuningVectorEnv
+
+__all__ = [
+    "ACTION_MODES",
+    "OBS_DIM",
+    "OBS_FEATURES",
+    "OBS_HIGH",
+    "OBS_LOW",
+    "REWARD_MODES",
+    "CovarianceTuningEnv",
+    "CovarianceTuningVectorEnv",
+    "MasRukfParallelEnv",
+    "SB3ParameterSharingVecEnv",
+    "TuningCore",
+    "env",
+    "make_config",
+    "make_sb3_env",
+    "parallel_env",
+    "raw_env",
+]
+
+
+def __getattr__(name: str) -> Any:
+    if name in ("SB3ParameterSharingVecEnv", "make_sb3_env"):
+        from . import sb3
+
+        return getattr(sb3, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,595 @@
+"""The one batched adapter between the closed-loop core and every environment front end.
+
+:class:`TuningCore` holds a batch of B scenarios (one :class:`~mas_rukf_env.core.sim.SimState`
+batch and one :class:`~mas_rukf_env.core.rng.NoiseStreams` per scenario), turns per-agent actions
+into a :class:`~mas_rukf_env.core.sim.FilterChoice`, calls :func:`mas_rukf_env.core.sim.step`
+once per environment step for the whole (sub-)batch and returns observations, rewards, flags and
+infos as batched arrays ``(B, A, ...)``. The PettingZoo and Gymnasium single environments are a
+batch of one, the vector environment a batch of N, the SB3 adapter wraps the vector environment.
+
+The RUKF wiring copies the ``"rukf"`` branch of :func:`mas_rukf_env.simulate.simulate`:
+
+* ``cfg.tuning.mode == "literal"``: the grid (probe) UKF uses the output filter's cell
+  (Algorithm 1: both use s') and is reset to the nominal UKF after every period
+  (``sync_filter(state, PROBE, NOM)``, line 20).
+* ``cfg.tuning.mode == "safe"``: the probe uses the output cell moved by a uniform random move
+  drawn from the scenario's ``streams.probe`` (``integers(0, 5, size=A)``; ``cfg.tuning.probe ==
+  "same"``: no move) and is reset to the output filter at the start of every period
+  (``sync_filter(state, PROBE, OUT)``).
+
+Because every scenario owns its noise streams, a batch of N scenarios seeded s_0..s_{N-1} gives
+exactly the trajectories of N batches of one with those seeds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from ..config import ScenarioConfig, as_array
+from ..core import grid as G
+from ..core import metrics as M
+from ..core import sim
+from ..core.kernel import NOM, OUT, PROBE
+from ..core.rewards import probe_advantage
+from ..core.rng import NoiseStreams, make_streams
+from ..scenarios import get_scenario
+
+__all__ = [
+    "ACTION_MODES",
+    "DEFAULT_SCENARIO",
+    "OBS_DIM",
+    "OBS_FEATURES",
+    "OBS_HIGH",
+    "OBS_LOW",
+    "REWARD_MODES",
+    "TuningCore",
+    "make_config",
+]
+
+DEFAULT_SCENARIO = "default/uncertain-dynamics"
+ACTION_MODES = ("move", "cell", "continuous")
+REWARD_MODES = ("innovation", "nis", "error")
+
+# Per-agent observation layout (index: name, bounds). Values are clipped into the bounds.
+OBS_FEATURES = (
+    "cell_q",  # 0: output cell's Q index normalised to [-1, 1] (continuous: normalised log10 q)
+    "cell_r",  # 1: output cell's R index normalised to [-1, 1] (continuous: normalised log10 r)
+    "probe_q",  # 2: probe cell's Q index, normalised the same way
+    "probe_r",  # 3: probe cell's R index
+    "log_energy_out",  # 4: log10 mean innovation energy nu'nu per measurement, output filter
+    "log_energy_probe",  # 5: ... probe (grid) UKF
+    "log_energy_nom",  # 6: ... nominal UKF
+    "nis_out",  # 7: mean NIS of the output filter over the period
+    "nis_probe",  # 8: mean NIS of the probe
+    "last_reward",  # 9: this agent's last reward
+    "time",  # 10: fraction of the episode elapsed
+    "meas_frac",  # 11: fraction of the period's plant steps with a measurement
+)
+OBS_DIM = len(OBS_FEATURES)
+OBS_LOW = np.array([-1, -1, -1, -1, -10, -10, -10, 0, 0, -100, 0, 0], dtype=np.float32)
+OBS_HIGH = np.array([1, 1, 1, 1, 10, 10, 10, 100, 100, 100, 1, 1], dtype=np.float32)
+OBS_LOW.setflags(write=False)
+OBS_HIGH.setflags(write=False)
+_OBS_LOW64 = OBS_LOW.astype(np.float64)
+_OBS_HIGH64 = OBS_HIGH.astype(np.float64)
+
+# Rewards are clipped into [-REWARD_CLIP, REWARD_CLIP] (the paper's energy difference is unbounded).
+REWARD_CLIP = 1e6
+_TINY = 1e-30
+# filter order of the energy features: output, probe, nominal
+_EORDER = [OUT, PROBE, NOM]
+
+# info keys: per scenario (B,) and per agent (B, A, ...)
+SCENARIO_INFO_KEYS = ("aem_est", "rem_est", "t_div", "diverged", "time", "period")
+AGENT_INFO_KEYS = (
+    "rmse",
+    "tracking_error",
+    "nis",
+    "postfit",
+    "hph",
+    "reward",
+    "probe_advantage",
+    "cell",
+    "probe_cell",
+    "prev_cell",
+    "probe_base",
+    "probe_move",
+    "log_scales",
+    "probe_log_scales",
+)
+
+
+def make_config(
+    scenario: str | ScenarioConfig = DEFAULT_SCENARIO,
+    randomize: bool | None = None,
+    split: str | None = None,
+    **overrides: Any,
+) -> ScenarioConfig:
+    """The scenario an environment runs: a preset name or a config, with overrides applied.
+
+    ``overrides`` are :func:`mas_rukf_env.scenarios.get_scenario` keys (``plant__horizon=2.0``);
+    ``randomize`` and ``split`` (``"train"``/``"test"``), when given, override
+    ``cfg.randomization.enabled`` and ``cfg.randomization.split``.
+    """
+    if not isinstance(scenario, str | ScenarioConfig):
+        raise ValueError(f"scenario={scenario!r}: must be a preset name or a ScenarioConfig")
+    cfg = get_scenario(scenario, **overrides)
+    if split is not None and split not in ("train", "test"):
+        raise ValueError(f"split={split!r}: must be 'train', 'test' or None")
+    if randomize is not None and not isinstance(randomize, bool | np.bool_):
+        raise ValueError(f"randomize={randomize!r}: must be a bool or None")
+    rnd = cfg.randomization
+    if randomize is not None:
+        rnd = dataclasses.replace(rnd, enabled=bool(randomize))
+    if split is not None:
+        rnd = dataclasses.replace(rnd, split=split)
+    if rnd is not cfg.randomization:
+        cfg = dataclasses.replace(cfg, randomization=rnd)
+    return cfg
+
+
+def _affine(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(scale, offset) mapping [lo, hi] onto [-1, 1] per component (0 where lo == hi)."""
+    span = hi - lo
+    scale = np.where(span > 0, 2.0 / np.where(span > 0, span, 1.0), 0.0)
+    return scale, np.where(span > 0, -1.0 - lo * scale, 0.0)
+
+
+def _finite(v: np.ndarray, big: float = 1e12) -> np.ndarray:
+    """``v`` with non-finite values replaced by +-big (cheap when all are finite)."""
+    if np.isfinite(v).all():
+        return v
+    return np.nan_to_num(v, nan=big, posinf=big, neginf=-big)
+
+
+class TuningCore:
+    """A batch of B covariance-tuning episodes over one scenario; every front end adapts this.
+
+    Args:
+        cfg: the scenario.
+        batch_size: B, the number of scenarios stepped together.
+        action_mode: ``"move"`` (Discrete(5) per agent, :data:`mas_rukf_env.core.grid.MOVES`
+            from the current output cell), ``"cell"`` (Discrete(C*D), absolute cell
+            ``i * D + j``) or ``"continuous"`` (Box(-1, 1, (2,)) mapped linearly onto the grid's
+            log10 ranges of the Q and R scales).
+        reward_mode: ``"innovation"``, ``"nis"`` or ``"error"`` (see the environments' docs).
+        divergence_penalty: every agent's reward in the period the loop diverges.
+        nis_target: m of the ``"nis"`` reward -|NIS - m| (the measurement dimension, 2).
+        max_cycles: cap on the episode length in decision periods (default ``cfg.n_periods``).
+        record: ask the core for per-plant-step records (``last_output.x``, ``x_hat``, ``u``).
+
+    Arrays (B scenarios, A agents, D = :data:`OBS_DIM`): ``obs (B, A, D)`` float32;
+    ``cells, probe_cells, prev_cells (B, A, 2)`` int; ``log_scales (B, A, 2)`` (log10 q, log10 r)
+    of the output filter; ``periods (B,)``; ``done (B,)``.
+    """
+
+    def __init__(
+        self,
+        cfg: ScenarioConfig,
+        batch_size: int = 1,
+        action_mode: str = "move",
+        reward_mode: str = "innovation",
+        divergence_penalty: float = -10.0,
+        nis_target: float = 2.0,
+        max_cycles: int | None = None,
+        record: bool = False,
+    ) -> None:
+        if not isinstance(cfg, ScenarioConfig):
+            raise ValueError(f"cfg={cfg!r}: must be a ScenarioConfig")
+        if not isinstance(batch_size, int | np.integer) or batch_size < 1:
+            raise ValueError(f"batch_size={batch_size!r}: must be an integer >= 1")
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode={action_mode!r}: must be one of {list(ACTION_MODES)}")
+        if reward_mode not in REWARD_MODES:
+            raise ValueError(f"reward_mode={reward_mode!r}: must be one of {list(REWARD_MODES)}")
+        pen = float(divergence_penalty)
+        if not math.isfinite(pen):
+            raise ValueError(f"divergence_penalty={divergence_penalty!r}: must be finite")
+        tgt = float(nis_target)
+        if not math.isfinite(tgt) or tgt < 0:
+            raise ValueError(f"nis_target={nis_target!r}: must be finite and >= 0")
+        self.cfg = cfg
+        self.batch_size = B = int(batch_size)
+        self.n_agents = A = cfg.n_agents
+        self.action_mode = action_mode
+        self.reward_mode = reward_mode
+        self.divergence_penalty = pen
+        self.nis_target = tgt
+        if max_cycles is not None and (not isinstance(max_cycles, int | np.integer) or max_cycles < 1):
+            raise ValueError(f"max_cycles={max_cycles!r}: must be an integer >= 1 or None")
+        self.max_cycles = max_cycles
+        self.record = bool(record)
+        # the PeriodOutput of the last step() (rows: the scenarios that call stepped)
+        self._last_output: sim.PeriodOutput | None = None
+        self.grid_shape = (C, D) = cfg.grid.shape
+        (self._lq, self._hq), (self._lr, self._hr) = G.log_range(cfg.grid)
+        self._lo = np.array([self._lq, self._lr])
+        self._hi = np.array([self._hq, self._hr])
+        # one grid step in log10 space (the continuous safe probe's move)
+        self._log_step = np.array(
+            [(self._hq - self._lq) / max(C - 1, 1), (self._hr - self._lr) / max(D - 1, 1)]
+        )
+        self._log_q = np.log10(as_array(cfg.grid.q_values))
+        self._log_r = np.log10(as_array(cfg.grid.r_values))
+        # (C, D, 2) log10 scales of every cell; affine maps of cells / log scales onto [-1, 1]
+        self._log_table = np.stack(np.meshgrid(self._log_q, self._log_r, indexing="ij"), axis=-1)
+        self._cell_affine = _affine(np.zeros(2), np.array([C - 1.0, D - 1.0]))
+        self._log_affine = _affine(self._lo, self._hi)
+
+        if action_mode == "move":
+            self.agent_action_space: spaces.Space = spaces.Discrete(len(G.MOVES))
+        elif action_mode == "cell":
+            self.agent_action_space = spaces.Discrete(C * D)
+        else:
+            self.agent_action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+        self.agent_observation_space = spaces.Box(OBS_LOW.copy(), OBS_HIGH.copy(), dtype=np.float32)
+
+        self.streams: list[NoiseStreams | None] = [None] * B
+        self._roots: list[np.random.SeedSequence | None] = [None] * B
+        self._state: sim.SimState | None = None
+        init = np.array(cfg.grid.init_cell, dtype=np.int64)
+        self.cells = np.broadcast_to(init, (B, A, 2)).copy()
+        self.probe_cells = self.cells.copy()
+        self.prev_cells = self.cells.copy()
+        self.probe_moves = np.full((B, A), -1, dtype=np.int64)
+        self.log_scales = self._cell_log(self.cells)
+        self.probe_log_scales = self.log_scales.copy()
+        self.last_reward = np.zeros((B, A))
+        self.periods = np.zeros(B, dtype=np.int64)
+        self.done = np.zeros(B, dtype=bool)
+        self.ready = np.zeros(B, dtype=bool)  # reset and not done: may step
+        self.obs = np.zeros((B, A, OBS_DIM), dtype=np.float32)
+        self.last_nis = np.zeros((B, A, 3))
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def started(self) -> bool:
+        """Whether the batch has been reset at least once."""
+        return self._state is not None
+
+    @property
+    def state(self) -> sim.SimState:
+        """The batch's closed-loop state (privileged: true states, filters); after ``reset``."""
+        if self._state is None:
+            raise RuntimeError("the environment has no state yet: call reset() first")
+        return self._state
+
+    @property
+    def last_output(self) -> sim.PeriodOutput:
+        """The :class:`~mas_rukf_env.core.sim.PeriodOutput` of the last ``step`` (rows: the
+        scenarios it stepped); with ``record=True`` it holds the per-plant-step records."""
+        if self._last_output is None:
+            raise RuntimeError("no step() since the last full reset()")
+        return self._last_output
+
+    @property
+    def episode_length(self) -> int:
+        """Decision periods per episode: ``cfg.n_periods``, capped by ``max_cycles``."""
+        n = self.cfg.n_periods
+        return n if self.max_cycles is None else max(1, min(n, int(self.max_cycles)))
+
+    def _cell_log(self, cells: np.ndarray) -> np.ndarray:
+        return self._log_table[cells[..., 0], cells[..., 1]]
+
+    def _nearest_cell(self, log_scales: np.ndarray) -> np.ndarray:
+        C, D = self.grid_shape
+        idx = np.rint((log_scales - self._lo) / np.where(self._log_step > 0, self._log_step, 1.0))
+        idx = idx.astype(np.int64)
+        idx[..., 0] = np.clip(idx[..., 0], 0, C - 1)
+        idx[..., 1] = np.clip(idx[..., 1], 0, D - 1)
+        return idx
+
+    def _normalised_point(self, cells: np.ndarray, log_scales: np.ndarray) -> np.ndarray:
+        """Cells (discrete modes) or log scales (continuous) mapped to [-1, 1], ``(..., 2)``."""
+        if self.action_mode == "continuous":
+            return log_scales * self._log_affine[0] + self._log_affine[1]
+        return cells * self._cell_affine[0] + self._cell_affine[1]
+
+    @staticmethod
+    def _infer_move(prev: np.ndarray, new: np.ndarray) -> np.ndarray:
+        """The move index taking ``prev`` to ``new`` (``(..., 2)``), -1 when no single move does."""
+        d = new - prev
+        match = np.all(d[..., None, :] == G.MOVES, axis=-1)
+        return np.where(match.any(axis=-1), np.argmax(match, axis=-1), -1).astype(np.int64)
+
+    def _index(self, index: np.ndarray | Sequence[int] | None) -> tuple[np.ndarray, bool]:
+        if index is None:
+            return np.arange(self.batch_size), True
+        idx = np.asarray(index, dtype=np.int64).reshape(-1)
+        if idx.size and (idx.min() < 0 or idx.max() >= self.batch_size):
+            raise ValueError(f"index={index!r}: scenario indices must lie in [0, {self.batch_size})")
+        if np.unique(idx).size != idx.size:
+            raise ValueError(f"index={index!r}: repeated scenario index")
+        full = idx.size == self.batch_size and bool(np.all(idx == np.arange(self.batch_size)))
+        return idx, full
+
+    # ------------------------------------------------------------------ actions
+    def check_actions(self, actions: Any, n: int) -> np.ndarray:
+        """Validate a batch of actions for ``n`` scenarios and return them as an array.
+
+        Discrete modes: integers ``(n, A)`` inside the space; continuous: finite reals
+        ``(n, A, 2)`` in [-1, 1]. Raises ``ValueError`` naming the problem; changes nothing.
+        """
+        A = self.n_agents
+        try:
+            arr = np.asarray(actions)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"actions: cannot be read as an array ({e})") from None
+        if self.action_mode == "continuous":
+            shape: tuple[int, ...] = (n, A, 2)
+            if arr.dtype.kind not in "fiu":
+                raise ValueError(f"actions: expected real numbers (float), got dtype {arr.dtype}")
+        else:
+            shape = (n, A)
+            if arr.dtype.kind not in "iu":
+                raise ValueError(
+                    f"actions: expected integers for action_mode={self.action_mode!r}, got dtype {arr.dtype}"
+                )
+        if arr.shape != shape:
+            raise ValueError(f"actions: expected shape {shape}, got {arr.shape}")
+        if self.action_mode == "continuous":
+            a = arr.astype(np.float64)
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"actions: must be finite, got {arr.tolist()}")
+            if np.any(a < -1.0) or np.any(a > 1.0):
+                raise ValueError(f"actions: must lie in [-1, 1], got {arr.tolist()}")
+            return a
+        nmax = int(self.agent_action_space.n)  # type: ignore[attr-defined]
+        a = arr.astype(np.int64)
+        if np.any(a < 0) or np.any(a >= nmax):
+            raise ValueError(f"actions: must be integers in [0, {nmax}), got {arr.tolist()}")
+        return a
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self, index: np.ndarray | Sequence[int] | None = None, seeds: Sequence[int | None] | None = None
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Start new episodes in scenarios ``index`` (default all).
+
+        ``seeds[k]`` (an int) restarts scenario ``index[k]`` from ``make_streams(seed)``; ``None``
+        continues that scenario's seed sequence (fresh entropy if it was never seeded), so a
+        seeded reset followed by unseeded resets is reproducible. Returns observations
+        ``(n, A, D)`` and infos of the reset scenarios.
+        """
+        idx, full = self._index(index)
+        if seeds is None:
+            seeds = [None] * idx.size
+        if len(seeds) != idx.size:
+            raise ValueError(f"seeds: expected {idx.size} seeds, got {len(seeds)}")
+        for s in seeds:
+            if s is not None and (not isinstance(s, int | np.integer) or isinstance(s, bool) or s < 0):
+                raise ValueError(f"seed={s!r}: must be a non-negative integer or None")
+        if self._state is None and not full:
+            raise RuntimeError("the first reset must reset every scenario of the batch")
+        streams = []
+        for b, s in zip(idx, seeds):
+            root = self._roots[b]
+            if s is not None or root is None:
+                root = self._roots[b] = np.random.SeedSequence(None if s is None else int(s))
+                self.streams[b] = make_streams(root)
+            else:
+                self.streams[b] = make_streams(root.spawn(1)[0])
+            streams.append(self.streams[b])
+        new = sim.init(self.cfg, streams)
+        self._state = new if full or self._state is None else self._state.put(idx, new)
+        if full:
+            self._last_output = None
+        C0 = np.broadcast_to(np.array(self.cfg.grid.init_cell, dtype=np.int64), (idx.size, self.n_agents, 2))
+        for arr in (self.cells, self.probe_cells, self.prev_cells):
+            arr[idx] = C0
+        self.log_scales[idx] = self._cell_log(C0)
+        self.probe_log_scales[idx] = self.log_scales[idx]
+        self.probe_moves[idx] = -1
+        self.last_reward[idx] = 0.0
+        self.last_nis[idx] = 0.0
+        self.periods[idx] = 0
+        self.done[idx] = False
+        self.ready[idx] = True
+        obs = np.zeros((idx.size, self.n_agents, OBS_DIM))
+        point = self._normalised_point(self.cells[idx], self.log_scales[idx])
+        obs[..., 0:2] = point
+        obs[..., 2:4] = point
+        obs[..., 11] = 1.0
+        self.obs[idx] = self._clip_obs(obs)
+        return self.obs[idx].copy(), self._infos(
+            idx, new, None, np.zeros((idx.size, self.n_agents)), np.zeros((idx.size, self.n_agents))
+        )
+
+    # ------------------------------------------------------------------ step
+    def step(
+        self, actions: Any, index: np.ndarray | Sequence[int] | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """One decision period for scenarios ``index`` (default all) with ``actions``.
+
+        ``actions``: ``(n, A)`` integers or ``(n, A, 2)`` reals (see :meth:`check_actions`).
+        Returns ``obs (n, A, D)`` float32, ``rewards (n, A)`` float64, ``terminated (n,)``,
+        ``truncated (n,)`` and infos (arrays with leading axis n). Raises ``RuntimeError`` for a
+        scenario that was not reset or whose episode ended, and ``ValueError`` for bad actions,
+        before anything changes.
+        """
+        idx, full = self._index(index)
+        if self._state is None or not np.all(self.ready[idx]):
+            bad = idx[~self.ready[idx]]
+            raise RuntimeError(
+                f"step() on scenario(s) {bad.tolist()} whose episode has ended or not started: "
+                "call reset() first"
+            )
+        a = self.check_actions(actions, idx.size)
+        cfg = self.cfg
+        shape = self.grid_shape
+        A = self.n_agents
+        prev = self.cells[idx]
+        # the output filter's covariances for the coming period
+        if self.action_mode == "move":
+            out_cell = G.apply_move(prev, a, shape)
+            out_log = self._cell_log(out_cell)
+        elif self.action_mode == "cell":
+            out_cell = G.index_cell(a, shape)
+            out_log = self._cell_log(out_cell)
+        else:
+            out_log = self._lo + (a + 1.0) * 0.5 * (self._hi - self._lo)
+            out_cell = self._nearest_cell(out_log)
+        streams = [self.streams[b] for b in idx]
+        # the probe (grid) UKF, wired as simulate(estimator="rukf") does
+        if cfg.tuning.mode == "literal":
+            probe_cell, probe_log, base = out_cell, out_log, prev
+            pm = a.copy() if self.action_mode == "move" else self._infer_move(prev, out_cell)
+        else:
+            if cfg.tuning.probe == "random-move":
+                pm = np.stack([st.probe.integers(0, 5, size=A) for st in streams]).astype(np.int64)  # type: ignore[union-attr]
+            else:
+                pm = np.full((idx.size, A), 4, dtype=np.int64)
+            base = out_cell
+            if self.action_mode == "continuous":
+                probe_log = np.clip(out_log + G.MOVES[pm] * self._log_step, self._lo, self._hi)
+                probe_cell = self._nearest_cell(probe_log)
+            else:
+                probe_cell = G.apply_move(out_cell, pm, shape)
+                probe_log = self._cell_log(probe_cell)
+        if self.action_mode == "continuous":
+            Qo, Ro = G.scale_matrices(cfg.grid, out_log[..., 0], out_log[..., 1])
+            Qp, Rp = G.scale_matrices(cfg.grid, probe_log[..., 0], probe_log[..., 1])
+        else:
+            Qo, Ro = G.cell_matrices(cfg.grid, out_cell)
+            Qp, Rp = G.cell_matrices(cfg.grid, probe_cell)
+        sub = self._state if full else self._state.take(idx)
+        if cfg.tuning.mode == "safe":
+            sub = sim.sync_filter(sub, PROBE, OUT)
+        sub, out = sim.step(sub, sim.FilterChoice(Qo, Ro, Qp, Rp), streams, cfg, record=self.record)  # type: ignore[arg-type]
+        if cfg.tuning.mode == "literal":
+            sub = sim.sync_filter(sub, PROBE, NOM)  # Algorithm 1 line 20
+        self._state = sub if full else self._state.put(idx, sub)
+        self._last_output = out
+
+        # rewards
+        adv = probe_advantage(out, cfg)
+        if self.reward_mode == "innovation":
+            r = adv if cfg.tuning.mode == "literal" else -adv
+        elif self.reward_mode == "nis":
+            r = np.where(out.n_meas > 0, -np.abs(out.nis[..., OUT] - self.nis_target), 0.0)
+        else:
+            r = -out.rmse
+        r = np.minimum(np.maximum(_finite(r, REWARD_CLIP), -REWARD_CLIP), REWARD_CLIP)
+        terminated = out.diverged.copy()
+        r = np.where(terminated[:, None], self.divergence_penalty, r)
+
+        # bookkeeping
+        self.periods[idx] += 1
+        truncated = (self.periods[idx] >= self.episode_length) & ~terminated
+        self.done[idx] = terminated | truncated
+        self.ready[idx] = ~self.done[idx]
+        self.prev_cells[idx] = prev
+        self.cells[idx] = out_cell
+        self.log_scales[idx] = out_log
+        self.probe_cells[idx] = probe_cell
+        self.probe_log_scales[idx] = probe_log
+        self.probe_moves[idx] = pm
+        self.last_reward[idx] = r
+        self.last_nis[idx] = out.nis
+
+        # observations
+        obs = np.empty((idx.size, A, OBS_DIM))
+        obs[..., 0:2] = self._normalised_point(out_cell, out_log)
+        obs[..., 2:4] = self._normalised_point(probe_cell, probe_log)
+        nm = np.maximum(out.n_meas, 1.0)[..., None]
+        obs[..., 4:7] = np.log10(out.energy[..., _EORDER] / nm + _TINY)
+        obs[..., 7:9] = out.nis[..., [OUT, PROBE]]
+        obs[..., 9] = r
+        obs[..., 10] = (self.periods[idx] / self.episode_length)[:, None]
+        obs[..., 11] = np.where(out.steps[:, None] > 0, out.n_meas / np.maximum(out.steps, 1)[:, None], 1.0)
+        self.obs[idx] = self._clip_obs(obs)
+        infos = self._infos(idx, sub, out, r, adv, base)
+        return self.obs[idx].copy(), r, terminated, truncated, infos
+
+    @staticmethod
+    def _clip_obs(obs: np.ndarray) -> np.ndarray:
+        obs = np.minimum(np.maximum(_finite(obs), _OBS_LOW64), _OBS_HIGH64)
+        return obs.astype(np.float32)
+
+    def _infos(
+        self,
+        idx: np.ndarray,
+        state: sim.SimState,
+        out: sim.PeriodOutput | None,
+        r: np.ndarray,
+        adv: np.ndarray,
+        base: np.ndarray | None = None,
+    ) -> dict[str, np.ndarray]:
+        """Infos of scenarios ``idx``; ``state`` is their sub-batch (or the whole batch)."""
+        st = state if state.batch_size == idx.size else state.take(idx)
+        t = st.k * self.cfg.plant.dt
+        x0, _ = M.leader(t)
+        xh = st.xf[:, :, OUT, :2]
+        san = _finite
+        track = san(np.sqrt(((st.x[..., :2] - x0[:, None, :]) ** 2).sum(-1)))
+        if out is None:
+            rmse = san(np.sqrt(((st.x[..., :2] - xh) ** 2).sum(-1)))
+            nis = np.zeros_like(rmse)
+            postfit = np.zeros_like(rmse)
+            hph = np.zeros_like(rmse)
+            t_div = np.full(idx.size, np.inf)
+            diverged = np.zeros(idx.size, dtype=bool)
+        else:
+            rmse = out.rmse.copy()
+            nis = out.nis[..., OUT].copy()
+            postfit = out.postfit.copy()
+            hph = out.hph.copy()
+            t_div = np.where(np.isnan(out.t_div), np.inf, out.t_div)
+            diverged = out.diverged.copy()
+        return {
+            "aem_est": san(M.aem(xh, x0)),
+            "rem_est": san(M.rem(xh)),
+            "t_div": t_div,
+            "diverged": diverged,
+            "time": t.astype(np.float64),
+            "period": self.periods[idx].copy(),
+            "rmse": rmse,
+            "tracking_error": track,
+            "nis": nis,
+            "postfit": postfit,
+            "hph": hph,
+            "reward": np.array(r, dtype=np.float64),
+            "probe_advantage": np.array(adv, dtype=np.float64),
+            "cell": self.cells[idx].copy(),
+            "probe_cell": self.probe_cells[idx].copy(),
+            "prev_cell": self.prev_cells[idx].copy(),
+            "probe_base": (self.cells[idx] if base is None else base).copy(),
+            "probe_move": self.probe_moves[idx].copy(),
+            "log_scales": self.log_scales[idx].copy(),
+            "probe_log_scales": self.probe_log_scales[idx].copy(),
+        }
+
+    # ------------------------------------------------------------------ views for adapters
+    @staticmethod
+    def agent_info(infos: dict[str, np.ndarray], k: int, a: int) -> dict[str, Any]:
+        """Scenario ``k``'s infos for agent ``a`` as Python scalars and tuples (PettingZoo)."""
+        return TuningCore.agent_infos(infos, k)[a]
+
+    @staticmethod
+    def agent_infos(infos: dict[str, np.ndarray], k: int) -> list[dict[str, Any]]:
+        """Scenario ``k``'s infos, one dict of Python scalars and tuples per agent (PettingZoo)."""
+        common = {key: infos[key][k].item() for key in SCENARIO_INFO_KEYS}
+        per = {key: infos[key][k].tolist() for key in AGENT_INFO_KEYS}
+        A = len(per["rmse"])
+        out = []
+        for a in range(A):
+            d = dict(common)
+            for key, vals in per.items():
+                v = vals[a]
+                d[key] = tuple(v) if isinstance(v, list) else v
+            out.append(d)
+        return out
+
+    @staticmethod
+    def scenario_info(infos: dict[str, np.ndarray], k: int) -> dict[str, Any]:
+        """Scenario ``k``'s infos: scalars per scenario, arrays ``(A, ...)`` per agent (Gymnasium)."""
+        d: dict[str, Any] = {key: infos[key][k].item() for key in SCENARIO_INFO_KEYS}
+        for key in AGENT_INFO_KEYS:
+            d[key] = infos[key][k].copy()
+        return d

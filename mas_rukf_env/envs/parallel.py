@@ -1,0 +1,275 @@
+"""PettingZoo ``ParallelEnv``: one covariance tuner per agent of the consensus-tracking MAS.
+
+Module functions follow the PettingZoo convention: :func:`parallel_env` (this class),
+:func:`raw_env` (its AEC conversion) and :func:`env` (the AEC conversion with
+``OrderEnforcingWrapper``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import AECEnv, ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
+
+from ..config import ScenarioConfig
+from .base import DEFAULT_SCENARIO, OBS_DIM, TuningCore, make_config
+from .render import RENDER_MODES, Renderer, check_render_mode
+
+__all__ = ["MasRukfParallelEnv", "env", "parallel_env", "raw_env"]
+
+
+class MasRukfParallelEnv(ParallelEnv):
+    """## Description
+
+    Each of the A agents of the leader-following consensus-tracking system (a CNN + terminal
+    sliding mode controller fed by an unscented Kalman filter, Section IV of the RUKF paper) owns a
+    tuner that picks the noise covariances Q and R of its *output filter* (the UKF whose
+    estimate feeds the controller) once per decision period (``cfg.tuning.period`` plant steps
+    of 0.01 s). Each agent also runs a nominal UKF and a grid (probe) UKF, wired as
+    ``cfg.tuning.mode`` says:
+
+    * ``"literal"`` (Algorithm 1 as written): the probe uses the same cell as the output filter
+      and is reset to the nominal UKF after every period.
+    * ``"safe"``: the probe uses the output cell moved by a uniform random move (from the
+      scenario's own ``probe`` noise stream; ``cfg.tuning.probe == "same"``: no move) and is
+      reset to the output filter at the start of every period. In continuous mode the probe is
+      the output point moved one grid step in log space (clipped to the range).
+
+    The infos carry the probe move and cell, so a tabular learner can update
+    ``Q(probe_base, probe_move)`` with ``probe_advantage`` (``s' = probe_cell``).
+
+    ## Action Space
+
+    Per agent, by ``action_mode``:
+
+    * ``"move"``: ``Discrete(5)``: up, down, left, right, stay
+      (:data:`mas_rukf_env.core.grid.MOVES`; up/down change the Q index, left/right the R index;
+      a move off the grid stays) from the agent's current output cell.
+    * ``"cell"``: ``Discrete(C * D)``: the absolute cell ``i * D + j``.
+    * ``"continuous"``: ``Box(-1, 1, (2,), float32)`` mapped linearly onto the grid's log10
+      ranges of the Q and R scales (:func:`mas_rukf_env.core.grid.log_range`).
+
+    ## Observation Space
+
+    Per agent ``Box(low, high, (12,), float32)``; values are clipped into the bounds and never
+    contain the true state:
+
+    | index | observation | bounds |
+    |---|---|---|
+    | 0-1 | output cell (i, j) normalised to [-1, 1] (continuous: normalised log10 q, log10 r) | [-1, 1] |
+    | 2-3 | probe cell, normalised the same way | [-1, 1] |
+    | 4-6 | log10 mean innovation energy nu'nu per measurement: output, probe, nominal UKF | [-10, 10] |
+    | 7-8 | mean NIS of the output filter and of the probe over the period | [0, 100] |
+    | 9 | this agent's last reward | [-100, 100] |
+    | 10 | fraction of the episode elapsed | [0, 1] |
+    | 11 | fraction of the period's steps with a measurement | [0, 1] |
+
+    At reset the innovation, NIS and reward features are 0 and the measurement fraction is 1.
+    ``state()`` (for a centralised critic) concatenates all agents' observations
+    (``(A * 12,)`` float32, ``state_space``).
+
+    ## Rewards
+
+    By ``reward_mode`` (per agent, Python floats, clipped to +-1e6):
+
+    * ``"innovation"``: literal mode: :func:`mas_rukf_env.core.rewards.probe_advantage` (how much
+      lower the chosen cell's innovation energy was than the nominal UKF's, in the paper's or the
+      log-ratio form per ``cfg.tuning.reward``); safe mode: minus ``probe_advantage`` (the output
+      filter beating its random neighbouring probe).
+    * ``"nis"``: ``-|mean NIS of the output filter - m|`` with ``m = nis_target`` (2).
+    * ``"error"``: privileged: minus the true position RMSE of the output filter over the period.
+
+    In the period the loop diverges every agent gets ``divergence_penalty`` (default -10).
+
+    ## Starting State
+
+    True states from Table 2 of the paper, filters started at ``x(0) + N(0, P0)``, every agent's
+    output cell at ``cfg.grid.init_cell``; domain randomisation (``cfg.randomization``) draws the
+    episode's true noise levels and fault scale from the scenario's ``domain`` stream.
+
+    ## Episode End
+
+    * Termination (all agents): the closed loop diverged (an agent farther than
+      ``cfg.plant.divergence_bound`` from the leader, or a non-finite value); infos carry ``t_div``.
+    * Truncation (all agents): after ``cfg.n_periods`` steps (the horizon), or ``max_cycles``.
+
+    After either, ``agents`` is empty; ``step`` then raises ``RuntimeError`` until ``reset``.
+
+    ## Infos
+
+    Per agent: ``rmse`` (true position RMSE over the period; at reset the initial error),
+    ``aem_est``, ``rem_est`` (Eqs. 28-29 on the output estimates at the end of the period),
+    ``tracking_error`` (true ``||x_i - x0||``), ``nis``, ``reward``, ``probe_advantage``, ``cell``,
+    ``prev_cell``, ``probe_cell``, ``probe_base``, ``probe_move`` (-1: none), ``log_scales``,
+    ``probe_log_scales`` (log10 q, log10 r), ``t_div`` (s, ``inf`` while running), ``diverged``,
+    ``time`` (s), ``period``.
+
+    ## Arguments
+
+    ```python
+    mas_rukf_env.parallel_env(scenario="default/uncertain-dynamics", action_mode="move",
+                              reward_mode="innovation", render_mode=None, randomize=None,
+                              split=None, divergence_penalty=-10.0, nis_target=2.0,
+                              max_cycles=None, **overrides)
+    ```
+
+    ``scenario``: a preset name (:func:`mas_rukf_env.list_scenarios`) or a ``ScenarioConfig``;
+    ``overrides``: ``get_scenario`` keys such as ``plant__horizon=2.0``; ``randomize``/``split``
+    override ``cfg.randomization.enabled``/``split``; ``render_mode``: ``None``, ``"human"``,
+    ``"rgb_array"`` or ``"ansi"``.
+
+    ## Version History
+
+    * v0: initial release.
+    """
+
+    metadata: dict[str, Any] = {  # noqa: RUF012  (PettingZoo declares it an instance attribute)
+        "name": "mas_rukf_v0",
+        "render_modes": list(RENDER_MODES),
+        "is_parallelizable": True,
+        "render_fps": 10,
+    }
+
+    def __init__(
+        self,
+        scenario: str | ScenarioConfig = DEFAULT_SCENARIO,
+        action_mode: str = "move",
+        reward_mode: str = "innovation",
+        render_mode: str | None = None,
+        randomize: bool | None = None,
+        split: str | None = None,
+        divergence_penalty: float = -10.0,
+        nis_target: float = 2.0,
+        max_cycles: int | None = None,
+        **overrides: Any,
+    ) -> None:
+        self.render_mode = check_render_mode(render_mode)
+        self.cfg = make_config(scenario, randomize, split, **overrides)
+        self.core = TuningCore(
+            self.cfg, 1, action_mode, reward_mode, divergence_penalty, nis_target, max_cycles
+        )
+        self.possible_agents = [f"agent_{i}" for i in range(self.cfg.n_agents)]
+        self.agents: list[str] = []
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self._obs_space = self.core.agent_observation_space
+        self._act_space = self.core.agent_action_space
+        A = self.cfg.n_agents
+        self.state_space = spaces.Box(
+            np.tile(self._obs_space.low, A), np.tile(self._obs_space.high, A), dtype=np.float32
+        )
+        self._renderer = Renderer(self.render_mode)
+
+    @property
+    def max_cycles(self) -> int | None:
+        """Cap on the episode length in steps (``None``: the scenario's horizon)."""
+        return self.core.max_cycles
+
+    @max_cycles.setter
+    def max_cycles(self, value: int | None) -> None:
+        self.core.max_cycles = value
+
+    def observation_space(self, agent: str) -> spaces.Space:
+        self._check_agent(agent)
+        return self._obs_space
+
+    def action_space(self, agent: str) -> spaces.Space:
+        self._check_agent(agent)
+        return self._act_space
+
+    def _check_agent(self, agent: str) -> None:
+        if agent not in self._index:
+            raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+
+    def reset(
+        self, seed: int | None = None, options: dict | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        obs, infos = self.core.reset(seeds=[seed])
+        self.agents = self.possible_agents[:]
+        return self._split(obs[0]), self._split_infos(infos)
+
+    def step(
+        self, actions: dict[str, Any]
+    ) -> tuple[
+        dict[str, np.ndarray], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]
+    ]:
+        if not self.agents:
+            raise RuntimeError(
+                "step() called with no live agents: the episode has ended (or never "
+                "started); call reset() first"
+            )
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions: expected a dict agent -> action, got {type(actions).__name__}")
+        missing = [a for a in self.agents if a not in actions]
+        extra = [a for a in actions if a not in self._index]
+        if missing or extra:
+            raise ValueError(f"actions: missing agents {missing}, unknown agents {extra}")
+        batch = self._stack([actions[a] for a in self.possible_agents])
+        obs, r, term, trunc, infos = self.core.step(batch)
+        rewards = {a: float(r[0, i]) for i, a in enumerate(self.possible_agents)}
+        t, tr = bool(term[0]), bool(trunc[0])
+        terminations = dict.fromkeys(self.possible_agents, t)
+        truncations = dict.fromkeys(self.possible_agents, tr)
+        if t or tr:
+            self.agents = []
+        return self._split(obs[0]), rewards, terminations, truncations, self._split_infos(infos)
+
+    def _stack(self, acts: list[Any]) -> np.ndarray:
+        """Per-agent actions -> a ``(1, A)`` or ``(1, A, 2)`` array; type errors become ValueError."""
+        cont = self.core.action_mode == "continuous"
+        rows = []
+        for i, act in enumerate(acts):
+            if isinstance(act, bool | np.bool_) or act is None:
+                raise ValueError(f"actions[{self.possible_agents[i]!r}]={act!r}: not a valid action")
+            try:
+                v = np.asarray(act)
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"actions[{self.possible_agents[i]!r}]={act!r}: {e}") from None
+            want = (2,) if cont else ()
+            if v.shape != want:
+                raise ValueError(
+                    f"actions[{self.possible_agents[i]!r}]: expected shape {want}, got {v.shape}"
+                )
+            rows.append(v)
+        try:
+            arr = np.stack(rows)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"actions: {e}") from None
+        return arr[None]
+
+    def _split(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        return {a: obs[i] for i, a in enumerate(self.possible_agents)}
+
+    def _split_infos(self, infos: dict[str, np.ndarray]) -> dict[str, dict[str, Any]]:
+        return dict(zip(self.possible_agents, TuningCore.agent_infos(infos, 0)))
+
+    def state(self) -> np.ndarray:
+        """All agents' current observations concatenated, ``(A * 12,)`` float32."""
+        return self.core.obs[0].reshape(self.cfg.n_agents * OBS_DIM).copy()
+
+    def render(self) -> np.ndarray | str | None:
+        if not self.core.started:
+            raise RuntimeError("render() before reset()")
+        return self._renderer.render(self.core, 0)
+
+    def close(self) -> None:
+        self._renderer.close()
+
+
+def parallel_env(**kwargs: Any) -> MasRukfParallelEnv:
+    """The PettingZoo ``ParallelEnv`` (see :class:`MasRukfParallelEnv` for the arguments)."""
+    return MasRukfParallelEnv(**kwargs)
+
+
+def raw_env(**kwargs: Any) -> AECEnv:
+    """The AEC conversion of :func:`parallel_env` without the order-enforcing wrapper."""
+    return parallel_to_aec_wrapper(MasRukfParallelEnv(**kwargs))
+
+
+def env(**kwargs: Any) -> AECEnv:
+    """The AEC environment: :func:`raw_env` wrapped in ``OrderEnforcingWrapper``
+    (what ``pettingzoo.utils.parallel_to_aec`` returns)."""
+    return OrderEnforcingWrapper(raw_env(**kwargs))

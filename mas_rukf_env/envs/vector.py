@@ -1,0 +1,277 @@
+"""Native batched Gymnasium ``VectorEnv``: N scenarios advanced by one core call per step.
+
+``gymnasium.make_vec("mas_rukf_env/CovarianceTuning-v0", num_envs=64,
+vectorization_mode="vector_entry_point")`` creates it. Sub-environment b equals a
+:class:`~mas_rukf_env.envs.gym_env.CovarianceTuningEnv` reset with the same seed, bit for bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from ..config import ScenarioConfig
+from .base import DEFAULT_SCENARIO, OBS_DIM, TuningCore, make_config
+from .gym_env import _check_mode, central_spaces, to_core_actions
+from .render import RENDER_MODES, Renderer, check_render_mode
+
+__all__ = ["CovarianceTuningVectorEnv"]
+
+
+class CovarianceTuningVectorEnv(VectorEnv):
+    """## Description
+
+    ``num_envs`` independent copies of :class:`~mas_rukf_env.envs.gym_env.CovarianceTuningEnv`
+    (same scenario, each with its own noise streams) stepped by a single call of the batched
+    closed-loop core. Spaces, rewards, episode ends and infos are the single environment's with a
+    leading batch axis.
+
+    ## Action Space
+
+    ``batch_space(single_action_space, num_envs)``: an integer ``Box`` ``(N, A)`` for ``"move"``
+    and ``"cell"`` (Gymnasium batches ``MultiDiscrete`` so), ``MultiDiscrete`` ``(N,)`` for
+    ``"joint-cell"``, ``Box(-1, 1, (N, A, 2))`` for ``"continuous"``.
+
+    ## Observation Space
+
+    ``Box((N, A * 12), float32)`` (see the single environment).
+
+    ## Rewards
+
+    ``(N,)`` float64: each scenario's mean over agents (per-agent rewards in ``infos["reward"]``,
+    ``(N, A)``; :meth:`step_agents` returns them directly).
+
+    ## Starting State
+
+    As the single environment. ``reset(seed=int)`` seeds sub-environment b with ``seed + b``;
+    ``reset(seed=[...])`` seeds each; ``None`` continues each sub-environment's seed sequence.
+    ``options={"reset_mask": mask}`` resets only the masked sub-environments.
+
+    ## Episode End
+
+    Per sub-environment as the single environment, with Gymnasium 1.x autoreset
+    (``metadata["autoreset_mode"]``): ``NEXT_STEP`` (default): the step after a termination or
+    truncation resets that sub-environment and returns its reset observation with reward 0 and
+    both flags False; ``SAME_STEP``: it is reset in the same step, ``infos["final_obs"]`` and
+    ``infos["final_info"]`` hold the last observation and infos (masks ``"_final_obs"``,
+    ``"_final_info"``); ``DISABLED``: the user resets with ``reset_mask``.
+
+    ## Infos
+
+    The single environment's keys, each an array with a leading ``(N,)`` axis, plus Gymnasium's
+    ``"_key"`` masks (True for every sub-environment).
+
+    ## Arguments
+
+    ```python
+    CovarianceTuningVectorEnv(num_envs=1, scenario="default/uncertain-dynamics",
+                              action_mode="move", reward_mode="innovation", render_mode=None,
+                              autoreset_mode=AutoresetMode.NEXT_STEP, randomize=None, split=None,
+                              divergence_penalty=-10.0, nis_target=2.0, max_cycles=None,
+                              **overrides)
+    ```
+
+    ## Version History
+
+    * v0: initial release.
+    """
+
+    metadata: dict[str, Any] = {  # noqa: RUF012  (gymnasium declares it an instance attribute)
+        "render_modes": list(RENDER_MODES),
+        "render_fps": 10,
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+    }
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        scenario: str | ScenarioConfig = DEFAULT_SCENARIO,
+        action_mode: str = "move",
+        reward_mode: str = "innovation",
+        render_mode: str | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        randomize: bool | None = None,
+        split: str | None = None,
+        divergence_penalty: float = -10.0,
+        nis_target: float = 2.0,
+        max_cycles: int | None = None,
+        **overrides: Any,
+    ) -> None:
+        if not isinstance(num_envs, int | np.integer) or num_envs < 1:
+            raise ValueError(f"num_envs={num_envs!r}: must be an integer >= 1")
+        try:
+            mode = (
+                autoreset_mode if isinstance(autoreset_mode, AutoresetMode) else AutoresetMode(autoreset_mode)
+            )
+        except ValueError:
+            raise ValueError(
+                f"autoreset_mode={autoreset_mode!r}: must be one of {[m.value for m in AutoresetMode]}"
+            ) from None
+        self.num_envs = int(num_envs)
+        self.render_mode = check_render_mode(render_mode)
+        self.action_mode = action_mode
+        self.cfg = make_config(scenario, randomize, split, **overrides)
+        self.core = TuningCore(
+            self.cfg,
+            self.num_envs,
+            _check_mode(action_mode),
+            reward_mode,
+            divergence_penalty,
+            nis_target,
+            max_cycles,
+        )
+        self.n_agents = self.cfg.n_agents
+        self.autoreset_mode = mode
+        self.metadata = {**type(self).metadata, "autoreset_mode": mode}
+        self.single_observation_space, self.single_action_space = central_spaces(self.core, action_mode)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._renderers = [Renderer(self.render_mode) for _ in range(self.num_envs)]
+
+    # ------------------------------------------------------------------ reset
+    def _seeds(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
+        N = self.num_envs
+        if seed is None:
+            return [None] * N
+        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            return [int(seed) + b for b in range(N)]
+        seeds = list(seed)  # type: ignore[arg-type]
+        if len(seeds) != N:
+            raise ValueError(f"seed: a list of seeds must have length num_envs={N}, got {len(seeds)}")
+        return seeds
+
+    def reset(
+        self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        seeds = self._seeds(seed)
+        super().reset(seed=seed if isinstance(seed, int | np.integer) else None)
+        mask = None if options is None else options.get("reset_mask")
+        if mask is not None:
+            mask = np.asarray(mask)
+            if mask.shape != (self.num_envs,) or mask.dtype != np.bool_ or not mask.any():
+                raise ValueError(
+                    f"options['reset_mask']: expected a bool array of shape ({self.num_envs},) with "
+                    f"at least one True, got {mask!r}"
+                )
+            if not self.core.started and not mask.all():
+                raise RuntimeError("the first reset must reset every sub-environment")
+            idx = np.flatnonzero(mask)
+        else:
+            idx = np.arange(self.num_envs)
+        _, infos = self.core.reset(idx, [seeds[b] for b in idx])
+        self._autoreset[idx] = False
+        return self._obs(), self._vector_infos(infos, idx)
+
+    # ------------------------------------------------------------------ step
+    def step_agents(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """:meth:`step` with per-agent results: ``obs (N, A, 12)``, ``rewards (N, A)``, flags ``(N,)``.
+
+        With ``SAME_STEP`` autoreset, ``infos["final_obs"]`` is ``(N, A, 12)`` (zeros where not final).
+        """
+        core = self.core
+        N, A = self.num_envs, self.n_agents
+        if not core.started:
+            raise RuntimeError("step() before reset()")
+        acts = to_core_actions(core, self.action_mode, actions, N)
+        full = core.check_actions(acts, N)  # validate everything before anything changes
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            reset_idx = np.flatnonzero(self._autoreset)
+        else:
+            reset_idx = np.zeros(0, dtype=np.int64)
+            if self.autoreset_mode == AutoresetMode.DISABLED and not core.ready.all():
+                bad = np.flatnonzero(~core.ready).tolist()
+                raise RuntimeError(
+                    f"step() on sub-environments {bad} whose episode ended: reset them with "
+                    "options={'reset_mask': mask} (autoreset_mode=DISABLED)"
+                )
+        step_idx = np.flatnonzero(~np.isin(np.arange(N), reset_idx))
+        rewards = np.zeros((N, A))
+        term = np.zeros(N, dtype=bool)
+        trunc = np.zeros(N, dtype=bool)
+        parts: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
+        if reset_idx.size:
+            _, rinfo = core.reset(reset_idx)
+            parts.append((reset_idx, rinfo))
+        if step_idx.size:
+            _, r, te, tr, sinfo = core.step(full[step_idx], None if step_idx.size == N else step_idx)
+            rewards[step_idx] = r
+            term[step_idx] = te
+            trunc[step_idx] = tr
+            parts.append((step_idx, sinfo))
+        infos: dict[str, Any] = self._merge(parts)
+        done = term | trunc
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
+            didx = np.flatnonzero(done)
+            final_obs = np.zeros((N, A, OBS_DIM), dtype=np.float32)
+            final_obs[didx] = core.obs[didx]
+            final_info = {k: v.copy() for k, v in infos.items()}
+            _, rinfo = core.reset(didx)
+            for k, v in rinfo.items():
+                infos[k][didx] = v
+            infos["final_obs"] = final_obs
+            infos["final_info"] = self._with_masks(final_info, done)
+            infos["_final_obs"] = done.copy()
+            infos["_final_info"] = done.copy()
+        self._autoreset = done if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(N, dtype=bool)
+        infos = self._with_masks(infos, np.ones(N, dtype=bool))
+        return core.obs.copy(), rewards, term, trunc, infos
+
+    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        obs, rewards, term, trunc, infos = self.step_agents(actions)
+        if "final_obs" in infos:
+            infos["final_obs"] = infos["final_obs"].reshape(self.num_envs, self.n_agents * OBS_DIM)
+        return obs.reshape(self.num_envs, self.n_agents * OBS_DIM), rewards.mean(axis=1), term, trunc, infos
+
+    # ------------------------------------------------------------------ helpers
+    def _obs(self) -> np.ndarray:
+        return self.core.obs.reshape(self.num_envs, self.n_agents * OBS_DIM).copy()
+
+    def _merge(self, parts: list[tuple[np.ndarray, dict[str, np.ndarray]]]) -> dict[str, np.ndarray]:
+        if len(parts) == 1 and parts[0][0].size == self.num_envs:
+            return parts[0][1]
+        out: dict[str, np.ndarray] = {}
+        for idx, info in parts:
+            for k, v in info.items():
+                if k not in out:
+                    out[k] = np.zeros((self.num_envs, *v.shape[1:]), dtype=v.dtype)
+                out[k][idx] = v
+        return out
+
+    @staticmethod
+    def _with_masks(infos: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
+        for k in [k for k in infos if not k.startswith("_")]:
+            if f"_{k}" not in infos:
+                infos[f"_{k}"] = mask.copy()
+        return infos
+
+    def _vector_infos(self, infos: dict[str, np.ndarray], idx: np.ndarray) -> dict[str, Any]:
+        full = self._merge([(idx, infos)])
+        mask = np.zeros(self.num_envs, dtype=bool)
+        mask[idx] = True
+        return self._with_masks(full, mask)
+
+    def state(self) -> np.ndarray:
+        """Each sub-environment's current observation, ``(N, A * 12)`` float32 (a centralised state)."""
+        return self._obs()
+
+    def render(self) -> tuple[Any, ...] | None:
+        """One frame (or text) per sub-environment; ``"human"`` shows sub-environment 0."""
+        if not self.core.started:
+            raise RuntimeError("render() before reset()")
+        if self.render_mode is None:
+            return None
+        if self.render_mode == "human":
+            self._renderers[0].render(self.core, 0)
+            return None
+        return tuple(self._renderers[b].render(self.core, b) for b in range(self.num_envs))
+
+    def close_extras(self, **kwargs: Any) -> None:
+        for r in self._renderers:
+            r.close()

@@ -1,0 +1,94 @@
+"""``simulate(cfg, estimator=<tuner>)``: a whole episode of a policy through the ParallelEnv.
+
+The tuner (``reset(env)``, ``act(observations, infos) -> actions``, see :mod:`agents`) drives
+:class:`mas_rukf_env.envs.parallel.MasRukfParallelEnv`; the env's core records the per-step
+trajectories so that the result has the same time series as the built-in estimators.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from .config import ScenarioConfig
+from .core import metrics as M
+from .core.kernel import OUT
+
+__all__ = ["run_policy"]
+
+
+def run_policy(
+    cfg: ScenarioConfig,
+    policy: Any,
+    seed: int = 0,
+    action_mode: str | None = None,
+    reward_mode: str = "innovation",
+) -> Any:
+    """Run ``policy`` for one episode of ``cfg`` with ``seed``; returns a :class:`SimResult`.
+
+    ``action_mode`` defaults to the policy's ``action_mode`` attribute, else ``"move"``.
+    """
+    from .envs.parallel import MasRukfParallelEnv
+    from .simulate import SimResult
+
+    if not (hasattr(policy, "act") and hasattr(policy, "reset")):
+        raise ValueError(f"estimator={policy!r}: a policy needs reset(env) and act(observations, infos)")
+    mode = str(action_mode or getattr(policy, "action_mode", "move"))
+    env = MasRukfParallelEnv(scenario=cfg, action_mode=mode, reward_mode=reward_mode)
+    env.core.record = True
+    obs, infos = env.reset(seed=seed)
+    policy.reset(env)
+    A = cfg.n_agents
+    xs, xhs, us = [], [], []
+    cells, probes, rewards, nis, nees = [], [], [], [], []
+    t0 = time.perf_counter()
+    while env.agents:
+        actions = policy.act(obs, infos)
+        obs, rew, _, _, infos = env.step(actions)
+        out = env.core.last_output
+        n = int(out.steps[0])
+        if n > 0:
+            assert out.x is not None and out.x_hat is not None and out.u is not None
+            xs.append(out.x[0, :n])
+            xhs.append(out.x_hat[0, :n])
+            us.append(out.u[0, :n])
+        cells.append(env.core.cells[0].copy())
+        probes.append(env.core.probe_cells[0].copy())
+        rewards.append(np.array([rew.get(f"agent_{i}", 0.0) for i in range(A)]))
+        nis.append(out.nis[0, :, OUT].copy())
+        nees.append(out.nees[0].copy())
+    wall = time.perf_counter() - t0
+    x = np.concatenate(xs) if xs else np.zeros((0, A, 4))
+    xh = np.concatenate(xhs) if xhs else np.zeros((0, A, 4))
+    u = np.concatenate(us) if us else np.zeros((0, A, 2))
+    t = (np.arange(x.shape[0]) + 1) * cfg.plant.dt
+    x0, _ = M.leader(t)
+    st = env.core.state
+    return SimResult(
+        estimator=type(policy).__name__,
+        scenario=cfg.name,
+        seed=seed,
+        t=t,
+        x=x,
+        x_hat=xh,
+        u=u,
+        x0=x0,
+        aem=M.aem(xh, x0),
+        rem=M.rem(xh),
+        aem_true=M.aem(x, x0),
+        rem_true=M.rem(x),
+        rmse=M.rmse(x, xh),
+        tracking=M.tracking_error(x, x0),
+        cells=np.array(cells),
+        probe_cells=np.array(probes),
+        rewards=np.array(rewards),
+        nis=np.array(nis),
+        nees=np.array(nees),
+        diverged=bool(st.diverged[0]),
+        t_div=float(st.t_div[0]),
+        wall_time=wall,
+        q_table=getattr(policy, "tables", None),
+        extra={"resets": st.resets[0].copy(), "Q_true": st.Q_true[0].copy(), "R_true": st.R_true[0].copy()},
+    )
