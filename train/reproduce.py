@@ -108,6 +108,10 @@ def summarise(res: Any, horizon: float) -> dict[str, float]:
         "survived": float(not res.diverged),
         "t_div": res.t_div,
         "wall_s": res.wall_time,
+        # compute per simulated second: comparable between runs that lost the plant early and not
+        "ms_per_sim_s": 1e3
+        * res.wall_time
+        / max(len(res.t) * (res.t[1] - res.t[0] if len(res.t) > 1 else 1.0), 1e-9),
     }
 
 
@@ -213,6 +217,7 @@ METRICS = (
     "survived",
     "t_div",
     "wall_s",
+    "ms_per_sim_s",
 )
 
 
@@ -496,4 +501,133 @@ def run_reproduce(args: ReproduceArgs) -> dict:
     print(f"figures: {', '.join(figures)}")
     print(f"tables:  {os.path.join(args.out, 'table.md')}, summary.csv, runs.csv, summary.json in {args.out}")
     print(f"wall time: {wall:.1f} s")
+    if args.docs:
+        path = write_results_md(summary, figures, args)
+        print(f"wrote {path}")
     return summary
+
+
+# ---------------------------------------------------------------------------------------------
+# docs/results.md
+
+
+def _agg(aggs: list[dict], sc: str, est: str) -> dict | None:
+    return next((a for a in aggs if a["scenario"] == sc and a["estimator"] == est), None)
+
+
+def _num(v: float, digits: int = 3) -> str:
+    return f"{v:.{digits}f}" if np.isfinite(v) else "—"
+
+
+def claims(aggs: list[dict], scenarios: list[str]) -> list[str]:
+    """The paper's three claims, checked against the measured aggregates (plain sentences)."""
+    out = []
+    # 1. RUKF beats AUKF
+    for sc in scenarios:
+        rukf_name = "rukf-literal" if sc.startswith("paper/") else "rukf-safe"
+        r, a = _agg(aggs, sc, rukf_name), _agg(aggs, sc, "aukf")
+        if r is None or a is None:
+            continue
+        if r["survived"] > a["survived"]:
+            verdict = "holds (RUKF keeps the plant more often)"
+        elif r["survived"] == a["survived"] == 0:
+            verdict = "does not hold: both lose the plant on every seed"
+        elif r["survived"] == a["survived"]:
+            better = np.isfinite(r["rmse_15_50"]) and r["rmse_15_50"] < a["rmse_15_50"]
+            verdict = "holds on RMSE" if better else "does not hold on RMSE"
+        else:
+            verdict = "does not hold (AUKF survives more often)"
+        out.append(
+            f"RUKF beats AUKF on `{sc}` ({rukf_name} vs aukf): {verdict}; survival {r['survived']:.2f} vs "
+            f"{a['survived']:.2f}, divergence time {_num(r['t_div'], 2)} vs {_num(a['t_div'], 2)} s (mean over "
+            f"diverged runs), true RMSE 15-50 s {_num(r['rmse_15_50'])} vs {_num(a['rmse_15_50'])} m."
+        )
+    # 2. AEM/REM converge after ~15 s
+    for sc in scenarios:
+        rukf_name = "rukf-literal" if sc.startswith("paper/") else "rukf-safe"
+        r = _agg(aggs, sc, rukf_name)
+        if r is None:
+            continue
+        if r["survived"] == 0:
+            out.append(
+                f"AEM_est/REM_est converge after ~15 s on `{sc}` ({rukf_name}): does not hold, the loop is "
+                f"lost at {r['t_div']:.2f} s on every seed."
+            )
+        else:
+            out.append(
+                f"AEM_est/REM_est converge after ~15 s on `{sc}` ({rukf_name}): AEM_est {r['aem_15']:.3f} at 15 s, "
+                f"{r['aem_30']:.3f} at 30 s, {r['aem_50']:.3f} at 50 s; REM_est {r['rem_15']:.3f} / {r['rem_50']:.3f}; "
+                f"true tracking error 15-50 s {r['tracking_15_50']:.3f} m (survivors, survival "
+                f"{r['survived']:.2f}). They settle to a noise floor, not to zero."
+            )
+    # 3. RUKF needs 5% less computation than AUKF
+    ratios = []
+    for sc in scenarios:
+        rukf_name = "rukf-literal" if sc.startswith("paper/") else "rukf-safe"
+        r, a = _agg(aggs, sc, rukf_name), _agg(aggs, sc, "aukf")
+        if r is not None and a is not None and a["ms_per_sim_s"] > 0:
+            ratios.append((sc, r["ms_per_sim_s"] / a["ms_per_sim_s"], r["ms_per_sim_s"], a["ms_per_sim_s"]))
+    if ratios:
+        txt = "; ".join(
+            f"`{sc}` {q:.2f}x ({rm:.1f} vs {am:.1f} ms per simulated s)" for sc, q, rm, am in ratios
+        )
+        holds = all(q <= 0.95 for _, q, _, _ in ratios)
+        out.append(
+            f"RUKF needs 5% less computation than AUKF: {'holds' if holds else 'does not hold'}. The RUKF runs "
+            "three UKFs per agent, the AUKF one; measured compute per simulated second (whole closed loop), "
+            f"RUKF/AUKF: {txt}."
+        )
+    return out
+
+
+def write_results_md(
+    summary: dict, figures: list[str], args: ReproduceArgs, path: str = "docs/results.md"
+) -> str:
+    import shutil
+
+    fig_dir = os.path.join(os.path.dirname(path), "figures", "reproduce")
+    os.makedirs(fig_dir, exist_ok=True)
+    copied = {}
+    for f in sorted(
+        set(figures) | {os.path.join(args.out, n) for n in os.listdir(args.out) if n.startswith("scan_")}
+    ):
+        dst = os.path.join(fig_dir, os.path.basename(f))
+        shutil.copyfile(f, dst)
+        copied[os.path.basename(f)] = os.path.relpath(dst, os.path.dirname(path))
+    aggs = summary["aggregate"]
+    scenarios = sorted({a["scenario"] for a in aggs})
+    lines = [
+        "# Results: reproducing the paper",
+        "",
+        "Generated by `mas-rukf reproduce "
+        + f"--seeds {args.seeds} --scan-seeds {args.scan_seeds} --train-episodes {args.train_episodes} --docs` "
+        + f"in {summary['wall_s']:.0f} s on this machine (2 vCPU). Mean and 95% percentile-bootstrap CI over "
+        + f"{args.seeds} seeds ({args.seed_offset}..{args.seed_offset + args.seeds - 1}); RMSE, AEM and REM are "
+        + "over the seeds that kept the plant (n given when fewer), divergence time over those that lost it.",
+        "",
+        "Estimators: `nominal` (mis-specified Q, R), `oracle` (the episode's true Q, R), `best-fixed` (the best "
+        "cell of the fixed-cell scan), `aukf` (windowed covariance matching + fading), `rukf-literal` "
+        "(Algorithm 1 as written), `rukf-safe` (safe wiring: exploration never reaches the controller), "
+        "`heuristic` (NIS band + covariance-matched R), `tabular-q` (the safe learner warm-started with tables "
+        f"trained over {args.train_episodes} training episodes). See `docs/modelling.md` for every choice.",
+        "",
+        "## Which claims of the paper hold",
+        "",
+    ]
+    lines += [f"- {c}" for c in claims(aggs, scenarios)]
+    lines += [
+        "",
+        "## Results table",
+        "",
+        markdown_table(aggs),
+        "",
+        f"Best fixed cells (scan): {summary['best_cells']}",
+        "",
+        "## Figures",
+        "",
+    ]
+    for name, rel in sorted(copied.items()):
+        lines += [f"### {name}", "", f"![{name}]({rel})", ""]
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    return path
