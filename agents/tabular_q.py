@@ -99,29 +99,41 @@ class TabularQTuner:
         else:
             self.tables = QL.q_update(self.tables, s, a, r, self.alpha, self.gamma)
 
+    def _learn(self, live: list[str], idx: list[int], infos: dict[str, dict[str, Any]]) -> None:
+        """The Q update for the period whose infos these are (Algorithm 1 lines 17-18)."""
+        if not self.learn or not all(infos[a].get("period", 0) > 0 for a in live):
+            return
+        if self.mode == "literal":
+            if self._last_move is not None:
+                s = np.array([infos[a]["prev_cell"] for a in live], dtype=np.int64)
+                r = np.array([infos[a]["probe_advantage"] for a in live])
+                self._update(s, self._last_move[idx], r)
+        else:
+            s = np.array([infos[a]["probe_base"] for a in live], dtype=np.int64)
+            pm = np.array([infos[a]["probe_move"] for a in live], dtype=np.int64)
+            r = np.array([infos[a]["probe_advantage"] for a in live])
+            ok = pm >= 0
+            if ok.any():
+                self._update(s[ok], pm[ok], r[ok])
+
+    def finish(self, infos: dict[str, dict[str, Any]]) -> None:
+        """Learn from the episode's last period (its infos arrive after the last ``act``)."""
+        live = [a for a in self.agents if a in infos]
+        self._learn(live, [self.agents.index(a) for a in live], infos)
+        self._last_move = None
+
     def act(self, observations: dict[str, Any], infos: dict[str, dict[str, Any]]) -> dict[str, Any]:
         live = [a for a in self.agents if a in observations]
         idx = [self.agents.index(a) for a in live]
         cell = np.array([infos[a]["cell"] for a in live], dtype=np.int64)
-        started = all(infos[a].get("period", 0) > 0 for a in live)
+        self._learn(live, idx, infos)
         if self.mode == "literal":
-            if self.learn and started and self._last_move is not None:
-                s = np.array([infos[a]["prev_cell"] for a in live], dtype=np.int64)
-                r = np.array([infos[a]["probe_advantage"] for a in live])
-                self._update(s, self._last_move[idx], r)
             tables = self._per_agent()[idx]
             moves = QL.epsilon_greedy(tables, cell, self.epsilon, self.rng)
             full = np.full(len(self.agents), 4, dtype=np.int64)
             full[idx] = moves
             self._last_move = full
         else:
-            if self.learn and started:
-                s = np.array([infos[a]["probe_base"] for a in live], dtype=np.int64)
-                pm = np.array([infos[a]["probe_move"] for a in live], dtype=np.int64)
-                r = np.array([infos[a]["probe_advantage"] for a in live])
-                ok = pm >= 0
-                if ok.any():
-                    self._update(s[ok], pm[ok], r[ok])
             tables = self._per_agent()[idx]
             moves = QL.greedy(tables, cell)
         return {a: int(m) for a, m in zip(live, moves)}

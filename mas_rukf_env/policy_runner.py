@@ -1,6 +1,7 @@
 """``simulate(cfg, estimator=<tuner>)``: a whole episode of a policy through the ParallelEnv.
 
-The tuner (``reset(env)``, ``act(observations, infos) -> actions``, see :mod:`agents`) drives
+The tuner (``reset(env)``, ``act(observations, infos) -> actions`` and optionally
+``finish(infos)`` after the episode's last step, see :mod:`agents`) drives
 :class:`mas_rukf_env.envs.parallel.MasRukfParallelEnv`; the env's core records the per-step
 trajectories so that the result has the same time series as the built-in estimators.
 """
@@ -59,6 +60,8 @@ def run_policy(
         rewards.append(np.array([rew.get(f"agent_{i}", 0.0) for i in range(A)]))
         nis.append(out.nis[0, :, OUT].copy())
         nees.append(out.nees[0].copy())
+    if hasattr(policy, "finish"):
+        policy.finish(infos)  # the last period's infos arrive after the last act
     wall = time.perf_counter() - t0
     x = np.concatenate(xs) if xs else np.zeros((0, A, 4))
     xh = np.concatenate(xhs) if xhs else np.zeros((0, A, 4))
