@@ -54,6 +54,9 @@ class ReproduceArgs:
     train_episodes: int = field(default=4, metadata={"help": "training episodes of the tabular-Q warm start"})
     families: tuple[str, ...] = field(default=FAMILIES, metadata={"help": "preset families: paper, default"})
     faults: tuple[str, ...] = field(default=FAULTS, metadata={"help": "scenarios within each family"})
+    measurements: tuple[str, ...] = field(
+        default=("position",), metadata={"help": "measurement models: position, range-bearing"}
+    )
     estimators: tuple[str, ...] = field(default=ESTIMATORS, metadata={"help": "estimators to compare"})
     out: str = field(default="results/reproduce", metadata={"help": "output folder for figures, CSV, JSON"})
     workers: int = field(default=2, metadata={"help": "worker processes"})
@@ -385,7 +388,13 @@ def run_reproduce(args: ReproduceArgs) -> dict:
         if e not in ESTIMATORS:
             raise ValueError(f"estimators: {e!r} is not one of {ESTIMATORS}")
     os.makedirs(args.out, exist_ok=True)
-    scenarios = [f"{fam}/{f}" for fam in args.families for f in args.faults]
+    for m in args.measurements:
+        if m not in ("position", "range-bearing"):
+            raise ValueError(f"measurements: {m!r} is not 'position' or 'range-bearing'")
+    suffix = {"position": "", "range-bearing": "+range-bearing"}
+    scenarios = [
+        f"{fam}/{f}{suffix[m]}" for m in args.measurements for fam in args.families for f in args.faults
+    ]
     for sc in scenarios:
         mre.get_scenario(sc)  # fail early on a bad name
     mre.simulate("paper/uncertain-dynamics", "nominal", seed=0)  # compile once before forking
@@ -425,7 +434,7 @@ def run_reproduce(args: ReproduceArgs) -> dict:
             scans[sc],
             mre.get_scenario(sc),
             f"{sc}: fixed-cell scan ({args.scan_seeds} seeds)",
-            os.path.join(args.out, f"scan_{sc.replace('/', '_')}.png"),
+            os.path.join(args.out, f"scan_{sc.replace('/', '_').replace('+', '_')}.png"),
         )
 
     # 2. tabular-Q warm start (training seeds 200..)
@@ -460,16 +469,18 @@ def run_reproduce(args: ReproduceArgs) -> dict:
     # 4. figures, tables, files
     figures = []
     for sc in scenarios:
-        fam, fault = sc.split("/")
+        fam, rest = sc.split("/")
+        fault, _, meas = rest.partition("+")
+        fam = fam if not meas else f"{fam}+{meas}"
         series = {r["estimator"]: r["series"] for r in rows if r["scenario"] == sc and "series" in r}
         n = {"uncertain-dynamics": 5, "comm-uncertainty": 6, "comm-delay": 7}[fault]
-        p = os.path.join(args.out, f"fig{n}_{fam}_{fault}.png")
+        p = os.path.join(args.out, f"fig{n}_{fam.replace('+', '_')}_{fault}.png")
         fig_metrics(series, f"Fig. {n} ({fam}/*): {FIG_TITLES[fault]}", p)
         figures.append(p)
         if fault == "uncertain-dynamics":
-            for num, est in ((3, "aukf"), (4, "rukf-literal" if fam == "paper" else "rukf-safe")):
+            for num, est in ((3, "aukf"), (4, "rukf-literal" if fam.startswith("paper") else "rukf-safe")):
                 if est in series:
-                    p = os.path.join(args.out, f"fig{num}_{fam}_{est}.png")
+                    p = os.path.join(args.out, f"fig{num}_{fam.replace('+', '_')}_{est}.png")
                     fig_errors(
                         series[est], f"Fig. {num} ({fam}/*): estimation errors, {est}, uncertain dynamics", p
                     )
