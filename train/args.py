@@ -29,7 +29,9 @@ def add_dataclass_args(parser: argparse.ArgumentParser, cls: type) -> None:
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc,operator]
         flag = "--" + f.name.replace("_", "-")
         help_ = f.metadata.get("help", "") + f" (default: {default!r})"
-        if tp is bool:
+        if f.metadata.get("positional"):
+            parser.add_argument(f.name, type=tp, help=f.metadata.get("help", ""))
+        elif tp is bool:
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default, help=help_)
         elif seq:
             parser.add_argument(flag, type=tp, nargs="+", default=default, help=help_)
