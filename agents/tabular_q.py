@@ -170,7 +170,9 @@ def load_q_tables(path: str, tuner: TabularQTuner | None = None) -> TabularQTune
     Raises ``ValueError`` for a missing, truncated or corrupt file or one of another format
     version; nothing is half-loaded.
     """
-    if not os.path.exists(path):
+    if not isinstance(path, str | os.PathLike):
+        raise ValueError(f"path={path!r}: must be a str or os.PathLike")
+    if not os.path.isfile(path):
         raise ValueError(f"{path}: no such Q-table file")
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -178,17 +180,24 @@ def load_q_tables(path: str, tuner: TabularQTuner | None = None) -> TabularQTune
             tables = np.array(z["tables"], dtype=np.float64)
     except Exception as e:  # zipfile.BadZipFile, KeyError, EOFError, json errors, ...
         raise ValueError(f"{path}: not a readable Q-table file ({type(e).__name__}: {e})") from None
-    if header.get("format_version") != FORMAT_VERSION:
-        raise ValueError(
-            f"{path}: format version {header.get('format_version')!r}, expected {FORMAT_VERSION}"
-        )
+    if not isinstance(header, dict):
+        raise ValueError(f"{path}: header {header!r} is not a JSON object")
+    version = header.get("format_version")
+    if type(version) is not int or version != FORMAT_VERSION:
+        raise ValueError(f"{path}: format version {version!r}, expected {FORMAT_VERSION}")
+    shared = header.get("shared", False)
+    if not isinstance(shared, bool):
+        raise ValueError(f"{path}: header field shared={shared!r} is not a bool")
     if list(tables.shape) != header.get("shape") or tables.ndim != 4 or tables.shape[-1] != 5:
         raise ValueError(
             f"{path}: table shape {tables.shape} does not match its header {header.get('shape')}"
         )
+    if shared and tables.shape[0] != 1:
+        raise ValueError(f"{path}: a shared table must have shape (1, C, D, 5), got {tables.shape}")
     if not np.all(np.isfinite(tables)):
         raise ValueError(f"{path}: tables contain non-finite values")
-    tuner = tuner or TabularQTuner(shared=bool(header.get("shared", False)))
-    tuner.shared = bool(header.get("shared", False))
+    # everything is checked: only now touch the tuner
+    tuner = tuner or TabularQTuner(shared=shared)
+    tuner.shared = shared
     tuner.tables = tables
     return tuner

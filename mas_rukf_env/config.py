@@ -13,6 +13,7 @@ covariance is read as its diagonal. ``as_array`` turns them back into ``numpy`` 
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -51,11 +52,25 @@ def _fail(owner: str, name: str, value: Any, why: str) -> None:
     raise ValueError(f"{owner}.{name}={value!r}: {why}")
 
 
-def _vector(owner: str, name: str, value: Any, length: int | None = None) -> Vector:
+# Upper bounds that keep a valid config from asking for absurd memory (see docs/reliability.md).
+MAX_AUKF_WINDOW = 10_000
+MAX_DELAY_STEPS = 10_000
+LOG10_RANGE_BOUNDS = (-15.0, 5.0)
+
+
+def _numeric(owner: str, name: str, value: Any) -> np.ndarray:
+    """``value`` as a float64 array; rejects strings, bools, objects and ragged nesting."""
     try:
-        arr = np.asarray(value, dtype=np.float64)
+        raw = np.asarray(value)
     except (TypeError, ValueError):
-        _fail(owner, name, value, "must be a sequence of numbers")
+        _fail(owner, name, value, "must be a (rectangular) array of numbers")
+    if raw.dtype.kind not in "iuf":
+        _fail(owner, name, value, f"must be numbers, got {raw.dtype.name} values")
+    return raw.astype(np.float64)
+
+
+def _vector(owner: str, name: str, value: Any, length: int | None = None) -> Vector:
+    arr = _numeric(owner, name, value)
     if arr.ndim != 1:
         _fail(owner, name, value, "must be one-dimensional")
     if length is not None and arr.shape[0] != length:
@@ -65,11 +80,16 @@ def _vector(owner: str, name: str, value: Any, length: int | None = None) -> Vec
     return tuple(float(v) for v in arr)
 
 
+def _table(owner: str, name: str, value: Any, cols: int, what: str) -> Matrix:
+    """A finite ``(rows >= 1, cols)`` matrix (x_init, f_gains, fault profiles)."""
+    arr = _numeric(owner, name, value)
+    if arr.ndim != 2 or arr.shape[0] < 1 or arr.shape[1] != cols or not np.all(np.isfinite(arr)):
+        _fail(owner, name, value, f"must be a finite {what}")
+    return tuple(tuple(float(v) for v in row) for row in arr)
+
+
 def _matrix(owner: str, name: str, value: Any, n: int | None = None) -> Matrix:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        _fail(owner, name, value, "must be a matrix of numbers")
+    arr = _numeric(owner, name, value)
     if arr.ndim == 1:
         arr = np.diag(arr)
     if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
@@ -94,14 +114,67 @@ def _covariance(owner: str, name: str, value: Any, n: int, definite: bool = True
     return mat
 
 
-def _positive(owner: str, name: str, value: Any, strict: bool = True) -> float:
+# sim.init factorises the true noise covariances as cholesky(M + 1e-300 I) and P0 as cholesky(P0)
+NOISE_CHOL_EPS = 1e-300
+
+
+def _cholesky_ok(arr: np.ndarray, eps: float) -> bool:
+    if not np.all(np.isfinite(arr)):
+        return False
     try:
-        v = float(value)
-    except (TypeError, ValueError):
-        _fail(owner, name, value, "must be a number")
+        np.linalg.cholesky(arr + eps * np.eye(arr.shape[0]))
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+def _factorisable(owner: str, name: str, value: Any, mat: Matrix, eps: float = NOISE_CHOL_EPS) -> Matrix:
+    """``mat`` must factorise the way the core factorises it (singular PSD matrices whose
+    noise-free components are correlated with others do not)."""
+    if not _cholesky_ok(np.array(mat), eps):
+        _fail(
+            owner,
+            name,
+            value,
+            "cannot be Cholesky-factorised (a singular covariance may only have noise-free "
+            "components that are uncorrelated with the others)",
+        )
+    return mat
+
+
+def _real(owner: str, name: str, value: Any) -> float:
+    """A real number (int or float, not bool or str); may be non-finite."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
+        _fail(owner, name, value, f"must be a number, got {type(value).__name__}")
+    return float(value)
+
+
+def _finite_real(owner: str, name: str, value: Any) -> float:
+    v = _real(owner, name, value)
+    if not math.isfinite(v):
+        _fail(owner, name, value, "must be finite")
+    return v
+
+
+def _positive(owner: str, name: str, value: Any, strict: bool = True) -> float:
+    v = _real(owner, name, value)
     if not math.isfinite(v) or (v <= 0.0 if strict else v < 0.0):
         _fail(owner, name, value, "must be finite and " + ("> 0" if strict else ">= 0"))
     return v
+
+
+def _integer(owner: str, name: str, value: Any, lo: int, hi: int | None = None) -> int:
+    ok = isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+    if not ok or value < lo or (hi is not None and value > hi):
+        rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+        _fail(owner, name, value, f"must be an integer {rng}")
+    return int(value)
+
+
+def _flag(owner: str, name: str, value: Any) -> bool:
+    if not isinstance(value, bool | np.bool_):
+        _fail(owner, name, value, f"must be a bool, got {type(value).__name__}")
+    return bool(value)
 
 
 def _probability(owner: str, name: str, value: Any) -> float:
@@ -112,7 +185,7 @@ def _probability(owner: str, name: str, value: Any) -> float:
 
 
 def _choice(owner: str, name: str, value: Any, options: Sequence[str]) -> str:
-    if value not in options:
+    if not isinstance(value, str) or value not in options:
         _fail(owner, name, value, f"must be one of {list(options)}")
     return str(value)
 
@@ -192,28 +265,32 @@ class PlantConfig:
         steps = self.horizon / self.dt
         if abs(steps - round(steps)) > 1e-6:
             _fail(o, "horizon", self.horizon, f"must be a whole number of dt={self.dt} steps")
-        try:
-            xi = np.asarray(self.x_init, dtype=np.float64)
-        except (TypeError, ValueError):
-            _fail(o, "x_init", self.x_init, "must be an (A, 4) matrix")
-        if xi.ndim != 2 or xi.shape[1] != 4 or xi.shape[0] < 1 or not np.all(np.isfinite(xi)):
-            _fail(o, "x_init", self.x_init, "must be a finite (A, 4) matrix with A >= 1")
-        _set(self, "x_init", tuple(tuple(float(v) for v in row) for row in xi))
-        n = xi.shape[0]
+        _set(self, "x_init", _table(o, "x_init", self.x_init, 4, "(A, 4) matrix with A >= 1"))
+        n = len(self.x_init)
         _set(self, "h1", _vector(o, "h1", self.h1, n))
         _set(self, "h2", _vector(o, "h2", self.h2, n))
         st = _vector(o, "switch_times", self.switch_times, 3)
         if not (0.0 <= st[0] <= st[1] <= st[2]):
             _fail(o, "switch_times", self.switch_times, "must be sorted and non-negative")
         _set(self, "switch_times", st)
-        g = np.asarray(self.f_gains, dtype=np.float64)
-        if g.shape != (4, 2) or not np.all(np.isfinite(g)):
+        g = _table(o, "f_gains", self.f_gains, 2, "(4, 2) matrix")
+        if len(g) != 4:
             _fail(o, "f_gains", self.f_gains, "must be a finite (4, 2) matrix")
-        _set(self, "f_gains", tuple(tuple(float(v) for v in row) for row in g))
+        _set(self, "f_gains", g)
         _set(self, "disturbance_amp", _positive(o, "disturbance_amp", self.disturbance_amp, False))
         _set(self, "disturbance_freq", _positive(o, "disturbance_freq", self.disturbance_freq, False))
-        _set(self, "Q_true", _covariance(o, "Q_true", self.Q_true, 4, definite=False))
-        _choice(o, "filter_model", self.filter_model, ("nominal", "true", "kinematic"))
+        Qt = _covariance(o, "Q_true", self.Q_true, 4, definite=False)
+        _set(self, "Q_true", _factorisable(o, "Q_true", self.Q_true, Qt))
+        _set(
+            self,
+            "filter_model",
+            _choice(o, "filter_model", self.filter_model, ("nominal", "true", "kinematic")),
+        )
+        _set(
+            self,
+            "filter_knows_disturbance",
+            _flag(o, "filter_knows_disturbance", self.filter_knows_disturbance),
+        )
         _set(self, "divergence_bound", _positive(o, "divergence_bound", self.divergence_bound))
 
     @property
@@ -242,8 +319,10 @@ class MeasurementConfig:
 
     def __post_init__(self) -> None:
         o = "MeasurementConfig"
-        _choice(o, "model", self.model, ("position", "range-bearing"))
-        _set(self, "R_true", _covariance(o, "R_true", self.R_true, 2))
+        _set(self, "model", _choice(o, "model", self.model, ("position", "range-bearing")))
+        _set(
+            self, "R_true", _factorisable(o, "R_true", self.R_true, _covariance(o, "R_true", self.R_true, 2))
+        )
         _set(self, "dropout_prob", _probability(o, "dropout_prob", self.dropout_prob))
 
 
@@ -334,14 +413,12 @@ class FaultConfig:
 
     def __post_init__(self) -> None:
         o = "FaultConfig"
-        _choice(o, "mode", self.mode, ("none", "uncertainty", "delay", "phase"))
+        _set(self, "mode", _choice(o, "mode", self.mode, ("none", "uncertainty", "delay", "phase")))
         for name in ("uncertainty", "delay"):
-            arr = np.asarray(getattr(self, name), dtype=np.float64)
-            if arr.ndim != 2 or arr.shape[1] != 3 or not np.all(np.isfinite(arr)):
-                _fail(o, name, getattr(self, name), "must be a finite (A, 3) matrix of (amp, freq, phase)")
-            if np.any(arr[:, 0] < 0):
+            rows = _table(o, name, getattr(self, name), 3, "(A, 3) matrix of (amp, freq, phase)")
+            if min(row[0] for row in rows) < 0:
                 _fail(o, name, getattr(self, name), "amplitudes must be >= 0")
-            _set(self, name, tuple(tuple(float(v) for v in row) for row in arr))
+            _set(self, name, rows)
         _set(self, "scale", _positive(o, "scale", self.scale, strict=False))
         _set(self, "link_dropout_prob", _probability(o, "link_dropout_prob", self.link_dropout_prob))
 
@@ -400,14 +477,17 @@ class ControllerConfig:
             _fail(o, "p", self.p, f"must be < q={self.q} (0 < nu = p/q < 1)")
         _set(self, "K1", _vector(o, "K1", self.K1, 2))
         _set(self, "K2", _vector(o, "K2", self.K2, 2))
-        if min(self.K1) <= 0 or min(self.K2) < 0:
-            _fail(o, "K1", (self.K1, self.K2), "K1 must be > 0 and K2 >= 0")
-        if not isinstance(self.cnn_order, int | np.integer) or not 1 <= int(self.cnn_order) <= 8:
-            _fail(o, "cnn_order", self.cnn_order, "must be an integer in [1, 8]")
-        _set(self, "cnn_order", int(self.cnn_order))
-        if not (math.isfinite(self.W_min) and math.isfinite(self.W_max) and self.W_min < self.W_max):
+        if min(self.K1) <= 0:
+            _fail(o, "K1", self.K1, "must be > 0")
+        if min(self.K2) < 0:
+            _fail(o, "K2", self.K2, "must be >= 0")
+        _set(self, "cnn_order", _integer(o, "cnn_order", self.cnn_order, 1, 8))
+        _set(self, "cnn_clip", _flag(o, "cnn_clip", self.cnn_clip))
+        _set(self, "W_min", _finite_real(o, "W_min", self.W_min))
+        _set(self, "W_max", _finite_real(o, "W_max", self.W_max))
+        if not self.W_min < self.W_max:
             _fail(o, "W_min", (self.W_min, self.W_max), "must be finite with W_min < W_max")
-        _choice(o, "feedback", self.feedback, ("estimate", "true"))
+        _set(self, "feedback", _choice(o, "feedback", self.feedback, ("estimate", "true")))
 
     @property
     def nu(self) -> float:
@@ -448,15 +528,16 @@ class FilterConfig:
         o = "FilterConfig"
         _set(self, "alpha", _positive(o, "alpha", self.alpha))
         _set(self, "beta", _positive(o, "beta", self.beta, strict=False))
-        kappa = float(self.kappa)
+        kappa = _real(o, "kappa", self.kappa)
         if not math.isfinite(kappa) or self.alpha**2 * (4 + kappa) <= 0:
             _fail(o, "kappa", self.kappa, "alpha^2 (n + kappa) must be > 0")
         _set(self, "kappa", kappa)
-        _set(self, "P0", _covariance(o, "P0", self.P0, 4))
-        _choice(o, "init_error", self.init_error, ("sampled", "zero"))
+        _set(self, "P0", _factorisable(o, "P0", self.P0, _covariance(o, "P0", self.P0, 4), 0.0))
+        _set(self, "init_error", _choice(o, "init_error", self.init_error, ("sampled", "zero")))
         _set(self, "Q_nominal", _covariance(o, "Q_nominal", self.Q_nominal, 4))
         _set(self, "R_nominal", _covariance(o, "R_nominal", self.R_nominal, 2))
         _set(self, "consensus_gain", _positive(o, "consensus_gain", self.consensus_gain, False))
+        _set(self, "redraw_sigma", _flag(o, "redraw_sigma", self.redraw_sigma))
         _set(self, "jitter", _positive(o, "jitter", self.jitter))
 
 
@@ -486,10 +567,18 @@ class GridConfig:
             _set(self, name, vals)
         _set(self, "Q_shape", _covariance(o, "Q_shape", self.Q_shape, 4))
         _set(self, "R_shape", _covariance(o, "R_shape", self.R_shape, 2))
-        cell = tuple(int(c) for c in self.init_cell)
-        if len(cell) != 2 or not (0 <= cell[0] < len(self.q_values) and 0 <= cell[1] < len(self.r_values)):
-            _fail(o, "init_cell", self.init_cell, "must be (i, j) inside the grid")
-        _set(self, "init_cell", cell)
+        try:
+            cell = tuple(self.init_cell)
+        except TypeError:
+            cell = ()
+        ints = all(isinstance(c, int | np.integer) and not isinstance(c, bool | np.bool_) for c in cell)
+        if (
+            len(cell) != 2
+            or not ints
+            or not (0 <= cell[0] < len(self.q_values) and 0 <= cell[1] < len(self.r_values))
+        ):
+            _fail(o, "init_cell", self.init_cell, "must be two integers (i, j) inside the grid")
+        _set(self, "init_cell", (int(cell[0]), int(cell[1])))
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -523,12 +612,10 @@ class TuningConfig:
 
     def __post_init__(self) -> None:
         o = "TuningConfig"
-        _choice(o, "mode", self.mode, ("safe", "literal"))
-        if not isinstance(self.period, int | np.integer) or self.period < 1:
-            _fail(o, "period", self.period, "must be an integer >= 1")
-        _set(self, "period", int(self.period))
-        _choice(o, "reward", self.reward, ("log-ratio", "paper"))
-        _choice(o, "probe", self.probe, ("random-move", "same"))
+        _set(self, "mode", _choice(o, "mode", self.mode, ("safe", "literal")))
+        _set(self, "period", _integer(o, "period", self.period, 1))
+        _set(self, "reward", _choice(o, "reward", self.reward, ("log-ratio", "paper")))
+        _set(self, "probe", _choice(o, "probe", self.probe, ("random-move", "same")))
         _set(self, "alpha", _probability(o, "alpha", self.alpha))
         _set(self, "gamma", _probability(o, "gamma", self.gamma))
         _set(self, "epsilon", _probability(o, "epsilon", self.epsilon))
@@ -552,9 +639,7 @@ class AUKFConfig:
 
     def __post_init__(self) -> None:
         o = "AUKFConfig"
-        if not isinstance(self.window, int | np.integer) or self.window < 2:
-            _fail(o, "window", self.window, "must be an integer >= 2")
-        _set(self, "window", int(self.window))
+        _set(self, "window", _integer(o, "window", self.window, 2, MAX_AUKF_WINDOW))
         _set(self, "threshold", _positive(o, "threshold", self.threshold))
         fm = _positive(o, "fading_max", self.fading_max)
         if fm < 1:
@@ -582,10 +667,16 @@ class RandomizationConfig:
 
     def __post_init__(self) -> None:
         o = "RandomizationConfig"
-        _choice(o, "split", self.split, ("train", "test"))
+        _set(self, "enabled", _flag(o, "enabled", self.enabled))
+        _set(self, "split", _choice(o, "split", self.split, ("train", "test")))
+        lo, hi = LOG10_RANGE_BOUNDS
         for f in fields(self):
             if f.name.startswith(("log10_", "fault_")):
                 _set(self, f.name, _range(o, f.name, getattr(self, f.name)))
+            if f.name.startswith("log10_"):
+                r = getattr(self, f.name)
+                if r[0] < lo or r[1] > hi:
+                    _fail(o, f.name, r, f"must lie within [{lo:g}, {hi:g}] (log10 of a noise scale)")
         for name in ("fault_scale_train", "fault_scale_test"):
             if getattr(self, name)[0] < 0:
                 _fail(o, name, getattr(self, name), "must be >= 0")
@@ -614,6 +705,8 @@ class ScenarioConfig:
 
     def __post_init__(self) -> None:
         o = "ScenarioConfig"
+        if not isinstance(self.name, str):
+            _fail(o, "name", self.name, "must be a str")
         parts = {
             "plant": PlantConfig,
             "measurement": MeasurementConfig,
@@ -638,6 +731,19 @@ class ScenarioConfig:
             rows = len(getattr(self.fault, name))
             if self.fault.mode != "none" and rows != n:
                 _fail(o, f"fault.{name}", rows, f"needs one row per agent ({n})")
+        rc = self.randomization
+        if rc.enabled:
+            self._check_randomised_noise()
+        fs_hi = max(rc.fault_scale_train[1], rc.fault_scale_test[1], 1.0) if rc.enabled else 1.0
+        delay_steps = self.fault.max_delay * fs_hi / self.plant.dt
+        if delay_steps > MAX_DELAY_STEPS:
+            _fail(
+                o,
+                "fault.delay",
+                self.fault.max_delay * fs_hi,
+                f"the largest delay (amplitude x scale x randomised fault scale) must be at most "
+                f"{MAX_DELAY_STEPS} plant steps of dt={self.plant.dt}",
+            )
         if self.plant.n_steps % self.tuning.period != 0:
             _fail(
                 o,
@@ -645,6 +751,35 @@ class ScenarioConfig:
                 self.tuning.period,
                 f"must divide the horizon's {self.plant.n_steps} steps",
             )
+
+    def _check_randomised_noise(self) -> None:
+        """The noise covariances domain randomisation can draw (the ends of the active split's
+        ranges, scaled as ``core.sim`` scales them) must stay finite and factorisable. The core
+        rescales only the velocity block of Q_true, not its position-velocity covariance, so a
+        correlated Q_true can become indefinite at a small velocity scale."""
+        o = "ScenarioConfig"
+        (r_lo, r_hi), (q_lo, q_hi), _ = self.randomization.ranges()
+        R = as_array(self.measurement.R_true)
+        for lr in (r_lo, r_hi):
+            if not _cholesky_ok(10.0**lr * R / R[0, 0], NOISE_CHOL_EPS):
+                _fail(
+                    o,
+                    "measurement.R_true",
+                    self.measurement.R_true,
+                    f"cannot be factorised once randomisation scales it to 10^{lr:g}",
+                )
+        Q = as_array(self.plant.Q_true)
+        for lq in (q_lo, q_hi):
+            Qs = Q.copy()
+            Qs[2:, 2:] = 10.0**lq * (Q[2:, 2:] / Q[2, 2] if Q[2, 2] > 0 else np.eye(2))
+            if not _cholesky_ok(Qs, NOISE_CHOL_EPS):
+                _fail(
+                    o,
+                    "plant.Q_true",
+                    self.plant.Q_true,
+                    f"randomisation scales its velocity block to 10^{lq:g} but not its position-velocity "
+                    "covariance, and the result cannot be factorised (use an uncorrelated Q_true)",
+                )
 
     @property
     def n_agents(self) -> int:

@@ -22,12 +22,15 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
         ),
         "bench": (BenchArgs, run_bench, "time whole episodes of the closed-loop core"),
     }
-    try:
-        from .reproduce import ReproduceArgs, run_reproduce
+    from .reproduce import ReproduceArgs, run_reproduce
+    from .sweep import SweepArgs, run_sweep
 
-        cmds["reproduce"] = (ReproduceArgs, run_reproduce, "regenerate the paper's figures and results table")
-    except ImportError:  # pragma: no cover - optional during development
-        pass
+    cmds["reproduce"] = (ReproduceArgs, run_reproduce, "regenerate the paper's figures and results table")
+    cmds["sweep"] = (
+        SweepArgs,
+        run_sweep,
+        "run a grid of mas-rukf jobs locally or on Ray, skipping finished ones",
+    )
     return cmds
 
 

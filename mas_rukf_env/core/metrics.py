@@ -18,16 +18,18 @@ def leader(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def aem(pos: np.ndarray, x0: np.ndarray) -> np.ndarray:
-    """AEM = sqrt(sum_i ||x_i - x0||^2), Eq. (28) (on estimates: AEM_est)."""
-    d = pos[..., :2] - x0[..., None, :]
-    return np.sqrt((d**2).sum(axis=(-1, -2)))
+    """AEM = sqrt(sum_i ||x_i - x0||^2), Eq. (28) (on estimates: AEM_est). inf for inf inputs."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        d = pos[..., :2] - x0[..., None, :]
+        return np.sqrt((d**2).sum(axis=(-1, -2)))
 
 
 def rem(pos: np.ndarray) -> np.ndarray:
-    """REM = sqrt(sum_{i<j} ||x_i - x_j||^2), Eq. (29)."""
+    """REM = sqrt(sum_{i<j} ||x_i - x_j||^2), Eq. (29). nan/inf for non-finite inputs."""
     p = pos[..., :2]
-    d = p[..., :, None, :] - p[..., None, :, :]
-    return np.sqrt(0.5 * (d**2).sum(axis=(-1, -2, -3)))
+    with np.errstate(invalid="ignore", over="ignore"):
+        d = p[..., :, None, :] - p[..., None, :, :]
+        return np.sqrt(0.5 * (d**2).sum(axis=(-1, -2, -3)))
 
 
 def rmse(x_true: np.ndarray, x_hat: np.ndarray) -> np.ndarray:

@@ -32,7 +32,8 @@ def probe_advantage(out: PeriodOutput, cfg: ScenarioConfig, form: str | None = N
     if form == "paper":
         r = ref - g
     elif form == "log-ratio":
-        r = np.clip(np.log((ref + _TINY) / (g + _TINY)), -LOG_CLIP, LOG_CLIP)
+        # a difference of logs: the ratio itself overflows when the probe's energy is 0
+        r = np.clip(np.log(ref + _TINY) - np.log(g + _TINY), -LOG_CLIP, LOG_CLIP)
     else:
         raise ValueError(f"form={form!r}: must be 'paper' or 'log-ratio'")
     return np.where(out.n_meas > 0, r, 0.0)

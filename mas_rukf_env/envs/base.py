@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from collections.abc import Sequence
 from typing import Any
 
@@ -120,7 +121,7 @@ def make_config(
     if not isinstance(scenario, str | ScenarioConfig):
         raise ValueError(f"scenario={scenario!r}: must be a preset name or a ScenarioConfig")
     cfg = get_scenario(scenario, **overrides)
-    if split is not None and split not in ("train", "test"):
+    if split is not None and (not isinstance(split, str) or split not in ("train", "test")):
         raise ValueError(f"split={split!r}: must be 'train', 'test' or None")
     if randomize is not None and not isinstance(randomize, bool | np.bool_):
         raise ValueError(f"randomize={randomize!r}: must be a bool or None")
@@ -132,6 +133,28 @@ def make_config(
     if rnd is not cfg.randomization:
         cfg = dataclasses.replace(cfg, randomization=rnd)
     return cfg
+
+
+def _is_int(v: Any) -> bool:
+    """An integer that is not a bool."""
+    return isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_)
+
+
+def check_seed(seed: Any) -> int | None:
+    """A reset seed: a non-negative integer (not a bool) or ``None``; ``ValueError`` otherwise."""
+    if seed is not None and (not _is_int(seed) or seed < 0):
+        raise ValueError(f"seed={seed!r}: must be a non-negative integer or None")
+    return None if seed is None else int(seed)
+
+
+def _real_arg(name: str, value: Any) -> float:
+    """A finite real constructor argument (int or float; not bool, str or None)."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name}={value!r}: must be a number, got {type(value).__name__}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name}={value!r}: must be finite")
+    return v
 
 
 def _affine(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -182,17 +205,15 @@ class TuningCore:
     ) -> None:
         if not isinstance(cfg, ScenarioConfig):
             raise ValueError(f"cfg={cfg!r}: must be a ScenarioConfig")
-        if not isinstance(batch_size, int | np.integer) or batch_size < 1:
+        if not _is_int(batch_size) or batch_size < 1:
             raise ValueError(f"batch_size={batch_size!r}: must be an integer >= 1")
-        if action_mode not in ACTION_MODES:
+        if not isinstance(action_mode, str) or action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode={action_mode!r}: must be one of {list(ACTION_MODES)}")
-        if reward_mode not in REWARD_MODES:
+        if not isinstance(reward_mode, str) or reward_mode not in REWARD_MODES:
             raise ValueError(f"reward_mode={reward_mode!r}: must be one of {list(REWARD_MODES)}")
-        pen = float(divergence_penalty)
-        if not math.isfinite(pen):
-            raise ValueError(f"divergence_penalty={divergence_penalty!r}: must be finite")
-        tgt = float(nis_target)
-        if not math.isfinite(tgt) or tgt < 0:
+        pen = _real_arg("divergence_penalty", divergence_penalty)
+        tgt = _real_arg("nis_target", nis_target)
+        if tgt < 0:
             raise ValueError(f"nis_target={nis_target!r}: must be finite and >= 0")
         self.cfg = cfg
         self.batch_size = B = int(batch_size)
@@ -201,7 +222,7 @@ class TuningCore:
         self.reward_mode = reward_mode
         self.divergence_penalty = pen
         self.nis_target = tgt
-        if max_cycles is not None and (not isinstance(max_cycles, int | np.integer) or max_cycles < 1):
+        if max_cycles is not None and (not _is_int(max_cycles) or max_cycles < 1):
             raise ValueError(f"max_cycles={max_cycles!r}: must be an integer >= 1 or None")
         self.max_cycles = max_cycles
         self.record = bool(record)
@@ -363,8 +384,7 @@ class TuningCore:
         if len(seeds) != idx.size:
             raise ValueError(f"seeds: expected {idx.size} seeds, got {len(seeds)}")
         for s in seeds:
-            if s is not None and (not isinstance(s, int | np.integer) or isinstance(s, bool) or s < 0):
-                raise ValueError(f"seed={s!r}: must be a non-negative integer or None")
+            check_seed(s)
         if self._state is None and not full:
             raise RuntimeError("the first reset must reset every scenario of the batch")
         streams = []
@@ -468,7 +488,8 @@ class TuningCore:
         self._last_output = out
 
         # rewards
-        adv = probe_advantage(out, cfg)
+        with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+            adv = probe_advantage(out, cfg)  # a ratio of 1e12 to ~0 overflows before the clip
         if self.reward_mode == "innovation":
             r = adv if cfg.tuning.mode == "literal" else -adv
         elif self.reward_mode == "nis":
@@ -527,9 +548,15 @@ class TuningCore:
         x0, _ = M.leader(t)
         xh = st.xf[:, :, OUT, :2]
         san = _finite
-        track = san(np.sqrt(((st.x[..., :2] - x0[:, None, :]) ** 2).sum(-1)))
+        # after a divergence the states may hold inf/nan: the metrics are sanitised, so the
+        # arithmetic must not warn (or raise under np.seterr(all="raise"))
+        with np.errstate(invalid="ignore", over="ignore"):
+            track = san(np.sqrt(((st.x[..., :2] - x0[:, None, :]) ** 2).sum(-1)))
+            aem_est = san(M.aem(xh, x0))
+            rem_est = san(M.rem(xh))
+            rmse0 = san(np.sqrt(((st.x[..., :2] - xh) ** 2).sum(-1))) if out is None else None
         if out is None:
-            rmse = san(np.sqrt(((st.x[..., :2] - xh) ** 2).sum(-1)))
+            rmse = rmse0
             nis = np.zeros_like(rmse)
             postfit = np.zeros_like(rmse)
             hph = np.zeros_like(rmse)
@@ -543,8 +570,8 @@ class TuningCore:
             t_div = np.where(np.isnan(out.t_div), np.inf, out.t_div)
             diverged = out.diverged.copy()
         return {
-            "aem_est": san(M.aem(xh, x0)),
-            "rem_est": san(M.rem(xh)),
+            "aem_est": aem_est,
+            "rem_est": rem_est,
             "t_div": t_div,
             "diverged": diverged,
             "time": t.astype(np.float64),

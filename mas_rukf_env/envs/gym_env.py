@@ -13,7 +13,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..config import ScenarioConfig
-from .base import DEFAULT_SCENARIO, OBS_DIM, TuningCore, make_config
+from .base import DEFAULT_SCENARIO, OBS_DIM, TuningCore, check_seed, make_config
 from .render import RENDER_MODES, Renderer, check_render_mode
 
 __all__ = ["CENTRAL_ACTION_MODES", "CovarianceTuningEnv", "central_spaces", "to_core_actions"]
@@ -54,7 +54,7 @@ def to_core_actions(core: TuningCore, action_mode: str, actions: Any, n: int) ->
 
 
 def _check_mode(action_mode: str) -> str:
-    if action_mode not in CENTRAL_ACTION_MODES:
+    if not isinstance(action_mode, str) or action_mode not in CENTRAL_ACTION_MODES:
         raise ValueError(f"action_mode={action_mode!r}: must be one of {list(CENTRAL_ACTION_MODES)}")
     return "cell" if action_mode == "joint-cell" else action_mode
 
@@ -151,6 +151,7 @@ class CovarianceTuningEnv(gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
+        check_seed(seed)  # before anything (gymnasium's own RNG included) changes
         super().reset(seed=seed)
         obs, infos = self.core.reset(seeds=[seed])
         return obs[0].reshape(self.n_agents * OBS_DIM), TuningCore.scenario_info(infos, 0)

@@ -233,6 +233,11 @@ class MasRukfParallelEnv(ParallelEnv):
                 raise ValueError(
                     f"actions[{self.possible_agents[i]!r}]: expected shape {want}, got {v.shape}"
                 )
+            if v.dtype.kind not in ("fiu" if cont else "iu"):
+                kind = "real numbers" if cont else "an integer"
+                raise ValueError(
+                    f"actions[{self.possible_agents[i]!r}]={act!r}: expected {kind}, got {v.dtype}"
+                )
             rows.append(v)
         try:
             arr = np.stack(rows)

@@ -42,7 +42,7 @@ _NON_INTERACTIVE = {
 
 
 def check_render_mode(render_mode: str | None) -> str | None:
-    if render_mode is not None and render_mode not in RENDER_MODES:
+    if render_mode is not None and (not isinstance(render_mode, str) or render_mode not in RENDER_MODES):
         raise ValueError(f"render_mode={render_mode!r}: must be None or one of {list(RENDER_MODES)}")
     return render_mode
 

@@ -28,7 +28,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 
 from ..config import ScenarioConfig
-from .base import DEFAULT_SCENARIO, OBS_DIM
+from .base import DEFAULT_SCENARIO, OBS_DIM, check_seed
 from .vector import CovarianceTuningVectorEnv
 
 __all__ = ["SB3ParameterSharingVecEnv", "make_sb3_env"]
@@ -58,7 +58,7 @@ class SB3ParameterSharingVecEnv(VecEnv):
         render_mode: str | None = None,
         **env_kwargs: Any,
     ) -> None:
-        if action_mode not in ("move", "cell", "continuous"):
+        if not isinstance(action_mode, str) or action_mode not in ("move", "cell", "continuous"):
             raise ValueError(
                 f"action_mode={action_mode!r}: must be 'move', 'cell' or 'continuous' (one action per agent)"
             )
@@ -84,6 +84,7 @@ class SB3ParameterSharingVecEnv(VecEnv):
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Scenario n gets ``seed + n`` at the next reset (its agents share it); returns the
         seed of every sub-env."""
+        seed = check_seed(seed)
         if seed is None:
             seed = int(np.random.SeedSequence().generate_state(1)[0])  # fresh entropy
         self._seeds = [int(seed) + n for n in range(self.num_scenarios) for _ in range(self.n_agents)]

@@ -15,7 +15,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ..config import ScenarioConfig
-from .base import DEFAULT_SCENARIO, OBS_DIM, TuningCore, make_config
+from .base import DEFAULT_SCENARIO, OBS_DIM, TuningCore, check_seed, make_config
 from .gym_env import _check_mode, central_spaces, to_core_actions
 from .render import RENDER_MODES, Renderer, check_render_mode
 
@@ -101,7 +101,11 @@ class CovarianceTuningVectorEnv(VectorEnv):
         max_cycles: int | None = None,
         **overrides: Any,
     ) -> None:
-        if not isinstance(num_envs, int | np.integer) or num_envs < 1:
+        if (
+            not isinstance(num_envs, int | np.integer)
+            or isinstance(num_envs, bool | np.bool_)
+            or num_envs < 1
+        ):
             raise ValueError(f"num_envs={num_envs!r}: must be an integer >= 1")
         try:
             mode = (
@@ -138,18 +142,21 @@ class CovarianceTuningVectorEnv(VectorEnv):
         N = self.num_envs
         if seed is None:
             return [None] * N
-        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
-            return [int(seed) + b for b in range(N)]
-        seeds = list(seed)  # type: ignore[arg-type]
+        if isinstance(seed, int | np.integer) and not isinstance(seed, bool | np.bool_):
+            return [check_seed(int(seed) + b) for b in range(N)]
+        if isinstance(seed, str | bytes) or not isinstance(seed, Sequence | np.ndarray):
+            raise ValueError(f"seed={seed!r}: must be None, an integer or a sequence of num_envs={N} seeds")
+        seeds = list(seed)
         if len(seeds) != N:
             raise ValueError(f"seed: a list of seeds must have length num_envs={N}, got {len(seeds)}")
-        return seeds
+        return [check_seed(s) for s in seeds]
 
     def reset(
         self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         seeds = self._seeds(seed)
-        super().reset(seed=seed if isinstance(seed, int | np.integer) else None)
+        if options is not None and not isinstance(options, dict):
+            raise ValueError(f"options={options!r}: must be a dict or None")
         mask = None if options is None else options.get("reset_mask")
         if mask is not None:
             mask = np.asarray(mask)
@@ -163,6 +170,8 @@ class CovarianceTuningVectorEnv(VectorEnv):
             idx = np.flatnonzero(mask)
         else:
             idx = np.arange(self.num_envs)
+        # everything is validated: only now change gymnasium's RNG and the core
+        super().reset(seed=seed if isinstance(seed, int | np.integer) else None)
         _, infos = self.core.reset(idx, [seeds[b] for b in idx])
         self._autoreset[idx] = False
         return self._obs(), self._vector_infos(infos, idx)

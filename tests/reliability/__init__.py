@@ -1,0 +1,1 @@
+"""Reliability tests: bad inputs, numerical faults, determinism, long runs (docs/reliability.md)."""
