@@ -6,11 +6,13 @@ Every tuner has ``reset(env)`` and ``act(observations, infos) -> actions`` over 
 * :class:`TabularQTuner`: the grid Q-learner of Algorithms 1-2 (literal and safe wiring).
 * :class:`NisBandTuner`: a NIS-band heuristic with covariance-matched R.
 * :class:`FixedCellTuner`, :class:`NearestOracleTuner`, :class:`RandomTuner`: baselines.
+* :class:`SB3PolicyTuner`: a trained Stable-Baselines3 model (shared or centralised).
 """
 
 from .base import Tuner
 from .baselines import FixedCellTuner, NearestOracleTuner, RandomTuner
 from .heuristic import NisBandTuner
+from .sb3_policy import SB3PolicyTuner
 from .tabular_q import TabularQTuner, load_q_tables, save_q_tables
 
 __all__ = [
@@ -18,6 +20,7 @@ __all__ = [
     "NearestOracleTuner",
     "NisBandTuner",
     "RandomTuner",
+    "SB3PolicyTuner",
     "TabularQTuner",
     "Tuner",
     "load_q_tables",

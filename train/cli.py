@@ -22,6 +22,15 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
         ),
         "bench": (BenchArgs, run_bench, "time whole episodes of the closed-loop core"),
     }
+    from .evaluate import EvaluateArgs, run_evaluate
+    from .train import TrainArgs, run_train
+
+    cmds["train"] = (TrainArgs, run_train, "train a covariance tuner: PPO, A2C, DQN, SAC (SB3) or tabular Q")
+    cmds["evaluate"] = (
+        EvaluateArgs,
+        run_evaluate,
+        "evaluate trained tuners and baselines on held-out seeds and noise levels",
+    )
     from .reproduce import ReproduceArgs, run_reproduce
     from .sweep import SweepArgs, run_sweep
 

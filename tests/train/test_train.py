@@ -1,0 +1,256 @@
+"""mas-rukf train: smoke runs through the CLI, determinism, resume, atomic checkpoints."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import mas_rukf_env as mre
+from agents import SB3PolicyTuner, TabularQTuner, load_q_tables
+from train.cli import main
+from train.train import TrainArgs, latest_checkpoint, load_run, resolve_args
+
+ROOT = Path(__file__).resolve().parents[2]
+SHORT = ["--overrides", "plant__horizon=2.0"]  # 20 decision periods per episode
+# one scenario copy = 6 sub-envs; PPO rollouts of 32 steps = 192 timesteps
+TINY = ["--num-envs", "1", "--no-progress-bar", "--eval-episodes", "1", *SHORT]
+
+
+def _train(tmp_path: Path, *extra: str) -> Path:
+    before = set(tmp_path.glob("*"))
+    assert main(["train", "--runs-dir", str(tmp_path), *TINY, *extra]) == 0
+    (run,) = set(tmp_path.glob("*")) - before
+    return run
+
+
+def _params(run: Path) -> dict[str, torch.Tensor]:
+    r = load_run(str(run))
+    r.make_tuner()
+    return r._model.policy.state_dict()
+
+
+def _same(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_ppo_shared_run_folder(tmp_path: Path) -> None:
+    run = _train(
+        tmp_path, "--algo", "ppo", "--total-timesteps", "576", "--n-steps", "32",
+        "--eval-freq", "192", "--checkpoint-freq", "192",
+    )  # fmt: skip
+    assert re.fullmatch(r"default_uncertain-dynamics__ppo__0__\d{8}-\d{6}", run.name)
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["args"]["algo"] == "ppo" and cfg["args"]["sharing"] == "shared"
+    assert cfg["args"]["action_mode"] == "move" and cfg["args"]["n_steps"] == 32
+    assert cfg["scenario_config"]["plant"]["horizon"] == 2.0
+    assert cfg["scenario_config"]["randomization"] == {
+        **cfg["scenario_config"]["randomization"],
+        "enabled": True,
+        "split": "train",
+    }
+    for f in ("final_model.zip", "final_vecnormalize.pkl", "evaluations.npz", "timing.json"):
+        assert (run / f).is_file(), f
+    assert list((run / "tb").glob("ppo_1/events.out.tfevents.*"))
+    rows = (run / "monitor" / "train.monitor.csv").read_text().splitlines()
+    assert rows[0].startswith("#{") and rows[1] == "r,l,t" and len(rows) - 2 == 576 // 20 // 6 * 6
+    ck = latest_checkpoint(str(run))
+    assert ck is not None and ck["timesteps"] == 576
+    assert set(ck["files"]) == {"model", "vecnormalize", "state"}
+    assert len(list((run / "checkpoints").glob("model_*.zip"))) == 2  # keep_checkpoints
+    with np.load(run / "evaluations.npz") as z:
+        assert z["timesteps"].tolist() == [192, 384, 576]
+        assert z["results"].shape == z["rmse"].shape == z["survived"].shape == (3, 1)
+    timing = json.loads((run / "timing.json").read_text())
+    assert 0.0 < timing["env_share_of_learn"] < 1.0 and timing["timesteps"] == 576
+    # the adapter runs the trained model through simulate() like any tuner
+    tuner = load_run(str(run)).make_tuner()
+    assert isinstance(tuner, SB3PolicyTuner) and tuner.obs_normalizer is not None
+    res = mre.simulate(mre.get_scenario("default/uncertain-dynamics", plant__horizon=2.0), tuner, seed=3)
+    assert res.cells.shape == (20, 6, 2) and np.isfinite(res.rmse).all()
+
+
+def test_tabular_q_run_folder_and_resume(tmp_path: Path) -> None:
+    run = _train(tmp_path, "--algo", "tabular-q", "--total-timesteps", "480", "--checkpoint-freq", "240")
+    tables = load_q_tables(str(run / "final_q_tables.npz"))
+    assert isinstance(tables, TabularQTuner) and tables.tables.shape == (1, 4, 4, 5)
+    assert np.abs(tables.tables).sum() > 0  # it learned
+    ck = latest_checkpoint(str(run))
+    assert ck is not None and ck["timesteps"] == 480 and set(ck["files"]) == {"q_tables", "state"}
+    # resume from the first checkpoint gives the uninterrupted run's tables
+    copy = tmp_path / "copy"
+    shutil.copytree(run, copy)
+    (copy / "checkpoints" / "latest.json").write_text(
+        json.dumps({"timesteps": 240, "files": {"q_tables": "q_tables_240.npz", "state": "state_240.pkl"}})
+    )
+    assert main(["train", "--resume", str(copy), "--no-progress-bar"]) == 0
+    np.testing.assert_array_equal(load_q_tables(str(copy / "final_q_tables.npz")).tables, tables.tables)
+    assert (copy / "monitor" / "train.monitor.csv").read_text().splitlines()[2:] != []
+
+
+def test_ppo_centralised_runs(tmp_path: Path) -> None:
+    run = _train(
+        tmp_path, "--algo", "ppo", "--sharing", "centralised", "--action-mode", "cell",
+        "--total-timesteps", "64", "--n-steps", "32", "--num-envs", "2", "--eval-freq", "64",
+    )  # fmt: skip
+    tuner = load_run(str(run)).make_tuner()
+    assert tuner.sharing == "centralised" and tuner.action_mode == "cell"
+    res = mre.simulate(mre.get_scenario("default/uncertain-dynamics", plant__horizon=2.0), tuner, seed=0)
+    assert res.cells.shape == (20, 6, 2)
+
+
+def test_same_seed_same_result(tmp_path: Path) -> None:
+    args = ("--algo", "ppo", "--total-timesteps", "1536", "--n-steps", "64", "--eval-freq", "768")
+    a = _train(tmp_path, *args, "--run-name", "a")
+    b = _train(tmp_path, *args, "--run-name", "b")
+    with np.load(a / "evaluations.npz") as za, np.load(b / "evaluations.npz") as zb:
+        for k in ("timesteps", "results", "rmse", "survived"):
+            np.testing.assert_array_equal(za[k], zb[k])
+    assert _same(_params(a), _params(b))
+    c = _train(tmp_path, *args, "--run-name", "c", "--seed", "1")
+    assert not _same(_params(a), _params(c))
+
+
+def test_resume_continues_like_an_uninterrupted_run(tmp_path: Path) -> None:
+    run = _train(
+        tmp_path, "--algo", "ppo", "--total-timesteps", "768", "--n-steps", "32", "--eval-freq", "256",
+        "--checkpoint-freq", "192", "--keep-checkpoints", "10",
+    )  # fmt: skip
+    # interrupted after the checkpoint at 384: a copy of the folder as it was then
+    copy = tmp_path / "interrupted"
+    shutil.copytree(run, copy)
+    ck = copy / "checkpoints"
+    for f in ck.iterdir():
+        m = re.match(r"^[a-z_]+_(\d+)\.", f.name)
+        if m and int(m.group(1)) > 384:
+            f.unlink()
+    files = {"model": "model_384.zip", "vecnormalize": "vecnormalize_384.pkl", "state": "state_384.pkl"}
+    (ck / "latest.json").write_text(json.dumps({"timesteps": 384, "files": files}))
+    (copy / "final_model.zip").unlink()
+    before = load_run(str(copy))
+    before.make_tuner()
+    p384 = {k: v.clone() for k, v in before._model.policy.state_dict().items()}
+    assert before._model.num_timesteps == 384
+    assert main(["train", "--resume", str(copy), "--no-progress-bar"]) == 0
+    after = load_run(str(copy))
+    after.make_tuner()
+    assert after.complete and after._model.num_timesteps == 768  # timesteps continue
+    assert not _same(p384, after._model.policy.state_dict())  # it kept learning
+    assert _same(_params(run), after._model.policy.state_dict())  # exactly as without interruption
+    with np.load(run / "evaluations.npz") as za, np.load(copy / "evaluations.npz") as zb:
+        assert (
+            za["timesteps"].tolist() == zb["timesteps"].tolist() == [258, 516, 768]
+        )  # the first step at or after each 256
+        np.testing.assert_array_equal(za["rmse"], zb["rmse"])
+    strip = lambda p: [r.rsplit(",", 1)[0] for r in p.read_text().splitlines()[2:]]  # noqa: E731
+    assert strip(run / "monitor" / "train.monitor.csv") == strip(copy / "monitor" / "train.monitor.csv")
+
+
+def test_sigkill_leaves_the_last_checkpoint_loadable(tmp_path: Path) -> None:
+    cmd = [
+        sys.executable, "-c", "import sys; from train.cli import main; sys.exit(main(sys.argv[1:]))",
+        "train", "--algo", "ppo", "--runs-dir", str(tmp_path), "--run-name", "killed", *TINY,
+        "--total-timesteps", "1000000", "--n-steps", "32", "--checkpoint-freq", "192", "--eval-freq", "100000000",
+    ]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    latest = tmp_path / "killed" / "checkpoints" / "latest.json"
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and proc.poll() is None:
+            if latest.exists() and json.loads(latest.read_text())["timesteps"] >= 3 * 192:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the training process ended early"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    run = tmp_path / "killed"
+    ck = latest_checkpoint(str(run))
+    assert ck is not None and ck["timesteps"] >= 3 * 192
+    from stable_baselines3 import PPO
+
+    d = run / "checkpoints"
+    model = PPO.load(d / ck["files"]["model"], device="cpu")
+    assert model.num_timesteps == ck["timesteps"]
+    with open(d / ck["files"]["state"], "rb") as f:
+        assert pickle.load(f)["timesteps"] == ck["timesteps"]
+    with open(d / ck["files"]["vecnormalize"], "rb") as f:
+        assert pickle.load(f).obs_rms.count > 1
+    # and the run resumes from it (a smaller budget would be ignored: finish a few more steps)
+    cfg = json.loads((run / "config.json").read_text())
+    cfg["args"]["total_timesteps"] = ck["timesteps"] + 192
+    (run / "config.json").write_text(json.dumps(cfg))
+    assert main(["train", "--resume", str(run), "--no-progress-bar"]) == 0
+    assert load_run(str(run)).complete and not list(d.glob(".*.tmp"))
+
+
+def test_argument_validation() -> None:
+    assert resolve_args(TrainArgs(algo="sac")).action_mode == "continuous"
+    assert resolve_args(TrainArgs(algo="dqn", sharing="centralised")).action_mode == "joint-cell"
+    for bad in (
+        {"algo": "dqn", "action_mode": "continuous"},
+        {"algo": "sac", "action_mode": "move"},
+        {"algo": "tabular-q", "sharing": "centralised"},
+        {"algo": "ppo", "sharing": "per-agent"},
+        {"algo": "ppo", "action_mode": "joint-cell"},
+        {"algo": "nope"},
+        {"algo": "ppo", "hyperparams": "[1]"},
+    ):
+        with pytest.raises(ValueError):
+            resolve_args(TrainArgs(**bad))  # type: ignore[arg-type]
+    assert main(["train", "--algo", "sac", "--action-mode", "move", "--no-progress-bar"]) == 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "extra",
+    [
+        ("--algo", "a2c"),
+        ("--algo", "a2c", "--sharing", "centralised"),
+        ("--algo", "dqn", "--learning-starts", "100"),
+        ("--algo", "dqn", "--action-mode", "cell", "--learning-starts", "100"),
+        ("--algo", "dqn", "--sharing", "centralised", "--learning-starts", "100"),
+        ("--algo", "sac", "--learning-starts", "100"),
+        ("--algo", "ppo", "--action-mode", "continuous"),
+        ("--algo", "ppo", "--sharing", "centralised", "--action-mode", "joint-cell"),
+        ("--algo", "tabular-q", "--sharing", "per-agent"),
+    ],
+)
+def test_every_algorithm_trains_resumes_and_evaluates(tmp_path: Path, extra: tuple[str, ...]) -> None:
+    run = _train(tmp_path, *extra, "--total-timesteps", "768", "--checkpoint-freq", "192", "--eval-freq", "384",
+                 "--keep-checkpoints", "10")  # fmt: skip
+    r = load_run(str(run))
+    assert r.complete
+    res = mre.simulate(
+        mre.get_scenario("default/uncertain-dynamics", plant__horizon=2.0), r.make_tuner(), seed=0
+    )
+    assert res.cells.shape[1:] == (6, 2)
+    if r.args.algo == "tabular-q":
+        return
+    ck = latest_checkpoint(str(run))
+    assert ck is not None
+    if r.args.algo in ("dqn", "sac"):
+        assert "replay_buffer" in ck["files"]
+    # resume from the first checkpoint reproduces the uninterrupted parameters
+    copy = tmp_path / "copy"
+    shutil.copytree(run, copy)
+    d = copy / "checkpoints"
+    steps = sorted(int(m.group(1)) for f in d.iterdir() if (m := re.match(r"^state_(\d+)\.pkl$", f.name)))
+    t = steps[0]
+    files = {k: f"{k}_{t}.{ext}" for k, ext in (("model", "zip"), ("vecnormalize", "pkl"), ("replay_buffer", "pkl"), ("state", "pkl")) if (d / f"{k}_{t}.{ext}").exists()}  # fmt: skip
+    (d / "latest.json").write_text(json.dumps({"timesteps": t, "files": files}))
+    (copy / "final_model.zip").unlink()
+    assert main(["train", "--resume", str(copy), "--no-progress-bar"]) == 0
+    assert _same(_params(run), _params(copy))

@@ -1,0 +1,150 @@
+"""Aggregate statistics for RL evaluations (numpy only).
+
+Following Agarwal et al., *Deep RL at the Edge of the Statistical Precipice* (NeurIPS 2021,
+the ``rliable`` library), without the dependency:
+
+* :func:`iqm`: the interquartile mean, the mean of the middle 50 % of the values. For ``n``
+  not divisible by 4 the boundary values count with fractional weights (the mean of the
+  quantile function over [0.25, 0.75]), so the IQM is continuous in the data and equals
+  ``scipy.stats.trim_mean(x, 0.25)`` whenever ``n % 4 == 0``.
+* :func:`stratified_bootstrap_ci`: a percentile-bootstrap interval of a statistic of pooled
+  values, resampling with replacement *within* each stratum (task), so that every bootstrap
+  sample has as many values from each task as the data.
+* :func:`probability_of_improvement`: ``P(X > Y)`` (ties count one half, the Mann-Whitney
+  statistic divided by ``n_x * n_y``) averaged over strata, with a stratified-bootstrap interval.
+
+All functions are deterministic given ``seed``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+__all__ = [
+    "iqm",
+    "iqm_weights",
+    "mean",
+    "probability_of_improvement",
+    "stratified_bootstrap_ci",
+]
+
+Statistic = Callable[[np.ndarray], np.ndarray]
+
+
+def iqm_weights(n: int) -> np.ndarray:
+    """Weights ``(n,)`` (summing to 1) of the sorted values in the interquartile mean.
+
+    Sorted value k covers the quantile interval [k/n, (k+1)/n]; its weight is the length of that
+    interval's overlap with [0.25, 0.75], divided by 0.5.
+    """
+    if n < 1:
+        raise ValueError(f"n={n!r}: need at least one value")
+    edges = np.arange(n + 1) / n
+    overlap = np.clip(np.minimum(edges[1:], 0.75) - np.maximum(edges[:-1], 0.25), 0.0, None)
+    return overlap / 0.5
+
+
+def iqm(x: np.ndarray | Sequence[float], axis: int = -1) -> np.ndarray:
+    """Interquartile mean of ``x`` along ``axis`` (a float for a 1-d input; ``nan`` if any is)."""
+    a = np.moveaxis(np.asarray(x, dtype=np.float64), axis, -1)
+    w = iqm_weights(a.shape[-1])
+    keep = w > 0  # the outer quarters never enter (so an infinite outlier there does no harm)
+    out = np.sort(a, axis=-1)[..., keep] @ w[keep]
+    out = np.where(np.isnan(a).any(axis=-1), np.nan, out)
+    return out if out.ndim else float(out)  # type: ignore[return-value]
+
+
+def mean(x: np.ndarray | Sequence[float], axis: int = -1) -> np.ndarray:
+    """The arithmetic mean along ``axis`` (same calling convention as :func:`iqm`)."""
+    out = np.mean(np.asarray(x, dtype=np.float64), axis=axis)
+    return out if np.ndim(out) else float(out)  # type: ignore[return-value]
+
+
+def _strata(values: Sequence[np.ndarray | Sequence[float]] | np.ndarray) -> list[np.ndarray]:
+    if (isinstance(values, np.ndarray) and values.ndim == 1) or all(np.ndim(v) == 0 for v in values):
+        values = [np.asarray(values)]  # one stratum (a 1-d array or a list of numbers)
+    strata = [np.asarray(v, dtype=np.float64).reshape(-1) for v in values]
+    if not strata or any(s.size == 0 for s in strata):
+        raise ValueError("every stratum needs at least one value")
+    return strata
+
+
+def stratified_bootstrap_ci(
+    strata: Sequence[np.ndarray | Sequence[float]] | np.ndarray,
+    statistic: Statistic = iqm,  # type: ignore[assignment]
+    n_boot: int = 2000,
+    level: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """Point estimate and percentile-bootstrap interval of ``statistic`` of the pooled values.
+
+    Args:
+        strata: one array of values per stratum (task); a single 1-d array is one stratum (the
+            ordinary bootstrap).
+        statistic: maps ``(..., N)`` pooled values to ``(...)`` along the last axis
+            (:func:`iqm`, :func:`mean`).
+        n_boot: bootstrap resamples; ``0`` gives the point estimate with a nan interval.
+        level: coverage of the interval.
+        seed: seed of the resampling generator.
+
+    Returns ``(estimate, low, high)``.
+    """
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level={level!r}: must lie in (0, 1)")
+    st = _strata(strata)
+    point = float(statistic(np.concatenate(st)))
+    if n_boot <= 0:
+        return point, float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    samples = np.concatenate([s[rng.integers(0, s.size, size=(n_boot, s.size))] for s in st], axis=1)
+    boot = np.asarray(statistic(samples), dtype=np.float64)
+    lo, hi = np.quantile(boot, [(1.0 - level) / 2.0, 1.0 - (1.0 - level) / 2.0])
+    return point, float(lo), float(hi)
+
+
+def _p_greater(x: np.ndarray, y: np.ndarray) -> float:
+    """P(X > Y) + 0.5 P(X == Y) over all pairs of ``x`` and ``y`` (O((n + m) log m))."""
+    ys = np.sort(y)
+    below = np.searchsorted(ys, x, side="left")
+    below_or_eq = np.searchsorted(ys, x, side="right")
+    return float((below + 0.5 * (below_or_eq - below)).sum() / (x.size * ys.size))
+
+
+def probability_of_improvement(
+    x: Sequence[np.ndarray | Sequence[float]] | np.ndarray,
+    y: Sequence[np.ndarray | Sequence[float]] | np.ndarray,
+    lower_is_better: bool = False,
+    n_boot: int = 2000,
+    level: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """Probability that a run of X improves on a run of Y, with a stratified-bootstrap interval.
+
+    Per stratum (task) m: ``P_m = P(X_m > Y_m) + 0.5 P(X_m == Y_m)`` over all pairs of X's and
+    Y's values (``<`` instead of ``>`` with ``lower_is_better``, e.g. for errors); the result is
+    the mean of ``P_m`` over strata. ``x`` and ``y`` give one array per stratum (the same
+    strata in the same order) or one array each. The bootstrap resamples X's and Y's values
+    independently within each stratum. Returns ``(estimate, low, high)``.
+    """
+    xs, ys = _strata(x), _strata(y)
+    if len(xs) != len(ys):
+        raise ValueError(f"x has {len(xs)} strata, y has {len(ys)}: they must match")
+    if lower_is_better:
+        xs, ys = [-v for v in xs], [-v for v in ys]
+
+    def estimate(xx: list[np.ndarray], yy: list[np.ndarray]) -> float:
+        return float(np.mean([_p_greater(a, b) for a, b in zip(xx, yy)]))
+
+    point = estimate(xs, ys)
+    if n_boot <= 0:
+        return point, float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    boot = np.empty(n_boot)
+    for b in range(n_boot):
+        bx = [v[rng.integers(0, v.size, v.size)] for v in xs]
+        by = [v[rng.integers(0, v.size, v.size)] for v in ys]
+        boot[b] = estimate(bx, by)
+    lo, hi = np.quantile(boot, [(1.0 - level) / 2.0, 1.0 - (1.0 - level) / 2.0])
+    return point, float(lo), float(hi)
