@@ -639,6 +639,6 @@ def write_results_md(
     ]
     for name, rel in sorted(copied.items()):
         lines += [f"### {name}", "", f"![{name}]({rel})", ""]
-    with open(path, "w") as f:
-        f.write("\n".join(lines) + "\n")
+    with open(path, "w") as fh:
+        fh.write("\n".join(lines) + "\n")
     return path
