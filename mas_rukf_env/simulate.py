@@ -10,7 +10,10 @@ Estimators:
     a policy       any object with ``act(observations, infos) -> actions`` (and optionally
                    ``reset(env)``), run through the PettingZoo environment.
 
-Every variant calls :func:`mas_rukf_env.core.sim.step` once per decision period.
+The built-in estimators run as one compiled call per episode (:mod:`mas_rukf_env.core.episode`),
+which is :func:`_simulate_stepwise` (one :func:`mas_rukf_env.core.sim.step` per decision period)
+without the Python between periods; tests hold the two equal bit for bit. A policy runs through
+the PettingZoo environment, one ``sim.step`` per period.
 """
 
 from __future__ import annotations
@@ -21,13 +24,14 @@ from typing import Any
 
 import numpy as np
 
-from .config import ScenarioConfig
+from .config import ScenarioConfig, as_array
+from .core import episode as EP
 from .core import grid as G
 from .core import metrics as M
 from .core import qlearning as QL
 from .core import sim
 from .core.kernel import NOM, OUT, PROBE
-from .core.rewards import probe_advantage
+from .core.rewards import probe_advantage, reference_filter
 from .core.rng import make_streams
 from .scenarios import get_scenario
 
@@ -118,6 +122,10 @@ def simulate(
     """Run one whole episode of ``cfg`` with ``estimator`` (see module docstring).
 
     ``q_table`` (``(A, C, D, 5)``) warm-starts the ``rukf`` learners (learning across episodes).
+
+    The built-in estimators run as one compiled call (:func:`mas_rukf_env.core.episode.run_episode`):
+    the loop of :func:`_simulate_stepwise` (one :func:`mas_rukf_env.core.sim.step` per period)
+    without its per-period Python work, with the same draws and the same result, bit for bit.
     """
     if isinstance(cfg, str):
         cfg = get_scenario(cfg)
@@ -126,10 +134,188 @@ def simulate(
 
         return run_policy(cfg, estimator, seed)
     kind, cell = parse_estimator(estimator, cfg)
+    return _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table)
+
+
+def _start(cfg: ScenarioConfig, kind: str, seed: int, q_table: np.ndarray | None):
     A = cfg.n_agents
     C, D = cfg.grid.shape
     streams = [make_streams(seed)]
     state = sim.init(cfg, streams, aukf=(kind == "aukf"))
+    table = np.zeros((A, C, D, 5)) if q_table is None else np.array(q_table, dtype=np.float64)
+    if table.shape != (A, C, D, 5):
+        raise ValueError(f"q_table: expected shape {(A, C, D, 5)}, got {table.shape}")
+    return streams, state, table
+
+
+def _fixed_matrices(
+    cfg: ScenarioConfig, state: sim.SimState, kind: str, cell
+) -> tuple[np.ndarray, np.ndarray]:
+    """The output filter's (Q, R) of the non-learning estimators, ``(1, A, 4, 4)``, ``(1, A, 2, 2)``."""
+    A = cfg.n_agents
+    if kind == "fixed":
+        return G.cell_matrices(cfg.grid, np.broadcast_to(np.array(cell), (1, A, 2)))
+    if kind == "oracle":
+        return (
+            np.broadcast_to(state.Q_true[:, None], (1, A, 4, 4)),
+            np.broadcast_to(state.R_true[:, None], (1, A, 2, 2)),
+        )
+    return (
+        np.broadcast_to(sim.core_params(cfg).Qnom, (1, A, 4, 4)),
+        np.broadcast_to(sim.core_params(cfg).Rnom, (1, A, 2, 2)),
+    )
+
+
+def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> SimResult:  # type: ignore[no-untyped-def]
+    A = cfg.n_agents
+    streams, state, table = _start(cfg, kind, seed, q_table)
+    st = streams[0]
+    P, T = cfg.n_periods, cfg.tuning.period
+    tuning = cfg.tuning
+    learner = kind == "rukf"
+    mode = EP.MODE_FIXED if not learner else (EP.MODE_LITERAL if tuning.mode == "literal" else EP.MODE_SAFE)
+    s_out = np.broadcast_to(np.array(cfg.grid.init_cell, dtype=np.int64), (A, 2)).copy()
+    if learner:
+        fixed_Q, fixed_R = np.zeros((A, 4, 4)), np.zeros((A, 2, 2))
+    else:
+        Q, R = _fixed_matrices(cfg, state, kind, cell)
+        fixed_Q, fixed_R = (
+            np.ascontiguousarray(Q[0], dtype=np.float64),
+            np.ascontiguousarray(R[0], dtype=np.float64),
+        )
+    cells = np.full((P, A, 2), -1, dtype=np.int64)
+    probe_cells = np.full((P, A, 2), -1, dtype=np.int64)
+    rewards = np.zeros((P, A))
+    nis = np.zeros((P, A))
+    nees = np.zeros((P, A))
+    steps = np.zeros(P, dtype=np.int64)
+    rshape = (P, 1, T, A) if record else (P, 1, 1, 1)
+    rec_x, rec_xh, rec_u = np.zeros(rshape + (4,)), np.zeros(rshape + (4,)), np.zeros(rshape + (2,))
+
+    t0 = time.perf_counter()
+    # every draw of the stepwise loop, stream by stream in its order (a bulk draw of a generator
+    # equals its successive draws); sim.step draws (T, A, .) per period
+    wz = np.empty((P, 1, T, A, 4))
+    st.process.standard_normal(out=wz)
+    vz = np.empty((P, 1, T, A, 2))
+    st.measurement.standard_normal(out=vz)
+    if cfg.measurement.dropout_prob > 0:
+        mu = np.empty((P, 1, T, A))
+        st.meas_dropout.random(out=mu)
+    else:
+        mu = np.ones((P, 1, 1, 1))
+    if cfg.fault.link_dropout_prob > 0:
+        lu = np.empty((P, 1, T, A, A))
+        st.link_dropout.random(out=lu)
+    else:
+        lu = np.ones((P, 1, 1, 1, 1))
+    if mode == EP.MODE_SAFE and tuning.probe == "random-move":
+        probe_moves = st.probe.integers(0, 5, size=(P, A))
+    else:
+        probe_moves = np.full((P, A), 4, dtype=np.int64)
+    if mode == EP.MODE_LITERAL:
+        # QL.epsilon_greedy per period: random(A), integers(0, 5, A), then greedy's random((A, 5))
+        lit_u, lit_rand, lit_noise = np.empty((P, A)), np.empty((P, A), dtype=np.int64), np.empty((P, A, 5))
+        for p in range(P):
+            lit_u[p] = st.policy.random(A)
+            lit_rand[p] = st.policy.integers(0, QL.N_MOVES, size=A)
+            lit_noise[p] = st.policy.random((A, 5))
+    else:
+        lit_u, lit_rand, lit_noise = np.zeros((1, A)), np.zeros((1, A), dtype=np.int64), np.zeros((1, A, 5))
+    cp = sim.core_params(cfg)
+    n_p = EP.run_episode(  # type: ignore[call-arg]  # numba's stub miscounts *kernel_args
+        mode,
+        P,
+        T,
+        table,
+        s_out,
+        as_array(cfg.grid.q_values),
+        as_array(cfg.grid.r_values),
+        as_array(cfg.grid.Q_shape),
+        as_array(cfg.grid.R_shape),
+        fixed_Q,
+        fixed_R,
+        probe_moves,
+        lit_u,
+        lit_rand,
+        lit_noise,
+        float(tuning.epsilon),
+        float(tuning.alpha),
+        float(tuning.gamma),
+        tuning.reward == "log-ratio",
+        reference_filter(cfg),
+        *cp.kernel_args,
+        learner,
+        learner,
+        state.aukf,
+        cfg.aukf.window,
+        cfg.aukf.threshold,
+        cfg.aukf.fading_max,
+        state.LQ,
+        state.LR,
+        state.fault_scale,
+        wz,
+        vz,
+        mu,
+        lu,
+        state.k,
+        state.x,
+        state.W,
+        state.xf,
+        state.Pf,
+        state.hist,
+        state.recv,
+        state.Qa,
+        state.Ra,
+        state.win,
+        state.wcount,
+        state.fade,
+        state.status,
+        state.t_div,
+        state.resets,
+        cells,
+        probe_cells,
+        rewards,
+        nis,
+        nees,
+        steps,
+        rec_x,
+        rec_xh,
+        rec_u,
+        record,
+        sim.FAST_TRIG,
+    )
+    wall = time.perf_counter() - t0
+    if kind == "fixed":
+        cells[:n_p] = cell
+    n_done = int(steps[:n_p].sum())
+    recs = None
+    if record and n_done > 0:
+        recs = tuple(r.reshape(P * T, A, -1)[:n_done] for r in (rec_x, rec_xh, rec_u))
+    return _result(
+        cfg, estimator, seed, state, table if learner else None, n_p, n_done, cells, probe_cells,
+        rewards, nis, nees, recs, wall,
+    )  # fmt: skip
+
+
+def _simulate_stepwise(
+    cfg: ScenarioConfig | str,
+    estimator: str = "rukf",
+    seed: int = 0,
+    record: bool = True,
+    q_table: np.ndarray | None = None,
+) -> SimResult:
+    """:func:`simulate` as a Python loop with one :func:`mas_rukf_env.core.sim.step` per period.
+
+    The readable reference of the compiled episode (tests hold the two equal), and what any
+    front end does: the learner runs in numpy between periods.
+    """
+    if isinstance(cfg, str):
+        cfg = get_scenario(cfg)
+    kind, cell = parse_estimator(estimator, cfg)
+    A = cfg.n_agents
+    C, D = cfg.grid.shape
+    streams, state, table = _start(cfg, kind, seed, q_table)
     n_periods = cfg.n_periods
     cells = np.full((n_periods, A, 2), -1, dtype=np.int64)
     probe_cells = np.full((n_periods, A, 2), -1, dtype=np.int64)
@@ -138,22 +324,11 @@ def simulate(
     nees = np.zeros((n_periods, A))
     recs_x, recs_xh, recs_u, recs_n = [], [], [], []
 
-    table = np.zeros((A, C, D, 5)) if q_table is None else np.array(q_table, dtype=np.float64)
-    if table.shape != (A, C, D, 5):
-        raise ValueError(f"q_table: expected shape {(A, C, D, 5)}, got {table.shape}")
     s_out = np.broadcast_to(np.array(cfg.grid.init_cell), (A, 2)).copy()
     fixed_choice = None
     if kind in ("nominal", "oracle", "aukf", "fixed"):
-        if kind == "fixed":
-            Q, R = G.cell_matrices(cfg.grid, np.broadcast_to(np.array(cell), (1, A, 2)))
-        elif kind == "oracle":
-            Q = np.broadcast_to(state.Q_true[:, None], (1, A, 4, 4))
-            R = np.broadcast_to(state.R_true[:, None], (1, A, 2, 2))
-        else:
-            Q = np.broadcast_to(sim.core_params(cfg).Qnom, (1, A, 4, 4))
-            R = np.broadcast_to(sim.core_params(cfg).Rnom, (1, A, 2, 2))
+        Q, R = _fixed_matrices(cfg, state, kind, cell)
         fixed_choice = sim.FilterChoice(Q, R, Q, R)
-
     tuning = cfg.tuning
     t0 = time.perf_counter()
     n_done = 0
@@ -209,19 +384,30 @@ def simulate(
         if out.diverged[0]:
             break
     wall = time.perf_counter() - t0
+    n_p = p + 1
+    recs = None
+    if record and recs_x:
+        recs = (np.concatenate(recs_x), np.concatenate(recs_xh), np.concatenate(recs_u))
+    return _result(
+        cfg, estimator, seed, state, table if kind == "rukf" else None, n_p, n_done, cells, probe_cells,
+        rewards, nis, nees, recs, wall,
+    )  # fmt: skip
+
+
+def _result(
+    cfg, estimator, seed, state, q_table, n_p, n_done, cells, probe_cells, rewards, nis, nees, recs, wall
+):  # type: ignore[no-untyped-def]
+    A = cfg.n_agents
     dt = cfg.plant.dt
     t = (np.arange(n_done) + 1) * dt
-    if record and recs_x:
-        x = np.concatenate(recs_x)
-        xh = np.concatenate(recs_xh)
-        u = np.concatenate(recs_u)
+    if recs is not None:
+        x, xh, u = recs
     else:
         x = np.zeros((0, A, 4))
         xh = np.zeros((0, A, 4))
         u = np.zeros((0, A, 2))
         t = t[:0]
     x0, _ = M.leader(t)
-    n_p = p + 1
     return SimResult(
         estimator=estimator,
         scenario=cfg.name,
@@ -245,7 +431,7 @@ def simulate(
         diverged=bool(state.diverged[0]),
         t_div=float(state.t_div[0]),
         wall_time=wall,
-        q_table=table if kind == "rukf" else None,
+        q_table=q_table,
         extra={
             "resets": state.resets[0].copy(),
             "Q_true": state.Q_true[0].copy(),

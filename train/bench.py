@@ -2,6 +2,8 @@
 
 Measures, on one core after warm-up, the median wall time of whole episodes per estimator,
 the cost per filter-step, and the cold (compile) and warm (cache hit) start of a fresh process.
+The full benchmark suite (batched throughput, the FilterPy comparison, memory) is in
+``benchmarks/`` of the source tree (``python benchmarks/run_all.py`` writes docs/benchmarks.md).
 """
 
 from __future__ import annotations

@@ -3,8 +3,10 @@
 
 One ``step`` advances every scenario of the batch by one decision period (T plant steps) in a
 single call of the fused kernel (:func:`mas_rukf_env.core.kernel.run_period`). Every front end
-(the PettingZoo and Gymnasium environments, the vector env, ``simulate`` and the benchmarks)
-calls this function; none re-implements the loop.
+(the PettingZoo and Gymnasium environments, the vector env and the benchmarks) calls this
+function; none re-implements the loop. ``simulate``'s built-in estimators call the same kernel
+from one compiled episode loop (:mod:`mas_rukf_env.core.episode`), tested equal to a loop of
+``step`` calls.
 
 Shapes: B scenarios, A agents, T steps per period. Filters are indexed NOM = 0 (nominal UKF),
 PROBE = 1 (grid UKF), OUT = 2 (output filter, feeds the controller).
@@ -35,6 +37,10 @@ __all__ = [
     "sync_filter",
 ]
 
+# The kernel's RK4 uses the branch-free fast_sin/fast_cos (vectorised; within 1 ulp of libm).
+# False switches to libm, which makes the kernel bit-identical to a loop over the scalar helpers.
+FAST_TRIG = True
+
 _MEAS = {"position": K.POSITION, "range-bearing": K.RANGE_BEARING}
 _FMODEL = {"nominal": K.FM_NOMINAL, "true": K.FM_TRUE, "kinematic": K.FM_KINEMATIC}
 _FAULT = {
@@ -64,6 +70,8 @@ class CoreParams:
     Qnom: np.ndarray
     Rnom: np.ndarray
     n_hist: int
+    kernel_args: tuple = ()
+    """run_period's arguments from ``dt`` to ``Rnom``: everything the config fixes."""
 
 
 _PARAMS: dict[int, tuple[ScenarioConfig, CoreParams]] = {}
@@ -118,6 +126,53 @@ def _core_params(cfg: ScenarioConfig) -> CoreParams:
         v = getattr(out, fld.name)
         if isinstance(v, np.ndarray):
             v.setflags(write=False)
+    c = cfg.controller
+    kernel_args = (
+        p.dt,
+        p.n_steps,
+        out.h1,
+        out.h2,
+        out.gains,
+        out.switch,
+        p.disturbance_amp,
+        p.disturbance_freq,
+        _FMODEL[p.filter_model],
+        p.filter_knows_disturbance,
+        p.divergence_bound,
+        _MEAS[cfg.measurement.model],
+        cfg.measurement.dropout_prob,
+        out.adj,
+        out.bl,
+        _FAULT[f.mode],
+        out.fprof * 1.0,  # a writable copy: the kernel's compiled signature takes one
+        f.link_dropout_prob,
+        c.nu,
+        c.sigma1,
+        c.sigma2,
+        c.mu,
+        out.K1,
+        out.K2,
+        c.k_robust,
+        c.eps,
+        c.k_u,
+        c.delta,
+        c.cnn_order,
+        c.cnn_norm,
+        c.cnn_clip,
+        c.W_min,
+        c.W_max,
+        c.eps_w,
+        c.feedback == "true",
+        out.Wm,
+        out.Wc,
+        out.csig,
+        cfg.filter.jitter,
+        cfg.filter.redraw_sigma,
+        cfg.filter.consensus_gain,
+        out.Qnom,
+        out.Rnom,
+    )
+    object.__setattr__(out, "kernel_args", kernel_args)
     return out
 
 
@@ -177,7 +232,27 @@ class SimState:
     def evolve(self) -> SimState:
         """A copy of the parts that a period changes; the per-episode constants are shared."""
         return SimState(
-            **{name: (v.copy() if name not in _EPISODE_CONSTANTS else v) for name, v in self.__dict__.items()}
+            k=self.k.copy(),
+            x=self.x.copy(),
+            W=self.W.copy(),
+            xf=self.xf.copy(),
+            Pf=self.Pf.copy(),
+            hist=self.hist.copy(),
+            recv=self.recv.copy(),
+            Qa=self.Qa.copy(),
+            Ra=self.Ra.copy(),
+            win=self.win.copy(),
+            wcount=self.wcount.copy(),
+            fade=self.fade.copy(),
+            aukf=self.aukf,
+            status=self.status.copy(),
+            t_div=self.t_div.copy(),
+            resets=self.resets.copy(),
+            Q_true=self.Q_true,
+            R_true=self.R_true,
+            LQ=self.LQ,
+            LR=self.LR,
+            fault_scale=self.fault_scale,
         )
 
     def take(self, index: np.ndarray | Sequence[int]) -> SimState:
@@ -343,12 +418,6 @@ def _draw(cfg: ScenarioConfig, streams: Sequence[NoiseStreams], T: int, A: int):
     return wz, vz, mu, lu
 
 
-def _sanitise(a: np.ndarray, big: float = 1e12) -> np.ndarray:
-    if np.isfinite(a).all():
-        return a
-    return np.nan_to_num(a, nan=big, posinf=big, neginf=-big)
-
-
 def step(
     state: SimState,
     choice: FilterChoice,
@@ -378,77 +447,22 @@ def step(
             )
     T = cfg.tuning.period
     cp = core_params(cfg)
-    p, c = cfg.plant, cfg.controller
     s = state.evolve()
-    was = s.status != K.ST_OK
-    Qsel = np.empty((B, A, 3, 4, 4))
-    Rsel = np.empty((B, A, 3, 2, 2))
-    Qsel[:, :, 0] = cp.Qnom
-    Rsel[:, :, 0] = cp.Rnom
-    Qsel[:, :, 1] = choice.Q_probe
-    Rsel[:, :, 1] = choice.R_probe
-    Qsel[:, :, 2] = choice.Q_out
-    Rsel[:, :, 2] = choice.R_out
+    was = state.status != K.ST_OK
     wz, vz, mu, lu = _draw(cfg, streams, T, A)
-    energy = np.zeros((B, A, 3))
-    nis = np.zeros((B, A, 3))
-    n_meas = np.zeros((B, A))
-    msgs = np.zeros((B, A))
-    post = np.zeros((B, A))
-    hph = np.zeros((B, A))
-    se = np.zeros((B, A))
-    nees = np.zeros((B, A))
+    # outputs: the kernel zeroes, fills and normalises them (sanitised: see PeriodOutput)
+    energy = np.empty((B, A, 3))
+    nis = np.empty((B, A, 3))
+    n_meas, msgs, postfit, hph, rmse, nees = np.empty((6, B, A))
+    steps = np.empty(B, dtype=np.int64)
     rshape = (B, T, A) if record else (B, 1, 1)
     rec_x = np.zeros(rshape + (4,))
     rec_xh = np.zeros(rshape + (4,))
     rec_u = np.zeros(rshape + (2,))
-    k_before = s.k.copy()
-    K.run_period(
+    K.run_period(  # type: ignore[call-arg]  # numba's stub miscounts *kernel_args
         T,
-        k_before,
-        p.dt,
-        p.n_steps,
-        cp.h1,
-        cp.h2,
-        cp.gains,
-        cp.switch,
-        p.disturbance_amp,
-        p.disturbance_freq,
-        _FMODEL[p.filter_model],
-        p.filter_knows_disturbance,
-        p.divergence_bound,
-        _MEAS[cfg.measurement.model],
-        cfg.measurement.dropout_prob,
-        cp.adj,
-        cp.bl,
-        _FAULT[cfg.fault.mode],
-        cp.fprof * 1.0,
-        cfg.fault.link_dropout_prob,
-        c.nu,
-        c.sigma1,
-        c.sigma2,
-        c.mu,
-        cp.K1,
-        cp.K2,
-        c.k_robust,
-        c.eps,
-        c.k_u,
-        c.delta,
-        c.cnn_order,
-        c.cnn_norm,
-        c.cnn_clip,
-        c.W_min,
-        c.W_max,
-        c.eps_w,
-        c.feedback == "true",
-        cp.Wm,
-        cp.Wc,
-        cp.csig,
-        cfg.filter.jitter,
-        cfg.filter.redraw_sigma,
-        cfg.filter.consensus_gain,
-        cp.Qnom,
-        cp.Rnom,
+        s.k,
+        *cp.kernel_args,
         run_nominal,
         run_probe,
         s.aukf,
@@ -458,8 +472,10 @@ def step(
         s.LQ,
         s.LR,
         s.fault_scale,
-        Qsel,
-        Rsel,
+        _c(choice.Q_probe),
+        _c(choice.Q_out),
+        _c(choice.R_probe),
+        _c(choice.R_out),
         wz,
         vz,
         mu,
@@ -482,43 +498,42 @@ def step(
         nis,
         n_meas,
         msgs,
-        post,
+        postfit,
         hph,
-        se,
+        rmse,
         nees,
+        steps,
         rec_x,
         rec_xh,
         rec_u,
         record,
+        FAST_TRIG,
     )
-    # steps actually run (the horizon or a divergence can end a period early)
-    end = np.minimum(k_before + T, p.n_steps)
     div = s.status != K.ST_OK
-    end_div = np.round(np.where(div, s.t_div, 0.0) / p.dt).astype(np.int64)
-    steps = np.where(was, 0, np.where(div, end_div, end) - k_before)
-    s.k[:] = np.where(was, k_before, k_before + steps)
-    nm = np.maximum(n_meas, 1.0)
-    st = np.maximum(steps, 1)[:, None].astype(np.float64)
-    t = (np.arange(T) + 1) * p.dt
     out = PeriodOutput(
-        energy=_sanitise(energy),
-        nis=_sanitise(nis / nm[..., None]),
+        energy=energy,
+        nis=nis,
         n_meas=n_meas,
         msgs=msgs,
-        postfit=_sanitise(post / nm),
-        hph=_sanitise(hph / nm),
-        rmse=_sanitise(np.sqrt(np.maximum(se, 0.0) / st)),
-        nees=_sanitise(nees / st),
+        postfit=postfit,
+        hph=hph,
+        rmse=rmse,
+        nees=nees,
         steps=steps,
         diverged=div,
         newly_diverged=div & ~was,
         t_div=s.t_div.copy(),
-        t=t,
-        x=_sanitise(rec_x) if record else None,
-        x_hat=_sanitise(rec_xh) if record else None,
-        u=_sanitise(rec_u) if record else None,
+        t=(np.arange(T) + 1) * cfg.plant.dt,
+        x=rec_x if record else None,
+        x_hat=rec_xh if record else None,
+        u=rec_u if record else None,
     )
     return s, out
+
+
+def _c(a: np.ndarray) -> np.ndarray:
+    """A C-contiguous float64 array (the kernel has one compiled signature)."""
+    return a if a.flags.c_contiguous and a.dtype == np.float64 else np.ascontiguousarray(a, dtype=np.float64)
 
 
 def sync_filter(state: SimState, dst: int, src: int) -> SimState:

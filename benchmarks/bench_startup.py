@@ -1,0 +1,86 @@
+"""Start-up cost of a fresh process: cold (empty numba cache: everything compiles) and warm.
+
+Each case runs in a new interpreter with ``NUMBA_CACHE_DIR`` pointing at a temporary folder
+(empty for the cold start, filled by it for the warm start) and times: ``import mas_rukf_env``,
+the first ``simulate(default/uncertain-dynamics, rukf)`` (compiles or loads the kernel and the
+compiled episode), a first ``sim.step`` (the kernel's Python entry) and a second episode.
+
+    python benchmarks/bench_startup.py [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.common import ROOT, machine, table, write_json
+
+SNIPPET = r"""
+import json, time
+t0 = time.perf_counter()
+import numpy as np
+import mas_rukf_env as mre
+from mas_rukf_env.core import grid as G, sim
+from mas_rukf_env.core.rng import make_streams
+t1 = time.perf_counter()
+mre.simulate("default/uncertain-dynamics", "rukf", seed=0, record=False)
+t2 = time.perf_counter()
+cfg = mre.get_scenario("default/uncertain-dynamics")
+streams = [make_streams(0)]
+s = sim.init(cfg, streams)
+Q, R = G.cell_matrices(cfg.grid, np.broadcast_to(np.array([2, 1]), (1, cfg.n_agents, 2)))
+sim.step(s, sim.FilterChoice(Q, R, Q, R), streams, cfg)
+t3 = time.perf_counter()
+mre.simulate("default/uncertain-dynamics", "rukf", seed=1, record=False)
+t4 = time.perf_counter()
+print(json.dumps({"import_s": t1 - t0, "first_episode_s": t2 - t1, "first_step_s": t3 - t2,
+                  "second_episode_s": t4 - t3}))
+"""
+
+
+def _start(cache_dir: str) -> dict:
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir, NUMBA_NUM_THREADS="1")
+    out = subprocess.run(
+        [sys.executable, "-c", SNIPPET], capture_output=True, text=True, env=env, check=True, cwd=ROOT
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def run() -> dict:
+    with tempfile.TemporaryDirectory() as d:
+        cold = _start(d)
+        warm = _start(d)
+    rows = [{"start": "cold (empty cache)", **cold}, {"start": "warm (cache hit)", **warm}]
+    return {"machine": machine(), "startup": rows}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    out = run()
+    print(
+        table(
+            out["startup"],
+            [
+                ("start", "start", ""),
+                ("import_s", "import s", ".2f"),
+                ("first_episode_s", "1st episode s", ".2f"),
+                ("first_step_s", "1st sim.step s", ".3f"),
+                ("second_episode_s", "2nd episode s", ".3f"),
+            ],
+        )
+    )
+    write_json(a.json, out)
+    return out
+
+
+if __name__ == "__main__":
+    main()
