@@ -319,9 +319,22 @@ class PeriodOutput:
 
 
 def _chol(M: np.ndarray) -> np.ndarray:
-    """Cholesky of a PSD batch, tolerating exact zeros (noise-free components)."""
-    eps = 1e-300
-    return np.linalg.cholesky(M + eps * np.eye(M.shape[-1]))
+    """Lower Cholesky factor of a PSD batch, tolerating exact zeros (noise-free components).
+
+    A singular PSD matrix with correlated components gets a growing relative diagonal jitter
+    (1e-15 ... 1e-9 of its largest diagonal entry) before giving up.
+    """
+    eye = np.eye(M.shape[-1])
+    try:
+        return np.linalg.cholesky(M + 1e-300 * eye)
+    except np.linalg.LinAlgError:
+        scale = np.max(np.abs(np.diagonal(M, axis1=-2, axis2=-1)), axis=-1)[..., None, None]
+        for rel in (1e-15, 1e-13, 1e-11, 1e-9):
+            try:
+                return np.linalg.cholesky(M + rel * scale * eye)
+            except np.linalg.LinAlgError:
+                continue
+        raise
 
 
 def _episode_noise(cfg: ScenarioConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
@@ -337,7 +350,11 @@ def _episode_noise(cfg: ScenarioConfig, rng: np.random.Generator) -> tuple[np.nd
         R = 10.0**lr * R / R[0, 0]
         Q = Q.copy()
         if Q[2, 2] > 0:
-            Q[2:, 2:] = 10.0**lq * Q[2:, 2:] / Q[2, 2]
+            # Q <- D Q D with D = diag(1, 1, sqrt(c), sqrt(c)): the velocity block scales by c, the
+            # position-velocity block by sqrt(c), so Q stays positive semi-definite
+            c = 10.0**lq / Q[2, 2]
+            d = np.array([1.0, 1.0, np.sqrt(c), np.sqrt(c)])
+            Q = Q * d[:, None] * d[None, :]
         else:
             Q[2:, 2:] = 10.0**lq * np.eye(2)
     return Q, R, fs
