@@ -465,6 +465,11 @@ def run_reproduce(args: ReproduceArgs) -> dict:
                 )
     rows = _pmap(_job, jobs, args.workers, "evaluation")
     aggs = aggregate(rows)
+    timing = {}
+    if "aukf" in args.estimators:
+        for sc in scenarios:
+            if sc.split("/")[1].startswith("uncertain-dynamics"):
+                timing[sc] = compute_ratio(sc, "rukf-literal" if sc.startswith("paper/") else "rukf-safe")
 
     # 4. figures, tables, files
     figures = []
@@ -503,6 +508,7 @@ def run_reproduce(args: ReproduceArgs) -> dict:
         "best_cells": {k: list(v) for k, v in best.items()},
         "scan": {k: {m: np.where(np.isfinite(v[m]), v[m], -1).tolist() for m in v} for k, v in scans.items()},
         "aggregate": aggs,
+        "timing": timing,
         "wall_s": wall,
     }
     with open(os.path.join(args.out, "summary.json"), "w") as f:
@@ -526,11 +532,31 @@ def _agg(aggs: list[dict], sc: str, est: str) -> dict | None:
     return next((a for a in aggs if a["scenario"] == sc and a["estimator"] == est), None)
 
 
+def compute_ratio(
+    scenario: str, rukf_cfg_name: str, horizon: float = 5.0, repeats: int = 7
+) -> dict[str, float]:
+    """Median wall time of RUKF and AUKF episodes of equal length (both keep the plant for 5 s)."""
+    import mas_rukf_env as mre
+
+    base = mre.get_scenario(scenario, plant__horizon=horizon)
+    cfg_r, est_r = estimator_setup(rukf_cfg_name, base, None)
+    mre.simulate(cfg_r, est_r, seed=0, record=False)
+    mre.simulate(base, "aukf", seed=0, record=False)
+    tr = [mre.simulate(cfg_r, est_r, seed=k, record=False).wall_time for k in range(repeats)]
+    ta = [mre.simulate(base, "aukf", seed=k, record=False).wall_time for k in range(repeats)]
+    return {
+        "rukf_s": float(np.median(tr)),
+        "aukf_s": float(np.median(ta)),
+        "horizon": horizon,
+        "repeats": repeats,
+    }
+
+
 def _num(v: float, digits: int = 3) -> str:
     return f"{v:.{digits}f}" if np.isfinite(v) else "—"
 
 
-def claims(aggs: list[dict], scenarios: list[str]) -> list[str]:
+def claims(aggs: list[dict], scenarios: list[str], timing: dict[str, dict]) -> list[str]:
     """The paper's three claims, checked against the measured aggregates (plain sentences)."""
     out = []
     # 1. RUKF beats AUKF
@@ -571,22 +597,14 @@ def claims(aggs: list[dict], scenarios: list[str]) -> list[str]:
                 f"true tracking error 15-50 s {r['tracking_15_50']:.3f} m (survivors, survival "
                 f"{r['survived']:.2f}). They settle to a noise floor, not to zero."
             )
-    # 3. RUKF needs 5% less computation than AUKF
-    ratios = []
-    for sc in scenarios:
-        rukf_name = "rukf-literal" if sc.startswith("paper/") else "rukf-safe"
-        r, a = _agg(aggs, sc, rukf_name), _agg(aggs, sc, "aukf")
-        if r is not None and a is not None and a["ms_per_sim_s"] > 0:
-            ratios.append((sc, r["ms_per_sim_s"] / a["ms_per_sim_s"], r["ms_per_sim_s"], a["ms_per_sim_s"]))
-    if ratios:
-        txt = "; ".join(
-            f"`{sc}` {q:.2f}x ({rm:.1f} vs {am:.1f} ms per simulated s)" for sc, q, rm, am in ratios
-        )
-        holds = all(q <= 0.95 for _, q, _, _ in ratios)
+    # 3. RUKF needs 5% less computation than AUKF (timed on equal-length episodes, see compute_ratio)
+    for sc, t in sorted(timing.items()):
+        q = t["rukf_s"] / t["aukf_s"]
         out.append(
-            f"RUKF needs 5% less computation than AUKF: {'holds' if holds else 'does not hold'}. The RUKF runs "
-            "three UKFs per agent, the AUKF one; measured compute per simulated second (whole closed loop), "
-            f"RUKF/AUKF: {txt}."
+            f"RUKF needs 5% less computation than AUKF on `{sc}`: {'holds' if q <= 0.95 else 'does not hold'}. "
+            f"The RUKF runs three UKFs per agent, the AUKF one; over the first {t['horizon']:g} s (before either "
+            f"loses the plant), median of {t['repeats']} runs, whole closed loop: RUKF {1e3 * t['rukf_s']:.1f} ms, "
+            f"AUKF {1e3 * t['aukf_s']:.1f} ms, ratio {q:.2f}."
         )
     return out
 
@@ -625,7 +643,7 @@ def write_results_md(
         "## Which claims of the paper hold",
         "",
     ]
-    lines += [f"- {c}" for c in claims(aggs, scenarios)]
+    lines += [f"- {c}" for c in claims(aggs, scenarios, summary.get("timing", {}))]
     lines += [
         "",
         "## Results table",
