@@ -32,9 +32,11 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
         "evaluate trained tuners and baselines on held-out seeds and noise levels",
     )
     from .reproduce import ReproduceArgs, run_reproduce
+    from .dataset_cmd import DatasetArgs, run_dataset
     from .sweep import SweepArgs, run_sweep
 
     cmds["reproduce"] = (ReproduceArgs, run_reproduce, "regenerate the paper's figures and results table")
+    cmds["dataset"] = (DatasetArgs, run_dataset, "export trajectories (states, measurements, estimates) as .npz")
     cmds["sweep"] = (
         SweepArgs,
         run_sweep,

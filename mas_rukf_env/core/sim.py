@@ -297,7 +297,8 @@ class PeriodOutput:
     output filter; steps: ``(B,)`` plant steps actually run; diverged: ``(B,)``; t_div:
     ``(B,)`` (``nan`` while running); t: ``(T,)`` offsets (s) of the end of each step from the
     period start; records (only with ``record=True``, else ``None``): x, x_hat
-    ``(B, T, A, 4)``, u ``(B, T, A, 2)``.
+    ``(B, T, A, 4)``, u ``(B, T, A, 2)``, y ``(B, T, A, 2)`` measurements (rebuilt from the
+    same draws) and y_mask ``(B, T, A)`` (False where the measurement dropped out).
     """
 
     energy: np.ndarray
@@ -316,6 +317,8 @@ class PeriodOutput:
     x: np.ndarray | None = None
     x_hat: np.ndarray | None = None
     u: np.ndarray | None = None
+    y: np.ndarray | None = None
+    y_mask: np.ndarray | None = None
 
 
 def _chol(M: np.ndarray) -> np.ndarray:
@@ -544,8 +547,25 @@ def step(
         x=rec_x if record else None,
         x_hat=rec_xh if record else None,
         u=rec_u if record else None,
+        **(_measurements(cfg, s, rec_x, vz, mu) if record else {}),
     )
     return s, out
+
+
+def _measurements(cfg: ScenarioConfig, s: SimState, x: np.ndarray, vz: np.ndarray, mu: np.ndarray) -> dict:
+    """The period's measurements y ``(B, T, A, 2)`` and their mask, from the recorded states and
+    the same noise draws the kernel used (y = h(x) + L_R v; bearings wrapped)."""
+    if cfg.measurement.model == "position":
+        h = x[..., :2].copy()
+    else:
+        h = np.stack([np.hypot(x[..., 0], x[..., 1]), np.arctan2(x[..., 1], x[..., 0])], axis=-1)
+    L = s.LR[:, None, None]  # (B, 1, 1, 2, 2)
+    y = h + np.einsum("btaij,btaj->btai", np.broadcast_to(L, (*vz.shape[:3], 2, 2)), vz)
+    if cfg.measurement.model != "position":
+        y[..., 1] = y[..., 1] + 2 * np.pi * np.floor((np.pi - y[..., 1]) / (2 * np.pi))
+    p = cfg.measurement.dropout_prob
+    mask = np.broadcast_to(~(mu < p), y.shape[:3]).copy() if p > 0 else np.ones(y.shape[:3], dtype=bool)
+    return {"y": y, "y_mask": mask}
 
 
 def _c(a: np.ndarray) -> np.ndarray:

@@ -1,0 +1,212 @@
+"""Trajectory datasets for supervised (KalmanNet-style) estimators: export and load.
+
+``export_dataset`` runs episodes of chosen scenarios and seeds with a tuner that keeps the loop
+(default: the safe tabular learner, ``"rukf"``) and writes one ``.npz`` file (NumPy, no pickle)
+with the arrays of :data:`SCHEMA`. Episodes are stacked on a leading axis E and padded with NaN
+after their length (an episode that loses the plant ends early); ``length`` says how many plant
+steps are valid. ``load_dataset`` validates the file against the schema and returns the arrays.
+
+Per plant step (N = steps per episode, A agents): true states, measurements and their dropout
+mask, the control applied, the leader, the fault signals Delta_i(t) and tau_i(t), and the output
+filter's estimate. Per decision period (P periods): the output filter's covariance at the end of
+the period and its grid cell.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from .config import ScenarioConfig, as_array
+from .core.kernel import OUT
+from .scenarios import get_scenario
+
+__all__ = ["FORMAT_VERSION", "SCHEMA", "export_dataset", "fault_signals", "load_dataset"]
+
+FORMAT_VERSION = 1
+
+# name: (shape, dtype, meaning); E episodes, N plant steps, P periods, A agents
+SCHEMA: dict[str, tuple[str, str, str]] = {
+    "t": ("(N,)", "float64", "time at the end of each plant step (s)"),
+    "x": ("(E, N, A, 4)", "float64", "true states [x1, x2, v1, v2]"),
+    "y": ("(E, N, A, 2)", "float64", "measurements (position, or range and bearing from the origin)"),
+    "y_mask": ("(E, N, A)", "bool", "False where the measurement dropped out (gamma_k = 0)"),
+    "u": ("(E, N, A, 2)", "float64", "control input applied over the step"),
+    "x0": ("(N, 2)", "float64", "leader position 0.5 [cos t, sin t]"),
+    "delta": ("(E, N, A)", "float64", "multiplicative communication fault Delta_i(t) (0 if none)"),
+    "tau": ("(E, N, A)", "float64", "communication delay tau_i(t) in s (0 if none)"),
+    "x_hat": ("(E, N, A, 4)", "float64", "output filter's estimate (posterior) after the step"),
+    "P_hat": ("(E, P, A, 4, 4)", "float64", "output filter's covariance at the end of each period"),
+    "cells": ("(E, P, A, 2)", "int64", "output filter's grid cell (i, j) in each period"),
+    "length": ("(E,)", "int64", "valid plant steps of each episode (the rest is NaN padding)"),
+    "seed": ("(E,)", "int64", "episode seed"),
+    "Q_true": ("(E, 4, 4)", "float64", "the episode's true process noise covariance per step"),
+    "R_true": ("(E, 2, 2)", "float64", "the episode's true measurement noise covariance"),
+}
+
+
+def fault_signals(cfg: ScenarioConfig, t: np.ndarray, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Delta_i(t) and tau_i(t), each ``(N, A)``, as the kernel evaluates them."""
+    f = cfg.fault
+    A = cfg.n_agents
+    delta = np.zeros((t.size, A))
+    tau = np.zeros((t.size, A))
+    if f.mode == "none":
+        return delta, tau
+    prof = as_array(f.uncertainty if f.mode == "uncertainty" else f.delay)
+    val = prof[:, 0] * f.scale * scale * np.sin(prof[:, 1] * t[:, None] + prof[:, 2])
+    if f.mode == "delay":
+        tau = np.abs(val)
+    else:
+        delta = val
+    return delta, tau
+
+
+def _tuner(estimator: str) -> Any:
+    from agents import FixedCellTuner, NisBandTuner, TabularQTuner
+
+    if estimator == "rukf":
+        return TabularQTuner(), "move"
+    if estimator == "heuristic":
+        return NisBandTuner(), "move"
+    if estimator.startswith("fixed:"):
+        i, j = (int(v) for v in estimator[6:].split(","))
+        return FixedCellTuner((i, j)), "cell"
+    raise ValueError(f"estimator={estimator!r}: must be 'rukf', 'heuristic' or 'fixed:i,j'")
+
+
+def _episode(cfg: ScenarioConfig, estimator: str, seed: int) -> dict[str, np.ndarray]:
+    from .envs.parallel import MasRukfParallelEnv
+
+    tuner, mode = _tuner(estimator)
+    env = MasRukfParallelEnv(scenario=cfg, action_mode=mode)
+    env.core.record = True
+    obs, infos = env.reset(seed=seed)
+    tuner.reset(env)
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("x", "y", "y_mask", "u", "x_hat")}
+    P_hat, cells = [], []
+    while env.agents:
+        obs, _, _, _, infos = env.step(tuner.act(obs, infos))
+        out = env.core.last_output
+        n = int(out.steps[0])
+        for k in parts:
+            parts[k].append(getattr(out, k)[0, :n])
+        P_hat.append(env.core.state.Pf[0, :, OUT].copy())
+        cells.append(env.core.cells[0].copy())
+    st = env.core.state
+    ep = {k: np.concatenate(v) for k, v in parts.items()}
+    ep["P_hat"] = np.array(P_hat)
+    ep["cells"] = np.array(cells, dtype=np.int64)
+    ep["Q_true"] = st.Q_true[0].copy()
+    ep["R_true"] = st.R_true[0].copy()
+    ep["fault_scale"] = np.array(st.fault_scale[0])
+    return ep
+
+
+def export_dataset(
+    path: str, scenarios: Sequence[str | ScenarioConfig], seeds: Sequence[int], estimator: str = "rukf"
+) -> dict[str, Any]:
+    """Run every (scenario, seed) episode and write them to ``path`` (one ``.npz`` per scenario
+    when several are given: ``path`` is then a folder). Returns a summary."""
+    cfgs = [get_scenario(s) for s in scenarios]
+    if not seeds:
+        raise ValueError("seeds: need at least one seed")
+    single = len(cfgs) == 1
+    written = []
+    for cfg in cfgs:
+        N = cfg.plant.n_steps
+        P = cfg.n_periods
+        A = cfg.n_agents
+        eps = [_episode(cfg, estimator, int(s)) for s in seeds]
+        E = len(eps)
+        t = (np.arange(N) + 1) * cfg.plant.dt
+        data: dict[str, np.ndarray] = {
+            "t": t,
+            "x0": 0.5 * np.stack([np.cos(t), np.sin(t)], -1),
+            "length": np.array([ep["x"].shape[0] for ep in eps], dtype=np.int64),
+            "seed": np.array(seeds, dtype=np.int64),
+            "Q_true": np.stack([ep["Q_true"] for ep in eps]),
+            "R_true": np.stack([ep["R_true"] for ep in eps]),
+        }
+        for k, shape in (("x", (4,)), ("y", (2,)), ("u", (2,)), ("x_hat", (4,))):
+            arr = np.full((E, N, A, *shape), np.nan)
+            for e, ep in enumerate(eps):
+                arr[e, : ep[k].shape[0]] = ep[k]
+            data[k] = arr
+        mask = np.zeros((E, N, A), dtype=bool)
+        data["delta"] = np.zeros((E, N, A))
+        data["tau"] = np.zeros((E, N, A))
+        data["P_hat"] = np.full((E, P, A, 4, 4), np.nan)
+        data["cells"] = np.full((E, P, A, 2), -1, dtype=np.int64)
+        for e, ep in enumerate(eps):
+            n = ep["y_mask"].shape[0]
+            mask[e, :n] = ep["y_mask"]
+            d, tau = fault_signals(cfg, t, float(ep["fault_scale"]))
+            data["delta"][e], data["tau"][e] = d, tau
+            data["P_hat"][e, : ep["P_hat"].shape[0]] = ep["P_hat"]
+            data["cells"][e, : ep["cells"].shape[0]] = ep["cells"]
+        data["y_mask"] = mask
+        header = {
+            "format_version": FORMAT_VERSION,
+            "scenario": cfg.name,
+            "estimator": estimator,
+            "dt": cfg.plant.dt,
+            "measurement": cfg.measurement.model,
+            "fault": cfg.fault.mode,
+            "schema": {k: list(v) for k, v in SCHEMA.items()},
+        }
+        out = path if single else os.path.join(path, cfg.name.replace("/", "_").replace("+", "_") + ".npz")
+        _write_npz(out, data, header)
+        written.append(out)
+    return {"files": written, "episodes": len(seeds) * len(cfgs)}
+
+
+def _write_npz(path: str, data: dict[str, np.ndarray], header: dict[str, Any]) -> None:
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=d, suffix=".npz.tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez_compressed(f, header=np.array(json.dumps(header)), **data)  # type: ignore[arg-type]
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_dataset(path: str) -> dict[str, Any]:
+    """Arrays of a dataset file plus its ``header``; ``ValueError`` if it does not match the schema."""
+    if not os.path.exists(path):
+        raise ValueError(f"{path}: no such dataset file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            header = json.loads(str(z["header"]))
+            data = {k: z[k] for k in z.files if k != "header"}
+    except Exception as e:
+        raise ValueError(f"{path}: not a readable dataset ({type(e).__name__}: {e})") from None
+    if header.get("format_version") != FORMAT_VERSION:
+        raise ValueError(
+            f"{path}: format version {header.get('format_version')!r}, expected {FORMAT_VERSION}"
+        )
+    missing = set(SCHEMA) - set(data)
+    if missing:
+        raise ValueError(f"{path}: missing arrays {sorted(missing)}")
+    E, N, A = data["x"].shape[:3]
+    for k, (shape, dtype, _) in SCHEMA.items():
+        dims = {"E": E, "N": N, "A": A, "P": data["P_hat"].shape[1]}
+        want = tuple(
+            dims.get(tok.strip(), None) or int(tok) for tok in shape.strip("()").split(",") if tok.strip()
+        )
+        if data[k].shape != want or str(data[k].dtype) != dtype:
+            raise ValueError(
+                f"{path}: array {k!r} has shape {data[k].shape} {data[k].dtype}, expected {want} {dtype}"
+            )
+    return {**data, "header": header}

@@ -1,0 +1,32 @@
+"""``mas-rukf dataset``: export trajectories for supervised (KalmanNet-style) estimators."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+__all__ = ["DatasetArgs", "run_dataset"]
+
+
+@dataclass(frozen=True)
+class DatasetArgs:
+    scenarios: tuple[str, ...] = field(default=("default/uncertain-dynamics",), metadata={"help": "presets"})
+    seeds: tuple[int, ...] = field(default=(0, 1, 2), metadata={"help": "episode seeds"})
+    estimator: str = field(
+        default="rukf", metadata={"help": "rukf | heuristic | fixed:i,j (the tuner that runs the loop)"}
+    )
+    out: str = field(
+        default="results/dataset.npz", metadata={"help": "output .npz (a folder for several scenarios)"}
+    )
+
+
+def run_dataset(args: DatasetArgs) -> dict:
+    from mas_rukf_env.dataset import export_dataset, load_dataset
+
+    summary = export_dataset(args.out, args.scenarios, args.seeds, args.estimator)
+    for f in summary["files"]:
+        d = load_dataset(f)
+        print(
+            f"wrote {f}: {d['x'].shape[0]} episodes x {d['x'].shape[1]} steps x {d['x'].shape[2]} agents, "
+            f"valid steps {d['length'].tolist()}"
+        )
+    return summary
