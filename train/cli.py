@@ -36,7 +36,11 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
     from .sweep import SweepArgs, run_sweep
 
     cmds["reproduce"] = (ReproduceArgs, run_reproduce, "regenerate the paper's figures and results table")
-    cmds["dataset"] = (DatasetArgs, run_dataset, "export trajectories (states, measurements, estimates) as .npz")
+    cmds["dataset"] = (
+        DatasetArgs,
+        run_dataset,
+        "export trajectories (states, measurements, estimates) as .npz",
+    )
     cmds["sweep"] = (
         SweepArgs,
         run_sweep,
