@@ -31,8 +31,8 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
         run_evaluate,
         "evaluate trained tuners and baselines on held-out seeds and noise levels",
     )
-    from .reproduce import ReproduceArgs, run_reproduce
     from .dataset_cmd import DatasetArgs, run_dataset
+    from .reproduce import ReproduceArgs, run_reproduce
     from .sweep import SweepArgs, run_sweep
 
     cmds["reproduce"] = (ReproduceArgs, run_reproduce, "regenerate the paper's figures and results table")
