@@ -19,11 +19,11 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from typing import Any
 
 import numpy as np
 
+from mas_rukf_env.atomic import atomic_write
 from mas_rukf_env.core import qlearning as QL
 
 from .base import core_of, require_action_mode
@@ -149,19 +149,8 @@ def save_q_tables(path: str, tuner: TabularQTuner, meta: dict[str, Any] | None =
         "shape": list(tuner.tables.shape),
         **(meta or {}),
     }
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, suffix=".npz.tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, tables=tuner.tables, header=np.array(json.dumps(header)))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    tables = tuner.tables
+    atomic_write(path, lambda f: np.savez(f, tables=tables, header=np.array(json.dumps(header))))
 
 
 def load_q_tables(path: str, tuner: TabularQTuner | None = None) -> TabularQTuner:

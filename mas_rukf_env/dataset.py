@@ -16,12 +16,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from .atomic import atomic_write
 from .config import ScenarioConfig, as_array
 from .core.kernel import OUT
 from .scenarios import get_scenario
@@ -167,19 +167,7 @@ def export_dataset(
 
 
 def _write_npz(path: str, data: dict[str, np.ndarray], header: dict[str, Any]) -> None:
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, suffix=".npz.tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, header=np.array(json.dumps(header)), **data)  # type: ignore[arg-type]
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, lambda f: np.savez_compressed(f, header=np.array(json.dumps(header)), **data))  # type: ignore[arg-type]
 
 
 def load_dataset(path: str) -> dict[str, Any]:

@@ -27,11 +27,12 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
+
+from mas_rukf_env.atomic import atomic_json
 
 __all__ = ["Job", "SweepArgs", "expand", "load_config", "run_job", "run_sweep"]
 
@@ -131,16 +132,6 @@ def expand(cfg: dict[str, Any]) -> list[Job]:
     return jobs
 
 
-def _atomic_json(path: str, data: dict[str, Any]) -> None:
-    d = os.path.dirname(path)
-    fd, tmp = tempfile.mkstemp(dir=d, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def run_job(job: Job, folder: str, retries: int = 1, timeout: float = 0.0) -> dict[str, Any]:
     """Run one job (with retries) in its own process; returns its record. Used by both backends."""
     os.makedirs(folder, exist_ok=True)
@@ -172,7 +163,7 @@ def run_job(job: Job, folder: str, retries: int = 1, timeout: float = 0.0) -> di
                 "status": "done",
                 "attempts": attempts,
             }
-            _atomic_json(done, rec)
+            atomic_json(done, rec)
             return {**rec, "skipped": False}
     return {
         "name": job.name,
@@ -225,7 +216,7 @@ def run_sweep(args: SweepArgs) -> dict[str, Any]:
         ]
         records = ray.get(refs)
     summary = {"name": name, "backend": args.backend, "seconds": time.time() - t0, "jobs": records}
-    _atomic_json(os.path.join(root, "sweep.json"), summary)
+    atomic_json(os.path.join(root, "sweep.json"), summary)
     n_done = sum(r["status"] == "done" for r in records)
     n_skip = sum(r.get("skipped", False) for r in records)
     failed = [r for r in records if r["status"] == "failed"]
