@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 
 from .config import ScenarioConfig
-from .core import metrics as M
 from .core.kernel import OUT
 
 __all__ = ["run_policy"]
@@ -32,7 +31,7 @@ def run_policy(
     ``action_mode`` defaults to the policy's ``action_mode`` attribute, else ``"move"``.
     """
     from .envs.parallel import MasRukfParallelEnv
-    from .simulate import SimResult
+    from .simulate import _result
 
     if not (hasattr(policy, "act") and hasattr(policy, "reset")):
         raise ValueError(f"estimator={policy!r}: a policy needs reset(env) and act(observations, infos)")
@@ -63,35 +62,21 @@ def run_policy(
     if hasattr(policy, "finish"):
         policy.finish(infos)  # the last period's infos arrive after the last act
     wall = time.perf_counter() - t0
-    x = np.concatenate(xs) if xs else np.zeros((0, A, 4))
-    xh = np.concatenate(xhs) if xhs else np.zeros((0, A, 4))
-    u = np.concatenate(us) if us else np.zeros((0, A, 2))
-    t = (np.arange(x.shape[0]) + 1) * cfg.plant.dt
-    x0, _ = M.leader(t)
-    st = env.core.state
-    return SimResult(
-        estimator=type(policy).__name__,
-        scenario=cfg.name,
-        seed=seed,
-        t=t,
-        x=x,
-        x_hat=xh,
-        u=u,
-        x0=x0,
-        aem=M.aem(xh, x0),
-        rem=M.rem(xh),
-        aem_true=M.aem(x, x0),
-        rem_true=M.rem(x),
-        rmse=M.rmse(x, xh),
-        tracking=M.tracking_error(x, x0),
-        cells=np.array(cells),
-        probe_cells=np.array(probes),
-        rewards=np.array(rewards),
-        nis=np.array(nis),
-        nees=np.array(nees),
-        diverged=bool(st.diverged[0]),
-        t_div=float(st.t_div[0]),
-        wall_time=wall,
-        q_table=getattr(policy, "tables", None),
-        extra={"resets": st.resets[0].copy(), "Q_true": st.Q_true[0].copy(), "R_true": st.R_true[0].copy()},
+    recs = (np.concatenate(xs), np.concatenate(xhs), np.concatenate(us)) if xs else None
+    n_done = 0 if recs is None else recs[0].shape[0]
+    return _result(
+        cfg,
+        type(policy).__name__,
+        seed,
+        env.core.state,
+        getattr(policy, "tables", None),
+        len(cells),
+        n_done,
+        np.array(cells),
+        np.array(probes),
+        np.array(rewards),
+        np.array(nis),
+        np.array(nees),
+        recs,
+        wall,
     )
