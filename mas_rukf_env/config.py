@@ -597,8 +597,10 @@ class TuningConfig:
         period: T, plant steps per decision period.
         reward: ``"log-ratio"`` (log of the ratio of innovation energies of the paired filters)
             or ``"paper"`` (line 14: sum of nu_nom' nu_nom - nu_g' nu_g).
-        probe: ``"random-move"`` (safe mode: probe s + a, a uniform over the 5 moves) or
-            ``"same"`` (probe the output filter's cell).
+        probe: ``"random-move"`` (safe mode: probe s + a, a uniform over the 5 moves; a clipped
+            move or "stay" probes the output cell itself), ``"random-neighbour"`` (a uniform
+            move among those that change the cell: no wasted periods, no edge bias of the safe
+            innovation reward) or ``"same"`` (probe the output filter's cell).
         alpha, gamma, epsilon: Q-learning rate, discount and exploration (Algorithms 1-2).
     """
 
@@ -615,7 +617,7 @@ class TuningConfig:
         _set(self, "mode", _choice(o, "mode", self.mode, ("safe", "literal")))
         _set(self, "period", _integer(o, "period", self.period, 1))
         _set(self, "reward", _choice(o, "reward", self.reward, ("log-ratio", "paper")))
-        _set(self, "probe", _choice(o, "probe", self.probe, ("random-move", "same")))
+        _set(self, "probe", _choice(o, "probe", self.probe, ("random-move", "random-neighbour", "same")))
         _set(self, "alpha", _probability(o, "alpha", self.alpha))
         _set(self, "gamma", _probability(o, "gamma", self.gamma))
         _set(self, "epsilon", _probability(o, "epsilon", self.epsilon))

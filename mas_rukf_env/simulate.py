@@ -134,6 +134,9 @@ def simulate(
 
         return run_policy(cfg, estimator, seed)
     kind, cell = parse_estimator(estimator, cfg)
+    if kind == "rukf" and cfg.tuning.probe == "random-neighbour":
+        # the compiled episode draws its probe moves up front; this probe depends on the cell
+        return _simulate_stepwise(cfg, estimator, seed, record, q_table)
     return _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table)
 
 
@@ -348,11 +351,12 @@ def _simulate_stepwise(
                 out_cell = s_next
             else:
                 # safe: the probe tries s + a (a uniform), the output filter keeps s this period
-                a = (
-                    streams[0].probe.integers(0, 5, size=A)
-                    if tuning.probe == "random-move"
-                    else np.full(A, 4)
-                )
+                if tuning.probe == "random-move":
+                    a = streams[0].probe.integers(0, 5, size=A)
+                elif tuning.probe == "random-neighbour":
+                    a = G.neighbour_moves(s_out, streams[0].probe.random(A), (C, D))
+                else:
+                    a = np.full(A, 4)
                 probe = G.apply_move(s_out, a, (C, D))
                 out_cell = s_out
                 state = sim.sync_filter(state, PROBE, OUT)

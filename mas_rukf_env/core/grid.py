@@ -32,6 +32,23 @@ def apply_move(cells: np.ndarray, moves: np.ndarray, shape: tuple[int, int]) -> 
     return new
 
 
+def neighbour_moves(cells: np.ndarray, u: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """A uniformly random move that stays on the grid and changes the cell, from draws ``u`` in [0, 1).
+
+    ``cells (..., 2)``, ``u (...)``. Used by the ``"random-neighbour"`` probe: unlike a uniform
+    draw over all 5 moves, it never wastes a period on a clipped move or on "stay" (which score 0
+    and bias the safe innovation reward against edge cells).
+    """
+    new = cells[..., None, :] + MOVES[None, :4]  # (..., 4, 2): up, down, left, right
+    ok = (new[..., 0] >= 0) & (new[..., 0] < shape[0]) & (new[..., 1] >= 0) & (new[..., 1] < shape[1])
+    n_ok = ok.sum(axis=-1)
+    k = np.minimum((np.asarray(u) * n_ok).astype(np.int64), np.maximum(n_ok - 1, 0))
+    # the k-th valid move: the first index whose running count of valid moves exceeds k
+    rank = np.cumsum(ok, axis=-1) - 1
+    pick = np.argmax(ok & (rank == k[..., None]), axis=-1)
+    return np.where(n_ok > 0, pick, 4).astype(np.int64)
+
+
 def cell_index(cells: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """(i, j) -> i * D + j."""
     return cells[..., 0] * shape[1] + cells[..., 1]

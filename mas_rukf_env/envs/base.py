@@ -463,6 +463,9 @@ class TuningCore:
         else:
             if cfg.tuning.probe == "random-move":
                 pm = np.stack([st.probe.integers(0, 5, size=A) for st in streams]).astype(np.int64)  # type: ignore[union-attr]
+            elif cfg.tuning.probe == "random-neighbour":
+                u = np.stack([st.probe.random(A) for st in streams])  # type: ignore[union-attr]
+                pm = G.neighbour_moves(out_cell, u, shape)
             else:
                 pm = np.full((idx.size, A), 4, dtype=np.int64)
             base = out_cell

@@ -162,3 +162,23 @@ def test_tuners_reject_the_wrong_action_mode():
         TabularQTuner().reset(env)
     with pytest.raises(ValueError, match="action_mode"):
         NisBandTuner().reset(env)
+
+
+def test_random_neighbour_probe_always_moves_and_env_equals_simulate():
+    from mas_rukf_env.core.grid import MOVES, neighbour_moves
+
+    rng = np.random.default_rng(0)
+    cells = np.array([[i, j] for i in range(4) for j in range(4)] * 50)
+    moves = neighbour_moves(cells, rng.random(len(cells)), (4, 4))
+    new = cells + MOVES[moves]
+    assert np.all((new >= 0) & (new < 4)) and np.all(moves < 4)
+    # a corner has two neighbours, each drawn about half the time
+    corner = moves[(cells[:, 0] == 0) & (cells[:, 1] == 0)]
+    assert set(corner.tolist()) == {0, 3}
+    cfg = mre.get_scenario("default/uncertain-dynamics", tuning__probe="random-neighbour", plant__horizon=5.0)
+    a = mre.simulate(cfg, "rukf", seed=7)
+    b = mre.simulate(cfg, TabularQTuner(), seed=7)
+    assert np.all(np.any(a.probe_cells != a.cells, axis=-1))
+    np.testing.assert_array_equal(a.probe_cells, b.probe_cells)
+    np.testing.assert_array_equal(a.x_hat, b.x_hat)
+    np.testing.assert_array_equal(a.q_table, b.q_table)
