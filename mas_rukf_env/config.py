@@ -307,19 +307,31 @@ class MeasurementConfig:
     """Measurement model y = h(x, v) + noise, Eq. (3), and measurement dropouts (Appendix A).
 
     Attributes:
-        model: ``"position"`` (y = x, linear) or ``"range-bearing"`` from the origin
+        model: ``"position"`` (y = x, linear), ``"linear"`` (y = H [x; v] with the ``H`` below:
+            any linear sensor, e.g. velocity or a mixed reading) or ``"range-bearing"`` from the origin
             (nonlinear; bearing residuals are wrapped to (-pi, pi], means are circular).
         R_true: ``(2, 2)`` true measurement noise covariance (the paper: std 0.1).
         dropout_prob: probability that a measurement is missing (gamma_k = 0).
+        H: ``(2, 4)`` measurement matrix of the ``"linear"`` model (ignored otherwise).
     """
 
     model: str = "position"
     R_true: Matrix = ((1e-2, 0.0), (0.0, 1e-2))
     dropout_prob: float = 0.0
+    H: Matrix = ((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0))
 
     def __post_init__(self) -> None:
         o = "MeasurementConfig"
-        _set(self, "model", _choice(o, "model", self.model, ("position", "range-bearing")))
+        _set(self, "model", _choice(o, "model", self.model, ("position", "linear", "range-bearing")))
+        try:
+            Hm = np.asarray(self.H, dtype=np.float64)
+        except (TypeError, ValueError):
+            _fail(o, "H", self.H, "must be a (2, 4) matrix of numbers")
+        if Hm.shape != (2, 4) or not np.all(np.isfinite(Hm)):
+            _fail(o, "H", self.H, "must be a finite (2, 4) matrix")
+        if np.linalg.matrix_rank(Hm) < 2:
+            _fail(o, "H", self.H, "must have rank 2 (two independent readings)")
+        _set(self, "H", tuple(tuple(float(v) for v in row) for row in Hm))
         _set(
             self, "R_true", _factorisable(o, "R_true", self.R_true, _covariance(o, "R_true", self.R_true, 2))
         )

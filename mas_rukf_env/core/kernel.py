@@ -38,7 +38,9 @@ NSIG = 2 * NX + 1
 NOM, PROBE, OUT = 0, 1, 2
 
 # measurement models
-POSITION, RANGE_BEARING = 0, 1
+POSITION, RANGE_BEARING, LINEAR = 0, 1, 2
+# H of the position model, the default of measure()/ukf_update()
+_H_POS = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
 # filter process models
 FM_NOMINAL, FM_TRUE, FM_KINEMATIC = 0, 1, 2
 # fault modes
@@ -263,14 +265,23 @@ def rk4(
 
 
 @njit(cache=True)
-def measure(X: np.ndarray, mtype: int, z: np.ndarray) -> None:
-    """h(x): position, or range and bearing from the origin."""
+def measure_h(X: np.ndarray, mtype: int, H: np.ndarray, z: np.ndarray) -> None:
+    """h(x): position, range and bearing from the origin, or a linear y = H x (``H (2, 4)``)."""
     if mtype == 0:
         z[0] = X[0]
         z[1] = X[1]
+    elif mtype == 2:
+        z[0] = H[0, 0] * X[0] + H[0, 1] * X[1] + H[0, 2] * X[2] + H[0, 3] * X[3]
+        z[1] = H[1, 0] * X[0] + H[1, 1] * X[1] + H[1, 2] * X[2] + H[1, 3] * X[3]
     else:
         z[0] = math.sqrt(X[0] * X[0] + X[1] * X[1])
         z[1] = math.atan2(X[1], X[0])
+
+
+@njit(cache=True)
+def measure(X: np.ndarray, mtype: int, z: np.ndarray) -> None:
+    """h(x) of the built-in models (see :func:`measure_h`; the linear model uses H = [I 0])."""
+    measure_h(X, mtype, _H_POS, z)
 
 
 @njit(cache=True)
@@ -352,7 +363,7 @@ def ukf_predict(
 
 
 @njit(cache=True)
-def ukf_update(
+def ukf_update_h(
     x: np.ndarray,
     P: np.ndarray,
     R: np.ndarray,
@@ -372,6 +383,7 @@ def ukf_update(
     Pzz: np.ndarray,
     dx: np.ndarray,
     post: np.ndarray,
+    H: np.ndarray,
 ) -> tuple[bool, float]:
     """Unscented measurement update in place, Algorithm 1 line 11 step 4.
 
@@ -386,7 +398,7 @@ def ukf_update(
             return False, 0.0
         sigma_points(x, L, c, X)
     for i in range(NSIG):
-        measure(X[i], mtype, Z[i])
+        measure_h(X[i], mtype, H, Z[i])
     zh0 = 0.0
     zh1 = 0.0
     if mtype == 0:
@@ -466,12 +478,40 @@ def ukf_update(
             P[a, b] = v
             P[b, a] = v
     zp = Z[0]  # scratch: the sigma residuals are no longer needed
-    measure(x, mtype, zp)
+    measure_h(x, mtype, H, zp)
     post[0] = y[0] - zp[0]
     post[1] = y[1] - zp[1]
     if mtype == 1:
         post[1] = wrap_angle(post[1])
     return True, nis
+
+
+@njit(cache=True)
+def ukf_update(
+    x: np.ndarray,
+    P: np.ndarray,
+    R: np.ndarray,
+    y: np.ndarray,
+    mtype: int,
+    Wm: np.ndarray,
+    Wc: np.ndarray,
+    c: float,
+    jitter: float,
+    redraw: bool,
+    L: np.ndarray,
+    X: np.ndarray,
+    Z: np.ndarray,
+    K: np.ndarray,
+    nu: np.ndarray,
+    S: np.ndarray,
+    Pzz: np.ndarray,
+    dx: np.ndarray,
+    post: np.ndarray,
+) -> tuple[bool, float]:
+    """:func:`ukf_update_h` for the built-in measurement models (H = [I 0] for ``LINEAR``)."""
+    return ukf_update_h(
+        x, P, R, y, mtype, Wm, Wc, c, jitter, redraw, L, X, Z, K, nu, S, Pzz, dx, post, _H_POS
+    )
 
 
 @njit(cache=True)
@@ -1571,6 +1611,7 @@ def run_period(
     bound: float,
     # measurement
     mtype: int,
+    Hm: np.ndarray,
     p_meas_drop: float,
     # graph
     adj: np.ndarray,
@@ -1977,7 +2018,7 @@ def run_period(
                                 csum[i, q] += recv[b, i, j, q]
             # ---- measurements, then the filters' measurement updates, vectorised --------------
             for i in range(A):
-                measure(x[b, i], mtype, y)
+                measure_h(x[b, i], mtype, Hm, y)
                 y[0] += LR[b, 0, 0] * vz[b, step, i, 0]
                 y[1] += LR[b, 1, 0] * vz[b, step, i, 0] + LR[b, 1, 1] * vz[b, step, i, 1]
                 if mtype == RANGE_BEARING:
@@ -2082,7 +2123,7 @@ def run_period(
                                     Xf[s, q] = SY[bk, q * NPT + _pofs(s, nlp[bk]) + ll]
                     if ok and has_y:
                         if scalar_update:
-                            ok, nis_v = ukf_update(
+                            ok, nis_v = ukf_update_h(
                                 xf[b, i, f],
                                 Pf[b, i, f],
                                 Rf,
@@ -2102,6 +2143,7 @@ def run_period(
                                 Pzz,
                                 dxv,
                                 post,
+                                Hm,
                             )
                         else:
                             for q in range(NX):

@@ -41,7 +41,7 @@ __all__ = [
 # False switches to libm, which makes the kernel bit-identical to a loop over the scalar helpers.
 FAST_TRIG = True
 
-_MEAS = {"position": K.POSITION, "range-bearing": K.RANGE_BEARING}
+_MEAS = {"position": K.POSITION, "range-bearing": K.RANGE_BEARING, "linear": K.LINEAR}
 _FMODEL = {"nominal": K.FM_NOMINAL, "true": K.FM_TRUE, "kinematic": K.FM_KINEMATIC}
 _FAULT = {
     "none": K.FAULT_NONE,
@@ -140,6 +140,7 @@ def _core_params(cfg: ScenarioConfig) -> CoreParams:
         p.filter_knows_disturbance,
         p.divergence_bound,
         _MEAS[cfg.measurement.model],
+        as_array(cfg.measurement.H),
         cfg.measurement.dropout_prob,
         out.adj,
         out.bl,
@@ -557,11 +558,13 @@ def _measurements(cfg: ScenarioConfig, s: SimState, x: np.ndarray, vz: np.ndarra
     the same noise draws the kernel used (y = h(x) + L_R v; bearings wrapped)."""
     if cfg.measurement.model == "position":
         h = x[..., :2].copy()
+    elif cfg.measurement.model == "linear":
+        h = x @ as_array(cfg.measurement.H).T
     else:
         h = np.stack([np.hypot(x[..., 0], x[..., 1]), np.arctan2(x[..., 1], x[..., 0])], axis=-1)
     L = s.LR[:, None, None]  # (B, 1, 1, 2, 2)
     y = h + np.einsum("btaij,btaj->btai", np.broadcast_to(L, (*vz.shape[:3], 2, 2)), vz)
-    if cfg.measurement.model != "position":
+    if cfg.measurement.model == "range-bearing":
         y[..., 1] = y[..., 1] + 2 * np.pi * np.floor((np.pi - y[..., 1]) / (2 * np.pi))
     p = cfg.measurement.dropout_prob
     mask = np.broadcast_to(~(mu < p), y.shape[:3]).copy() if p > 0 else np.ones(y.shape[:3], dtype=bool)

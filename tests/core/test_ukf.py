@@ -556,3 +556,25 @@ def test_rk4_switches_rows_at_the_switch_times() -> None:
 
 def test_wrap_angle_interval_as_documented() -> None:
     assert K.wrap_angle(math.pi) == pytest.approx(math.pi)
+
+
+def test_linear_measurement_model():
+    import mas_rukf_env as mre
+
+    H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.5, 0.5, 0.0]])
+    X = np.array([0.3, -0.2, 1.5, 2.0])
+    z = np.empty(2)
+    K.measure_h(X, K.LINEAR, H, z)
+    np.testing.assert_allclose(z, H @ X, rtol=0, atol=1e-15)
+    # the linear model with H = [I 0] is the position model (vectorised vs scalar path: ~1e-14)
+    base = mre.get_scenario("default/uncertain-dynamics", plant__horizon=5.0)
+    a = mre.simulate(base, "fixed:2,1", seed=0)
+    b = mre.simulate(mre.get_scenario(base, measurement__model="linear"), "fixed:2,1", seed=0)
+    np.testing.assert_allclose(a.x_hat, b.x_hat, rtol=0, atol=1e-10)
+    # a mixed sensor runs and differs
+    c = mre.simulate(
+        mre.get_scenario(base, measurement__model="linear", measurement__H=H), "fixed:2,1", seed=0
+    )
+    assert not c.diverged and not np.allclose(a.x_hat, c.x_hat)
+    with pytest.raises(ValueError, match=r"MeasurementConfig\.H"):
+        mre.get_scenario(base, measurement__model="linear", measurement__H=[[1, 0, 0, 0], [2, 0, 0, 0]])
