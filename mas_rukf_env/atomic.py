@@ -27,25 +27,6 @@ def _fsync_dir(path: str) -> None:
         os.close(fd)
 
 
-def atomic_write(path: str, write: Callable[[BinaryIO], Any]) -> None:
-    """Write ``path`` atomically: ``write(f)`` into a temporary file in the same folder, fsync,
-    ``os.replace`` (a reader sees the old file or the new one, never a part)."""
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-        _fsync_dir(d)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def atomic_save(path: str, save: Callable[[str], None]) -> None:
     """Atomic ``path`` for savers that want a file name (``model.save``): ``save(tmp)`` writes a
     temporary file in the same folder, which is fsynced and renamed onto ``path``."""
@@ -63,6 +44,17 @@ def atomic_save(path: str, save: Callable[[str], None]) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def atomic_write(path: str, write: Callable[[BinaryIO], Any]) -> None:
+    """Write ``path`` atomically: ``write(f)`` into a temporary file in the same folder, fsync,
+    ``os.replace`` (a reader sees the old file or the new one, never a part)."""
+
+    def save(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            write(f)
+
+    atomic_save(path, save)
 
 
 def atomic_json(path: str, obj: Any) -> None:
