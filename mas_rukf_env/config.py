@@ -607,8 +607,11 @@ class TuningConfig:
             reaches the controller) or ``"literal"`` (Algorithm 1 as written: grid UKF and output
             filter both use the explored cell s'; the grid UKF is reset to the nominal UKF).
         period: T, plant steps per decision period.
-        reward: ``"log-ratio"`` (log of the ratio of innovation energies of the paired filters)
-            or ``"paper"`` (line 14: sum of nu_nom' nu_nom - nu_g' nu_g).
+        reward: the probe comparison the learner is rewarded with: ``"log-ratio"`` (log of the
+            ratio of innovation energies of the paired filters), ``"paper"`` (line 14: sum of
+            nu_nom' nu_nom - nu_g' nu_g) or ``"nll"`` (the difference of the paired filters'
+            mean innovation negative log-likelihoods, log det S + nu' S^-1 nu: the
+            maximum-likelihood criterion of adaptive Kalman filtering).
         probe: ``"random-move"`` (safe mode: probe s + a, a uniform over the 5 moves; a clipped
             move or "stay" probes the output cell itself), ``"random-neighbour"`` (a uniform
             move among those that change the cell: no wasted periods, no edge bias of the safe
@@ -628,7 +631,7 @@ class TuningConfig:
         o = "TuningConfig"
         _set(self, "mode", _choice(o, "mode", self.mode, ("safe", "literal")))
         _set(self, "period", _integer(o, "period", self.period, 1))
-        _set(self, "reward", _choice(o, "reward", self.reward, ("log-ratio", "paper")))
+        _set(self, "reward", _choice(o, "reward", self.reward, ("log-ratio", "paper", "nll")))
         _set(self, "probe", _choice(o, "probe", self.probe, ("random-move", "random-neighbour", "same")))
         _set(self, "alpha", _probability(o, "alpha", self.alpha))
         _set(self, "gamma", _probability(o, "gamma", self.gamma))
@@ -668,6 +671,12 @@ class RandomizationConfig:
     Ranges are ``(low, high)`` of log10 of a scale applied to the scenario's value (the noise
     scales multiply the *shape* of R_true and the velocity block of Q_true). ``split`` picks the
     training or the held-out test ranges. With ``enabled=False`` nothing is drawn.
+
+    ``fault_scale_*`` multiplies the communication faults (uncertainty, delay). ``dynamics_scale_*``
+    multiplies the true plant's Table-1 fault (the switching rows' deviation from row 1, which the
+    filters' model does not know) and its disturbance. Training keeps the dynamics as the preset
+    has them (1, 1); the test split shifts them to 0.5-1.5x, so that a held-out episode differs
+    from training in its dynamics and not only in its noise levels.
     """
 
     enabled: bool = False
@@ -678,6 +687,8 @@ class RandomizationConfig:
     log10_qv_test: tuple[float, float] = (-5.5, -2.5)
     fault_scale_train: tuple[float, float] = (0.5, 1.5)
     fault_scale_test: tuple[float, float] = (0.25, 2.0)
+    dynamics_scale_train: tuple[float, float] = (1.0, 1.0)
+    dynamics_scale_test: tuple[float, float] = (0.5, 1.5)
 
     def __post_init__(self) -> None:
         o = "RandomizationConfig"
@@ -685,13 +696,13 @@ class RandomizationConfig:
         _set(self, "split", _choice(o, "split", self.split, ("train", "test")))
         lo, hi = LOG10_RANGE_BOUNDS
         for f in fields(self):
-            if f.name.startswith(("log10_", "fault_")):
+            if f.name.startswith(("log10_", "fault_", "dynamics_")):
                 _set(self, f.name, _range(o, f.name, getattr(self, f.name)))
             if f.name.startswith("log10_"):
                 r = getattr(self, f.name)
                 if r[0] < lo or r[1] > hi:
                     _fail(o, f.name, r, f"must lie within [{lo:g}, {hi:g}] (log10 of a noise scale)")
-        for name in ("fault_scale_train", "fault_scale_test"):
+        for name in ("fault_scale_train", "fault_scale_test", "dynamics_scale_train", "dynamics_scale_test"):
             if getattr(self, name)[0] < 0:
                 _fail(o, name, getattr(self, name), "must be >= 0")
 
@@ -699,6 +710,10 @@ class RandomizationConfig:
         if self.split == "train":
             return self.log10_r_train, self.log10_qv_train, self.fault_scale_train
         return self.log10_r_test, self.log10_qv_test, self.fault_scale_test
+
+    def dynamics_range(self) -> tuple[float, float]:
+        """The (low, high) dynamics scale of the chosen split."""
+        return self.dynamics_scale_train if self.split == "train" else self.dynamics_scale_test
 
 
 @dataclass(frozen=True)

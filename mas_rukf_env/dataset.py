@@ -28,7 +28,7 @@ from .scenarios import get_scenario
 
 __all__ = ["FORMAT_VERSION", "SCHEMA", "export_dataset", "fault_signals", "load_dataset"]
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: per-period innovation likelihood terms, dynamics scale
 
 # name: (shape, dtype, meaning); E episodes, N plant steps, P periods, A agents
 SCHEMA: dict[str, tuple[str, str, str]] = {
@@ -47,6 +47,11 @@ SCHEMA: dict[str, tuple[str, str, str]] = {
     "seed": ("(E,)", "int64", "episode seed"),
     "Q_true": ("(E, 4, 4)", "float64", "the episode's true process noise covariance per step"),
     "R_true": ("(E, 2, 2)", "float64", "the episode's true measurement noise covariance"),
+    "nis": ("(E, P, A)", "float64", "output filter's mean NIS nu' S^-1 nu per measurement in each period"),
+    "logdet_s": ("(E, P, A)", "float64", "output filter's mean log det S per measurement in each period"),
+    "nll": ("(E, P, A)", "float64", "output filter's mean innovation NLL, log det S + nu' S^-1 nu"),
+    "fault_scale": ("(E,)", "float64", "the episode's communication-fault scale"),
+    "dynamics_scale": ("(E,)", "float64", "the episode's scale of the Table-1 fault and disturbance"),
 }
 
 
@@ -89,7 +94,7 @@ def _episode(cfg: ScenarioConfig, estimator: str, seed: int) -> dict[str, np.nda
     obs, infos = env.reset(seed=seed)
     tuner.reset(env)
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("x", "y", "y_mask", "u", "x_hat")}
-    P_hat, cells = [], []
+    P_hat, cells, lik = [], [], []
     while env.agents:
         obs, _, _, _, infos = env.step(tuner.act(obs, infos))
         out = env.core.last_output
@@ -98,6 +103,7 @@ def _episode(cfg: ScenarioConfig, estimator: str, seed: int) -> dict[str, np.nda
             parts[k].append(getattr(out, k)[0, :n])
         P_hat.append(env.core.state.Pf[0, :, OUT].copy())
         cells.append(env.core.cells[0].copy())
+        lik.append(np.stack([out.nis[0, :, OUT], out.logdet[0, :, OUT], out.nll[0, :, OUT]]))
     st = env.core.state
     ep = {k: np.concatenate(v) for k, v in parts.items()}
     ep["P_hat"] = np.array(P_hat)
@@ -105,6 +111,8 @@ def _episode(cfg: ScenarioConfig, estimator: str, seed: int) -> dict[str, np.nda
     ep["Q_true"] = st.Q_true[0].copy()
     ep["R_true"] = st.R_true[0].copy()
     ep["fault_scale"] = np.array(st.fault_scale[0])
+    ep["dynamics_scale"] = np.array(st.dynamics_scale[0])
+    ep["lik"] = np.array(lik)  # (P, 3, A)
     return ep
 
 
@@ -143,6 +151,10 @@ def export_dataset(
         data["tau"] = np.zeros((E, N, A))
         data["P_hat"] = np.full((E, P, A, 4, 4), np.nan)
         data["cells"] = np.full((E, P, A, 2), -1, dtype=np.int64)
+        for k in ("nis", "logdet_s", "nll"):
+            data[k] = np.full((E, P, A), np.nan)
+        data["fault_scale"] = np.array([float(ep["fault_scale"]) for ep in eps])
+        data["dynamics_scale"] = np.array([float(ep["dynamics_scale"]) for ep in eps])
         for e, ep in enumerate(eps):
             n = ep["y_mask"].shape[0]
             mask[e, :n] = ep["y_mask"]
@@ -150,6 +162,8 @@ def export_dataset(
             data["delta"][e], data["tau"][e] = d, tau
             data["P_hat"][e, : ep["P_hat"].shape[0]] = ep["P_hat"]
             data["cells"][e, : ep["cells"].shape[0]] = ep["cells"]
+            for q, k in enumerate(("nis", "logdet_s", "nll")):
+                data[k][e, : ep["lik"].shape[0]] = ep["lik"][:, q]
         data["y_mask"] = mask
         header = {
             "format_version": FORMAT_VERSION,

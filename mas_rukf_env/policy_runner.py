@@ -15,6 +15,7 @@ import numpy as np
 
 from .config import ScenarioConfig
 from .core.kernel import OUT
+from .envs.base import DEFAULT_REWARD_MODE
 
 __all__ = ["run_policy"]
 
@@ -24,7 +25,7 @@ def run_policy(
     policy: Any,
     seed: int = 0,
     action_mode: str | None = None,
-    reward_mode: str = "innovation",
+    reward_mode: str = DEFAULT_REWARD_MODE,
 ) -> Any:
     """Run ``policy`` for one episode of ``cfg`` with ``seed``; returns a :class:`SimResult`.
 
@@ -42,7 +43,7 @@ def run_policy(
     policy.reset(env)
     A = cfg.n_agents
     xs, xhs, us = [], [], []
-    cells, probes, rewards, nis, nees = [], [], [], [], []
+    cells, probes, rewards, nis, nll, nees = [], [], [], [], [], []
     t0 = time.perf_counter()
     while env.agents:
         actions = policy.act(obs, infos)
@@ -58,6 +59,7 @@ def run_policy(
         probes.append(env.core.probe_cells[0].copy())
         rewards.append(np.array([rew.get(f"agent_{i}", 0.0) for i in range(A)]))
         nis.append(out.nis[0, :, OUT].copy())
+        nll.append(out.nll[0, :, OUT].copy())
         nees.append(out.nees[0].copy())
     if hasattr(policy, "finish"):
         policy.finish(infos)  # the last period's infos arrive after the last act
@@ -76,6 +78,7 @@ def run_policy(
         np.array(probes),
         np.array(rewards),
         np.array(nis),
+        np.array(nll),
         np.array(nees),
         recs,
         wall,

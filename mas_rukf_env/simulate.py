@@ -31,7 +31,7 @@ from .core import metrics as M
 from .core import qlearning as QL
 from .core import sim
 from .core.kernel import NOM, OUT, PROBE
-from .core.rewards import probe_advantage, reference_filter
+from .core.rewards import REWARD_FORMS, probe_advantage, reference_filter
 from .core.rng import make_streams
 from .scenarios import get_scenario
 
@@ -48,8 +48,8 @@ class SimResult:
     RMSE over agents; tracking ``(N,)`` true tracking error over agents;
     cells ``(P, A, 2)`` output filter's grid cell per period (-1 when not a grid cell);
     probe_cells ``(P, A, 2)``; rewards ``(P, A)`` the learner's rewards (``rukf``) or the
-    env's rewards (a policy); nis, nees ``(P, A)`` output
-    filter's mean NIS/NEES per period; diverged, t_div; wall_time (s, the episode loop only);
+    env's rewards (a policy); nis, nll, nees ``(P, A)`` output
+    filter's mean NIS, innovation NLL (log det S + nu' S^-1 nu) and NEES per period; diverged, t_div; wall_time (s, the episode loop only);
     q_table ``(A, C, D, 5)`` for ``rukf``.
     """
 
@@ -71,6 +71,7 @@ class SimResult:
     probe_cells: np.ndarray
     rewards: np.ndarray
     nis: np.ndarray
+    nll: np.ndarray
     nees: np.ndarray
     diverged: bool
     t_div: float
@@ -190,6 +191,7 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
     probe_cells = np.full((P, A, 2), -1, dtype=np.int64)
     rewards = np.zeros((P, A))
     nis = np.zeros((P, A))
+    nll = np.zeros((P, A))
     nees = np.zeros((P, A))
     steps = np.zeros(P, dtype=np.int64)
     rshape = (P, 1, T, A) if record else (P, 1, 1, 1)
@@ -245,7 +247,7 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
         float(tuning.epsilon),
         float(tuning.alpha),
         float(tuning.gamma),
-        tuning.reward == "log-ratio",
+        REWARD_FORMS.index(tuning.reward),
         reference_filter(cfg),
         *cp.kernel_args,
         learner,
@@ -257,6 +259,7 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
         state.LQ,
         state.LR,
         state.fault_scale,
+        state.dynamics_scale,
         wz,
         vz,
         mu,
@@ -280,6 +283,7 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
         probe_cells,
         rewards,
         nis,
+        nll,
         nees,
         steps,
         rec_x,
@@ -297,7 +301,7 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
         recs = tuple(r.reshape(P * T, A, -1)[:n_done] for r in (rec_x, rec_xh, rec_u))
     return _result(
         cfg, estimator, seed, state, table if learner else None, n_p, n_done, cells, probe_cells,
-        rewards, nis, nees, recs, wall,
+        rewards, nis, nll, nees, recs, wall,
     )  # fmt: skip
 
 
@@ -324,6 +328,7 @@ def _simulate_stepwise(
     probe_cells = np.full((n_periods, A, 2), -1, dtype=np.int64)
     rewards = np.zeros((n_periods, A))
     nis = np.zeros((n_periods, A))
+    nll = np.zeros((n_periods, A))
     nees = np.zeros((n_periods, A))
     recs_x, recs_xh, recs_u, recs_n = [], [], [], []
 
@@ -376,6 +381,7 @@ def _simulate_stepwise(
             else:
                 s_out = G.apply_move(s_out, QL.greedy(table, s_out), (C, D))
         nis[p] = out.nis[0, :, OUT]
+        nll[p] = out.nll[0, :, OUT]
         nees[p] = out.nees[0]
         n = int(out.steps[0])
         if record and n > 0:
@@ -394,12 +400,12 @@ def _simulate_stepwise(
         recs = (np.concatenate(recs_x), np.concatenate(recs_xh), np.concatenate(recs_u))
     return _result(
         cfg, estimator, seed, state, table if kind == "rukf" else None, n_p, n_done, cells, probe_cells,
-        rewards, nis, nees, recs, wall,
+        rewards, nis, nll, nees, recs, wall,
     )  # fmt: skip
 
 
 def _result(
-    cfg, estimator, seed, state, q_table, n_p, n_done, cells, probe_cells, rewards, nis, nees, recs, wall
+    cfg, estimator, seed, state, q_table, n_p, n_done, cells, probe_cells, rewards, nis, nll, nees, recs, wall
 ):  # type: ignore[no-untyped-def]
     A = cfg.n_agents
     dt = cfg.plant.dt
@@ -431,6 +437,7 @@ def _result(
         probe_cells=probe_cells[:n_p],
         rewards=rewards[:n_p],
         nis=nis[:n_p],
+        nll=nll[:n_p],
         nees=nees[:n_p],
         diverged=bool(state.diverged[0]),
         t_div=float(state.t_div[0]),
@@ -440,5 +447,7 @@ def _result(
             "resets": state.resets[0].copy(),
             "Q_true": state.Q_true[0].copy(),
             "R_true": state.R_true[0].copy(),
+            "fault_scale": float(state.fault_scale[0]),
+            "dynamics_scale": float(state.dynamics_scale[0]),
         },
     )

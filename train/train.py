@@ -111,7 +111,9 @@ class TrainArgs:
             "shared (one table for all agents) or per-agent"
         },
     )
-    reward_mode: str = field(default="innovation", metadata={"help": "innovation | nis | error (privileged)"})
+    reward_mode: str = field(
+        default="nll", metadata={"help": "nll (default) | energy | innovation | nis | error (privileged)"}
+    )
     wiring: str = field(
         default="safe",
         metadata={
@@ -287,7 +289,7 @@ def run_label(args: TrainArgs) -> str:
         name = "tabular-q" if args.sharing == "shared" else "tabular-q-per-agent"
     else:
         name = f"{args.algo}-{args.sharing}"
-    return name if args.reward_mode == "innovation" else f"{name} (reward={args.reward_mode})"
+    return name if args.reward_mode == "nll" else f"{name} (reward={args.reward_mode})"
 
 
 def train_seed(seed: int) -> int:

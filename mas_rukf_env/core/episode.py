@@ -21,7 +21,7 @@ import numpy as np
 from numba import njit
 
 from . import kernel as K
-from .rewards import log_ratio
+from .rewards import REWARD_FORMS, log_ratio, nll_advantage
 
 __all__ = [
     "MODE_FIXED",
@@ -34,6 +34,7 @@ __all__ = [
 ]
 
 MODE_FIXED, MODE_SAFE, MODE_LITERAL = 0, 1, 2
+FORM_PAPER, FORM_LOG_RATIO, FORM_NLL = (REWARD_FORMS.index(f) for f in ("paper", "log-ratio", "nll"))
 _MOVES = ((1, 0), (-1, 0), (0, -1), (0, 1), (0, 0))  # grid.MOVES
 _STAY = 4
 
@@ -138,7 +139,7 @@ def run_episode(
     epsilon: float,
     alpha: float,
     gamma: float,
-    reward_log: bool,
+    reward_form: int,
     ref_filter: int,
     # kernel constants, in run_period's order
     dt: float,
@@ -194,6 +195,7 @@ def run_episode(
     LQ: np.ndarray,
     LR: np.ndarray,
     fscale: np.ndarray,
+    dscale: np.ndarray,
     # the episode's draws
     wz: np.ndarray,
     vz: np.ndarray,
@@ -220,6 +222,7 @@ def run_episode(
     probe_cells: np.ndarray,
     rewards: np.ndarray,
     nis: np.ndarray,
+    nll: np.ndarray,
     nees: np.ndarray,
     steps: np.ndarray,
     rec_x: np.ndarray,
@@ -237,7 +240,8 @@ def run_episode(
     ``lit_noise (P, A, 5)`` (literal: the policy stream's random(A), integers(0, 5, A) and
     random((A, 5)) of each period); wz ``(P, 1, T, A, 4)``, vz ``(P, 1, T, A, 2)``, mu_drop,
     lu_drop ``(P, 1, ...)`` as ``sim.step`` would draw them. Results: cells, probe_cells
-    ``(P, A, 2)`` (learner modes), rewards, nis, nees ``(P, A)``, steps ``(P,)``, records
+    ``(P, A, 2)`` (learner modes), rewards, nis, nll (mean innovation NLL), nees ``(P, A)`` of the
+    output filter, steps ``(P,)``, records
     ``(P, 1, T, A, .)`` with ``record``. The state arrays are those of a ``SimState`` of batch 1.
     """
     A = x.shape[1]
@@ -249,6 +253,7 @@ def run_episode(
     R_out = np.zeros((1, A, 2, 2))
     energy = np.zeros((1, A, 3))
     nis_p = np.zeros((1, A, 3))
+    logdet_p = np.zeros((1, A, 3))
     n_meas = np.zeros((1, A))
     msgs = np.zeros((1, A))
     post = np.zeros((1, A))
@@ -345,6 +350,7 @@ def run_episode(
             LQ,
             LR,
             fscale,
+            dscale,
             Q_probe,
             Q_out,
             R_probe,
@@ -369,6 +375,7 @@ def run_episode(
             resets,
             energy,
             nis_p,
+            logdet_p,
             n_meas,
             msgs,
             post,
@@ -387,6 +394,7 @@ def run_episode(
         steps[p] = n
         for i in range(A):
             nis[p, i] = nis_p[0, i, K.OUT]
+            nll[p, i] = nis_p[0, i, K.OUT] + logdet_p[0, i, K.OUT]
             nees[p, i] = nees_p[0, i]
         # ---- the learner's update ------------------------------------------------------------
         if mode != MODE_FIXED:
@@ -394,12 +402,18 @@ def run_episode(
             for i in range(A):
                 r = 0.0
                 if n_meas[0, i] > 0.0:
-                    ref = energy[0, i, ref_filter]
-                    gv = energy[0, i, K.PROBE]
-                    if reward_log:
-                        r = log_ratio(ref, gv)
+                    if reward_form == FORM_NLL:
+                        r = nll_advantage(
+                            nis_p[0, i, ref_filter] + logdet_p[0, i, ref_filter],
+                            nis_p[0, i, K.PROBE] + logdet_p[0, i, K.PROBE],
+                        )
                     else:
-                        r = ref - gv
+                        ref = energy[0, i, ref_filter]
+                        gv = energy[0, i, K.PROBE]
+                        if reward_form == FORM_LOG_RATIO:
+                            r = log_ratio(ref, gv)
+                        else:
+                            r = ref - gv
                 rewards[p, i] = r
                 if alive:
                     q_update_row(table[i], s_out[i, 0], s_out[i, 1], moves[i], r, alpha, gamma)

@@ -1552,6 +1552,7 @@ def _finish_scenario(
     n: int,
     energy: np.ndarray,
     nis: np.ndarray,
+    logdet: np.ndarray,
     n_meas: np.ndarray,
     postfit: np.ndarray,
     hph: np.ndarray,
@@ -1569,6 +1570,7 @@ def _finish_scenario(
         for f in range(3):
             energy[b, i, f] = _clean(energy[b, i, f])
             nis[b, i, f] = _clean(nis[b, i, f] / nm)
+            logdet[b, i, f] = _clean(logdet[b, i, f] / nm)
         postfit[b, i] = _clean(postfit[b, i] / nm)
         hph[b, i] = _clean(hph[b, i] / nm)
         se = rmse[b, i]
@@ -1657,6 +1659,7 @@ def run_period(
     LQ: np.ndarray,
     LR: np.ndarray,
     fscale: np.ndarray,
+    dscale: np.ndarray,
     Q_probe: np.ndarray,
     Q_out: np.ndarray,
     R_probe: np.ndarray,
@@ -1683,6 +1686,7 @@ def run_period(
     # outputs
     energy: np.ndarray,
     nis: np.ndarray,
+    logdet: np.ndarray,
     n_meas: np.ndarray,
     msgs: np.ndarray,
     postfit: np.ndarray,
@@ -1701,7 +1705,9 @@ def run_period(
     Shapes: B scenarios, A agents, H history slots, Nb CNN basis size, Nw AUKF window.
         k (B,) step index, advanced by the steps run; h1, h2 (A,); gains (4, 2); switch (3,);
         adj (A, A); bl (A,); fprof (A, 3) fault profile (amp, freq, phase);
-        LQ (B, 4, 4), LR (B, 2, 2) Cholesky factors of the true noise; fscale (B,);
+        LQ (B, 4, 4), LR (B, 2, 2) Cholesky factors of the true noise; fscale (B,)
+        communication-fault scale; dscale (B,) dynamics scale (the true plant's Table-1 fault
+        deviation from row 1 and its disturbance are multiplied by it);
         Q_probe, Q_out (B, A, 4, 4), R_probe, R_out (B, A, 2, 2) covariances of the grid UKF
         and the output filter (the nominal UKF uses Qnom/Rnom);
         wz (B, T, A, 4), vz (B, T, A, 2) standard normal draws; mu_drop (B, T, A),
@@ -1714,7 +1720,8 @@ def run_period(
         status (B,) int; t_div (B,); resets (B, A, 3) int;
         outputs, as :class:`mas_rukf_env.core.sim.PeriodOutput` reports them (sums over the
         period divided by the measurements received or the steps run, non-finite values
-        replaced by +-1e12): energy (B, A, 3) sum of nu'nu; nis (B, A, 3) mean NIS; n_meas,
+        replaced by +-1e12): energy (B, A, 3) sum of nu'nu; nis (B, A, 3) mean NIS; logdet (B, A, 3) mean
+        log det S (so that nis + logdet is the mean innovation NLL without 2 log 2 pi); n_meas,
         msgs (B, A) measurements and neighbour messages received; postfit, hph (B, A) output
         filter's mean post-fit residual energy and tr(H P+ H') = tr(Pzz S^-1 R); rmse, nees
         (B, A) its true position RMSE and mean NEES; steps (B,) plant steps run;
@@ -1830,10 +1837,11 @@ def run_period(
             for f in range(3):
                 energy[b, a, f] = 0.0
                 nis[b, a, f] = 0.0
+                logdet[b, a, f] = 0.0
         steps[b] = 0
         if status[b] != ST_OK:
             _finish_scenario(
-                b, 0, energy, nis, n_meas, postfit, hph, rmse, nees, rec_x, rec_xh, rec_u, record
+                b, 0, energy, nis, logdet, n_meas, postfit, hph, rmse, nees, rec_x, rec_xh, rec_u, record
             )
             continue
         k0 = k[b]
@@ -1958,6 +1966,14 @@ def run_period(
                     nees[b, i] += z0 * z0 + z1 * z1 + z2 * z2 + z3 * z3
             # ---- plant and filter time updates, vectorised ----------------------------------
             stage_inputs(t, dt, gains, switch, FM_TRUE, damp, dfreq, Gp, Dp)
+            ds = dscale[b]
+            if ds != 1.0:
+                # the episode's dynamics scale: the Table-1 fault (the switching rows' deviation
+                # from row 1) and the disturbance of the true plant, both times ds
+                for st_ in range(3):
+                    for c_ in range(2):
+                        Gp[st_, c_] = gains[0, c_] + ds * (Gp[st_, c_] - gains[0, c_])
+                        Dp[st_, c_] *= ds
             stage_inputs(t, dt, gains, switch, fmode, damp if fdist else 0.0, dfreq, Gf, Df)
             for i in range(A):
                 for q in range(NX):
@@ -2193,6 +2209,8 @@ def run_period(
                     if has_y:
                         energy[b, i, f] += nu[0] * nu[0] + nu[1] * nu[1]
                         nis[b, i, f] += nis_v
+                        # log det S of the innovation covariance (S is positive definite here)
+                        logdet[b, i, f] += math.log(S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0])
                         if f == OUT:
                             postfit[b, i] += post[0] * post[0] + post[1] * post[1]
                             hph[b, i] += hph_trace(Pzz, S, Rf)
@@ -2288,4 +2306,6 @@ def run_period(
         n = end - k0
         k[b] = k0 + n
         steps[b] = n
-        _finish_scenario(b, n, energy, nis, n_meas, postfit, hph, rmse, nees, rec_x, rec_xh, rec_u, record)
+        _finish_scenario(
+            b, n, energy, nis, logdet, n_meas, postfit, hph, rmse, nees, rec_x, rec_xh, rec_u, record
+        )

@@ -194,7 +194,8 @@ class SimState:
         t_div: ``(B,)`` divergence time (s), ``nan`` while running.
         resets: ``(B, A, 3)`` how often a side filter was restarted after breaking.
         Q_true, R_true: ``(B, 4, 4)``, ``(B, 2, 2)`` this episode's true noise.
-        LQ, LR: their Cholesky factors; fault_scale: ``(B,)``.
+        LQ, LR: their Cholesky factors; fault_scale: ``(B,)`` communication-fault scale;
+        dynamics_scale: ``(B,)`` scale of the true plant's Table-1 fault and disturbance.
     """
 
     k: np.ndarray
@@ -218,6 +219,7 @@ class SimState:
     LQ: np.ndarray
     LR: np.ndarray
     fault_scale: np.ndarray
+    dynamics_scale: np.ndarray
 
     @property
     def batch_size(self) -> int:
@@ -254,6 +256,7 @@ class SimState:
             LQ=self.LQ,
             LR=self.LR,
             fault_scale=self.fault_scale,
+            dynamics_scale=self.dynamics_scale,
         )
 
     def take(self, index: np.ndarray | Sequence[int]) -> SimState:
@@ -270,7 +273,7 @@ class SimState:
         return out
 
 
-_EPISODE_CONSTANTS = frozenset({"aukf", "Q_true", "R_true", "LQ", "LR", "fault_scale"})
+_EPISODE_CONSTANTS = frozenset({"aukf", "Q_true", "R_true", "LQ", "LR", "fault_scale", "dynamics_scale"})
 
 
 @dataclass(frozen=True)
@@ -291,6 +294,9 @@ class PeriodOutput:
     """What happened in one period. All values are finite (sanitised after divergence).
 
     energy: ``(B, A, 3)`` sum of nu' nu per filter; nis: ``(B, A, 3)`` mean NIS;
+    logdet: ``(B, A, 3)`` mean log det S per filter (:attr:`nll` = nis + logdet is the mean
+    innovation negative log-likelihood per measurement, without the constant m log 2 pi; all
+    three are 0 for an agent that received no measurement);
     n_meas: ``(B, A)`` measurements received; msgs: ``(B, A)`` neighbour messages received;
     postfit: ``(B, A)`` output filter's mean post-fit residual energy eps' eps; hph: ``(B, A)``
     its mean tr(H P+ H') (together a covariance-matching estimate of tr R); rmse: ``(B, A)``
@@ -304,6 +310,7 @@ class PeriodOutput:
 
     energy: np.ndarray
     nis: np.ndarray
+    logdet: np.ndarray
     n_meas: np.ndarray
     msgs: np.ndarray
     postfit: np.ndarray
@@ -320,6 +327,11 @@ class PeriodOutput:
     u: np.ndarray | None = None
     y: np.ndarray | None = None
     y_mask: np.ndarray | None = None
+
+    @property
+    def nll(self) -> np.ndarray:
+        """``(B, A, 3)`` mean innovation NLL per measurement, log det S + nu' S^-1 nu."""
+        return self.nis + self.logdet
 
 
 def _chol(M: np.ndarray) -> np.ndarray:
@@ -341,10 +353,13 @@ def _chol(M: np.ndarray) -> np.ndarray:
         raise
 
 
-def _episode_noise(cfg: ScenarioConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
+def _episode_noise(
+    cfg: ScenarioConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, float, float]:
     Q = as_array(cfg.plant.Q_true)
     R = as_array(cfg.measurement.R_true)
     fs = 1.0
+    ds = 1.0
     rc = cfg.randomization
     if rc.enabled:
         (r_lo, r_hi), (q_lo, q_hi), (f_lo, f_hi) = rc.ranges()
@@ -361,7 +376,14 @@ def _episode_noise(cfg: ScenarioConfig, rng: np.random.Generator) -> tuple[np.nd
             Q = Q * d[:, None] * d[None, :]
         else:
             Q[2:, 2:] = 10.0**lq * np.eye(2)
-    return Q, R, fs
+        d_lo, d_hi = rc.dynamics_range()
+        # drawn last, and only when the range is not a point, so that the other draws (and every
+        # training episode) are those of a config without the dynamics scale
+        if d_hi > d_lo:
+            ds = float(rng.uniform(d_lo, d_hi))
+        else:
+            ds = float(d_lo)
+    return Q, R, fs, ds
 
 
 def init(
@@ -382,9 +404,10 @@ def init(
     Qt = np.empty((B, 4, 4))
     Rt = np.empty((B, 2, 2))
     fs = np.empty(B)
+    ds = np.empty(B)
     xh = np.empty((B, A, 4))
     for b, st in enumerate(streams):
-        Qt[b], Rt[b], fs[b] = _episode_noise(cfg, st.domain)
+        Qt[b], Rt[b], fs[b], ds[b] = _episode_noise(cfg, st.domain)
         if cfg.filter.init_error == "sampled":
             xh[b] = x0[b] + st.init.standard_normal((A, 4)) @ L0.T
         else:
@@ -418,6 +441,7 @@ def init(
         LQ=_chol(Qt),
         LR=_chol(Rt),
         fault_scale=fs,
+        dynamics_scale=ds,
     )
 
 
@@ -474,6 +498,7 @@ def step(
     # outputs: the kernel zeroes, fills and normalises them (sanitised: see PeriodOutput)
     energy = np.empty((B, A, 3))
     nis = np.empty((B, A, 3))
+    logdet = np.empty((B, A, 3))
     n_meas, msgs, postfit, hph, rmse, nees = np.empty((6, B, A))
     steps = np.empty(B, dtype=np.int64)
     rshape = (B, T, A) if record else (B, 1, 1)
@@ -493,6 +518,7 @@ def step(
         s.LQ,
         s.LR,
         s.fault_scale,
+        s.dynamics_scale,
         _c(choice.Q_probe),
         _c(choice.Q_out),
         _c(choice.R_probe),
@@ -517,6 +543,7 @@ def step(
         s.resets,
         energy,
         nis,
+        logdet,
         n_meas,
         msgs,
         postfit,
@@ -534,6 +561,7 @@ def step(
     out = PeriodOutput(
         energy=energy,
         nis=nis,
+        logdet=logdet,
         n_meas=n_meas,
         msgs=msgs,
         postfit=postfit,

@@ -43,11 +43,13 @@ from ..scenarios import get_scenario
 
 __all__ = [
     "ACTION_MODES",
+    "DEFAULT_REWARD_MODE",
     "DEFAULT_SCENARIO",
     "OBS_DIM",
     "OBS_FEATURES",
     "OBS_HIGH",
     "OBS_LOW",
+    "PRIVILEGED_REWARD_MODES",
     "REWARD_MODES",
     "TuningCore",
     "make_config",
@@ -55,7 +57,11 @@ __all__ = [
 
 DEFAULT_SCENARIO = "default/uncertain-dynamics"
 ACTION_MODES = ("move", "cell", "continuous")
-REWARD_MODES = ("innovation", "nis", "error")
+# "nll" (the default), "energy", "nis" and "innovation" use only what a deployed filter sees;
+# "error" uses the true state (privileged: for ceilings, not for deployment)
+REWARD_MODES = ("nll", "energy", "innovation", "nis", "error")
+DEFAULT_REWARD_MODE = "nll"
+PRIVILEGED_REWARD_MODES = ("error",)
 
 # Per-agent observation layout (index: name, bounds). Values are clipped into the bounds.
 OBS_FEATURES = (
@@ -71,10 +77,12 @@ OBS_FEATURES = (
     "last_reward",  # 9: this agent's last reward
     "time",  # 10: fraction of the episode elapsed
     "meas_frac",  # 11: fraction of the period's plant steps with a measurement
+    "logdet_out",  # 12: mean log det S of the output filter (with nis_out: its innovation NLL)
+    "logdet_probe",  # 13: ... probe (grid) UKF
 )
 OBS_DIM = len(OBS_FEATURES)
-OBS_LOW = np.array([-1, -1, -1, -1, -10, -10, -10, 0, 0, -100, 0, 0], dtype=np.float32)
-OBS_HIGH = np.array([1, 1, 1, 1, 10, 10, 10, 100, 100, 100, 1, 1], dtype=np.float32)
+OBS_LOW = np.array([-1, -1, -1, -1, -10, -10, -10, 0, 0, -100, 0, 0, -50, -50], dtype=np.float32)
+OBS_HIGH = np.array([1, 1, 1, 1, 10, 10, 10, 100, 100, 100, 1, 1, 50, 50], dtype=np.float32)
 OBS_LOW.setflags(write=False)
 OBS_HIGH.setflags(write=False)
 _OBS_LOW64 = OBS_LOW.astype(np.float64)
@@ -92,6 +100,8 @@ AGENT_INFO_KEYS = (
     "rmse",
     "tracking_error",
     "nis",
+    "nll",
+    "logdet_s",
     "postfit",
     "hph",
     "reward",
@@ -197,7 +207,7 @@ class TuningCore:
         cfg: ScenarioConfig,
         batch_size: int = 1,
         action_mode: str = "move",
-        reward_mode: str = "innovation",
+        reward_mode: str = DEFAULT_REWARD_MODE,
         divergence_penalty: float = -10.0,
         nis_target: float = 2.0,
         max_cycles: int | None = None,
@@ -495,6 +505,11 @@ class TuningCore:
             adv = probe_advantage(out, cfg)  # a ratio of 1e12 to ~0 overflows before the clip
         if self.reward_mode == "innovation":
             r = adv if cfg.tuning.mode == "literal" else -adv
+        elif self.reward_mode == "nll":
+            r = np.where(out.n_meas > 0, -out.nll[..., OUT], 0.0)
+        elif self.reward_mode == "energy":
+            nm = np.maximum(out.n_meas, 1.0)
+            r = np.where(out.n_meas > 0, -np.log(out.energy[..., OUT] / nm + _TINY), 0.0)
         elif self.reward_mode == "nis":
             r = np.where(out.n_meas > 0, -np.abs(out.nis[..., OUT] - self.nis_target), 0.0)
         else:
@@ -527,6 +542,7 @@ class TuningCore:
         obs[..., 9] = r
         obs[..., 10] = (self.periods[idx] / self.episode_length)[:, None]
         obs[..., 11] = np.where(out.steps[:, None] > 0, out.n_meas / np.maximum(out.steps, 1)[:, None], 1.0)
+        obs[..., 12:14] = out.logdet[..., [OUT, PROBE]]
         self.obs[idx] = self._clip_obs(obs)
         infos = self._infos(idx, sub, out, r, adv, base)
         return self.obs[idx].copy(), r, terminated, truncated, infos
@@ -561,6 +577,8 @@ class TuningCore:
         if out is None:
             rmse = rmse0
             nis = np.zeros_like(rmse)
+            nll = np.zeros_like(rmse)
+            logdet = np.zeros_like(rmse)
             postfit = np.zeros_like(rmse)
             hph = np.zeros_like(rmse)
             t_div = np.full(idx.size, np.inf)
@@ -568,6 +586,8 @@ class TuningCore:
         else:
             rmse = out.rmse.copy()
             nis = out.nis[..., OUT].copy()
+            nll = out.nll[..., OUT].copy()
+            logdet = out.logdet[..., OUT].copy()
             postfit = out.postfit.copy()
             hph = out.hph.copy()
             t_div = np.where(np.isnan(out.t_div), np.inf, out.t_div)
@@ -582,6 +602,8 @@ class TuningCore:
             "rmse": rmse,
             "tracking_error": track,
             "nis": nis,
+            "nll": nll,
+            "logdet_s": logdet,
             "postfit": postfit,
             "hph": hph,
             "reward": np.array(r, dtype=np.float64),

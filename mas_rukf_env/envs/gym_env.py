@@ -13,7 +13,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..config import ScenarioConfig
-from .base import DEFAULT_SCENARIO, OBS_DIM, TuningCore, check_seed, make_config
+from .base import DEFAULT_REWARD_MODE, DEFAULT_SCENARIO, OBS_DIM, TuningCore, check_seed, make_config
 from .render import RENDER_MODES, Renderer, check_render_mode
 
 __all__ = ["CENTRAL_ACTION_MODES", "CovarianceTuningEnv", "central_spaces", "to_core_actions"]
@@ -22,7 +22,7 @@ CENTRAL_ACTION_MODES = ("move", "cell", "joint-cell", "continuous")
 
 
 def central_spaces(core: TuningCore, action_mode: str) -> tuple[spaces.Box, spaces.Space]:
-    """Observation ``Box (A * 12,)`` and action space of the centralised view of ``core``."""
+    """Observation ``Box (A * 14,)`` and action space of the centralised view of ``core``."""
     A = core.n_agents
     low, high = core.agent_observation_space.low, core.agent_observation_space.high
     obs = spaces.Box(np.tile(low, A), np.tile(high, A), dtype=np.float32)
@@ -79,7 +79,7 @@ class CovarianceTuningEnv(gym.Env):
 
     ## Observation Space
 
-    ``Box((A * 12,), float32)``: the agents' 12-value observations concatenated, agent-major
+    ``Box((A * 14,), float32)``: the agents' 14-value observations concatenated, agent-major
     (per agent: output cell (2), probe cell (2), log10 innovation energies of the output, probe
     and nominal filters (3), mean NIS of output and probe (2), last reward, time fraction,
     measurement fraction; bounds in :data:`mas_rukf_env.envs.base.OBS_LOW`/``OBS_HIGH``).
@@ -112,7 +112,7 @@ class CovarianceTuningEnv(gym.Env):
 
     ```python
     gymnasium.make("mas_rukf_env/CovarianceTuning-v0", scenario="default/uncertain-dynamics",
-                   action_mode="move", reward_mode="innovation", render_mode=None,
+                   action_mode="move", reward_mode="nll", render_mode=None,
                    randomize=None, split=None, divergence_penalty=-10.0, nis_target=2.0,
                    max_cycles=None, **overrides)
     ```
@@ -128,7 +128,7 @@ class CovarianceTuningEnv(gym.Env):
         self,
         scenario: str | ScenarioConfig = DEFAULT_SCENARIO,
         action_mode: str = "move",
-        reward_mode: str = "innovation",
+        reward_mode: str = DEFAULT_REWARD_MODE,
         render_mode: str | None = None,
         randomize: bool | None = None,
         split: str | None = None,

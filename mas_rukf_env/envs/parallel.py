@@ -16,7 +16,7 @@ from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from ..config import ScenarioConfig
-from .base import DEFAULT_SCENARIO, OBS_DIM, TuningCore, make_config
+from .base import DEFAULT_REWARD_MODE, DEFAULT_SCENARIO, OBS_DIM, TuningCore, make_config
 from .render import RENDER_MODES, Renderer, check_render_mode
 
 __all__ = ["MasRukfParallelEnv", "env", "parallel_env", "raw_env"]
@@ -55,7 +55,7 @@ class MasRukfParallelEnv(ParallelEnv):
 
     ## Observation Space
 
-    Per agent ``Box(low, high, (12,), float32)``; values are clipped into the bounds and never
+    Per agent ``Box(low, high, (14,), float32)``; values are clipped into the bounds and never
     contain the true state:
 
     | index | observation | bounds |
@@ -67,15 +67,25 @@ class MasRukfParallelEnv(ParallelEnv):
     | 9 | this agent's last reward | [-100, 100] |
     | 10 | fraction of the episode elapsed | [0, 1] |
     | 11 | fraction of the period's steps with a measurement | [0, 1] |
+    | 12-13 | mean log det S of the output filter and of the probe (NIS + log det S = the NLL) | [-50, 50] |
 
-    At reset the innovation, NIS and reward features are 0 and the measurement fraction is 1.
+    At reset the innovation, NIS, log det S and reward features are 0 and the measurement
+    fraction is 1.
     ``state()`` (for a centralised critic) concatenates all agents' observations
-    (``(A * 12,)`` float32, ``state_space``).
+    (``(A * 14,)`` float32, ``state_space``).
 
     ## Rewards
 
-    By ``reward_mode`` (per agent, Python floats, clipped to +-1e6):
+    By ``reward_mode`` (per agent, Python floats, clipped to +-1e6). Each uses only what a
+    deployed filter sees, except ``"error"``; ``docs/rewards.md`` measures how well each one
+    ranks the grid cells by their true estimation error.
 
+    * ``"nll"`` (default): minus the output filter's mean innovation negative log-likelihood per
+      measurement over the period, ``-(log det S_k + nu_k' S_k^-1 nu_k)`` (without the constant
+      ``m log 2 pi``): the maximum-likelihood criterion of adaptive Kalman filtering. It rewards
+      innovations that are small *and* a predicted S that matches them; its maximising fixed cell
+      is the one with the lowest true error on every ``default/*`` preset we measured.
+    * ``"energy"``: ``-log(mean nu' nu)`` of the output filter (small innovations, S ignored).
     * ``"innovation"``: literal mode: :func:`mas_rukf_env.core.rewards.probe_advantage` (how much
       lower the chosen cell's innovation energy was than the nominal UKF's, in the paper's or the
       log-ratio form per ``cfg.tuning.reward``); safe mode: minus ``probe_advantage`` (the output
@@ -103,7 +113,8 @@ class MasRukfParallelEnv(ParallelEnv):
 
     Per agent: ``rmse`` (true position RMSE over the period; at reset the initial error),
     ``aem_est``, ``rem_est`` (Eqs. 28-29 on the output estimates at the end of the period),
-    ``tracking_error`` (true ``||x_i - x0||``), ``nis``, ``reward``, ``probe_advantage``, ``cell``,
+    ``tracking_error`` (true ``||x_i - x0||``), ``nis``, ``nll`` (mean innovation NLL), ``logdet_s``
+    (mean log det S), ``reward``, ``probe_advantage``, ``cell``,
     ``prev_cell``, ``probe_cell``, ``probe_base``, ``probe_move`` (-1: none), ``log_scales``,
     ``probe_log_scales`` (log10 q, log10 r), ``t_div`` (s, ``inf`` while running), ``diverged``,
     ``time`` (s), ``period``.
@@ -112,7 +123,7 @@ class MasRukfParallelEnv(ParallelEnv):
 
     ```python
     mas_rukf_env.parallel_env(scenario="default/uncertain-dynamics", action_mode="move",
-                              reward_mode="innovation", render_mode=None, randomize=None,
+                              reward_mode="nll", render_mode=None, randomize=None,
                               split=None, divergence_penalty=-10.0, nis_target=2.0,
                               max_cycles=None, **overrides)
     ```
@@ -138,7 +149,7 @@ class MasRukfParallelEnv(ParallelEnv):
         self,
         scenario: str | ScenarioConfig = DEFAULT_SCENARIO,
         action_mode: str = "move",
-        reward_mode: str = "innovation",
+        reward_mode: str = DEFAULT_REWARD_MODE,
         render_mode: str | None = None,
         randomize: bool | None = None,
         split: str | None = None,
@@ -252,7 +263,7 @@ class MasRukfParallelEnv(ParallelEnv):
         return dict(zip(self.possible_agents, TuningCore.agent_infos(infos, 0)))
 
     def state(self) -> np.ndarray:
-        """All agents' current observations concatenated, ``(A * 12,)`` float32."""
+        """All agents' current observations concatenated, ``(A * 14,)`` float32."""
         return self.core.obs[0].reshape(self.cfg.n_agents * OBS_DIM).copy()
 
     def render(self) -> np.ndarray | str | None:

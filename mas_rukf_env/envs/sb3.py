@@ -28,7 +28,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 
 from ..config import ScenarioConfig
-from .base import DEFAULT_SCENARIO, OBS_DIM, check_seed
+from .base import DEFAULT_REWARD_MODE, DEFAULT_SCENARIO, OBS_DIM, check_seed
 from .vector import CovarianceTuningVectorEnv
 
 __all__ = ["SB3ParameterSharingVecEnv", "make_sb3_env"]
@@ -54,7 +54,7 @@ class SB3ParameterSharingVecEnv(VecEnv):
         scenario: str | ScenarioConfig = DEFAULT_SCENARIO,
         num_scenarios: int = 1,
         action_mode: str = "move",
-        reward_mode: str = "innovation",
+        reward_mode: str = DEFAULT_REWARD_MODE,
         render_mode: str | None = None,
         **env_kwargs: Any,
     ) -> None:
@@ -169,7 +169,7 @@ def make_sb3_env(
     scenario: str | ScenarioConfig = DEFAULT_SCENARIO,
     num_envs: int = 1,
     action_mode: str = "move",
-    reward_mode: str = "innovation",
+    reward_mode: str = DEFAULT_REWARD_MODE,
     seed: int | None = None,
     **env_kwargs: Any,
 ) -> SB3ParameterSharingVecEnv:

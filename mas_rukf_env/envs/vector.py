@@ -15,7 +15,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ..config import ScenarioConfig
-from .base import DEFAULT_SCENARIO, OBS_DIM, TuningCore, check_seed, make_config
+from .base import DEFAULT_REWARD_MODE, DEFAULT_SCENARIO, OBS_DIM, TuningCore, check_seed, make_config
 from .gym_env import _check_mode, central_spaces, to_core_actions
 from .render import RENDER_MODES, Renderer, check_render_mode
 
@@ -69,7 +69,7 @@ class CovarianceTuningVectorEnv(VectorEnv):
 
     ```python
     CovarianceTuningVectorEnv(num_envs=1, scenario="default/uncertain-dynamics",
-                              action_mode="move", reward_mode="innovation", render_mode=None,
+                              action_mode="move", reward_mode="nll", render_mode=None,
                               autoreset_mode=AutoresetMode.NEXT_STEP, randomize=None, split=None,
                               divergence_penalty=-10.0, nis_target=2.0, max_cycles=None,
                               **overrides)
@@ -91,7 +91,7 @@ class CovarianceTuningVectorEnv(VectorEnv):
         num_envs: int = 1,
         scenario: str | ScenarioConfig = DEFAULT_SCENARIO,
         action_mode: str = "move",
-        reward_mode: str = "innovation",
+        reward_mode: str = DEFAULT_REWARD_MODE,
         render_mode: str | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         randomize: bool | None = None,
