@@ -12,22 +12,32 @@ the ``rliable`` library), without the dependency:
   sample has as many values from each task as the data.
 * :func:`probability_of_improvement`: ``P(X > Y)`` (ties count one half, the Mann-Whitney
   statistic divided by ``n_x * n_y``) averaged over strata, with a stratified-bootstrap interval.
+* :func:`hierarchical_bootstrap_ci`: for a learner trained on several training seeds, resample
+  the training seeds, then the evaluation episodes of each (stratified), so that the interval
+  covers the spread between training runs and not only between evaluation episodes.
+* :func:`wilson_interval`: the Wilson score interval of a proportion (a win rate); unlike a
+  percentile bootstrap it does not collapse to a point at 0 or n successes.
 
 All functions are deterministic given ``seed``.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
 __all__ = [
+    "hierarchical_bootstrap_ci",
     "iqm",
     "iqm_weights",
     "mean",
     "probability_of_improvement",
+    "seed_range",
     "stratified_bootstrap_ci",
+    "wilson_interval",
 ]
 
 Statistic = Callable[[np.ndarray], np.ndarray]
@@ -147,4 +157,106 @@ def probability_of_improvement(
         by = [v[rng.integers(0, v.size, v.size)] for v in ys]
         boot[b] = estimate(bx, by)
     lo, hi = np.quantile(boot, [(1.0 - level) / 2.0, 1.0 - (1.0 - level) / 2.0])
+    return point, float(lo), float(hi)
+
+
+def wilson_interval(k: float, n: int, z: float = 1.96) -> tuple[float, float, float]:
+    """Proportion ``k / n`` and its Wilson score interval ``(estimate, low, high)``.
+
+    ``k`` may be fractional (a tie counted as half a win). ``z = 1.96`` gives 95 %. With
+    ``n = 0`` everything is ``nan``.
+    """
+    if n < 0 or not 0.0 <= k <= max(n, 0):
+        raise ValueError(f"k={k!r}, n={n!r}: need 0 <= k <= n")
+    if n == 0:
+        return float("nan"), float("nan"), float("nan")
+    p = k / n
+    z2 = z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z / (1 + z2 / n) * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    return p, max(0.0, centre - half), min(1.0, centre + half)
+
+
+def seed_range(
+    values_per_seed: Sequence[Any],
+    statistic: Statistic = mean,  # type: ignore[assignment]
+) -> tuple[float, float]:
+    """``(min, max)`` over training seeds of ``statistic`` of each seed's pooled values."""
+    per = [float(statistic(np.concatenate(_strata(v)))) for v in values_per_seed]
+    if not per:
+        raise ValueError("need at least one seed")
+    return min(per), max(per)
+
+
+def hierarchical_bootstrap_ci(
+    values_per_seed: Sequence[Any],
+    statistic: Statistic = mean,  # type: ignore[assignment]
+    n_boot: int = 2000,
+    seed: int = 0,
+    level: float = 0.95,
+    shared_episodes: bool = False,
+) -> tuple[float, float, float]:
+    """Point estimate and two-stage percentile-bootstrap interval of ``statistic`` of the pooled
+    values of several training seeds.
+
+    Args:
+        values_per_seed: per training seed, its evaluation values: one 1-d array, or one array per
+            stratum (condition); every seed needs the same number of strata.
+        statistic: maps ``(..., N)`` pooled values to ``(...)`` (:func:`mean`, :func:`iqm`).
+        n_boot: bootstrap resamples; ``0`` gives the point estimate with a nan interval.
+        seed: seed of the resampling generator.
+        level: coverage of the interval.
+        shared_episodes: ``False`` (nested design): each resampled training seed resamples its
+            own episodes. ``True`` (crossed design): value ``k`` of a stratum is the same
+            evaluation episode for every training seed (the same evaluation seeds, as in
+            ``mas-rukf evaluate``), so one resample of episode indices per stratum is shared by
+            all the resampled seeds; this keeps the between-episode variance that all seeds
+            share, which the nested resample divides by the number of seeds. Needs equal sizes.
+
+    Each resample draws ``S`` training seeds with replacement, then the episodes. With one
+    training seed (either design) the draws and the interval are exactly
+    :func:`stratified_bootstrap_ci`'s with the same ``seed``. Returns ``(estimate, low, high)``.
+    """
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level={level!r}: must lie in (0, 1)")
+    seeds = [_strata(v) for v in values_per_seed]
+    if not seeds:
+        raise ValueError("need at least one training seed")
+    K, S = len(seeds[0]), len(seeds)
+    if any(len(s) != K for s in seeds):
+        raise ValueError("every training seed needs the same number of strata")
+    point = float(statistic(np.concatenate([a for s in seeds for a in s])))
+    if n_boot <= 0:
+        return point, float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    equal = all(s[k].size == seeds[0][k].size for s in seeds for k in range(K))
+    if shared_episodes and not equal:
+        raise ValueError("shared_episodes=True: every training seed needs the same episodes per stratum")
+    q = [(1.0 - level) / 2.0, 1.0 - (1.0 - level) / 2.0]
+    if equal:
+        # episode indices first, stratum by stratum (with S = 1 exactly the stratified bootstrap's)
+        idx = []
+        for k in range(K):
+            n = seeds[0][k].size
+            if shared_episodes:
+                idx.append(rng.integers(0, n, size=(n_boot, n))[:, None, :])
+            else:
+                idx.append(rng.integers(0, n, size=(n_boot, S * n)).reshape(n_boot, S, n))
+        pick = rng.integers(0, S, size=(n_boot, S))[:, :, None]
+        parts = []
+        for k in range(K):
+            data = np.stack([s[k] for s in seeds])  # (S, n)
+            parts.append(data[pick, idx[k]].reshape(n_boot, -1))
+        boot = np.asarray(statistic(np.concatenate(parts, axis=1)), dtype=np.float64)
+    else:
+        boot = np.empty(n_boot)
+        for b in range(n_boot):
+            chosen = rng.integers(0, S, size=S)
+            vals = [
+                seeds[s][k][rng.integers(0, seeds[s][k].size, seeds[s][k].size)]
+                for s in chosen
+                for k in range(K)
+            ]
+            boot[b] = float(statistic(np.concatenate(vals)))
+    lo, hi = np.quantile(boot, q)
     return point, float(lo), float(hi)

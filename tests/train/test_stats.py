@@ -8,7 +8,16 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from train.stats import iqm, iqm_weights, mean, probability_of_improvement, stratified_bootstrap_ci
+from train.stats import (
+    hierarchical_bootstrap_ci,
+    iqm,
+    iqm_weights,
+    mean,
+    probability_of_improvement,
+    seed_range,
+    stratified_bootstrap_ci,
+    wilson_interval,
+)
 
 
 def test_iqm_of_known_arrays() -> None:
@@ -83,3 +92,76 @@ def test_probability_of_improvement_ties_strata_and_interval() -> None:
     assert 0.0 <= lo <= p <= hi <= 1.0 and hi - lo < 0.6
     with pytest.raises(ValueError):
         probability_of_improvement([[1.0], [2.0]], [[1.0]])
+
+
+def test_wilson_interval_known_values() -> None:
+    p, lo, hi = wilson_interval(0, 10)
+    assert p == 0.0 and lo == 0.0 and hi == pytest.approx(0.2775, abs=5e-4)  # not [0, 0]
+    p, lo, hi = wilson_interval(5, 10)
+    assert p == 0.5 and (lo, hi) == pytest.approx((0.2366, 0.7634), abs=5e-4)
+    p, lo, hi = wilson_interval(10, 10)
+    assert hi == 1.0 and lo == pytest.approx(1.0 - 0.2775, abs=5e-4)
+    # the closed form at another z and n: k=3, n=20, z=2.576 (99 %)
+    z, n, ph = 2.576, 20, 3 / 20
+    c = (ph + z * z / (2 * n)) / (1 + z * z / n)
+    h = z / (1 + z * z / n) * math.sqrt(ph * (1 - ph) / n + z * z / (4 * n * n))
+    assert wilson_interval(3, 20, z=z)[1:] == pytest.approx((c - h, c + h))
+    # coverage of a binomial proportion (p = 0.2, n = 30) over many draws: close to 95 %
+    rng = np.random.default_rng(5)
+    ks = rng.binomial(30, 0.2, size=2000)
+    cover = np.mean([lo <= 0.2 <= hi for _, lo, hi in (wilson_interval(int(k), 30) for k in ks)])
+    assert 0.92 <= cover <= 0.98
+    assert all(math.isnan(v) for v in wilson_interval(0, 0))
+    with pytest.raises(ValueError):
+        wilson_interval(11, 10)
+
+
+def test_hierarchical_bootstrap_equals_the_plain_one_for_one_seed() -> None:
+    rng = np.random.default_rng(7)
+    x = rng.normal(1.0, 0.5, 20)
+    for shared in (False, True):
+        for stat in (mean, iqm):
+            assert hierarchical_bootstrap_ci([x], stat, n_boot=500, seed=3, shared_episodes=shared) == (
+                stratified_bootstrap_ci(x, stat, n_boot=500, seed=3)
+            )
+    strata = [rng.normal(0, 1, 8), rng.normal(2, 1, 12)]  # one seed, two conditions
+    assert hierarchical_bootstrap_ci([strata], mean, n_boot=300, seed=1) == stratified_bootstrap_ci(
+        strata, mean, n_boot=300, seed=1
+    )
+
+
+def test_hierarchical_bootstrap_is_wider_when_seeds_differ_systematically() -> None:
+    rng = np.random.default_rng(11)
+    offsets = np.array([0.0, 0.4, 0.8, 1.2, 1.6])  # training seeds that learnt different things
+    per_seed = [o + rng.normal(0.0, 0.1, 20) for o in offsets]
+    est, lo, hi = hierarchical_bootstrap_ci(per_seed, mean, n_boot=2000, seed=0)
+    est_p, lo_p, hi_p = stratified_bootstrap_ci(np.concatenate(per_seed), mean, n_boot=2000, seed=0)
+    assert est == pytest.approx(est_p)
+    assert hi - lo > 3.0 * (hi_p - lo_p)
+    # the seed level dominates: about the bootstrap interval of the 5 seed means
+    _, lo_m, hi_m = stratified_bootstrap_ci(offsets, mean, n_boot=2000, seed=0)
+    assert 0.7 < (hi - lo) / (hi_m - lo_m) < 1.4
+    # seeds that do not differ: about the plain interval
+    same = [rng.normal(0.0, 1.0, 20) for _ in offsets]
+    _, lo, hi = hierarchical_bootstrap_ci(same, mean, n_boot=2000, seed=0)
+    _, lo_p, hi_p = stratified_bootstrap_ci(np.concatenate(same), mean, n_boot=2000, seed=0)
+    assert 0.8 < (hi - lo) / (hi_p - lo_p) < 1.7
+    assert seed_range(per_seed) == pytest.approx((per_seed[0].mean(), per_seed[-1].mean()))
+
+
+def test_hierarchical_bootstrap_shared_episodes_keeps_the_episode_variance() -> None:
+    # every training seed ran the same 20 evaluation episodes, whose difficulty dominates
+    rng = np.random.default_rng(13)
+    episode = rng.normal(0.0, 1.0, 20)
+    per_seed = [episode + rng.normal(0.0, 0.05, 20) for _ in range(5)]
+    _, lo_n, hi_n = hierarchical_bootstrap_ci(per_seed, mean, n_boot=2000, seed=0)
+    _, lo_c, hi_c = hierarchical_bootstrap_ci(per_seed, mean, n_boot=2000, seed=0, shared_episodes=True)
+    _, lo_e, hi_e = stratified_bootstrap_ci(episode, mean, n_boot=2000, seed=0)
+    # crossed: about the interval over the 20 episodes; nested: too narrow by about sqrt(5)
+    assert 0.8 < (hi_c - lo_c) / (hi_e - lo_e) < 1.25
+    assert (hi_n - lo_n) < 0.6 * (hi_c - lo_c)
+    with pytest.raises(ValueError):
+        hierarchical_bootstrap_ci([np.ones(3), np.ones(4)], mean, shared_episodes=True)
+    # unequal sizes still work in the nested design
+    est, lo, hi = hierarchical_bootstrap_ci([np.zeros(3), np.ones(5)], mean, n_boot=200)
+    assert est == pytest.approx(5 / 8) and 0.0 <= lo <= hi <= 1.0
