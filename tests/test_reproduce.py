@@ -62,6 +62,12 @@ def test_reproduce_tiny_budget_writes_every_figure_and_table(tmp_path):
     # the mis-specified nominal UKF loses the plant; the safe RUKF keeps it
     assert rows[("default/uncertain-dynamics", "nominal")]["survived"] == 0.0
     assert rows[("default/uncertain-dynamics", "rukf-safe")]["survived"] == 1.0
+    # the whole-episode RMSE first, then the fault window, then after settling; the peak true AEM
+    header = (out / "table.md").read_text().splitlines()[0]
+    assert header.index("RMSE 0-50") < header.index("RMSE 5-15") < header.index("RMSE 15-50")
+    assert "peak AEM_true" in header
+    r = rows[("default/uncertain-dynamics", "rukf-safe")]
+    assert 0.0 < r["rmse_0_50"] and 0.0 < r["rmse_5_15"] and r["aem_true_peak"] > 0.0
 
 
 def test_reproduce_is_deterministic(tmp_path):

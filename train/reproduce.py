@@ -2,11 +2,15 @@
 
 Reads top to bottom:
 1. a fixed-cell scan of the grid per scenario (RMSE and survival per cell, heatmaps) that also
-   picks the best fixed cell;
+   picks the best fixed cell by the rule of :mod:`train.selection` (survival, then whole-episode
+   true RMSE, then time lost to divergence, then the cell index; the rule of
+   ``mas-rukf evaluate`` too);
 2. a tabular-Q warm start per scenario: the safe learner trained over a few episodes;
 3. every estimator on every scenario over the seeds (a progress bar over runs);
 4. the paper's Figures 3-7 (on estimates, as in the paper) with companion panels of the *true*
-   errors, the results table (mean and 95% bootstrap CI), CSV and JSON beside the figures.
+   errors, the results table (mean and 95% bootstrap CI; true RMSE over the whole episode first,
+   then the 5-15 s fault window and 15-50 s, and the peak true AEM), CSV and JSON beside the
+   figures.
 
 The same seeds reproduce the same numbers (all randomness comes from per-run seeds).
 """
@@ -23,6 +27,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from .selection import best_fixed_cell, fault_window
 
 __all__ = ["ESTIMATORS", "ReproduceArgs", "bootstrap_ci", "run_reproduce"]
 
@@ -95,9 +101,15 @@ def estimator_setup(name: str, cfg: Any, best_cell: tuple[int, int] | None) -> t
 
 
 def summarise(res: Any, horizon: float) -> dict[str, float]:
+    f0, f1 = fault_window(horizon)
+    late = res.aem_true[res.t >= f0 - 1e-9]
+    late = late[np.isfinite(late)]
     return {
         "rmse_0_50": res.window_rms("rmse", 0.0, horizon),
+        "rmse_5_15": res.window_rms("rmse", f0, f1),
         "rmse_15_50": res.window_rms("rmse", 15.0, horizon),
+        # the peak true AEM from the fault on (before it: the initial transient, equal for all)
+        "aem_true_peak": float(late.max()) if late.size else float("nan"),
         "aem_5": res.at("aem", 5.0),
         "aem_15": res.at("aem", 15.0),
         "aem_30": res.at("aem", 30.0),
@@ -207,7 +219,9 @@ def bootstrap_ci(
 
 METRICS = (
     "rmse_0_50",
+    "rmse_5_15",
     "rmse_15_50",
+    "aem_true_peak",
     "aem_5",
     "aem_15",
     "aem_30",
@@ -256,15 +270,16 @@ def _fmt(agg: dict, m: str, digits: int = 3) -> str:
 
 def markdown_table(aggs: list[dict]) -> str:
     head = (
-        "| scenario | estimator | survival | t_div (s) | RMSE 0-50 | RMSE 15-50 | AEM_est 15 s "
-        "| AEM_est 50 s "
+        "| scenario | estimator | survival | t_div (s) | RMSE 0-50 | RMSE 5-15 | RMSE 15-50 "
+        "| peak AEM_true | AEM_est 15 s | AEM_est 50 s "
         "| REM_est 15 s | REM_est 50 s | time/episode (s) |"
     )
-    lines = [head, "|" + "---|" * 11]
+    lines = [head, "|" + "---|" * 13]
     for a in aggs:
         lines.append(
             f"| {a['scenario']} | {a['estimator']} | {_fmt(a, 'survived')} | {_fmt(a, 't_div', 2)} "
-            f"| {_fmt(a, 'rmse_0_50')} | {_fmt(a, 'rmse_15_50')} | {_fmt(a, 'aem_15')} | {_fmt(a, 'aem_50')} "
+            f"| {_fmt(a, 'rmse_0_50')} | {_fmt(a, 'rmse_5_15')} | {_fmt(a, 'rmse_15_50')} "
+            f"| {_fmt(a, 'aem_true_peak', 2)} | {_fmt(a, 'aem_15')} | {_fmt(a, 'aem_50')} "
             f"| {_fmt(a, 'rem_15')} | {_fmt(a, 'rem_50')} | {_fmt(a, 'wall_s')} |"
         )
     return "\n".join(lines)
@@ -346,7 +361,7 @@ def fig_scan(scan: dict[str, np.ndarray], cfg: Any, title: str, path: str) -> No
     q = cfg.grid.q_values
     r = cfg.grid.r_values
     for ax, data, label in (
-        (axes[0], np.log10(rmse), "log10 RMSE 15-50 s (survivors)"),
+        (axes[0], np.log10(rmse), "log10 RMSE 0-50 s (survivors; the selection metric)"),
         (axes[1], surv, "survival fraction"),
     ):
         im = ax.imshow(data, origin="lower", cmap="viridis")
@@ -409,25 +424,21 @@ def run_reproduce(args: ReproduceArgs) -> dict:
     best: dict[str, tuple[int, int]] = {}
     scans: dict[str, dict[str, np.ndarray]] = {}
     for sc in scenarios:
-        C, D = mre.get_scenario(sc).grid.shape
+        cfg_sc = mre.get_scenario(sc)
+        C, D = cfg_sc.grid.shape
+        mine = [r for r in scan_rows if r["scenario"] == sc]
         rm = np.full((C, D), np.nan)
+        rm_late = np.full((C, D), np.nan)
         sv = np.zeros((C, D))
         for i in range(C):
             for j in range(D):
-                sel = [r for r in scan_rows if r["scenario"] == sc and tuple(r["cell"]) == (i, j)]
+                sel = [r for r in mine if tuple(r["cell"]) == (i, j)]
                 sv[i, j] = np.mean([r["survived"] for r in sel])
-                vals = [r["rmse_15_50"] for r in sel if np.isfinite(r["rmse_15_50"])]
-                rm[i, j] = np.mean(vals) if vals else np.nan
-        # best: highest survival, then lowest RMSE; a grid where nothing survives picks the
-        # longest-surviving cell
-        tdiv = np.zeros((C, D))
-        for i in range(C):
-            for j in range(D):
-                sel = [r for r in scan_rows if r["scenario"] == sc and tuple(r["cell"]) == (i, j)]
-                tdiv[i, j] = np.mean([r["t_div"] if np.isfinite(r["t_div"]) else 1e9 for r in sel])
-        key = np.lexsort((np.nan_to_num(rm, nan=np.inf).ravel(), -tdiv.ravel(), -sv.ravel()))
-        best[sc] = (int(key[0] // D), int(key[0] % D))
-        scans[sc] = {"rmse": rm, "survival": sv}
+                for arr, m in ((rm, "rmse_0_50"), (rm_late, "rmse_15_50")):
+                    vals = [r[m] for r in sel if r["survived"] and np.isfinite(r[m])]
+                    arr[i, j] = np.mean(vals) if vals else np.nan
+        best[sc] = best_fixed_cell(mine, (C, D), cfg_sc.plant.horizon)
+        scans[sc] = {"rmse": rm, "rmse_15_50": rm_late, "survival": sv}
         fig_scan(
             scans[sc],
             mre.get_scenario(sc),
