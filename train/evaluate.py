@@ -3,24 +3,36 @@
 Reads top to bottom:
 
 1. find the trained runs (``--runs DIR ...`` or every run folder under ``--runs-dir``) and group
-   them by scenario (preset and overrides);
-2. per scenario, a fixed-cell scan on the *training* distribution picks the best fixed cell
-   (highest survival, then longest time to divergence, then lowest RMSE after settling, as in
-   ``mas-rukf reproduce``);
-3. every tuner (each run's final model; the NIS-band heuristic, the best fixed cell, the
-   nominal UKF, the oracle UKF (true Q, R) and the AUKF) runs the same seeds under each
-   condition: ``train`` (held-out seeds of the training distribution) and ``test`` (the test
-   split of the randomisation: noise levels partly outside the training range), so that all
-   tuners see the same episode noise for a seed;
-4. per tuner, scenario and condition: mean and interquartile mean (IQM) of the true position
-   RMSE with stratified-bootstrap 95 % intervals (:mod:`train.stats`; a diverged episode counts
-   with ``--penalty-rmse``), survival, AEM_est/REM_est at the end, return, chosen cells, wall
-   time; the probability that each deep-RL tuner improves on tabular Q (lower RMSE);
+   them by scenario (preset and overrides). Runs with the same label (algorithm, sharing,
+   reward) and different training seeds are *one* tuner: its intervals cover the training
+   seeds as well as the evaluation episodes;
+2. per scenario, a fixed-cell scan on the *training* distribution picks the best fixed cell by
+   the rule of :mod:`train.selection` (survival, then whole-episode true RMSE, then time lost to
+   divergence, then the cell index), the same rule as ``mas-rukf reproduce``;
+3. every tuner runs the same evaluation seeds under each condition, so that all tuners see the
+   same episode noise for a seed and every comparison is paired: ``train`` (held-out seeds of
+   the training distribution) and ``test`` (the test split of the randomisation,
+   :func:`split_description`). Tuners: each run's final model (tabular Q twice: frozen and
+   still learning online); the baselines ``rukf`` (the untrained safe RUKF, online learning
+   only), the best fixed cell, the per-episode hindsight-best fixed cell (every cell run on the
+   episode, the lowest penalised 0-50 s RMSE kept: the ceiling of any constant tuner), the
+   NIS-band heuristic, the nominal UKF, the oracle UKF (true Q, R) and the AUKF;
+4. per tuner, scenario and condition: IQM and mean of the true position RMSE over the whole
+   episode (0-50 s, the primary metric), the fault window (5-15 s) and after settling
+   (15-50 s), with 95 % intervals (a stratified bootstrap over the evaluation episodes; for a
+   tuner with several training seeds a hierarchical bootstrap, training seeds then the shared
+   evaluation episodes, :func:`train.stats.hierarchical_bootstrap_ci`), the spread of the
+   per-training-seed means, survival, the peak true AEM, AEM_est/REM_est at the end, return,
+   chosen cells, wall time. Paired comparisons on the penalised 0-50 s RMSE: every learner
+   against every baseline, and learners against each other only when they were trained on the
+   same reward mode; the mean paired difference (hierarchical bootstrap over training seeds)
+   and the paired win rate (Wilson interval);
 5. CSV, a markdown table, figures (IQM bars, performance profiles, learning curves, chosen-cell
-   trajectories) into ``--out``.
+   trajectories, the scan) into ``--out``.
 
-``--quick`` first trains PPO (parameter sharing) and tabular Q on ``default/uncertain-dynamics``
-with equal budgets (in parallel, one process each) and then evaluates them.
+``--protocol`` first trains every learner of ``--learners`` on ``--train-seeds`` training seeds
+with the same budget of ``--budget`` agent-decisions (``--workers`` processes at a time) and then
+evaluates them. ``--quick`` is its small special case: PPO (shared) and tabular Q, one seed each.
 """
 
 from __future__ import annotations
@@ -39,13 +51,18 @@ from typing import Any
 
 import numpy as np
 
-from . import stats
+from . import selection, stats
 
 __all__ = ["BASELINES", "EvaluateArgs", "run_evaluate"]
 
-BASELINES = ("heuristic", "best-fixed", "nominal", "oracle", "aukf")
+BASELINES = ("rukf", "best-fixed", "hindsight-best", "heuristic", "nominal", "oracle", "aukf")
+BASELINE_LABELS = {"rukf": "rukf (untrained, online)", "hindsight-best": "hindsight-best fixed (ceiling)"}
 CONDITIONS = ("train", "test")
 QUICK_SCENARIO = "default/uncertain-dynamics"
+PROTOCOL_LEARNERS = ("ppo:shared", "tabular-q", "dqn:shared")
+TABULAR_MODES = ("frozen", "online")
+PRIMARY = "rmse_0_50_pen"  # the metric of every paired comparison
+DEEP_RL = ("ppo", "a2c", "dqn", "sac")
 
 
 @dataclass(frozen=True)
@@ -53,8 +70,13 @@ class EvaluateArgs:
     runs: tuple[str, ...] = field(
         default=(), metadata={"help": "run folders to evaluate (default: every run under --runs-dir)"}
     )
-    runs_dir: str = field(default="runs", metadata={"help": "where to discover run folders"})
-    scenario: str | None = field(default=None, metadata={"help": "only runs of this scenario preset"})
+    runs_dir: str = field(default="runs", metadata={"help": "where to discover (and --protocol: write) runs"})
+    scenario: str | None = field(
+        default=None,
+        metadata={
+            "help": f"only runs of this scenario preset (--protocol/--quick: train on it; {QUICK_SCENARIO})"
+        },
+    )
     seeds: int = field(default=10, metadata={"help": "evaluation seeds per (tuner, scenario, condition)"})
     seed_offset: int = field(
         default=20_000,
@@ -62,17 +84,46 @@ class EvaluateArgs:
     )
     conditions: tuple[str, ...] = field(
         default=CONDITIONS,
-        metadata={"help": "train: held-out seeds, training noise ranges; test: the held-out test ranges"},
+        metadata={"help": "train: held-out seeds, training ranges; test: the test split (see the table)"},
     )
     baselines: tuple[str, ...] = field(default=BASELINES, metadata={"help": f"baselines among {BASELINES}"})
+    tabular_modes: tuple[str, ...] = field(
+        default=TABULAR_MODES,
+        metadata={"help": "how tabular-Q runs are evaluated: frozen (tables fixed), online (still learning)"},
+    )
     scan_seeds: int = field(default=3, metadata={"help": "seeds per cell of the best-fixed-cell scan"})
     penalty_rmse: float = field(default=10.0, metadata={"help": "RMSE (m) a diverged episode counts with"})
     n_boot: int = field(default=2000, metadata={"help": "bootstrap resamples"})
     out: str = field(default="results/evaluate", metadata={"help": "output folder"})
-    workers: int = field(default=2, metadata={"help": "worker processes"})
+    workers: int = field(default=2, metadata={"help": "worker processes (training and evaluation)"})
+    protocol: bool = field(
+        default=False,
+        metadata={
+            "help": "train every --learners learner on --train-seeds seeds with --budget each, then evaluate"
+        },
+    )
+    learners: tuple[str, ...] = field(
+        default=PROTOCOL_LEARNERS,
+        metadata={"help": "--protocol: learners as algo or algo:sharing (ppo:shared, tabular-q, dqn:shared)"},
+    )
+    train_seeds: int = field(default=5, metadata={"help": "--protocol: training seeds 0..n-1 per learner"})
+    budget: int = field(
+        default=500_000,
+        metadata={"help": "--protocol: training budget of every learner (agent-decisions = SB3 timesteps)"},
+    )
+    reward_mode: str | None = field(
+        default=None, metadata={"help": "--protocol/--quick: training reward mode (None: the env's default)"}
+    )
+    train_overrides: tuple[str, ...] = field(
+        default=(), metadata={"help": "--protocol/--quick: scenario overrides key=value of the training runs"}
+    )
+    train_options: str = field(
+        default="",
+        metadata={"help": "--protocol/--quick: further TrainArgs fields as JSON, e.g. '{\"num_envs\": 2}'"},
+    )
     quick: bool = field(
         default=False,
-        metadata={"help": f"train PPO (shared) and tabular Q on {QUICK_SCENARIO} first, then evaluate them"},
+        metadata={"help": f"train PPO (shared) and tabular Q on {QUICK_SCENARIO}, one seed, then evaluate"},
     )
     quick_timesteps: int = field(
         default=2_500_000, metadata={"help": "--quick: training timesteps (agent-decisions) of each learner"}
@@ -113,9 +164,27 @@ def condition_config(scenario: str, overrides: dict[str, Any], condition: str) -
     return make_config(scenario, True, condition, **overrides)
 
 
-def _settle(horizon: float) -> float:
-    """Start of the 'after settling' window: 15 s, or 30 % of a horizon shorter than 30 s."""
-    return 15.0 if horizon >= 30.0 else 0.3 * horizon
+def split_description(cfg: Any) -> str:
+    """What the ``test`` condition changes against ``train``, read from ``cfg.randomization``."""
+    rc = cfg.randomization
+
+    def rng(name: str) -> str:
+        te, tr = getattr(rc, f"{name}_test"), getattr(rc, f"{name}_train")
+        return f"[{te[0]:g}, {te[1]:g}] instead of [{tr[0]:g}, {tr[1]:g}]"
+
+    parts = [
+        f"log10 r {rng('log10_r')}",
+        f"log10 velocity q {rng('log10_qv')}",
+        f"communication fault scale {rng('fault_scale')}",
+    ]
+    dyn_te = getattr(rc, "dynamics_scale_test", None)
+    dyn_tr = getattr(rc, "dynamics_scale_train", None)
+    if dyn_te is not None and dyn_tr is not None and tuple(dyn_te) != tuple(dyn_tr):
+        parts.append(f"dynamics fault and disturbance scale {rng('dynamics_scale')}")
+        return "the test split shifts the noise levels, the communication faults and the dynamics: " + (
+            "; ".join(parts)
+        )
+    return "the test split shifts noise levels and communication fault scale only: " + "; ".join(parts)
 
 
 def nearest_true_cell(cfg: Any, Q_true: np.ndarray, R_true: np.ndarray) -> tuple[int, int]:
@@ -142,12 +211,27 @@ def _init_worker(threads: int) -> None:
     torch.set_num_threads(max(1, threads))
 
 
+def _peak(series: np.ndarray, t: np.ndarray, t0: float) -> float:
+    sel = series[t >= t0 - 1e-9]
+    sel = sel[np.isfinite(sel)]
+    return float(sel.max()) if sel.size else float("nan")
+
+
 def episode_metrics(res: Any, cfg: Any, penalty: float, is_policy: bool) -> dict[str, Any]:
-    """The per-episode metrics of a :class:`~mas_rukf_env.simulate.SimResult`."""
+    """The per-episode metrics of a :class:`~mas_rukf_env.simulate.SimResult`.
+
+    RMSE windows (:mod:`train.selection`): ``0_50`` the whole episode, ``5_15`` the fault window,
+    ``15_50`` after settling; ``*_pen`` count a diverged episode with ``penalty``. The peak true
+    AEM is over the whole episode (``aem_true_peak``; its start is the initial condition's
+    transient, the same for every tuner) and from the fault window's start on
+    (``aem_true_peak_fault``: how close the tuner came to losing the plant).
+    """
     H = cfg.plant.horizon
-    ts = _settle(H)
+    f0, f1 = selection.fault_window(H)
+    s0, _ = selection.settle_window(H)
     r_all = res.window_rms("rmse", 0.0, H)
-    r_late = res.window_rms("rmse", ts, H)
+    r_fault = res.window_rms("rmse", f0, f1)
+    r_late = res.window_rms("rmse", s0, H)
     failed = bool(res.diverged)
     cells = np.asarray(res.cells).reshape(-1, 2)
     grid = cells[(cells >= 0).all(axis=1)]
@@ -155,11 +239,17 @@ def episode_metrics(res: Any, cfg: Any, penalty: float, is_policy: bool) -> dict
     Qt, Rt = res.extra["Q_true"], res.extra["R_true"]
     with np.errstate(divide="ignore"):
         log_r = float(np.mean(np.log10(np.diag(Rt) / np.diag(np.asarray(cfg.grid.R_shape)))))
+    t = np.asarray(res.t)
+    aem_true = np.asarray(res.aem_true)
     return {
         "rmse_0_50": r_all,
+        "rmse_5_15": r_fault,
         "rmse_15_50": r_late,
         "rmse_0_50_pen": penalty if failed or not np.isfinite(r_all) else r_all,
+        "rmse_5_15_pen": penalty if failed else r_fault,
         "rmse_15_50_pen": penalty if failed or not np.isfinite(r_late) else r_late,
+        "aem_true_peak": _peak(aem_true, t, 0.0),
+        "aem_true_peak_fault": _peak(aem_true, t, f0),
         "aem_est_50": res.at("aem", H),
         "rem_est_50": res.at("rem", H),
         "survived": float(not failed),
@@ -174,6 +264,22 @@ def episode_metrics(res: Any, cfg: Any, penalty: float, is_policy: bool) -> dict
     }
 
 
+def hindsight_best(cfg: Any, seed: int, penalty: float) -> tuple[Any, tuple[int, int]]:
+    """The episode ``seed`` of ``cfg`` with every fixed cell; the best by :mod:`train.selection`
+    on this one episode (the lowest penalised 0-50 s RMSE). Returns ``(result, cell)``."""
+    import mas_rukf_env as mre
+
+    C, D = cfg.grid.shape
+    results, rows = {}, []
+    for i in range(C):
+        for j in range(D):
+            res = mre.simulate(cfg, f"fixed:{i},{j}", seed=seed, record=True)
+            results[(i, j)] = res
+            rows.append({"cell": (i, j), **episode_metrics(res, cfg, penalty, False)})
+    cell = selection.best_fixed_cell(rows, (C, D), cfg.plant.horizon)
+    return results[cell], cell
+
+
 def _episode_job(job: dict[str, Any]) -> dict[str, Any]:
     """One episode of one tuner: ``job`` names the scenario, condition, tuner and seed."""
     import mas_rukf_env as mre
@@ -181,6 +287,7 @@ def _episode_job(job: dict[str, Any]) -> dict[str, Any]:
 
     cfg = condition_config(job["scenario"], job["overrides"], job["condition"])
     kind = job["kind"]
+    extra: dict[str, Any] = {}
     if kind == "run":
         from .train import load_run
 
@@ -188,13 +295,20 @@ def _episode_job(job: dict[str, Any]) -> dict[str, Any]:
         if d not in _RUN_CACHE:
             _RUN_CACHE[d] = load_run(d)
         run = _RUN_CACHE[d]
-        res = run_policy(cfg, run.make_tuner(), job["seed"], reward_mode=run.args.reward_mode)
+        tuner = run.make_tuner()  # a fresh tuner (tabular: the saved tables) for every episode
+        if job.get("learn") is not None:
+            tuner.learn = bool(job["learn"])  # tabular Q: frozen or still learning online
+        res = run_policy(cfg, tuner, job["seed"], reward_mode=run.args.reward_mode)
         policy = True
     elif kind == "heuristic":
         from agents.heuristic import NisBandTuner
 
         res = run_policy(cfg, NisBandTuner(), job["seed"])
         policy = True
+    elif kind == "hindsight-best":
+        res, cell = hindsight_best(cfg, job["seed"], job["penalty"])
+        extra["hindsight_cell"] = f"{cell[0]},{cell[1]}"
+        policy = False
     else:
         res = mre.simulate(cfg, kind, seed=job["seed"], record=True)
         policy = False
@@ -202,8 +316,12 @@ def _episode_job(job: dict[str, Any]) -> dict[str, Any]:
         "scenario": job["group"],
         "condition": job["condition"],
         "tuner": job["tuner"],
+        "family": job["family"],
+        "reward_mode": job.get("reward_mode", ""),
+        "train_seed": job.get("train_seed"),
         "seed": job["seed"],
         **episode_metrics(res, cfg, job["penalty"], policy),
+        **extra,
     }
     if job.get("trajectory"):
         P = res.cells.shape[0]
@@ -231,20 +349,9 @@ def _pmap(fn: Any, jobs: list[dict[str, Any]], workers: int, threads: int, desc:
 # 2. best fixed cell
 
 
-def best_fixed_cell(rows: list[dict[str, Any]], shape: tuple[int, int]) -> tuple[int, int]:
-    """Highest survival, then longest time to divergence, then lowest RMSE after settling."""
-    C, D = shape
-    keys = []
-    for i in range(C):
-        for j in range(D):
-            sel = [r for r in rows if r["cell"] == (i, j)]
-            surv = float(np.mean([r["survived"] for r in sel]))
-            tdiv = float(np.mean([r["t_div"] if np.isfinite(r["t_div"]) else 1e9 for r in sel]))
-            fin = [r["rmse_15_50"] for r in sel if np.isfinite(r["rmse_15_50"])]
-            rm = float(np.mean(fin)) if fin else np.inf
-            keys.append((-surv, -tdiv, rm, i, j))
-    best = min(keys)
-    return best[3], best[4]
+def best_fixed_cell(rows: list[dict[str, Any]], shape: tuple[int, int], horizon: float) -> tuple[int, int]:
+    """The best cell of a scan: :func:`train.selection.best_fixed_cell` (one rule for every command)."""
+    return selection.best_fixed_cell(rows, shape, horizon)
 
 
 def _scan_job(job: dict[str, Any]) -> dict[str, Any]:
@@ -261,57 +368,107 @@ def _scan_job(job: dict[str, Any]) -> dict[str, Any]:
 
 
 def scan_table(rows: list[dict[str, Any]], shape: tuple[int, int]) -> dict[str, np.ndarray]:
-    """Per cell ``(C, D)``: survival, mean RMSE 15-50 s of the survivors, mean env reward per
-    decision (the quantity a policy trained on the env's reward maximises)."""
+    """Per cell ``(C, D)``: survival, mean RMSE 0-50 s and 15-50 s of the survivors, mean env
+    reward per decision (the quantity a policy trained on the env's reward maximises)."""
     C, D = shape
-    out = {k: np.full((C, D), np.nan) for k in ("survival", "rmse_15_50", "reward")}
+    out = {k: np.full((C, D), np.nan) for k in ("survival", "rmse_0_50", "rmse_15_50", "reward")}
     for i in range(C):
         for j in range(D):
             sel = [r for r in rows if r["cell"] == (i, j)]
             out["survival"][i, j] = np.mean([r["survived"] for r in sel])
-            fin = [r["rmse_15_50"] for r in sel if np.isfinite(r["rmse_15_50"])]
-            out["rmse_15_50"][i, j] = np.mean(fin) if fin else np.nan
+            for m in ("rmse_0_50", "rmse_15_50"):
+                fin = [r[m] for r in sel if r["survived"] and np.isfinite(r[m])]
+                out[m][i, j] = np.mean(fin) if fin else np.nan
             out["reward"][i, j] = np.mean([r["return"] / max(r["decisions"], 1) for r in sel])
     return out
 
 
 # ---------------------------------------------------------------------------------------------
-# 4. aggregation
+# 4. aggregation and paired comparisons
 
 
 def _fin(v: np.ndarray) -> np.ndarray:
     return v[np.isfinite(v)]
 
 
+def _seed_key(s: Any) -> tuple[int, int]:
+    return (0, 0) if s is None or s == "" else (1, int(s))
+
+
+def _per_seed(
+    rows: list[dict[str, Any]], conds: tuple[str, ...]
+) -> dict[Any, dict[str, dict[int, dict[str, Any]]]]:
+    """``{train seed: {condition: {evaluation seed: row}}}`` (baselines: one seed, ``None``)."""
+    out: dict[Any, dict[str, dict[int, dict[str, Any]]]] = {}
+    for r in rows:
+        if r["condition"] in conds:
+            out.setdefault(r.get("train_seed"), {}).setdefault(r["condition"], {})[int(r["seed"])] = r
+    return {s: out[s] for s in sorted(out, key=_seed_key)}
+
+
+def _hier(values_per_seed: list[list[np.ndarray]], statistic: Any, n_boot: int, shared: bool) -> tuple:
+    return stats.hierarchical_bootstrap_ci(
+        values_per_seed, statistic, n_boot=n_boot, shared_episodes=shared and len(values_per_seed) > 1
+    )
+
+
+def _layout(per: dict[Any, dict[str, dict[int, dict[str, Any]]]], conds: tuple[str, ...]) -> tuple:
+    """(seeds that ran every condition, per condition the evaluation seeds to use, shared?): the
+    evaluation seeds are shared (crossed design) when every training seed ran the same ones."""
+    seeds = [s for s in per if all(per[s].get(c) for c in conds)]
+    shared = all(set(per[s][c]) == set(per[seeds[0]][c]) for s in seeds for c in conds) if seeds else False
+    return seeds, shared
+
+
+def _values(per: dict[Any, Any], seeds: list[Any], conds: tuple[str, ...], m: str) -> list[list[np.ndarray]]:
+    """Per training seed, per condition: ``m`` over the evaluation seeds (in seed order)."""
+    return [
+        [np.array([per[s][c][k][m] for k in sorted(per[s][c])], dtype=np.float64) for c in conds]
+        for s in seeds
+    ]
+
+
 def aggregate(rows: list[dict[str, Any]], n_boot: int, conditions: tuple[str, ...]) -> list[dict[str, Any]]:
     """Per (scenario, tuner, condition) and per (scenario, tuner) over all conditions (the
-    conditions are the strata of the bootstrap)."""
+    conditions are the strata of the bootstrap; training seeds, where there are several, the
+    upper level of a hierarchical bootstrap)."""
     out = []
     groups = sorted({r["scenario"] for r in rows})
     tuners = list(dict.fromkeys(r["tuner"] for r in rows))
     for g in groups:
         for tu in tuners:
+            mine = [r for r in rows if r["scenario"] == g and r["tuner"] == tu]
             for cond in (*conditions, "all"):
                 conds = conditions if cond == "all" else (cond,)
-                strata_rows = [
-                    [r for r in rows if r["scenario"] == g and r["tuner"] == tu and r["condition"] == c]
-                    for c in conds
-                ]
-                if not all(strata_rows):
+                per = _per_seed(mine, conds)
+                seeds, shared = _layout(per, conds)
+                if not seeds:
                     continue
-                sel = [r for s in strata_rows for r in s]
-                a: dict[str, Any] = {"scenario": g, "tuner": tu, "condition": cond, "n": len(sel)}
-                for m in ("rmse_15_50_pen", "rmse_0_50_pen"):
-                    strata = [np.array([r[m] for r in s]) for s in strata_rows]
+                sel = [per[s][c][k] for s in seeds for c in conds for k in sorted(per[s][c])]
+                first = sel[0]
+                a: dict[str, Any] = {
+                    "scenario": g,
+                    "tuner": tu,
+                    "family": first.get("family", ""),
+                    "reward_mode": first.get("reward_mode", ""),
+                    "condition": cond,
+                    "n": len(sel),
+                    "train_seeds": len([s for s in seeds if s is not None and s != ""]),
+                }
+
+                for m in ("rmse_0_50_pen", "rmse_5_15_pen", "rmse_15_50_pen"):
+                    vals = _values(per, seeds, conds, m)
                     for sname, fn in (("iqm", stats.iqm), ("mean", stats.mean)):
-                        est, lo, hi = stats.stratified_bootstrap_ci(strata, fn, n_boot=n_boot)  # type: ignore[arg-type]
-                        a[f"{m}_{sname}"], a[f"{m}_{sname}_lo"], a[f"{m}_{sname}_hi"] = est, lo, hi
-                surv = [np.array([r["survived"] for r in s]) for s in strata_rows]
-                a["survival"], a["survival_lo"], a["survival_hi"] = stats.stratified_bootstrap_ci(
-                    surv,
-                    stats.mean,
-                    n_boot=n_boot,  # type: ignore[arg-type]
+                        a[f"{m}_{sname}"], a[f"{m}_{sname}_lo"], a[f"{m}_{sname}_hi"] = _hier(
+                            vals, fn, n_boot, shared
+                        )
+                    a[f"{m}_seed_min"], a[f"{m}_seed_max"] = stats.seed_range(vals, stats.mean)  # type: ignore[arg-type]
+                a["survival"], a["survival_lo"], a["survival_hi"] = _hier(
+                    _values(per, seeds, conds, "survived"), stats.mean, n_boot, shared
                 )
+                for m in ("aem_true_peak", "aem_true_peak_fault"):
+                    v = np.array([r[m] for r in sel], dtype=np.float64)
+                    a[m] = float(stats.iqm(v)) if v.size else float("nan")
                 for m in ("aem_est_50", "rem_est_50", "return", "wall_s"):
                     v = _fin(np.array([r[m] for r in sel], dtype=np.float64))
                     a[m] = float(v.mean()) if v.size else float("nan")
@@ -323,49 +480,107 @@ def aggregate(rows: list[dict[str, Any]], n_boot: int, conditions: tuple[str, ..
     return out
 
 
-def improvement(
-    rows: list[dict[str, Any]], x: str, y: str, conditions: tuple[str, ...], n_boot: int
-) -> list[dict[str, Any]]:
-    """Tuner x against tuner y on the penalised RMSE 15-50 s, per scenario and condition and
-    over all conditions (the strata):
+def _pair_seeds(sx: list[Any], sy: list[Any]) -> list[tuple[Any, Any]]:
+    """Training seeds of X paired with Y's: a baseline (one seed) pairs with every seed; two
+    learners pair on equal training seeds (the same training episodes), else in sorted order."""
+    if len(sy) == 1:
+        return [(s, sy[0]) for s in sx]
+    if len(sx) == 1:
+        return [(sx[0], s) for s in sy]
+    common = [s for s in sx if s in sy]
+    return [(s, s) for s in common] if common else list(zip(sx, sy))
 
-    * ``p``: the probability of improvement P(RMSE_x < RMSE_y) (ties one half) over all pairs of
-      episodes, as rliable computes it;
-    * ``win``: the paired win rate over seeds (every tuner runs the same seeds, i.e. the same
-      episode noise), and ``diff``: the mean paired difference RMSE_x - RMSE_y (m).
+
+def improvement(
+    rows: list[dict[str, Any]],
+    x: str,
+    y: str,
+    conditions: tuple[str, ...],
+    n_boot: int,
+    metric: str = PRIMARY,
+) -> list[dict[str, Any]]:
+    """Tuner x against tuner y on ``metric`` (the penalised RMSE 0-50 s), per scenario and
+    condition and over all conditions (the strata):
+
+    * ``diff``: the mean paired difference ``metric_x - metric_y`` (m) over the (training seed,
+      evaluation seed) pairs (see :func:`_pair_seeds`; every tuner runs the same evaluation
+      seeds, i.e. the same episode noise), with a hierarchical-bootstrap interval (training
+      seeds, then the shared evaluation episodes);
+    * ``win``: the paired win rate (a tie counts one half) with its Wilson interval over the
+      ``n_pairs`` pairs;
+    * ``p``: the probability of improvement P(metric_x < metric_y) (ties one half) over all
+      (unpaired) pairs of episodes, as rliable computes it, with a bootstrap over episodes.
     """
     out = []
     for g in sorted({r["scenario"] for r in rows}):
-        per: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+        px = _per_seed([r for r in rows if (r["scenario"], r["tuner"]) == (g, x)], conditions)
+        py = _per_seed([r for r in rows if (r["scenario"], r["tuner"]) == (g, y)], conditions)
+        per: dict[str, list[np.ndarray]] = {}
+        aligned: dict[str, bool] = {}  # the same evaluation seeds for every pair of training seeds
+        pooled: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         for c in conditions:
-            vx = {
-                r["seed"]: r["rmse_15_50_pen"]
-                for r in rows
-                if (r["scenario"], r["tuner"], r["condition"]) == (g, x, c)
-            }
-            vy = {
-                r["seed"]: r["rmse_15_50_pen"]
-                for r in rows
-                if (r["scenario"], r["tuner"], r["condition"]) == (g, y, c)
-            }
-            common = sorted(set(vx) & set(vy))
-            if vx and vy:
-                px, py = np.array([vx[k] for k in common]), np.array([vy[k] for k in common])
-                win = (px < py) + 0.5 * (px == py)
-                per[c] = (np.array(list(vx.values())), np.array(list(vy.values())), win, px - py)
+            sx = [s for s in px if px[s].get(c)]
+            sy = [s for s in py if py[s].get(c)]
+            if not sx or not sy:
+                continue
+            pooled[c] = (
+                np.array([r[metric] for s in sx for r in px[s][c].values()]),
+                np.array([r[metric] for s in sy for r in py[s][c].values()]),
+            )
+            per[c], used = [], set()
+            for a, b in _pair_seeds(sx, sy):
+                common = sorted(set(px[a][c]) & set(py[b][c]))
+                used.add(tuple(common))
+                per[c].append(np.array([px[a][c][k][metric] - py[b][c][k][metric] for k in common]))
+            aligned[c] = len(used) == 1
         keys = list(per) + (["all"] if len(per) > 1 else [])
         for c in keys:
-            parts = list(per.values()) if c == "all" else [per[c]]
+            conds = list(per) if c == "all" else [c]
+            n_pairs = len(per[conds[0]])
+            if any(len(per[k]) != n_pairs for k in conds):
+                continue
+            d_seed = [[per[k][i] for k in conds] for i in range(n_pairs)]
             p, lo, hi = stats.probability_of_improvement(
-                [q[0] for q in parts], [q[1] for q in parts], lower_is_better=True, n_boot=n_boot
+                [pooled[k][0] for k in conds],
+                [pooled[k][1] for k in conds],
+                lower_is_better=True,
+                n_boot=n_boot,
             )
-            row = {"scenario": g, "x": x, "y": y, "condition": c, "p": p, "lo": lo, "hi": hi}
-            if all(q[2].size for q in parts):
-                w = stats.stratified_bootstrap_ci([q[2] for q in parts], stats.mean, n_boot=n_boot)  # type: ignore[arg-type]
-                d = stats.stratified_bootstrap_ci([q[3] for q in parts], stats.mean, n_boot=n_boot)  # type: ignore[arg-type]
-                row.update(win=w[0], win_lo=w[1], win_hi=w[2], diff=d[0], diff_lo=d[1], diff_hi=d[2])
+            row: dict[str, Any] = {
+                "scenario": g, "x": x, "y": y, "condition": c, "metric": metric,
+                "p": p, "lo": lo, "hi": hi,
+            }  # fmt: skip
+            d_all = np.concatenate([v for s in d_seed for v in s]) if d_seed else np.zeros(0)
+            if d_all.size and all(v.size for s in d_seed for v in s):
+                shared = all(aligned[k] for k in conds)
+                wins = [[(v < 0) + 0.5 * (v == 0) for v in s] for s in d_seed]
+                w = stats.wilson_interval(
+                    float(np.sum(d_all < 0) + 0.5 * np.sum(d_all == 0)), int(d_all.size)
+                )
+                wb = _hier(wins, stats.mean, n_boot, shared)
+                d = _hier(d_seed, stats.mean, n_boot, shared)
+                row.update(
+                    n_pairs=int(d_all.size), train_seeds=n_pairs,
+                    win=w[0], win_lo=w[1], win_hi=w[2], win_boot_lo=wb[1], win_boot_hi=wb[2],
+                    diff=d[0], diff_lo=d[1], diff_hi=d[2],
+                )  # fmt: skip
             out.append(row)
     return out
+
+
+def comparisons(aggs: list[dict[str, Any]]) -> list[tuple[str, str]]:
+    """The (x, y) pairs to compare: every learner against every baseline; two learners only when
+    they were trained on the same reward mode (deep RL as x against tabular Q as y)."""
+    info = {a["tuner"]: a for a in aggs if a["condition"] == "all"}
+    learners = [t for t, a in info.items() if a["family"] == "learner"]
+    baselines = [t for t, a in info.items() if a["family"] == "baseline"]
+    learners.sort(key=lambda t: 0 if t.split("-")[0] in DEEP_RL else 1)
+    pairs = [(x, y) for x in learners for y in baselines]
+    for i, x in enumerate(learners):
+        for y in learners[i + 1 :]:
+            if info[x]["reward_mode"] == info[y]["reward_mode"]:
+                pairs.append((x, y))
+    return pairs
 
 
 def _ci(a: dict[str, Any], key: str, digits: int = 4) -> str:
@@ -379,38 +594,72 @@ def _num(v: float, digits: int = 3) -> str:
     return "—" if not np.isfinite(v) else f"{v:.{digits}g}"
 
 
-def markdown_table(aggs: list[dict[str, Any]], pois: list[dict[str, Any]], penalty: float) -> str:
+def _improvement_lines(sel: list[dict[str, Any]], reward: dict[str, str], title: str) -> list[str]:
+    lines = [
+        "",
+        f"{title} (penalised RMSE 0-50 s, lower is better; paired by evaluation seed and training seed)",
+        "",
+        "| X vs Y | reward X / Y | condition | pairs | mean paired difference X - Y (m) "
+        "| paired win rate [Wilson 95%] | P(X better than Y) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for p in sel:
+        win = f"{p['win']:.2f} [{p['win_lo']:.2f}, {p['win_hi']:.2f}]" if "win" in p else "—"
+        diff = f"{p['diff']:+.4f} [{p['diff_lo']:+.4f}, {p['diff_hi']:+.4f}]" if "diff" in p else "—"
+        rw = f"{reward.get(p['x']) or '—'} / {reward.get(p['y']) or '—'}"
+        lines.append(
+            f"| {p['x']} vs {p['y']} | {rw} | {p['condition']} | {p.get('n_pairs', '—')} | {diff} | {win} "
+            f"| {p['p']:.2f} [{p['lo']:.2f}, {p['hi']:.2f}] |"
+        )
+    return lines
+
+
+def markdown_table(
+    aggs: list[dict[str, Any]],
+    pois: list[dict[str, Any]],
+    penalty: float,
+    splits: dict[str, str] | None = None,
+) -> str:
     lines = []
     for g in sorted({a["scenario"] for a in aggs}):
         lines += [
-            f"**{g}** (RMSE in m; a diverged episode counts as {penalty:g} m; 95% stratified-bootstrap CIs)",
+            f"**{g}** (RMSE in m; a diverged episode counts as {penalty:g} m; 95% CIs: bootstrap over "
+            "the evaluation episodes, stratified by condition; over training seeds, then episodes, for a "
+            "learner with several training seeds; per-seed range: min and max over training seeds of "
+            "the mean RMSE 0-50 s; peak AEM_true: IQM over episodes of its maximum from the fault "
+            "window's start on)",
             "",
-            "| condition | tuner | n | survival | RMSE 15-50 s IQM | RMSE 15-50 s mean | RMSE 0-50 s IQM "
-            "| AEM_est 50 s | REM_est 50 s | return | modal cell | s/episode |",
-            "|" + "---|" * 12,
+        ]
+        if splits and g in splits:
+            lines += [f"Conditions: train = held-out seeds of the training ranges; test: {splits[g]}.", ""]
+        lines += [
+            "| condition | tuner | reward | seeds | n | survival | RMSE 0-50 s IQM | RMSE 0-50 s mean "
+            "| per-seed range | RMSE 5-15 s IQM | RMSE 15-50 s IQM | peak AEM_true | AEM_est 50 s "
+            "| REM_est 50 s | return | modal cell | s/episode |",
+            "|" + "---|" * 17,
         ]
         for a in (a for a in aggs if a["scenario"] == g):
+            spread = (
+                f"[{a['rmse_0_50_pen_seed_min']:.4f}, {a['rmse_0_50_pen_seed_max']:.4f}]"
+                if a["train_seeds"] > 1
+                else "—"
+            )
             lines.append(
-                f"| {a['condition']} | {a['tuner']} | {a['n']} | {a['survival']:.2f} "
-                f"| {_ci(a, 'rmse_15_50_pen_iqm')} | {_ci(a, 'rmse_15_50_pen_mean')} "
-                f"| {_ci(a, 'rmse_0_50_pen_iqm')} | {_num(a['aem_est_50'])} | {_num(a['rem_est_50'])} "
+                f"| {a['condition']} | {a['tuner']} | {a['reward_mode'] or '—'} | {a['train_seeds'] or '—'} "
+                f"| {a['n']} | {a['survival']:.2f} | {_ci(a, 'rmse_0_50_pen_iqm')} | {_ci(a, 'rmse_0_50_pen_mean')} "
+                f"| {spread} | {_ci(a, 'rmse_5_15_pen_iqm')} | {_ci(a, 'rmse_15_50_pen_iqm')} "
+                f"| {_num(a['aem_true_peak_fault'])} | {_num(a['aem_est_50'])} | {_num(a['rem_est_50'])} "
                 f"| {_num(a['return'])} | {a['cell_mode'] or '—'} | {a['wall_s']:.2f} |"
             )
         sel = [p for p in pois if p["scenario"] == g]
-        if sel:
-            lines += [
-                "",
-                "| X vs Y (lower RMSE 15-50 s is better) | condition | P(X better than Y) | paired win rate "
-                "| mean paired difference X - Y (m) |",
-                "|---|---|---|---|---|",
-            ]
-            for p in sel:
-                win = f"{p['win']:.2f} [{p['win_lo']:.2f}, {p['win_hi']:.2f}]" if "win" in p else "—"
-                diff = f"{p['diff']:+.4f} [{p['diff_lo']:+.4f}, {p['diff_hi']:+.4f}]" if "diff" in p else "—"
-                lines.append(
-                    f"| {p['x']} vs {p['y']} | {p['condition']} | {p['p']:.2f} [{p['lo']:.2f}, {p['hi']:.2f}] "
-                    f"| {win} | {diff} |"
-                )
+        fam = {a["tuner"]: a["family"] for a in aggs if a["scenario"] == g}
+        reward = {a["tuner"]: a["reward_mode"] for a in aggs if a["scenario"] == g}
+        vs_base = [p for p in sel if fam.get(p["y"]) == "baseline"]
+        vs_learn = [p for p in sel if fam.get(p["y"]) == "learner"]
+        if vs_base:
+            lines += _improvement_lines(vs_base, reward, "Learners against the baselines")
+        if vs_learn:
+            lines += _improvement_lines(vs_learn, reward, "Learners against each other, on like rewards only")
         lines.append("")
     return "\n".join(lines)
 
@@ -441,7 +690,7 @@ def _color(tuner: str) -> str:
 def fig_bars(
     aggs: list[dict[str, Any]], group: str, conditions: tuple[str, ...], penalty: float, path: str
 ) -> None:
-    """IQM (bar) and mean (dot) of the penalised RMSE 15-50 s with 95% CIs, per condition.
+    """IQM (bar) and mean (dot) of the penalised RMSE 0-50 s with 95% CIs, per condition.
 
     The axis covers the tuners that mostly survive; a tuner whose IQM is the divergence penalty
     is written out instead of drawn."""
@@ -453,14 +702,14 @@ def fig_bars(
     for ax, c in zip(axes, conds):
         sel = [a for a in aggs if a["scenario"] == group and a["condition"] == c]
         y = np.arange(len(sel))
-        iq = np.array([a["rmse_15_50_pen_iqm"] for a in sel])
-        lo = np.array([a["rmse_15_50_pen_iqm_lo"] for a in sel])
-        hi = np.array([a["rmse_15_50_pen_iqm_hi"] for a in sel])
+        iq = np.array([a["rmse_0_50_pen_iqm"] for a in sel])
+        lo = np.array([a["rmse_0_50_pen_iqm_lo"] for a in sel])
+        hi = np.array([a["rmse_0_50_pen_iqm_hi"] for a in sel])
         ok = iq < 0.5 * penalty
         xmax = 1.25 * float(hi[ok].max()) if ok.any() else penalty * 1.1
         ax.barh(y[ok], iq[ok], xerr=np.vstack([iq - lo, np.minimum(hi, xmax) - iq])[:, ok],
                 color=[_color(a["tuner"]) for a, k in zip(sel, ok) if k], alpha=0.85, capsize=3)  # fmt: skip
-        ax.plot([a["rmse_15_50_pen_mean"] for a, k in zip(sel, ok) if k], y[ok], "k.", label="mean")
+        ax.plot([a["rmse_0_50_pen_mean"] for a, k in zip(sel, ok) if k], y[ok], "k.", label="mean")
         for kd in np.flatnonzero(~ok):
             ax.text(
                 0.02 * xmax,
@@ -478,7 +727,7 @@ def fig_bars(
         ax.set_xlim(0, xmax)
         ax.set_ylim(len(sel) - 0.4, -0.7)
         ax.set_title(f"condition: {c}", fontsize=10)
-        ax.set_xlabel("true position RMSE 15-50 s (m)")
+        ax.set_xlabel("true position RMSE 0-50 s (m)")
         ax.grid(alpha=0.3, axis="x")
     axes[0].legend(fontsize=7, loc="lower right")
     fig.suptitle(
@@ -492,17 +741,17 @@ def fig_bars(
 
 
 def fig_profiles(rows: list[dict[str, Any]], group: str, penalty: float, path: str) -> None:
-    """Performance profiles: fraction of episodes (all conditions) with RMSE 15-50 s <= tau."""
+    """Performance profiles: fraction of episodes (all conditions) with RMSE 0-50 s <= tau."""
     plt = _plt()
     sel = [r for r in rows if r["scenario"] == group]
-    vals = np.array([r["rmse_15_50_pen"] for r in sel])
+    vals = np.array([r["rmse_0_50_pen"] for r in sel])
     alive = vals[vals < penalty]
     lo = max(float(vals.min()) * 0.8, 1e-4)
     top = float(alive.max()) * 1.3 if alive.size else penalty * 1.2
     taus = np.logspace(np.log10(lo), np.log10(max(top, lo * 2)), 300)
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for tu in dict.fromkeys(r["tuner"] for r in sel):
-        v = np.array([r["rmse_15_50_pen"] for r in sel if r["tuner"] == tu])
+        v = np.array([r["rmse_0_50_pen"] for r in sel if r["tuner"] == tu])
         style = "-" if tu.startswith(("ppo", "a2c", "dqn", "sac", "tabular")) else "--"
         ax.plot(
             taus, (v[None, :] <= taus[:, None]).mean(axis=1), style, label=tu, lw=1.6 if style == "-" else 1.0
@@ -513,7 +762,7 @@ def fig_profiles(rows: list[dict[str, Any]], group: str, penalty: float, path: s
     ]
     ax.set_xticks(ticks, [f"{v:g}" for v in ticks])
     ax.minorticks_off()
-    ax.set_xlabel(r"$\tau$: true position RMSE 15-50 s (m); a diverged episode never counts")
+    ax.set_xlabel(r"$\tau$: true position RMSE 0-50 s (m); a diverged episode never counts")
     ax.set_ylabel(r"fraction of episodes with RMSE $\leq \tau$")
     ax.set_title(f"{group}: performance profiles (train and test conditions pooled)", fontsize=10)
     ax.grid(alpha=0.3)
@@ -524,7 +773,7 @@ def fig_profiles(rows: list[dict[str, Any]], group: str, penalty: float, path: s
 
 
 def fig_return_vs_rmse(rows: list[dict[str, Any]], group: str, path: str) -> None:
-    """Per episode: the env return against the true RMSE 15-50 s (survivors), for the tuners that
+    """Per episode: the env return against the true RMSE 0-50 s (survivors), for the tuners that
     run through the env: is a higher return a lower error?"""
     plt = _plt()
     sel = [r for r in rows if r["scenario"] == group and np.isfinite(r["return"]) and r["survived"] > 0]
@@ -532,14 +781,14 @@ def fig_return_vs_rmse(rows: list[dict[str, Any]], group: str, path: str) -> Non
     markers = {"train": "o", "test": "^"}
     for tu in dict.fromkeys(r["tuner"] for r in sel):
         for c, mk in markers.items():
-            pts = [(r["return"], r["rmse_15_50"]) for r in sel if r["tuner"] == tu and r["condition"] == c]
+            pts = [(r["return"], r["rmse_0_50"]) for r in sel if r["tuner"] == tu and r["condition"] == c]
             if pts:
                 a = np.array(pts)
                 ax.scatter(a[:, 0], a[:, 1], marker=mk, s=22, alpha=0.75, color=_color(tu) if _color(tu) != "0.6" else None,
                            label=f"{tu} ({c})")  # fmt: skip
     ax.set_yscale("log")
     ax.set_xlabel("return: sum over decisions of the env reward (mean over agents)")
-    ax.set_ylabel("true position RMSE 15-50 s (m)")
+    ax.set_ylabel("true position RMSE 0-50 s (m)")
     ax.set_title(f"{group}: return against true error, one point per episode", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
@@ -552,7 +801,8 @@ def fig_scan(
     scan: dict[str, np.ndarray], cfg: Any, best: tuple[int, int], marks: dict[str, str], title: str, path: str
 ) -> None:
     """Heatmaps over the grid: the env's mean reward per decision with the cell held fixed (what
-    a policy trained on that reward climbs) and the true RMSE 15-50 s (what we want low), with
+    a policy trained on that reward climbs) and the true RMSE 0-50 s, the selection metric (what
+    we want low), with
     the best fixed cell and the learners' modal cells marked."""
     plt = _plt()
     from matplotlib import patheffects
@@ -562,7 +812,7 @@ def fig_scan(
     q, r = cfg.grid.q_values, cfg.grid.r_values
     panels = (
         (axes[0], scan["reward"], "mean env reward per decision (higher: more reward)", "viridis"),
-        (axes[1], scan["rmse_15_50"], "true position RMSE 15-50 s, survivors (lower: better)", "viridis_r"),
+        (axes[1], scan["rmse_0_50"], "true position RMSE 0-50 s, survivors (lower: better)", "viridis_r"),
     )
     for ax, data, label, cmap in panels:
         im = ax.imshow(data, origin="lower", cmap=cmap)
@@ -679,37 +929,115 @@ def fig_cells(
 # main
 
 
-def _quick_train(args: EvaluateArgs) -> tuple[list[str], dict[str, Any]]:
-    """Train PPO (shared) and tabular Q with equal budgets, one process each."""
+def parse_learner(spec: str) -> tuple[str, str]:
+    """``"ppo:shared"`` -> ("ppo", "shared"); a bare algorithm takes ``shared``."""
+    algo, _, sharing = spec.partition(":")
+    return algo, sharing or "shared"
+
+
+def _train_one(targs: Any) -> dict[str, Any]:
+    """One training run in a worker process, with its wall time (spawned: a fresh interpreter)."""
+    from .train import run_train
+
+    t0 = time.perf_counter()
+    out = run_train(targs)
+    out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+def train_learners(
+    args: EvaluateArgs, learners: tuple[str, ...], n_seeds: int, budget: int
+) -> tuple[list[str], dict[str, Any]]:
+    """Train every learner on training seeds ``0..n_seeds-1`` with the same ``budget`` of
+    agent-decisions, ``args.workers`` processes at a time (spawned), with a bar over runs."""
     import multiprocessing as mp
+    from concurrent.futures import as_completed
 
-    from .train import TrainArgs, run_train
+    from tqdm import tqdm
 
+    from .train import TrainArgs
+
+    if n_seeds < 1:
+        raise ValueError(f"train_seeds={n_seeds!r}: must be >= 1")
+    if budget < 1:
+        raise ValueError(f"budget={budget!r}: must be >= 1")
+    options = json.loads(args.train_options) if args.train_options else {}
+    if not isinstance(options, dict):
+        raise ValueError(f"train_options={args.train_options!r}: must be a JSON object")
+    scenario = args.scenario or QUICK_SCENARIO
+    stamp = time.strftime("%Y%m%d-%H%M%S")
     common: dict[str, Any] = {
-        "scenario": QUICK_SCENARIO,
-        "total_timesteps": args.quick_timesteps,
-        "seed": 0,
-        "eval_freq": max(50_000, args.quick_timesteps // 10),
+        "scenario": scenario,
+        "total_timesteps": budget,
+        "eval_freq": max(50_000, budget // 10),
         "eval_episodes": 3,
-        "checkpoint_freq": max(50_000, args.quick_timesteps // 4),
+        "checkpoint_freq": max(50_000, budget // 4),
         "runs_dir": args.runs_dir,
         "torch_threads": args.torch_threads,
+        "overrides": tuple(args.train_overrides),
+        "progress_bar": False,
+        **({"reward_mode": args.reward_mode} if args.reward_mode is not None else {}),
+        **options,
     }
-    jobs = [
-        TrainArgs(algo="ppo", sharing="shared", progress_bar=args.progress_bar, **common),
-        TrainArgs(algo="tabular-q", sharing="shared", progress_bar=False, **common),
-    ]
+    jobs = []
+    for seed in range(n_seeds):  # seed-major: the pool works on every learner from the start
+        for spec in learners:
+            algo, sharing = parse_learner(spec)
+            name = f"{scenario}__{algo}-{sharing}__{seed}__{stamp}"
+            jobs.append(TrainArgs(algo=algo, sharing=sharing, seed=seed, run_name=name, **common))
     t0 = time.perf_counter()
+    outs: list[dict[str, Any]] = []
+    bar = tqdm(total=len(jobs), desc="training", unit="run", disable=not args.progress_bar)
     if args.workers <= 1:
-        outs = [run_train(j) for j in jobs]
+        for j in jobs:
+            outs.append(_train_one(j))
+            bar.update()
     else:
-        with ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn")) as ex:
-            outs = [f.result() for f in [ex.submit(run_train, j) for j in jobs]]
+        with ProcessPoolExecutor(max_workers=args.workers, mp_context=mp.get_context("spawn")) as ex:
+            futures = {ex.submit(_train_one, j): k for k, j in enumerate(jobs)}
+            done: dict[int, dict[str, Any]] = {}
+            for f in as_completed(futures):
+                done[futures[f]] = f.result()
+                bar.update()
+            outs = [done[k] for k in range(len(jobs))]
+    bar.close()
     info = {
+        "scenario": scenario,
+        "learners": list(learners),
+        "train_seeds": n_seeds,
+        "budget": budget,
+        "reward_mode": args.reward_mode,
+        "workers": args.workers,
         "train_wall_s": time.perf_counter() - t0,
-        "runs": {o["label"]: {"run_dir": o["run_dir"], **o["timing"]} for o in outs},
+        "runs": {
+            f"{o['label']}@{j.seed}": {"run_dir": o["run_dir"], "wall_s": o["wall_s"], **o["timing"]}
+            for o, j in zip(outs, jobs)
+        },
     }
     return [o["run_dir"] for o in outs], info
+
+
+def _tuner_specs(
+    info: dict[str, Any], base: dict[str, str], best: tuple[int, int] | None, args: EvaluateArgs
+) -> list[tuple[str, dict[str, Any]]]:
+    """(label, job fields) of every tuner of a scenario group: the runs, then the baselines."""
+    out: list[tuple[str, dict[str, Any]]] = []
+    for r in info["runs"]:
+        spec = {"kind": "run", "run_dir": r.run_dir, "family": "learner", "train_seed": r.args.seed,
+                "reward_mode": r.args.reward_mode}  # fmt: skip
+        if r.args.algo == "tabular-q":
+            for mode in args.tabular_modes:
+                out.append((f"{base[r.run_dir]} ({mode})", {**spec, "learn": mode == "online"}))
+        else:
+            out.append((base[r.run_dir], spec))
+    for b in args.baselines:
+        spec = {"family": "baseline"}
+        if b == "best-fixed":
+            assert best is not None
+            out.append((f"best-fixed {best[0]},{best[1]}", {**spec, "kind": f"fixed:{best[0]},{best[1]}"}))
+        else:
+            out.append((BASELINE_LABELS.get(b, b), {**spec, "kind": b}))
+    return out
 
 
 def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
@@ -724,11 +1052,18 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
     for c in args.conditions:
         if c not in CONDITIONS:
             raise ValueError(f"conditions: {c!r} is not one of {CONDITIONS}")
+    for m in args.tabular_modes:
+        if m not in TABULAR_MODES:
+            raise ValueError(f"tabular_modes: {m!r} is not one of {TABULAR_MODES}")
     if args.seeds < 1:
         raise ValueError(f"seeds={args.seeds!r}: must be >= 1")
-    quick_info: dict[str, Any] = {}
-    if args.quick:
-        run_dirs, quick_info = _quick_train(args)
+    if args.protocol and args.quick:
+        raise ValueError("protocol and quick: choose one")
+    training: dict[str, Any] = {}
+    if args.protocol:
+        run_dirs, training = train_learners(args, args.learners, args.train_seeds, args.budget)
+    elif args.quick:
+        run_dirs, training = train_learners(args, ("ppo:shared", "tabular-q"), 1, args.quick_timesteps)
     else:
         run_dirs = discover_runs(args)
     runs = [load_run(d) for d in run_dirs]
@@ -740,7 +1075,8 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
         )
     os.makedirs(args.out, exist_ok=True)
 
-    # groups of runs that share a scenario (preset + overrides); a label used twice gets its seed
+    # groups of runs that share a scenario (preset + overrides); runs with the same label are one
+    # tuner over their training seeds (a second run of the same label and seed: label#2)
     groups: dict[str, dict[str, Any]] = {}
     for r in runs:
         g = group_key(r.args.scenario, r.overrides)
@@ -749,14 +1085,18 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
         ].append(r)
     if args.scenario is not None and not groups:
         groups[args.scenario] = {"scenario": args.scenario, "overrides": {}, "runs": []}
-    labels: dict[str, str] = {}
+    base: dict[str, str] = {}
     for ginfo in groups.values():
-        seen = Counter(r.label for r in ginfo["runs"])
-        named: Counter[str] = Counter()
+        named: Counter[tuple[str, int]] = Counter()
         for r in ginfo["runs"]:
-            lab = r.label if seen[r.label] == 1 else f"{r.label}@{r.args.seed}"
-            named[lab] += 1
-            labels[r.run_dir] = lab if named[lab] == 1 else f"{lab}#{named[lab]}"
+            named[(r.label, r.args.seed)] += 1
+            k = named[(r.label, r.args.seed)]
+            base[r.run_dir] = r.label if k == 1 else f"{r.label}#{k}"
+    run_names = {r.run_dir: f"{base[r.run_dir]}@{r.args.seed}" for r in runs}
+    splits = {
+        g: split_description(condition_config(i["scenario"], i["overrides"], "test"))
+        for g, i in groups.items()
+    }
     mre.simulate(mre.get_scenario("default/uncertain-dynamics", plant__horizon=0.1), "nominal")  # compile
 
     # 2. best fixed cell per scenario, scanned on the training distribution
@@ -783,9 +1123,10 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
             _scan_job, scan_jobs, args.workers, args.torch_threads, "fixed-cell scan", args.progress_bar
         )
         for g, info in groups.items():
-            shape = condition_config(info["scenario"], info["overrides"], "train").grid.shape
-            best[g] = best_fixed_cell([r for r in scan if r["group"] == g], shape)
-            scans[g] = scan_table([r for r in scan if r["group"] == g], shape)
+            cfg_tr = condition_config(info["scenario"], info["overrides"], "train")
+            mine = [r for r in scan if r["group"] == g]
+            best[g] = best_fixed_cell(mine, cfg_tr.grid.shape, cfg_tr.plant.horizon)
+            scans[g] = scan_table(mine, cfg_tr.grid.shape)
         _write_csv(
             os.path.join(args.out, "scan.csv"),
             [{k: v for k, v in r.items()} | {"cell": f"{r['cell'][0]},{r['cell'][1]}"} for r in scan],
@@ -794,20 +1135,12 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
     # 3. every tuner on the same seeds under each condition
     jobs = []
     for g, info in groups.items():
-        tuners: list[tuple[str, dict[str, Any]]] = [
-            (labels[r.run_dir], {"kind": "run", "run_dir": r.run_dir}) for r in info["runs"]
-        ]
-        for b in args.baselines:
-            if b == "heuristic":
-                tuners.append(("heuristic", {"kind": "heuristic"}))
-            elif b == "best-fixed":
-                tuners.append(
-                    (f"best-fixed {best[g][0]},{best[g][1]}", {"kind": f"fixed:{best[g][0]},{best[g][1]}"})
-                )
-            else:
-                tuners.append((b, {"kind": b}))
-        for cond in args.conditions:
-            for name, spec in tuners:
+        first_seed: dict[str, str] = {}
+        for r in info["runs"]:
+            first_seed.setdefault(base[r.run_dir], r.run_dir)
+        for name, spec in _tuner_specs(info, base, best.get(g), args):
+            traj = spec.get("run_dir") is None or first_seed.get(base[spec["run_dir"]]) == spec["run_dir"]
+            for cond in args.conditions:
                 for k in range(args.seeds):
                     jobs.append(
                         {
@@ -818,19 +1151,17 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
                             "tuner": name,
                             "seed": args.seed_offset + k,
                             "penalty": args.penalty_rmse,
-                            "trajectory": k == 0,
+                            "trajectory": k == 0 and traj,
                             **spec,
                         }
                     )
     rows = _pmap(_episode_job, jobs, args.workers, args.torch_threads, "evaluation", args.progress_bar)
 
-    # 4. aggregates and probability of improvement over tabular Q
+    # 4. aggregates and paired comparisons on the penalised RMSE 0-50 s
     aggs = aggregate(rows, args.n_boot, tuple(args.conditions))
-    all_tuners = list(dict.fromkeys(r["tuner"] for r in rows))
     pois: list[dict[str, Any]] = []
-    for tab in (t for t in all_tuners if t.startswith("tabular-q")):
-        for x in (t for t in all_tuners if t.split("-")[0] in ("ppo", "a2c", "dqn", "sac")):
-            pois += improvement(rows, x, tab, tuple(args.conditions), args.n_boot)
+    for x, y in comparisons(aggs):
+        pois += improvement(rows, x, y, tuple(args.conditions), args.n_boot)
 
     # 5. files and figures
     flat = [{k: v for k, v in r.items() if k != "trajectory"} for r in rows]
@@ -838,10 +1169,11 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
     _write_csv(os.path.join(args.out, "summary.csv"), aggs)
     if pois:
         _write_csv(os.path.join(args.out, "improvement.csv"), pois)
-    table = markdown_table(aggs, pois, args.penalty_rmse)
+    table = markdown_table(aggs, pois, args.penalty_rmse, splits)
     with open(os.path.join(args.out, "table.md"), "w") as f:
         f.write(table + "\n")
     figures = []
+    learner_prefixes = (*DEEP_RL, "tabular")
     for g in groups:
         slug = _slug(g)
         p = os.path.join(args.out, f"bars_{slug}.png")
@@ -858,7 +1190,7 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
         keep = {
             r["tuner"]: r["trajectory"]
             for r in first
-            if r["tuner"].split("-")[0] in ("ppo", "a2c", "dqn", "sac", "tabular", "heuristic")
+            if r["tuner"].split("-")[0] in (*learner_prefixes, "heuristic")
         }
         if keep and g in best:
             p = os.path.join(args.out, f"cells_{slug}.png")
@@ -868,7 +1200,7 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
                 best[g],
                 ref["true_cell"],
                 f"{g}, {cond} condition, seed {ref['seed']} (log10 r_true = {ref['log10_r_true']:.2f}): "
-                "chosen cells (line: mean over agents, band: range)",
+                "chosen cells (line: mean over agents, band: range; learners: first training seed)",
                 p,
             )
             figures.append(p)
@@ -877,44 +1209,50 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
             modal = {
                 a["tuner"]: a["cell_mode"] for a in aggs if a["scenario"] == g and a["condition"] == "all"
             }
-            marks = {
-                t: c
-                for t, c in modal.items()
-                if c and t.split("-")[0] in ("ppo", "a2c", "dqn", "sac", "tabular")
-            }
+            marks = {t: c for t, c in modal.items() if c and t.split("-")[0] in learner_prefixes}
             fig_scan(scans[g], condition_config(groups[g]["scenario"], groups[g]["overrides"], "train"), best[g], marks,
                      f"{g}: fixed cells on the training distribution ({args.scan_seeds} seeds per cell)", p)  # fmt: skip
             figures.append(p)
     if runs:
         p = os.path.join(args.out, "learning_curves.png")
-        fig_learning_curves([r.run_dir for r in runs], [labels[r.run_dir] for r in runs], p)
+        fig_learning_curves([r.run_dir for r in runs], [run_names[r.run_dir] for r in runs], p)
         figures.append(p)
     wall = time.perf_counter() - t_start
+    by_label: dict[str, list[str]] = {}
+    for r in runs:
+        by_label.setdefault(base[r.run_dir], []).append(r.run_dir)
     summary = {
         "args": dataclasses.asdict(args),
-        "runs": {labels[r.run_dir]: r.run_dir for r in runs},
+        "runs": by_label,
         "best_cells": {g: list(c) for g, c in best.items()},
+        "splits": splits,
+        "primary_metric": PRIMARY,
         "aggregate": aggs,
         "improvement": pois,
-        "quick": quick_info,
+        "training": training,
+        "quick": training if args.quick else {},
         "wall_s": wall,
-        "eval_wall_s": wall - quick_info.get("train_wall_s", 0.0),
+        "eval_wall_s": wall - training.get("train_wall_s", 0.0),
     }
     with open(os.path.join(args.out, "summary.json"), "w") as f:
         json.dump(summary, f, indent=1, default=_json_default)
     print(table)
     print(f"best fixed cells (scanned on the training distribution): {best}")
-    if quick_info:
-        for lab, t in quick_info["runs"].items():
+    if training:
+        for lab, t in training["runs"].items():
             print(
-                f"{lab}: {t['timesteps']} timesteps, learn {t['learn_s']:.0f} s, env share "
+                f"{lab}: {t['timesteps']} timesteps, wall {t['wall_s']:.0f} s, learn {t['learn_s']:.0f} s, env share "
                 f"{100 * t['env_share_of_learn']:.0f}% of learn() ({100 * t['env_share_of_training']:.0f}% "
                 f"without evaluation/checkpoints); {t['run_dir']}"
             )
-        print(f"training wall time {quick_info['train_wall_s']:.0f} s (both learners in parallel)")
+        print(
+            f"training: budget {training['budget']} agent-decisions per run, {len(training['runs'])} runs "
+            f"({training['train_seeds']} training seeds), wall time {training['train_wall_s']:.0f} s "
+            f"({args.workers} processes at a time)"
+        )
     print(f"figures: {', '.join(figures)}")
     print(f"tables: {os.path.join(args.out, 'table.md')}, summary.csv, episodes.csv in {args.out}")
-    print(f"wall time: {wall:.0f} s")
+    print(f"wall time: {wall:.0f} s (evaluation {summary['eval_wall_s']:.0f} s)")
     return summary
 
 
