@@ -31,6 +31,13 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
         run_evaluate,
         "evaluate trained tuners and baselines on held-out seeds and noise levels",
     )
+    from .alignment import AlignmentArgs, run_alignment
+
+    cmds["alignment"] = (
+        AlignmentArgs,
+        run_alignment,
+        "measure how well each reward mode ranks the grid cells by true estimation error",
+    )
     from .dataset_cmd import DatasetArgs, run_dataset
     from .reproduce import ReproduceArgs, run_reproduce
     from .sweep import SweepArgs, run_sweep

@@ -112,7 +112,7 @@ class TrainArgs:
         },
     )
     reward_mode: str = field(
-        default="nll", metadata={"help": "nll (default) | energy | innovation | nis | error (privileged)"}
+        default="energy", metadata={"help": "energy (default) | nll | innovation | nis | error (privileged)"}
     )
     wiring: str = field(
         default="safe",
@@ -289,7 +289,7 @@ def run_label(args: TrainArgs) -> str:
         name = "tabular-q" if args.sharing == "shared" else "tabular-q-per-agent"
     else:
         name = f"{args.algo}-{args.sharing}"
-    return name if args.reward_mode == "nll" else f"{name} (reward={args.reward_mode})"
+    return name if args.reward_mode == "energy" else f"{name} (reward={args.reward_mode})"
 
 
 def train_seed(seed: int) -> int:

@@ -53,14 +53,16 @@ __all__ = [
     "REWARD_MODES",
     "TuningCore",
     "make_config",
+    "period_reward",
 ]
 
 DEFAULT_SCENARIO = "default/uncertain-dynamics"
 ACTION_MODES = ("move", "cell", "continuous")
-# "nll" (the default), "energy", "nis" and "innovation" use only what a deployed filter sees;
-# "error" uses the true state (privileged: for ceilings, not for deployment)
-REWARD_MODES = ("nll", "energy", "innovation", "nis", "error")
-DEFAULT_REWARD_MODE = "nll"
+# "energy" (the default), "nll", "nis" and "innovation" use only what a deployed filter sees;
+# "error" uses the true state (privileged: for ceilings, not for deployment). docs/rewards.md
+# measures how well each ranks the grid cells by true error; "energy" is the best aligned.
+REWARD_MODES = ("energy", "nll", "innovation", "nis", "error")
+DEFAULT_REWARD_MODE = "energy"
 PRIVILEGED_REWARD_MODES = ("error",)
 
 # Per-agent observation layout (index: name, bounds). Values are clipped into the bounds.
@@ -181,6 +183,32 @@ def _finite(v: np.ndarray, big: float = 1e12) -> np.ndarray:
     return np.nan_to_num(v, nan=big, posinf=big, neginf=-big)
 
 
+def period_reward(
+    mode: str, out: sim.PeriodOutput, cfg: ScenarioConfig, adv: np.ndarray, nis_target: float = 2.0
+) -> np.ndarray:
+    """The ``(B, A)`` rewards of reward mode ``mode`` for one period (before the divergence
+    penalty), clipped to +-REWARD_CLIP; ``adv`` is ``probe_advantage(out, cfg)``.
+
+    0 for an agent that received no measurement (except ``"error"``).
+    """
+    measured = out.n_meas > 0
+    if mode == "innovation":
+        r = adv if cfg.tuning.mode == "literal" else -adv
+    elif mode == "nll":
+        r = np.where(measured, -out.nll[..., OUT], 0.0)
+    elif mode == "energy":
+        nm = np.maximum(out.n_meas, 1.0)
+        with np.errstate(divide="ignore"):
+            r = np.where(measured, -np.log(out.energy[..., OUT] / nm + _TINY), 0.0)
+    elif mode == "nis":
+        r = np.where(measured, -np.abs(out.nis[..., OUT] - nis_target), 0.0)
+    elif mode == "error":
+        r = -out.rmse
+    else:
+        raise ValueError(f"reward_mode={mode!r}: must be one of {list(REWARD_MODES)}")
+    return np.minimum(np.maximum(_finite(r, REWARD_CLIP), -REWARD_CLIP), REWARD_CLIP)
+
+
 class TuningCore:
     """A batch of B covariance-tuning episodes over one scenario; every front end adapts this.
 
@@ -191,7 +219,7 @@ class TuningCore:
             from the current output cell), ``"cell"`` (Discrete(C*D), absolute cell
             ``i * D + j``) or ``"continuous"`` (Box(-1, 1, (2,)) mapped linearly onto the grid's
             log10 ranges of the Q and R scales).
-        reward_mode: ``"innovation"``, ``"nis"`` or ``"error"`` (see the environments' docs).
+        reward_mode: one of :data:`REWARD_MODES` (default ``"energy"``; see the environments' docs).
         divergence_penalty: every agent's reward in the period the loop diverges.
         nis_target: m of the ``"nis"`` reward -|NIS - m| (the measurement dimension, 2).
         max_cycles: cap on the episode length in decision periods (default ``cfg.n_periods``).
@@ -503,18 +531,7 @@ class TuningCore:
         # rewards
         with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
             adv = probe_advantage(out, cfg)  # a ratio of 1e12 to ~0 overflows before the clip
-        if self.reward_mode == "innovation":
-            r = adv if cfg.tuning.mode == "literal" else -adv
-        elif self.reward_mode == "nll":
-            r = np.where(out.n_meas > 0, -out.nll[..., OUT], 0.0)
-        elif self.reward_mode == "energy":
-            nm = np.maximum(out.n_meas, 1.0)
-            r = np.where(out.n_meas > 0, -np.log(out.energy[..., OUT] / nm + _TINY), 0.0)
-        elif self.reward_mode == "nis":
-            r = np.where(out.n_meas > 0, -np.abs(out.nis[..., OUT] - self.nis_target), 0.0)
-        else:
-            r = -out.rmse
-        r = np.minimum(np.maximum(_finite(r, REWARD_CLIP), -REWARD_CLIP), REWARD_CLIP)
+        r = period_reward(self.reward_mode, out, cfg, adv, self.nis_target)
         terminated = out.diverged.copy()
         r = np.where(terminated[:, None], self.divergence_penalty, r)
 

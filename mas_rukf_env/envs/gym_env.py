@@ -86,8 +86,8 @@ class CovarianceTuningEnv(gym.Env):
 
     ## Rewards
 
-    The mean over agents of the per-agent rewards of ``reward_mode`` (``"innovation"``,
-    ``"nis"``, ``"error"``), a Python float; per-agent rewards are in ``info["reward"]``.
+    The mean over agents of the per-agent rewards of ``reward_mode`` (``"energy"``, the default,
+    ``"nll"``, ``"innovation"``, ``"nis"``, ``"error"``: see :class:`MasRukfParallelEnv`), a Python float; per-agent rewards are in ``info["reward"]``.
     ``divergence_penalty`` (default -10) in the period the loop diverges.
 
     ## Starting State
@@ -112,7 +112,7 @@ class CovarianceTuningEnv(gym.Env):
 
     ```python
     gymnasium.make("mas_rukf_env/CovarianceTuning-v0", scenario="default/uncertain-dynamics",
-                   action_mode="move", reward_mode="nll", render_mode=None,
+                   action_mode="move", reward_mode="energy", render_mode=None,
                    randomize=None, split=None, divergence_penalty=-10.0, nis_target=2.0,
                    max_cycles=None, **overrides)
     ```

@@ -80,12 +80,15 @@ class MasRukfParallelEnv(ParallelEnv):
     deployed filter sees, except ``"error"``; ``docs/rewards.md`` measures how well each one
     ranks the grid cells by their true estimation error.
 
-    * ``"nll"`` (default): minus the output filter's mean innovation negative log-likelihood per
-      measurement over the period, ``-(log det S_k + nu_k' S_k^-1 nu_k)`` (without the constant
-      ``m log 2 pi``): the maximum-likelihood criterion of adaptive Kalman filtering. It rewards
-      innovations that are small *and* a predicted S that matches them; its maximising fixed cell
-      is the one with the lowest true error on every ``default/*`` preset we measured.
-    * ``"energy"``: ``-log(mean nu' nu)`` of the output filter (small innovations, S ignored).
+    * ``"energy"`` (default): ``-log(mean nu' nu)`` of the output filter over the period: small
+      one-step prediction errors of the measurement (the prediction-error criterion; the
+      optimal gain minimises the innovation variance). Its reward-maximising fixed cell is within
+      4 % of the lowest-error cell on every ``default/*`` preset, fixed and randomised noise.
+    * ``"nll"``: minus the output filter's mean innovation negative log-likelihood per
+      measurement, ``-(log det S_k + nu_k' S_k^-1 nu_k)`` (without ``m log 2 pi``): the
+      maximum-likelihood criterion of adaptive Kalman filtering. It also asks the predicted S to
+      match the innovations, i.e. the right *scale* of (Q, R), which the error does not depend
+      on: a lower rank correlation with the true error than ``"energy"``.
     * ``"innovation"``: literal mode: :func:`mas_rukf_env.core.rewards.probe_advantage` (how much
       lower the chosen cell's innovation energy was than the nominal UKF's, in the paper's or the
       log-ratio form per ``cfg.tuning.reward``); safe mode: minus ``probe_advantage`` (the output
@@ -123,7 +126,7 @@ class MasRukfParallelEnv(ParallelEnv):
 
     ```python
     mas_rukf_env.parallel_env(scenario="default/uncertain-dynamics", action_mode="move",
-                              reward_mode="nll", render_mode=None, randomize=None,
+                              reward_mode="energy", render_mode=None, randomize=None,
                               split=None, divergence_penalty=-10.0, nis_target=2.0,
                               max_cycles=None, **overrides)
     ```

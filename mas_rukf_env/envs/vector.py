@@ -69,7 +69,7 @@ class CovarianceTuningVectorEnv(VectorEnv):
 
     ```python
     CovarianceTuningVectorEnv(num_envs=1, scenario="default/uncertain-dynamics",
-                              action_mode="move", reward_mode="nll", render_mode=None,
+                              action_mode="move", reward_mode="energy", render_mode=None,
                               autoreset_mode=AutoresetMode.NEXT_STEP, randomize=None, split=None,
                               divergence_penalty=-10.0, nis_target=2.0, max_cycles=None,
                               **overrides)

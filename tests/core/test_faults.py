@@ -217,3 +217,40 @@ def test_delay_buffer_long_enough() -> None:
     cp = sim.core_params(cfg)
     assert cp.n_hist * cfg.plant.dt > cfg.fault.max_delay
     assert cfg.fault.max_delay == pytest.approx(0.5)
+
+
+def _dyn_cfg(ds: float, **overrides):
+    from mas_rukf_env.envs.base import make_config
+
+    return make_config(
+        "default/uncertain-dynamics", True, "test", randomization__dynamics_scale_test=(ds, ds), **overrides
+    )
+
+
+def test_dynamics_scale_zero_is_a_plant_without_fault_and_disturbance() -> None:
+    """ds scales the true plant's deviation from Table 1 row 1 and its disturbance: at ds = 0
+    the episode equals one whose Table 1 rows all equal row 1 and whose disturbance is off."""
+    import mas_rukf_env as mre
+
+    row1 = tuple([tuple(mre.get_scenario("default/uncertain-dynamics").plant.f_gains[0])] * 4)
+    a = mre.simulate(_dyn_cfg(0.0), "fixed:2,2", seed=4)
+    b = mre.simulate(_dyn_cfg(1.0, plant__f_gains=row1, plant__disturbance_amp=0.0), "fixed:2,2", seed=4)
+    c = mre.simulate(_dyn_cfg(1.0), "fixed:2,2", seed=4)
+    assert a.extra["dynamics_scale"] == 0.0 and c.extra["dynamics_scale"] == 1.0
+    np.testing.assert_array_equal(a.x, b.x)
+    assert not np.array_equal(a.x, c.x)
+    # the scale changes the plant only, never the episode's noise draws
+    np.testing.assert_array_equal(a.extra["R_true"], c.extra["R_true"])
+
+
+def test_dynamics_scale_is_drawn_from_the_split_range() -> None:
+    from mas_rukf_env.core import sim
+    from mas_rukf_env.core.rng import make_streams
+    from mas_rukf_env.envs.base import make_config
+
+    test = make_config("default/uncertain-dynamics", True, "test")
+    train = make_config("default/uncertain-dynamics", True, "train")
+    ds = sim.init(test, [make_streams(s) for s in range(200)]).dynamics_scale
+    lo, hi = test.randomization.dynamics_scale_test
+    assert np.all((ds >= lo) & (ds <= hi)) and ds.std() > 0.2 * (hi - lo)
+    assert np.all(sim.init(train, [make_streams(s) for s in range(20)]).dynamics_scale == 1.0)
