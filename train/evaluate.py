@@ -731,7 +731,7 @@ def fig_bars(
         ax.grid(alpha=0.3, axis="x")
     axes[0].legend(fontsize=7, loc="lower right")
     fig.suptitle(
-        f"{group}: IQM (bar) with 95% stratified-bootstrap CI, mean (dot); diverged episodes count "
+        f"{group}: IQM (bar) with 95% bootstrap CI (over training seeds, then episodes), mean (dot); diverged episodes count "
         f"{penalty:g} m",
         fontsize=10,
     )
