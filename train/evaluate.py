@@ -108,7 +108,7 @@ class EvaluateArgs:
     )
     train_seeds: int = field(default=5, metadata={"help": "--protocol: training seeds 0..n-1 per learner"})
     budget: int = field(
-        default=500_000,
+        default=1_000_000,
         metadata={"help": "--protocol: training budget of every learner (agent-decisions = SB3 timesteps)"},
     )
     reward_mode: str | None = field(
