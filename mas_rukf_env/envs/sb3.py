@@ -40,7 +40,8 @@ class SB3ParameterSharingVecEnv(VecEnv):
     Args:
         scenario, action_mode (``"move"``, ``"cell"``, ``"continuous"``), reward_mode,
         render_mode, **env_kwargs: as :class:`~mas_rukf_env.envs.parallel.MasRukfParallelEnv`.
-        num_scenarios: N, scenario copies stepped in one core call.
+        num_scenarios: N, scenario copies stepped in one core call (its memory is checked by
+            :func:`~mas_rukf_env.envs.vector.estimate_memory`; ``max_memory_gb=...`` raises the cap).
 
     Observations ``(N * A, 12)`` float32, rewards ``(N * A,)`` float32 (each agent's own),
     dones ``(N * A,)``: all agents of a scenario end together and are reset in the same step;

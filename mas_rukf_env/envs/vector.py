@@ -7,6 +7,7 @@ vectorization_mode="vector_entry_point")`` creates it. Sub-environment b equals 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from typing import Any
 
@@ -19,7 +20,70 @@ from .base import DEFAULT_REWARD_MODE, DEFAULT_SCENARIO, OBS_DIM, TuningCore, ch
 from .gym_env import _check_mode, central_spaces, to_core_actions
 from .render import RENDER_MODES, Renderer, check_render_mode
 
-__all__ = ["CovarianceTuningVectorEnv"]
+__all__ = ["CovarianceTuningVectorEnv", "check_memory", "default_memory_limit", "estimate_memory"]
+
+_GiB = 1024**3
+MEMORY_LIMIT_ENV = "MAS_RUKF_MAX_ENV_MEMORY_GB"
+
+
+def estimate_memory(cfg: ScenarioConfig, num_envs: int) -> int:
+    """Estimated peak bytes of ``num_envs`` scenario copies of ``cfg`` while they step.
+
+    Per copy: the closed-loop state (true states, CNN weights, three filters, the delay history,
+    received estimates, the AUKF window, noise matrices) twice (``step`` evolves a copy), the
+    period's noise draws, the adapter's arrays and about 9 KiB of Python objects (eight noise
+    generators). Measured against ``tracemalloc`` in ``tests/reliability/test_runs.py``: the
+    default preset needs ~72 KiB per copy.
+    """
+    from ..core import sim
+
+    A = cfg.n_agents
+    nb = cfg.controller.n_basis
+    H = sim.core_params(cfg).n_hist
+    T = cfg.tuning.period
+    W = cfg.aukf.window
+    state = 8 * (
+        A * (4 + 2 * nb + 12 + 48 + 16 + 4 + 8 * W + 2 + 3) + H * A * 4 + A * A * 4 + 2 * (16 + 4) + 6
+    )
+    draws = 8 * T * A * (6 + (1 if cfg.measurement.dropout_prob > 0 else 0))
+    if cfg.fault.link_dropout_prob > 0:
+        draws += 8 * T * A * A
+    adapter = 4 * A * OBS_DIM + 8 * A * 40
+    per_copy = 2 * state + draws + adapter + 9 * 1024 + 4 * 1024
+    return int(num_envs) * per_copy
+
+
+def default_memory_limit() -> float:
+    """Bytes: ``$MAS_RUKF_MAX_ENV_MEMORY_GB`` GiB if set, else min(4 GiB, half the RAM)."""
+    env = os.environ.get(MEMORY_LIMIT_ENV)
+    if env:
+        try:
+            v = float(env)
+        except ValueError:
+            raise ValueError(f"${MEMORY_LIMIT_ENV}={env!r}: must be a number of GiB") from None
+        if not v > 0:
+            raise ValueError(f"${MEMORY_LIMIT_ENV}={env!r}: must be > 0")
+        return v * _GiB
+    try:
+        ram = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - no sysconf
+        ram = 8 * _GiB
+    return float(min(4 * _GiB, ram / 2))
+
+
+def check_memory(what: str, need: int, limit_gb: float | None = None, how: str = "max_memory_gb") -> None:
+    """``ValueError`` when ``need`` bytes exceed the limit (``limit_gb`` GiB, or the default)."""
+    if limit_gb is not None and (
+        isinstance(limit_gb, bool) or not isinstance(limit_gb, int | float) or not limit_gb > 0
+    ):
+        raise ValueError(f"{how}={limit_gb!r}: must be a number > 0 (GiB) or None")
+    limit = default_memory_limit() if limit_gb is None else float(limit_gb) * _GiB
+    if need > limit:
+        raise ValueError(
+            f"{what}: needs an estimated {need / _GiB:.2f} GiB, above the limit of {limit / _GiB:.2f} GiB "
+            f"(default: min(4 GiB, half the RAM)); use fewer copies, or raise the limit with {how}=... "
+            f"or ${MEMORY_LIMIT_ENV}"
+        )
 
 
 class CovarianceTuningVectorEnv(VectorEnv):
@@ -72,8 +136,12 @@ class CovarianceTuningVectorEnv(VectorEnv):
                               action_mode="move", reward_mode="energy", render_mode=None,
                               autoreset_mode=AutoresetMode.NEXT_STEP, randomize=None, split=None,
                               divergence_penalty=-10.0, nis_target=2.0, max_cycles=None,
-                              **overrides)
+                              max_memory_gb=None, **overrides)
     ```
+
+    ``max_memory_gb`` caps the estimated memory of the batch (:func:`estimate_memory`; default
+    ``$MAS_RUKF_MAX_ENV_MEMORY_GB``, else min(4 GiB, half the RAM)): a larger ``num_envs`` raises
+    ``ValueError`` before anything is allocated.
 
     ## Version History
 
@@ -99,6 +167,7 @@ class CovarianceTuningVectorEnv(VectorEnv):
         divergence_penalty: float = -10.0,
         nis_target: float = 2.0,
         max_cycles: int | None = None,
+        max_memory_gb: float | None = None,
         **overrides: Any,
     ) -> None:
         if (
@@ -119,6 +188,8 @@ class CovarianceTuningVectorEnv(VectorEnv):
         self.render_mode = check_render_mode(render_mode)
         self.action_mode = action_mode
         self.cfg = make_config(scenario, randomize, split, **overrides)
+        # refuse a batch that would not fit before allocating it (estimate_memory)
+        check_memory(f"num_envs={self.num_envs}", estimate_memory(self.cfg, self.num_envs), max_memory_gb)
         self.core = TuningCore(
             self.cfg,
             self.num_envs,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import pickle
 import re
 import shutil
 import signal
@@ -18,8 +17,9 @@ import torch
 
 import mas_rukf_env as mre
 from agents import SB3PolicyTuner, TabularQTuner, load_q_tables
+from mas_rukf_env.atomic import load_state
 from train.cli import main
-from train.train import TrainArgs, latest_checkpoint, load_run, resolve_args
+from train.train import TrainArgs, latest_checkpoint, load_run, load_vecnormalize, resolve_args, state_classes
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = ["--overrides", "plant__horizon=2.0"]  # 20 decision periods per episode
@@ -32,6 +32,20 @@ def _train(tmp_path: Path, *extra: str) -> Path:
     assert main(["train", "--runs-dir", str(tmp_path), *TINY, *extra]) == 0
     (run,) = set(tmp_path.glob("*")) - before
     return run
+
+
+def rewind(run: Path, t: int) -> None:
+    """The run folder as it was right after its checkpoint at timestep ``t`` (later checkpoint
+    files and manifests removed, ``latest.json`` = that checkpoint's manifest)."""
+    ck = run / "checkpoints"
+    for f in ck.iterdir():
+        m = re.match(r"^[a-z_]+_(\d+)\.", f.name)
+        if m and int(m.group(1)) > t:
+            f.unlink()
+    (ck / "latest.json").write_text((ck / f"manifest_{t}.json").read_text())
+    for f in ("final_model.zip", "final_q_tables.npz", "final.json"):
+        if (run / f).exists():
+            (run / f).unlink()
 
 
 def _params(run: Path) -> dict[str, torch.Tensor]:
@@ -59,7 +73,7 @@ def test_ppo_shared_run_folder(tmp_path: Path) -> None:
         "enabled": True,
         "split": "train",
     }
-    for f in ("final_model.zip", "final_vecnormalize.pkl", "evaluations.npz", "timing.json"):
+    for f in ("final_model.zip", "final_vecnormalize.npz", "final.json", "evaluations.npz", "timing.json"):
         assert (run / f).is_file(), f
     assert list((run / "tb").glob("ppo_1/events.out.tfevents.*"))
     rows = (run / "monitor" / "train.monitor.csv").read_text().splitlines()
@@ -90,9 +104,7 @@ def test_tabular_q_run_folder_and_resume(tmp_path: Path) -> None:
     # resume from the first checkpoint gives the uninterrupted run's tables
     copy = tmp_path / "copy"
     shutil.copytree(run, copy)
-    (copy / "checkpoints" / "latest.json").write_text(
-        json.dumps({"timesteps": 240, "files": {"q_tables": "q_tables_240.npz", "state": "state_240.pkl"}})
-    )
+    rewind(copy, 240)
     assert main(["train", "--resume", str(copy), "--no-progress-bar"]) == 0
     np.testing.assert_array_equal(load_q_tables(str(copy / "final_q_tables.npz")).tables, tables.tables)
     assert (copy / "monitor" / "train.monitor.csv").read_text().splitlines()[2:] != []
@@ -129,14 +141,7 @@ def test_resume_continues_like_an_uninterrupted_run(tmp_path: Path) -> None:
     # interrupted after the checkpoint at 384: a copy of the folder as it was then
     copy = tmp_path / "interrupted"
     shutil.copytree(run, copy)
-    ck = copy / "checkpoints"
-    for f in ck.iterdir():
-        m = re.match(r"^[a-z_]+_(\d+)\.", f.name)
-        if m and int(m.group(1)) > 384:
-            f.unlink()
-    files = {"model": "model_384.zip", "vecnormalize": "vecnormalize_384.pkl", "state": "state_384.pkl"}
-    (ck / "latest.json").write_text(json.dumps({"timesteps": 384, "files": files}))
-    (copy / "final_model.zip").unlink()
+    rewind(copy, 384)
     before = load_run(str(copy))
     before.make_tuner()
     p384 = {k: v.clone() for k, v in before._model.policy.state_dict().items()}
@@ -184,10 +189,11 @@ def test_sigkill_leaves_the_last_checkpoint_loadable(tmp_path: Path) -> None:
     d = run / "checkpoints"
     model = PPO.load(d / ck["files"]["model"], device="cpu")
     assert model.num_timesteps == ck["timesteps"]
-    with open(d / ck["files"]["state"], "rb") as f:
-        assert pickle.load(f)["timesteps"] == ck["timesteps"]
-    with open(d / ck["files"]["vecnormalize"], "rb") as f:
-        assert pickle.load(f).obs_rms.count > 1
+    assert (
+        load_state(str(d / ck["files"]["state"]), state_classes(), "sb3-checkpoint")["timesteps"]
+        == ck["timesteps"]
+    )
+    assert load_vecnormalize(str(d / ck["files"]["vecnormalize"])).obs_rms.count > 1
     # and the run resumes from it (a smaller budget would be ignored: finish a few more steps)
     cfg = json.loads((run / "config.json").read_text())
     cfg["args"]["total_timesteps"] = ck["timesteps"] + 192
@@ -247,10 +253,7 @@ def test_every_algorithm_trains_resumes_and_evaluates(tmp_path: Path, extra: tup
     copy = tmp_path / "copy"
     shutil.copytree(run, copy)
     d = copy / "checkpoints"
-    steps = sorted(int(m.group(1)) for f in d.iterdir() if (m := re.match(r"^state_(\d+)\.pkl$", f.name)))
-    t = steps[0]
-    files = {k: f"{k}_{t}.{ext}" for k, ext in (("model", "zip"), ("vecnormalize", "pkl"), ("replay_buffer", "pkl"), ("state", "pkl")) if (d / f"{k}_{t}.{ext}").exists()}  # fmt: skip
-    (d / "latest.json").write_text(json.dumps({"timesteps": t, "files": files}))
-    (copy / "final_model.zip").unlink()
+    steps = sorted(int(m.group(1)) for f in d.iterdir() if (m := re.match(r"^manifest_(\d+)\.json$", f.name)))
+    rewind(copy, steps[0])
     assert main(["train", "--resume", str(copy), "--no-progress-bar"]) == 0
     assert _same(_params(run), _params(copy))
