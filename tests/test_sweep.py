@@ -72,7 +72,8 @@ def test_local_sweep_runs_retries_reports_and_skips_done(tmp_path, capsys):
     assert json.loads((ok / "result.json").read_text())["diverged"] is False
     failed = root / "simulate__estimator=fixed9-9"
     assert not (failed / "DONE.json").exists()
-    assert sorted(os.listdir(failed)) == ["log.0.txt", "log.1.txt"]  # first try + one retry
+    # first try + one retry (and the job's lock file)
+    assert sorted(f for f in os.listdir(failed) if not f.startswith(".")) == ["log.0.txt", "log.1.txt"]
     # a re-run skips the finished jobs (their results are not rewritten)
     mtime = (ok / "result.json").stat().st_mtime_ns
     cfg["groups"] = cfg["groups"][:1]

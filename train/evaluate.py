@@ -136,8 +136,24 @@ class EvaluateArgs:
 # 1. runs and scenarios
 
 
+# TrainArgs fields that do not change what a run learns (two runs that differ only in these
+# are the same training, counted once)
+_SESSION_ARGS = (
+    "runs_dir", "run_name", "resume", "restart", "progress_bar", "torch_threads", "verbose",
+    "max_env_memory_gb", "tensorboard", "device",
+)  # fmt: skip
+
+
 def discover_runs(args: EvaluateArgs) -> list[str]:
-    """Run folders: ``--runs`` as given, else every folder with a config.json under ``--runs-dir``."""
+    """Run folders: ``--runs`` as given, else every folder with a config.json under ``--runs-dir``.
+
+    Runs that are not complete (no final model, a damaged ``final.json`` or config.json, an older
+    pickled normaliser) and duplicates (the same training arguments as a run listed earlier, e.g.
+    a sweep job that was retried in a second folder) are skipped and reported on stderr."""
+    import sys
+
+    from .train import _args_from_config, run_status
+
     if args.runs:
         dirs = list(args.runs)
     else:
@@ -145,7 +161,26 @@ def discover_runs(args: EvaluateArgs) -> list[str]:
     for d in dirs:
         if not os.path.exists(os.path.join(d, "config.json")):
             raise ValueError(f"{d}: not a run folder (no config.json)")
-    return dirs
+    keep: list[str] = []
+    skipped: list[str] = []
+    seen: dict[str, str] = {}
+    for d in dirs:
+        status, why = run_status(d)
+        if status != "complete":
+            skipped.append(f"{d} ({status}: {why})")
+            continue
+        targs = dataclasses.asdict(_args_from_config(d))
+        key = json.dumps({k: v for k, v in targs.items() if k not in _SESSION_ARGS}, sort_keys=True)
+        if key in seen:
+            skipped.append(f"{d} (duplicate of {seen[key]}: the same training arguments)")
+            continue
+        seen[key] = d
+        keep.append(d)
+    if skipped:
+        print(f"evaluate: skipped {len(skipped)} run folder(s):", file=sys.stderr)
+        for line in skipped:
+            print(f"  {line}", file=sys.stderr)
+    return keep
 
 
 def group_key(scenario: str, overrides: dict[str, Any]) -> str:

@@ -1333,9 +1333,11 @@ def load_sb3_model(path: str, args: TrainArgs, env: Any, device: str = "cpu") ->
             "not loaded (unpickling them could run code)"
         )
     skel = cls(policy="MlpPolicy", env=env, _init_setup_model=False, **_model_kwargs(args, env.num_envs))
-    strange = [k for k in data if k not in _SB3_REBUILT and not hasattr(skel, k)]
+    # SB3 never saves these (the env, the policy object, buffers, logger): a file that sets them is crafted
+    excluded = set(skel._excluded_save_params())
+    strange = [k for k in data if k in excluded or k.startswith("__")]
     if strange:
-        raise ValueError(f"{path}: SB3 model data has keys {strange[:5]} that {cls.__name__} does not have")
+        raise ValueError(f"{path}: SB3 model data sets {strange[:5]}, which SB3 never saves; not loaded")
     custom = {k: getattr(skel, k, None) for k in pickled}
     try:
         model = cls.load(path, env=env, device=device, force_reset=False, custom_objects=custom)
@@ -2055,18 +2057,18 @@ def run_status(run_dir: str) -> tuple[str, str]:
         try:
             m = _read_json(fin)
         except (OSError, ValueError) as e:
-            return "damaged", f"{fin} is damaged ({type(e).__name__})"
-        why = _verify(run_dir, m, fin) if isinstance(m, dict) else f"{fin} is not an object"
-        if why is not None and isinstance(m, dict) and m.get("format") == CHECKPOINT_FORMAT:
-            # _verify checks checkpoint file names; the final files have their own names
-            why = None
-            for fname in (m.get("files") or {}).values():
-                p = os.path.join(run_dir, str(fname))
-                if not os.path.isfile(p):
-                    why = f"{p} is missing"
-                elif m.get("sha256", {}).get(fname) != sha256_file(p):
-                    why = f"{p} is damaged (its sha256 differs from final.json)"
-        return ("complete", "") if why is None else ("damaged", why)
+            return "damaged", f"{fin} is damaged ({type(e).__name__}: {e})"
+        files = m.get("files") if isinstance(m, dict) else None
+        sha = m.get("sha256") if isinstance(m, dict) else None
+        if not isinstance(files, dict) or not isinstance(sha, dict) or not files:
+            return "damaged", f"{fin} lists no files with checksums"
+        for fname in files.values():
+            p = os.path.join(run_dir, str(fname))
+            if os.path.basename(str(fname)) != fname or not os.path.isfile(p):
+                return "damaged", f"{p} is missing"
+            if sha.get(fname) != sha256_file(p):
+                return "damaged", f"{p} is damaged (its sha256 differs from final.json)"
+        return "complete", ""
     if not os.path.exists(model):
         return (
             "incomplete",
