@@ -184,16 +184,89 @@ def _write_npz(path: str, data: dict[str, np.ndarray], header: dict[str, Any]) -
     atomic_write(path, lambda f: np.savez_compressed(f, header=np.array(json.dumps(header)), **data))  # type: ignore[arg-type]
 
 
+def _psd(M: np.ndarray) -> tuple[bool, bool]:
+    """(symmetric, positive semi-definite) of a stack of square matrices (relative tolerances)."""
+    if M.size == 0:
+        return True, True
+    scale = np.maximum(np.abs(M).max(axis=(-2, -1)), 1e-300)
+    sym = bool(np.all(np.abs(M - np.swapaxes(M, -1, -2)).max(axis=(-2, -1)) <= 1e-9 * scale))
+    if not sym:
+        return False, False
+    lam = np.linalg.eigvalsh(M)
+    return True, bool(np.all(lam.min(axis=-1) >= -1e-9 * scale))
+
+
+def _check_contents(path: str, data: dict[str, np.ndarray]) -> None:
+    """What the schema's shapes cannot say: lengths, finiteness of the valid part, a monotone
+    time axis, symmetric PSD covariances, non-negative seeds and scales."""
+    N = data["x"].shape[1]
+    P = data["P_hat"].shape[1]
+    t = data["t"]
+    if not np.all(np.isfinite(t)) or (N > 1 and not np.all(np.diff(t) > 0)) or (N and t[0] <= 0):
+        raise ValueError(f"{path}: array 't' must be finite, positive and strictly increasing")
+    if P < 1 or N % P:
+        raise ValueError(f"{path}: {N} plant steps are not a whole number of the {P} periods")
+    T = N // P  # plant steps per period
+    length = data["length"]
+    bad = np.flatnonzero((length < 0) | (length > N))
+    if bad.size:
+        e = int(bad[0])
+        raise ValueError(
+            f"{path}: length[{e}]={int(length[e])} outside [0, {N}] (the plant steps per episode)"
+        )
+    steps = np.arange(N)
+    valid = steps[None, :] < length[:, None]  # (E, N)
+    for k in ("x", "y", "u", "x_hat", "x0", "delta", "tau"):
+        a = data[k]
+        v = a if k == "x0" else a[valid]
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"{path}: array {k!r} has NaN or inf in the valid part of an episode")
+    if np.any(data["tau"][valid] < 0):
+        raise ValueError(f"{path}: array 'tau' (a delay) must be >= 0")
+    periods = length // T  # periods that ended before the episode did
+    pvalid = np.arange(P)[None, :] < periods[:, None]  # (E, P)
+    for k in ("nis", "logdet_s", "nll"):
+        if not np.all(np.isfinite(data[k][pvalid])):
+            raise ValueError(f"{path}: array {k!r} has NaN or inf in a completed period")
+    if np.any(data["cells"][pvalid] < 0):
+        raise ValueError(f"{path}: array 'cells' has a negative cell index in a completed period")
+    Ph = data["P_hat"][pvalid]
+    if not np.all(np.isfinite(Ph)):
+        raise ValueError(f"{path}: array 'P_hat' has NaN or inf in a completed period")
+    for k, M in (("P_hat", Ph), ("Q_true", data["Q_true"]), ("R_true", data["R_true"])):
+        if not np.all(np.isfinite(M)):
+            raise ValueError(f"{path}: array {k!r} must be finite")
+        sym, psd = _psd(M)
+        if not sym:
+            raise ValueError(f"{path}: array {k!r} holds a covariance that is not symmetric")
+        if not psd:
+            raise ValueError(f"{path}: array {k!r} holds a covariance that is not positive semi-definite")
+    if np.any(data["seed"] < 0):
+        raise ValueError(f"{path}: array 'seed' must be >= 0")
+    for k in ("fault_scale", "dynamics_scale"):
+        if not np.all(np.isfinite(data[k])) or np.any(data[k] < 0):
+            raise ValueError(f"{path}: array {k!r} must be finite and >= 0")
+
+
 def load_dataset(path: str) -> dict[str, Any]:
-    """Arrays of a dataset file plus its ``header``; ``ValueError`` if it does not match the schema."""
+    """Arrays of a dataset file plus its ``header``; ``ValueError`` naming the file if it does not
+    match the schema (names, shapes, dtypes) or its contents are not a valid dataset: lengths in
+    [0, N], finite values in the valid part of every episode (NaN only in the padding), a finite,
+    strictly increasing ``t``, symmetric positive semi-definite ``Q_true``, ``R_true`` and
+    ``P_hat`` (completed periods)."""
     if not os.path.exists(path):
         raise ValueError(f"{path}: no such dataset file")
     try:
         with np.load(path, allow_pickle=False) as z:
-            header = json.loads(str(z["header"]))
+            raw_header = z["header"]
             data = {k: z[k] for k in z.files if k != "header"}
+        header = (
+            json.loads(str(raw_header)) if raw_header.dtype.kind == "U" and raw_header.ndim == 0 else None
+        )
     except Exception as e:
         raise ValueError(f"{path}: not a readable dataset ({type(e).__name__}: {e})") from None
+    if not isinstance(header, dict):
+        raise ValueError(f"{path}: the header must be a JSON object (a 0-d string array)")
     if header.get("format_version") != FORMAT_VERSION:
         raise ValueError(
             f"{path}: format version {header.get('format_version')!r}, expected {FORMAT_VERSION}"
@@ -201,14 +274,17 @@ def load_dataset(path: str) -> dict[str, Any]:
     missing = set(SCHEMA) - set(data)
     if missing:
         raise ValueError(f"{path}: missing arrays {sorted(missing)}")
+    for k, nd in (("x", 4), ("P_hat", 5)):
+        if data[k].ndim != nd:
+            raise ValueError(f"{path}: array {k!r} has {data[k].ndim} dimensions, expected {nd}")
     E, N, A = data["x"].shape[:3]
     for k, (shape, dtype, _) in SCHEMA.items():
         dims = {"E": E, "N": N, "A": A, "P": data["P_hat"].shape[1]}
-        want = tuple(
-            dims.get(tok.strip(), None) or int(tok) for tok in shape.strip("()").split(",") if tok.strip()
-        )
+        toks = [tok.strip() for tok in shape.strip("()").split(",") if tok.strip()]
+        want = tuple(dims[tok] if tok in dims else int(tok) for tok in toks)
         if data[k].shape != want or str(data[k].dtype) != dtype:
             raise ValueError(
                 f"{path}: array {k!r} has shape {data[k].shape} {data[k].dtype}, expected {want} {dtype}"
             )
+    _check_contents(path, data)
     return {**data, "header": header}

@@ -1,9 +1,15 @@
-"""``mas-rukf simulate``: one episode of a built-in estimator, its headline metrics."""
+"""``mas-rukf simulate``: one episode of a built-in estimator, its headline metrics.
+
+``--json-out`` is strict JSON (RFC 8259), written atomically: a metric that is NaN (e.g. an
+RMSE window after a divergence) or infinite (``t_div`` of an episode that never diverged) is
+``null``.
+"""
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
+
+from mas_rukf_env.atomic import atomic_json
 
 __all__ = ["SimulateArgs", "run_simulate"]
 
@@ -13,7 +19,9 @@ class SimulateArgs:
     scenario: str = field(default="default/uncertain-dynamics", metadata={"help": "scenario preset"})
     estimator: str = field(default="rukf", metadata={"help": "nominal | oracle | fixed:i,j | aukf | rukf"})
     seed: int = field(default=0, metadata={"help": "episode seed"})
-    json_out: str | None = field(default=None, metadata={"help": "write the time series as JSON here"})
+    json_out: str | None = field(
+        default=None, metadata={"help": "write the time series as JSON here (NaN and inf as null)"}
+    )
 
 
 def run_simulate(args: SimulateArgs) -> dict:
@@ -38,16 +46,15 @@ def run_simulate(args: SimulateArgs) -> dict:
     for k, v in summary.items():
         print(f"{k:16s} {v}")
     if args.json_out:
-        with open(args.json_out, "w") as f:
-            json.dump(
-                {
-                    **summary,
-                    "t": res.t.tolist(),
-                    "aem": res.aem.tolist(),
-                    "rem": res.rem.tolist(),
-                    "rmse": res.rmse.tolist(),
-                },
-                f,
-            )
+        atomic_json(
+            args.json_out,
+            {
+                **summary,
+                "t": res.t.tolist(),
+                "aem": res.aem.tolist(),
+                "rem": res.rem.tolist(),
+                "rmse": res.rmse.tolist(),
+            },
+        )
         print(f"wrote {args.json_out}")
     return summary

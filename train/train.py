@@ -571,8 +571,15 @@ def _check_run_memory(args: TrainArgs, cfg: Any, where: str = "") -> None:
         need += args.buffer_size * (2 * 4 * obs + 8 * act + 3 * 4)
     elif args.algo in ("ppo", "a2c") and args.n_steps is not None:
         need += args.n_steps * n_sub * 4 * (obs + act + 6)
+    what = f"num_envs={args.num_envs}" + (
+        f", buffer_size={args.buffer_size}"
+        if args.algo in ("dqn", "sac")
+        else f", n_steps={args.n_steps}"
+        if args.algo in ("ppo", "a2c")
+        else ""
+    )
     check_memory(
-        f"{where}num_envs={args.num_envs}, buffer_size={args.buffer_size}",
+        f"{where}{what}",
         need,
         args.max_env_memory_gb,
         "--max-env-memory-gb",
