@@ -65,3 +65,75 @@ def test_cli_dataset(tmp_path, capsys):
     )
     assert main(["dataset", "--scenarios", "test/dataset-1s", "--seeds", "3", "--out", str(out)]) == 0
     assert "1 episodes x 100 steps x 6 agents" in capsys.readouterr().out
+
+
+@pytest.fixture(scope="module")
+def good(tmp_path_factory):
+    mre.register_scenario(
+        mre.get_scenario("default/uncertain-dynamics", plant__horizon=1.0), "test/dataset-c"
+    )
+    path = tmp_path_factory.mktemp("ds") / "good.npz"
+    export_dataset(str(path), ["test/dataset-c"], [0, 1])
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def _tampered(tmp_path, good, **changes):
+    data = {**good, **changes}
+    path = tmp_path / "bad.npz"
+    np.savez(path, **data)
+    return str(path)
+
+
+def _with(good, key, fn):
+    a = good[key].copy()
+    fn(a)
+    return a
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        (lambda g: {"length": np.array([10**9, 100])}, r"length\[0\]=1000000000 outside \[0, 100\]"),
+        (lambda g: {"length": np.array([-5, 100])}, r"length\[0\]=-5 outside"),
+        (
+            lambda g: {"x": _with(g, "x", lambda a: a.__setitem__((0, 5, 0, 0), np.inf))},
+            "'x' has NaN or inf in the valid part",
+        ),
+        (lambda g: {"y": _with(g, "y", lambda a: a.__setitem__((1, 0, 2, 1), np.nan))}, "'y' has NaN or inf"),
+        (
+            lambda g: {"Q_true": _with(g, "Q_true", lambda a: a.__setitem__((0, 0, 0), np.nan))},
+            "'Q_true' must be finite",
+        ),
+        (
+            lambda g: {"R_true": _with(g, "R_true", lambda a: a.__setitem__((0, 0, 0), -1.0))},
+            "'R_true' holds a covariance that is not positive semi-definite",
+        ),
+        (
+            lambda g: {"P_hat": _with(g, "P_hat", lambda a: a.__setitem__((0, 0, 0, 0, 1), 5.0))},
+            "'P_hat' holds a covariance that is not symmetric",
+        ),
+        (lambda g: {"t": g["t"][::-1].copy()}, "'t' must be finite, positive and strictly increasing"),
+        (lambda g: {"tau": _with(g, "tau", lambda a: a.__setitem__((0, 0, 0), -0.1))}, "'tau'"),
+        (lambda g: {"seed": np.array([-1, 1])}, "'seed' must be >= 0"),
+        (lambda g: {"x": np.zeros(3)}, "array 'x' has 1 dimensions, expected 4"),
+        (lambda g: {"P_hat": np.zeros((2, 3))}, "array 'P_hat' has 2 dimensions, expected 5"),
+        (lambda g: {"header": np.array("[1, 2]")}, "the header must be a JSON object"),
+        (lambda g: {"header": np.arange(3)}, "the header must be a JSON object"),
+    ],
+)
+def test_contents_are_checked(tmp_path, good, change, match):
+    path = _tampered(tmp_path, good, **change(good))
+    with pytest.raises(ValueError, match=match) as e:
+        load_dataset(path)
+    assert str(e.value).startswith(path)
+
+
+def test_padding_may_hold_nan_but_the_valid_part_may_not(tmp_path, good):
+    # an episode that ended early: NaN after its length is padding, not an error
+    x = good["x"].copy()
+    x[1, 60:] = np.nan
+    d = load_dataset(_tampered(tmp_path, good, x=x, length=np.array([100, 60])))
+    assert d["length"].tolist() == [100, 60]
+    with pytest.raises(ValueError, match="'x' has NaN or inf"):
+        load_dataset(_tampered(tmp_path, good, x=x, length=np.array([100, 61])))

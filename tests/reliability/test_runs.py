@@ -539,25 +539,44 @@ def test_kill_loop_resumes_bit_identically(tmp_path: Path) -> None:
     """``kill -9`` at random moments (mid-checkpoint included), resume each time: the final
     policy and the monitor equal the uninterrupted run's."""
     rng = np.random.default_rng(13)
-    args = [*PPO, "--total-timesteps", "3072", "--checkpoint-freq", "192"]
+    args = [*PPO, "--total-timesteps", "12288", "--checkpoint-freq", "192"]
     ref = _train(tmp_path / "ref", "r", *args)
     runs = tmp_path / "runs"
     first = ["train", "--runs-dir", str(runs), "--run-name", "r", *TINY, *args]
-    kills = 0
-    for _ in range(40):
+    kills = {"random": 0, "mid-write": 0}
+    for i in range(60):
         started = (runs / "r" / "config.json").exists()
         argv = ["train", "--resume", str(runs / "r"), "--no-progress-bar"] if started else first
+        ck = runs / "r" / "checkpoints"
+        stale = set(os.listdir(ck)) if ck.exists() else set()  # left by an earlier kill
         p = _spawn_train(*argv)
-        time.sleep(float(rng.uniform(2.0, 7.0)))
+        mode = "mid-write" if i % 2 else "random"
+        mon = runs / "r" / "monitor" / "train.monitor.csv"
+        rows0 = len(mon.read_text().splitlines()) if mon.exists() else 0
+        deadline = time.monotonic() + 120.0
+        kill_at = None
+        while time.monotonic() < deadline and p.poll() is None:
+            if mode == "mid-write":
+                try:
+                    if any(f.endswith(".tmp") and f not in stale for f in os.listdir(ck)):
+                        break  # a checkpoint file is being written right now
+                except FileNotFoundError:
+                    time.sleep(0.01)
+                continue
+            if kill_at is None and mon.exists() and len(mon.read_text().splitlines()) > max(rows0, 2):
+                kill_at = time.monotonic() + float(rng.uniform(0.0, 1.5))  # learning: a random moment
+            if kill_at is not None and time.monotonic() >= kill_at:
+                break
+            time.sleep(0.01)
         if p.poll() is not None:
             assert p.returncode == 0, p.communicate()[1]
             break
         p.send_signal(signal.SIGKILL)
         p.wait()
-        kills += 1
+        kills[mode] += 1
     else:
         pytest.fail("the run never finished")
-    assert kills >= 2
+    assert kills["random"] >= 3 and kills["mid-write"] >= 3, kills
     assert _same(_params(ref), _params(runs / "r"))
     assert _rows(runs / "r") == _rows(ref)
     assert not [f for f in (runs / "r").rglob(".*.tmp")]
