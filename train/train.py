@@ -737,10 +737,15 @@ def find_checkpoint(run_dir: str) -> tuple[dict[str, Any] | None, list[str]]:
                 "start the run over with --restart (deletes its checkpoints)"
             )
         steps = {int(m.group(1)) for f in data_files if (m := _CKPT_FILE.match(f))}
-        if not notes and len(steps) == 1 and not os.path.exists(latest):
-            # state_<t> is written last and the manifest after it: files of one timestep and no
-            # manifest are a first checkpoint that was interrupted, which holds nothing to resume
-            return None, [f"{d}: {sorted(data_files)} are an interrupted first checkpoint (no manifest)"]
+        no_state = not any(f.startswith("state_") for f in data_files)
+        if not notes and len(steps) == 1 and no_state and not os.path.exists(latest):
+            # state_<t> is written last, the manifest after it: files of one timestep without a
+            # state file are the first checkpoint, interrupted before it was complete; they hold
+            # nothing a run could resume from
+            return None, [
+                f"{d}: {sorted(data_files)} are an interrupted first checkpoint (no state file, no "
+                "manifest); starting the run over"
+            ]
         if data_files or notes:
             raise ValueError(
                 f"{d}: holds checkpoint files {sorted(data_files)[:4]} but no complete checkpoint "
@@ -1905,6 +1910,7 @@ def run_train(args: TrainArgs) -> dict[str, Any]:
     stop = _StopFlag()
     lock: FolderLock | None = None
     run: _Run | None = None
+    resume_dir = args.resume
     try:
         if args.resume:
             _check_types(args, "")
@@ -1996,6 +2002,13 @@ def run_train(args: TrainArgs) -> dict[str, Any]:
                 file=sys.stderr,
             )
             raise SystemExit(143 if stop.signum == signal.SIGTERM else 130)
+    except KeyboardInterrupt:  # Ctrl-C before training started
+        where = resume_dir or (run.dir if run is not None else None)
+        if where is not None and os.path.exists(os.path.join(where, "config.json")):
+            print(f"\ninterrupted before training started. {_resume_hint(where, None)}", file=sys.stderr)
+        else:
+            print("\ninterrupted before anything was written", file=sys.stderr)
+        raise SystemExit(130) from None
     finally:
         if lock is not None:
             lock.release()
