@@ -210,6 +210,21 @@ def test_no_intact_checkpoint_is_an_error_not_a_restart(
     assert len((copy / "monitor" / "train.monitor.csv").read_text().splitlines()) == rows
 
 
+def test_an_interrupted_first_checkpoint_is_the_only_restart(copy: Path, capsys) -> None:
+    ck = copy / "checkpoints"
+    for f in ck.iterdir():
+        if f.name not in ("model_576.zip", "vecnormalize_576.npz", "state_576.npz"):
+            f.unlink()
+    # a state file without a manifest may be a whole checkpoint: not discarded without --restart
+    assert main(["train", "--resume", str(copy), "--no-progress-bar"]) == 2
+    assert "no complete checkpoint" in capsys.readouterr().err
+    # without its state file (written last) it is a first checkpoint killed mid-write
+    (ck / "state_576.npz").unlink()
+    assert main(["train", "--resume", str(copy), "--no-progress-bar"]) == 0
+    assert "are an interrupted first checkpoint (no state file" in capsys.readouterr().err
+    assert json.loads((copy / "timing.json").read_text())["sessions"][-1]["resumed_from"] is None
+
+
 def test_final_files_have_checksums(ref: Path) -> None:
     fin = json.loads((ref / "final.json").read_text())
     assert set(fin["files"].values()) == {"final_model.zip", "final_vecnormalize.npz"}
