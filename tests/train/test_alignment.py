@@ -59,3 +59,16 @@ def test_alignment_table_end_to_end(tmp_path) -> None:
         assert not np.isfinite(s["rel"]) or s["rel"] >= 0.0  # no cell beats the best one
     text = (tmp_path / "table.md").read_text()
     assert "`energy`" in text and "default/uncertain-dynamics" in text
+
+
+def test_schedule_study_prints_every_late_cell(capsys) -> None:
+    from train.schedule_study import LATE_CELLS, late_switch, main
+
+    main(["--seeds", "1"])
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith("| ") and line[2].isdigit()]
+    assert [r.split(" | ")[0][2:] for r in rows] == [f"{c[0]},{c[1]}" for c in LATE_CELLS]
+    ep = late_switch(20_000, (3, 3), (1, 3))
+    # 30 s of 0.1 s periods for 6 agents after the switch, all finite; error is minus the RMSE
+    assert ep["rewards"]["energy"].shape == (300 * 6,) and np.all(np.isfinite(ep["rewards"]["energy"]))
+    assert np.all(ep["rewards"]["error"] <= 0.0) and 0.0 < ep["rmse"] < 1.0
