@@ -900,21 +900,42 @@ def read_monitor(run_dir: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def fig_learning_curves(run_dirs: list[str], labels: list[str], path: str) -> None:
+    """Per tuner (runs whose labels differ only in ``@seed``): the mean over training seeds of the
+    binned training reward and of the held-out evaluations, with a min-max band over seeds."""
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    groups: dict[str, list[str]] = {}
     for d, lab in zip(run_dirs, labels):
-        t, r = read_monitor(d)
-        if t.size:
-            k = max(1, t.size // 60)
-            n = (t.size // k) * k
-            axes[0].plot(t[:n].reshape(-1, k)[:, -1], r[:n].reshape(-1, k).mean(axis=1), label=lab)
-        p = os.path.join(d, "evaluations.npz")
-        if os.path.exists(p):
-            with np.load(p) as z:
-                if z["timesteps"].size:
-                    rm = z["rmse"]
-                    axes[1].plot(z["timesteps"], rm.mean(axis=1), "o-", label=lab)
-    axes[0].set_title("training episodes: mean reward per decision (binned)", fontsize=10)
+        groups.setdefault(lab.split("@")[0], []).append(d)
+    for gi, (name, dirs) in enumerate(groups.items()):
+        color = f"C{gi % 10}"
+        curves, evals = [], []
+        for d in dirs:
+            t, r = read_monitor(d)
+            if t.size:
+                k = max(1, t.size // 60)
+                n = (t.size // k) * k
+                curves.append((t[:n].reshape(-1, k)[:, -1], r[:n].reshape(-1, k).mean(axis=1)))
+            p = os.path.join(d, "evaluations.npz")
+            if os.path.exists(p):
+                with np.load(p) as z:
+                    if z["timesteps"].size:
+                        evals.append((np.asarray(z["timesteps"]), np.asarray(z["rmse"]).mean(axis=1)))
+        lab = f"{name} ({len(dirs)} seed{'s' if len(dirs) > 1 else ''})"
+        if curves:
+            grid = np.linspace(max(c[0][0] for c in curves), min(c[0][-1] for c in curves), 60)
+            ys = np.array([np.interp(grid, c[0], c[1]) for c in curves])
+            axes[0].plot(grid, ys.mean(axis=0), color=color, label=lab)
+            axes[0].fill_between(grid, ys.min(axis=0), ys.max(axis=0), color=color, alpha=0.2)
+        if evals:
+            n = min(e[0].size for e in evals)
+            ts = evals[0][0][:n]
+            ys = np.array([e[1][:n] for e in evals])
+            axes[1].plot(ts, ys.mean(axis=0), "o-", color=color, label=lab)
+            axes[1].fill_between(ts, ys.min(axis=0), ys.max(axis=0), color=color, alpha=0.2)
+    axes[0].set_title(
+        "training episodes: mean reward per decision (binned; band: min-max over seeds)", fontsize=10
+    )
     axes[0].set_xlabel("timesteps (agent-decisions)")
     axes[1].set_title("held-out test-split episodes during training: true RMSE 0-end", fontsize=10)
     axes[1].set_xlabel("timesteps (agent-decisions)")
