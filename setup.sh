@@ -13,12 +13,6 @@ if ! .venv/bin/python -c "import torch" >/dev/null 2>&1; then
 fi
 .venv/bin/python -m pip install -q -e ".[dev,tensorboard]"
 echo "environment ready: .venv ($(.venv/bin/python -c 'import torch, numba, gymnasium; print("torch", torch.__version__, "numba", numba.__version__, "gymnasium", gymnasium.__version__)'))"
-# Compile the closed-loop kernels once now (~30 s on a fresh machine); numba caches them next to
-# the sources, so the first episode of every later process starts in well under a second.
-.venv/bin/python -c "
-import time; t0 = time.perf_counter()
-import mas_rukf_env as mre
-mre.simulate('default/uncertain-dynamics', 'rukf', seed=0, record=False)
-env = mre.parallel_env(scenario='default/uncertain-dynamics'); env.reset(seed=0); env.step({a: 4 for a in env.agents})
-print(f'kernels compiled and cached ({time.perf_counter() - t0:.1f} s)')
-"
+# Compile the closed-loop kernels once now (~30-60 s on a fresh machine) into the user's numba cache
+# (docs/install.md), so that the first episode of every later process starts in well under a second.
+.venv/bin/mas-rukf warmup

@@ -1,6 +1,6 @@
 """Start-up cost of a fresh process: cold (empty numba cache: everything compiles) and warm.
 
-Each case runs in a new interpreter with ``NUMBA_CACHE_DIR`` pointing at a temporary folder
+Each case runs in a new interpreter with ``MAS_RUKF_CACHE_DIR`` pointing at a temporary folder
 (empty for the cold start, filled by it for the warm start) and times: ``import mas_rukf_env``,
 the first ``simulate(default/uncertain-dynamics, rukf)`` (compiles or loads the kernel and the
 compiled episode), a first ``sim.step`` (the kernel's Python entry) and a second episode.
@@ -46,7 +46,7 @@ print(json.dumps({"import_s": t1 - t0, "first_episode_s": t2 - t1, "first_step_s
 
 
 def _start(cache_dir: str) -> dict:
-    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir, NUMBA_NUM_THREADS="1")
+    env = dict(os.environ, MAS_RUKF_CACHE_DIR=cache_dir, NUMBA_CACHE_DIR=cache_dir, NUMBA_NUM_THREADS="1")
     out = subprocess.run(
         [sys.executable, "-c", SNIPPET], capture_output=True, text=True, env=env, check=True, cwd=ROOT
     )

@@ -146,7 +146,7 @@ def render(res: dict, elapsed: dict[str, float]) -> str:
         out += [
             "## Start-up (`bench_startup.py`)",
             "",
-            "A fresh interpreter each; cold = empty `NUMBA_CACHE_DIR` (everything compiles), warm = the",
+            "A fresh interpreter each; cold = empty `MAS_RUKF_CACHE_DIR` (everything compiles), warm = the",
             "cache the cold start wrote.",
             "",
             _md_table(

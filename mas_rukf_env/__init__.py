@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import gymnasium
 
+from ._version import __version__
 from .config import (
     AUKFConfig,
     ControllerConfig,
@@ -27,11 +28,10 @@ from .config import (
     ScenarioConfig,
     TuningConfig,
 )
+from .core._jit import cache_info
 from .envs.parallel import env, parallel_env, raw_env
 from .scenarios import get_scenario, list_scenarios, register_scenario
 from .simulate import SimResult, simulate
-
-__version__ = "0.1.0"
 
 ENV_ID = "mas_rukf_env/CovarianceTuning-v0"
 if ENV_ID not in gymnasium.registry:
@@ -57,6 +57,7 @@ __all__ = [
     "SimResult",
     "TuningConfig",
     "__version__",
+    "cache_info",
     "env",
     "get_scenario",
     "list_scenarios",

@@ -73,3 +73,17 @@ def test_bench_prints_figures(tmp_path, capsys):
     ep = data["episodes"]["default/uncertain-dynamics|fixed:1,1"]
     assert ep["median_s"] > 0 and ep["us_per_filter_step"] > 0 and ep["median_steps"] == 5000
     assert "us/filter-step" in capsys.readouterr().out
+
+
+def test_warmup_reports_the_cache(capsys):
+    import mas_rukf_env as mre
+
+    assert main(["warmup", "--info"]) == 0
+    out = capsys.readouterr().out
+    loc = mre.cache_info()
+    assert out.startswith("numba cache: ") and (loc.path is None or loc.path in out)
+    assert main(["warmup"]) == 0
+    out = capsys.readouterr().out
+    # the compiled episode, the per-period kernel and their helpers: compiled now or loaded
+    n = [int(w) for w in out.split("warmed up in")[1].replace(",", " ").split() if w.isdigit()]
+    assert len(n) == 2 and sum(n) >= 3, out

@@ -48,7 +48,7 @@ _STARTUP_SNIPPET = (
 def _startup(cache_dir: str | None) -> tuple[float, float]:
     env = dict(os.environ)
     if cache_dir is not None:
-        env["NUMBA_CACHE_DIR"] = cache_dir
+        env["MAS_RUKF_CACHE_DIR"] = env["NUMBA_CACHE_DIR"] = cache_dir
     out = subprocess.run(
         [sys.executable, "-c", _STARTUP_SNIPPET], capture_output=True, text=True, env=env, check=True
     )

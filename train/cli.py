@@ -41,6 +41,7 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
     from .dataset_cmd import DatasetArgs, run_dataset
     from .reproduce import ReproduceArgs, run_reproduce
     from .sweep import SweepArgs, run_sweep
+    from .warmup_cmd import WarmupArgs, run_warmup
 
     cmds["reproduce"] = (ReproduceArgs, run_reproduce, "regenerate the paper's figures and results table")
     cmds["dataset"] = (
@@ -52,6 +53,11 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
         SweepArgs,
         run_sweep,
         "run a grid of mas-rukf jobs locally or on Ray, skipping finished ones",
+    )
+    cmds["warmup"] = (
+        WarmupArgs,
+        run_warmup,
+        "compile the kernels into the cache now (for container images), or show where it is (--info)",
     )
     return cmds
 

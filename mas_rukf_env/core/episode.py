@@ -18,9 +18,9 @@ The learner helpers (:func:`apply_move`, :func:`greedy_stay`, :func:`greedy_nois
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from . import kernel as K
+from ._jit import njit
 from .rewards import REWARD_FORMS, log_ratio, nll_advantage
 
 __all__ = [

@@ -29,8 +29,10 @@ from typing import cast
 
 import numpy as np
 from llvmlite import ir
-from numba import njit, types
+from numba import types
 from numba.core.extending import intrinsic
+
+from ._jit import njit
 
 NX = 4
 NZ = 2

@@ -6,9 +6,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from ..config import ScenarioConfig
+from ._jit import njit
 from .kernel import NOM, OUT, PROBE
 from .sim import PeriodOutput
 

@@ -1,0 +1,317 @@
+"""``njit`` for every compiled function of :mod:`mas_rukf_env.core`, and where their machine code is cached.
+
+numba's own ``cache=True`` writes a function's machine code next to its source file
+(``__pycache__``) or, failing that, under ``~/.cache/numba``, and stamps it with that one source
+file. For this package that fails three ways:
+
+* a read-only install run by a user without a writable home raises at import
+  (``RuntimeError: cannot cache function 'wrap_angle': no locator available``);
+* a cache filled inside the package by one user is not used by another, who compiles again;
+* the fused kernel spans several files (``kernel.py``, ``episode.py``, ``rewards.py``): a
+  function of ``episode.py`` compiles in the helpers of ``kernel.py`` it calls, so after an edit
+  of such a helper numba would load the stale machine code (its stamp, ``episode.py``, did not
+  change).
+
+So every cached function of the core goes, through :func:`njit`, into one directory per
+*cache key*::
+
+    <root>/<version>-<key>/
+
+``key`` (:func:`source_key`) hashes the package version, numba's and Python's versions and the
+bytes of every source file of ``mas_rukf_env/core``: an edit of any core file gives a new, empty
+directory, and a copy of the same sources elsewhere (another install, a container image) the same
+key. ``<root>`` is the first usable of (:func:`candidates`):
+
+1. ``$MAS_RUKF_CACHE_DIR`` (set it to ``off`` to compile in memory, without a cache);
+2. ``$NUMBA_CACHE_DIR/mas-rukf-env``;
+3. the user cache directory: ``platformdirs.user_cache_dir("mas-rukf-env")/numba``
+   (``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux, ``~/Library/Caches`` on macOS,
+   ``%LOCALAPPDATA%`` on Windows);
+4. ``<tempdir>/mas-rukf-env-<uid>/numba``, created private (mode 0700) and used only if it is
+   owned by this user and writable by nobody else (the cache holds pickles: another user's files
+   must never be loaded).
+
+A root is usable when its keyed directory can be created and written, or when it already holds
+a cache for this key (a read-only, prebuilt cache, for example a container image's: what it lacks
+is compiled in memory, with one warning, and not saved). When no root is usable the functions
+are compiled in memory in every process (``cache=False``) and one ``RuntimeWarning`` says so.
+Only this package's functions are affected: ``NUMBA_CACHE_DIR`` and numba's global configuration
+are left as they are.
+
+:func:`cache_info` tells where the cache is (``mas-rukf warmup --info`` prints it);
+``mas-rukf warmup`` compiles everything into it (see ``docs/install.md``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+import stat
+import sys
+import tempfile
+import threading
+import warnings
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numba
+from numba.core import caching
+
+from .._version import __version__
+
+__all__ = [
+    "ENV_VAR",
+    "CacheLocation",
+    "cache_info",
+    "cache_stats",
+    "candidates",
+    "choose",
+    "core_sources",
+    "njit",
+    "source_key",
+]
+
+ENV_VAR = "MAS_RUKF_CACHE_DIR"
+_OFF = ("off", "none", "no", "false", "0")
+CORE_DIR = Path(__file__).resolve().parent
+
+
+@dataclasses.dataclass(frozen=True)
+class CacheLocation:
+    """Where the compiled core functions are cached in this process.
+
+    Attributes:
+        path: the keyed cache directory; ``None`` when nothing is cached (compiled in memory).
+        source: which candidate gave it: ``"MAS_RUKF_CACHE_DIR"``, ``"NUMBA_CACHE_DIR"``,
+            ``"user"``, ``"temp"``; ``"off"`` (``MAS_RUKF_CACHE_DIR=off``) or ``"none"`` (no
+            candidate was usable).
+        key: the cache key (:func:`source_key`).
+        writable: whether new compilations are saved (``False`` for a read-only prebuilt cache).
+        tried: the candidates skipped before it, as ``(source, directory, reason)``.
+    """
+
+    path: str | None
+    source: str
+    key: str
+    writable: bool
+    tried: tuple[tuple[str, str, str], ...] = ()
+
+
+def core_sources(core_dir: Path = CORE_DIR) -> list[Path]:
+    """The source files the cache key hashes: every ``*.py`` of the core package, by name."""
+    return sorted(core_dir.glob("*.py"), key=lambda p: p.name)
+
+
+def source_key(files: Iterable[Path], version: str = __version__) -> str:
+    """The cache key: a digest of ``version``, numba's and Python's versions and the bytes of
+    ``files`` (by file name and content, not by path)."""
+    h = hashlib.sha256()
+    for part in (version, numba.__version__, f"{sys.version_info[0]}.{sys.version_info[1]}", sys.platform):
+        h.update(part.encode() + b"\0")
+    for p in sorted(files, key=lambda p: p.name):
+        data = Path(p).read_bytes()
+        h.update(p.name.encode() + b"\0" + len(data).to_bytes(8, "little") + data)
+    return h.hexdigest()[:24]
+
+
+def _uid() -> str:
+    if hasattr(os, "getuid"):
+        return str(os.getuid())
+    import getpass  # Windows
+
+    return getpass.getuser()
+
+
+def _user_cache_dir() -> str | None:
+    find: Callable[..., Any]
+    try:
+        import platformdirs
+
+        find = platformdirs.user_cache_dir
+    except ImportError:  # platformdirs is a dependency; numba bundles the same logic (appdirs)
+        from numba.misc import appdirs
+
+        find = appdirs.user_cache_dir
+    try:
+        return str(find("mas-rukf-env", appauthor=False))
+    except Exception:  # no home directory to expand, say
+        return None
+
+
+def candidates() -> list[tuple[str, str]]:
+    """The cache roots in the order they are tried, as ``(source, directory)``, from the
+    environment (``MAS_RUKF_CACHE_DIR``, ``NUMBA_CACHE_DIR``), the user cache directory and the
+    temporary directory."""
+    out = []
+    if os.environ.get(ENV_VAR):
+        out.append((ENV_VAR, os.environ[ENV_VAR]))
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        out.append(("NUMBA_CACHE_DIR", os.path.join(os.environ["NUMBA_CACHE_DIR"], "mas-rukf-env")))
+    user = _user_cache_dir()
+    if user:
+        out.append(("user", os.path.join(user, "numba")))
+    out.append(("temp", os.path.join(tempfile.gettempdir(), f"mas-rukf-env-{_uid()}", "numba")))
+    return out
+
+
+def _private(d: str) -> str | None:
+    """Create ``d`` (mode 0700) if needed; a reason why it must not be used, or None."""
+    try:
+        os.makedirs(d, mode=0o700, exist_ok=True)
+        st = os.lstat(d)
+    except OSError as e:
+        return f"{type(e).__name__}: {e.strerror or e}"
+    if not stat.S_ISDIR(st.st_mode):
+        return "not a directory (or a symbolic link)"
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        return f"owned by uid {st.st_uid}, not by this user"
+    if st.st_mode & 0o022:
+        return "writable by other users"
+    return None
+
+
+def _writable(path: str) -> str | None:
+    """Create ``path`` and write a file into it; a reason why that failed, or None."""
+    try:
+        os.makedirs(path, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()
+    except OSError as e:
+        return f"{type(e).__name__}: {e.strerror or e}"
+    return None
+
+
+def _populated(path: str) -> bool:
+    try:
+        return any(name.endswith(".nbi") for name in os.listdir(path))
+    except OSError:
+        return False
+
+
+def choose(roots: Iterable[tuple[str, str]], key: str, version: str = __version__) -> CacheLocation:
+    """The first usable root of ``roots`` (``(source, directory)`` pairs) for ``key``.
+
+    A root is used when ``<root>/<version>-<key>`` can be created and written, or, read-only,
+    when it already holds a cache; ``"temp"`` roots must also be private (:func:`candidates`).
+    ``MAS_RUKF_CACHE_DIR=off`` stops the search: no cache.
+    """
+    tried: list[tuple[str, str, str]] = []
+    for source, root in roots:
+        if source == ENV_VAR and root.strip().lower() in _OFF:
+            return CacheLocation(None, "off", key, False, tuple(tried))
+        path = os.path.join(root, f"{version}-{key}")
+        why = _private(os.path.dirname(root)) if source == "temp" else None
+        if why is None:
+            why = _writable(path)
+            if why is None:
+                return CacheLocation(path, source, key, True, tuple(tried))
+            if _populated(path):
+                return CacheLocation(path, source, key, False, tuple(tried))
+        tried.append((source, path, why))
+    return CacheLocation(None, "none", key, False, tuple(tried))
+
+
+_lock = threading.Lock()
+_location: CacheLocation | None = None
+_warned: set[str] = set()
+
+
+def _warn_once(tag: str, msg: str) -> None:
+    if tag not in _warned:
+        _warned.add(tag)
+        warnings.warn(msg, RuntimeWarning, stacklevel=3)
+
+
+def cache_info() -> CacheLocation:
+    """Where this process caches the compiled core (chosen once, at the first compiled function)."""
+    global _location
+    with _lock:
+        if _location is None:
+            _location = choose(candidates(), source_key(core_sources()))
+            if _location.source == "none":
+                tried = "; ".join(f"{s} {p}: {why}" for s, p, why in _location.tried)
+                _warn_once(
+                    "none",
+                    "mas_rukf_env: no usable cache directory for the compiled kernels "
+                    f"({tried}); every process compiles them again (30-60 s). Set {ENV_VAR} to a "
+                    "writable directory (or to 'off' to silence this).",
+                )
+        return _location
+
+
+class _Locator(caching._CacheLocator):
+    """numba cache locator: the keyed directory of :func:`cache_info`, stamped with the key."""
+
+    def __init__(self, py_func: Callable[..., Any], path: str, key: str) -> None:
+        self._lineno = py_func.__code__.co_firstlineno
+        self._path = path
+        self._key = key
+
+    def get_cache_path(self) -> str:
+        return self._path
+
+    def get_source_stamp(self) -> str:
+        # the key covers every core source, so the key alone stamps the index
+        return self._key
+
+    def get_disambiguator(self) -> str:
+        return str(self._lineno)
+
+    @classmethod
+    def from_function(cls, py_func: Callable[..., Any], py_file: str) -> _Locator | None:
+        loc = cache_info()
+        return None if loc.path is None else cls(py_func, loc.path, loc.key)
+
+
+_ImplBase: Any = caching.FunctionCache._impl_class  # numba's CompileResultCacheImpl (renamed across versions)
+
+
+class _Impl(_ImplBase):
+    _locator_classes = [_Locator]  # noqa: RUF012  (numba's class attribute)
+
+
+class _FunctionCache(caching.FunctionCache):
+    """numba's per-function cache in the keyed directory; a failed save (a read-only prebuilt
+    cache) warns once and keeps the compiled function in memory."""
+
+    _impl_class = _Impl
+
+    def save_overload(self, sig: Any, data: Any) -> None:
+        try:
+            super().save_overload(sig, data)
+        except OSError as e:
+            _warn_once(
+                "save",
+                f"mas_rukf_env: cannot save compiled code to {self.cache_path} ({e}); it is kept in "
+                "memory for this process",
+            )
+
+
+_DISPATCHERS: list[Any] = []
+
+
+def njit(*args: Any, cache: bool = False, **options: Any) -> Any:
+    """``numba.njit`` whose ``cache=True`` caches in :func:`cache_info`'s directory (no cache
+    when there is none) instead of numba's locations. Used as ``@njit`` or ``@njit(**options)``."""
+
+    def decorate(func: Callable[..., Any]) -> Any:
+        disp = numba.njit(**options)(func)
+        if cache and cache_info().path is not None:
+            disp._cache = _FunctionCache(disp.py_func)
+        _DISPATCHERS.append(disp)
+        return disp
+
+    if args:
+        if len(args) == 1 and callable(args[0]) and not options:
+            return decorate(args[0])
+        raise TypeError(f"njit: only keyword options are supported here, got positional {args!r}")
+    return decorate
+
+
+def cache_stats() -> dict[str, int]:
+    """Compiled signatures of the core functions so far in this process: ``loaded`` from the
+    cache, ``compiled`` (not in the cache), over ``functions`` dispatchers."""
+    loaded = sum(sum(d.stats.cache_hits.values()) for d in _DISPATCHERS)
+    compiled = sum(sum(d.stats.cache_misses.values()) for d in _DISPATCHERS)
+    return {"functions": len(_DISPATCHERS), "loaded": int(loaded), "compiled": int(compiled)}

@@ -1,0 +1,236 @@
+"""The numba cache: keyed by every core source, a writable location found in order, read-only
+installs and no-HOME users."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+
+import pytest
+
+from mas_rukf_env.core import _jit
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _copy_core(dst: Path) -> Path:
+    dst.mkdir()
+    for p in _jit.core_sources():
+        shutil.copy2(p, dst / p.name)
+    return dst
+
+
+def test_key_covers_every_core_source(tmp_path):
+    names = {p.name for p in _jit.core_sources()}
+    # the kernel spans these files; a helper edited in any of them must give a new key
+    assert {"kernel.py", "episode.py", "rewards.py", "qlearning.py", "_jit.py"} <= names
+    core = _copy_core(tmp_path / "core")
+    base = _jit.source_key(_jit.core_sources(core))
+    assert base == _jit.source_key(_jit.core_sources()), "the key depends on the bytes, not on the path"
+    keys = {base}
+    for name in ("kernel.py", "episode.py", "rewards.py", "grid.py"):
+        p = core / name
+        orig = p.read_bytes()
+        p.write_bytes(orig.replace(b"def ", b"def  ", 1))  # one byte more, in one helper's file
+        k = _jit.source_key(_jit.core_sources(core))
+        assert k not in keys, name
+        keys.add(k)
+        p.write_bytes(orig)
+        assert _jit.source_key(_jit.core_sources(core)) == base
+    assert _jit.source_key(_jit.core_sources(core), version="9.9.9") != base
+    (core / "new_helper.py").write_text("X = 1\n")
+    assert _jit.source_key(_jit.core_sources(core)) != base
+
+
+def _unusable(tmp_path: Path, name: str) -> str:
+    """A directory path that cannot be created, even by root: it lies under a regular file."""
+    f = tmp_path / f"{name}-is-a-file"
+    f.write_text("")
+    return str(f / "cache")
+
+
+@pytest.fixture
+def clean_env(monkeypatch, tmp_path):
+    for var in ("MAS_RUKF_CACHE_DIR", "NUMBA_CACHE_DIR", "XDG_CACHE_HOME"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    return monkeypatch
+
+
+def test_fallback_order(clean_env, tmp_path):
+    mp = clean_env
+    mp.setenv("MAS_RUKF_CACHE_DIR", _unusable(tmp_path, "explicit"))
+    mp.setenv("NUMBA_CACHE_DIR", _unusable(tmp_path, "numba"))
+    mp.setenv("XDG_CACHE_HOME", _unusable(tmp_path, "xdg"))
+    cands = _jit.candidates()
+    assert [s for s, _ in cands] == ["MAS_RUKF_CACHE_DIR", "NUMBA_CACHE_DIR", "user", "temp"]
+    loc = _jit.choose(cands, "k1")
+    assert loc.source == "temp" and loc.writable
+    assert loc.path == os.path.join(
+        str(tmp_path / "tmp"), f"mas-rukf-env-{os.getuid()}", "numba", f"{_jit.__version__}-k1"
+    )
+    assert os.path.isdir(loc.path)
+    assert [s for s, _, _ in loc.tried] == ["MAS_RUKF_CACHE_DIR", "NUMBA_CACHE_DIR", "user"]
+    assert all(why for _, _, why in loc.tried)
+    # the private temp directory: only its owner may use it
+    assert (os.stat(os.path.dirname(os.path.dirname(loc.path))).st_mode & 0o777) == 0o700
+
+    # a usable user cache dir comes before the temp dir
+    mp.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    loc = _jit.choose(_jit.candidates(), "k1")
+    assert loc.source == "user" and loc.path.startswith(str(tmp_path / "xdg"))
+
+    # nothing usable: no cache (compiled in memory)
+    mp.setenv("XDG_CACHE_HOME", _unusable(tmp_path, "xdg2"))
+    mp.setattr(tempfile, "tempdir", _unusable(tmp_path, "tmp2"))
+    loc = _jit.choose(_jit.candidates(), "k1")
+    assert loc.path is None and loc.source == "none" and len(loc.tried) == 4
+
+
+def test_explicit_dir_and_off(clean_env, tmp_path):
+    clean_env.setenv("MAS_RUKF_CACHE_DIR", str(tmp_path / "mine"))
+    loc = _jit.choose(_jit.candidates(), "k2")
+    assert loc.source == "MAS_RUKF_CACHE_DIR" and loc.path == str(
+        tmp_path / "mine" / f"{_jit.__version__}-k2"
+    )
+    clean_env.setenv("MAS_RUKF_CACHE_DIR", "off")
+    loc = _jit.choose(_jit.candidates(), "k2")
+    assert loc.path is None and loc.source == "off"
+
+
+def test_shared_temp_dir_is_refused(clean_env, tmp_path):
+    shared = tmp_path / "tmp" / f"mas-rukf-env-{os.getuid()}"
+    shared.mkdir()
+    shared.chmod(0o777)  # another user could have planted pickles in it
+    loc = _jit.choose([("temp", str(shared / "numba"))], "k3")
+    assert loc.path is None and "writable by other users" in loc.tried[0][2]
+    if os.getuid() == 0:  # root can hand the directory to someone else
+        shared.chmod(0o700)
+        os.chown(shared, 65534, -1)
+        loc = _jit.choose([("temp", str(shared / "numba"))], "k3")
+        assert loc.path is None and "owned by uid 65534" in loc.tried[0][2]
+
+
+def test_read_only_prebuilt_cache_is_used(clean_env, tmp_path, monkeypatch):
+    pre = tmp_path / "image-cache"
+    keyed = pre / f"{_jit.__version__}-k4"
+    keyed.mkdir(parents=True)
+    real_writable = _jit._writable
+    monkeypatch.setattr(
+        _jit, "_writable", lambda p: "PermissionError" if p.startswith(str(pre)) else real_writable(p)
+    )
+    # empty and read-only: skipped
+    loc = _jit.choose(
+        [("MAS_RUKF_CACHE_DIR", str(pre)), ("temp", str(tmp_path / "tmp" / "x" / "numba"))], "k4"
+    )
+    assert loc.source == "temp"
+    (keyed / "kernel.wrap_angle-55.py311.nbi").write_bytes(b"")
+    loc = _jit.choose(
+        [("MAS_RUKF_CACHE_DIR", str(pre)), ("temp", str(tmp_path / "tmp" / "x" / "numba"))], "k4"
+    )
+    assert loc.path == str(keyed) and not loc.writable
+
+
+def test_failed_save_warns_and_keeps_going(monkeypatch):
+    def boom(self, sig, data):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(_jit.caching.FunctionCache, "save_overload", boom)
+    monkeypatch.setattr(_jit, "_warned", set())
+    cache = _jit._FunctionCache.__new__(_jit._FunctionCache)
+    cache._cache_path = "/read-only/cache"
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        cache.save_overload(None, None)
+        cache.save_overload(None, None)
+    msgs = [str(x.message) for x in w]
+    assert len(msgs) == 1 and "kept in memory" in msgs[0] and "/read-only/cache" in msgs[0]
+
+
+_PROBE = """
+import dataclasses, json, os, warnings
+warnings.simplefilter("always")
+import mas_rukf_env as mre
+from mas_rukf_env.core import _jit, kernel
+kernel.wrap_angle(4.0)
+print(json.dumps({**dataclasses.asdict(mre.cache_info()), **_jit.cache_stats()}))
+"""
+
+
+def _no_home_env(tmp_path: Path) -> dict[str, str]:
+    """An environment without a usable home: HOME is a regular file, no XDG or numba cache dir,
+    TMPDIR inside the test's folder."""
+    home = tmp_path / "home-is-a-file"
+    home.write_text("")
+    tmpdir = tmp_path / "tmp"
+    tmpdir.mkdir(exist_ok=True)
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("XDG_CACHE_HOME", "NUMBA_CACHE_DIR", "MAS_RUKF_CACHE_DIR")
+    }
+    env.update(HOME=str(home), TMPDIR=str(tmpdir), PYTHONPATH=str(ROOT))
+    return env
+
+
+def _probe(env: dict[str, str], cwd: Path, prelude: str = "") -> tuple[dict, str]:
+    out = subprocess.run(
+        [sys.executable, "-c", prelude + _PROBE],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1]), out.stderr
+
+
+def test_no_home_falls_back_to_a_private_temp_dir(tmp_path):
+    env = _no_home_env(tmp_path)
+    info, _ = _probe(env, tmp_path)
+    assert info["source"] == "temp" and info["writable"]
+    assert info["path"].startswith(str(tmp_path / "tmp" / f"mas-rukf-env-{os.getuid()}"))
+    assert [t[0] for t in info["tried"]] == ["user"]
+    assert info["compiled"] == 1 and info["loaded"] == 0
+    assert any(n.startswith("kernel.wrap_angle") and n.endswith(".nbi") for n in os.listdir(info["path"]))
+    again, _ = _probe(env, tmp_path)  # a second process loads what the first compiled
+    assert again["path"] == info["path"] and again["loaded"] == 1 and again["compiled"] == 0
+
+
+def test_no_usable_directory_compiles_in_memory(tmp_path):
+    env = _no_home_env(tmp_path)
+    # no temp dir either (as root, /tmp is always writable, so the child is told so directly)
+    nowhere = _unusable(tmp_path, "tmp")
+    info, err = _probe(env, tmp_path, f"import tempfile; tempfile.tempdir = {nowhere!r}\n")
+    assert info["path"] is None and info["source"] == "none"
+    assert [t[0] for t in info["tried"]] == ["user", "temp"]
+    assert info["compiled"] == 1  # the import and the function still work, without a cache
+    assert "no usable cache directory" in err and "MAS_RUKF_CACHE_DIR" in err
+    env["MAS_RUKF_CACHE_DIR"] = "off"
+    info, err = _probe(env, tmp_path)
+    assert info["path"] is None and info["source"] == "off" and info["compiled"] == 1
+    assert "no usable cache directory" not in err
+
+
+@pytest.mark.slow
+def test_first_episode_without_home_or_cache(tmp_path):
+    """A whole first episode where nothing can be cached (every kernel compiled in memory)."""
+    env = _no_home_env(tmp_path)
+    env["MAS_RUKF_CACHE_DIR"] = "off"
+    code = (
+        "import mas_rukf_env as mre; "
+        "r = mre.simulate('default/uncertain-dynamics', 'rukf', seed=0, record=False); "
+        "e = mre.parallel_env(); e.reset(seed=0); e.step({a: 4 for a in e.agents}); "
+        "print('ok', r.diverged, mre.cache_info().path)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.split() == ["ok", "False", "None"]
