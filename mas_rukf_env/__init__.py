@@ -30,6 +30,7 @@ from .config import (
 )
 from .core._jit import cache_info
 from .envs.parallel import env, parallel_env, raw_env
+from .errors import UnknownArgumentError
 from .scenarios import get_scenario, list_scenarios, register_scenario
 from .simulate import SimResult, simulate
 
@@ -56,6 +57,7 @@ __all__ = [
     "ScenarioConfig",
     "SimResult",
     "TuningConfig",
+    "UnknownArgumentError",
     "__version__",
     "cache_info",
     "env",

@@ -25,6 +25,7 @@ from .config import (
     ScenarioConfig,
     TuningConfig,
 )
+from .errors import UnknownArgumentError
 
 __all__ = ["get_scenario", "list_scenarios", "register_scenario"]
 
@@ -100,8 +101,14 @@ def list_scenarios() -> list[str]:
 def get_scenario(name: str | ScenarioConfig, **overrides: Any) -> ScenarioConfig:
     """A preset by name with overrides applied (``section__field=value`` or ``section=Config``).
 
-    Raises ``KeyError`` for an unknown name (with the closest names) and ``ValueError`` for an
-    unknown override or a bad value.
+    Raises ``KeyError`` for an unknown name (with the closest names),
+    :class:`~mas_rukf_env.errors.UnknownArgumentError` (a ``TypeError`` and a ``ValueError``) for
+    an unknown override key and ``ValueError`` for a bad value.
+
+    Names added with :func:`register_scenario` exist in the registering process only: a worker
+    started with ``spawn`` (``AsyncVectorEnv(..., context="spawn")``, Ray, ``multiprocessing``)
+    does not know them; give such workers the ``ScenarioConfig`` itself
+    (``scenario=get_scenario("my/name")``), which pickles.
     """
     if isinstance(name, ScenarioConfig):
         cfg = name
@@ -109,7 +116,11 @@ def get_scenario(name: str | ScenarioConfig, **overrides: Any) -> ScenarioConfig
         if name not in _PRESETS:
             close = difflib.get_close_matches(str(name), list(_PRESETS), n=3, cutoff=0.3)
             hint = f"; did you mean {close}?" if close else f"; known: {list_scenarios()}"
-            raise KeyError(f"unknown scenario {name!r}{hint}")
+            raise KeyError(
+                f"unknown scenario {name!r}{hint} (a scenario added with register_scenario() exists only "
+                "in the process that registered it: pass the ScenarioConfig itself, "
+                "scenario=mre.get_scenario(name), to envs built in spawned workers)"
+            )
         cfg = _PRESETS[name]
     sections: dict[str, dict[str, Any]] = {}
     top: dict[str, Any] = {}
@@ -118,16 +129,21 @@ def get_scenario(name: str | ScenarioConfig, **overrides: Any) -> ScenarioConfig
         if "__" in key:
             sec, fld = key.split("__", 1)
             if sec not in section_names or sec == "name":
-                raise ValueError(f"override {key}={value!r}: unknown section {sec!r}")
+                raise UnknownArgumentError(
+                    f"override {key}={value!r}: unknown section {sec!r} (sections: {sorted(section_names - {'name'})})"
+                )
             sub = getattr(cfg, sec)
             if fld not in {f.name for f in dataclasses.fields(sub)}:
-                raise ValueError(f"override {key}={value!r}: {type(sub).__name__} has no field {fld!r}")
+                raise UnknownArgumentError(
+                    f"override {key}={value!r}: {type(sub).__name__} has no field {fld!r}"
+                )
             sections.setdefault(sec, {})[fld] = value
         elif key in section_names:
             top[key] = value
         else:
-            raise ValueError(
-                f"override {key}={value!r}: use 'section__field' (sections: {sorted(section_names)})"
+            raise UnknownArgumentError(
+                f"unexpected keyword argument {key}={value!r}: neither an argument of the environment "
+                f"nor a scenario override ('section__field', sections: {sorted(section_names - {'name'})})"
             )
     for sec, vals in sections.items():
         base = top.get(sec, getattr(cfg, sec))

@@ -612,7 +612,9 @@ def make_base_env(args: TrainArgs, cfg: Any) -> Any:
     from mas_rukf_env.envs.sb3 import make_sb3_env
 
     mode = str(args.action_mode)
-    return make_sb3_env(cfg, num_envs=args.num_envs, action_mode=mode, reward_mode=args.reward_mode)
+    return make_sb3_env(  # _EnvChain adds its own VecMonitor
+        cfg, num_envs=args.num_envs, action_mode=mode, reward_mode=args.reward_mode, monitor=False
+    )
 
 
 class _EnvChain:

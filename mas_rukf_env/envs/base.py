@@ -39,6 +39,7 @@ from ..core import sim
 from ..core.kernel import NOM, OUT, PROBE
 from ..core.rewards import probe_advantage
 from ..core.rng import NoiseStreams, make_streams
+from ..errors import UnknownArgumentError
 from ..scenarios import get_scenario
 
 __all__ = [
@@ -52,6 +53,7 @@ __all__ = [
     "PRIVILEGED_REWARD_MODES",
     "REWARD_MODES",
     "TuningCore",
+    "check_reset_options",
     "make_config",
     "period_reward",
 ]
@@ -157,6 +159,21 @@ def check_seed(seed: Any) -> int | None:
     if seed is not None and (not _is_int(seed) or seed < 0):
         raise ValueError(f"seed={seed!r}: must be a non-negative integer or None")
     return None if seed is None else int(seed)
+
+
+def check_reset_options(options: Any, allowed: Sequence[str] = ()) -> dict[str, Any]:
+    """``reset(options=...)``: ``None`` or a dict whose keys are among ``allowed``; returns the
+    dict (empty for ``None``). Raises :class:`~mas_rukf_env.errors.UnknownArgumentError` for an
+    unknown key (they used to be ignored silently) and ``ValueError`` for a non-dict."""
+    if options is None:
+        return {}
+    if not isinstance(options, dict):
+        raise ValueError(f"options={options!r}: must be a dict or None")
+    unknown = sorted(str(k) for k in options if k not in allowed)
+    if unknown:
+        takes = f"it takes {list(allowed)}" if allowed else "this environment takes none"
+        raise UnknownArgumentError(f"reset(options={options!r}): unknown option(s) {unknown}; {takes}")
+    return options
 
 
 def _real_arg(name: str, value: Any) -> float:

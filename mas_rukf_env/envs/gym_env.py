@@ -13,7 +13,15 @@ import numpy as np
 from gymnasium import spaces
 
 from ..config import ScenarioConfig
-from .base import DEFAULT_REWARD_MODE, DEFAULT_SCENARIO, OBS_DIM, TuningCore, check_seed, make_config
+from .base import (
+    DEFAULT_REWARD_MODE,
+    DEFAULT_SCENARIO,
+    OBS_DIM,
+    TuningCore,
+    check_reset_options,
+    check_seed,
+    make_config,
+)
 from .render import RENDER_MODES, Renderer, check_render_mode
 
 __all__ = ["CENTRAL_ACTION_MODES", "CovarianceTuningEnv", "central_spaces", "to_core_actions"]
@@ -117,6 +125,11 @@ class CovarianceTuningEnv(gym.Env):
                    max_cycles=None, **overrides)
     ```
 
+    ``overrides`` are scenario overrides (``plant__horizon=5.0``); any other keyword raises
+    :class:`~mas_rukf_env.errors.UnknownArgumentError`, a ``TypeError`` (as for an unexpected
+    keyword argument; TorchRL's ``GymEnv`` then retries without its ``frameskip``) and a
+    ``ValueError``. ``reset`` takes no options (an unknown key is an error).
+
     ## Version History
 
     * v0: initial release.
@@ -152,6 +165,7 @@ class CovarianceTuningEnv(gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         check_seed(seed)  # before anything (gymnasium's own RNG included) changes
+        check_reset_options(options)
         super().reset(seed=seed)
         obs, infos = self.core.reset(seeds=[seed])
         return obs[0].reshape(self.n_agents * OBS_DIM), TuningCore.scenario_info(infos, 0)
@@ -171,6 +185,11 @@ class CovarianceTuningEnv(gym.Env):
                 )
             batch = to_core_actions(self.core, self.action_mode, arr.reshape(1), 1)
         else:
+            want = self.action_space.shape
+            if arr.shape != want:  # in the env's own shape, not the core's batch of one
+                raise ValueError(
+                    f"action: expected shape {want} for action_mode={self.action_mode!r}, got {arr.shape}"
+                )
             batch = arr[None]
         obs, r, term, trunc, infos = self.core.step(batch)
         return (

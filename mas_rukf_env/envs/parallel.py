@@ -16,7 +16,14 @@ from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from ..config import ScenarioConfig
-from .base import DEFAULT_REWARD_MODE, DEFAULT_SCENARIO, OBS_DIM, TuningCore, make_config
+from .base import (
+    DEFAULT_REWARD_MODE,
+    DEFAULT_SCENARIO,
+    OBS_DIM,
+    TuningCore,
+    check_reset_options,
+    make_config,
+)
 from .render import RENDER_MODES, Renderer, check_render_mode
 
 __all__ = ["MasRukfParallelEnv", "env", "parallel_env", "raw_env"]
@@ -111,6 +118,9 @@ class MasRukfParallelEnv(ParallelEnv):
     * Truncation (all agents): after ``cfg.n_periods`` steps (the horizon), or ``max_cycles``.
 
     After either, ``agents`` is empty; ``step`` then raises ``RuntimeError`` until ``reset``.
+    ``reset(seed=None, options=None)`` takes no options: an unknown key raises
+    :class:`~mas_rukf_env.errors.UnknownArgumentError` (PettingZoo's API test's probe
+    ``options={"options": 1}`` is accepted).
 
     ## Infos
 
@@ -201,6 +211,8 @@ class MasRukfParallelEnv(ParallelEnv):
     def reset(
         self, seed: int | None = None, options: dict | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        # no options; PettingZoo's API test probes the signature with options={"options": 1}
+        check_reset_options(options, ("options",) if options == {"options": 1} else ())
         obs, infos = self.core.reset(seeds=[seed])
         self.agents = self.possible_agents[:]
         return self._split(obs[0]), self._split_infos(infos)

@@ -3,12 +3,19 @@
 One shared policy acts for all agents: the adapter wraps a
 :class:`~mas_rukf_env.envs.vector.CovarianceTuningVectorEnv` of N scenarios (``SAME_STEP``
 autoreset) and exposes ``num_envs = N * A`` sub-environments with the per-agent observation
-``Box((12,), float32)`` and action space. Sub-environment ``n * A + a`` is agent a of scenario n.
+``Box((14,), float32)`` and action space. Sub-environment ``n * A + a`` is agent a of scenario n.
 
-Unlike SuperSuit's conversion it seeds each scenario differently (``seed(seed)``, so
-``PPO(..., seed=0)`` works and copies do not share a generator) and passes time-limit truncation
-to SB3 (``infos[i]["TimeLimit.truncated"]`` with ``"terminal_observation"``), so PPO bootstraps
-at the horizon.
+Unlike SuperSuit's conversion (``pettingzoo_env_to_vec_env_v1`` + ``concat_vec_envs_v1``) it
+seeds each scenario differently (``seed(seed)``, so ``PPO(..., seed=0)`` works and copies do not
+share a generator) and passes time-limit truncation to SB3 (``infos[i]["TimeLimit.truncated"]``
+with ``"terminal_observation"``), so PPO bootstraps at the horizon.
+
+:func:`make_sb3_env` wraps the adapter in SB3's ``VecMonitor`` (episode returns and lengths, so
+SB3 logs ``rollout/ep_rew_mean``). Counting: ``num_envs`` scenario copies of A agents are
+``num_envs * A`` SB3 sub-envs (``make_sb3_env(num_envs=8)`` on a 6-agent preset: 48), one
+``venv.step`` is that many timesteps, and SB3 callbacks that count calls, such as
+``EvalCallback(eval_freq=...)`` and ``CheckpointCallback(save_freq=...)``, count vector steps:
+pass ``eval_freq=max(1, every_timesteps // venv.num_envs)``.
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvIndices,
     VecEnvObs,
@@ -28,7 +35,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 
 from ..config import ScenarioConfig
-from .base import DEFAULT_REWARD_MODE, DEFAULT_SCENARIO, OBS_DIM, check_seed
+from .base import DEFAULT_REWARD_MODE, DEFAULT_SCENARIO, OBS_DIM, check_reset_options, check_seed
 from .vector import CovarianceTuningVectorEnv
 
 __all__ = ["SB3ParameterSharingVecEnv", "make_sb3_env"]
@@ -80,6 +87,11 @@ class SB3ParameterSharingVecEnv(VecEnv):
         self._actions: np.ndarray | None = None
         self._continuous = action_mode == "continuous"
 
+    @property
+    def cfg(self) -> ScenarioConfig:
+        """The scenario every copy runs."""
+        return self.venv.cfg
+
     # ------------------------------------------------------------------ seeding / reset
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Scenario n gets ``seed + n`` at the next reset (its agents share it); returns the
@@ -92,6 +104,8 @@ class SB3ParameterSharingVecEnv(VecEnv):
 
     def reset(self) -> VecEnvObs:
         seeds = [self._seeds[n * self.n_agents] for n in range(self.num_scenarios)]
+        for opts in self._options:  # set_options(): this env takes none
+            check_reset_options(opts or None)
         obs, _ = self.venv.reset(seed=seeds)
         self._reset_seeds()
         self._reset_options()
@@ -171,11 +185,18 @@ def make_sb3_env(
     action_mode: str = "move",
     reward_mode: str = DEFAULT_REWARD_MODE,
     seed: int | None = None,
+    monitor: bool = True,
     **env_kwargs: Any,
-) -> SB3ParameterSharingVecEnv:
-    """An SB3 parameter-sharing VecEnv of ``num_envs`` scenario copies (``num_envs * A`` sub-envs),
-    seeded with ``seed`` (scenario n gets ``seed + n``) at its first reset."""
+) -> VecEnv:
+    """An SB3 parameter-sharing VecEnv of ``num_envs`` scenario copies, seeded with ``seed``
+    (scenario n gets ``seed + n``) at its first reset.
+
+    ``num_envs`` counts scenario copies; the result has ``num_envs * A`` sub-envs (one per
+    (copy, agent) pair: ``venv.num_envs``), and each of its steps is that many SB3 timesteps.
+    ``monitor``: wrap it in ``VecMonitor`` (default), so that SB3 logs ``rollout/ep_rew_mean``
+    and ``ep_len_mean``; the adapter itself is ``venv.venv`` then (or ``venv.unwrapped``).
+    """
     venv = SB3ParameterSharingVecEnv(scenario, num_envs, action_mode, reward_mode, **env_kwargs)
     if seed is not None:
         venv.seed(seed)
-    return venv
+    return VecMonitor(venv) if monitor else venv

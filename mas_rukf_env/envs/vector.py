@@ -15,7 +15,15 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ..config import ScenarioConfig
-from .base import DEFAULT_REWARD_MODE, DEFAULT_SCENARIO, OBS_DIM, TuningCore, check_seed, make_config
+from .base import (
+    DEFAULT_REWARD_MODE,
+    DEFAULT_SCENARIO,
+    OBS_DIM,
+    TuningCore,
+    check_reset_options,
+    check_seed,
+    make_config,
+)
 from .gym_env import _check_mode, central_spaces, to_core_actions
 from .render import RENDER_MODES, Renderer, check_render_mode
 
@@ -155,9 +163,7 @@ class CovarianceTuningVectorEnv(VectorEnv):
         self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         seeds = self._seeds(seed)
-        if options is not None and not isinstance(options, dict):
-            raise ValueError(f"options={options!r}: must be a dict or None")
-        mask = None if options is None else options.get("reset_mask")
+        mask = check_reset_options(options, ("reset_mask",)).get("reset_mask")
         if mask is not None:
             mask = np.asarray(mask)
             if mask.shape != (self.num_envs,) or mask.dtype != np.bool_ or not mask.any():

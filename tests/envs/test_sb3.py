@@ -7,10 +7,12 @@ import pytest
 import torch
 from gymnasium.vector import AutoresetMode
 from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor
 
 from mas_rukf_env.envs import OBS_DIM, CovarianceTuningVectorEnv
 from mas_rukf_env.envs.sb3 import SB3ParameterSharingVecEnv, make_sb3_env
+from mas_rukf_env.errors import UnknownArgumentError
 
 SHORT = {"plant__horizon": 1.0}
 
@@ -103,9 +105,7 @@ def test_continuous_actions() -> None:
 
 def _train(seed: int, action_mode: str = "move") -> list[np.ndarray]:
     torch.set_num_threads(1)
-    venv = VecMonitor(
-        make_sb3_env("default/uncertain-dynamics", num_envs=2, action_mode=action_mode, **SHORT)
-    )
+    venv = make_sb3_env("default/uncertain-dynamics", num_envs=2, action_mode=action_mode, **SHORT)
     model = PPO("MlpPolicy", venv, n_steps=32, batch_size=64, n_epochs=2, seed=seed, device="cpu", verbose=0)
     model.learn(total_timesteps=2000)
     return [p.detach().cpu().numpy().copy() for p in model.policy.parameters()]
@@ -134,3 +134,56 @@ def test_render_tiles_scenarios() -> None:
     img = venv.render()
     assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8
     assert len(venv.get_images()) == 12
+
+
+def test_make_sb3_env_monitors_episodes() -> None:
+    venv = make_sb3_env("default/uncertain-dynamics", num_envs=2, seed=0, **SHORT)
+    assert isinstance(venv, VecMonitor) and isinstance(venv.unwrapped, SB3ParameterSharingVecEnv)
+    assert venv.num_envs == 12 and venv.num_scenarios == 2 and venv.n_agents == 6
+    venv.reset()
+    n = venv.cfg.n_periods
+    total = np.zeros(12)
+    for _ in range(n):
+        _, rew, done, infos = venv.step(np.full(12, 4))
+        total += rew
+    assert done.all()
+    np.testing.assert_allclose([i["episode"]["r"] for i in infos], total, rtol=1e-5)
+    assert all(i["episode"]["l"] == n for i in infos)
+    raw = make_sb3_env("default/uncertain-dynamics", num_envs=2, seed=0, monitor=False, **SHORT)
+    assert isinstance(raw, SB3ParameterSharingVecEnv)
+
+
+def test_ppo_logs_episode_returns_and_eval_freq_counts_vector_steps(tmp_path) -> None:
+    torch.set_num_threads(1)
+    venv = make_sb3_env("default/uncertain-dynamics", num_envs=2, seed=0, **SHORT)
+    eval_env = make_sb3_env("default/uncertain-dynamics", num_envs=1, seed=100, **SHORT)
+    every = 240  # timesteps between evaluations; EvalCallback counts calls of venv.step
+    cb = EvalCallback(
+        eval_env, eval_freq=max(1, every // venv.num_envs), n_eval_episodes=1, log_path=str(tmp_path / "a")
+    )
+    model = PPO("MlpPolicy", venv, n_steps=20, batch_size=60, n_epochs=1, seed=0, device="cpu", verbose=0)
+    model.learn(total_timesteps=720, callback=cb)
+    assert len(model.ep_info_buffer) > 0  # what rollout/ep_rew_mean is computed from
+    assert cb.evaluations_timesteps == [240, 480, 720]
+    # without the conversion: every 240 calls = 240 * 12 timesteps, none in this budget
+    cb2 = EvalCallback(eval_env, eval_freq=every, n_eval_episodes=1, log_path=str(tmp_path / "b"))
+    PPO("MlpPolicy", venv, n_steps=20, batch_size=60, n_epochs=1, seed=0, device="cpu").learn(
+        720, callback=cb2
+    )
+    assert cb2.evaluations_timesteps == []
+
+
+def test_sb3_progress_bar() -> None:
+    pytest.importorskip("rich", reason="SB3's progress bar needs rich (the [rl] extra installs it)")
+    torch.set_num_threads(1)
+    venv = make_sb3_env("default/uncertain-dynamics", num_envs=1, seed=0, **SHORT)
+    model = PPO("MlpPolicy", venv, n_steps=8, batch_size=48, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=96, progress_bar=True)
+    assert model.num_timesteps == 96
+
+
+def test_unknown_reset_options_are_an_error() -> None:
+    venv = make_sb3_env("default/uncertain-dynamics", num_envs=1, seed=0, **SHORT)
+    venv.set_options({"bogus": 1})
+    with pytest.raises(UnknownArgumentError, match="bogus"):
+        venv.reset()
