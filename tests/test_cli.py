@@ -77,6 +77,7 @@ def test_bench_prints_figures(tmp_path, capsys):
 
 def test_warmup_reports_the_cache(capsys):
     import mas_rukf_env as mre
+    from mas_rukf_env.core import episode, kernel
 
     assert main(["warmup", "--info"]) == 0
     out = capsys.readouterr().out
@@ -84,6 +85,67 @@ def test_warmup_reports_the_cache(capsys):
     assert out.startswith("numba cache: ") and (loc.path is None or loc.path in out)
     assert main(["warmup"]) == 0
     out = capsys.readouterr().out
-    # the compiled episode, the per-period kernel and their helpers: compiled now or loaded
-    n = [int(w) for w in out.split("warmed up in")[1].replace(",", " ").split() if w.isdigit()]
-    assert len(n) == 2 and sum(n) >= 3, out
+    assert "warmed up in" in out and "signatures compiled" in out
+    # what warmup promises: the compiled episode and the per-period kernel are ready
+    assert episode.run_episode.signatures and kernel.run_period.signatures
+
+
+@pytest.mark.slow
+def test_warmup_fills_an_empty_cache_for_the_next_process(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "MAS_RUKF_CACHE_DIR": str(tmp_path)}
+    cmd = [sys.executable, "-m", "train.cli", "warmup"]
+    first = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900, check=True).stdout
+    assert str(tmp_path) in first and " 0 signatures compiled" not in first
+    second = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900, check=True).stdout
+    assert " 0 signatures compiled" in second
+
+
+COMMANDS = ("simulate", "bench", "train", "evaluate", "alignment", "reproduce", "dataset", "sweep", "warmup")
+
+
+@pytest.mark.parametrize("cmd", COMMANDS)
+def test_help_is_plain_text_with_each_default_once(cmd, capsys):
+    import re
+
+    with pytest.raises(SystemExit) as e:
+        main([cmd, "--help"])
+    assert e.value.code == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert out.startswith(f"usage: mas-rukf {cmd}")
+    assert "``" not in out and ":func:" not in out and ":class:" not in out
+    assert not re.search(r"\(default[^()]*\) \(default", out), out
+    assert "(default: ())" not in out and "(default: None)" not in out
+
+
+def test_top_level_help_is_plain_text(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert "``" not in out and "mas-rukf: the package's command line" in out
+
+
+def test_unknown_flag_prints_the_subcommand_usage(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["simulate", "--bogus", "1"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: mas-rukf simulate ")
+    assert "mas-rukf simulate: error: unrecognized arguments: --bogus 1" in err
+
+
+@pytest.mark.parametrize(
+    ("cmd", "extra"), [("train", "rl"), ("evaluate", "rl,plots"), ("reproduce", "plots")]
+)
+def test_missing_extra_is_a_clear_error(cmd, extra, monkeypatch, capsys):
+    import sys
+
+    for mod in ("stable_baselines3", "matplotlib"):
+        monkeypatch.setitem(sys.modules, mod, None)  # as if not installed
+    assert main([cmd]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"mas-rukf {cmd}: error: mas-rukf {cmd} needs ")
+    assert f"pip install 'mas-rukf-env[{extra}]'" in err

@@ -1,4 +1,4 @@
-"""``mas-rukf``: the package's command line. Each sub-command has ``--help``."""
+"""mas-rukf: the package's command line. Each sub-command has --help."""
 
 from __future__ import annotations
 
@@ -7,7 +7,16 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
-from .args import add_dataclass_args, from_namespace
+from .args import add_dataclass_args, from_namespace, plain
+
+# command -> (the extras it needs, the modules it imports from them); checked before it runs
+REQUIRES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "train": (("rl",), ("stable_baselines3", "torch", "tqdm")),
+    "evaluate": (("rl", "plots"), ("stable_baselines3", "torch", "tqdm", "matplotlib")),
+    "alignment": (("rl",), ("torch", "tqdm")),
+    "reproduce": (("plots",), ("matplotlib", "tqdm")),
+    "sweep": (("plots",), ("tqdm",)),
+}
 
 
 def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
@@ -64,16 +73,27 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
 
 def main(argv: list[str] | None = None) -> int:
     cmds = _commands()
-    parser = argparse.ArgumentParser(prog="mas-rukf", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = argparse.ArgumentParser(prog="mas-rukf", description=plain(__doc__ or ""))
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    subparsers = {}
     for name, (cls, _, help_) in cmds.items():
-        p = sub.add_parser(name, help=help_, description=help_)
+        subparsers[name] = p = sub.add_parser(name, help=help_, description=help_)
         add_dataclass_args(p, cls)
-    ns = parser.parse_args(argv)
+    ns, unknown = parser.parse_known_args(argv)
+    if unknown:  # the sub-command's usage, not the top-level one
+        subparsers[ns.command].error(f"unrecognized arguments: {' '.join(unknown)}")
     cls, fn, _ = cmds[ns.command]
     try:
+        if ns.command in REQUIRES:
+            from mas_rukf_env._extras import require
+
+            extras, modules = REQUIRES[ns.command]
+            require(f"mas-rukf {ns.command}", extras, modules)
         args: Any = from_namespace(cls, ns)
         fn(args)
+    except ModuleNotFoundError as err:
+        print(f"mas-rukf {ns.command}: error: {err}", file=sys.stderr)
+        return 2
     except (ValueError, KeyError) as err:
         print(f"mas-rukf {ns.command}: error: {err}", file=sys.stderr)
         return 2

@@ -169,6 +169,10 @@ class Renderer:
 
     def __init__(self, render_mode: str | None, size: tuple[int, int] = (720, 400), dpi: int = 100) -> None:
         self.render_mode = check_render_mode(render_mode)
+        if self.render_mode in ("rgb_array", "human"):
+            from .._extras import require
+
+            require(f"render_mode={self.render_mode!r}", ["plots"], ["matplotlib"])
         self.size = size
         self.dpi = dpi
         self._fig: Any = None

@@ -26,17 +26,24 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
-from stable_baselines3.common.vec_env import VecEnv, VecMonitor
-from stable_baselines3.common.vec_env.base_vec_env import (
-    VecEnvIndices,
-    VecEnvObs,
-    VecEnvStepReturn,
-    tile_images,
-)
 
 from ..config import ScenarioConfig
 from .base import DEFAULT_REWARD_MODE, DEFAULT_SCENARIO, OBS_DIM, check_reset_options, check_seed
 from .vector import CovarianceTuningVectorEnv
+
+try:
+    from stable_baselines3.common.vec_env import VecEnv, VecMonitor
+    from stable_baselines3.common.vec_env.base_vec_env import (
+        VecEnvIndices,
+        VecEnvObs,
+        VecEnvStepReturn,
+        tile_images,
+    )
+except ImportError:  # pragma: no cover  (the [rl] extra is not installed)
+    from .._extras import require
+
+    require("mas_rukf_env.envs.sb3 (the Stable-Baselines3 adapter)", ["rl"], ["stable_baselines3", "torch"])
+    raise
 
 __all__ = ["SB3ParameterSharingVecEnv", "make_sb3_env"]
 

@@ -120,3 +120,12 @@ def test_registered_scenario_in_spawned_workers(capfd):
         and "register_scenario" in msg
         and "ScenarioConfig" in msg
     )
+
+
+def test_rendering_without_matplotlib_names_the_extra(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    with pytest.raises(ModuleNotFoundError, match=r"pip install 'mas-rukf-env\[plots\]'"):
+        CovarianceTuningEnv(render_mode="rgb_array", **SHORT)
+    CovarianceTuningEnv(render_mode="ansi", **SHORT).reset(seed=0)  # text needs nothing
