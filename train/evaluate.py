@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from . import selection, stats
+from .figures import DEFAULT_DPI, FIG_FORMATS, check_figure_args, figure_path, save_figure
 
 __all__ = ["BASELINES", "EvaluateArgs", "run_evaluate"]
 
@@ -130,6 +131,12 @@ class EvaluateArgs:
     )
     progress_bar: bool = field(default=True, metadata={"help": "progress bars"})
     torch_threads: int = field(default=1, metadata={"help": "torch threads per process"})
+    fig_format: str = field(
+        default="png", metadata={"help": f"figure file format: {' | '.join(FIG_FORMATS)}"}
+    )
+    dpi: int = field(
+        default=DEFAULT_DPI, metadata={"help": "figure resolution (raster parts of pdf/svg too)"}
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -594,10 +601,12 @@ def _num(v: float, digits: int = 3) -> str:
     return "—" if not np.isfinite(v) else f"{v:.{digits}g}"
 
 
-def _improvement_lines(sel: list[dict[str, Any]], reward: dict[str, str], title: str) -> list[str]:
+def _improvement_lines(
+    sel: list[dict[str, Any]], reward: dict[str, str], title: str, window: str = "0-50 s"
+) -> list[str]:
     lines = [
         "",
-        f"{title} (penalised RMSE 0-50 s, lower is better; paired by evaluation seed and training seed)",
+        f"{title} (penalised RMSE {window}, lower is better; paired by evaluation seed and training seed)",
         "",
         "| X vs Y | reward X / Y | condition | pairs | mean paired difference X - Y (m) "
         "| paired win rate [Wilson 95%] | P(X better than Y) |",
@@ -619,23 +628,27 @@ def markdown_table(
     pois: list[dict[str, Any]],
     penalty: float,
     splits: dict[str, str] | None = None,
+    windows: dict[str, dict[str, str]] | None = None,
 ) -> str:
+    """``windows``: per scenario group, :func:`train.selection.window_labels` of its horizon
+    (default: a 50 s horizon's)."""
     lines = []
     for g in sorted({a["scenario"] for a in aggs}):
+        w = (windows or {}).get(g) or selection.window_labels(50.0)
         lines += [
             f"**{g}** (RMSE in m; a diverged episode counts as {penalty:g} m; 95% CIs: bootstrap over "
             "the evaluation episodes, stratified by condition; over training seeds, then episodes, for a "
             "learner with several training seeds; per-seed range: min and max over training seeds of "
-            "the mean RMSE 0-50 s; peak AEM_true: IQM over episodes of its maximum from the fault "
+            f"the mean RMSE {w['all']}; peak AEM_true: IQM over episodes of its maximum from the fault "
             "window's start on)",
             "",
         ]
         if splits and g in splits:
             lines += [f"Conditions: train = held-out seeds of the training ranges; test: {splits[g]}.", ""]
         lines += [
-            "| condition | tuner | reward | seeds | n | survival | RMSE 0-50 s IQM | RMSE 0-50 s mean "
-            "| per-seed range | RMSE 5-15 s IQM | RMSE 15-50 s IQM | peak AEM_true | AEM_est 50 s "
-            "| REM_est 50 s | return | modal cell | s/episode |",
+            f"| condition | tuner | reward | seeds | n | survival | RMSE {w['all']} IQM | RMSE {w['all']} mean "
+            f"| per-seed range | RMSE {w['fault']} IQM | RMSE {w['settle']} IQM | peak AEM_true | AEM_est {w['end']} "
+            f"| REM_est {w['end']} | return | modal cell | s/episode |",
             "|" + "---|" * 17,
         ]
         for a in (a for a in aggs if a["scenario"] == g):
@@ -657,9 +670,11 @@ def markdown_table(
         vs_base = [p for p in sel if fam.get(p["y"]) == "baseline"]
         vs_learn = [p for p in sel if fam.get(p["y"]) == "learner"]
         if vs_base:
-            lines += _improvement_lines(vs_base, reward, "Learners against the baselines")
+            lines += _improvement_lines(vs_base, reward, "Learners against the baselines", w["all"])
         if vs_learn:
-            lines += _improvement_lines(vs_learn, reward, "Learners against each other, on like rewards only")
+            lines += _improvement_lines(
+                vs_learn, reward, "Learners against each other, on like rewards only", w["all"]
+            )
         lines.append("")
     return "\n".join(lines)
 
@@ -688,7 +703,13 @@ def _color(tuner: str) -> str:
 
 
 def fig_bars(
-    aggs: list[dict[str, Any]], group: str, conditions: tuple[str, ...], penalty: float, path: str
+    aggs: list[dict[str, Any]],
+    group: str,
+    conditions: tuple[str, ...],
+    penalty: float,
+    path: str,
+    window: str = "0-50 s",
+    dpi: int = DEFAULT_DPI,
 ) -> None:
     """IQM (bar) and mean (dot) of the penalised RMSE 0-50 s with 95% CIs, per condition.
 
@@ -727,7 +748,7 @@ def fig_bars(
         ax.set_xlim(0, xmax)
         ax.set_ylim(len(sel) - 0.4, -0.7)
         ax.set_title(f"condition: {c}", fontsize=10)
-        ax.set_xlabel("true position RMSE 0-50 s (m)")
+        ax.set_xlabel(f"true position RMSE {window} (m)")
         ax.grid(alpha=0.3, axis="x")
     axes[0].legend(fontsize=7, loc="lower right")
     fig.suptitle(
@@ -736,11 +757,17 @@ def fig_bars(
         fontsize=10,
     )
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi)
 
 
-def fig_profiles(rows: list[dict[str, Any]], group: str, penalty: float, path: str) -> None:
+def fig_profiles(
+    rows: list[dict[str, Any]],
+    group: str,
+    penalty: float,
+    path: str,
+    window: str = "0-50 s",
+    dpi: int = DEFAULT_DPI,
+) -> None:
     """Performance profiles: fraction of episodes (all conditions) with RMSE 0-50 s <= tau."""
     plt = _plt()
     sel = [r for r in rows if r["scenario"] == group]
@@ -762,17 +789,18 @@ def fig_profiles(rows: list[dict[str, Any]], group: str, penalty: float, path: s
     ]
     ax.set_xticks(ticks, [f"{v:g}" for v in ticks])
     ax.minorticks_off()
-    ax.set_xlabel(r"$\tau$: true position RMSE 0-50 s (m); a diverged episode never counts")
+    ax.set_xlabel(rf"$\tau$: true position RMSE {window} (m); a diverged episode never counts")
     ax.set_ylabel(r"fraction of episodes with RMSE $\leq \tau$")
     ax.set_title(f"{group}: performance profiles (train and test conditions pooled)", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi)
 
 
-def fig_return_vs_rmse(rows: list[dict[str, Any]], group: str, path: str) -> None:
+def fig_return_vs_rmse(
+    rows: list[dict[str, Any]], group: str, path: str, window: str = "0-50 s", dpi: int = DEFAULT_DPI
+) -> None:
     """Per episode: the env return against the true RMSE 0-50 s (survivors), for the tuners that
     run through the env: is a higher return a lower error?"""
     plt = _plt()
@@ -788,17 +816,22 @@ def fig_return_vs_rmse(rows: list[dict[str, Any]], group: str, path: str) -> Non
                            label=f"{tu} ({c})")  # fmt: skip
     ax.set_yscale("log")
     ax.set_xlabel("return: sum over decisions of the env reward (mean over agents)")
-    ax.set_ylabel("true position RMSE 0-50 s (m)")
+    ax.set_ylabel(f"true position RMSE {window} (m)")
     ax.set_title(f"{group}: return against true error, one point per episode", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi)
 
 
 def fig_scan(
-    scan: dict[str, np.ndarray], cfg: Any, best: tuple[int, int], marks: dict[str, str], title: str, path: str
+    scan: dict[str, np.ndarray],
+    cfg: Any,
+    best: tuple[int, int],
+    marks: dict[str, str],
+    title: str,
+    path: str,
+    dpi: int = DEFAULT_DPI,
 ) -> None:
     """Heatmaps over the grid: the env's mean reward per decision with the cell held fixed (what
     a policy trained on that reward climbs) and the true RMSE 0-50 s, the selection metric (what
@@ -812,7 +845,12 @@ def fig_scan(
     q, r = cfg.grid.q_values, cfg.grid.r_values
     panels = (
         (axes[0], scan["reward"], "mean env reward per decision (higher: more reward)", "viridis"),
-        (axes[1], scan["rmse_0_50"], "true position RMSE 0-50 s, survivors (lower: better)", "viridis_r"),
+        (
+            axes[1],
+            scan["rmse_0_50"],
+            f"true position RMSE {selection.window_labels(cfg.plant.horizon)['all']}, survivors (lower: better)",
+            "viridis_r",
+        ),
     )
     for ax, data, label, cmap in panels:
         im = ax.imshow(data, origin="lower", cmap=cmap)
@@ -847,8 +885,7 @@ def fig_scan(
                    title="markers: the learners' modal cells", title_fontsize=8)  # fmt: skip
     fig.suptitle(title + "; red square: best fixed cell", fontsize=10)
     fig.tight_layout(rect=(0, 0.08 if marks else 0, 1, 1))
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path, dpi)
 
 
 def read_monitor(run_dir: str) -> tuple[np.ndarray, np.ndarray]:
@@ -864,7 +901,7 @@ def read_monitor(run_dir: str) -> tuple[np.ndarray, np.ndarray]:
     return np.cumsum(ln), r / np.maximum(ln, 1)
 
 
-def fig_learning_curves(run_dirs: list[str], labels: list[str], path: str) -> None:
+def fig_learning_curves(run_dirs: list[str], labels: list[str], path: str, dpi: int = DEFAULT_DPI) -> None:
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
     for d, lab in zip(run_dirs, labels):
@@ -889,12 +926,16 @@ def fig_learning_curves(run_dirs: list[str], labels: list[str], path: str) -> No
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi)
 
 
 def fig_cells(
-    trajs: dict[str, dict[str, Any]], best: tuple[int, int], true_cell: str, title: str, path: str
+    trajs: dict[str, dict[str, Any]],
+    best: tuple[int, int],
+    true_cell: str,
+    title: str,
+    path: str,
+    dpi: int = DEFAULT_DPI,
 ) -> None:
     """Chosen cells over time (mean over agents, band: min-max over agents) of the tuners in
     ``trajs``, against the best fixed cell and the cell nearest the episode's true noise."""
@@ -921,8 +962,7 @@ def fig_cells(
     axes[1].set_xlabel("t (s)")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1059,6 +1099,7 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
         raise ValueError(f"seeds={args.seeds!r}: must be >= 1")
     if args.protocol and args.quick:
         raise ValueError("protocol and quick: choose one")
+    check_figure_args(args.fig_format, args.dpi)
     training: dict[str, Any] = {}
     if args.protocol:
         run_dirs, training = train_learners(args, args.learners, args.train_seeds, args.budget)
@@ -1095,6 +1136,11 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
     run_names = {r.run_dir: f"{base[r.run_dir]}@{r.args.seed}" for r in runs}
     splits = {
         g: split_description(condition_config(i["scenario"], i["overrides"], "test"))
+        for g, i in groups.items()
+    }
+    # the RMSE windows of each group's horizon, for the labels of tables and figures
+    windows = {
+        g: selection.window_labels(condition_config(i["scenario"], i["overrides"], "train").plant.horizon)
         for g, i in groups.items()
     }
     mre.simulate(mre.get_scenario("default/uncertain-dynamics", plant__horizon=0.1), "nominal")  # compile
@@ -1169,21 +1215,22 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
     _write_csv(os.path.join(args.out, "summary.csv"), aggs)
     if pois:
         _write_csv(os.path.join(args.out, "improvement.csv"), pois)
-    table = markdown_table(aggs, pois, args.penalty_rmse, splits)
+    table = markdown_table(aggs, pois, args.penalty_rmse, splits, windows)
     with open(os.path.join(args.out, "table.md"), "w") as f:
         f.write(table + "\n")
     figures = []
     learner_prefixes = (*DEEP_RL, "tabular")
     for g in groups:
         slug = _slug(g)
-        p = os.path.join(args.out, f"bars_{slug}.png")
-        fig_bars(aggs, g, tuple(args.conditions), args.penalty_rmse, p)
+        win, fmt, dpi = windows[g]["all"], args.fig_format, args.dpi
+        p = figure_path(args.out, f"bars_{slug}", fmt)
+        fig_bars(aggs, g, tuple(args.conditions), args.penalty_rmse, p, win, dpi)
         figures.append(p)
-        p = os.path.join(args.out, f"return_vs_rmse_{slug}.png")
-        fig_return_vs_rmse(rows, g, p)
+        p = figure_path(args.out, f"return_vs_rmse_{slug}", fmt)
+        fig_return_vs_rmse(rows, g, p, win, dpi)
         figures.append(p)
-        p = os.path.join(args.out, f"profiles_{slug}.png")
-        fig_profiles(rows, g, args.penalty_rmse, p)
+        p = figure_path(args.out, f"profiles_{slug}", fmt)
+        fig_profiles(rows, g, args.penalty_rmse, p, win, dpi)
         figures.append(p)
         cond = "test" if "test" in args.conditions else args.conditions[0]
         first = [r for r in rows if r["scenario"] == g and r["condition"] == cond and "trajectory" in r]
@@ -1193,7 +1240,7 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
             if r["tuner"].split("-")[0] in (*learner_prefixes, "heuristic")
         }
         if keep and g in best:
-            p = os.path.join(args.out, f"cells_{slug}.png")
+            p = figure_path(args.out, f"cells_{slug}", fmt)
             ref = first[0]
             fig_cells(
                 keep,
@@ -1202,20 +1249,21 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
                 f"{g}, {cond} condition, seed {ref['seed']} (log10 r_true = {ref['log10_r_true']:.2f}): "
                 "chosen cells (line: mean over agents, band: range; learners: first training seed)",
                 p,
+                dpi,
             )
             figures.append(p)
         if g in scans:
-            p = os.path.join(args.out, f"scan_{slug}.png")
+            p = figure_path(args.out, f"scan_{slug}", fmt)
             modal = {
                 a["tuner"]: a["cell_mode"] for a in aggs if a["scenario"] == g and a["condition"] == "all"
             }
             marks = {t: c for t, c in modal.items() if c and t.split("-")[0] in learner_prefixes}
             fig_scan(scans[g], condition_config(groups[g]["scenario"], groups[g]["overrides"], "train"), best[g], marks,
-                     f"{g}: fixed cells on the training distribution ({args.scan_seeds} seeds per cell)", p)  # fmt: skip
+                     f"{g}: fixed cells on the training distribution ({args.scan_seeds} seeds per cell)", p, dpi)  # fmt: skip
             figures.append(p)
     if runs:
-        p = os.path.join(args.out, "learning_curves.png")
-        fig_learning_curves([r.run_dir for r in runs], [run_names[r.run_dir] for r in runs], p)
+        p = figure_path(args.out, "learning_curves", args.fig_format)
+        fig_learning_curves([r.run_dir for r in runs], [run_names[r.run_dir] for r in runs], p, args.dpi)
         figures.append(p)
     wall = time.perf_counter() - t_start
     by_label: dict[str, list[str]] = {}

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from .figures import DEFAULT_DPI, FIG_FORMATS, check_figure_args, figure_path, save_figure
 from .selection import best_fixed_cell, fault_window
 
 __all__ = ["ESTIMATORS", "ReproduceArgs", "bootstrap_ci", "run_reproduce"]
@@ -65,6 +66,12 @@ class ReproduceArgs:
     out: str = field(default="results/reproduce", metadata={"help": "output folder for figures, CSV, JSON"})
     workers: int = field(default=2, metadata={"help": "worker processes"})
     docs: bool = field(default=False, metadata={"help": "also write docs/results.md and docs/figures/"})
+    fig_format: str = field(
+        default="png", metadata={"help": f"figure file format: {' | '.join(FIG_FORMATS)}"}
+    )
+    dpi: int = field(
+        default=DEFAULT_DPI, metadata={"help": "figure resolution (raster parts of pdf/svg too)"}
+    )
     seed_offset: int = field(
         default=1000,
         metadata={"help": "evaluation seeds are offset+0..offset+n-1 (training and scan seeds come before)"},
@@ -298,7 +305,7 @@ def _plt():
     return plt
 
 
-def fig_errors(series: dict, title: str, path: str) -> None:
+def fig_errors(series: dict, title: str, path: str, dpi: int = DEFAULT_DPI) -> None:
     """Figures 3/4: e_x_hat = x_hat - x0 per agent (the paper's panels) plus the true errors."""
     plt = _plt()
     t = np.array(series["t"])
@@ -323,11 +330,10 @@ def fig_errors(series: dict, title: str, path: str) -> None:
         ax.set_xlabel("t (s)")
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi)
 
 
-def fig_metrics(series_by_est: dict[str, dict], title: str, path: str) -> None:
+def fig_metrics(series_by_est: dict[str, dict], title: str, path: str, dpi: int = DEFAULT_DPI) -> None:
     """Figures 5-7: AEM_est and REM_est per estimator, plus true AEM, REM and RMSE."""
     plt = _plt()
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
@@ -350,11 +356,10 @@ def fig_metrics(series_by_est: dict[str, dict], title: str, path: str) -> None:
         ax.set_xlabel("t (s)")
     fig.suptitle(title + " (seed 0; a curve that stops lost the plant)")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi)
 
 
-def fig_scan(scan: dict[str, np.ndarray], cfg: Any, title: str, path: str) -> None:
+def fig_scan(scan: dict[str, np.ndarray], cfg: Any, title: str, path: str, dpi: int = DEFAULT_DPI) -> None:
     plt = _plt()
     rmse, surv = scan["rmse"], scan["survival"]
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
@@ -385,8 +390,7 @@ def fig_scan(scan: dict[str, np.ndarray], cfg: Any, title: str, path: str) -> No
         fig.colorbar(im, ax=ax)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -397,6 +401,7 @@ def run_reproduce(args: ReproduceArgs) -> dict:
     import mas_rukf_env as mre
 
     t_start = time.perf_counter()
+    check_figure_args(args.fig_format, args.dpi)
     for e in args.estimators:
         if e not in ESTIMATORS:
             raise ValueError(f"estimators: {e!r} is not one of {ESTIMATORS}")
@@ -443,7 +448,8 @@ def run_reproduce(args: ReproduceArgs) -> dict:
             scans[sc],
             mre.get_scenario(sc),
             f"{sc}: fixed-cell scan ({args.scan_seeds} seeds)",
-            os.path.join(args.out, f"scan_{sc.replace('/', '_').replace('+', '_')}.png"),
+            figure_path(args.out, f"scan_{sc.replace('/', '_').replace('+', '_')}", args.fig_format),
+            args.dpi,
         )
 
     # 2. tabular-Q warm start (training seeds 200..)
@@ -488,15 +494,18 @@ def run_reproduce(args: ReproduceArgs) -> dict:
         fam = fam if not meas else f"{fam}+{meas}"
         series = {r["estimator"]: r["series"] for r in rows if r["scenario"] == sc and "series" in r}
         n = {"uncertain-dynamics": 5, "comm-uncertainty": 6, "comm-delay": 7}[fault]
-        p = os.path.join(args.out, f"fig{n}_{fam.replace('+', '_')}_{fault}.png")
-        fig_metrics(series, f"Fig. {n} ({fam}/*): {FIG_TITLES[fault]}", p)
+        p = figure_path(args.out, f"fig{n}_{fam.replace('+', '_')}_{fault}", args.fig_format)
+        fig_metrics(series, f"Fig. {n} ({fam}/*): {FIG_TITLES[fault]}", p, args.dpi)
         figures.append(p)
         if fault == "uncertain-dynamics":
             for num, est in ((3, "aukf"), (4, "rukf-literal" if fam.startswith("paper") else "rukf-safe")):
                 if est in series:
-                    p = os.path.join(args.out, f"fig{num}_{fam.replace('+', '_')}_{est}.png")
+                    p = figure_path(args.out, f"fig{num}_{fam.replace('+', '_')}_{est}", args.fig_format)
                     fig_errors(
-                        series[est], f"Fig. {num} ({fam}/*): estimation errors, {est}, uncertain dynamics", p
+                        series[est],
+                        f"Fig. {num} ({fam}/*): estimation errors, {est}, uncertain dynamics",
+                        p,
+                        args.dpi,
                     )
                     figures.append(p)
     flat = [{k: v for k, v in r.items() if k not in ("series", "q_table")} for r in rows]

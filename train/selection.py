@@ -34,6 +34,7 @@ __all__ = [
     "cell_scores",
     "fault_window",
     "settle_window",
+    "window_labels",
 ]
 
 FAULT_WINDOW = (5.0, 15.0)  # the Table-1 dynamics fault (5-10 s) and the recovery after it
@@ -49,6 +50,21 @@ def fault_window(horizon: float) -> tuple[float, float]:
     if horizon >= FAULT_WINDOW[1]:
         return FAULT_WINDOW
     return 0.1 * horizon, 0.3 * horizon
+
+
+def window_labels(horizon: float) -> dict[str, str]:
+    """Labels of the windows actually used for an episode of ``horizon`` seconds: ``all`` (0 to
+    the horizon), ``fault`` (:func:`fault_window`), ``settle`` (:func:`settle_window`) and ``end``
+    (the final time). The metric names (``rmse_0_50``, ``rmse_5_15``, ``rmse_15_50``,
+    ``aem_est_50``) keep the 50 s horizon's numbers; tables and figures print these labels."""
+    f0, f1 = fault_window(horizon)
+    s0, s1 = settle_window(horizon)
+    return {
+        "all": f"0-{horizon:g} s",
+        "fault": f"{f0:g}-{f1:g} s",
+        "settle": f"{s0:g}-{s1:g} s",
+        "end": f"{horizon:g} s",
+    }
 
 
 @dataclass(frozen=True)

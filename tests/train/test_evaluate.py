@@ -243,9 +243,11 @@ def test_evaluate_pipeline(runs: Path, tmp_path: Path) -> None:
         assert key[("hindsight-best fixed (ceiling)", c, s)] <= key[(bf, c, s)] + 1e-12
     table = (out / "table.md").read_text()
     assert "ppo-shared vs tabular-q (frozen)" in table and "| all | tabular-q (online) |" in table
-    assert "RMSE 5-15 s IQM" in table and "peak AEM_true" in table and "test split shifts" in table
+    # the windows of the 2 s horizon (selection.window_labels), not the 50 s ones
+    assert "RMSE 0.2-0.6 s IQM" in table and "peak AEM_true" in table and "test split shifts" in table
     header = next(ln for ln in table.splitlines() if ln.startswith("| condition |"))
-    assert header.index("RMSE 0-50 s") < header.index("RMSE 5-15 s") < header.index("RMSE 15-50 s")
+    assert header.index("RMSE 0-2 s") < header.index("RMSE 0.2-0.6 s") < header.index("RMSE 0.6-2 s")
+    assert "15-50" not in table and "0-50 s" not in table
     assert "ppo-shared vs rukf (untrained, online)" in table
     for fig in ("bars", "profiles", "cells", "return_vs_rmse"):
         assert (out / f"{fig}_default_uncertain-dynamics__plant__horizon_2_0.png").stat().st_size > 1000
