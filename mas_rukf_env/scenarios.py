@@ -141,9 +141,11 @@ def get_scenario(name: str | ScenarioConfig, **overrides: Any) -> ScenarioConfig
         elif key in section_names:
             top[key] = value
         else:
+            # Python's own wording (TorchRL's GymEnv matches "unexpected keyword argument 'frameskip'")
             raise UnknownArgumentError(
-                f"unexpected keyword argument {key}={value!r}: neither an argument of the environment "
-                f"nor a scenario override ('section__field', sections: {sorted(section_names - {'name'})})"
+                f"got an unexpected keyword argument {key!r} ({key}={value!r}): neither an argument of "
+                f"the environment nor a scenario override ('section__field', sections: "
+                f"{sorted(section_names - {'name'})})"
             )
     for sec, vals in sections.items():
         base = top.get(sec, getattr(cfg, sec))

@@ -31,7 +31,8 @@ FRONT_ENDS = {
 @pytest.mark.parametrize("front", FRONT_ENDS)
 def test_unknown_keyword_is_a_type_error_and_a_value_error(front):
     make = FRONT_ENDS[front]
-    with pytest.raises(TypeError, match=r"frameskip=1"):
+    # the words TorchRL's GymEnv looks for before it retries without frameskip
+    with pytest.raises(TypeError, match=r"unexpected keyword argument 'frameskip' \(frameskip=1\)"):
         make(frameskip=1, **SHORT)
     with pytest.raises(ValueError, match=r"frameskip=1"):  # what callers caught before
         make(frameskip=1, **SHORT)
@@ -49,7 +50,9 @@ def test_torchrl_style_retry_without_frameskip():
     def make(env_id, **kwargs):
         try:
             return gym.make(env_id, frameskip=1, **kwargs)
-        except TypeError:
+        except TypeError as err:  # torchrl/envs/libs/gym.py, GymEnv._build_env
+            if "unexpected keyword argument 'frameskip'" not in str(err):
+                raise
             return gym.make(env_id, **kwargs)
 
     env = make(mre.ENV_ID, **SHORT)
