@@ -7,7 +7,7 @@ observation is in ``infos["final_obs"]``, so a time-limit truncation is bootstra
 V(final_obs) (CleanRL's default loop treats it as a termination). The action space is
 ``MultiDiscrete([5] * A)`` per sub-env: one categorical head per agent.
 
-    python examples/cleanrl_ppo.py                      # ~200k agent-decisions, a few minutes
+    python examples/cleanrl_ppo.py    # 30 iterations, 30720 env steps (184k agent-decisions), ~15 s
     MAS_RUKF_EXAMPLES_QUICK=1 python examples/cleanrl_ppo.py   # smoke run (CI)
 """
 

@@ -4,8 +4,9 @@
   :func:`raw_env` (AEC).
 * :class:`CovarianceTuningEnv` (Gymnasium, centralised), ``"mas_rukf_env/CovarianceTuning-v0"``.
 * :class:`CovarianceTuningVectorEnv` (native Gymnasium ``VectorEnv``).
-* :class:`SB3ParameterSharingVecEnv`, :func:`make_sb3_env` (Stable-Baselines3; imported lazily
-  because it imports torch).
+* :class:`~mas_rukf_env.envs.sb3.SB3ParameterSharingVecEnv`, :func:`~mas_rukf_env.envs.sb3.make_sb3_env`
+  (Stable-Baselines3, the ``[rl]`` extra): attributes of this package loaded on first use (they
+  import torch), so not in ``__all__``; or import them from :mod:`mas_rukf_env.envs.sb3`.
 """
 
 from __future__ import annotations
@@ -36,11 +37,9 @@ __all__ = [
     "CovarianceTuningEnv",
     "CovarianceTuningVectorEnv",
     "MasRukfParallelEnv",
-    "SB3ParameterSharingVecEnv",
     "TuningCore",
     "env",
     "make_config",
-    "make_sb3_env",
     "parallel_env",
     "raw_env",
 ]
