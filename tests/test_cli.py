@@ -149,3 +149,13 @@ def test_missing_extra_is_a_clear_error(cmd, extra, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert err.startswith(f"mas-rukf {cmd}: error: mas-rukf {cmd} needs ")
     assert f"pip install 'mas-rukf-env[{extra}]'" in err
+
+
+def test_training_without_tensorboard_logs_the_rest(monkeypatch, capsys):
+    import sys
+
+    from train.train import _has_tensorboard
+
+    monkeypatch.setitem(sys.modules, "tensorboard", None)  # [rl] without [tensorboard]
+    assert _has_tensorboard() is False
+    assert "pip install 'mas-rukf-env[tensorboard]'" in capsys.readouterr().out

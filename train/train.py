@@ -343,6 +343,16 @@ def latest_checkpoint(run_dir: str) -> dict[str, Any] | None:
 # the run: folder, evaluation history, checkpoints, timing
 
 
+def _has_tensorboard() -> bool:
+    """TensorBoard logs need the [tensorboard] extra; without it a run logs the rest and says so."""
+    from mas_rukf_env._extras import missing
+
+    if missing(["tensorboard"]):
+        print("TensorBoard logs off: tensorboard is not installed (pip install 'mas-rukf-env[tensorboard]')")
+        return False
+    return True
+
+
 class _Run:
     """Everything a training session writes into its run folder."""
 
@@ -356,7 +366,7 @@ class _Run:
         self.cfg_eval = make_config(args.scenario, True, "test", **self.overrides)
         self.ckpt_dir = os.path.join(run_dir, "checkpoints")
         self.monitor_path = os.path.join(run_dir, "monitor", "train.monitor.csv")
-        self.tb_dir = os.path.join(run_dir, "tb") if args.tensorboard else None
+        self.tb_dir = os.path.join(run_dir, "tb") if args.tensorboard and _has_tensorboard() else None
         os.makedirs(self.ckpt_dir, exist_ok=True)
         os.makedirs(os.path.dirname(self.monitor_path), exist_ok=True)
         self.evals: dict[str, list] = {
