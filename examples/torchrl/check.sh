@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Build .venv-torchrl (TorchRL pins its own tensordict; with the CPU torch 2.13.0 pip resolves
-# torchrl 0.11.1) and run the TorchRL example. Not part of `make test`: it needs the network.
+# Build .venv-torchrl (the package, the CPU torch 2.13.0 and torchrl; pip resolves torchrl 0.15.0)
+# and run the TorchRL example. `make test` runs the example in .venv, where [dev] installs torchrl.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 if [ ! -x .venv-torchrl/bin/python ]; then

@@ -1,7 +1,7 @@
 """TorchRL: the Gymnasium env through ``GymEnv`` (by its id) and ``GymWrapper``, the PettingZoo env
 through ``PettingZooWrapper``; each passes TorchRL's ``check_env_specs`` and runs a rollout.
 
-Runs in its own environment (TorchRL pins its own tensordict)::
+TorchRL is in the ``[dev]`` extra (``tests/test_examples.py`` runs this); elsewhere::
 
     examples/torchrl/check.sh          # builds .venv-torchrl, runs this
 
