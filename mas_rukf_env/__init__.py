@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import gymnasium
 
+from ._version import __version__
 from .config import (
     AUKFConfig,
     ControllerConfig,
@@ -27,11 +28,11 @@ from .config import (
     ScenarioConfig,
     TuningConfig,
 )
+from .core._jit import cache_info
 from .envs.parallel import env, parallel_env, raw_env
+from .errors import UnknownArgumentError
 from .scenarios import get_scenario, list_scenarios, register_scenario
 from .simulate import SimResult, simulate
-
-__version__ = "0.1.0"
 
 ENV_ID = "mas_rukf_env/CovarianceTuning-v0"
 if ENV_ID not in gymnasium.registry:
@@ -56,7 +57,9 @@ __all__ = [
     "ScenarioConfig",
     "SimResult",
     "TuningConfig",
+    "UnknownArgumentError",
     "__version__",
+    "cache_info",
     "env",
     "get_scenario",
     "list_scenarios",

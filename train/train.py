@@ -789,6 +789,16 @@ def _checkpoint_files(run_dir: str) -> list[str]:
 # the run: folder, evaluation history, checkpoints, timing
 
 
+def _has_tensorboard() -> bool:
+    """TensorBoard logs need the [tensorboard] extra; without it a run logs the rest and says so."""
+    from mas_rukf_env._extras import missing
+
+    if missing(["tensorboard"]):
+        print("TensorBoard logs off: tensorboard is not installed (pip install 'mas-rukf-env[tensorboard]')")
+        return False
+    return True
+
+
 class _Run:
     """Everything a training session writes into its (locked) run folder."""
 
@@ -800,7 +810,7 @@ class _Run:
         self.cfg_eval = cfg_eval
         self.ckpt_dir = os.path.join(run_dir, "checkpoints")
         self.monitor_path = os.path.join(run_dir, "monitor", "train.monitor.csv")
-        self.tb_dir = os.path.join(run_dir, "tb") if args.tensorboard else None
+        self.tb_dir = os.path.join(run_dir, "tb") if args.tensorboard and _has_tensorboard() else None
         self.evals: dict[str, list] = {
             k: [] for k in ("timesteps", "results", "ep_lengths", "rmse", "survived")
         }
@@ -1081,7 +1091,12 @@ def make_base_env(args: TrainArgs, cfg: Any) -> Any:
     mode = str(args.action_mode)
     # the memory was checked for the whole run (_check_run_memory), with the run's limit
     return make_sb3_env(
-        cfg, num_envs=args.num_envs, action_mode=mode, reward_mode=args.reward_mode, max_memory_gb=1e9
+        cfg,
+        num_envs=args.num_envs,
+        action_mode=mode,
+        reward_mode=args.reward_mode,
+        max_memory_gb=1e9,
+        monitor=False,  # _EnvChain adds its own VecMonitor
     )
 
 
