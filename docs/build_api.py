@@ -17,21 +17,25 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def modules(package: str = "mas_rukf_env") -> list[str]:
-    """The module specifications for pdoc: the package, plus every module whose parent package
-    defines ``__all__`` (pdoc then documents the listed names only and does not descend into
-    that parent's submodules itself)."""
+    """The module specifications for pdoc: the package and its subpackages (including
+    ``mas_rukf_env.agents`` and ``.train``, which a checkout keeps outside the package folder),
+    plus every module whose parent package defines ``__all__`` (pdoc then documents the listed
+    names only and does not descend into that parent's submodules itself)."""
     import importlib
 
-    pkg = importlib.import_module(package)
-    names = [package]
-    for info in pkgutil.walk_packages(pkg.__path__, prefix=package + "."):
-        parent_name, _, short = info.name.rpartition(".")
-        parent = importlib.import_module(parent_name)
-        listed = getattr(parent, "__all__", None)
-        if short.startswith("_") or listed is None or short in listed:
-            continue  # private, reached by pdoc's own descent, or already named by the parent
-        if parent_name == package or parent_name in names:
-            names.append(info.name)
+    from mas_rukf_env._source_tree import SUBPACKAGES
+
+    names = [package] + [f"{package}.{sub}" for sub in SUBPACKAGES]
+    for top in list(names):
+        pkg = importlib.import_module(top)
+        for info in pkgutil.walk_packages(pkg.__path__, prefix=top + "."):
+            parent_name, _, short = info.name.rpartition(".")
+            parent = importlib.import_module(parent_name)
+            listed = getattr(parent, "__all__", None)
+            if short.startswith("_") or listed is None or short in listed or info.name in names:
+                continue  # private, reached by pdoc's own descent, or already named
+            if parent_name in names:
+                names.append(info.name)
     return names
 
 

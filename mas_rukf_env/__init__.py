@@ -8,12 +8,20 @@ Public API::
     res = mre.simulate(cfg, estimator="rukf", seed=0)
     par = mre.parallel_env(scenario="paper/comm-delay", action_mode="move")   # PettingZoo
     env = gymnasium.make("mas_rukf_env/CovarianceTuning-v0", action_mode="cell")
+
+Subpackages: :mod:`mas_rukf_env.envs` (the environments), :mod:`mas_rukf_env.core` (the compiled
+closed loop), :mod:`mas_rukf_env.agents` (built-in tuners), :mod:`mas_rukf_env.train` (the
+``mas-rukf`` command line; the repository keeps these two in its top-level ``agents/`` and
+``train/`` folders).
 """
 
 from __future__ import annotations
 
+from pathlib import Path as _Path
+
 import gymnasium
 
+from . import _source_tree
 from ._version import __version__
 from .config import (
     AUKFConfig,
@@ -33,6 +41,8 @@ from .envs.parallel import env, parallel_env, raw_env
 from .errors import UnknownArgumentError
 from .scenarios import get_scenario, list_scenarios, register_scenario
 from .simulate import SimResult, simulate
+
+_source_tree.install(_Path(__file__).resolve().parent)  # mas_rukf_env.agents/.train in a checkout
 
 ENV_ID = "mas_rukf_env/CovarianceTuning-v0"
 if ENV_ID not in gymnasium.registry:

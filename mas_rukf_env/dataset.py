@@ -73,7 +73,7 @@ def fault_signals(cfg: ScenarioConfig, t: np.ndarray, scale: float = 1.0) -> tup
 
 
 def _tuner(estimator: str) -> Any:
-    from agents import FixedCellTuner, NisBandTuner, TabularQTuner
+    from mas_rukf_env.agents import FixedCellTuner, NisBandTuner, TabularQTuner
 
     if estimator == "rukf":
         return TabularQTuner(), "move"

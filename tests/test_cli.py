@@ -5,8 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
-
-from train.cli import main
+from mas_rukf_env.train.cli import main
 
 
 def test_help_lists_commands(capsys):
@@ -97,7 +96,7 @@ def test_warmup_fills_an_empty_cache_for_the_next_process(tmp_path):
     import sys
 
     env = {**os.environ, "MAS_RUKF_CACHE_DIR": str(tmp_path)}
-    cmd = [sys.executable, "-m", "train.cli", "warmup"]
+    cmd = [sys.executable, "-m", "mas_rukf_env.train.cli", "warmup"]
     first = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900, check=True).stdout
     assert str(tmp_path) in first and " 0 signatures compiled" not in first
     second = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900, check=True).stdout
@@ -154,7 +153,7 @@ def test_missing_extra_is_a_clear_error(cmd, extra, monkeypatch, capsys):
 def test_training_without_tensorboard_logs_the_rest(monkeypatch, capsys):
     import sys
 
-    from train.train import _has_tensorboard
+    from mas_rukf_env.train.train import _has_tensorboard
 
     monkeypatch.setitem(sys.modules, "tensorboard", None)  # [rl] without [tensorboard]
     assert _has_tensorboard() is False

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mas_rukf_env.train.cli import main
 
 import mas_rukf_env as mre
 from mas_rukf_env.dataset import SCHEMA, export_dataset, load_dataset
-from train.cli import main
 
 
 def test_round_trip_schema_and_contents(tmp_path):

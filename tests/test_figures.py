@@ -5,10 +5,9 @@ from __future__ import annotations
 import struct
 
 import pytest
-
-from train import selection
-from train.evaluate import markdown_table
-from train.figures import check_figure_args, figure_path, save_figure
+from mas_rukf_env.train import selection
+from mas_rukf_env.train.evaluate import markdown_table
+from mas_rukf_env.train.figures import check_figure_args, figure_path, save_figure
 
 
 def _png_size(path) -> tuple[int, int]:

@@ -6,9 +6,8 @@ import json
 import os
 
 import pytest
-
-from train.cli import main
-from train.sweep import expand, load_config
+from mas_rukf_env.train.cli import main
+from mas_rukf_env.train.sweep import expand, load_config
 
 
 def _write(tmp_path, cfg):

@@ -7,7 +7,7 @@ Reads top to bottom:
    reward) and different training seeds are *one* tuner: its intervals cover the training
    seeds as well as the evaluation episodes;
 2. per scenario, a fixed-cell scan on the *training* distribution picks the best fixed cell by
-   the rule of :mod:`train.selection` (survival, then whole-episode true RMSE, then time lost to
+   the rule of :mod:`mas_rukf_env.train.selection` (survival, then whole-episode true RMSE, then time lost to
    divergence, then the cell index), the same rule as ``mas-rukf reproduce``;
 3. every tuner runs the same evaluation seeds under each condition, so that all tuners see the
    same episode noise for a seed and every comparison is paired: ``train`` (held-out seeds of
@@ -21,7 +21,7 @@ Reads top to bottom:
    episode (0-50 s, the primary metric), the fault window (5-15 s) and after settling
    (15-50 s), with 95 % intervals (a stratified bootstrap over the evaluation episodes; for a
    tuner with several training seeds a hierarchical bootstrap, training seeds then the shared
-   evaluation episodes, :func:`train.stats.hierarchical_bootstrap_ci`), the spread of the
+   evaluation episodes, :func:`mas_rukf_env.train.stats.hierarchical_bootstrap_ci`), the spread of the
    per-training-seed means, survival, the peak true AEM, AEM_est/REM_est at the end, return,
    chosen cells, wall time. Paired comparisons on the penalised 0-50 s RMSE: every learner
    against every baseline, and learners against each other only when they were trained on the
@@ -227,7 +227,7 @@ def _peak(series: np.ndarray, t: np.ndarray, t0: float) -> float:
 def episode_metrics(res: Any, cfg: Any, penalty: float, is_policy: bool) -> dict[str, Any]:
     """The per-episode metrics of a :class:`~mas_rukf_env.simulate.SimResult`.
 
-    RMSE windows (:mod:`train.selection`): ``0_50`` the whole episode, ``5_15`` the fault window,
+    RMSE windows (:mod:`mas_rukf_env.train.selection`): ``0_50`` the whole episode, ``5_15`` the fault window,
     ``15_50`` after settling; ``*_pen`` count a diverged episode with ``penalty``. The peak true
     AEM is over the whole episode (``aem_true_peak``; its start is the initial condition's
     transient, the same for every tuner) and from the fault window's start on
@@ -272,7 +272,7 @@ def episode_metrics(res: Any, cfg: Any, penalty: float, is_policy: bool) -> dict
 
 
 def hindsight_best(cfg: Any, seed: int, penalty: float) -> tuple[Any, tuple[int, int]]:
-    """The episode ``seed`` of ``cfg`` with every fixed cell; the best by :mod:`train.selection`
+    """The episode ``seed`` of ``cfg`` with every fixed cell; the best by :mod:`mas_rukf_env.train.selection`
     on this one episode (the lowest penalised 0-50 s RMSE). Returns ``(result, cell)``."""
     import mas_rukf_env as mre
 
@@ -308,7 +308,7 @@ def _episode_job(job: dict[str, Any]) -> dict[str, Any]:
         res = run_policy(cfg, tuner, job["seed"], reward_mode=run.args.reward_mode)
         policy = True
     elif kind == "heuristic":
-        from agents.heuristic import NisBandTuner
+        from mas_rukf_env.agents.heuristic import NisBandTuner
 
         res = run_policy(cfg, NisBandTuner(), job["seed"])
         policy = True
@@ -357,14 +357,15 @@ def _pmap(fn: Any, jobs: list[dict[str, Any]], workers: int, threads: int, desc:
 
 
 def best_fixed_cell(rows: list[dict[str, Any]], shape: tuple[int, int], horizon: float) -> tuple[int, int]:
-    """The best cell of a scan: :func:`train.selection.best_fixed_cell` (one rule for every command)."""
+    """The best cell of a scan: :func:`mas_rukf_env.train.selection.best_fixed_cell` (one rule for every command)."""
     return selection.best_fixed_cell(rows, shape, horizon)
 
 
 def _scan_job(job: dict[str, Any]) -> dict[str, Any]:
     """One episode of a fixed cell through the env (the output filter's trajectory is exactly
     ``simulate(cfg, "fixed:i,j")``'s), so that the scan also measures the env's reward there."""
-    from agents.baselines import FixedCellTuner
+    from mas_rukf_env.agents.baselines import FixedCellTuner
+
     from mas_rukf_env.policy_runner import run_policy
 
     cfg = condition_config(job["scenario"], job["overrides"], "train")
@@ -630,7 +631,7 @@ def markdown_table(
     splits: dict[str, str] | None = None,
     windows: dict[str, dict[str, str]] | None = None,
 ) -> str:
-    """``windows``: per scenario group, :func:`train.selection.window_labels` of its horizon
+    """``windows``: per scenario group, :func:`mas_rukf_env.train.selection.window_labels` of its horizon
     (default: a 50 s horizon's)."""
     lines = []
     for g in sorted({a["scenario"] for a in aggs}):

@@ -2,7 +2,7 @@
 
 Reads top to bottom:
 1. a fixed-cell scan of the grid per scenario (RMSE and survival per cell, heatmaps) that also
-   picks the best fixed cell by the rule of :mod:`train.selection` (survival, then whole-episode
+   picks the best fixed cell by the rule of :mod:`mas_rukf_env.train.selection` (survival, then whole-episode
    true RMSE, then time lost to divergence, then the cell index; the rule of
    ``mas-rukf evaluate`` too);
 2. a tabular-Q warm start per scenario: the safe learner trained over a few episodes;
@@ -101,7 +101,7 @@ def estimator_setup(name: str, cfg: Any, best_cell: tuple[int, int] | None) -> t
             cfg, tuning__mode="safe", tuning__reward="log-ratio", tuning__probe="random-move"
         ), "rukf"
     if name == "heuristic":
-        from agents.heuristic import NisBandTuner
+        from mas_rukf_env.agents.heuristic import NisBandTuner
 
         return cfg, NisBandTuner()
     raise ValueError(f"estimator {name!r}: must be one of {ESTIMATORS}")

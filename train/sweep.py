@@ -12,7 +12,7 @@ Cartesian product of its ``grid`` into jobs of one ``mas-rukf`` sub-command::
        {"command": "simulate", "grid": {"estimator": ["rukf", "aukf"], "seed": [0, 1]}}
      ]}
 
-Every job runs as its own process (``python -m train.cli COMMAND ...``) and writes into its own
+Every job runs as its own process (``python -m mas_rukf_env.train.cli COMMAND ...``) and writes into its own
 folder ``<out>/<job name>/`` (``train`` gets ``--runs-dir``/``--run-name``, ``simulate``
 ``--json-out``, ``reproduce`` ``--out``), with its log. A job that succeeds gets a ``DONE.json``
 marker (written atomically); re-running a sweep skips jobs that have one. A failed job is retried
@@ -146,7 +146,7 @@ def run_job(job: Job, folder: str, retries: int = 1, timeout: float = 0.0) -> di
         with open(log, "w") as lf:
             try:
                 rc = subprocess.run(
-                    [sys.executable, "-m", "train.cli", *job.argv(folder)],
+                    [sys.executable, "-m", "mas_rukf_env.train.cli", *job.argv(folder)],
                     stdout=lf,
                     stderr=subprocess.STDOUT,
                     timeout=timeout or None,

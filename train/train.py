@@ -17,7 +17,7 @@ Reads top to bottom:
    *test* split (``evaluations.npz``);
 5. save the final model and ``timing.json``.
 
-``--algo tabular-q`` runs :class:`agents.tabular_q.TabularQTuner` over whole training episodes
+``--algo tabular-q`` runs :class:`mas_rukf_env.agents.tabular_q.TabularQTuner` over whole training episodes
 (its tables carry across episodes) through the same run-folder machinery. ``--wiring safe`` (the
 default) trains every learner under the safe RUKF wiring (:data:`SAFE_WIRING`, what the
 ``default/*`` presets use; for ``paper/*`` it becomes part of the run's scenario overrides).
@@ -755,9 +755,8 @@ def _restore_rng(model: Any, st: dict[str, Any]) -> None:
 
 
 def _callbacks(run: _Run, chain: _EnvChain, total: int) -> Any:
+    from mas_rukf_env.agents.sb3_policy import SB3PolicyTuner
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
-
-    from agents.sb3_policy import SB3PolicyTuner
 
     args = run.args
 
@@ -928,9 +927,9 @@ def _train_sb3(run: _Run, ckpt: dict[str, Any] | None) -> dict[str, Any]:
 
 
 def _train_tabular(run: _Run, ckpt: dict[str, Any] | None) -> dict[str, Any]:
+    from mas_rukf_env.agents.tabular_q import TabularQTuner, load_q_tables, save_q_tables
     from stable_baselines3.common.logger import configure
 
-    from agents.tabular_q import TabularQTuner, load_q_tables, save_q_tables
     from mas_rukf_env.envs.parallel import MasRukfParallelEnv
 
     args = run.args
@@ -1128,11 +1127,11 @@ class TrainedRun:
 
     def make_tuner(self) -> Any:
         if self.args.algo == "tabular-q":
-            from agents.tabular_q import TabularQTuner, load_q_tables
+            from mas_rukf_env.agents.tabular_q import TabularQTuner, load_q_tables
 
             tuner = TabularQTuner(shared=self.args.sharing == "shared", learn=True, seed=self.args.seed)
             return load_q_tables(self.model_path, tuner)
-        from agents.sb3_policy import SB3PolicyTuner
+        from mas_rukf_env.agents.sb3_policy import SB3PolicyTuner
 
         if self._model is None:
             self._model = _algo_cls(self.args.algo).load(self.model_path, device="cpu")

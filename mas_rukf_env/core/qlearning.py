@@ -2,7 +2,7 @@
 
 A table has shape ``(..., C, D, 5)``: one value per grid cell (the learner's state s) and move
 (:data:`mas_rukf_env.core.grid.MOVES`). The same functions serve ``simulate(estimator="rukf")``
-and the ``agents.tabular_q`` policy that drives the environments.
+and the ``mas_rukf_env.agents.tabular_q`` policy that drives the environments.
 """
 
 from __future__ import annotations

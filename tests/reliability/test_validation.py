@@ -28,9 +28,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
+from mas_rukf_env.agents.tabular_q import FORMAT_VERSION, TabularQTuner, load_q_tables, save_q_tables
 
 import mas_rukf_env as mre
-from agents.tabular_q import FORMAT_VERSION, TabularQTuner, load_q_tables, save_q_tables
 from mas_rukf_env.config import (
     AUKFConfig,
     ControllerConfig,

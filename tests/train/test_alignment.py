@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from train.alignment import AlignmentArgs, _episode, run_alignment, spearman
+from mas_rukf_env.train.alignment import AlignmentArgs, _episode, run_alignment, spearman
 
 
 def test_spearman_known_values_and_ties() -> None:

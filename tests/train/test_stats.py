@@ -1,4 +1,4 @@
-"""train.stats against synthetic data with known answers."""
+"""mas_rukf_env.train.stats against synthetic data with known answers."""
 
 from __future__ import annotations
 
@@ -6,9 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from scipy import stats as sps
-
-from train.stats import (
+from mas_rukf_env.train.stats import (
     hierarchical_bootstrap_ci,
     iqm,
     iqm_weights,
@@ -18,6 +16,7 @@ from train.stats import (
     stratified_bootstrap_ci,
     wilson_interval,
 )
+from scipy import stats as sps
 
 
 def test_iqm_of_known_arrays() -> None:

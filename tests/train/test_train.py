@@ -15,11 +15,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from mas_rukf_env.agents import SB3PolicyTuner, TabularQTuner, load_q_tables
+from mas_rukf_env.train.cli import main
+from mas_rukf_env.train.train import TrainArgs, latest_checkpoint, load_run, resolve_args
 
 import mas_rukf_env as mre
-from agents import SB3PolicyTuner, TabularQTuner, load_q_tables
-from train.cli import main
-from train.train import TrainArgs, latest_checkpoint, load_run, resolve_args
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = ["--overrides", "plant__horizon=2.0"]  # 20 decision periods per episode
@@ -158,7 +158,7 @@ def test_resume_continues_like_an_uninterrupted_run(tmp_path: Path) -> None:
 
 def test_sigkill_leaves_the_last_checkpoint_loadable(tmp_path: Path) -> None:
     cmd = [
-        sys.executable, "-c", "import sys; from train.cli import main; sys.exit(main(sys.argv[1:]))",
+        sys.executable, "-c", "import sys; from mas_rukf_env.train.cli import main; sys.exit(main(sys.argv[1:]))",
         "train", "--algo", "ppo", "--runs-dir", str(tmp_path), "--run-name", "killed", *TINY,
         "--total-timesteps", "1000000", "--n-steps", "32", "--checkpoint-freq", "192", "--eval-freq", "100000000",
     ]  # fmt: skip

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-import mas_rukf_env as mre
-from agents import (
+from mas_rukf_env.agents import (
     FixedCellTuner,
     NearestOracleTuner,
     NisBandTuner,
@@ -15,6 +13,8 @@ from agents import (
     load_q_tables,
     save_q_tables,
 )
+
+import mas_rukf_env as mre
 from mas_rukf_env.core.grid import MOVES
 
 SHORT = {"plant__horizon": 0.3}  # three decision periods of 10 steps
