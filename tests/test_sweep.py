@@ -6,9 +6,8 @@ import json
 import os
 
 import pytest
-
-from train.cli import main
-from train.sweep import expand, load_config
+from mas_rukf_env.train.cli import main
+from mas_rukf_env.train.sweep import expand, load_config
 
 
 def _write(tmp_path, cfg):
@@ -214,8 +213,9 @@ def test_a_second_sweep_on_the_same_folder_is_refused(tmp_path, capsys):
 def test_a_job_held_by_a_surviving_process_is_not_started_beside_it(tmp_path):
     import subprocess
 
+    from mas_rukf_env.train.sweep import Job, run_job
+
     from mas_rukf_env.atomic import FolderLock
-    from train.sweep import Job, run_job
 
     folder = tmp_path / "job"
     lock = FolderLock(str(folder), ".job.lock", "sweep job folder").acquire()
@@ -243,7 +243,7 @@ def test_a_crashed_train_job_resumes_in_its_own_folder(tmp_path, capsys):
     import threading
     import time
 
-    from train.evaluate import EvaluateArgs, discover_runs
+    from mas_rukf_env.train.evaluate import EvaluateArgs, discover_runs
 
     total = 2304
     args = {"num-envs": 1, "progress-bar": False, "eval-episodes": 0, "overrides": ["plant__horizon=2.0"],
@@ -296,7 +296,7 @@ def _sweep_proc(path, out, *extra):
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    cmd = [sys.executable, "-c", "import sys; from train.cli import main; sys.exit(main(sys.argv[1:]))",
+    cmd = [sys.executable, "-c", "import sys; from mas_rukf_env.train.cli import main; sys.exit(main(sys.argv[1:]))",
            "sweep", path, "--out", str(out), *extra]  # fmt: skip
     return subprocess.Popen(cmd, cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 

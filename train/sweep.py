@@ -19,7 +19,7 @@ are rejected by name (with the closest valid ones). The sweep's ``name`` and eve
 stay inside ``--out``. More than ``--max-jobs`` jobs (default 10,000) is refused before they are
 expanded.
 
-Every job runs as its own process group (``python -m train.sweep --child ...`` running
+Every job runs as its own process group (``python -m mas_rukf_env.train.sweep --child ...`` running
 ``mas-rukf COMMAND ...``) and writes into its own folder ``<out>/<name>/<job name>/`` with its
 logs (``train`` gets ``--runs-dir``/``--run-name`` for exactly that folder, and ``--resume`` it
 once it holds a run: a retry or a re-run continues from the last checkpoint; ``simulate``
@@ -422,7 +422,7 @@ def run_job(
             argv = job.argv(folder)
             with open(log, "w") as lf:
                 proc = subprocess.Popen(
-                    [sys.executable, "-m", "train.sweep", "--child", str(os.getpid()), *argv],
+                    [sys.executable, "-m", "mas_rukf_env.train.sweep", "--child", str(os.getpid()), *argv],
                     stdout=lf,
                     stderr=subprocess.STDOUT,
                     start_new_session=True,  # its own process group: the sweep can stop all of it
@@ -610,7 +610,7 @@ def run_sweep(args: SweepArgs) -> dict[str, Any]:
     return summary
 
 
-if __name__ == "__main__":  # a job process: python -m train.sweep --child SWEEP_PID COMMAND ...
+if __name__ == "__main__":  # a job process: python -m mas_rukf_env.train.sweep --child SWEEP_PID COMMAND ...
     if len(sys.argv) < 3 or sys.argv[1] != "--child":
-        sys.exit("usage: python -m train.sweep --child SWEEP_PID COMMAND [ARGS ...]")
+        sys.exit("usage: python -m mas_rukf_env.train.sweep --child SWEEP_PID COMMAND [ARGS ...]")
     sys.exit(_child_main(sys.argv[2:]))

@@ -20,7 +20,7 @@ Reads top to bottom:
    rollout start and ends with a ``resume with: ...`` line;
 5. save the final model, ``final.json`` (its checksums) and ``timing.json``.
 
-``--algo tabular-q`` runs :class:`agents.tabular_q.TabularQTuner` over whole training episodes
+``--algo tabular-q`` runs :class:`mas_rukf_env.agents.tabular_q.TabularQTuner` over whole training episodes
 (its tables carry across episodes) through the same run-folder machinery. ``--wiring safe`` (the
 default) trains every learner under the safe RUKF wiring (:data:`SAFE_WIRING`, what the
 ``default/*`` presets use; for ``paper/*`` it becomes part of the run's scenario overrides).
@@ -1482,9 +1482,8 @@ class _StopFlag:
 
 
 def _callbacks(run: _Run, chain: _EnvChain, total: int, stop: _StopFlag) -> Any:
+    from mas_rukf_env.agents.sb3_policy import SB3PolicyTuner
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
-
-    from agents.sb3_policy import SB3PolicyTuner
 
     args = run.args
 
@@ -1682,9 +1681,9 @@ def _train_sb3(run: _Run, ckpt: dict[str, Any] | None, prepared: Any, stop: _Sto
 
 
 def _train_tabular(run: _Run, ckpt: dict[str, Any] | None, stop: _StopFlag) -> dict[str, Any]:
+    from mas_rukf_env.agents.tabular_q import TabularQTuner, load_q_tables, save_q_tables
     from stable_baselines3.common.logger import configure
 
-    from agents.tabular_q import TabularQTuner, load_q_tables, save_q_tables
     from mas_rukf_env.envs.parallel import MasRukfParallelEnv
 
     args = run.args
@@ -2060,11 +2059,11 @@ class TrainedRun:
 
     def make_tuner(self) -> Any:
         if self.args.algo == "tabular-q":
-            from agents.tabular_q import TabularQTuner, load_q_tables
+            from mas_rukf_env.agents.tabular_q import TabularQTuner, load_q_tables
 
             tuner = TabularQTuner(shared=self.args.sharing == "shared", learn=True, seed=self.args.seed)
             return load_q_tables(self.model_path, tuner)
-        from agents.sb3_policy import SB3PolicyTuner
+        from mas_rukf_env.agents.sb3_policy import SB3PolicyTuner
 
         if self._model is None:
             cfg, _ = _scenario_configs(self.args, f"{self.run_dir}: ")

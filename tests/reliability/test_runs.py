@@ -26,6 +26,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from mas_rukf_env.train.cli import main
+from mas_rukf_env.train.evaluate import EvaluateArgs, discover_runs
+from mas_rukf_env.train.train import TrainArgs, find_checkpoint, load_run, load_sb3_model, run_train
 
 from mas_rukf_env.atomic import (
     FolderLock,
@@ -36,9 +39,6 @@ from mas_rukf_env.atomic import (
     remove_temp_files,
     save_state,
 )
-from train.cli import main
-from train.evaluate import EvaluateArgs, discover_runs
-from train.train import TrainArgs, find_checkpoint, load_run, load_sb3_model, run_train
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = ["--overrides", "plant__horizon=2.0"]  # 20 periods x 6 agents; 1 copy: 192 timesteps per rollout
@@ -303,7 +303,7 @@ def test_a_crafted_sb3_zip_runs_no_code(ref: Path, tmp_path: Path) -> None:
     # the same on resume: the checkpoint's model zip
     args = load_run(str(ref)).args
     with pytest.raises(ValueError, match="gift"):
-        from train.train import _scenario_configs, make_base_env
+        from mas_rukf_env.train.train import _scenario_configs, make_base_env
 
         load_sb3_model(str(run / "final_model.zip"), args, make_base_env(args, _scenario_configs(args)[0]))
     assert not marker.exists()
@@ -424,7 +424,7 @@ def test_evaluate_skips_incomplete_and_duplicate_runs(ref: Path, tmp_path: Path,
 
 def test_ctrl_c_writes_a_checkpoint_and_says_how_to_resume(tmp_path: Path) -> None:
     cmd = [
-        sys.executable, "-c", "import sys; from train.cli import main; sys.exit(main(sys.argv[1:]))",
+        sys.executable, "-c", "import sys; from mas_rukf_env.train.cli import main; sys.exit(main(sys.argv[1:]))",
         "train", "--runs-dir", str(tmp_path), "--run-name", "c", *TINY, *PPO, "--total-timesteps", "1000000",
         "--checkpoint-freq", "100000", "--eval-freq", "100000000",
     ]  # fmt: skip
@@ -520,7 +520,7 @@ def _spawn_train(*argv: str) -> subprocess.Popen:
     cmd = [
         sys.executable,
         "-c",
-        "import sys; from train.cli import main; sys.exit(main(sys.argv[1:]))",
+        "import sys; from mas_rukf_env.train.cli import main; sys.exit(main(sys.argv[1:]))",
         *argv,
     ]
     return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
