@@ -588,14 +588,15 @@ def claims(aggs: list[dict], scenarios: list[str], timing: dict[str, dict]) -> l
         elif r["survived"] == a["survived"] == 0:
             verdict = "does not hold: both lose the plant on every seed"
         elif r["survived"] == a["survived"]:
-            better = np.isfinite(r["rmse_15_50"]) and r["rmse_15_50"] < a["rmse_15_50"]
+            better = np.isfinite(r["rmse_0_50"]) and r["rmse_0_50"] < a["rmse_0_50"]
             verdict = "holds on RMSE" if better else "does not hold on RMSE"
         else:
             verdict = "does not hold (AUKF survives more often)"
         out.append(
             f"RUKF beats AUKF on `{sc}` ({rukf_name} vs aukf): {verdict}; survival {r['survived']:.2f} vs "
             f"{a['survived']:.2f}, divergence time {_num(r['t_div'], 2)} vs {_num(a['t_div'], 2)} s (mean over "
-            f"diverged runs), true RMSE 15-50 s {_num(r['rmse_15_50'])} vs {_num(a['rmse_15_50'])} m."
+            f"diverged runs), true RMSE 0-50 s {_num(r['rmse_0_50'])} vs {_num(a['rmse_0_50'])} m "
+            f"(5-15 s, the fault: {_num(r['rmse_5_15'])} vs {_num(a['rmse_5_15'])} m)."
         )
     # 2. AEM/REM converge after ~15 s
     for sc in scenarios:
