@@ -31,6 +31,7 @@ from .core import metrics as M
 from .core import qlearning as QL
 from .core import sim
 from .core.kernel import NOM, OUT, PROBE
+from .core.layout import Draws, EpisodeConst, EpisodeResults, KernelOptions, LearnerArgs
 from .core.rewards import REWARD_FORMS, probe_advantage, reference_filter
 from .core.rng import make_streams
 from .scenarios import get_scenario
@@ -228,10 +229,9 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
     else:
         lit_u, lit_rand, lit_noise = np.zeros((1, A)), np.zeros((1, A), dtype=np.int64), np.zeros((1, A, 5))
     cp = sim.core_params(cfg)
-    n_p = EP.run_episode(  # type: ignore[call-arg]  # numba's stub miscounts *kernel_args
+    assert cp.kernel_args is not None
+    lrn = LearnerArgs(
         mode,
-        P,
-        T,
         table,
         s_out,
         as_array(cfg.grid.q_values),
@@ -249,48 +249,17 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
         float(tuning.gamma),
         REWARD_FORMS.index(tuning.reward),
         reference_filter(cfg),
-        *cp.kernel_args,
-        learner,
-        learner,
-        state.aukf,
-        cfg.aukf.window,
-        cfg.aukf.threshold,
-        cfg.aukf.fading_max,
-        state.LQ,
-        state.LR,
-        state.fault_scale,
-        state.dynamics_scale,
-        wz,
-        vz,
-        mu,
-        lu,
-        state.k,
-        state.x,
-        state.W,
-        state.xf,
-        state.Pf,
-        state.hist,
-        state.recv,
-        state.Qa,
-        state.Ra,
-        state.win,
-        state.wcount,
-        state.fade,
-        state.status,
-        state.t_div,
-        state.resets,
-        cells,
-        probe_cells,
-        rewards,
-        nis,
-        nll,
-        nees,
-        steps,
-        rec_x,
-        rec_xh,
-        rec_u,
-        record,
-        sim.FAST_TRIG,
+    )
+    n_p = EP.run_episode(
+        P,
+        T,
+        lrn,
+        cp.kernel_args,
+        EpisodeConst(state.LQ, state.LR, state.fault_scale, state.dynamics_scale, state.aukf),
+        Draws(wz, vz, mu, lu),
+        sim._kernel_state(state),
+        EpisodeResults(cells, probe_cells, rewards, nis, nll, nees, steps, rec_x, rec_xh, rec_u),
+        KernelOptions(learner, learner, record, sim.FAST_TRIG),
     )
     wall = time.perf_counter() - t0
     if kind == "fixed":

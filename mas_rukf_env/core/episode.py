@@ -21,6 +21,17 @@ import numpy as np
 
 from . import kernel as K
 from ._jit import njit
+from .layout import (
+    Draws,
+    EpisodeConst,
+    EpisodeResults,
+    FilterCov,
+    KernelOptions,
+    KernelParams,
+    KernelState,
+    LearnerArgs,
+    PeriodBuffers,
+)
 from .rewards import REWARD_FORMS, log_ratio, nll_advantage
 
 __all__ = [
@@ -119,131 +130,59 @@ def _copy_filter(xf, Pf, dst, src):  # type: ignore[no-untyped-def]
 
 @njit(cache=True)
 def run_episode(
-    # episode
-    mode: int,
     n_periods: int,
     T: int,
-    # learner
-    table: np.ndarray,
-    s_out: np.ndarray,
-    q_values: np.ndarray,
-    r_values: np.ndarray,
-    Q_shape: np.ndarray,
-    R_shape: np.ndarray,
-    fixed_Q: np.ndarray,
-    fixed_R: np.ndarray,
-    probe_moves: np.ndarray,
-    lit_u: np.ndarray,
-    lit_rand: np.ndarray,
-    lit_noise: np.ndarray,
-    epsilon: float,
-    alpha: float,
-    gamma: float,
-    reward_form: int,
-    ref_filter: int,
-    # kernel constants, in run_period's order
-    dt: float,
-    n_total: int,
-    h1: np.ndarray,
-    h2: np.ndarray,
-    gains: np.ndarray,
-    switch: np.ndarray,
-    damp: float,
-    dfreq: float,
-    fmode: int,
-    fdist: bool,
-    bound: float,
-    mtype: int,
-    Hm: np.ndarray,
-    p_meas_drop: float,
-    adj: np.ndarray,
-    bl: np.ndarray,
-    fault_mode: int,
-    fprof: np.ndarray,
-    p_link_drop: float,
-    nu_c: float,
-    sigma1: float,
-    sigma2: float,
-    mu: float,
-    K1: np.ndarray,
-    K2: np.ndarray,
-    krob: float,
-    eps: float,
-    k_u: float,
-    delta: float,
-    order: int,
-    cnorm: float,
-    cclip: bool,
-    wmin: float,
-    wmax: float,
-    epsw: float,
-    true_fb: bool,
-    Wm: np.ndarray,
-    Wc: np.ndarray,
-    csig: float,
-    jitter: float,
-    redraw: bool,
-    cgain: float,
-    Qnom: np.ndarray,
-    Rnom: np.ndarray,
-    run_nom: bool,
-    run_probe: bool,
-    aukf: np.ndarray,
-    a_win: int,
-    a_thr: float,
-    a_fmax: float,
-    LQ: np.ndarray,
-    LR: np.ndarray,
-    fscale: np.ndarray,
-    dscale: np.ndarray,
-    # the episode's draws
-    wz: np.ndarray,
-    vz: np.ndarray,
-    mu_drop: np.ndarray,
-    lu_drop: np.ndarray,
-    # state (batch of one, modified in place)
-    k: np.ndarray,
-    x: np.ndarray,
-    W: np.ndarray,
-    xf: np.ndarray,
-    Pf: np.ndarray,
-    hist: np.ndarray,
-    recv: np.ndarray,
-    Qa: np.ndarray,
-    Ra: np.ndarray,
-    win: np.ndarray,
-    wcount: np.ndarray,
-    fade: np.ndarray,
-    status: np.ndarray,
-    t_div: np.ndarray,
-    resets: np.ndarray,
-    # per-period results
-    cells: np.ndarray,
-    probe_cells: np.ndarray,
-    rewards: np.ndarray,
-    nis: np.ndarray,
-    nll: np.ndarray,
-    nees: np.ndarray,
-    steps: np.ndarray,
-    rec_x: np.ndarray,
-    rec_xh: np.ndarray,
-    rec_u: np.ndarray,
-    record: bool,
-    fast_trig: bool,
+    lrn: LearnerArgs,
+    prm: KernelParams,
+    ep: EpisodeConst,
+    drw: Draws,
+    kst: KernelState,
+    res: EpisodeResults,
+    opt: KernelOptions,
 ) -> int:
     """Run up to ``n_periods`` periods of one scenario; returns the number of periods run.
 
-    ``mode``: :data:`MODE_FIXED` (the output filter keeps ``fixed_Q (A, 4, 4)``,
-    ``fixed_R (A, 2, 2)``), :data:`MODE_SAFE` or :data:`MODE_LITERAL` (the RUKF learner of
-    ``simulate``, with ``table (A, C, D, 5)`` and ``s_out (A, 2)`` updated in place).
-    Draws: ``probe_moves (P, A)`` (safe); ``lit_u (P, A)``, ``lit_rand (P, A)``,
+    ``lrn.mode``: :data:`MODE_FIXED` (the output filter keeps ``lrn.fixed_Q (A, 4, 4)``,
+    ``lrn.fixed_R (A, 2, 2)``), :data:`MODE_SAFE` or :data:`MODE_LITERAL` (the RUKF learner of
+    ``simulate``, with ``lrn.table (A, C, D, 5)`` and ``lrn.s_out (A, 2)`` updated in place).
+    Learner draws: ``probe_moves (P, A)`` (safe); ``lit_u (P, A)``, ``lit_rand (P, A)``,
     ``lit_noise (P, A, 5)`` (literal: the policy stream's random(A), integers(0, 5, A) and
-    random((A, 5)) of each period); wz ``(P, 1, T, A, 4)``, vz ``(P, 1, T, A, 2)``, mu_drop,
-    lu_drop ``(P, 1, ...)`` as ``sim.step`` would draw them. Results: cells, probe_cells
-    ``(P, A, 2)`` (learner modes), rewards, nis, nll (mean innovation NLL), nees ``(P, A)`` of the
-    output filter, steps ``(P,)``, records
-    ``(P, 1, T, A, .)`` with ``record``. The state arrays are those of a ``SimState`` of batch 1.
+    random((A, 5)) of each period). ``drw``: wz ``(P, 1, T, A, 4)``, vz ``(P, 1, T, A, 2)``,
+    mu_drop, lu_drop ``(P, 1, ...)`` as ``sim.step`` would draw them. ``res``: cells,
+    probe_cells ``(P, A, 2)`` (learner modes), rewards, nis, nll (mean innovation NLL), nees
+    ``(P, A)`` of the output filter, steps ``(P,)``, records ``(P, 1, T, A, .)`` with
+    ``opt.record``. ``prm``, ``ep``, ``kst`` and ``opt`` are :func:`K.run_period`'s, for a
+    ``SimState`` of batch 1 (``kst`` modified in place).
     """
+    mode = lrn.mode
+    table = lrn.table
+    s_out = lrn.s_out
+    q_values = lrn.q_values
+    r_values = lrn.r_values
+    Q_shape = lrn.Q_shape
+    R_shape = lrn.R_shape
+    fixed_Q = lrn.fixed_Q
+    fixed_R = lrn.fixed_R
+    probe_moves = lrn.probe_moves
+    lit_u = lrn.lit_u
+    lit_rand = lrn.lit_rand
+    lit_noise = lrn.lit_noise
+    epsilon = lrn.epsilon
+    alpha = lrn.alpha
+    gamma = lrn.gamma
+    reward_form = lrn.reward_form
+    ref_filter = lrn.ref_filter
+    x = kst.x
+    xf = kst.xf
+    Pf = kst.Pf
+    status = kst.status
+    cells = res.cells
+    probe_cells = res.probe_cells
+    rewards = res.rewards
+    nis = res.nis
+    nll = res.nll
+    nees = res.nees
+    steps = res.steps
     A = x.shape[1]
     C = q_values.shape[0]
     D = r_values.shape[0]
@@ -264,6 +203,7 @@ def run_episode(
     moves = np.zeros(A, dtype=np.int64)
     probe = np.zeros((A, 2), dtype=np.int64)
     out_cell = np.zeros((A, 2), dtype=np.int64)
+    cov = FilterCov(Q_probe, Q_out, R_probe, R_out)
     if mode == MODE_FIXED:
         Q_probe[0] = fixed_Q
         Q_out[0] = fixed_Q
@@ -296,99 +236,17 @@ def run_episode(
         # ---- sim.step ---------------------------------------------------------------------------
         K.run_period(
             T,
-            k,
-            dt,
-            n_total,
-            h1,
-            h2,
-            gains,
-            switch,
-            damp,
-            dfreq,
-            fmode,
-            fdist,
-            bound,
-            mtype,
-            Hm,
-            p_meas_drop,
-            adj,
-            bl,
-            fault_mode,
-            fprof,
-            p_link_drop,
-            nu_c,
-            sigma1,
-            sigma2,
-            mu,
-            K1,
-            K2,
-            krob,
-            eps,
-            k_u,
-            delta,
-            order,
-            cnorm,
-            cclip,
-            wmin,
-            wmax,
-            epsw,
-            true_fb,
-            Wm,
-            Wc,
-            csig,
-            jitter,
-            redraw,
-            cgain,
-            Qnom,
-            Rnom,
-            run_nom,
-            run_probe,
-            aukf,
-            a_win,
-            a_thr,
-            a_fmax,
-            LQ,
-            LR,
-            fscale,
-            dscale,
-            Q_probe,
-            Q_out,
-            R_probe,
-            R_out,
-            wz[p],
-            vz[p],
-            mu_drop[p],
-            lu_drop[p],
-            x,
-            W,
-            xf,
-            Pf,
-            hist,
-            recv,
-            Qa,
-            Ra,
-            win,
-            wcount,
-            fade,
-            status,
-            t_div,
-            resets,
-            energy,
-            nis_p,
-            logdet_p,
-            n_meas,
-            msgs,
-            post,
-            hph,
-            rmse,
-            nees_p,
-            steps_p,
-            rec_x[p],
-            rec_xh[p],
-            rec_u[p],
-            record,
-            fast_trig,
-        )
+            prm,
+            ep,
+            cov,
+            Draws(drw.wz[p], drw.vz[p], drw.mu_drop[p], drw.lu_drop[p]),
+            kst,
+            PeriodBuffers(
+                energy, nis_p, logdet_p, n_meas, msgs, post, hph, rmse, nees_p, steps_p,
+                res.rec_x[p], res.rec_xh[p], res.rec_u[p],
+            ),
+            opt,
+        )  # fmt: skip
         div = status[0] != K.ST_OK
         n = steps_p[0]
         steps[p] = n

@@ -33,23 +33,35 @@ from numba import types
 from numba.core.extending import intrinsic
 
 from ._jit import njit
+from .layout import FAULT_DELAY as FAULT_DELAY  # re-exported: the kernel contract's constants and records
+from .layout import FAULT_NONE as FAULT_NONE
+from .layout import FAULT_PHASE as FAULT_PHASE
+from .layout import FAULT_UNCERTAINTY as FAULT_UNCERTAINTY
+from .layout import FM_KINEMATIC as FM_KINEMATIC
+from .layout import FM_NOMINAL as FM_NOMINAL
+from .layout import FM_TRUE as FM_TRUE
+from .layout import LINEAR as LINEAR
+from .layout import NOM as NOM
+from .layout import NSIG as NSIG
+from .layout import NX as NX
+from .layout import NZ as NZ
+from .layout import OUT as OUT
+from .layout import POSITION as POSITION
+from .layout import PROBE as PROBE
+from .layout import RANGE_BEARING as RANGE_BEARING
+from .layout import ST_BOUND as ST_BOUND
+from .layout import ST_NONFINITE as ST_NONFINITE
+from .layout import ST_OK as ST_OK
+from .layout import Draws as Draws
+from .layout import EpisodeConst as EpisodeConst
+from .layout import FilterCov as FilterCov
+from .layout import KernelOptions as KernelOptions
+from .layout import KernelParams as KernelParams
+from .layout import KernelState as KernelState
+from .layout import PeriodBuffers as PeriodBuffers
 
-NX = 4
-NZ = 2
-NSIG = 2 * NX + 1
-NOM, PROBE, OUT = 0, 1, 2
-
-# measurement models
-POSITION, RANGE_BEARING, LINEAR = 0, 1, 2
 # H of the position model, the default of measure()/ukf_update()
 _H_POS = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
-# filter process models
-FM_NOMINAL, FM_TRUE, FM_KINEMATIC = 0, 1, 2
-# fault modes
-FAULT_NONE, FAULT_UNCERTAINTY, FAULT_DELAY, FAULT_PHASE = 0, 1, 2, 3
-
-# status bits of a scenario
-ST_OK, ST_NONFINITE, ST_BOUND = 0, 1, 2
 
 
 @njit(cache=True)
@@ -1600,134 +1612,28 @@ def _beta(a: float, nu: float, mu: float, l1: float, l2: float) -> float:
 @njit(cache=True, error_model="numpy")
 def run_period(
     T: int,
-    k: np.ndarray,
-    dt: float,
-    n_total: int,
-    # plant constants
-    h1: np.ndarray,
-    h2: np.ndarray,
-    gains: np.ndarray,
-    switch: np.ndarray,
-    damp: float,
-    dfreq: float,
-    fmode: int,
-    fdist: bool,
-    bound: float,
-    # measurement
-    mtype: int,
-    Hm: np.ndarray,
-    p_meas_drop: float,
-    # graph
-    adj: np.ndarray,
-    bl: np.ndarray,
-    # faults
-    fault_mode: int,
-    fprof: np.ndarray,
-    p_link_drop: float,
-    # controller
-    nu_c: float,
-    sigma1: float,
-    sigma2: float,
-    mu: float,
-    K1: np.ndarray,
-    K2: np.ndarray,
-    krob: float,
-    eps: float,
-    k_u: float,
-    delta: float,
-    order: int,
-    cnorm: float,
-    cclip: bool,
-    wmin: float,
-    wmax: float,
-    epsw: float,
-    true_fb: bool,
-    # filters
-    Wm: np.ndarray,
-    Wc: np.ndarray,
-    csig: float,
-    jitter: float,
-    redraw: bool,
-    cgain: float,
-    Qnom: np.ndarray,
-    Rnom: np.ndarray,
-    run_nom: bool,
-    run_probe: bool,
-    aukf: np.ndarray,
-    a_win: int,
-    a_thr: float,
-    a_fmax: float,
-    # per-scenario inputs
-    LQ: np.ndarray,
-    LR: np.ndarray,
-    fscale: np.ndarray,
-    dscale: np.ndarray,
-    Q_probe: np.ndarray,
-    Q_out: np.ndarray,
-    R_probe: np.ndarray,
-    R_out: np.ndarray,
-    wz: np.ndarray,
-    vz: np.ndarray,
-    mu_drop: np.ndarray,
-    lu_drop: np.ndarray,
-    # state (modified in place)
-    x: np.ndarray,
-    W: np.ndarray,
-    xf: np.ndarray,
-    Pf: np.ndarray,
-    hist: np.ndarray,
-    recv: np.ndarray,
-    Qa: np.ndarray,
-    Ra: np.ndarray,
-    win: np.ndarray,
-    wcount: np.ndarray,
-    fade: np.ndarray,
-    status: np.ndarray,
-    t_div: np.ndarray,
-    resets: np.ndarray,
-    # outputs
-    energy: np.ndarray,
-    nis: np.ndarray,
-    logdet: np.ndarray,
-    n_meas: np.ndarray,
-    msgs: np.ndarray,
-    postfit: np.ndarray,
-    hph: np.ndarray,
-    rmse: np.ndarray,
-    nees: np.ndarray,
-    steps: np.ndarray,
-    rec_x: np.ndarray,
-    rec_xh: np.ndarray,
-    rec_u: np.ndarray,
-    record: bool,
-    fast_trig: bool,
+    prm: KernelParams,
+    ep: EpisodeConst,
+    cov: FilterCov,
+    drw: Draws,
+    kst: KernelState,
+    buf: PeriodBuffers,
+    opt: KernelOptions,
 ) -> None:
     """Advance every live scenario of the batch by T plant steps.
 
-    Shapes: B scenarios, A agents, H history slots, Nb CNN basis size, Nw AUKF window.
-        k (B,) step index, advanced by the steps run; h1, h2 (A,); gains (4, 2); switch (3,);
-        adj (A, A); bl (A,); fprof (A, 3) fault profile (amp, freq, phase);
-        LQ (B, 4, 4), LR (B, 2, 2) Cholesky factors of the true noise; fscale (B,)
-        communication-fault scale; dscale (B,) dynamics scale (the true plant's Table-1 fault
-        deviation from row 1 and its disturbance are multiplied by it);
-        Q_probe, Q_out (B, A, 4, 4), R_probe, R_out (B, A, 2, 2) covariances of the grid UKF
-        and the output filter (the nominal UKF uses Qnom/Rnom);
-        wz (B, T, A, 4), vz (B, T, A, 2) standard normal draws; mu_drop (B, T, A),
-        lu_drop (B, T, A, A) uniform draws;
-        x (B, A, 4); W (B, A, 2, Nb); xf (B, A, 3, 4); Pf (B, A, 3, 4, 4);
-        hist (B, H, A, 4) ring buffer of output estimates indexed by step % H;
-        recv (B, A, A, 4) last neighbour estimate received by agent i from j;
-        Qa (B, A, 4, 4), Ra (B, A, 2, 2) AUKF estimates; win (B, A, Nw, 8) window of
-        (nu, post-fit residual, K nu); wcount (B, A); fade (B, A);
-        status (B,) int; t_div (B,); resets (B, A, 3) int;
-        outputs, as :class:`mas_rukf_env.core.sim.PeriodOutput` reports them (sums over the
-        period divided by the measurements received or the steps run, non-finite values
-        replaced by +-1e12): energy (B, A, 3) sum of nu'nu; nis (B, A, 3) mean NIS; logdet (B, A, 3) mean
-        log det S (so that nis + logdet is the mean innovation NLL without 2 log 2 pi); n_meas,
-        msgs (B, A) measurements and neighbour messages received; postfit, hph (B, A) output
-        filter's mean post-fit residual energy and tr(H P+ H') = tr(Pzz S^-1 R); rmse, nees
-        (B, A) its true position RMSE and mean NEES; steps (B,) plant steps run;
-        rec_x, rec_xh (B, T, A, 4); rec_u (B, T, A, 2).
+    The records are those of :mod:`mas_rukf_env.core.layout`: ``prm`` what the config fixes,
+    ``ep`` the episode constants, ``cov`` the period's covariances of the grid UKF and the
+    output filter, ``drw`` the period's draws, ``kst`` the state (advanced in place; ``k`` by
+    the steps run), ``buf`` the outputs, ``opt`` what the call runs. The outputs are as
+    :class:`mas_rukf_env.core.sim.PeriodOutput` reports them (sums over the period divided by
+    the measurements received or the steps run, non-finite values replaced by +-1e12):
+    energy (B, A, 3) sum of nu'nu; nis (B, A, 3) mean NIS; logdet (B, A, 3) mean log det S (so
+    that nis + logdet is the mean innovation NLL without 2 log 2 pi); n_meas, msgs (B, A)
+    measurements and neighbour messages received; postfit, hph (B, A) output filter's mean
+    post-fit residual energy and tr(H P+ H') = tr(Pzz S^-1 R); rmse, nees (B, A) its true
+    position RMSE and mean NEES; steps (B,) plant steps run; rec_x, rec_xh (B, T, A, 4);
+    rec_u (B, T, A, 2).
 
     ``fast_trig`` evaluates the RK4's sin/cos with :func:`fast_sin`/:func:`fast_cos` (within 1
     ulp of libm); ``False`` gives results bit-identical to a loop over the scalar helpers
@@ -1741,6 +1647,99 @@ def run_period(
     sin/cos argument, range-bearing measurement, no sigma-point redraw) is redone by the scalar
     helpers, which carry the jitter fallback.
     """
+    # the records' fields as locals (the body reads them as plain variables)
+    dt = prm.dt
+    n_total = prm.n_total
+    h1 = prm.h1
+    h2 = prm.h2
+    gains = prm.gains
+    switch = prm.switch
+    damp = prm.damp
+    dfreq = prm.dfreq
+    fmode = prm.fmode
+    fdist = prm.fdist
+    bound = prm.bound
+    mtype = prm.mtype
+    Hm = prm.Hm
+    p_meas_drop = prm.p_meas_drop
+    adj = prm.adj
+    bl = prm.bl
+    fault_mode = prm.fault_mode
+    fprof = prm.fprof
+    p_link_drop = prm.p_link_drop
+    nu_c = prm.nu_c
+    sigma1 = prm.sigma1
+    sigma2 = prm.sigma2
+    mu = prm.mu
+    K1 = prm.K1
+    K2 = prm.K2
+    krob = prm.krob
+    eps = prm.eps
+    k_u = prm.k_u
+    delta = prm.delta
+    order = prm.order
+    cnorm = prm.cnorm
+    cclip = prm.cclip
+    wmin = prm.wmin
+    wmax = prm.wmax
+    epsw = prm.epsw
+    true_fb = prm.true_fb
+    Wm = prm.Wm
+    Wc = prm.Wc
+    csig = prm.csig
+    jitter = prm.jitter
+    redraw = prm.redraw
+    cgain = prm.cgain
+    Qnom = prm.Qnom
+    Rnom = prm.Rnom
+    a_win = prm.a_win
+    a_thr = prm.a_thr
+    a_fmax = prm.a_fmax
+    LQ = ep.LQ
+    LR = ep.LR
+    fscale = ep.fscale
+    dscale = ep.dscale
+    aukf = ep.aukf
+    Q_probe = cov.Q_probe
+    Q_out = cov.Q_out
+    R_probe = cov.R_probe
+    R_out = cov.R_out
+    wz = drw.wz
+    vz = drw.vz
+    mu_drop = drw.mu_drop
+    lu_drop = drw.lu_drop
+    k = kst.k
+    x = kst.x
+    W = kst.W
+    xf = kst.xf
+    Pf = kst.Pf
+    hist = kst.hist
+    recv = kst.recv
+    Qa = kst.Qa
+    Ra = kst.Ra
+    win = kst.win
+    wcount = kst.wcount
+    fade = kst.fade
+    status = kst.status
+    t_div = kst.t_div
+    resets = kst.resets
+    energy = buf.energy
+    nis = buf.nis
+    logdet = buf.logdet
+    n_meas = buf.n_meas
+    msgs = buf.msgs
+    postfit = buf.postfit
+    hph = buf.hph
+    rmse = buf.rmse
+    nees = buf.nees
+    steps = buf.steps
+    rec_x = buf.rec_x
+    rec_xh = buf.rec_xh
+    rec_u = buf.rec_u
+    run_nom = opt.run_nom
+    run_probe = opt.run_probe
+    record = opt.record
+    fast_trig = opt.fast_trig
     B = x.shape[0]
     A = x.shape[1]
     H = hist.shape[1]

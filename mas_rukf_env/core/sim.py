@@ -24,6 +24,7 @@ import numpy as np
 
 from ..config import ScenarioConfig, as_array
 from . import kernel as K
+from .layout import Draws, EpisodeConst, FilterCov, KernelOptions, KernelParams, KernelState, PeriodBuffers
 from .rng import NoiseStreams
 
 __all__ = [
@@ -70,8 +71,8 @@ class CoreParams:
     Qnom: np.ndarray
     Rnom: np.ndarray
     n_hist: int
-    kernel_args: tuple = ()
-    """run_period's arguments from ``dt`` to ``Rnom``: everything the config fixes."""
+    kernel_args: KernelParams | None = None
+    """run_period's :class:`~mas_rukf_env.core.layout.KernelParams`: everything the config fixes."""
 
 
 _PARAMS: dict[int, tuple[ScenarioConfig, CoreParams]] = {}
@@ -127,7 +128,7 @@ def _core_params(cfg: ScenarioConfig) -> CoreParams:
         if isinstance(v, np.ndarray):
             v.setflags(write=False)
     c = cfg.controller
-    kernel_args = (
+    kernel_args = KernelParams(
         p.dt,
         p.n_steps,
         out.h1,
@@ -172,6 +173,9 @@ def _core_params(cfg: ScenarioConfig) -> CoreParams:
         cfg.filter.consensus_gain,
         out.Qnom,
         out.Rnom,
+        cfg.aukf.window,
+        cfg.aukf.threshold,
+        cfg.aukf.fading_max,
     )
     object.__setattr__(out, "kernel_args", kernel_args)
     return out
@@ -505,57 +509,18 @@ def step(
     rec_x = np.zeros(rshape + (4,))
     rec_xh = np.zeros(rshape + (4,))
     rec_u = np.zeros(rshape + (2,))
-    K.run_period(  # type: ignore[call-arg]  # numba's stub miscounts *kernel_args
+    assert cp.kernel_args is not None
+    K.run_period(
         T,
-        s.k,
-        *cp.kernel_args,
-        run_nominal,
-        run_probe,
-        s.aukf,
-        cfg.aukf.window,
-        cfg.aukf.threshold,
-        cfg.aukf.fading_max,
-        s.LQ,
-        s.LR,
-        s.fault_scale,
-        s.dynamics_scale,
-        _c(choice.Q_probe),
-        _c(choice.Q_out),
-        _c(choice.R_probe),
-        _c(choice.R_out),
-        wz,
-        vz,
-        mu,
-        lu,
-        s.x,
-        s.W,
-        s.xf,
-        s.Pf,
-        s.hist,
-        s.recv,
-        s.Qa,
-        s.Ra,
-        s.win,
-        s.wcount,
-        s.fade,
-        s.status,
-        s.t_div,
-        s.resets,
-        energy,
-        nis,
-        logdet,
-        n_meas,
-        msgs,
-        postfit,
-        hph,
-        rmse,
-        nees,
-        steps,
-        rec_x,
-        rec_xh,
-        rec_u,
-        record,
-        FAST_TRIG,
+        cp.kernel_args,
+        EpisodeConst(s.LQ, s.LR, s.fault_scale, s.dynamics_scale, s.aukf),
+        FilterCov(_c(choice.Q_probe), _c(choice.Q_out), _c(choice.R_probe), _c(choice.R_out)),
+        Draws(wz, vz, mu, lu),
+        _kernel_state(s),
+        PeriodBuffers(
+            energy, nis, logdet, n_meas, msgs, postfit, hph, rmse, nees, steps, rec_x, rec_xh, rec_u
+        ),
+        KernelOptions(run_nominal, run_probe, record, FAST_TRIG),
     )
     div = s.status != K.ST_OK
     out = PeriodOutput(
@@ -597,6 +562,27 @@ def _measurements(cfg: ScenarioConfig, s: SimState, x: np.ndarray, vz: np.ndarra
     p = cfg.measurement.dropout_prob
     mask = np.broadcast_to(~(mu < p), y.shape[:3]).copy() if p > 0 else np.ones(y.shape[:3], dtype=bool)
     return {"y": y, "y_mask": mask}
+
+
+def _kernel_state(s: SimState) -> KernelState:
+    """The kernel's view of ``s`` (the same arrays, modified in place by the kernel)."""
+    return KernelState(
+        s.k,
+        s.x,
+        s.W,
+        s.xf,
+        s.Pf,
+        s.hist,
+        s.recv,
+        s.Qa,
+        s.Ra,
+        s.win,
+        s.wcount,
+        s.fade,
+        s.status,
+        s.t_div,
+        s.resets,
+    )
 
 
 def _c(a: np.ndarray) -> np.ndarray:

@@ -1,0 +1,277 @@
+"""The kernel contract: constants and the typed records :func:`mas_rukf_env.core.kernel.run_period`
+and :func:`mas_rukf_env.core.episode.run_episode` take.
+
+A leaf module (numpy only): every stage module of the core and the Python side
+(:mod:`mas_rukf_env.core.sim`, :mod:`mas_rukf_env.simulate`) import the names from here, and
+:mod:`mas_rukf_env.core.kernel` re-exports them.
+
+The records are ``NamedTuple`` s of arrays and scalars, which numba passes to and builds in
+compiled functions (``nopython`` mode) as plain structs; a field is read as ``rec.name``. Their
+fields have one type each (the kernel keeps one compiled signature): float64 C-contiguous arrays
+unless said otherwise, Python ``float``/``int``/``bool`` scalars.
+
+* :class:`KernelParams`: everything the config fixes (built once per config,
+  :func:`mas_rukf_env.core.sim.core_params`; its arrays are read-only but ``fprof``).
+* :class:`EpisodeConst`: the per-episode constants of a batch (true noise factors, scales, AUKF
+  flags).
+* :class:`FilterCov`: the period's covariances of the grid UKF and the output filter.
+* :class:`Draws`: the period's random draws.
+* :class:`KernelState`: everything that evolves, modified in place.
+* :class:`PeriodBuffers`: the period's outputs, filled in place.
+* :class:`KernelOptions`: what a call runs (side filters, records, fast trig).
+* :class:`LearnerArgs`, :class:`EpisodeResults`: the learner and the per-period results of
+  :func:`mas_rukf_env.core.episode.run_episode` (whose :class:`Draws` have a leading period axis).
+
+Shapes: B scenarios, A agents, T steps, H history slots, Nb CNN basis, Nw AUKF window.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = [
+    "FAULT_DELAY",
+    "FAULT_NONE",
+    "FAULT_PHASE",
+    "FAULT_UNCERTAINTY",
+    "FM_KINEMATIC",
+    "FM_NOMINAL",
+    "FM_TRUE",
+    "LINEAR",
+    "NOM",
+    "NSIG",
+    "NX",
+    "NZ",
+    "OUT",
+    "POSITION",
+    "PROBE",
+    "RANGE_BEARING",
+    "ST_BOUND",
+    "ST_NONFINITE",
+    "ST_OK",
+    "Draws",
+    "EpisodeConst",
+    "EpisodeResults",
+    "FilterCov",
+    "KernelOptions",
+    "KernelParams",
+    "KernelState",
+    "LearnerArgs",
+    "PeriodBuffers",
+]
+
+# dimensions: state, measurement, sigma points
+NX = 4
+NZ = 2
+NSIG = 2 * NX + 1
+# filter slots of xf (B, A, 3, 4) / Pf (B, A, 3, 4, 4): nominal UKF, grid UKF, output filter
+NOM, PROBE, OUT = 0, 1, 2
+# measurement models
+POSITION, RANGE_BEARING, LINEAR = 0, 1, 2
+# filter process models
+FM_NOMINAL, FM_TRUE, FM_KINEMATIC = 0, 1, 2
+# fault modes
+FAULT_NONE, FAULT_UNCERTAINTY, FAULT_DELAY, FAULT_PHASE = 0, 1, 2, 3
+# status bits of a scenario
+ST_OK, ST_NONFINITE, ST_BOUND = 0, 1, 2
+
+
+class KernelParams(NamedTuple):
+    """Everything the config fixes (the old ``CoreParams.kernel_args``, plus the AUKF's settings).
+
+    h1, h2 (A,); gains (4, 2); switch (3,); Hm (2, 4); adj (A, A); bl (A,); fprof (A, 3) fault
+    profile (amp, freq, phase); K1, K2 (2,); Wm, Wc (9,) unscented weights; Qnom (4, 4),
+    Rnom (2, 2) the nominal UKF's covariances.
+    """
+
+    dt: float
+    n_total: int
+    # plant
+    h1: np.ndarray
+    h2: np.ndarray
+    gains: np.ndarray
+    switch: np.ndarray
+    damp: float
+    dfreq: float
+    fmode: int
+    fdist: bool
+    bound: float
+    # measurement
+    mtype: int
+    Hm: np.ndarray
+    p_meas_drop: float
+    # graph
+    adj: np.ndarray
+    bl: np.ndarray
+    # faults
+    fault_mode: int
+    fprof: np.ndarray
+    p_link_drop: float
+    # controller
+    nu_c: float
+    sigma1: float
+    sigma2: float
+    mu: float
+    K1: np.ndarray
+    K2: np.ndarray
+    krob: float
+    eps: float
+    k_u: float
+    delta: float
+    order: int
+    cnorm: float
+    cclip: bool
+    wmin: float
+    wmax: float
+    epsw: float
+    true_fb: bool
+    # filters
+    Wm: np.ndarray
+    Wc: np.ndarray
+    csig: float
+    jitter: float
+    redraw: bool
+    cgain: float
+    Qnom: np.ndarray
+    Rnom: np.ndarray
+    # AUKF
+    a_win: int
+    a_thr: float
+    a_fmax: float
+
+
+class EpisodeConst(NamedTuple):
+    """Per-episode constants: LQ (B, 4, 4), LR (B, 2, 2) Cholesky factors of the true noise;
+    fscale (B,) communication-fault scale; dscale (B,) dynamics scale (the true plant's Table-1
+    fault deviation from row 1 and its disturbance are multiplied by it); aukf (B,) bool,
+    whether the output filter is the AUKF."""
+
+    LQ: np.ndarray
+    LR: np.ndarray
+    fscale: np.ndarray
+    dscale: np.ndarray
+    aukf: np.ndarray
+
+
+class FilterCov(NamedTuple):
+    """The period's covariances: Q_probe, Q_out (B, A, 4, 4), R_probe, R_out (B, A, 2, 2) of the
+    grid UKF and the output filter (the nominal UKF uses Qnom/Rnom)."""
+
+    Q_probe: np.ndarray
+    Q_out: np.ndarray
+    R_probe: np.ndarray
+    R_out: np.ndarray
+
+
+class Draws(NamedTuple):
+    """The period's draws: wz (B, T, A, 4), vz (B, T, A, 2) standard normal; mu_drop (B, T, A),
+    lu_drop (B, T, A, A) uniform (shape (B, 1, 1[, 1]) when the dropout is off)."""
+
+    wz: np.ndarray
+    vz: np.ndarray
+    mu_drop: np.ndarray
+    lu_drop: np.ndarray
+
+
+class KernelState(NamedTuple):
+    """What evolves, modified in place: k (B,) int step index; x (B, A, 4); W (B, A, 2, Nb);
+    xf (B, A, 3, 4); Pf (B, A, 3, 4, 4); hist (B, H, A, 4) ring buffer of output estimates
+    indexed by step % H; recv (B, A, A, 4) last neighbour estimate received by agent i from j;
+    Qa (B, A, 4, 4), Ra (B, A, 2, 2) AUKF estimates; win (B, A, Nw, 8) window of (nu, post-fit
+    residual, K nu); wcount (B, A); fade (B, A); status (B,) int; t_div (B,); resets (B, A, 3) int.
+    """
+
+    k: np.ndarray
+    x: np.ndarray
+    W: np.ndarray
+    xf: np.ndarray
+    Pf: np.ndarray
+    hist: np.ndarray
+    recv: np.ndarray
+    Qa: np.ndarray
+    Ra: np.ndarray
+    win: np.ndarray
+    wcount: np.ndarray
+    fade: np.ndarray
+    status: np.ndarray
+    t_div: np.ndarray
+    resets: np.ndarray
+
+
+class PeriodBuffers(NamedTuple):
+    """The period's outputs, as :class:`mas_rukf_env.core.sim.PeriodOutput` reports them:
+    energy, nis, logdet (B, A, 3); n_meas, msgs, postfit, hph, rmse, nees (B, A); steps (B,) int;
+    rec_x, rec_xh (B, T, A, 4), rec_u (B, T, A, 2) (filled with ``record``)."""
+
+    energy: np.ndarray
+    nis: np.ndarray
+    logdet: np.ndarray
+    n_meas: np.ndarray
+    msgs: np.ndarray
+    postfit: np.ndarray
+    hph: np.ndarray
+    rmse: np.ndarray
+    nees: np.ndarray
+    steps: np.ndarray
+    rec_x: np.ndarray
+    rec_xh: np.ndarray
+    rec_u: np.ndarray
+
+
+class KernelOptions(NamedTuple):
+    """What a call runs: run_nom, run_probe (the side filters), record (fill the records),
+    fast_trig (the RK4's sin/cos by :func:`mas_rukf_env.core.kernel.fast_sin`/``fast_cos``)."""
+
+    run_nom: bool
+    run_probe: bool
+    record: bool
+    fast_trig: bool
+
+
+class LearnerArgs(NamedTuple):
+    """The learner of :func:`mas_rukf_env.core.episode.run_episode` (P periods, A agents, a C x D
+    grid): mode (``episode.MODE_*``); table (A, C, D, 5) and s_out (A, 2) int, updated in place;
+    q_values (C,), r_values (D,), Q_shape (4, 4), R_shape (2, 2) the grid; fixed_Q (A, 4, 4),
+    fixed_R (A, 2, 2) the output filter's covariances in the fixed mode; the draws probe_moves
+    (P, A) int (safe), lit_u (P, A), lit_rand (P, A) int, lit_noise (P, A, 5) (literal); epsilon,
+    alpha, gamma; reward_form (an index of ``rewards.REWARD_FORMS``); ref_filter (a filter slot).
+    """
+
+    mode: int
+    table: np.ndarray
+    s_out: np.ndarray
+    q_values: np.ndarray
+    r_values: np.ndarray
+    Q_shape: np.ndarray
+    R_shape: np.ndarray
+    fixed_Q: np.ndarray
+    fixed_R: np.ndarray
+    probe_moves: np.ndarray
+    lit_u: np.ndarray
+    lit_rand: np.ndarray
+    lit_noise: np.ndarray
+    epsilon: float
+    alpha: float
+    gamma: float
+    reward_form: int
+    ref_filter: int
+
+
+class EpisodeResults(NamedTuple):
+    """Per-period results of :func:`mas_rukf_env.core.episode.run_episode`, filled in place:
+    cells, probe_cells (P, A, 2) int (learner modes); rewards, nis, nll (mean innovation NLL),
+    nees (P, A) of the output filter; steps (P,) int; rec_x, rec_xh (P, 1, T, A, 4), rec_u
+    (P, 1, T, A, 2) (filled with ``record``)."""
+
+    cells: np.ndarray
+    probe_cells: np.ndarray
+    rewards: np.ndarray
+    nis: np.ndarray
+    nll: np.ndarray
+    nees: np.ndarray
+    steps: np.ndarray
+    rec_x: np.ndarray
+    rec_xh: np.ndarray
+    rec_u: np.ndarray
