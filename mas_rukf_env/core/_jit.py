@@ -7,7 +7,7 @@ file. For this package that fails three ways:
 * a read-only install run by a user without a writable home raises at import
   (``RuntimeError: cannot cache function 'wrap_angle': no locator available``);
 * a cache filled inside the package by one user is not used by another, who compiles again;
-* the fused kernel spans several files (``kernel.py``, ``episode.py``, ``rewards.py``): a
+* the fused kernel spans several files (``kernel.py`` and its stage modules, ``episode.py``, ``rewards.py``): a
   function of ``episode.py`` compiles in the helpers of ``kernel.py`` it calls, so after an edit
   of such a helper numba would load the stale machine code (its stamp, ``episode.py``, did not
   change).

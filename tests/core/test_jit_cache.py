@@ -29,7 +29,16 @@ def _copy_core(dst: Path) -> Path:
 def test_key_covers_every_core_source(tmp_path):
     names = {p.name for p in _jit.core_sources()}
     # the kernel spans these files; a helper edited in any of them must give a new key
-    assert {"kernel.py", "episode.py", "rewards.py", "qlearning.py", "_jit.py"} <= names
+    assert {
+        "kernel.py",
+        "layout.py",
+        "lanes.py",
+        "ukf.py",
+        "episode.py",
+        "rewards.py",
+        "qlearning.py",
+        "_jit.py",
+    } <= names
     core = _copy_core(tmp_path / "core")
     base = _jit.source_key(_jit.core_sources(core))
     assert base == _jit.source_key(_jit.core_sources()), "the key depends on the bytes, not on the path"
@@ -200,7 +209,7 @@ def test_no_home_falls_back_to_a_private_temp_dir(tmp_path):
     assert info["path"].startswith(str(tmp_path / "tmp" / f"mas-rukf-env-{os.getuid()}"))
     assert [t[0] for t in info["tried"]] == ["user"]
     assert info["compiled"] == 1 and info["loaded"] == 0
-    assert any(n.startswith("kernel.wrap_angle") and n.endswith(".nbi") for n in os.listdir(info["path"]))
+    assert any(n.startswith("linalg.wrap_angle") and n.endswith(".nbi") for n in os.listdir(info["path"]))
     again, _ = _probe(env, tmp_path)  # a second process loads what the first compiled
     assert again["path"] == info["path"] and again["loaded"] == 1 and again["compiled"] == 0
 
