@@ -16,6 +16,7 @@ import numpy as np
 from .config import ScenarioConfig
 from .core.kernel import OUT
 from .envs.base import DEFAULT_REWARD_MODE
+from .results import _result
 
 __all__ = ["run_policy"]
 
@@ -32,7 +33,6 @@ def run_policy(
     ``action_mode`` defaults to the policy's ``action_mode`` attribute, else ``"move"``.
     """
     from .envs.parallel import MasRukfParallelEnv
-    from .simulate import _result
 
     if not (hasattr(policy, "act") and hasattr(policy, "reset")):
         raise ValueError(f"estimator={policy!r}: a policy needs reset(env) and act(observations, infos)")

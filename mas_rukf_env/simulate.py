@@ -19,7 +19,6 @@ the PettingZoo environment, one ``sim.step`` per period.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -27,73 +26,16 @@ import numpy as np
 from .config import ScenarioConfig, as_array
 from .core import episode as EP
 from .core import grid as G
-from .core import metrics as M
 from .core import qlearning as QL
 from .core import sim
 from .core.kernel import NOM, OUT, PROBE
 from .core.layout import Draws, EpisodeConst, EpisodeResults, KernelOptions, LearnerArgs
 from .core.rewards import REWARD_FORMS, probe_advantage, reference_filter
 from .core.rng import make_streams
+from .results import SimResult, _result
 from .scenarios import get_scenario
 
 __all__ = ["SimResult", "parse_estimator", "simulate"]
-
-
-@dataclass
-class SimResult:
-    """Time series of one episode (N plant steps actually run, P periods, A agents).
-
-    t ``(N,)``; x, x_hat ``(N, A, 4)`` true and output-filter states; u ``(N, A, 2)``;
-    x0 ``(N, 2)`` leader; aem, rem ``(N,)`` AEM_est/REM_est (Eqs. 28-29, on estimates);
-    aem_true, rem_true ``(N,)`` the same on true states; rmse ``(N,)`` true position estimation
-    RMSE over agents; tracking ``(N,)`` true tracking error over agents;
-    cells ``(P, A, 2)`` output filter's grid cell per period (-1 when not a grid cell);
-    probe_cells ``(P, A, 2)``; rewards ``(P, A)`` the learner's rewards (``rukf``) or the
-    env's rewards (a policy); nis, nll, nees ``(P, A)`` output
-    filter's mean NIS, innovation NLL (log det S + nu' S^-1 nu) and NEES per period; diverged, t_div; wall_time (s, the episode loop only);
-    q_table ``(A, C, D, 5)`` for ``rukf``.
-    """
-
-    estimator: str
-    scenario: str
-    seed: int
-    t: np.ndarray
-    x: np.ndarray
-    x_hat: np.ndarray
-    u: np.ndarray
-    x0: np.ndarray
-    aem: np.ndarray
-    rem: np.ndarray
-    aem_true: np.ndarray
-    rem_true: np.ndarray
-    rmse: np.ndarray
-    tracking: np.ndarray
-    cells: np.ndarray
-    probe_cells: np.ndarray
-    rewards: np.ndarray
-    nis: np.ndarray
-    nll: np.ndarray
-    nees: np.ndarray
-    diverged: bool
-    t_div: float
-    wall_time: float
-    q_table: np.ndarray | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    def at(self, series: str, time_s: float) -> float:
-        """Value of a time series at the step closest to ``time_s`` (``nan`` after divergence)."""
-        arr = getattr(self, series)
-        if len(self.t) == 0 or time_s > self.t[-1] + 1e-9:
-            return float("nan")
-        return float(arr[int(np.argmin(np.abs(self.t - time_s)))])
-
-    def window_rms(self, series: str, t0: float, t1: float) -> float:
-        """Root mean square of a series over [t0, t1] (``nan`` if the episode ended before t1)."""
-        if len(self.t) == 0 or self.t[-1] < t1 - 1e-9:
-            return float("nan")
-        arr = getattr(self, series)
-        m = (self.t >= t0 - 1e-9) & (self.t <= t1 + 1e-9)
-        return float(np.sqrt(np.mean(arr[m] ** 2)))
 
 
 def parse_estimator(estimator: str, cfg: ScenarioConfig) -> tuple[str, tuple[int, int] | None]:
@@ -371,52 +313,3 @@ def _simulate_stepwise(
         cfg, estimator, seed, state, table if kind == "rukf" else None, n_p, n_done, cells, probe_cells,
         rewards, nis, nll, nees, recs, wall,
     )  # fmt: skip
-
-
-def _result(
-    cfg, estimator, seed, state, q_table, n_p, n_done, cells, probe_cells, rewards, nis, nll, nees, recs, wall
-):  # type: ignore[no-untyped-def]
-    A = cfg.n_agents
-    dt = cfg.plant.dt
-    t = (np.arange(n_done) + 1) * dt
-    if recs is not None:
-        x, xh, u = recs
-    else:
-        x = np.zeros((0, A, 4))
-        xh = np.zeros((0, A, 4))
-        u = np.zeros((0, A, 2))
-        t = t[:0]
-    x0, _ = M.leader(t)
-    return SimResult(
-        estimator=estimator,
-        scenario=cfg.name,
-        seed=seed,
-        t=t,
-        x=x,
-        x_hat=xh,
-        u=u,
-        x0=x0,
-        aem=M.aem(xh, x0),
-        rem=M.rem(xh),
-        aem_true=M.aem(x, x0),
-        rem_true=M.rem(x),
-        rmse=M.rmse(x, xh),
-        tracking=M.tracking_error(x, x0),
-        cells=cells[:n_p],
-        probe_cells=probe_cells[:n_p],
-        rewards=rewards[:n_p],
-        nis=nis[:n_p],
-        nll=nll[:n_p],
-        nees=nees[:n_p],
-        diverged=bool(state.diverged[0]),
-        t_div=float(state.t_div[0]),
-        wall_time=wall,
-        q_table=q_table,
-        extra={
-            "resets": state.resets[0].copy(),
-            "Q_true": state.Q_true[0].copy(),
-            "R_true": state.R_true[0].copy(),
-            "fault_scale": float(state.fault_scale[0]),
-            "dynamics_scale": float(state.dynamics_scale[0]),
-        },
-    )

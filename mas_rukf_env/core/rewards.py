@@ -1,5 +1,7 @@
-"""Period rewards of the RUKF trio (Algorithm 1 line 14): the paper's, the log-ratio and the
-innovation-likelihood form."""
+"""Every reward rule in one place: the period rewards of the RUKF trio (Algorithm 1 line 14: the
+paper's, the log-ratio and the innovation-likelihood form, also compiled into the episode loop)
+and the environments' reward modes (:func:`period_reward`, re-exported by
+:mod:`mas_rukf_env.envs.base`)."""
 
 from __future__ import annotations
 
@@ -12,13 +14,36 @@ from ._jit import njit
 from .kernel import NOM, OUT, PROBE
 from .sim import PeriodOutput
 
-__all__ = ["LOG_CLIP", "REWARD_FORMS", "log_ratio", "nll_advantage", "probe_advantage", "reference_filter"]
+__all__ = [
+    "DEFAULT_REWARD_MODE",
+    "LOG_CLIP",
+    "PRIVILEGED_REWARD_MODES",
+    "REWARD_CLIP",
+    "REWARD_FORMS",
+    "REWARD_MODES",
+    "log_ratio",
+    "nll_advantage",
+    "period_reward",
+    "probe_advantage",
+    "reference_filter",
+]
 
 # the forms of ``cfg.tuning.reward``; their index is the compiled episode's code
 REWARD_FORMS = ("paper", "log-ratio", "nll")
 
 LOG_CLIP = 50.0
 _TINY = 1e-300
+
+# the environments' reward modes: "energy" (the default), "nll", "nis" and "innovation" use only
+# what a deployed filter sees; "error" uses the true state (privileged: for ceilings, not for
+# deployment). docs/rewards.md measures how well each ranks the grid cells by true error;
+# "energy" is the best aligned.
+REWARD_MODES = ("energy", "nll", "innovation", "nis", "error")
+DEFAULT_REWARD_MODE = "energy"
+PRIVILEGED_REWARD_MODES = ("error",)
+# Rewards are clipped into [-REWARD_CLIP, REWARD_CLIP] (the paper's energy difference is unbounded).
+REWARD_CLIP = 1e6
+_ENERGY_TINY = 1e-30  # of the "energy" mode's log
 
 
 @njit(cache=True)
@@ -84,3 +109,36 @@ def probe_advantage(out: PeriodOutput, cfg: ScenarioConfig, form: str | None = N
     else:
         raise ValueError(f"form={form!r}: must be one of {REWARD_FORMS}")
     return np.where(out.n_meas > 0, r, 0.0)
+
+
+def _finite(v: np.ndarray, big: float = 1e12) -> np.ndarray:
+    """``v`` with non-finite values replaced by +-big (cheap when all are finite)."""
+    if np.isfinite(v).all():
+        return v
+    return np.nan_to_num(v, nan=big, posinf=big, neginf=-big)
+
+
+def period_reward(
+    mode: str, out: PeriodOutput, cfg: ScenarioConfig, adv: np.ndarray, nis_target: float = 2.0
+) -> np.ndarray:
+    """The ``(B, A)`` rewards of reward mode ``mode`` for one period (before the divergence
+    penalty), clipped to +-REWARD_CLIP; ``adv`` is ``probe_advantage(out, cfg)``.
+
+    0 for an agent that received no measurement (except ``"error"``).
+    """
+    measured = out.n_meas > 0
+    if mode == "innovation":
+        r = adv if cfg.tuning.mode == "literal" else -adv
+    elif mode == "nll":
+        r = np.where(measured, -out.nll[..., OUT], 0.0)
+    elif mode == "energy":
+        nm = np.maximum(out.n_meas, 1.0)
+        with np.errstate(divide="ignore"):
+            r = np.where(measured, -np.log(out.energy[..., OUT] / nm + _ENERGY_TINY), 0.0)
+    elif mode == "nis":
+        r = np.where(measured, -np.abs(out.nis[..., OUT] - nis_target), 0.0)
+    elif mode == "error":
+        r = -out.rmse
+    else:
+        raise ValueError(f"reward_mode={mode!r}: must be one of {list(REWARD_MODES)}")
+    return np.minimum(np.maximum(_finite(r, REWARD_CLIP), -REWARD_CLIP), REWARD_CLIP)

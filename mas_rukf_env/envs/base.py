@@ -37,7 +37,15 @@ from ..core import grid as G
 from ..core import metrics as M
 from ..core import sim
 from ..core.kernel import NOM, OUT, PROBE
-from ..core.rewards import probe_advantage
+from ..core.rewards import (
+    DEFAULT_REWARD_MODE,
+    PRIVILEGED_REWARD_MODES,
+    REWARD_CLIP,  # noqa: F401  (re-exported)
+    REWARD_MODES,
+    _finite,
+    period_reward,
+    probe_advantage,
+)
 from ..core.rng import NoiseStreams, make_streams
 from ..errors import UnknownArgumentError
 from ..scenarios import get_scenario
@@ -60,12 +68,6 @@ __all__ = [
 
 DEFAULT_SCENARIO = "default/uncertain-dynamics"
 ACTION_MODES = ("move", "cell", "continuous")
-# "energy" (the default), "nll", "nis" and "innovation" use only what a deployed filter sees;
-# "error" uses the true state (privileged: for ceilings, not for deployment). docs/rewards.md
-# measures how well each ranks the grid cells by true error; "energy" is the best aligned.
-REWARD_MODES = ("energy", "nll", "innovation", "nis", "error")
-DEFAULT_REWARD_MODE = "energy"
-PRIVILEGED_REWARD_MODES = ("error",)
 
 # Per-agent observation layout (index: name, bounds). Values are clipped into the bounds.
 OBS_FEATURES = (
@@ -92,8 +94,6 @@ OBS_HIGH.setflags(write=False)
 _OBS_LOW64 = OBS_LOW.astype(np.float64)
 _OBS_HIGH64 = OBS_HIGH.astype(np.float64)
 
-# Rewards are clipped into [-REWARD_CLIP, REWARD_CLIP] (the paper's energy difference is unbounded).
-REWARD_CLIP = 1e6
 _TINY = 1e-30
 # filter order of the energy features: output, probe, nominal
 _EORDER = [OUT, PROBE, NOM]
@@ -191,39 +191,6 @@ def _affine(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     span = hi - lo
     scale = np.where(span > 0, 2.0 / np.where(span > 0, span, 1.0), 0.0)
     return scale, np.where(span > 0, -1.0 - lo * scale, 0.0)
-
-
-def _finite(v: np.ndarray, big: float = 1e12) -> np.ndarray:
-    """``v`` with non-finite values replaced by +-big (cheap when all are finite)."""
-    if np.isfinite(v).all():
-        return v
-    return np.nan_to_num(v, nan=big, posinf=big, neginf=-big)
-
-
-def period_reward(
-    mode: str, out: sim.PeriodOutput, cfg: ScenarioConfig, adv: np.ndarray, nis_target: float = 2.0
-) -> np.ndarray:
-    """The ``(B, A)`` rewards of reward mode ``mode`` for one period (before the divergence
-    penalty), clipped to +-REWARD_CLIP; ``adv`` is ``probe_advantage(out, cfg)``.
-
-    0 for an agent that received no measurement (except ``"error"``).
-    """
-    measured = out.n_meas > 0
-    if mode == "innovation":
-        r = adv if cfg.tuning.mode == "literal" else -adv
-    elif mode == "nll":
-        r = np.where(measured, -out.nll[..., OUT], 0.0)
-    elif mode == "energy":
-        nm = np.maximum(out.n_meas, 1.0)
-        with np.errstate(divide="ignore"):
-            r = np.where(measured, -np.log(out.energy[..., OUT] / nm + _TINY), 0.0)
-    elif mode == "nis":
-        r = np.where(measured, -np.abs(out.nis[..., OUT] - nis_target), 0.0)
-    elif mode == "error":
-        r = -out.rmse
-    else:
-        raise ValueError(f"reward_mode={mode!r}: must be one of {list(REWARD_MODES)}")
-    return np.minimum(np.maximum(_finite(r, REWARD_CLIP), -REWARD_CLIP), REWARD_CLIP)
 
 
 class TuningCore:
