@@ -1,9 +1,26 @@
 """The fused closed-loop kernel: T plant steps of plant, controller, faults and 3 UKFs per agent.
 
-Everything that runs once per plant step lives here, compiled by numba, so that a decision
-period costs one Python call for a whole batch of scenarios. The small ``@njit`` helpers
-(Cholesky, sigma points, RK4, the unscented update) are also callable from Python and are tested
-on their own against FilterPy and closed forms.
+:func:`run_period` runs once per decision period for a whole batch of scenarios, compiled by
+numba, so that a period costs one Python call. Its inputs are the typed records of
+:mod:`mas_rukf_env.core.layout` (the kernel contract). The helpers it calls live in one module
+per stage, all re-exported here (``kernel as K`` reaches every name):
+
+* :mod:`~mas_rukf_env.core.linalg`: Cholesky with the jitter fallback, the 4x4 unrolled Cholesky;
+* :mod:`~mas_rukf_env.core.fasttrig`: branch-free sin/cos;
+* :mod:`~mas_rukf_env.core.plant`: the plant, its staged RK4, the vectorised RK4s;
+* :mod:`~mas_rukf_env.core.ukf`: unscented weights, sigma points, measurement models, the scalar
+  time and measurement updates (tested against FilterPy);
+* :mod:`~mas_rukf_env.core.controller`: the CNN basis and the terminal sliding mode's helpers;
+* :mod:`~mas_rukf_env.core.faults`: the fault signal, delayed neighbour reads;
+* :mod:`~mas_rukf_env.core.lanes`: the vectorised lane blocks of the filters;
+* :mod:`~mas_rukf_env.core.outputs`: the period's sums turned into the reported means.
+
+A period step runs these stages in order (the ``# ----`` sections of :func:`run_period`):
+communication (delayed, dropped neighbour data), controller, NEES, plant and filter time
+updates, process noise, consensus sums, measurements and measurement updates, the lane-by-lane
+commit with the AUKF's window update, history, records and divergence. The communication,
+controller and AUKF sections stay inline: moved into functions of their own they cost the AUKF
+episode ~6 %.
 
 Layout (batch first, agents next): true states ``x (B, A, 4)``, filters ``xf (B, A, 3, 4)`` and
 ``Pf (B, A, 3, 4, 4)`` with filter index ``NOM = 0`` (nominal UKF), ``PROBE = 1`` (grid UKF),
