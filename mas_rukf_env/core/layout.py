@@ -25,8 +25,6 @@ unless said otherwise, Python ``float``/``int``/``bool`` scalars.
 Shapes: B scenarios, A agents, T steps, H history slots, Nb CNN basis, Nw AUKF window.
 """
 
-from __future__ import annotations
-
 from typing import NamedTuple
 
 import numpy as np
