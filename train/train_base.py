@@ -1,0 +1,121 @@
+"""The constants and small helpers of ``mas-rukf train`` that every training module shares.
+
+The algorithm and sharing names, the seed bases, the checkpoint format; the ``--overrides`` parser and the
+effective overrides of a run (with :data:`SAFE_WIRING`), the run label and the training seed of a run seed,
+and the JSON helpers of the run folder. It imports no other training module, so
+:mod:`mas_rukf_env.train.train` and the modules below it can all import it without a cycle.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from typing import TYPE_CHECKING, Any, BinaryIO
+
+import numpy as np
+
+from mas_rukf_env.atomic import atomic_write, strict_json
+
+if TYPE_CHECKING:
+    from .train import TrainArgs
+
+
+ALGOS = ("ppo", "a2c", "dqn", "sac", "tabular-q")
+SHARINGS = ("shared", "centralised", "per-agent")
+ENV_ID = "mas_rukf_env/CovarianceTuning-v0"
+TRAIN_SEED_BASE = 2**30
+EVAL_SEED_OFFSET = 10_000
+PENALTY_RMSE = 10.0  # m: the RMSE a diverged evaluation episode counts with
+CHECKPOINT_FORMAT = 2  # 2: npz/JSON state files and a sha256 manifest (1: pickles, refused)
+MAX_SEED = 2**32 - 1  # numpy's legacy seeding, which SB3 uses, takes seeds below 2**32
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. arguments
+
+
+def parse_overrides(items: tuple[str, ...] | list[str]) -> dict[str, Any]:
+    """``("plant__horizon=2.0", ...)`` -> ``{"plant__horizon": 2.0}`` (values parsed as JSON)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        if not isinstance(item, str) or "=" not in item:
+            raise ValueError(f"overrides: {item!r}: expected key=value")
+        k, v = item.split("=", 1)
+        if not k.strip():
+            raise ValueError(f"overrides: {item!r}: empty key")
+        try:
+            out[k.strip()] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k.strip()] = v
+    return out
+
+
+SAFE_WIRING = {"tuning__mode": "safe", "tuning__reward": "log-ratio", "tuning__probe": "random-move"}
+
+
+def effective_overrides(args: TrainArgs) -> dict[str, Any]:
+    """The scenario overrides a run trains and is evaluated under: ``--overrides`` plus, with
+    ``wiring="safe"``, the safe wiring where the preset differs from it (none for default/*)."""
+    from mas_rukf_env.scenarios import get_scenario
+
+    ov = parse_overrides(args.overrides)
+    if args.wiring == "safe":
+        tuning = get_scenario(args.scenario).tuning
+        for k, v in SAFE_WIRING.items():
+            if k not in ov and getattr(tuning, k.split("__", 1)[1]) != v:
+                ov[k] = v
+    return ov
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _safe_name(name: str, what: str) -> str:
+    """A run-folder name: one path component, sanitised the way folder names are."""
+    clean = re.sub(r"[^A-Za-z0-9_.+=-]", "_", name)
+    if not clean or clean in (".", "..") or clean.startswith(".") or len(clean) > 200:
+        raise ValueError(
+            f"{what}={name!r}: must be a folder name (not empty, '.', '..' or hidden; <= 200 chars)"
+        )
+    return clean
+
+
+def run_label(args: TrainArgs) -> str:
+    """The tuner's name in evaluations: ``ppo-shared``, ``ppo-centralised``, ``tabular-q``, ..."""
+    if args.algo == "tabular-q":
+        name = "tabular-q" if args.sharing == "shared" else "tabular-q-per-agent"
+    else:
+        name = f"{args.algo}-{args.sharing}"
+    return name if args.reward_mode == "energy" else f"{name} (reward={args.reward_mode})"
+
+
+def train_seed(seed: int) -> int:
+    return TRAIN_SEED_BASE + 100_000 * int(seed)
+
+
+# ---------------------------------------------------------------------------------------------
+# files
+
+
+def _write_json(path: str, obj: Any) -> None:
+    data = strict_json(obj, default=_json_default).encode()
+
+    def write(f: BinaryIO) -> None:
+        f.write(data)
+
+    atomic_write(path, write)
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def _read_json(path: str) -> Any:
+    with open(path, encoding="utf-8") as f:
+        return json.load(f)
