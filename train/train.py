@@ -100,7 +100,6 @@ from .train_base import (
     run_label,
 )
 from .train_base import ENV_ID as ENV_ID
-from .train_base import _json_default as _json_default
 from .train_base import train_seed as train_seed
 
 __all__ = [

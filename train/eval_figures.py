@@ -1,0 +1,326 @@
+"""The figures of ``mas-rukf evaluate``.
+
+IQM bars with their intervals (:func:`fig_bars`), performance profiles (:func:`fig_profiles`), return
+against RMSE (:func:`fig_return_vs_rmse`), the fixed-cell scan (:func:`fig_scan`), learning curves from
+the runs' monitor CSVs (:func:`read_monitor`, :func:`fig_learning_curves`) and chosen-cell trajectories
+(:func:`fig_cells`); matplotlib is imported lazily (Agg backend) and files are written through
+:func:`mas_rukf_env.train.figures.save_figure`.
+"""
+
+from __future__ import annotations
+
+import csv
+import glob
+import os
+from typing import Any
+
+import numpy as np
+
+from . import selection
+from .figures import DEFAULT_DPI, save_figure
+
+# ---------------------------------------------------------------------------------------------
+# 5. figures
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _slug(s: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in s).strip("_")
+
+
+def _color(tuner: str) -> str:
+    if tuner.split("-")[0] in ("ppo", "a2c", "dqn", "sac"):
+        return "tab:red"
+    return "tab:blue" if tuner.startswith("tabular") else "0.6"
+
+
+def fig_bars(
+    aggs: list[dict[str, Any]],
+    group: str,
+    conditions: tuple[str, ...],
+    penalty: float,
+    path: str,
+    window: str = "0-50 s",
+    dpi: int = DEFAULT_DPI,
+) -> None:
+    """IQM (bar) and mean (dot) of the penalised RMSE 0-50 s with 95% CIs, per condition.
+
+    The axis covers the tuners that mostly survive; a tuner whose IQM is the divergence penalty
+    is written out instead of drawn."""
+    plt = _plt()
+    conds = [*conditions, "all"]
+    n = len({a["tuner"] for a in aggs if a["scenario"] == group})
+    fig, axes = plt.subplots(1, len(conds), figsize=(4.4 * len(conds), 0.42 * n + 1.7), sharey=True)
+    axes = np.atleast_1d(axes)
+    for ax, c in zip(axes, conds):
+        sel = [a for a in aggs if a["scenario"] == group and a["condition"] == c]
+        y = np.arange(len(sel))
+        iq = np.array([a["rmse_0_50_pen_iqm"] for a in sel])
+        lo = np.array([a["rmse_0_50_pen_iqm_lo"] for a in sel])
+        hi = np.array([a["rmse_0_50_pen_iqm_hi"] for a in sel])
+        ok = iq < 0.5 * penalty
+        xmax = 1.25 * float(hi[ok].max()) if ok.any() else penalty * 1.1
+        ax.barh(y[ok], iq[ok], xerr=np.vstack([iq - lo, np.minimum(hi, xmax) - iq])[:, ok],
+                color=[_color(a["tuner"]) for a, k in zip(sel, ok) if k], alpha=0.85, capsize=3)  # fmt: skip
+        ax.plot([a["rmse_0_50_pen_mean"] for a, k in zip(sel, ok) if k], y[ok], "k.", label="mean")
+        for kd in np.flatnonzero(~ok):
+            ax.text(
+                0.02 * xmax,
+                int(kd),
+                f"diverged: IQM = penalty {penalty:g} m",
+                va="center",
+                fontsize=7,
+                color="0.3",
+            )
+        for k, a in enumerate(sel):
+            ax.text(
+                0.99 * xmax, k - 0.3, f"survival {a['survival']:.2f}", ha="right", va="center", fontsize=7
+            )
+        ax.set_yticks(y, [a["tuner"] for a in sel], fontsize=8)
+        ax.set_xlim(0, xmax)
+        ax.set_ylim(len(sel) - 0.4, -0.7)
+        ax.set_title(f"condition: {c}", fontsize=10)
+        ax.set_xlabel(f"true position RMSE {window} (m)")
+        ax.grid(alpha=0.3, axis="x")
+    axes[0].legend(fontsize=7, loc="lower right")
+    fig.suptitle(
+        f"{group}: IQM (bar) with 95% bootstrap CI (over training seeds, then episodes), mean (dot); diverged episodes count "
+        f"{penalty:g} m",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    save_figure(fig, path, dpi)
+
+
+def fig_profiles(
+    rows: list[dict[str, Any]],
+    group: str,
+    penalty: float,
+    path: str,
+    window: str = "0-50 s",
+    dpi: int = DEFAULT_DPI,
+) -> None:
+    """Performance profiles: fraction of episodes (all conditions) with RMSE 0-50 s <= tau."""
+    plt = _plt()
+    sel = [r for r in rows if r["scenario"] == group]
+    vals = np.array([r["rmse_0_50_pen"] for r in sel])
+    alive = vals[vals < penalty]
+    lo = max(float(vals.min()) * 0.8, 1e-4)
+    top = float(alive.max()) * 1.3 if alive.size else penalty * 1.2
+    taus = np.logspace(np.log10(lo), np.log10(max(top, lo * 2)), 300)
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for tu in dict.fromkeys(r["tuner"] for r in sel):
+        v = np.array([r["rmse_0_50_pen"] for r in sel if r["tuner"] == tu])
+        style = "-" if tu.startswith(("ppo", "a2c", "dqn", "sac", "tabular")) else "--"
+        ax.plot(
+            taus, (v[None, :] <= taus[:, None]).mean(axis=1), style, label=tu, lw=1.6 if style == "-" else 1.0
+        )
+    ax.set_xscale("log")
+    ticks = [
+        v for v in (0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.3, 0.5, 1, 2, 3, 5, 10) if taus[0] <= v <= taus[-1]
+    ]
+    ax.set_xticks(ticks, [f"{v:g}" for v in ticks])
+    ax.minorticks_off()
+    ax.set_xlabel(rf"$\tau$: true position RMSE {window} (m); a diverged episode never counts")
+    ax.set_ylabel(r"fraction of episodes with RMSE $\leq \tau$")
+    ax.set_title(f"{group}: performance profiles (train and test conditions pooled)", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path, dpi)
+
+
+def fig_return_vs_rmse(
+    rows: list[dict[str, Any]], group: str, path: str, window: str = "0-50 s", dpi: int = DEFAULT_DPI
+) -> None:
+    """Per episode: the env return against the true RMSE 0-50 s (survivors), for the tuners that
+    run through the env: is a higher return a lower error?"""
+    plt = _plt()
+    sel = [r for r in rows if r["scenario"] == group and np.isfinite(r["return"]) and r["survived"] > 0]
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    markers = {"train": "o", "test": "^"}
+    for tu in dict.fromkeys(r["tuner"] for r in sel):
+        for c, mk in markers.items():
+            pts = [(r["return"], r["rmse_0_50"]) for r in sel if r["tuner"] == tu and r["condition"] == c]
+            if pts:
+                a = np.array(pts)
+                ax.scatter(a[:, 0], a[:, 1], marker=mk, s=22, alpha=0.75, color=_color(tu) if _color(tu) != "0.6" else None,
+                           label=f"{tu} ({c})")  # fmt: skip
+    ax.set_yscale("log")
+    ax.set_xlabel("return: sum over decisions of the env reward (mean over agents)")
+    ax.set_ylabel(f"true position RMSE {window} (m)")
+    ax.set_title(f"{group}: return against true error, one point per episode", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, path, dpi)
+
+
+def fig_scan(
+    scan: dict[str, np.ndarray],
+    cfg: Any,
+    best: tuple[int, int],
+    marks: dict[str, str],
+    title: str,
+    path: str,
+    dpi: int = DEFAULT_DPI,
+) -> None:
+    """Heatmaps over the grid: the env's mean reward per decision with the cell held fixed (what
+    a policy trained on that reward climbs) and the true RMSE 0-50 s, the selection metric (what
+    we want low), with
+    the best fixed cell and the learners' modal cells marked."""
+    plt = _plt()
+    from matplotlib import patheffects
+
+    stroke = [patheffects.withStroke(linewidth=1.2, foreground="k")]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
+    q, r = cfg.grid.q_values, cfg.grid.r_values
+    panels = (
+        (axes[0], scan["reward"], "mean env reward per decision (higher: more reward)", "viridis"),
+        (
+            axes[1],
+            scan["rmse_0_50"],
+            f"true position RMSE {selection.window_labels(cfg.plant.horizon)['all']}, survivors (lower: better)",
+            "viridis_r",
+        ),
+    )
+    for ax, data, label, cmap in panels:
+        im = ax.imshow(data, origin="lower", cmap=cmap)
+        for i in range(data.shape[0]):
+            for j in range(data.shape[1]):
+                v = data[i, j]
+                txt = "—" if not np.isfinite(v) else f"{v:.3f}"
+                if scan["survival"][i, j] < 1:
+                    txt += f"\nsurv {scan['survival'][i, j]:.2f}"
+                ax.text(j, i, txt, ha="center", va="center", color="w", fontsize=8, path_effects=stroke)
+        ax.add_patch(plt.Rectangle((best[1] - 0.5, best[0] - 0.5), 1, 1, fill=False, ec="r", lw=2.5))
+        for k, (name, cell) in enumerate(marks.items()):
+            ci, cj = (int(v) for v in cell.split(","))
+            ax.plot(
+                cj - 0.3 + 0.2 * k,
+                ci + 0.32,
+                marker="os^v"[k % 4],
+                color="w",
+                mec="k",
+                ms=8,
+                ls="none",
+                label=name,
+            )
+        ax.set_xticks(range(len(r)), [f"{v:.2g}" for v in r])
+        ax.set_yticks(range(len(q)), [f"{v:.2g}" for v in q])
+        ax.set_xlabel("r (R = r R_shape)")
+        ax.set_ylabel("q (Q = q Q_shape)")
+        ax.set_title(label, fontsize=9)
+        fig.colorbar(im, ax=ax)
+    if marks:
+        fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=len(marks) + 1, fontsize=8,
+                   title="markers: the learners' modal cells", title_fontsize=8)  # fmt: skip
+    fig.suptitle(title + "; red square: best fixed cell", fontsize=10)
+    fig.tight_layout(rect=(0, 0.08 if marks else 0, 1, 1))
+    save_figure(fig, path, dpi)
+
+
+def read_monitor(run_dir: str) -> tuple[np.ndarray, np.ndarray]:
+    """(timesteps at each episode's end, reward per step) from the run's monitor CSVs."""
+    rs, ls = [], []
+    for p in sorted(glob.glob(os.path.join(run_dir, "monitor", "*.monitor.csv"))):
+        with open(p) as f:
+            lines = [ln for ln in f if not ln.startswith("#")]
+        for row in csv.DictReader(lines):
+            rs.append(float(row["r"]))
+            ls.append(float(row["l"]))
+    r, ln = np.array(rs), np.array(ls)
+    return np.cumsum(ln), r / np.maximum(ln, 1)
+
+
+def fig_learning_curves(run_dirs: list[str], labels: list[str], path: str, dpi: int = DEFAULT_DPI) -> None:
+    """Per tuner (runs whose labels differ only in ``@seed``): the mean over training seeds of the
+    binned training reward and of the held-out evaluations, with a min-max band over seeds."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    groups: dict[str, list[str]] = {}
+    for d, lab in zip(run_dirs, labels):
+        groups.setdefault(lab.split("@")[0], []).append(d)
+    for gi, (name, dirs) in enumerate(groups.items()):
+        color = f"C{gi % 10}"
+        curves, evals = [], []
+        for d in dirs:
+            t, r = read_monitor(d)
+            if t.size:
+                k = max(1, t.size // 60)
+                n = (t.size // k) * k
+                curves.append((t[:n].reshape(-1, k)[:, -1], r[:n].reshape(-1, k).mean(axis=1)))
+            p = os.path.join(d, "evaluations.npz")
+            if os.path.exists(p):
+                with np.load(p) as z:
+                    if z["timesteps"].size:
+                        evals.append((np.asarray(z["timesteps"]), np.asarray(z["rmse"]).mean(axis=1)))
+        lab = f"{name} ({len(dirs)} seed{'s' if len(dirs) > 1 else ''})"
+        if curves:
+            grid = np.linspace(max(c[0][0] for c in curves), min(c[0][-1] for c in curves), 60)
+            ys = np.array([np.interp(grid, c[0], c[1]) for c in curves])
+            axes[0].plot(grid, ys.mean(axis=0), color=color, label=lab)
+            axes[0].fill_between(grid, ys.min(axis=0), ys.max(axis=0), color=color, alpha=0.2)
+        if evals:
+            n = min(e[0].size for e in evals)
+            ts = evals[0][0][:n]
+            ys = np.array([e[1][:n] for e in evals])
+            axes[1].plot(ts, ys.mean(axis=0), "o-", color=color, label=lab)
+            axes[1].fill_between(ts, ys.min(axis=0), ys.max(axis=0), color=color, alpha=0.2)
+    axes[0].set_title(
+        "training episodes: mean reward per decision (binned; band: min-max over seeds)", fontsize=10
+    )
+    axes[0].set_xlabel("timesteps (agent-decisions)")
+    axes[1].set_title("held-out test-split episodes during training: true RMSE 0-end", fontsize=10)
+    axes[1].set_xlabel("timesteps (agent-decisions)")
+    axes[1].set_ylabel("RMSE (m), diverged = penalty")
+    axes[1].set_yscale("log")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path, dpi)
+
+
+def fig_cells(
+    trajs: dict[str, dict[str, Any]],
+    best: tuple[int, int],
+    true_cell: str,
+    title: str,
+    path: str,
+    dpi: int = DEFAULT_DPI,
+) -> None:
+    """Chosen cells over time (mean over agents, band: min-max over agents) of the tuners in
+    ``trajs``, against the best fixed cell and the cell nearest the episode's true noise."""
+    plt = _plt()
+    tc = tuple(int(v) for v in true_cell.split(","))
+    fig, axes = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True)
+    for name, tr in trajs.items():
+        t = np.array(tr["t"])
+        cells = np.array(tr["cells"], dtype=np.float64)  # (P, A, 2)
+        rl = name.split("-")[0] in ("ppo", "a2c", "dqn", "sac")
+        for k, ax in enumerate(axes):
+            (line,) = ax.plot(
+                t, cells[:, :, k].mean(axis=1), lw=1.8 if rl else 1.1, zorder=3 if rl else 2, label=name
+            )
+            ax.fill_between(
+                t, cells[:, :, k].min(axis=1), cells[:, :, k].max(axis=1), color=line.get_color(), alpha=0.12
+            )
+    for k, (ax, lab) in enumerate(zip(axes, ("Q index i (q)", "R index j (r)"))):
+        ax.axhline(best[k], color="k", lw=1.5, ls="-", alpha=0.6, label=f"best fixed cell {best}")
+        ax.axhline(tc[k], color="k", lw=1.0, ls=":", label=f"nearest true noise {tc}")
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=3)
+    axes[1].set_xlabel("t (s)")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    save_figure(fig, path, dpi)
