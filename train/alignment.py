@@ -27,12 +27,13 @@ import csv
 import dataclasses
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from .evaluate import _pmap
 from .selection import cell_scores
 
 __all__ = ["AlignmentArgs", "run_alignment", "spearman"]
@@ -98,23 +99,36 @@ def _config(scenario: str, setting: str, t_end: float) -> Any:
     return make_config(scenario, setting == "randomised", "train", plant__horizon=t_end)
 
 
-def _episode(job: dict[str, Any]) -> dict[str, Any]:
-    """One episode of one held cell: mean reward per decision of every mode, true RMSE."""
-    from mas_rukf_env.envs.base import REWARD_MODES, period_reward
+def held_periods(
+    cfg: Any, seed: int, cell_at: Callable[[float], tuple[int, int]]
+) -> Iterator[tuple[float, Any, np.ndarray, Any]]:
+    """One episode of ``cfg`` through the PettingZoo env, every agent holding ``cell_at(t)`` in the
+    period that starts at t: yields (t, the period's ``PeriodOutput``, the agents' probe
+    advantages ``(1, A)``, the env's core) after each period."""
     from mas_rukf_env.envs.parallel import MasRukfParallelEnv
 
-    cfg = _config(job["scenario"], job["setting"], job["t_end"])
     env = MasRukfParallelEnv(scenario=cfg, action_mode="cell")
     core = env.core
     D = core.grid_shape[1]
+    env.reset(seed=seed)
+    while env.agents:
+        t = float(core.state.k[0] * cfg.plant.dt)
+        i, j = cell_at(t)
+        _, _, _, _, infos = env.step({a: i * D + j for a in env.agents})
+        adv = np.array([[infos[a]["probe_advantage"] for a in env.possible_agents]])
+        yield t, core.last_output, adv, core
+
+
+def _episode(job: dict[str, Any]) -> dict[str, Any]:
+    """One episode of one held cell: mean reward per decision of every mode, true RMSE."""
+    from mas_rukf_env.envs.base import REWARD_MODES, period_reward
+
+    cfg = _config(job["scenario"], job["setting"], job["t_end"])
     i, j = job["cell"]
-    env.reset(seed=job["seed"])
     sums = dict.fromkeys(REWARD_MODES, 0.0)
     se, steps, n_dec = 0.0, 0, 0
-    while env.agents:
-        _, _, _, _, infos = env.step({a: i * D + j for a in env.agents})
-        out = core.last_output
-        adv = np.array([[infos[a]["probe_advantage"] for a in env.possible_agents]])
+    core = None
+    for _, out, adv, core in held_periods(cfg, job["seed"], lambda t: (i, j)):
         for m in REWARD_MODES:
             r = period_reward(m, out, cfg, adv)
             sums[m] += float(core.divergence_penalty if out.diverged[0] else r.mean())
@@ -122,6 +136,7 @@ def _episode(job: dict[str, Any]) -> dict[str, Any]:
         se += float((out.rmse[0] ** 2).mean()) * n
         steps += n
         n_dec += 1
+    assert core is not None
     survived = not bool(core.state.diverged[0])
     rmse = float(np.sqrt(se / max(steps, 1)))
     return {
@@ -136,29 +151,6 @@ def _episode(job: dict[str, Any]) -> dict[str, Any]:
         "decisions": n_dec,
         **{f"reward_{m}": sums[m] / max(n_dec, 1) for m in REWARD_MODES},
     }
-
-
-def _init_worker() -> None:
-    import torch
-
-    torch.set_num_threads(1)
-
-
-def _pmap(jobs: list[dict[str, Any]], workers: int, bar: bool) -> list[dict[str, Any]]:
-    from tqdm import tqdm
-
-    if workers <= 1:
-        return [_episode(j) for j in tqdm(jobs, desc="held cells", unit="ep", disable=not bar)]
-    with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker) as ex:
-        return list(
-            tqdm(
-                ex.map(_episode, jobs, chunksize=4),
-                total=len(jobs),
-                desc="held cells",
-                unit="ep",
-                disable=not bar,
-            )
-        )
 
 
 def summarise(
@@ -263,7 +255,7 @@ def run_alignment(args: AlignmentArgs) -> dict[str, Any]:
                                 "penalty": args.penalty_rmse,
                             }
                         )
-    rows = _pmap(jobs, args.workers, args.progress_bar)
+    rows = _pmap(_episode, jobs, args.workers, 1, "held cells", args.progress_bar)
     summary = []
     for sc in args.scenarios:
         for st in args.settings:

@@ -19,23 +19,16 @@ MODES = ("energy", "nll", "error")
 
 def late_switch(seed: int, early: tuple[int, int], late: tuple[int, int], t_switch: float = 20.0) -> dict:
     """One episode: ``early`` until ``t_switch``, then ``late``; rewards and RMSE after the switch."""
-    import mas_rukf_env as mre
     from mas_rukf_env.envs.base import make_config, period_reward
 
+    from .alignment import held_periods
+
     cfg = make_config("default/uncertain-dynamics", True, "train")
-    D = cfg.grid.shape[1]
-    env = mre.parallel_env(scenario=cfg, action_mode="cell")
-    env.reset(seed=seed)
-    core = env.core
     rewards: dict[str, list[np.ndarray]] = {m: [] for m in MODES}
-    se, n = 0.0, 0
-    while env.agents:
-        t = core.state.k[0] * cfg.plant.dt
-        c = early if t < t_switch else late
-        _, _, _, _, infos = env.step({a: c[0] * D + c[1] for a in env.agents})
-        out = core.last_output
+    se, n, lost = 0.0, 0, False
+    for t, out, adv, _ in held_periods(cfg, seed, lambda t: early if t < t_switch else late):
+        lost = bool(out.diverged[0])  # a lost loop ends the episode
         if t >= t_switch and not out.diverged[0]:
-            adv = np.array([[infos[a]["probe_advantage"] for a in env.possible_agents]])
             for m in MODES:
                 rewards[m].append(period_reward(m, out, cfg, adv)[0])
             se += float((out.rmse[0] ** 2).mean()) * int(out.steps[0])
@@ -43,7 +36,7 @@ def late_switch(seed: int, early: tuple[int, int], late: tuple[int, int], t_swit
     return {
         "rewards": {m: np.concatenate(v) for m, v in rewards.items()},
         "rmse": float(np.sqrt(se / max(n, 1))),
-        "lost": bool(core.state.diverged[0]),
+        "lost": lost,
     }
 
 

@@ -95,7 +95,7 @@ def probe_advantage(out: PeriodOutput, cfg: ScenarioConfig, form: str | None = N
     form = form or cfg.tuning.reward
     ref_f = reference_filter(cfg)
     if form == "nll":
-        nll = out.nis + out.logdet
+        nll = out.nll
         d = np.clip(nll[..., ref_f] - nll[..., PROBE], -LOG_CLIP, LOG_CLIP)
         return np.where(out.n_meas > 0, d, 0.0)
     ref = out.energy[..., ref_f]

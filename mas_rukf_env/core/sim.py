@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -564,25 +565,13 @@ def _measurements(cfg: ScenarioConfig, s: SimState, x: np.ndarray, vz: np.ndarra
     return {"y": y, "y_mask": mask}
 
 
+# SimState carries every KernelState field under the same name: the one field list is KernelState's
+_KERNEL_FIELDS = operator.attrgetter(*KernelState._fields)
+
+
 def _kernel_state(s: SimState) -> KernelState:
     """The kernel's view of ``s`` (the same arrays, modified in place by the kernel)."""
-    return KernelState(
-        s.k,
-        s.x,
-        s.W,
-        s.xf,
-        s.Pf,
-        s.hist,
-        s.recv,
-        s.Qa,
-        s.Ra,
-        s.win,
-        s.wcount,
-        s.fade,
-        s.status,
-        s.t_div,
-        s.resets,
-    )
+    return KernelState(*_KERNEL_FIELDS(s))
 
 
 def _c(a: np.ndarray) -> np.ndarray:
