@@ -24,7 +24,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import machine, one_thread, ring_scenario, table, write_json
 from mas_rukf_env.core import grid as G
-from mas_rukf_env.core import kernel as K
 from mas_rukf_env.core import sim
 from mas_rukf_env.core.rng import make_streams
 
@@ -49,7 +48,7 @@ def measure(B: int, A: int, budget_s: float = 0.6, warm_periods: int = 3) -> dic
     for _ in range(warm_periods):
         state, _ = sim.step(state, choice, streams, cfg)
     kernel_times: list[float] = []
-    orig = K.run_period
+    orig = sim.RUN_PERIOD
 
     def timed_kernel(*args):  # type: ignore[no-untyped-def]
         t0 = time.perf_counter()
@@ -61,14 +60,14 @@ def measure(B: int, A: int, budget_s: float = 0.6, warm_periods: int = 3) -> dic
     est = time.perf_counter() - t0
     repeats = int(max(3, min(200, budget_s / max(est, 1e-9))))
     step_times = []
-    K.run_period = timed_kernel
+    sim.RUN_PERIOD = timed_kernel  # type: ignore[assignment]
     try:
         for _ in range(repeats):  # the same period from the same state: sim.step is pure
             t0 = time.perf_counter()
             new, _ = sim.step(state, choice, streams, cfg)
             step_times.append(time.perf_counter() - t0)
     finally:
-        K.run_period = orig
+        sim.RUN_PERIOD = orig
     live = float(np.mean(~new.diverged))
     fsteps = B * A * 3 * T * live
     st = statistics.median(step_times)

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
+
+# every DirectCall (sim.step's kernel call) checks that its argument types never change
+os.environ.setdefault("MAS_RUKF_CHECK_SIGNATURES", "1")
 
 
 @pytest.fixture(autouse=True, scope="session")

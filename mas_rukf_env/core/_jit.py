@@ -64,6 +64,7 @@ from .._version import __version__
 __all__ = [
     "ENV_VAR",
     "CacheLocation",
+    "DirectCall",
     "cache_info",
     "cache_stats",
     "candidates",
@@ -74,6 +75,7 @@ __all__ = [
 ]
 
 ENV_VAR = "MAS_RUKF_CACHE_DIR"
+CHECK_VAR = "MAS_RUKF_CHECK_SIGNATURES"
 _OFF = ("off", "none", "no", "false", "0")
 CORE_DIR = Path(__file__).resolve().parent
 
@@ -315,3 +317,45 @@ def cache_stats() -> dict[str, int]:
     loaded = sum(sum(d.stats.cache_hits.values()) for d in _DISPATCHERS)
     compiled = sum(sum(d.stats.cache_misses.values()) for d in _DISPATCHERS)
     return {"functions": len(_DISPATCHERS), "loaded": int(loaded), "compiled": int(compiled)}
+
+
+class DirectCall:
+    """Call one compiled overload of a dispatcher without numba's per-call type dispatch.
+
+    numba types every argument of every call before it picks the machine code; for the kernel's
+    records (about 90 arrays and scalars in NamedTuples) that costs ~9 us per call, 8 % of a
+    one-scenario ``sim.step``. The callers build those records themselves, always with the same
+    types (C-contiguous float64 / int64 / bool arrays, see ``sim._c``), so the first call goes
+    through the dispatcher and every later one straight to the overload it compiled or loaded.
+
+    ``$MAS_RUKF_CHECK_SIGNATURES=1`` (the test suite sets it) types every call again and raises
+    ``TypeError`` when the types differ from the first call's: a caller that passes, say, a
+    float32 or a strided array would otherwise be read with the wrong layout.
+    """
+
+    def __init__(self, dispatcher: Any) -> None:
+        self.dispatcher = dispatcher
+        self._entry: Callable[..., Any] | None = None
+        self._sig: tuple[Any, ...] | None = None
+        self._check = False
+
+    def _signature(self, args: tuple[Any, ...]) -> tuple[Any, ...]:
+        return tuple(self.dispatcher.typeof_pyval(a) for a in args)
+
+    def __call__(self, *args: Any) -> Any:
+        entry = self._entry
+        if entry is None:
+            out = self.dispatcher(*args)
+            sig = self._signature(args)
+            self._entry = self.dispatcher.overloads[sig].entry_point
+            self._sig = sig
+            self._check = os.environ.get(CHECK_VAR, "").lower() not in ("", *_OFF)
+            return out
+        if self._check:
+            sig = self._signature(args)
+            if sig != self._sig:
+                raise TypeError(
+                    f"{self.dispatcher.__name__}: argument types changed from the first call "
+                    f"({self._sig}) to {sig}; build the records with the same dtypes and layout"
+                )
+        return entry(*args)

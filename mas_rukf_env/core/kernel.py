@@ -129,6 +129,9 @@ from .layout import (  # noqa: F401  (re-exported: the kernel contract)
     KernelParams,
     KernelState,
     PeriodBuffers,
+    UKFWork,
+    Unscented,
+    ukf_work,
 )
 from .linalg import (  # noqa: F401  (re-exported)
     _TRI_A,
@@ -320,6 +323,8 @@ def run_period(
     ncount = np.empty(A)
     Qf = np.empty((NX, NX))
     Rf = np.empty((NZ, NZ))
+    wk = UKFWork(L, Xs, Xf, Z, Kg, nu, S, Pzz, dxv, post)
+    ut = Unscented(Wm, Wc, csig, jitter)
     Gp = np.empty((3, 2))
     Dp = np.empty((3, 2))
     Gf = np.empty((3, 2))
@@ -653,13 +658,8 @@ def run_period(
                             h2[i],
                             Gf,
                             Df,
-                            Wm,
-                            Wc,
-                            csig,
-                            jitter,
-                            L,
-                            Xs,
-                            Xf,
+                            ut,
+                            wk,
                         )
                         scalar_update = True
                     else:
@@ -701,21 +701,11 @@ def run_period(
                                 Rf,
                                 y,
                                 mtype,
-                                Wm,
-                                Wc,
-                                csig,
-                                jitter,
-                                redraw,
-                                L,
-                                Xf if not redraw else Xs,
-                                Z,
-                                Kg,
-                                nu,
-                                S,
-                                Pzz,
-                                dxv,
-                                post,
                                 Hm,
+                                ut,
+                                redraw,
+                                Xf if not redraw else Xs,
+                                wk,
                             )
                         else:
                             for q in range(NX):

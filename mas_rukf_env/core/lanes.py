@@ -149,15 +149,7 @@ def _rk4_points(
     T3 = 3 * NB
     if fast:
         for p in range(3 * nlp):
-            r = _rk4_x3(
-                SX[p], SX[NPT + p], SX[2 * NPT + p], SX[3 * NPT + p],
-                SU[p], SU[NPT + p], SU[2 * NPT + p], SU[3 * NPT + p],
-                SX[T3 + p], SX[NPT + T3 + p], SX[2 * NPT + T3 + p], SX[3 * NPT + T3 + p],
-                SU[T3 + p], SU[NPT + T3 + p], SU[2 * NPT + T3 + p], SU[3 * NPT + T3 + p],
-                SX[2 * T3 + p], SX[NPT + 2 * T3 + p], SX[2 * NPT + 2 * T3 + p], SX[3 * NPT + 2 * T3 + p],
-                SU[2 * T3 + p], SU[NPT + 2 * T3 + p], SU[2 * NPT + 2 * T3 + p], SU[3 * NPT + 2 * T3 + p],
-                Gt, Dt, dt, True,
-            )  # fmt: skip
+            r = _rk4_x3(SX, SU, p, T3, NPT, Gt, Dt, dt, True)
             for c in range(3):
                 o = c * T3 + p
                 SY[o] = r[5 * c]

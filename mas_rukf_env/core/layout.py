@@ -58,6 +58,9 @@ __all__ = [
     "KernelState",
     "LearnerArgs",
     "PeriodBuffers",
+    "UKFWork",
+    "Unscented",
+    "ukf_work",
 ]
 
 # dimensions: state, measurement, sigma points
@@ -226,6 +229,43 @@ class KernelOptions(NamedTuple):
     run_probe: bool
     record: bool
     fast_trig: bool
+
+
+class Unscented(NamedTuple):
+    """The unscented transform of the filters: weights Wm, Wc (9,), the spread c (sigma points
+    x +- c L_i) and the Cholesky jitter of :func:`mas_rukf_env.core.linalg.cholesky_jitter`."""
+
+    Wm: np.ndarray
+    Wc: np.ndarray
+    c: float
+    jitter: float
+
+
+class UKFWork(NamedTuple):
+    """Work arrays of the scalar UKF helpers, overwritten by every call: L (4, 4) Cholesky factor;
+    X, Xf (9, 4) sigma points before and after the time update; Z (9, 2) measurement sigma
+    points; K (4, 2) gain; nu (2,) innovation; S, Pzz (2, 2) its covariance and the sigma-point
+    part S - R; dx (4,) correction K nu; post (2,) post-fit residual."""
+
+    L: np.ndarray
+    X: np.ndarray
+    Xf: np.ndarray
+    Z: np.ndarray
+    K: np.ndarray
+    nu: np.ndarray
+    S: np.ndarray
+    Pzz: np.ndarray
+    dx: np.ndarray
+    post: np.ndarray
+
+
+def ukf_work() -> UKFWork:
+    """A fresh :class:`UKFWork`."""
+    return UKFWork(
+        np.empty((NX, NX)), np.empty((NSIG, NX)), np.empty((NSIG, NX)), np.empty((NSIG, NZ)),
+        np.empty((NX, NZ)), np.empty(NZ), np.empty((NZ, NZ)), np.empty((NZ, NZ)), np.empty(NX),
+        np.empty(NZ),
+    )  # fmt: skip
 
 
 class LearnerArgs(NamedTuple):

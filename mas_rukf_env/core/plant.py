@@ -279,40 +279,20 @@ def rk4_soa(
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _rk4_x3(
-    xa1,
-    xa2,
-    va1,
-    va2,
-    ua1,
-    ua2,
-    ha1,
-    ha2,
-    xb1,
-    xb2,
-    vb1,
-    vb2,
-    ub1,
-    ub2,
-    hb1,
-    hb2,
-    xc1,
-    xc2,
-    vc1,
-    vc2,
-    uc1,
-    uc2,
-    hc1,
-    hc2,
-    G,
-    D,
-    dt,
-    fast,
-):  # type: ignore[no-untyped-def]
+def _rk4_x3(SX, SU, p, T3, npt, G, D, dt, fast):  # type: ignore[no-untyped-def]
     """3 independent :func:`rk4_staged` steps, interleaved stage by stage for ILP.
 
-    Arguments per point: x1, x2, v1, v2, u1, u2, h1 / 2, h2 / 2; returns (x1, x2, v1, v2, largest
-    |sin/cos argument|) per point."""
+    The points are columns ``p``, ``p + T3`` and ``p + 2 T3`` of the structure-of-arrays blocks
+    ``SX`` (x1, x2, v1, v2, each ``npt`` long) and ``SU`` (u1, u2, h1 / 2, h2 / 2); returns
+    (x1, x2, v1, v2, largest |sin/cos argument|) per point."""
+    pb = p + T3
+    pc = p + 2 * T3
+    xa1, xa2, va1, va2 = SX[p], SX[npt + p], SX[2 * npt + p], SX[3 * npt + p]
+    ua1, ua2, ha1, ha2 = SU[p], SU[npt + p], SU[2 * npt + p], SU[3 * npt + p]
+    xb1, xb2, vb1, vb2 = SX[pb], SX[npt + pb], SX[2 * npt + pb], SX[3 * npt + pb]
+    ub1, ub2, hb1, hb2 = SU[pb], SU[npt + pb], SU[2 * npt + pb], SU[3 * npt + pb]
+    xc1, xc2, vc1, vc2 = SX[pc], SX[npt + pc], SX[2 * npt + pc], SX[3 * npt + pc]
+    uc1, uc2, hc1, hc2 = SU[pc], SU[npt + pc], SU[2 * npt + pc], SU[3 * npt + pc]
     q = 0.25 * math.pi
     sa1 = q + ha1 * va1
     sa2 = ha2 * va2

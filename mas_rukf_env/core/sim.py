@@ -25,6 +25,7 @@ import numpy as np
 
 from ..config import ScenarioConfig, as_array
 from . import kernel as K
+from ._jit import DirectCall
 from .layout import Draws, EpisodeConst, FilterCov, KernelOptions, KernelParams, KernelState, PeriodBuffers
 from .rng import NoiseStreams
 
@@ -511,7 +512,7 @@ def step(
     rec_xh = np.zeros(rshape + (4,))
     rec_u = np.zeros(rshape + (2,))
     assert cp.kernel_args is not None
-    K.run_period(
+    RUN_PERIOD(
         T,
         cp.kernel_args,
         EpisodeConst(s.LQ, s.LR, s.fault_scale, s.dynamics_scale, s.aukf),
@@ -572,6 +573,10 @@ _KERNEL_FIELDS = operator.attrgetter(*KernelState._fields)
 def _kernel_state(s: SimState) -> KernelState:
     """The kernel's view of ``s`` (the same arrays, modified in place by the kernel)."""
     return KernelState(*_KERNEL_FIELDS(s))
+
+
+RUN_PERIOD = DirectCall(K.run_period)
+"""``K.run_period`` without numba's per-call type dispatch (see :class:`~._jit.DirectCall`)."""
 
 
 def _c(a: np.ndarray) -> np.ndarray:

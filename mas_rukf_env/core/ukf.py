@@ -15,6 +15,8 @@ from ._jit import njit
 from .layout import (
     NSIG,
     NX,
+    UKFWork,
+    Unscented,
 )
 from .linalg import (
     cholesky_jitter,
@@ -89,21 +91,23 @@ def ukf_predict_staged(
     h2: float,
     G: np.ndarray,
     D: np.ndarray,
-    Wm: np.ndarray,
-    Wc: np.ndarray,
-    c: float,
-    jitter: float,
-    L: np.ndarray,
-    X: np.ndarray,
-    Xf: np.ndarray,
+    ut: Unscented,
+    wk: UKFWork,
 ) -> bool:
     """Unscented time update in place: (x, P) <- (x^-, P^-), Eqs. (A.4)-(A.6).
 
-    P^- = fade * sum_i Wc_i dX_i dX_i' + Q. Returns False when P cannot be factorised.
+    P^- = fade * sum_i Wc_i dX_i dX_i' + Q; ``G``, ``D`` (3, 2) the RK4's stage inputs
+    (:func:`~mas_rukf_env.core.plant.stage_inputs`). The propagated sigma points are left in
+    ``wk.Xf``. Returns False when P cannot be factorised.
     """
-    if not cholesky_jitter(P, L, jitter):
+    L = wk.L
+    X = wk.X
+    Xf = wk.Xf
+    Wm = ut.Wm
+    Wc = ut.Wc
+    if not cholesky_jitter(P, L, ut.jitter):
         return False
-    sigma_points(x, L, c, X)
+    sigma_points(x, L, ut.c, X)
     for i in range(NSIG):
         rk4_staged(X[i], Xf[i], dt, u1, u2, h1, h2, G, D)
     for k in range(NX):
@@ -130,28 +134,22 @@ def ukf_predict(
     fade: float,
     t: float,
     dt: float,
-    u1: float,
-    u2: float,
-    h1: float,
-    h2: float,
+    u: np.ndarray,
+    h: np.ndarray,
     gains: np.ndarray,
     switch: np.ndarray,
     fmode: int,
     damp: float,
     dfreq: float,
-    Wm: np.ndarray,
-    Wc: np.ndarray,
-    c: float,
-    jitter: float,
-    L: np.ndarray,
-    X: np.ndarray,
-    Xf: np.ndarray,
+    ut: Unscented,
+    wk: UKFWork,
 ) -> bool:
-    """:func:`ukf_predict_staged` with the stage inputs computed from t (see :func:`rk4`)."""
+    """:func:`ukf_predict_staged` with the stage inputs computed from t (see :func:`rk4`);
+    ``u`` (2,) the control, ``h`` (2,) the plant's h1, h2."""
     G = np.empty((3, 2))
     D = np.empty((3, 2))
     stage_inputs(t, dt, gains, switch, fmode, damp, dfreq, G, D)
-    return ukf_predict_staged(x, P, Q, fade, dt, u1, u2, h1, h2, G, D, Wm, Wc, c, jitter, L, X, Xf)
+    return ukf_predict_staged(x, P, Q, fade, dt, u[0], u[1], h[0], h[1], G, D, ut, wk)
 
 
 @njit(cache=True)
@@ -161,34 +159,33 @@ def ukf_update_h(
     R: np.ndarray,
     y: np.ndarray,
     mtype: int,
-    Wm: np.ndarray,
-    Wc: np.ndarray,
-    c: float,
-    jitter: float,
-    redraw: bool,
-    L: np.ndarray,
-    X: np.ndarray,
-    Z: np.ndarray,
-    K: np.ndarray,
-    nu: np.ndarray,
-    S: np.ndarray,
-    Pzz: np.ndarray,
-    dx: np.ndarray,
-    post: np.ndarray,
     H: np.ndarray,
+    ut: Unscented,
+    redraw: bool,
+    X: np.ndarray,
+    wk: UKFWork,
 ) -> tuple[bool, float]:
     """Unscented measurement update in place, Algorithm 1 line 11 step 4.
 
-    With ``redraw`` the sigma points are drawn anew from (x^-, P^-); otherwise ``X`` must hold
-    the propagated points. Fills the innovation ``nu``, its covariance ``S``, the sigma-point
-    part ``Pzz = S - R``, the correction ``dx = K nu`` and the post-fit residual ``post``.
-    Returns (ok, NIS). K = Pxz S^-1 is formed by a Cholesky solve, P is updated as
-    P - K S K' and symmetrised.
+    With ``redraw`` the sigma points are drawn anew from (x^-, P^-) into ``X``; otherwise
+    ``X`` must hold the propagated points. Fills, in ``wk``, the innovation ``nu``, its
+    covariance ``S``, the sigma-point part ``Pzz = S - R``, the correction ``dx = K nu`` and the
+    post-fit residual ``post``. Returns (ok, NIS). K = Pxz S^-1 is formed by a Cholesky solve,
+    P is updated as P - K S K' and symmetrised.
     """
+    Wm = ut.Wm
+    Wc = ut.Wc
+    Z = wk.Z
+    K = wk.K
+    nu = wk.nu
+    S = wk.S
+    Pzz = wk.Pzz
+    dx = wk.dx
+    post = wk.post
     if redraw:
-        if not cholesky_jitter(P, L, jitter):
+        if not cholesky_jitter(P, wk.L, ut.jitter):
             return False, 0.0
-        sigma_points(x, L, c, X)
+        sigma_points(x, wk.L, ut.c, X)
     for i in range(NSIG):
         measure_h(X[i], mtype, H, Z[i])
     zh0 = 0.0
@@ -285,25 +282,13 @@ def ukf_update(
     R: np.ndarray,
     y: np.ndarray,
     mtype: int,
-    Wm: np.ndarray,
-    Wc: np.ndarray,
-    c: float,
-    jitter: float,
+    ut: Unscented,
     redraw: bool,
-    L: np.ndarray,
     X: np.ndarray,
-    Z: np.ndarray,
-    K: np.ndarray,
-    nu: np.ndarray,
-    S: np.ndarray,
-    Pzz: np.ndarray,
-    dx: np.ndarray,
-    post: np.ndarray,
+    wk: UKFWork,
 ) -> tuple[bool, float]:
     """:func:`ukf_update_h` for the built-in measurement models (H = [I 0] for ``LINEAR``)."""
-    return ukf_update_h(
-        x, P, R, y, mtype, Wm, Wc, c, jitter, redraw, L, X, Z, K, nu, S, Pzz, dx, post, _H_POS
-    )
+    return ukf_update_h(x, P, R, y, mtype, _H_POS, ut, redraw, X, wk)
 
 
 @njit(cache=True)

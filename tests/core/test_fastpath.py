@@ -150,14 +150,13 @@ def test_lane_blocks_equal_scalar_helpers(n_agents: int, fast: bool, monkeypatch
             P = before.Pf[0, i, f].copy()
             L0 = np.empty((4, 4))
             n_fallback += not K.cholesky(0.5 * (P + P.T), L0)
+            ut = K.Unscented(Wm, Wc, c, cfg.filter.jitter)
+            wk = K.UKFWork(L, X, Xf, Z, Kg, nu, S, Pzz, dx, post)
             assert K.ukf_predict_staged(
                 x, P, np.ascontiguousarray(Q), 1.0, cfg.plant.dt, u[i, 0], u[i, 1], cp.h1[i], cp.h2[i],
-                Gf, Df, Wm, Wc, c, cfg.filter.jitter, L, X, Xf,
+                Gf, Df, ut, wk,
             )  # fmt: skip
-            ok, _ = K.ukf_update(
-                x, P, np.ascontiguousarray(R), y, K.POSITION, Wm, Wc, c, cfg.filter.jitter, True, L, X, Z, Kg,
-                nu, S, Pzz, dx, post,
-            )  # fmt: skip
+            ok, _ = K.ukf_update(x, P, np.ascontiguousarray(R), y, K.POSITION, ut, True, X, wk)
             assert ok
             if fast and not (i == 1 and f == K.PROBE):  # the fallback lane uses libm
                 np.testing.assert_allclose(after.xf[0, i, f], x, rtol=1e-12, atol=1e-14)

@@ -243,3 +243,35 @@ def test_first_episode_without_home_or_cache(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.split() == ["ok", "False", "None"]
+
+
+def test_direct_call_skips_dispatch_and_guards_its_signature(monkeypatch):
+    """DirectCall gives the dispatcher's result, and (checking on) refuses changed argument types."""
+    import numpy as np
+
+    @_jit.njit
+    def total(rec, scale):  # a record of arrays, like the kernel's
+        return (rec[0].sum() + rec[1].sum()) * scale
+
+    monkeypatch.setenv(_jit.CHECK_VAR, "1")
+    call = _jit.DirectCall(total)
+    rec = (np.arange(3.0), np.ones(2))
+    assert call(rec, 2.0) == total(rec, 2.0) == 10.0  # first call: through the dispatcher
+    assert call((np.full(3, 2.0), np.zeros(2)), 0.5) == 3.0  # later calls: the entry point
+    with pytest.raises(TypeError, match="argument types changed"):
+        call((np.arange(3, dtype=np.float32), np.ones(2)), 2.0)
+    with pytest.raises(TypeError, match="argument types changed"):
+        call((np.arange(6.0)[::2], np.ones(2)), 2.0)  # strided: another layout
+
+
+def test_sim_step_calls_the_kernel_without_dispatch():
+    """sim.step's kernel call goes through one DirectCall overload, with the check on."""
+    import mas_rukf_env as mre
+    from mas_rukf_env.core import kernel, sim
+
+    env = mre.parallel_env()
+    env.reset(seed=0)
+    for _ in range(2):
+        env.step({a: 4 for a in env.agents})
+    assert isinstance(sim.RUN_PERIOD, _jit.DirectCall) and sim.RUN_PERIOD.dispatcher is kernel.run_period
+    assert sim.RUN_PERIOD._entry is not None and sim.RUN_PERIOD._check  # the suite checks every call

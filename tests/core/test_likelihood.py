@@ -128,11 +128,9 @@ def test_ukf_update_s_gives_filterpy_log_likelihood() -> None:
         ukf.sigmas_f = pts.sigma_points(ukf.x, ukf.P)
         ukf.update(y)
         xk, Pk = x.copy(), P.copy()
-        L, X, Z = np.empty((4, 4)), np.empty((9, 4)), np.empty((9, 2))
-        Kg, nu, S, Pzz, dx, post = (np.empty(s) for s in ((4, 2), 2, (2, 2), (2, 2), 4, 2))
-        ok, nis = K.ukf_update(
-            xk, Pk, R, y, K.POSITION, Wm, Wc, c, 1e-9, True, L, X, Z, Kg, nu, S, Pzz, dx, post
-        )
+        wk = K.ukf_work()
+        S = wk.S
+        ok, nis = K.ukf_update(xk, Pk, R, y, K.POSITION, K.Unscented(Wm, Wc, c, 1e-9), True, wk.X, wk)
         assert ok
         ld = math.log(S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0])
         np.testing.assert_allclose(

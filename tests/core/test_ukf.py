@@ -28,20 +28,9 @@ def _weights(alpha: float = 1.0, beta: float = 2.0, kappa: float = 1.0):
     return np.ascontiguousarray(Wm), np.ascontiguousarray(Wc), float(c)
 
 
-class Scratch:
-    """The work arrays ukf_predict/ukf_update write into."""
-
-    def __init__(self) -> None:
-        self.L = np.zeros((NX, NX))
-        self.X = np.zeros((NSIG, NX))
-        self.Xf = np.zeros((NSIG, NX))
-        self.Z = np.zeros((NSIG, NZ))
-        self.K = np.zeros((NX, NZ))
-        self.nu = np.zeros(NZ)
-        self.S = np.zeros((NZ, NZ))
-        self.Pzz = np.zeros((NZ, NZ))
-        self.dx = np.zeros(NX)
-        self.post = np.zeros(NZ)
+def Scratch() -> K.UKFWork:
+    """The work arrays ukf_predict/ukf_update write into, zeroed."""
+    return K.UKFWork(*(np.zeros_like(w) for w in K.ukf_work()))
 
 
 def predict(
@@ -63,54 +52,14 @@ def predict(
     jitter=1e-9,
 ) -> bool:
     return K.ukf_predict(
-        x,
-        P,
-        Q,
-        fade,
-        t,
-        DT,
-        u[0],
-        u[1],
-        h[0],
-        h[1],
-        GAINS,
-        SWITCH,
-        fmode,
-        damp,
-        dfreq,
-        Wm,
-        Wc,
-        c,
-        jitter,
-        sc.L,
-        sc.X,
-        sc.Xf,
-    )
+        x, P, Q, fade, t, DT, np.array(u, dtype=float), np.array(h, dtype=float), GAINS, SWITCH,
+        fmode, damp, dfreq, K.Unscented(Wm, Wc, c, jitter), sc,
+    )  # fmt: skip
 
 
 def update(x, P, R, y, mtype, sc, Wm, Wc, c, *, redraw=True, jitter=1e-9):
     Xin = sc.X if redraw else sc.Xf
-    return K.ukf_update(
-        x,
-        P,
-        R,
-        y,
-        mtype,
-        Wm,
-        Wc,
-        c,
-        jitter,
-        redraw,
-        sc.L,
-        Xin,
-        sc.Z,
-        sc.K,
-        sc.nu,
-        sc.S,
-        sc.Pzz,
-        sc.dx,
-        sc.post,
-    )
+    return K.ukf_update(x, P, R, y, mtype, K.Unscented(Wm, Wc, c, jitter), redraw, Xin, sc)
 
 
 def _random_spd(rng: np.random.Generator, n: int, scale: float = 1.0, floor: float = 0.1) -> np.ndarray:
