@@ -247,6 +247,7 @@ class _Locator(caching._CacheLocator):
 
     def __init__(self, py_func: Callable[..., Any], path: str, key: str) -> None:
         self._lineno = py_func.__code__.co_firstlineno
+        self._py_file = py_func.__code__.co_filename  # numba's "cannot cache" warning names it
         self._path = path
         self._key = key
 

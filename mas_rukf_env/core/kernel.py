@@ -43,6 +43,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import prange
 
 from ._jit import njit
 from .controller import (  # noqa: F401  (re-exported)
@@ -178,7 +179,50 @@ def run_period(
     buf: PeriodBuffers,
     opt: KernelOptions,
 ) -> None:
-    """Advance every live scenario of the batch by T plant steps.
+    """Advance every live scenario of the batch by T plant steps, on one thread
+    (:func:`run_scenarios` over the whole batch)."""
+    run_scenarios(T, prm, ep, cov, drw, kst, buf, opt, 0, kst.x.shape[0])
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def run_period_parallel(
+    T: int,
+    prm: KernelParams,
+    ep: EpisodeConst,
+    cov: FilterCov,
+    drw: Draws,
+    kst: KernelState,
+    buf: PeriodBuffers,
+    opt: KernelOptions,
+    n: int,
+) -> None:
+    """:func:`run_period` with the batch split into ``n`` chunks run on numba's threads
+    (``prange``; the thread count is numba's: ``NUMBA_NUM_THREADS``, ``numba.set_num_threads``).
+
+    Bit-identical to :func:`run_period` for any thread count and any ``n``: a scenario's
+    arithmetic does not depend on the other scenarios, nor on which chunk or thread runs it
+    (tested). :func:`mas_rukf_env.core.sim.step` uses up to 4 chunks per thread, which evens
+    out scenarios that diverge early."""
+    B = kst.x.shape[0]
+    n = max(1, min(n, B))
+    for c in prange(n):
+        run_scenarios(T, prm, ep, cov, drw, kst, buf, opt, c * B // n, (c + 1) * B // n)
+
+
+@njit(cache=True, error_model="numpy")
+def run_scenarios(
+    T: int,
+    prm: KernelParams,
+    ep: EpisodeConst,
+    cov: FilterCov,
+    drw: Draws,
+    kst: KernelState,
+    buf: PeriodBuffers,
+    opt: KernelOptions,
+    b0: int,
+    b1: int,
+) -> None:
+    """Advance the live scenarios ``b0 <= b < b1`` of the batch by T plant steps.
 
     The records are those of :mod:`mas_rukf_env.core.layout`: ``prm`` what the config fixes,
     ``ep`` the episode constants, ``cov`` the period's covariances of the grid UKF and the
@@ -298,7 +342,6 @@ def run_period(
     run_probe = opt.run_probe
     record = opt.record
     fast_trig = opt.fast_trig
-    B = x.shape[0]
     A = x.shape[1]
     H = hist.shape[1]
     Nb = W.shape[3]
@@ -387,7 +430,7 @@ def run_period(
         PH[0, i] = 0.5 * h1[i]
         PH[1, i] = 0.5 * h2[i]
 
-    for b in range(B):
+    for b in range(b0, b1):
         for a in range(A):
             n_meas[b, a] = 0.0
             msgs[b, a] = 0.0

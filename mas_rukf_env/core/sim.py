@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numba
 import numpy as np
 
 from ..config import ScenarioConfig, as_array
@@ -512,7 +513,7 @@ def step(
     rec_xh = np.zeros(rshape + (4,))
     rec_u = np.zeros(rshape + (2,))
     assert cp.kernel_args is not None
-    RUN_PERIOD(
+    args = (
         T,
         cp.kernel_args,
         EpisodeConst(s.LQ, s.LR, s.fault_scale, s.dynamics_scale, s.aukf),
@@ -524,6 +525,11 @@ def step(
         ),
         KernelOptions(run_nominal, run_probe, record, FAST_TRIG),
     )
+    threads = numba.get_num_threads() if B > 1 else 1
+    if threads > 1:  # scenarios over numba's threads, up to 4 chunks each (same bits)
+        RUN_PERIOD_PARALLEL(*args, min(B, 4 * threads))
+    else:
+        RUN_PERIOD(*args)
     div = s.status != K.ST_OK
     out = PeriodOutput(
         energy=energy,
@@ -577,6 +583,9 @@ def _kernel_state(s: SimState) -> KernelState:
 
 RUN_PERIOD = DirectCall(K.run_period)
 """``K.run_period`` without numba's per-call type dispatch (see :class:`~._jit.DirectCall`)."""
+RUN_PERIOD_PARALLEL = DirectCall(K.run_period_parallel)
+"""``K.run_period_parallel``, which :func:`step` calls for a batch of two or more scenarios when
+numba has more than one thread (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``)."""
 
 
 def _c(a: np.ndarray) -> np.ndarray:

@@ -1,0 +1,84 @@
+"""Scenarios over threads: the parallel kernel gives the serial kernel's bits for any thread
+count and any chunking."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numba
+import numpy as np
+import pytest
+
+from mas_rukf_env import get_scenario
+from mas_rukf_env.core import grid as G
+from mas_rukf_env.core import sim
+from mas_rukf_env.core.layout import OUT
+from mas_rukf_env.core.rng import make_streams
+
+STATE_FIELDS = [f.name for f in dataclasses.fields(sim.SimState)]
+OUT_FIELDS = ["energy", "nis", "logdet", "n_meas", "msgs", "postfit", "hph", "rmse", "nees", "steps", "x"]
+MAX_THREADS = numba.config.NUMBA_NUM_THREADS
+
+
+def _episode(cfg, seeds, aukf, n_periods: int) -> tuple[sim.SimState, list[sim.PeriodOutput]]:
+    """n_periods of a batch from fresh streams, random cells (the same for every call)."""
+    B, A = len(seeds), cfg.n_agents
+    C, D = cfg.grid.shape
+    rng = np.random.default_rng(5)
+    streams = [make_streams(s) for s in seeds]
+    state = sim.init(cfg, streams, aukf=aukf)
+    state.xf[POISONED, 0, OUT, 0] = np.nan  # these scenarios are lost in their first period
+    outs = []
+    for _ in range(n_periods):
+        Qo, Ro = G.cell_matrices(cfg.grid, rng.integers(0, [C, D], size=(B, A, 2)))
+        Qp, Rp = G.cell_matrices(cfg.grid, rng.integers(0, [C, D], size=(B, A, 2)))
+        state, out = sim.step(state, sim.FilterChoice(Qo, Ro, Qp, Rp), streams, cfg, record=True)
+        outs.append(out)
+    return state, outs
+
+
+def _assert_same(a, b) -> None:
+    for name in STATE_FIELDS:
+        np.testing.assert_array_equal(getattr(a[0], name), getattr(b[0], name), err_msg=name, strict=True)
+    for oa, ob in zip(a[1], b[1], strict=True):
+        for name in OUT_FIELDS:
+            np.testing.assert_array_equal(getattr(oa, name), getattr(ob, name), err_msg=name, strict=True)
+
+
+@pytest.fixture
+def threads():
+    """Set numba's thread count for one test, restoring it after."""
+    before = numba.get_num_threads()
+    yield numba.set_num_threads
+    numba.set_num_threads(before)
+
+
+# a batch where some scenarios diverge early (tiny bound), one runs the AUKF, with dropouts
+CFG = dict(
+    measurement__dropout_prob=0.1,
+    fault__link_dropout_prob=0.1,
+    randomization__enabled=True,
+)
+SEEDS = list(range(11))
+POISONED = [2, 7]
+AUKF = [s % 5 == 3 for s in SEEDS]
+
+
+def test_parallel_kernel_equals_serial_for_every_chunking(threads, monkeypatch) -> None:
+    cfg = get_scenario("default/comm-delay", **CFG)
+    threads(1)
+    serial = _episode(cfg, SEEDS, AUKF, 6)
+    for n in (1, 3, len(SEEDS), 64):  # chunks per call (more chunks than scenarios is capped)
+        monkeypatch.setattr(sim, "RUN_PERIOD", lambda *args, n=n: sim.RUN_PERIOD_PARALLEL(*args, n))
+        _assert_same(serial, _episode(cfg, SEEDS, AUKF, 6))
+
+
+@pytest.mark.skipif(MAX_THREADS < 2, reason="numba was started with one thread (NUMBA_NUM_THREADS=1)")
+def test_any_thread_count_gives_the_same_bits(threads) -> None:
+    cfg = get_scenario("default/uncertain-dynamics", **CFG)
+    threads(1)
+    one = _episode(cfg, SEEDS, AUKF, 8)
+    assert np.flatnonzero(one[0].status).tolist() == POISONED  # the others ran every period
+    for n in sorted({2, MAX_THREADS}):
+        threads(n)
+        _assert_same(one, _episode(cfg, SEEDS, AUKF, 8))
