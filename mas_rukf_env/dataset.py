@@ -72,23 +72,12 @@ def fault_signals(cfg: ScenarioConfig, t: np.ndarray, scale: float = 1.0) -> tup
     return delta, tau
 
 
-def _tuner(estimator: str) -> Any:
-    from mas_rukf_env.agents import FixedCellTuner, NisBandTuner, TabularQTuner
-
-    if estimator == "rukf":
-        return TabularQTuner(), "move"
-    if estimator == "heuristic":
-        return NisBandTuner(), "move"
-    if estimator.startswith("fixed:"):
-        i, j = (int(v) for v in estimator[6:].split(","))
-        return FixedCellTuner((i, j)), "cell"
-    raise ValueError(f"estimator={estimator!r}: must be 'rukf', 'heuristic' or 'fixed:i,j'")
-
-
 def _episode(cfg: ScenarioConfig, estimator: str, seed: int) -> dict[str, np.ndarray]:
+    from mas_rukf_env.agents import make_tuner
+
     from .envs.parallel import MasRukfParallelEnv
 
-    tuner, mode = _tuner(estimator)
+    tuner, mode = make_tuner(estimator, "estimator")
     env = MasRukfParallelEnv(scenario=cfg, action_mode=mode)
     env.core.record = True
     obs, infos = env.reset(seed=seed)

@@ -35,18 +35,31 @@ from .core.rng import make_streams
 from .results import SimResult, _result
 from .scenarios import get_scenario
 
-__all__ = ["SimResult", "parse_estimator", "simulate"]
+__all__ = ["SimResult", "fixed_cell", "parse_estimator", "simulate"]
+
+
+def fixed_cell(name: str, arg: str = "estimator") -> tuple[int, int] | None:
+    """The cell ``(i, j)`` of a ``"fixed:i,j"`` name, ``None`` for a name without the prefix.
+
+    The one reader of the syntax (``simulate`` and :func:`mas_rukf_env.agents.make_tuner`);
+    ``arg`` names the argument in the error of a malformed cell.
+    """
+    if not (isinstance(name, str) and name.startswith("fixed:")):
+        return None
+    try:
+        i, j = (int(v) for v in name[6:].split(","))
+    except ValueError:
+        raise ValueError(f"{arg}={name!r}: expected 'fixed:i,j' with integers") from None
+    return i, j
 
 
 def parse_estimator(estimator: str, cfg: ScenarioConfig) -> tuple[str, tuple[int, int] | None]:
     """Validate an estimator name; ``"fixed:i,j"`` -> ("fixed", (i, j))."""
     if estimator in ("nominal", "oracle", "aukf", "rukf"):
         return estimator, None
-    if isinstance(estimator, str) and estimator.startswith("fixed:"):
-        try:
-            i, j = (int(v) for v in estimator[6:].split(","))
-        except ValueError:
-            raise ValueError(f"estimator={estimator!r}: expected 'fixed:i,j' with integers") from None
+    cell = fixed_cell(estimator)
+    if cell is not None:
+        i, j = cell
         C, D = cfg.grid.shape
         if not (0 <= i < C and 0 <= j < D):
             raise ValueError(f"estimator={estimator!r}: cell outside the {C}x{D} grid")

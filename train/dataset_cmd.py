@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from mas_rukf_env.agents import TUNER_NAMES
+
 __all__ = ["DatasetArgs", "run_dataset"]
 
 
@@ -12,7 +14,8 @@ class DatasetArgs:
     scenarios: tuple[str, ...] = field(default=("default/uncertain-dynamics",), metadata={"help": "presets"})
     seeds: tuple[int, ...] = field(default=(0, 1, 2), metadata={"help": "episode seeds"})
     estimator: str = field(
-        default="rukf", metadata={"help": "rukf | heuristic | fixed:i,j (the tuner that runs the loop)"}
+        default="rukf",
+        metadata={"help": f"{' | '.join(TUNER_NAMES)} (the tuner that runs the loop)"},
     )
     out: str = field(
         default="results/dataset.npz", metadata={"help": "output .npz (a folder for several scenarios)"}

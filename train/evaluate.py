@@ -351,9 +351,10 @@ def _episode_job(job: dict[str, Any]) -> dict[str, Any]:
         res = run_policy(cfg, tuner, job["seed"], reward_mode=run.args.reward_mode)
         policy = True
     elif kind == "heuristic":
-        from mas_rukf_env.agents.heuristic import NisBandTuner
+        from mas_rukf_env.agents import make_tuner
 
-        res = run_policy(cfg, NisBandTuner(), job["seed"])
+        tuner, mode = make_tuner(kind)
+        res = run_policy(cfg, tuner, job["seed"], action_mode=mode)
         policy = True
     elif kind == "hindsight-best":
         res, cell = hindsight_best(cfg, job["seed"], job["penalty"])

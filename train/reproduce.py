@@ -101,9 +101,11 @@ def estimator_setup(name: str, cfg: Any, best_cell: tuple[int, int] | None) -> t
             cfg, tuning__mode="safe", tuning__reward="log-ratio", tuning__probe="random-move"
         ), "rukf"
     if name == "heuristic":
-        from mas_rukf_env.agents.heuristic import NisBandTuner
+        from mas_rukf_env.agents import make_tuner
 
-        return cfg, NisBandTuner()
+        tuner, mode = make_tuner(name)
+        assert mode == "move", mode  # simulate(cfg, tuner) runs a tuner in "move" mode
+        return cfg, tuner
     raise ValueError(f"estimator {name!r}: must be one of {ESTIMATORS}")
 
 
