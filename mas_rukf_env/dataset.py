@@ -1,7 +1,8 @@
 """Trajectory datasets for supervised (KalmanNet-style) estimators: export and load.
 
 ``export_dataset`` runs episodes of chosen scenarios and seeds with a tuner that keeps the loop
-(default: the safe tabular learner, ``"rukf"``) and writes one ``.npz`` file (NumPy, no pickle)
+(a name of :data:`mas_rukf_env.agents.TUNER_NAMES`; default: the safe tabular learner,
+``"rukf"``) through :func:`mas_rukf_env.policy_runner.run_policy` and writes one ``.npz`` file (NumPy, no pickle)
 with the arrays of :data:`SCHEMA`. Episodes are stacked on a leading axis E and padded with NaN
 after their length (an episode that loses the plant ends early); ``length`` says how many plant
 steps are valid. ``load_dataset`` validates the file against the schema and returns the arrays.
@@ -23,7 +24,6 @@ import numpy as np
 
 from .atomic import atomic_write
 from .config import ScenarioConfig, as_array
-from .core.kernel import OUT
 from .scenarios import get_scenario
 
 __all__ = ["FORMAT_VERSION", "SCHEMA", "export_dataset", "fault_signals", "load_dataset"]
@@ -73,36 +73,32 @@ def fault_signals(cfg: ScenarioConfig, t: np.ndarray, scale: float = 1.0) -> tup
 
 
 def _episode(cfg: ScenarioConfig, estimator: str, seed: int) -> dict[str, np.ndarray]:
+    """One episode of the tuner ``estimator`` (:func:`mas_rukf_env.agents.make_tuner`) through
+    :func:`~mas_rukf_env.policy_runner.run_policy`: its steps ``(n, A, .)`` and periods
+    ``(P', A, .)`` as far as the episode ran, and the episode's constants."""
     from mas_rukf_env.agents import make_tuner
 
-    from .envs.parallel import MasRukfParallelEnv
+    from .policy_runner import run_policy
 
     tuner, mode = make_tuner(estimator, "estimator")
-    env = MasRukfParallelEnv(scenario=cfg, action_mode=mode)
-    env.core.record = True
-    obs, infos = env.reset(seed=seed)
-    tuner.reset(env)
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("x", "y", "y_mask", "u", "x_hat")}
-    P_hat, cells, lik = [], [], []
-    while env.agents:
-        obs, _, _, _, infos = env.step(tuner.act(obs, infos))
-        out = env.core.last_output
-        n = int(out.steps[0])
-        for k in parts:
-            parts[k].append(getattr(out, k)[0, :n])
-        P_hat.append(env.core.state.Pf[0, :, OUT].copy())
-        cells.append(env.core.cells[0].copy())
-        lik.append(np.stack([out.nis[0, :, OUT], out.logdet[0, :, OUT], out.nll[0, :, OUT]]))
-    st = env.core.state
-    ep = {k: np.concatenate(v) for k, v in parts.items()}
-    ep["P_hat"] = np.array(P_hat)
-    ep["cells"] = np.array(cells, dtype=np.int64)
-    ep["Q_true"] = st.Q_true[0].copy()
-    ep["R_true"] = st.R_true[0].copy()
-    ep["fault_scale"] = np.array(st.fault_scale[0])
-    ep["dynamics_scale"] = np.array(st.dynamics_scale[0])
-    ep["lik"] = np.array(lik)  # (P, 3, A)
-    return ep
+    res = run_policy(cfg, tuner, seed, action_mode=mode, filter_records=True)
+    ex = res.extra
+    return {
+        "x": res.x,
+        "y": ex["y"],
+        "y_mask": ex["y_mask"],
+        "u": res.u,
+        "x_hat": res.x_hat,
+        "P_hat": ex["P_hat"],
+        "cells": np.asarray(res.cells, dtype=np.int64),
+        "nis": res.nis,
+        "logdet_s": ex["logdet"],
+        "nll": res.nll,
+        "Q_true": ex["Q_true"],
+        "R_true": ex["R_true"],
+        "fault_scale": np.array(ex["fault_scale"]),
+        "dynamics_scale": np.array(ex["dynamics_scale"]),
+    }
 
 
 def export_dataset(
@@ -151,8 +147,8 @@ def export_dataset(
             data["delta"][e], data["tau"][e] = d, tau
             data["P_hat"][e, : ep["P_hat"].shape[0]] = ep["P_hat"]
             data["cells"][e, : ep["cells"].shape[0]] = ep["cells"]
-            for q, k in enumerate(("nis", "logdet_s", "nll")):
-                data[k][e, : ep["lik"].shape[0]] = ep["lik"][:, q]
+            for k in ("nis", "logdet_s", "nll"):
+                data[k][e, : ep[k].shape[0]] = ep[k]
         data["y_mask"] = mask
         header = {
             "format_version": FORMAT_VERSION,

@@ -27,10 +27,16 @@ def run_policy(
     seed: int = 0,
     action_mode: str | None = None,
     reward_mode: str = DEFAULT_REWARD_MODE,
+    filter_records: bool = False,
 ) -> Any:
     """Run ``policy`` for one episode of ``cfg`` with ``seed``; returns a :class:`SimResult`.
 
     ``action_mode`` defaults to the policy's ``action_mode`` attribute, else ``"move"``.
+    ``filter_records`` also keeps, in the result's ``extra``, what the output filter saw and
+    believed (N plant steps run, P periods, A agents): the measurements ``y`` ``(N, A, 2)`` and
+    their mask ``y_mask`` ``(N, A)`` (False where one dropped out), its covariance at the end of
+    each period ``P_hat`` ``(P, A, 4, 4)`` and its mean log det S per period ``logdet``
+    ``(P, A)`` (the trajectory dataset's arrays, :mod:`mas_rukf_env.dataset`).
     """
     from .envs.parallel import MasRukfParallelEnv
 
@@ -44,6 +50,7 @@ def run_policy(
     A = cfg.n_agents
     xs, xhs, us = [], [], []
     cells, probes, rewards, nis, nll, nees = [], [], [], [], [], []
+    ys, y_masks, P_hat, logdet = [], [], [], []
     t0 = time.perf_counter()
     while env.agents:
         actions = policy.act(obs, infos)
@@ -55,18 +62,25 @@ def run_policy(
             xs.append(out.x[0, :n])
             xhs.append(out.x_hat[0, :n])
             us.append(out.u[0, :n])
+            if filter_records:
+                assert out.y is not None and out.y_mask is not None
+                ys.append(out.y[0, :n])
+                y_masks.append(out.y_mask[0, :n])
         cells.append(env.core.cells[0].copy())
         probes.append(env.core.probe_cells[0].copy())
         rewards.append(np.array([rew.get(f"agent_{i}", 0.0) for i in range(A)]))
         nis.append(out.nis[0, :, OUT].copy())
         nll.append(out.nll[0, :, OUT].copy())
         nees.append(out.nees[0].copy())
+        if filter_records:
+            P_hat.append(env.core.state.Pf[0, :, OUT].copy())
+            logdet.append(out.logdet[0, :, OUT].copy())
     if hasattr(policy, "finish"):
         policy.finish(infos)  # the last period's infos arrive after the last act
     wall = time.perf_counter() - t0
     recs = (np.concatenate(xs), np.concatenate(xhs), np.concatenate(us)) if xs else None
     n_done = 0 if recs is None else recs[0].shape[0]
-    return _result(
+    res = _result(
         cfg,
         type(policy).__name__,
         seed,
@@ -83,3 +97,9 @@ def run_policy(
         recs,
         wall,
     )
+    if filter_records:
+        res.extra["y"] = np.concatenate(ys) if ys else np.zeros((0, A, 2))
+        res.extra["y_mask"] = np.concatenate(y_masks) if y_masks else np.zeros((0, A), dtype=bool)
+        res.extra["P_hat"] = np.array(P_hat)
+        res.extra["logdet"] = np.array(logdet)
+    return res

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mas_rukf_env.agents import FixedCellTuner, NisBandTuner, TabularQTuner
 from mas_rukf_env.train.cli import main
 
 import mas_rukf_env as mre
@@ -32,6 +33,65 @@ def test_round_trip_schema_and_contents(tmp_path):
     assert np.all(d["delta"] == 0)
     assert d["P_hat"].shape == (2, 30, 6, 4, 4) and np.all(np.linalg.eigvalsh(d["P_hat"][0]) > 0)
     assert d["header"]["scenario"] == "test/dataset-delay"
+
+
+def _env_loop(cfg, tuner, mode, seed):
+    """The reference: the episode as a plain ParallelEnv loop, read off the env's core each period
+    (the dataset runs it through ``run_policy``)."""
+    from mas_rukf_env.core.kernel import OUT
+
+    env = mre.parallel_env(scenario=cfg, action_mode=mode)
+    env.core.record = True
+    obs, infos = env.reset(seed=seed)
+    tuner.reset(env)
+    steps = {k: [] for k in ("x", "y", "y_mask", "u", "x_hat")}
+    periods = {k: [] for k in ("P_hat", "cells", "nis", "logdet_s", "nll")}
+    while env.agents:
+        obs, _, _, _, infos = env.step(tuner.act(obs, infos))
+        out = env.core.last_output
+        for k in steps:
+            steps[k].append(getattr(out, k)[0, : int(out.steps[0])])
+        periods["P_hat"].append(env.core.state.Pf[0, :, OUT].copy())
+        periods["cells"].append(env.core.cells[0].copy())
+        for k, v in (("nis", out.nis), ("logdet_s", out.logdet), ("nll", out.nll)):
+            periods[k].append(v[0, :, OUT].copy())
+    st = env.core.state
+    return (
+        {k: np.concatenate(v) for k, v in steps.items()},
+        {k: np.array(v) for k, v in periods.items()},
+        {"Q_true": st.Q_true[0], "R_true": st.R_true[0], "fault_scale": st.fault_scale[0],
+         "dynamics_scale": st.dynamics_scale[0]},
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("estimator", "tuner", "mode", "scenario"),
+    [
+        ("heuristic", NisBandTuner, "move", {"measurement__dropout_prob": 0.2}),
+        ("rukf", TabularQTuner, "move", {}),
+        ("fixed:0,3", lambda: FixedCellTuner((0, 3)), "cell", {"plant__horizon": 12.0}),  # loses the plant
+    ],
+)
+def test_the_dataset_holds_the_env_episode_bit_for_bit(tmp_path, estimator, tuner, mode, scenario):
+    kw = {"plant__horizon": 3.0, **scenario}
+    cfg = mre.get_scenario(
+        "default/comm-delay" if estimator != "fixed:0,3" else "default/uncertain-dynamics", **kw
+    )
+    name = f"test/dataset-env-{estimator.replace(':', '_').replace(',', '_')}"
+    mre.register_scenario(cfg, name)
+    path = tmp_path / "d.npz"
+    export_dataset(str(path), [name], [4], estimator=estimator)
+    d = load_dataset(str(path))
+    steps, periods, consts = _env_loop(cfg, tuner(), mode, 4)
+    n, P = int(d["length"][0]), periods["cells"].shape[0]
+    assert n == steps["x"].shape[0] and (n < cfg.plant.n_steps) == (estimator == "fixed:0,3")
+    for k, v in steps.items():
+        np.testing.assert_array_equal(d[k][0, :n], v, err_msg=k)
+    for k, v in periods.items():
+        np.testing.assert_array_equal(d[k][0, :P], v, err_msg=k)
+    assert np.all(np.isnan(d["P_hat"][0, P:])) and np.all(d["cells"][0, P:] == -1)
+    for k, v in consts.items():
+        np.testing.assert_array_equal(d[k][0], v, err_msg=k)
 
 
 def test_diverged_episodes_are_padded(tmp_path):
