@@ -63,6 +63,7 @@ from .eval_figures import (
 )
 from .eval_tables import DEEP_RL, PRIMARY, aggregate, comparisons, improvement, markdown_table
 from .figures import DEFAULT_DPI, FIG_FORMATS, check_figure_args, figure_path
+from .parallel import pmap
 
 __all__ = ["BASELINES", "EvaluateArgs", "run_evaluate"]
 
@@ -385,15 +386,8 @@ def _episode_job(job: dict[str, Any]) -> dict[str, Any]:
 
 
 def _pmap(fn: Any, jobs: list[dict[str, Any]], workers: int, threads: int, desc: str, bar: bool) -> list[Any]:
-    from tqdm import tqdm
-
-    if workers <= 1:
-        _init_worker(threads)
-        return [fn(j) for j in tqdm(jobs, desc=desc, unit="ep", disable=not bar)]
-    with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, initargs=(threads,)) as ex:
-        return list(
-            tqdm(ex.map(fn, jobs, chunksize=1), total=len(jobs), desc=desc, unit="ep", disable=not bar)
-        )
+    """:func:`mas_rukf_env.train.parallel.pmap` with torch's thread count set in every worker."""
+    return pmap(fn, jobs, workers, desc, unit="ep", bar=bar, initializer=_init_worker, initargs=(threads,))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -420,17 +414,13 @@ def _scan_job(job: dict[str, Any]) -> dict[str, Any]:
 
 
 def scan_table(rows: list[dict[str, Any]], shape: tuple[int, int]) -> dict[str, np.ndarray]:
-    """Per cell ``(C, D)``: survival, mean RMSE 0-50 s and 15-50 s of the survivors, mean env
-    reward per decision (the quantity a policy trained on the env's reward maximises)."""
+    """Per cell ``(C, D)``: survival, mean RMSE 0-50 s and 15-50 s of the survivors
+    (:func:`mas_rukf_env.train.selection.scan_table`), mean env reward per decision (the quantity a policy trained on the env's reward maximises)."""
     C, D = shape
-    out = {k: np.full((C, D), np.nan) for k in ("survival", "rmse_0_50", "rmse_15_50", "reward")}
+    out = selection.scan_table(rows, shape) | {"reward": np.full((C, D), np.nan)}
     for i in range(C):
         for j in range(D):
             sel = [r for r in rows if r["cell"] == (i, j)]
-            out["survival"][i, j] = np.mean([r["survived"] for r in sel])
-            for m in ("rmse_0_50", "rmse_15_50"):
-                fin = [r[m] for r in sel if r["survived"] and np.isfinite(r[m])]
-                out[m][i, j] = np.mean(fin) if fin else np.nan
             out["reward"][i, j] = np.mean([r["return"] / max(r["decisions"], 1) for r in sel])
     return out
 
@@ -621,20 +611,14 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
     if "best-fixed" in args.baselines:
         scan_jobs = []
         for g, info in groups.items():
-            C, D = condition_config(info["scenario"], info["overrides"], "train").grid.shape
-            for i in range(C):
-                for j in range(D):
-                    for s in range(args.scan_seeds):
-                        scan_jobs.append(
-                            {
-                                "group": g,
-                                "scenario": info["scenario"],
-                                "overrides": info["overrides"],
-                                "cell": (i, j),
-                                "seed": 30_000 + s,
-                                "penalty": args.penalty_rmse,
-                            }
-                        )
+            scan_jobs += selection.scan_jobs(
+                condition_config(info["scenario"], info["overrides"], "train").grid.shape,
+                [30_000 + s for s in range(args.scan_seeds)],
+                group=g,
+                scenario=info["scenario"],
+                overrides=info["overrides"],
+                penalty=args.penalty_rmse,
+            )
         scan = _pmap(
             _scan_job, scan_jobs, args.workers, args.torch_threads, "fixed-cell scan", args.progress_bar
         )

@@ -1,7 +1,8 @@
 """``mas-rukf reproduce``: regenerate the paper's evidence, with honest numbers.
 
 Reads top to bottom:
-1. a fixed-cell scan of the grid per scenario (RMSE and survival per cell, heatmaps) that also
+1. a fixed-cell scan of the grid per scenario (RMSE and survival per cell, heatmaps; laid out
+   and tabulated by :mod:`mas_rukf_env.train.selection`, as ``mas-rukf evaluate``'s) that also
    picks the best fixed cell by the rule of :mod:`mas_rukf_env.train.selection` (survival, then whole-episode
    true RMSE, then time lost to divergence, then the cell index; the rule of
    ``mas-rukf evaluate`` too);
@@ -22,14 +23,14 @@ import dataclasses
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from .figures import DEFAULT_DPI, FIG_FORMATS, check_figure_args, figure_path, save_figure
-from .selection import best_fixed_cell, fault_window
+from .parallel import pmap
+from .selection import best_fixed_cell, fault_window, scan_jobs, scan_table
 
 __all__ = ["ESTIMATORS", "ReproduceArgs", "bootstrap_ci", "run_reproduce"]
 
@@ -195,15 +196,6 @@ def _train_job(job: dict) -> dict:
         res = mre.simulate(cfg_e, "rukf", seed=job["seed0"] + ep, record=False, q_table=table)
         table = res.q_table
     return {"scenario": job["scenario"], "q_table": None if table is None else table.tolist()}
-
-
-def _pmap(fn, jobs: list[dict], workers: int, desc: str) -> list[dict]:
-    from tqdm import tqdm
-
-    if workers <= 1:
-        return [fn(j) for j in tqdm(jobs, desc=desc, unit="run")]
-    with ProcessPoolExecutor(max_workers=workers) as ex:
-        return list(tqdm(ex.map(fn, jobs, chunksize=1), total=len(jobs), desc=desc, unit="run"))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -420,32 +412,24 @@ def run_reproduce(args: ReproduceArgs) -> dict:
     mre.simulate("paper/uncertain-dynamics", "nominal", seed=0)  # compile once before forking
 
     # 1. fixed-cell scan -> best fixed cell per scenario
-    scan_jobs = []
-    for sc in scenarios:
-        C, D = mre.get_scenario(sc).grid.shape
-        for i in range(C):
-            for j in range(D):
-                for s in range(args.scan_seeds):
-                    scan_jobs.append({"scenario": sc, "cell": (i, j), "seed": 100 + s})
-    scan_rows = _pmap(_scan_job, scan_jobs, args.workers, "fixed-cell scan")
+    scan_seeds = [100 + s for s in range(args.scan_seeds)]
+    cell_jobs = [
+        j for sc in scenarios for j in scan_jobs(mre.get_scenario(sc).grid.shape, scan_seeds, scenario=sc)
+    ]
+    scan_rows = pmap(_scan_job, cell_jobs, args.workers, "fixed-cell scan")
     best: dict[str, tuple[int, int]] = {}
     scans: dict[str, dict[str, np.ndarray]] = {}
     for sc in scenarios:
         cfg_sc = mre.get_scenario(sc)
-        C, D = cfg_sc.grid.shape
         mine = [r for r in scan_rows if r["scenario"] == sc]
-        rm = np.full((C, D), np.nan)
-        rm_late = np.full((C, D), np.nan)
-        sv = np.zeros((C, D))
-        for i in range(C):
-            for j in range(D):
-                sel = [r for r in mine if tuple(r["cell"]) == (i, j)]
-                sv[i, j] = np.mean([r["survived"] for r in sel])
-                for arr, m in ((rm, "rmse_0_50"), (rm_late, "rmse_15_50")):
-                    vals = [r[m] for r in sel if r["survived"] and np.isfinite(r[m])]
-                    arr[i, j] = np.mean(vals) if vals else np.nan
-        best[sc] = best_fixed_cell(mine, (C, D), cfg_sc.plant.horizon)
-        scans[sc] = {"rmse": rm, "rmse_15_50": rm_late, "survival": sv}
+        best[sc] = best_fixed_cell(mine, cfg_sc.grid.shape, cfg_sc.plant.horizon)
+        table = scan_table(mine, cfg_sc.grid.shape)
+        # "rmse": the key of summary.json's scan and of fig_scan
+        scans[sc] = {
+            "rmse": table["rmse_0_50"],
+            "rmse_15_50": table["rmse_15_50"],
+            "survival": table["survival"],
+        }
         fig_scan(
             scans[sc],
             mre.get_scenario(sc),
@@ -457,7 +441,7 @@ def run_reproduce(args: ReproduceArgs) -> dict:
     # 2. tabular-Q warm start (training seeds 200..)
     tables: dict[str, Any] = {}
     if "tabular-q" in args.estimators and args.train_episodes > 0:
-        train_rows = _pmap(
+        train_rows = pmap(
             _train_job,
             [{"scenario": sc, "episodes": args.train_episodes, "seed0": 200} for sc in scenarios],
             args.workers,
@@ -480,7 +464,7 @@ def run_reproduce(args: ReproduceArgs) -> dict:
                         "q_table": tables.get(sc) if est == "tabular-q" else None,
                     }
                 )
-    rows = _pmap(_job, jobs, args.workers, "evaluation")
+    rows = pmap(_job, jobs, args.workers, "evaluation")
     aggs = aggregate(rows)
     timing = {}
     if "aukf" in args.estimators:

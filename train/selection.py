@@ -17,6 +17,9 @@ The rule, per cell over the scan's episodes:
 
 On the episodes of a single seed (the hindsight-best cell) the rule is the lowest penalised
 0-50 s RMSE, as long as every survivor's RMSE is below the divergence penalty.
+
+Both commands lay out their fixed-cell scan with :func:`scan_jobs` (every cell, every seed) and
+tabulate it per cell with :func:`scan_table` (survival, the survivors' mean RMSE).
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ __all__ = [
     "best_fixed_cell",
     "cell_scores",
     "fault_window",
+    "scan_jobs",
+    "scan_table",
     "settle_window",
     "window_labels",
 ]
@@ -126,3 +131,36 @@ def best_fixed_cell(
 ) -> tuple[int, int]:
     """The best cell by the module's rule (survival, 0-50 s RMSE, time lost, index)."""
     return min(cell_scores(rows, shape, horizon), key=lambda s: s.key).cell
+
+
+def scan_jobs(shape: tuple[int, int], seeds: Iterable[int], **fields: Any) -> list[dict[str, Any]]:
+    """The jobs of a fixed-cell scan of a ``shape`` grid: one per (cell, seed), cells in
+    row-major order and the seeds within each cell; each job is ``fields`` plus ``cell``
+    ``(i, j)`` and ``seed``."""
+    C, D = shape
+    seeds = list(seeds)
+    return [{**fields, "cell": (i, j), "seed": s} for i in range(C) for j in range(D) for s in seeds]
+
+
+def scan_table(
+    rows: Iterable[Mapping[str, Any]],
+    shape: tuple[int, int],
+    metrics: tuple[str, ...] = ("rmse_0_50", "rmse_15_50"),
+) -> dict[str, np.ndarray]:
+    """Per cell ``(C, D)`` of scan rows (``cell``, ``survived`` and each of ``metrics``):
+    ``survival``, the fraction of the cell's episodes that kept the plant, and per metric the
+    mean over the episodes that kept it with a finite value (nan where none did)."""
+    by_cell: dict[tuple[int, int], list[Mapping[str, Any]]] = {}
+    for r in rows:
+        c = r["cell"]
+        by_cell.setdefault((int(c[0]), int(c[1])), []).append(r)
+    C, D = shape
+    out = {k: np.full((C, D), np.nan) for k in ("survival", *metrics)}
+    for i in range(C):
+        for j in range(D):
+            sel = by_cell.get((i, j), [])
+            out["survival"][i, j] = np.mean([r["survived"] for r in sel])
+            for m in metrics:
+                fin = [r[m] for r in sel if _survived(r) and np.isfinite(r[m])]
+                out[m][i, j] = np.mean(fin) if fin else np.nan
+    return out
