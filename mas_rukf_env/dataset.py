@@ -2,8 +2,8 @@
 
 ``export_dataset`` runs episodes of chosen scenarios and seeds with a tuner that keeps the loop
 (a name of :data:`mas_rukf_env.agents.TUNER_NAMES`; default: the safe tabular learner,
-``"rukf"``) through :func:`mas_rukf_env.policy_runner.run_policy` and writes one ``.npz`` file (NumPy, no pickle)
-with the arrays of :data:`SCHEMA`. Episodes are stacked on a leading axis E and padded with NaN
+``"rukf"``) through :func:`mas_rukf_env.policy_runner.run_policy` and writes one ``.npz`` file
+(NumPy, no pickle) with the arrays of :data:`SCHEMA`. Episodes are stacked on a leading axis E and padded with NaN
 after their length (an episode that loses the plant ends early); ``length`` says how many plant
 steps are valid. ``load_dataset`` validates the file against the schema and returns the arrays.
 

@@ -415,7 +415,8 @@ def _scan_job(job: dict[str, Any]) -> dict[str, Any]:
 
 def scan_table(rows: list[dict[str, Any]], shape: tuple[int, int]) -> dict[str, np.ndarray]:
     """Per cell ``(C, D)``: survival, mean RMSE 0-50 s and 15-50 s of the survivors
-    (:func:`mas_rukf_env.train.selection.scan_table`), mean env reward per decision (the quantity a policy trained on the env's reward maximises)."""
+    (:func:`mas_rukf_env.train.selection.scan_table`), mean env reward per decision (the
+    quantity a policy trained on the env's reward maximises)."""
     C, D = shape
     out = selection.scan_table(rows, shape) | {"reward": np.full((C, D), np.nan)}
     for i in range(C):
