@@ -151,7 +151,8 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
     nees = np.zeros((P, A))
     steps = np.zeros(P, dtype=np.int64)
     rshape = (P, 1, T, A) if record else (P, 1, 1, 1)
-    rec_x, rec_xh, rec_u = np.zeros(rshape + (4,)), np.zeros(rshape + (4,)), np.zeros(rshape + (2,))
+    # the kernel writes every step it runs; the records are cut to those steps
+    rec_x, rec_xh, rec_u = np.empty(rshape + (4,)), np.empty(rshape + (4,)), np.empty(rshape + (2,))
 
     t0 = time.perf_counter()
     # every draw of the stepwise loop, stream by stream in its order (a bulk draw of a generator
