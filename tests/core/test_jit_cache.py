@@ -275,3 +275,16 @@ def test_sim_step_calls_the_kernel_without_dispatch():
         env.step({a: 4 for a in env.agents})
     assert isinstance(sim.RUN_PERIOD, _jit.DirectCall) and sim.RUN_PERIOD.dispatcher is kernel.run_period
     assert sim.RUN_PERIOD._entry is not None and sim.RUN_PERIOD._check  # the suite checks every call
+
+
+def test_openmp_workers_wait_passively_unless_the_user_says_otherwise():
+    """Importing the package makes numba's OpenMP pool sleep between regions (not spin), and
+    keeps a value the user set."""
+    code = "import os, mas_rukf_env; print(os.environ['OMP_WAIT_POLICY'])"
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["PASSIVE"]
+    env["OMP_WAIT_POLICY"] = "ACTIVE"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert out.stdout.split() == ["ACTIVE"]
