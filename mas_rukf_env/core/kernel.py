@@ -363,6 +363,10 @@ def run_scenarios(
     u = np.empty((A, 2))
     delta_f = np.empty(A)
     csum = np.empty((A, NX))
+    # what each agent last received from each neighbour: carried in the state only when links
+    # drop (else every step reads every neighbour afresh and the state holds (B, 0, 0, 4))
+    keep_recv = recv.shape[1] == A
+    rscratch = np.empty((A, A, NX))
     ncount = np.empty(A)
     Qf = np.empty((NX, NX))
     Rf = np.empty((NZ, NZ))
@@ -449,6 +453,7 @@ def run_scenarios(
             )
             continue
         k0 = k[b]
+        rv = recv[b] if keep_recv else rscratch
         for l in range(nl):
             bk = l // NB
             _lane_qr(
@@ -474,7 +479,7 @@ def run_scenarios(
                         ii = i if j > i else j
                         if lu_drop[b, step, ii, jj] < p_link_drop:
                             continue
-                    # delayed_read(hist[b], kk, tau / dt, j, recv[b, i, j]) without the views
+                    # delayed_read(hist[b], kk, tau / dt, j, rv[i, j]) without the views
                     kl = kk - tau / dt
                     if kl < 0.0:
                         kl = 0.0
@@ -487,9 +492,9 @@ def run_scenarios(
                     s1 = (i0 + 1) % H
                     for q in range(NX):
                         if fr > 0.0:
-                            recv[b, i, j, q] = (1.0 - fr) * hist[b, s0, j, q] + fr * hist[b, s1, j, q]
+                            rv[i, j, q] = (1.0 - fr) * hist[b, s0, j, q] + fr * hist[b, s1, j, q]
                         else:
-                            recv[b, i, j, q] = hist[b, s0, j, q]
+                            rv[i, j, q] = hist[b, s0, j, q]
                     msgs[b, i] += 1.0
                 if fault_mode == FAULT_UNCERTAINTY or fault_mode == FAULT_PHASE:
                     delta_f[i] = fault_value(fprof[i, 0], fprof[i, 1], fprof[i, 2], t) * sc
@@ -518,10 +523,10 @@ def run_scenarios(
                         av1 += aij * (xc[i, 2] - x[b, j, 2])
                         av2 += aij * (xc[i, 3] - x[b, j, 3])
                     else:
-                        ax1 += aij * (xc[i, 0] - recv[b, i, j, 0])
-                        ax2 += aij * (xc[i, 1] - recv[b, i, j, 1])
-                        av1 += aij * (xc[i, 2] - recv[b, i, j, 2])
-                        av2 += aij * (xc[i, 3] - recv[b, i, j, 3])
+                        ax1 += aij * (xc[i, 0] - rv[i, j, 0])
+                        ax2 += aij * (xc[i, 1] - rv[i, j, 1])
+                        av1 += aij * (xc[i, 2] - rv[i, j, 2])
+                        av2 += aij * (xc[i, 3] - rv[i, j, 3])
                 g = 1.0 + delta_f[i]  # Eq. (4)-(5): lumped errors times (1 + Delta_i)
                 ax1 *= g
                 ax2 *= g
@@ -635,7 +640,7 @@ def run_scenarios(
                     for j in range(A):
                         if adj[i, j] > 0.0:
                             for q in range(NX):
-                                csum[i, q] += recv[b, i, j, q]
+                                csum[i, q] += rv[i, j, q]
             # ---- measurements, then the filters' measurement updates, vectorised --------------
             for i in range(A):
                 measure_h(x[b, i], mtype, Hm, y)

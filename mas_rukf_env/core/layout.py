@@ -179,8 +179,8 @@ class Draws(NamedTuple):
 class KernelState(NamedTuple):
     """What evolves, modified in place: k (B,) int step index; x (B, A, 4); W (B, A, 2, Nb);
     xf (B, A, 3, 4); Pf (B, A, 3, 4, 4); hist (B, H, A, 4) ring buffer of output estimates
-    indexed by step % H; recv (B, A, A, 4) last neighbour estimate received by agent i from j;
-    Qa (B, A, 4, 4), Ra (B, A, 2, 2) AUKF estimates; win (B, A, Nw, 8) window of (nu, post-fit
+    indexed by step % H; recv (B, A, A, 4) last neighbour estimate received by agent i from j
+    ((B, 0, 0, 4) when links never drop: nothing to carry); Qa (B, A, 4, 4), Ra (B, A, 2, 2) AUKF estimates; win (B, A, Nw, 8) window of (nu, post-fit
     residual, K nu); wcount (B, A); fade (B, A); status (B,) int; t_div (B,); resets (B, A, 3) int.
     """
 

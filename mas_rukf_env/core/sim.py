@@ -194,7 +194,9 @@ class SimState:
         W: ``(B, A, 2, Nb)`` CNN weights (before projection).
         xf, Pf: ``(B, A, 3, 4)``, ``(B, A, 3, 4, 4)`` the three filters.
         hist: ``(B, H, A, 4)`` ring buffer of output estimates (communication delay).
-        recv: ``(B, A, A, 4)`` last neighbour estimate each agent received.
+        recv: ``(B, A, A, 4)`` last neighbour estimate each agent received, carried from step to
+            step when links drop (``fault.link_dropout_prob > 0``); ``(B, 0, 0, 4)`` otherwise, as
+            every step then reads every neighbour afresh (no ``A^2`` copy per step).
         Qa, Ra, win, wcount, fade: AUKF state of the output filter.
         aukf: ``(B,)`` whether the output filter is the AUKF.
         status: ``(B,)`` 0 = running, else divergence bits (1 non-finite, 2 bound).
@@ -422,7 +424,10 @@ def init(
     xf = np.repeat(xh[:, :, None, :], 3, axis=2)
     Pf = np.broadcast_to(P0, (B, A, 3, 4, 4)).copy()
     hist = np.repeat(xh[:, None, :, :], cp.n_hist, axis=1)
-    recv = np.repeat(xh[:, None, :, :], A, axis=1)  # recv[b, i, j] = x_hat_j
+    if cfg.fault.link_dropout_prob > 0:
+        recv = np.repeat(xh[:, None, :, :], A, axis=1)  # recv[b, i, j] = x_hat_j
+    else:  # nothing to carry: every step reads every neighbour afresh
+        recv = np.zeros((B, 0, 0, 4))
     aukf_arr = np.broadcast_to(np.asarray(aukf, dtype=bool), (B,)).copy()
     Qa = np.broadcast_to(cp.Qnom, (B, A, 4, 4)).copy()
     Ra = np.broadcast_to(cp.Rnom, (B, A, 2, 2)).copy()

@@ -424,3 +424,29 @@ def test_take_and_put_sub_batches() -> None:
     _assert_state_equal(merged.take([1]), one)
     _assert_state_equal(merged.take([0, 2]), full.take([0, 2]))
     assert not np.array_equal(full.xf[1], one.xf[0])  # put did not modify full
+
+
+def test_received_estimates_are_carried_only_when_links_drop() -> None:
+    """Without link dropouts the state holds no (A, A) buffer of received estimates, and
+    carrying one anyway (the dropout path) gives the same bits: every step reads afresh."""
+    cfg = get_scenario("default/comm-delay")
+    drop = get_scenario("default/comm-delay", fault__link_dropout_prob=0.2)
+    B, A = 2, cfg.n_agents
+    assert sim.init(drop, [make_streams(s) for s in range(B)]).recv.shape == (B, A, A, 4)
+    s0 = sim.init(cfg, [make_streams(s) for s in range(B)])
+    assert s0.recv.shape == (B, 0, 0, 4)
+    full = dataclasses.replace(s0, recv=np.repeat(s0.xf[:, None, :, OUT], A, axis=1))
+    rng = np.random.default_rng(3)
+    runs = []
+    for state in (s0, full):
+        streams = [make_streams(s) for s in range(B)]
+        for _ in range(12):
+            cells = rng.integers(0, cfg.grid.shape, size=(B, A, 2))
+            state, out = sim.step(state, _cell_choice(cfg, cells, cells), streams, cfg)
+        runs.append((state, out))
+        rng = np.random.default_rng(3)
+    for name in STATE_FIELDS:
+        if name != "recv":
+            np.testing.assert_array_equal(getattr(runs[0][0], name), getattr(runs[1][0], name), err_msg=name)
+    np.testing.assert_array_equal(runs[0][1].energy, runs[1][1].energy)
+    assert runs[0][1].msgs.sum() > 0
