@@ -234,7 +234,9 @@ def run_episode(
                     Q_out, R_out, i, out_cell[i, 0], out_cell[i, 1], q_values, r_values, Q_shape, R_shape
                 )
         # ---- sim.step ---------------------------------------------------------------------------
-        K.run_period(
+        # run_period of the one scenario (called directly: each wrapper level would optimise
+        # the inlined kernel again at the first compile)
+        K.run_scenarios(
             T,
             prm,
             ep,
@@ -246,6 +248,8 @@ def run_episode(
                 res.rec_x[p], res.rec_xh[p], res.rec_u[p],
             ),
             opt,
+            0,
+            1,
         )  # fmt: skip
         div = status[0] != K.ST_OK
         n = steps_p[0]
