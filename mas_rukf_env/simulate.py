@@ -27,8 +27,8 @@ from .config import ScenarioConfig, as_array
 from .core import episode as EP
 from .core import grid as G
 from .core import qlearning as QL
-from .core import sim
-from .core.kernel import NOM, OUT, PROBE
+from .core import sim, wiring
+from .core.kernel import OUT
 from .core.layout import Draws, EpisodeConst, EpisodeResults, KernelOptions, LearnerArgs
 from .core.rewards import REWARD_FORMS, probe_advantage, reference_filter
 from .core.rng import make_streams
@@ -281,15 +281,10 @@ def _simulate_stepwise(
                 out_cell = s_next
             else:
                 # safe: the probe tries s + a (a uniform), the output filter keeps s this period
-                if tuning.probe == "random-move":
-                    a = streams[0].probe.integers(0, 5, size=A)
-                elif tuning.probe == "random-neighbour":
-                    a = G.neighbour_moves(s_out, streams[0].probe.random(A), (C, D))
-                else:
-                    a = np.full(A, 4)
+                a = wiring.probe_moves(cfg, streams, s_out[None])[0]
                 probe = G.apply_move(s_out, a, (C, D))
                 out_cell = s_out
-                state = sim.sync_filter(state, PROBE, OUT)
+            state = wiring.before_period(cfg, state)
             Qo, Ro = G.cell_matrices(cfg.grid, out_cell[None])
             Qp, Rp = G.cell_matrices(cfg.grid, probe[None])
             state, out = sim.step(state, sim.FilterChoice(Qo, Ro, Qp, Rp), streams, cfg, record=record)
@@ -300,9 +295,9 @@ def _simulate_stepwise(
             cells[p] = out_cell
             probe_cells[p] = probe
             rewards[p] = r
+            state = wiring.after_period(cfg, state)
             if tuning.mode == "literal":
                 s_out = s_next
-                state = sim.sync_filter(state, PROBE, NOM)  # line 20
             else:
                 s_out = G.apply_move(s_out, QL.greedy(table, s_out), (C, D))
         nis[p] = out.nis[0, :, OUT]

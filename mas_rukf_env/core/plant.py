@@ -17,6 +17,7 @@ from .fasttrig import (
     _cos,
     _sin,
 )
+from .layout import FM_KINEMATIC, FM_NOMINAL
 
 
 @njit(cache=True)
@@ -53,15 +54,16 @@ def stage_inputs(
     """Per-stage Table 1 gains ``G (3, 2)`` and disturbance ``D (3, 2)`` at t, t + dt/2, t + dt.
 
     They are the same for every sigma point and agent, so they are computed once per step.
-    ``fmode``: 0 = Table 1 row 1 always, 1 = switching rows, 2 = f = 0. ``damp = 0`` drops d.
+    ``fmode``: ``FM_NOMINAL`` Table 1 row 1 always, ``FM_TRUE`` switching rows, ``FM_KINEMATIC``
+    f = 0. ``damp = 0`` drops d.
     """
     for st in range(3):
         ts = t + 0.5 * dt * st
-        if fmode == 2:
+        if fmode == FM_KINEMATIC:
             G[st, 0] = 0.0
             G[st, 1] = 0.0
         else:
-            r = 0 if fmode == 0 else interval(ts, switch)
+            r = 0 if fmode == FM_NOMINAL else interval(ts, switch)
             G[st, 0] = gains[r, 0]
             G[st, 1] = gains[r, 1]
         if damp != 0.0:

@@ -13,8 +13,11 @@ import numpy as np
 
 from ._jit import njit
 from .layout import (
+    LINEAR,
     NSIG,
     NX,
+    POSITION,
+    RANGE_BEARING,
     UKFWork,
     Unscented,
 )
@@ -61,10 +64,10 @@ def sigma_points(x: np.ndarray, L: np.ndarray, c: float, X: np.ndarray) -> None:
 @njit(cache=True)
 def measure_h(X: np.ndarray, mtype: int, H: np.ndarray, z: np.ndarray) -> None:
     """h(x): position, range and bearing from the origin, or a linear y = H x (``H (2, 4)``)."""
-    if mtype == 0:
+    if mtype == POSITION:
         z[0] = X[0]
         z[1] = X[1]
-    elif mtype == 2:
+    elif mtype == LINEAR:
         z[0] = H[0, 0] * X[0] + H[0, 1] * X[1] + H[0, 2] * X[2] + H[0, 3] * X[3]
         z[1] = H[1, 0] * X[0] + H[1, 1] * X[1] + H[1, 2] * X[2] + H[1, 3] * X[3]
     else:
@@ -190,7 +193,7 @@ def ukf_update_h(
         measure_h(X[i], mtype, H, Z[i])
     zh0 = 0.0
     zh1 = 0.0
-    if mtype == 0:
+    if mtype == POSITION:
         for i in range(NSIG):
             zh0 += Wm[i] * Z[i, 0]
             zh1 += Wm[i] * Z[i, 1]
@@ -206,7 +209,7 @@ def ukf_update_h(
     for i in range(NSIG):
         Z[i, 0] -= zh0
         Z[i, 1] = Z[i, 1] - zh1
-        if mtype == 1:
+        if mtype == RANGE_BEARING:
             Z[i, 1] = wrap_angle(Z[i, 1])
     s00 = 0.0
     s01 = 0.0
@@ -234,7 +237,7 @@ def ukf_update_h(
     l11 = math.sqrt(d)
     nu[0] = y[0] - zh0
     nu[1] = y[1] - zh1
-    if mtype == 1:
+    if mtype == RANGE_BEARING:
         nu[1] = wrap_angle(nu[1])
     # whitened innovation
     w0 = nu[0] / l00
@@ -270,7 +273,7 @@ def ukf_update_h(
     measure_h(x, mtype, H, zp)
     post[0] = y[0] - zp[0]
     post[1] = y[1] - zp[1]
-    if mtype == 1:
+    if mtype == RANGE_BEARING:
         post[1] = wrap_angle(post[1])
     return True, nis
 

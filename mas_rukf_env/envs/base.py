@@ -35,7 +35,7 @@ from gymnasium import spaces
 from ..config import ScenarioConfig, as_array
 from ..core import grid as G
 from ..core import metrics as M
-from ..core import sim
+from ..core import sim, wiring
 from ..core.kernel import NOM, OUT, PROBE
 from ..core.rewards import (
     DEFAULT_REWARD_MODE,
@@ -483,13 +483,7 @@ class TuningCore:
             probe_cell, probe_log, base = out_cell, out_log, prev
             pm = a.copy() if self.action_mode == "move" else self._infer_move(prev, out_cell)
         else:
-            if cfg.tuning.probe == "random-move":
-                pm = np.stack([st.probe.integers(0, 5, size=A) for st in streams]).astype(np.int64)  # type: ignore[union-attr]
-            elif cfg.tuning.probe == "random-neighbour":
-                u = np.stack([st.probe.random(A) for st in streams])  # type: ignore[union-attr]
-                pm = G.neighbour_moves(out_cell, u, shape)
-            else:
-                pm = np.full((idx.size, A), 4, dtype=np.int64)
+            pm = wiring.probe_moves(cfg, streams, out_cell)  # type: ignore[arg-type]
             base = out_cell
             if self.action_mode == "continuous":
                 probe_log = np.clip(out_log + G.MOVES[pm] * self._log_step, self._lo, self._hi)
@@ -503,12 +497,9 @@ class TuningCore:
         else:
             Qo, Ro = G.cell_matrices(cfg.grid, out_cell)
             Qp, Rp = G.cell_matrices(cfg.grid, probe_cell)
-        sub = self._state if full else self._state.take(idx)
-        if cfg.tuning.mode == "safe":
-            sub = sim.sync_filter(sub, PROBE, OUT)
+        sub = wiring.before_period(cfg, self._state if full else self._state.take(idx))
         sub, out = sim.step(sub, sim.FilterChoice(Qo, Ro, Qp, Rp), streams, cfg, record=self.record)  # type: ignore[arg-type]
-        if cfg.tuning.mode == "literal":
-            sub = sim.sync_filter(sub, PROBE, NOM)  # Algorithm 1 line 20
+        sub = wiring.after_period(cfg, sub)
         self._state = sub if full else self._state.put(idx, sub)
         self._last_output = out
 
