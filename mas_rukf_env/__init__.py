@@ -26,6 +26,7 @@ from ._version import __version__
 from .config import (
     AUKFConfig,
     ControllerConfig,
+    EventsConfig,
     FaultConfig,
     FilterConfig,
     GraphConfig,
@@ -57,6 +58,7 @@ __all__ = [
     "ENV_ID",
     "AUKFConfig",
     "ControllerConfig",
+    "EventsConfig",
     "FaultConfig",
     "FilterConfig",
     "GraphConfig",

@@ -23,6 +23,7 @@ import numpy as np
 __all__ = [
     "AUKFConfig",
     "ControllerConfig",
+    "EventsConfig",
     "FaultConfig",
     "FilterConfig",
     "GraphConfig",
@@ -336,6 +337,120 @@ class MeasurementConfig:
             self, "R_true", _factorisable(o, "R_true", self.R_true, _covariance(o, "R_true", self.R_true, 2))
         )
         _set(self, "dropout_prob", _probability(o, "dropout_prob", self.dropout_prob))
+
+
+MAX_EVENT_WINDOWS = 100
+
+
+def _factor_range(owner: str, name: str, value: Any) -> tuple[float, float]:
+    lo, hi = _range(owner, name, value)
+    if lo < 1.0:
+        _fail(owner, name, value, "must be a (low, high) variance factor with 1 <= low <= high")
+    return (lo, hi)
+
+
+def _duration_range(owner: str, name: str, value: Any) -> tuple[float, float]:
+    lo, hi = _range(owner, name, value)
+    if lo <= 0.0:
+        _fail(owner, name, value, "must be a (low, high) duration in seconds with 0 < low <= high")
+    return (lo, hi)
+
+
+@dataclass(frozen=True)
+class EventsConfig:
+    """Non-stationary noise within an episode: events the filters' models do not know about.
+
+    Each event is a per-step, per-agent multiplier of the true noise's standard deviation
+    (``v -> s_v v`` for the measurement noise, ``w -> s_w w`` for the process noise), drawn at the
+    start of the episode from its own stream (``events``), so that turning an event on shifts no
+    other noise stream. The defaults are off: a config without events is the stationary one.
+
+    Attributes:
+        degradation_windows: sensor-degradation windows per episode (0 = off). In a window the
+            measurement noise covariance is multiplied by a factor drawn log-uniformly from
+            ``degradation_factor``; the window lasts a time drawn uniformly from
+            ``degradation_duration`` (s) and starts uniformly in ``[event_earliest, horizon -
+            duration]``; afterwards the sensor recovers (overlapping windows take the larger factor;
+            a window that does not fit a short horizon is cut at its end).
+        degradation_factor: ``(low, high)`` variance factor of R in a window (>= 1).
+        degradation_duration: ``(low, high)`` window length in seconds.
+        degradation_per_agent: each agent draws its own windows (``True``) or all agents share
+            one schedule (``False``).
+        outliers: heavy-tailed measurement noise: ``"none"``, ``"contaminated"`` (with
+            probability ``outlier_prob`` per step and agent the draw is ``outlier_sigma`` times
+            larger: a contaminated Gaussian) or ``"student-t"`` (a Student-t with
+            ``outlier_dof`` degrees of freedom and scale matrix R: the Gaussian draw divided by
+            ``sqrt(chi2_dof / dof)``, one scale per step and agent).
+        outlier_prob, outlier_sigma, outlier_dof: their parameters.
+        outlier_windows: 0 (the outliers can strike at every step) or the number of windows per
+            episode outside which there are none (bursts of outliers: multipath, interference);
+            ``outlier_duration`` and ``outlier_per_agent`` as for the degradation windows.
+        burst_windows, burst_factor, burst_duration, burst_per_agent: process-noise bursts
+            (gusts, manoeuvres), as the degradation windows but multiplying Q_true's variance.
+        event_earliest: no window starts before this time (s).
+    """
+
+    degradation_windows: int = 0
+    degradation_factor: tuple[float, float] = (10.0, 100.0)
+    degradation_duration: tuple[float, float] = (3.0, 8.0)
+    degradation_per_agent: bool = False
+    outliers: str = "none"
+    outlier_prob: float = 0.05
+    outlier_sigma: float = 10.0
+    outlier_dof: float = 3.0
+    outlier_windows: int = 0
+    outlier_duration: tuple[float, float] = (3.0, 8.0)
+    outlier_per_agent: bool = False
+    burst_windows: int = 0
+    burst_factor: tuple[float, float] = (100.0, 1000.0)
+    burst_duration: tuple[float, float] = (1.0, 3.0)
+    burst_per_agent: bool = False
+    event_earliest: float = 0.0
+
+    def __post_init__(self) -> None:
+        o = "EventsConfig"
+        for kind in ("degradation", "burst"):
+            _set(
+                self,
+                f"{kind}_windows",
+                _integer(o, f"{kind}_windows", getattr(self, f"{kind}_windows"), 0, MAX_EVENT_WINDOWS),
+            )
+            _set(self, f"{kind}_factor", _factor_range(o, f"{kind}_factor", getattr(self, f"{kind}_factor")))
+            _set(
+                self,
+                f"{kind}_duration",
+                _duration_range(o, f"{kind}_duration", getattr(self, f"{kind}_duration")),
+            )
+            _set(self, f"{kind}_per_agent", _flag(o, f"{kind}_per_agent", getattr(self, f"{kind}_per_agent")))
+        _set(self, "outliers", _choice(o, "outliers", self.outliers, ("none", "contaminated", "student-t")))
+        _set(self, "outlier_prob", _probability(o, "outlier_prob", self.outlier_prob))
+        sig = _positive(o, "outlier_sigma", self.outlier_sigma)
+        if sig < 1.0:
+            _fail(o, "outlier_sigma", self.outlier_sigma, "must be >= 1 (a k-sigma outlier)")
+        _set(self, "outlier_sigma", sig)
+        _set(self, "outlier_dof", _positive(o, "outlier_dof", self.outlier_dof))
+        _set(
+            self,
+            "outlier_windows",
+            _integer(o, "outlier_windows", self.outlier_windows, 0, MAX_EVENT_WINDOWS),
+        )
+        _set(self, "outlier_duration", _duration_range(o, "outlier_duration", self.outlier_duration))
+        _set(self, "outlier_per_agent", _flag(o, "outlier_per_agent", self.outlier_per_agent))
+        _set(self, "event_earliest", _positive(o, "event_earliest", self.event_earliest, strict=False))
+
+    @property
+    def measurement_events(self) -> bool:
+        """Whether any event scales the measurement noise."""
+        return self.degradation_windows > 0 or self.outliers != "none"
+
+    @property
+    def process_events(self) -> bool:
+        """Whether any event scales the process noise."""
+        return self.burst_windows > 0
+
+    @property
+    def enabled(self) -> bool:
+        return self.measurement_events or self.process_events
 
 
 def _connected(adj: np.ndarray) -> bool:
@@ -669,7 +784,14 @@ class RandomizationConfig:
     """Per-episode domain randomisation of the true noise levels and fault magnitudes.
 
     Ranges are ``(low, high)`` of log10 of a scale applied to the scenario's value (the noise
-    scales multiply the *shape* of R_true and the velocity block of Q_true). ``split`` picks the
+    scales multiply the *shape* of R_true and the velocity block of Q_true).
+
+    The ``*_degradation_*``, ``*_burst_*`` and ``event_outlier_*`` ranges replace the strength of
+    the events a scenario has switched on (:class:`EventsConfig`; nothing is drawn for an event
+    that is off): log10 of the variance factor of a degradation window or a process-noise burst,
+    the contaminated-Gaussian outlier probability and the Student-t degrees of freedom. They are
+    drawn from the ``events`` stream, so the other draws stay those of a config without events.
+    The test split lies outside the training ranges (stronger events). ``split`` picks the
     training or the held-out test ranges. With ``enabled=False`` nothing is drawn.
 
     ``fault_scale_*`` multiplies the communication faults (uncertainty, delay). ``dynamics_scale_*``
@@ -689,6 +811,14 @@ class RandomizationConfig:
     fault_scale_test: tuple[float, float] = (0.25, 2.0)
     dynamics_scale_train: tuple[float, float] = (1.0, 1.0)
     dynamics_scale_test: tuple[float, float] = (0.5, 1.5)
+    log10_degradation_train: tuple[float, float] = (1.0, 1.7)
+    log10_degradation_test: tuple[float, float] = (1.7, 2.0)
+    event_outlier_prob_train: tuple[float, float] = (0.1, 0.25)
+    event_outlier_prob_test: tuple[float, float] = (0.25, 0.4)
+    event_outlier_dof_train: tuple[float, float] = (2.5, 5.0)
+    event_outlier_dof_test: tuple[float, float] = (1.5, 2.5)
+    log10_burst_train: tuple[float, float] = (3.25, 3.75)
+    log10_burst_test: tuple[float, float] = (3.75, 4.25)
 
     def __post_init__(self) -> None:
         o = "RandomizationConfig"
@@ -696,7 +826,7 @@ class RandomizationConfig:
         _set(self, "split", _choice(o, "split", self.split, ("train", "test")))
         lo, hi = LOG10_RANGE_BOUNDS
         for f in fields(self):
-            if f.name.startswith(("log10_", "fault_", "dynamics_")):
+            if f.name.startswith(("log10_", "fault_", "dynamics_", "event_")):
                 _set(self, f.name, _range(o, f.name, getattr(self, f.name)))
             if f.name.startswith("log10_"):
                 r = getattr(self, f.name)
@@ -705,6 +835,16 @@ class RandomizationConfig:
         for name in ("fault_scale_train", "fault_scale_test", "dynamics_scale_train", "dynamics_scale_test"):
             if getattr(self, name)[0] < 0:
                 _fail(o, name, getattr(self, name), "must be >= 0")
+        for sp in ("train", "test"):
+            for name in (f"log10_degradation_{sp}", f"log10_burst_{sp}"):
+                if getattr(self, name)[0] < 0:
+                    _fail(o, name, getattr(self, name), "must be >= 0 (log10 of a variance factor >= 1)")
+            name = f"event_outlier_prob_{sp}"
+            if not (0.0 <= getattr(self, name)[0] and getattr(self, name)[1] <= 1.0):
+                _fail(o, name, getattr(self, name), "must be (low, high) probabilities in [0, 1]")
+            name = f"event_outlier_dof_{sp}"
+            if getattr(self, name)[0] <= 0.0:
+                _fail(o, name, getattr(self, name), "must be (low, high) degrees of freedom > 0")
 
     def ranges(self) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
         if self.split == "train":
@@ -714,6 +854,18 @@ class RandomizationConfig:
     def dynamics_range(self) -> tuple[float, float]:
         """The (low, high) dynamics scale of the chosen split."""
         return self.dynamics_scale_train if self.split == "train" else self.dynamics_scale_test
+
+    def event_ranges(self) -> dict[str, tuple[float, float]]:
+        """The chosen split's ranges of the event parameters (see :class:`EventsConfig`):
+        ``log10_degradation`` and ``log10_burst`` (log10 of the variance factor in a window),
+        ``outlier_prob`` (contaminated) and ``outlier_dof`` (Student-t)."""
+        sp = self.split
+        return {
+            "log10_degradation": getattr(self, f"log10_degradation_{sp}"),
+            "log10_burst": getattr(self, f"log10_burst_{sp}"),
+            "outlier_prob": getattr(self, f"event_outlier_prob_{sp}"),
+            "outlier_dof": getattr(self, f"event_outlier_dof_{sp}"),
+        }
 
 
 @dataclass(frozen=True)
@@ -731,6 +883,7 @@ class ScenarioConfig:
     tuning: TuningConfig = field(default_factory=TuningConfig)
     aukf: AUKFConfig = field(default_factory=AUKFConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    events: EventsConfig = field(default_factory=EventsConfig)
 
     def __post_init__(self) -> None:
         o = "ScenarioConfig"
@@ -747,6 +900,7 @@ class ScenarioConfig:
             "tuning": TuningConfig,
             "aukf": AUKFConfig,
             "randomization": RandomizationConfig,
+            "events": EventsConfig,
         }
         for name, cls in parts.items():
             if not isinstance(getattr(self, name), cls):

@@ -8,12 +8,18 @@ steps are valid. ``load_dataset`` validates the file against the schema and retu
 
 Per plant step (N = steps per episode, A agents): true states, measurements and their dropout
 mask, the control applied, the leader, the fault signals Delta_i(t) and tau_i(t), and the output
-filter's estimate. Per decision period (P periods): the output filter's covariance at the end of
-the period and its grid cell.
+filter's estimate, and the noise events (:class:`~mas_rukf_env.config.EventsConfig`): the
+multipliers of the measurement and process noise's standard deviation and a flag where either is
+not 1. Per decision period (P periods): the output filter's covariance at the end of the period
+and its grid cell.
+
+Files of format version 2 (before the noise events) load with ``v_scale = w_scale = 1`` and no
+``event`` flags: their scenarios had no events.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from collections.abc import Sequence
@@ -28,7 +34,9 @@ from .scenarios import get_scenario
 
 __all__ = ["FORMAT_VERSION", "SCHEMA", "export_dataset", "fault_signals", "load_dataset"]
 
-FORMAT_VERSION = 2  # 2: per-period innovation likelihood terms, dynamics scale
+FORMAT_VERSION = 3  # 2: per-period innovation likelihood terms, dynamics scale; 3: noise events
+_LEGACY_VERSIONS = (2,)
+_EVENT_ARRAYS = ("v_scale", "w_scale", "event")
 
 # name: (shape, dtype, meaning); E episodes, N plant steps, P periods, A agents
 SCHEMA: dict[str, tuple[str, str, str]] = {
@@ -52,6 +60,9 @@ SCHEMA: dict[str, tuple[str, str, str]] = {
     "nll": ("(E, P, A)", "float64", "output filter's mean innovation NLL, log det S + nu' S^-1 nu"),
     "fault_scale": ("(E,)", "float64", "the episode's communication-fault scale"),
     "dynamics_scale": ("(E,)", "float64", "the episode's scale of the Table-1 fault and disturbance"),
+    "v_scale": ("(E, N, A)", "float64", "event multiplier of the measurement noise's std (1: none)"),
+    "w_scale": ("(E, N, A)", "float64", "event multiplier of the process noise's std (1: none)"),
+    "event": ("(E, N, A)", "bool", "True where a noise event (degradation, outlier, burst) acted"),
 }
 
 
@@ -112,6 +123,10 @@ def _episode(cfg: ScenarioConfig, estimator: str, seed: int) -> dict[str, np.nda
     ep["R_true"] = st.R_true[0].copy()
     ep["fault_scale"] = np.array(st.fault_scale[0])
     ep["dynamics_scale"] = np.array(st.dynamics_scale[0])
+    n = ep["x"].shape[0]
+    for k, name in (("v_scale", "vscale"), ("w_scale", "wscale")):
+        full = getattr(st, name)[0]
+        ep[k] = np.broadcast_to(full, (cfg.plant.n_steps, cfg.n_agents))[:n].copy()
     ep["lik"] = np.array(lik)  # (P, 3, A)
     return ep
 
@@ -165,6 +180,12 @@ def export_dataset(
             for q, k in enumerate(("nis", "logdet_s", "nll")):
                 data[k][e, : ep["lik"].shape[0]] = ep["lik"][:, q]
         data["y_mask"] = mask
+        for k in ("v_scale", "w_scale"):
+            data[k] = np.full((E, N, A), np.nan)
+            for e, ep in enumerate(eps):
+                data[k][e, : ep[k].shape[0]] = ep[k]
+        data["event"] = (data["v_scale"] != 1.0) & np.isfinite(data["v_scale"])
+        data["event"] |= (data["w_scale"] != 1.0) & np.isfinite(data["w_scale"])
         header = {
             "format_version": FORMAT_VERSION,
             "scenario": cfg.name,
@@ -172,6 +193,7 @@ def export_dataset(
             "dt": cfg.plant.dt,
             "measurement": cfg.measurement.model,
             "fault": cfg.fault.mode,
+            "events": dataclasses.asdict(cfg.events),
             "schema": {k: list(v) for k, v in SCHEMA.items()},
         }
         out = path if single else os.path.join(path, cfg.name.replace("/", "_").replace("+", "_") + ".npz")
@@ -216,13 +238,19 @@ def _check_contents(path: str, data: dict[str, np.ndarray]) -> None:
         )
     steps = np.arange(N)
     valid = steps[None, :] < length[:, None]  # (E, N)
-    for k in ("x", "y", "u", "x_hat", "x0", "delta", "tau"):
+    for k in ("x", "y", "u", "x_hat", "x0", "delta", "tau", "v_scale", "w_scale"):
         a = data[k]
         v = a if k == "x0" else a[valid]
         if not np.all(np.isfinite(v)):
             raise ValueError(f"{path}: array {k!r} has NaN or inf in the valid part of an episode")
     if np.any(data["tau"][valid] < 0):
         raise ValueError(f"{path}: array 'tau' (a delay) must be >= 0")
+    for k in ("v_scale", "w_scale"):
+        if np.any(data[k][valid] <= 0):
+            raise ValueError(f"{path}: array {k!r} (a noise multiplier) must be > 0")
+    flags = (data["v_scale"] != 1.0) | (data["w_scale"] != 1.0)
+    if np.any(data["event"][valid] != flags[valid]):
+        raise ValueError(f"{path}: array 'event' must be set exactly where v_scale or w_scale is not 1")
     periods = length // T  # periods that ended before the episode did
     pvalid = np.arange(P)[None, :] < periods[:, None]  # (E, P)
     for k in ("nis", "logdet_s", "nll"):
@@ -267,10 +295,17 @@ def load_dataset(path: str) -> dict[str, Any]:
         raise ValueError(f"{path}: not a readable dataset ({type(e).__name__}: {e})") from None
     if not isinstance(header, dict):
         raise ValueError(f"{path}: the header must be a JSON object (a 0-d string array)")
-    if header.get("format_version") != FORMAT_VERSION:
-        raise ValueError(
-            f"{path}: format version {header.get('format_version')!r}, expected {FORMAT_VERSION}"
-        )
+    version = header.get("format_version")
+    if version != FORMAT_VERSION and version not in _LEGACY_VERSIONS:
+        raise ValueError(f"{path}: format version {version!r}, expected {FORMAT_VERSION}")
+    if (
+        version in _LEGACY_VERSIONS
+        and "x" in data
+        and data["x"].ndim == 4
+        and not set(_EVENT_ARRAYS) & set(data)
+    ):
+        shape = data["x"].shape[:3]  # a file from before the noise events: none acted
+        data.update(v_scale=np.ones(shape), w_scale=np.ones(shape), event=np.zeros(shape, dtype=bool))
     missing = set(SCHEMA) - set(data)
     if missing:
         raise ValueError(f"{path}: missing arrays {sorted(missing)}")

@@ -30,7 +30,10 @@ class SimResult:
     probe_cells ``(P, A, 2)``; rewards ``(P, A)`` the learner's rewards (``rukf``) or the
     env's rewards (a policy); nis, nll, nees ``(P, A)`` output
     filter's mean NIS, innovation NLL (log det S + nu' S^-1 nu) and NEES per period; diverged, t_div; wall_time (s, the episode loop only);
-    q_table ``(A, C, D, 5)`` for ``rukf``.
+    q_table ``(A, C, D, 5)`` for ``rukf``; extra: the episode's constants (``Q_true``,
+    ``R_true``, ``fault_scale``, ``dynamics_scale``, ``resets``) and its noise events ``vscale``,
+    ``wscale`` (``(horizon steps, A)`` multipliers of the noise's standard deviation, ``(1, 1)``
+    without events; :meth:`event_flags` turns them into flags).
     """
 
     estimator: str
@@ -65,6 +68,26 @@ class SimResult:
         if len(self.t) == 0 or time_s > self.t[-1] + 1e-9:
             return float("nan")
         return float(arr[int(np.argmin(np.abs(self.t - time_s)))])
+
+    def event_flags(self) -> np.ndarray:
+        """``(N, A)`` bool: where an event (see :class:`~mas_rukf_env.config.EventsConfig`) scaled
+        an agent's measurement or process noise, over the steps run."""
+        n, A = self.x.shape[:2]
+        on = np.zeros((n, A), dtype=bool)
+        for name in ("vscale", "wscale"):
+            s = np.asarray(self.extra.get(name, np.ones((1, 1))))
+            if s.shape[0] > 1:
+                on |= s[:n] != 1.0
+        return on
+
+    def event_rms(self) -> float:
+        """True position RMSE over the (step, agent) pairs under an event:
+        ``sqrt(mean ||x_i - x_hat_i||^2)`` over :meth:`event_flags` (``nan`` if there are none)."""
+        on = self.event_flags()
+        if not on.any():
+            return float("nan")
+        d = self.x[..., :2] - self.x_hat[..., :2]
+        return float(np.sqrt((d**2).sum(-1)[on].mean()))
 
     def window_rms(self, series: str, t0: float, t1: float) -> float:
         """Root mean square of a series over [t0, t1] (``nan`` if the episode ended before t1)."""
@@ -120,5 +143,8 @@ def _result(
             "R_true": state.R_true[0].copy(),
             "fault_scale": float(state.fault_scale[0]),
             "dynamics_scale": float(state.dynamics_scale[0]),
+            # the episode's noise events, (N_total, A) std multipliers ((1, 1) without events)
+            "vscale": state.vscale[0],
+            "wscale": state.wscale[0],
         },
     )

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from .config import (
+    EventsConfig,
     FaultConfig,
     GridConfig,
     MeasurementConfig,
@@ -77,12 +78,50 @@ def _range_bearing(cfg: ScenarioConfig) -> ScenarioConfig:
     )
 
 
+# Within-episode noise events (docs/modelling.md, "Noise events"): the default/uncertain-dynamics
+# system with events that the filters' models do not know about, so that a constant (Q, R) cannot
+# be right for the whole episode. Events start after the Table-1 fault (t >= 15 s).
+_EVENTS = {
+    "sensor-degradation": EventsConfig(
+        degradation_windows=2,
+        degradation_factor=(10.0, 100.0),
+        degradation_duration=(4.0, 10.0),
+        degradation_per_agent=True,
+        event_earliest=15.0,
+    ),
+    "measurement-outliers": EventsConfig(
+        outliers="contaminated",
+        outlier_prob=0.2,
+        outlier_sigma=10.0,
+        outlier_windows=2,
+        outlier_duration=(4.0, 10.0),
+        outlier_per_agent=True,
+        event_earliest=15.0,
+    ),
+    "process-bursts": EventsConfig(
+        burst_windows=3,
+        burst_factor=(1778.0, 5623.0),  # 10^3.25 - 10^3.75
+        burst_duration=(2.0, 5.0),
+        burst_per_agent=False,
+        event_earliest=15.0,
+    ),
+}
+
+
+def _with_events(events: EventsConfig, name: str) -> ScenarioConfig:
+    return dataclasses.replace(_default(FaultConfig(mode="none"), name), events=events)
+
+
 _PRESETS: dict[str, ScenarioConfig] = {}
 for _fname, _fault in _FAULTS.items():
     for _family, _make in (("paper", _paper), ("default", _default)):
         _cfg = _make(_fault, f"{_family}/{_fname}")
         _PRESETS[_cfg.name] = _cfg
         _PRESETS[_cfg.name + "+range-bearing"] = _range_bearing(_cfg)
+for _ename, _events in _EVENTS.items():
+    _cfg = _with_events(_events, f"default/{_ename}")
+    _PRESETS[_cfg.name] = _cfg
+    _PRESETS[_cfg.name + "+range-bearing"] = _range_bearing(_cfg)
 
 
 def register_scenario(cfg: ScenarioConfig, name: str | None = None) -> None:

@@ -14,6 +14,7 @@ REQUIRES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "train": (("rl",), ("stable_baselines3", "torch", "tqdm")),
     "evaluate": (("rl", "plots"), ("stable_baselines3", "torch", "tqdm", "matplotlib")),
     "alignment": (("rl",), ("torch", "tqdm")),
+    "headroom": (("rl",), ("stable_baselines3", "torch")),
     "reproduce": (("plots",), ("matplotlib", "tqdm")),
     "sweep": (("plots",), ("tqdm",)),
 }
@@ -41,6 +42,13 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
         "evaluate trained tuners and baselines on held-out seeds and noise levels",
     )
     from .alignment import AlignmentArgs, run_alignment
+    from .headroom import HeadroomArgs, run_headroom
+
+    cmds["headroom"] = (
+        HeadroomArgs,
+        run_headroom,
+        "measure the best constant cell, the hindsight-best cell and adaptive tuners per scenario",
+    )
 
     cmds["alignment"] = (
         AlignmentArgs,

@@ -80,10 +80,12 @@ class EvaluateArgs:
         default=(), metadata={"help": "run folders to evaluate (default: every run under --runs-dir)"}
     )
     runs_dir: str = field(default="runs", metadata={"help": "where to discover (and --protocol: write) runs"})
-    scenario: str | None = field(
-        default=None,
+    scenario: tuple[str, ...] = field(
+        default=(),
         metadata={
-            "help": f"only runs of this scenario preset (--protocol/--quick: train on it; {QUICK_SCENARIO})"
+            "help": "only runs of these scenario presets, each reported on its own; a listed preset "
+            "without runs is evaluated on its baselines (--protocol/--quick: train on each; "
+            f"default {QUICK_SCENARIO})"
         },
     )
     seeds: int = field(default=10, metadata={"help": "evaluation seeds per (tuner, scenario, condition)"})
@@ -145,6 +147,13 @@ class EvaluateArgs:
     dpi: int = field(
         default=DEFAULT_DPI, metadata={"help": "figure resolution (raster parts of pdf/svg too)"}
     )
+
+    def __post_init__(self) -> None:
+        # one preset name (the form before scenario lists) is a list of one
+        if isinstance(self.scenario, str):
+            object.__setattr__(self, "scenario", (self.scenario,))
+        elif self.scenario is None:
+            object.__setattr__(self, "scenario", ())
 
 
 # ---------------------------------------------------------------------------------------------
@@ -473,10 +482,9 @@ def train_learners(
     options = json.loads(args.train_options) if args.train_options else {}
     if not isinstance(options, dict):
         raise ValueError(f"train_options={args.train_options!r}: must be a JSON object")
-    scenario = args.scenario or QUICK_SCENARIO
+    scenarios = args.scenario or (QUICK_SCENARIO,)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     common: dict[str, Any] = {
-        "scenario": scenario,
         "total_timesteps": budget,
         "eval_freq": max(50_000, budget // 10),
         "eval_episodes": 3,
@@ -490,10 +498,15 @@ def train_learners(
     }
     jobs = []
     for seed in range(n_seeds):  # seed-major: the pool works on every learner from the start
-        for spec in learners:
-            algo, sharing = parse_learner(spec)
-            name = f"{scenario}__{algo}-{sharing}__{seed}__{stamp}"
-            jobs.append(TrainArgs(algo=algo, sharing=sharing, seed=seed, run_name=name, **common))
+        for scenario in scenarios:
+            for spec in learners:
+                algo, sharing = parse_learner(spec)
+                name = f"{scenario}__{algo}-{sharing}__{seed}__{stamp}"
+                jobs.append(
+                    TrainArgs(
+                        algo=algo, sharing=sharing, seed=seed, run_name=name, scenario=scenario, **common
+                    )
+                )
     t0 = time.perf_counter()
     outs: list[dict[str, Any]] = []
     bar = tqdm(total=len(jobs), desc="training", unit="run", disable=not args.progress_bar)
@@ -511,7 +524,7 @@ def train_learners(
             outs = [done[k] for k in range(len(jobs))]
     bar.close()
     info = {
-        "scenario": scenario,
+        "scenario": scenarios[0] if len(scenarios) == 1 else list(scenarios),
         "learners": list(learners),
         "train_seeds": n_seeds,
         "budget": budget,
@@ -519,7 +532,11 @@ def train_learners(
         "workers": args.workers,
         "train_wall_s": time.perf_counter() - t0,
         "runs": {
-            f"{o['label']}@{j.seed}": {"run_dir": o["run_dir"], "wall_s": o["wall_s"], **o["timing"]}
+            (f"{o['label']}@{j.seed}" if len(scenarios) == 1 else f"{j.scenario}:{o['label']}@{j.seed}"): {
+                "run_dir": o["run_dir"],
+                "wall_s": o["wall_s"],
+                **o["timing"],
+            }
             for o, j in zip(outs, jobs)
         },
     }
@@ -577,8 +594,8 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
     else:
         run_dirs = discover_runs(args)
     runs = [load_run(d) for d in run_dirs]
-    if args.scenario is not None:
-        runs = [r for r in runs if r.args.scenario == args.scenario]
+    if args.scenario:
+        runs = [r for r in runs if r.args.scenario in args.scenario]
     if not runs and not args.scenario:
         raise ValueError(
             f"no trained runs found (looked in {list(args.runs) or args.runs_dir}); train one first"
@@ -593,8 +610,9 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
         groups.setdefault(g, {"scenario": r.args.scenario, "overrides": r.overrides, "runs": []})[
             "runs"
         ].append(r)
-    if args.scenario is not None and not groups:
-        groups[args.scenario] = {"scenario": args.scenario, "overrides": {}, "runs": []}
+    for sc in args.scenario:  # a listed preset without runs: its baselines
+        if not any(i["scenario"] == sc for i in groups.values()):
+            groups[sc] = {"scenario": sc, "overrides": {}, "runs": []}
     base: dict[str, str] = {}
     for ginfo in groups.values():
         named: Counter[tuple[str, int]] = Counter()

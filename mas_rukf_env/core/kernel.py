@@ -255,6 +255,10 @@ def run_period(
     fscale = ep.fscale
     dscale = ep.dscale
     aukf = ep.aukf
+    vscale = ep.vscale
+    wscale = ep.wscale
+    ev_v = vscale.shape[1] > 1
+    ev_w = wscale.shape[1] > 1
     Q_probe = cov.Q_probe
     Q_out = cov.Q_out
     R_probe = cov.R_probe
@@ -571,11 +575,12 @@ def run_period(
                     rk4_staged(Xs[0], xn, dt, u[i, 0], u[i, 1], h1[i], h2[i], Gp, Dp)
                     for q in range(NX):
                         PY[q, i] = xn[q]
+                sw = wscale[b, kk, i] if ev_w else 1.0  # a process-noise burst
                 for p in range(NX):
                     w = 0.0
                     for q in range(p + 1):
                         w += LQ[b, p, q] * wz[b, step, i, q]
-                    x[b, i, p] = PY[p, i] + w
+                    x[b, i, p] = PY[p, i] + sw * w
                     if not math.isfinite(x[b, i, p]):
                         bad = True
             tn = t + dt
@@ -591,8 +596,9 @@ def run_period(
             # ---- measurements, then the filters' measurement updates, vectorised --------------
             for i in range(A):
                 measure_h(x[b, i], mtype, Hm, y)
-                y[0] += LR[b, 0, 0] * vz[b, step, i, 0]
-                y[1] += LR[b, 1, 0] * vz[b, step, i, 0] + LR[b, 1, 1] * vz[b, step, i, 1]
+                sv = vscale[b, kk, i] if ev_v else 1.0  # sensor degradation, outliers
+                y[0] += sv * (LR[b, 0, 0] * vz[b, step, i, 0])
+                y[1] += sv * (LR[b, 1, 0] * vz[b, step, i, 0] + LR[b, 1, 1] * vz[b, step, i, 1])
                 if mtype == RANGE_BEARING:
                     y[1] = wrap_angle(y[1])
                 ya[i, 0] = y[0]

@@ -144,13 +144,17 @@ class EpisodeConst(NamedTuple):
     """Per-episode constants: LQ (B, 4, 4), LR (B, 2, 2) Cholesky factors of the true noise;
     fscale (B,) communication-fault scale; dscale (B,) dynamics scale (the true plant's Table-1
     fault deviation from row 1 and its disturbance are multiplied by it); aukf (B,) bool,
-    whether the output filter is the AUKF."""
+    whether the output filter is the AUKF; vscale, wscale (B, N, A) per-step (index ``k``),
+    per-agent multipliers of the measurement and process noise's standard deviation (the
+    noise events), or (B, 1, 1) when the config has none (the kernel then reads no multiplier)."""
 
     LQ: np.ndarray
     LR: np.ndarray
     fscale: np.ndarray
     dscale: np.ndarray
     aukf: np.ndarray
+    vscale: np.ndarray
+    wscale: np.ndarray
 
 
 class FilterCov(NamedTuple):

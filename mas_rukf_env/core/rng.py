@@ -2,6 +2,11 @@
 
 Adding a draw to one source (say, link dropouts) never shifts the others, because each source
 has its own :class:`numpy.random.Generator` spawned from the scenario's seed.
+
+The ``events`` stream (the within-episode noise events of :class:`~mas_rukf_env.config.EventsConfig`)
+came later. It is spawned from the ``domain`` child, not from the root: the root's spawn counter
+is what an unseeded env reset spawns its next episode from (``root.spawn(1)``), so a ninth child
+of the root would have shifted every later unseeded episode.
 """
 
 from __future__ import annotations
@@ -12,7 +17,19 @@ import numpy as np
 
 __all__ = ["SOURCES", "NoiseStreams", "make_streams"]
 
-SOURCES = ("init", "domain", "process", "measurement", "meas_dropout", "link_dropout", "probe", "policy")
+SOURCES = (
+    "init",
+    "domain",
+    "process",
+    "measurement",
+    "meas_dropout",
+    "link_dropout",
+    "probe",
+    "policy",
+    "events",
+)
+# the sources spawned from the root seed, in this order (``events`` is a grandchild: see above)
+_ROOT_SOURCES = SOURCES[:8]
 
 
 @dataclass
@@ -27,10 +44,12 @@ class NoiseStreams:
     link_dropout: np.random.Generator
     probe: np.random.Generator
     policy: np.random.Generator
+    events: np.random.Generator
 
 
 def make_streams(seed: int | np.random.SeedSequence | None) -> NoiseStreams:
     """Spawn one child generator per source from ``seed`` (``None`` draws fresh entropy)."""
     ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-    children = ss.spawn(len(SOURCES))
-    return NoiseStreams(*(np.random.Generator(np.random.PCG64(c)) for c in children))
+    children = ss.spawn(len(_ROOT_SOURCES))
+    events = children[_ROOT_SOURCES.index("domain")].spawn(1)[0]
+    return NoiseStreams(*(np.random.Generator(np.random.PCG64(c)) for c in (*children, events)))

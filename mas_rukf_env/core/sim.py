@@ -201,6 +201,9 @@ class SimState:
         Q_true, R_true: ``(B, 4, 4)``, ``(B, 2, 2)`` this episode's true noise.
         LQ, LR: their Cholesky factors; fault_scale: ``(B,)`` communication-fault scale;
         dynamics_scale: ``(B,)`` scale of the true plant's Table-1 fault and disturbance.
+        vscale, wscale: ``(B, N, A)`` this episode's per-step, per-agent multipliers of the
+        measurement and process noise's standard deviation (N = the horizon's steps; the events
+        of ``cfg.events``), ``(B, 1, 1)`` ones when the config has no such event.
     """
 
     k: np.ndarray
@@ -225,6 +228,8 @@ class SimState:
     LR: np.ndarray
     fault_scale: np.ndarray
     dynamics_scale: np.ndarray
+    vscale: np.ndarray
+    wscale: np.ndarray
 
     @property
     def batch_size(self) -> int:
@@ -262,6 +267,8 @@ class SimState:
             LR=self.LR,
             fault_scale=self.fault_scale,
             dynamics_scale=self.dynamics_scale,
+            vscale=self.vscale,
+            wscale=self.wscale,
         )
 
     def take(self, index: np.ndarray | Sequence[int]) -> SimState:
@@ -278,7 +285,9 @@ class SimState:
         return out
 
 
-_EPISODE_CONSTANTS = frozenset({"aukf", "Q_true", "R_true", "LQ", "LR", "fault_scale", "dynamics_scale"})
+_EPISODE_CONSTANTS = frozenset(
+    {"aukf", "Q_true", "R_true", "LQ", "LR", "fault_scale", "dynamics_scale", "vscale", "wscale"}
+)
 
 
 @dataclass(frozen=True)
@@ -310,7 +319,9 @@ class PeriodOutput:
     ``(B,)`` (``nan`` while running); t: ``(T,)`` offsets (s) of the end of each step from the
     period start; records (only with ``record=True``, else ``None``): x, x_hat
     ``(B, T, A, 4)``, u ``(B, T, A, 2)``, y ``(B, T, A, 2)`` measurements (rebuilt from the
-    same draws) and y_mask ``(B, T, A)`` (False where the measurement dropped out).
+    same draws) and y_mask ``(B, T, A)`` (False where the measurement dropped out), vscale,
+    wscale ``(B, T, A)`` the steps' event multipliers of the measurement and process noise's
+    standard deviation (1 outside events; see :class:`~mas_rukf_env.config.EventsConfig`).
     """
 
     energy: np.ndarray
@@ -332,6 +343,8 @@ class PeriodOutput:
     u: np.ndarray | None = None
     y: np.ndarray | None = None
     y_mask: np.ndarray | None = None
+    vscale: np.ndarray | None = None
+    wscale: np.ndarray | None = None
 
     @property
     def nll(self) -> np.ndarray:
@@ -391,13 +404,93 @@ def _episode_noise(
     return Q, R, fs, ds
 
 
+def _windows(
+    rng: np.random.Generator,
+    n_windows: int,
+    log10_factor: tuple[float, float] | None,
+    duration: tuple[float, float],
+    per_agent: bool,
+    earliest: float,
+    horizon: float,
+    dt: float,
+    out: np.ndarray,
+) -> None:
+    """Raise ``out`` ``(N, A)`` inside ``n_windows`` windows per agent (or shared): to
+    ``sqrt(factor)`` (a std multiplier; each window its own log-uniform factor) or, with
+    ``log10_factor=None``, to 1 (a window mask). Each window draws its factor, then its uniform
+    duration, then its uniform start in ``[earliest, horizon - duration]``."""
+    N, A = out.shape
+    for a in range(A if per_agent else 1):
+        for _ in range(n_windows):
+            f = 10.0 ** rng.uniform(*log10_factor) if log10_factor is not None else 1.0
+            d = rng.uniform(*duration)
+            t0 = rng.uniform(earliest, max(earliest, horizon - d))
+            k0 = min(N, int(round(t0 / dt)))
+            k1 = min(N, k0 + max(1, int(round(d / dt))))
+            cols = slice(a, a + 1) if per_agent else slice(None)
+            np.maximum(out[k0:k1, cols], math.sqrt(f), out=out[k0:k1, cols])
+
+
+def _episode_events(cfg: ScenarioConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """This episode's ``(vscale, wscale)``: ``(N, A)`` multipliers of the measurement and process
+    noise's standard deviation (``(1, 1)`` ones for a config without such events), drawn from the
+    ``events`` stream only: first the randomised event strengths, then the degradation windows,
+    the outliers (their windows, then one uniform or chi-square draw per step and agent) and the
+    bursts (each only when the event is on)."""
+    ev = cfg.events
+    N, A = cfg.plant.n_steps, cfg.n_agents
+    lg_deg = (math.log10(ev.degradation_factor[0]), math.log10(ev.degradation_factor[1]))
+    lg_burst = (math.log10(ev.burst_factor[0]), math.log10(ev.burst_factor[1]))
+    p_out, dof = ev.outlier_prob, ev.outlier_dof
+    rc = cfg.randomization
+    if rc.enabled:
+        rr = rc.event_ranges()
+        if ev.degradation_windows > 0:
+            lg_deg = rr["log10_degradation"]
+        if ev.burst_windows > 0:
+            lg_burst = rr["log10_burst"]
+        if ev.outliers == "contaminated":
+            p_out = float(rng.uniform(*rr["outlier_prob"]))
+        elif ev.outliers == "student-t":
+            dof = float(rng.uniform(*rr["outlier_dof"]))
+    win = (ev.event_earliest, cfg.plant.horizon, cfg.plant.dt)
+    vscale = np.ones((N, A) if ev.measurement_events else (1, 1))
+    if ev.degradation_windows > 0:
+        _windows(
+            rng,
+            ev.degradation_windows,
+            lg_deg,
+            ev.degradation_duration,
+            ev.degradation_per_agent,
+            *win,
+            vscale,
+        )
+    if ev.outliers != "none":
+        where = np.ones((N, A), dtype=bool)
+        if ev.outlier_windows > 0:
+            inside = np.zeros((N, A))
+            _windows(rng, ev.outlier_windows, None, ev.outlier_duration, ev.outlier_per_agent, *win, inside)
+            where = inside > 0.0
+        if ev.outliers == "contaminated":
+            hit = (rng.random((N, A)) < p_out) & where
+            vscale *= np.where(hit, ev.outlier_sigma, 1.0)
+        else:
+            # a Student-t is a Gaussian scale mixture: v / sqrt(chi2_dof / dof)
+            vscale *= np.where(where, np.sqrt(dof / rng.chisquare(dof, (N, A))), 1.0)
+    wscale = np.ones((N, A) if ev.process_events else (1, 1))
+    if ev.burst_windows > 0:
+        _windows(rng, ev.burst_windows, lg_burst, ev.burst_duration, ev.burst_per_agent, *win, wscale)
+    return vscale, wscale
+
+
 def init(
     cfg: ScenarioConfig, streams: Sequence[NoiseStreams], aukf: bool | Sequence[bool] = False
 ) -> SimState:
     """A fresh batch of ``len(streams)`` episodes at t = 0.
 
-    Each scenario draws its episode noise levels (domain randomisation) from ``streams[b].domain``
-    and its initial estimation error from ``streams[b].init``.
+    Each scenario draws its episode noise levels (domain randomisation) from ``streams[b].domain``,
+    its noise events (``cfg.events``) from ``streams[b].events`` and its initial estimation error
+    from ``streams[b].init``.
     """
     B = len(streams)
     A = cfg.n_agents
@@ -411,8 +504,13 @@ def init(
     fs = np.empty(B)
     ds = np.empty(B)
     xh = np.empty((B, A, 4))
+    ev_v, ev_w = cfg.events.measurement_events, cfg.events.process_events
+    vs = np.ones((B, cfg.plant.n_steps, A) if ev_v else (B, 1, 1))
+    ws = np.ones((B, cfg.plant.n_steps, A) if ev_w else (B, 1, 1))
     for b, st in enumerate(streams):
         Qt[b], Rt[b], fs[b], ds[b] = _episode_noise(cfg, st.domain)
+        if ev_v or ev_w:
+            vs[b], ws[b] = _episode_events(cfg, st.events)
         if cfg.filter.init_error == "sampled":
             xh[b] = x0[b] + st.init.standard_normal((A, 4)) @ L0.T
         else:
@@ -447,6 +545,8 @@ def init(
         LR=_chol(Rt),
         fault_scale=fs,
         dynamics_scale=ds,
+        vscale=vs,
+        wscale=ws,
     )
 
 
@@ -514,7 +614,7 @@ def step(
     K.run_period(
         T,
         cp.kernel_args,
-        EpisodeConst(s.LQ, s.LR, s.fault_scale, s.dynamics_scale, s.aukf),
+        EpisodeConst(s.LQ, s.LR, s.fault_scale, s.dynamics_scale, s.aukf, s.vscale, s.wscale),
         FilterCov(_c(choice.Q_probe), _c(choice.Q_out), _c(choice.R_probe), _c(choice.R_out)),
         Draws(wz, vz, mu, lu),
         _kernel_state(s),
@@ -524,6 +624,7 @@ def step(
         KernelOptions(run_nominal, run_probe, record, FAST_TRIG),
     )
     div = s.status != K.ST_OK
+    ev = _period_events(state, T) if record else {}
     out = PeriodOutput(
         energy=energy,
         nis=nis,
@@ -542,14 +643,32 @@ def step(
         x=rec_x if record else None,
         x_hat=rec_xh if record else None,
         u=rec_u if record else None,
-        **(_measurements(cfg, s, rec_x, vz, mu) if record else {}),
+        **(_measurements(cfg, s, rec_x, vz, mu, ev["vscale"]) if record else {}),
+        **ev,
     )
     return s, out
 
 
-def _measurements(cfg: ScenarioConfig, s: SimState, x: np.ndarray, vz: np.ndarray, mu: np.ndarray) -> dict:
+def _period_events(state: SimState, T: int) -> dict[str, np.ndarray]:
+    """The period's event multipliers ``(B, T, A)`` from the episode's, starting at each
+    scenario's step ``state.k`` (steps past the horizon repeat its last step)."""
+    B, A = state.x.shape[:2]
+    out = {}
+    for name in ("vscale", "wscale"):
+        full = getattr(state, name)
+        if full.shape[1] == 1:
+            out[name] = np.ones((B, T, A))
+        else:
+            idx = np.minimum(state.k[:, None] + np.arange(T)[None, :], full.shape[1] - 1)
+            out[name] = full[np.arange(B)[:, None], idx]
+    return out
+
+
+def _measurements(
+    cfg: ScenarioConfig, s: SimState, x: np.ndarray, vz: np.ndarray, mu: np.ndarray, vscale: np.ndarray
+) -> dict:
     """The period's measurements y ``(B, T, A, 2)`` and their mask, from the recorded states and
-    the same noise draws the kernel used (y = h(x) + L_R v; bearings wrapped)."""
+    the same noise draws the kernel used (y = h(x) + s_v L_R v; bearings wrapped)."""
     if cfg.measurement.model == "position":
         h = x[..., :2].copy()
     elif cfg.measurement.model == "linear":
@@ -557,7 +676,7 @@ def _measurements(cfg: ScenarioConfig, s: SimState, x: np.ndarray, vz: np.ndarra
     else:
         h = np.stack([np.hypot(x[..., 0], x[..., 1]), np.arctan2(x[..., 1], x[..., 0])], axis=-1)
     L = s.LR[:, None, None]  # (B, 1, 1, 2, 2)
-    y = h + np.einsum("btaij,btaj->btai", np.broadcast_to(L, (*vz.shape[:3], 2, 2)), vz)
+    y = h + vscale[..., None] * np.einsum("btaij,btaj->btai", np.broadcast_to(L, (*vz.shape[:3], 2, 2)), vz)
     if cfg.measurement.model == "range-bearing":
         y[..., 1] = y[..., 1] + 2 * np.pi * np.floor((np.pi - y[..., 1]) / (2 * np.pi))
     p = cfg.measurement.dropout_prob

@@ -3,7 +3,10 @@
 ``"rgb_array"``: an ``(H, W, 3)`` uint8 image drawn with matplotlib's Agg canvas: true agent
 positions, the leader x0 and its circle, each agent's output estimate with its 2-sigma position
 covariance ellipse, the communication graph, and a panel with each agent's grid cell (filled) and
-probe cell (hollow) on the C x D grid. ``"ansi"``: a text table. ``"human"``: the rgb frame in a
+probe cell (hollow) on the C x D grid; with noise events (:class:`~mas_rukf_env.config.EventsConfig`)
+a timeline below that shades, per agent, the steps in which an event scaled its measurement or
+process noise (darker: a larger variance factor), marks the current time, and rings the agents
+that are under an event now. ``"ansi"``: a text table (with an ``event`` column). ``"human"``: the rgb frame in a
 matplotlib window when a display and an interactive backend exist, else a no-op with one warning.
 """
 
@@ -55,6 +58,46 @@ def _tick(v: float) -> str:
     return f"{v:.0e}".replace("e-0", "e-").replace("e+0", "e")
 
 
+def event_factors(st: Any, b: int) -> np.ndarray:
+    """``(N, A)`` variance factor of the noise events of scenario ``b`` over the whole episode:
+    the larger of the measurement's and the process noise's squared std multipliers (1: none)."""
+    vs, ws = st.vscale[b], st.wscale[b]
+    n = max(vs.shape[0], ws.shape[0])
+    A = st.x.shape[1]
+    return np.maximum(np.broadcast_to(vs, (n, A)), np.broadcast_to(ws, (n, A))) ** 2
+
+
+def _event_now(st: Any, b: int) -> tuple[np.ndarray, np.ndarray]:
+    """The current step's ``(A,)`` variance factors of the measurement and the process noise."""
+    A = st.x.shape[1]
+    out = []
+    for s in (st.vscale[b], st.wscale[b]):
+        k = min(int(st.k[b]), s.shape[0] - 1)
+        out.append(np.broadcast_to(s[k] if s.shape[0] > 1 else s[0], (A,)) ** 2)
+    return out[0], out[1]
+
+
+def _draw_events(core: TuningCore, b: int, ax: Any) -> None:
+    """The timeline of the noise events (agents x time) with the current time."""
+    cfg = core.cfg
+    f = np.log10(event_factors(core.state, b))  # (N, A)
+    N, A = f.shape
+    chunk = max(1, N // 500)
+    n = (N // chunk) * chunk
+    img = f[:n].reshape(-1, chunk, A).max(axis=1).T  # (A, columns): the strongest event in a column
+    top = max(1.0, float(img.max()))
+    ax.imshow(
+        img, aspect="auto", cmap="Reds", vmin=0.0, vmax=top, origin="lower",
+        extent=(0.0, n * cfg.plant.dt, -0.5, A - 0.5), interpolation="nearest",
+    )  # fmt: skip
+    t = float(core.state.k[b]) * cfg.plant.dt
+    ax.axvline(t, color="k", lw=1.0)
+    ax.set_yticks(range(A), [str(a) for a in range(A)], fontsize=6)
+    ax.set_ylabel("agent", fontsize=7)
+    ax.set_xlabel(f"t (s); shaded: noise events, log10 variance factor up to {top:.1f}", fontsize=7)
+    ax.tick_params(labelsize=6)
+
+
 def draw(core: TuningCore, b: int, fig: Any) -> None:
     """Draw scenario ``b`` of ``core`` onto a matplotlib figure (cleared first)."""
     from matplotlib.patches import Circle, Ellipse
@@ -72,9 +115,17 @@ def draw(core: TuningCore, b: int, fig: Any) -> None:
     colors = [f"C{a % 10}" for a in range(A)]
 
     fig.clear()
-    gs = fig.add_gridspec(
-        1, 2, width_ratios=(2.2, 1.0), wspace=0.25, left=0.06, right=0.97, bottom=0.12, top=0.88
-    )
+    events = cfg.events.enabled
+    if events:
+        gs = fig.add_gridspec(
+            2, 2, width_ratios=(2.2, 1.0), height_ratios=(4.0, 1.0), wspace=0.25, hspace=0.45,
+            left=0.06, right=0.97, bottom=0.1, top=0.9,
+        )  # fmt: skip
+        _draw_events(core, b, fig.add_subplot(gs[1, :]))
+    else:
+        gs = fig.add_gridspec(
+            1, 2, width_ratios=(2.2, 1.0), wspace=0.25, left=0.06, right=0.97, bottom=0.12, top=0.88
+        )
     ax = fig.add_subplot(gs[0, 0])
     axg = fig.add_subplot(gs[0, 1])
 
@@ -89,6 +140,11 @@ def draw(core: TuningCore, b: int, fig: Any) -> None:
             ax.plot([x[i, 0], x0[0]], [x[i, 1], x0[1]], color="0.6", lw=0.8, ls="--", zorder=1)
     ax.add_patch(Circle((0.0, 0.0), 0.5, fill=False, color="k", lw=0.6, ls=":", zorder=0))
     ax.plot([x0[0]], [x0[1]], marker="*", ms=14, color="k", zorder=4, label="leader $x_0$")
+    if events:
+        fv, fw = _event_now(st, b)
+        for ae in np.flatnonzero((fv != 1.0) | (fw != 1.0)):
+            ax.plot([x[ae, 0]], [x[ae, 1]], "o", ms=13, mfc="none", mec="red", mew=1.4, zorder=3)
+        ax.plot([], [], "o", mfc="none", mec="red", label="under a noise event")
     for a in range(A):
         ax.plot([x[a, 0]], [x[a, 1]], "o", ms=7, color=colors[a], zorder=3)
         ax.plot([xh[a, 0]], [xh[a, 1]], "x", ms=7, mew=1.6, color=colors[a], zorder=3)
@@ -254,6 +310,12 @@ def render_rgb(core: TuningCore, b: int = 0) -> np.ndarray:
     return Renderer("rgb_array").rgb(core, b)
 
 
+def _event_label(fv: float, fw: float) -> str:
+    """``R x31.6`` / ``Q x100`` (the variance factors now), ``-`` without an event."""
+    parts = [f"{n} x{f:.3g}" for n, f in (("R", fv), ("Q", fw)) if f != 1.0]
+    return " ".join(parts) if parts else "-"
+
+
 def render_ansi(core: TuningCore, b: int = 0) -> str:
     """A text table of scenario ``b``: per agent its cell, probe, NIS and errors."""
     cfg = core.cfg
@@ -265,8 +327,9 @@ def render_ansi(core: TuningCore, b: int = 0) -> str:
         f"mas_rukf_v0 | {cfg.name} | {cfg.tuning.mode}/{core.action_mode} | t = {t:.2f} s | "
         f"period {int(core.periods[b])}/{core.episode_length} | {status}",
         f"{'agent':>5} {'cell':>7} {'log10 q':>8} {'log10 r':>8} {'probe':>7} {'move':>5} "
-        f"{'NIS':>8} {'|x-xh|':>8} {'|x-x0|':>8} {'reward':>9}",
+        f"{'NIS':>8} {'|x-xh|':>8} {'|x-x0|':>8} {'reward':>9} {'event':>12}",
     ]
+    fv, fw = _event_now(st, b)
     for a in range(core.n_agents):
         i, j = core.cells[b, a]
         pi, pj = core.probe_cells[b, a]
@@ -276,6 +339,7 @@ def render_ansi(core: TuningCore, b: int = 0) -> str:
         lines.append(
             f"{a:>5} {f'({i},{j})':>7} {core.log_scales[b, a, 0]:>8.2f} {core.log_scales[b, a, 1]:>8.2f} "
             f"{f'({pi},{pj})':>7} {G.MOVE_NAMES[m] if m >= 0 else '-':>5} "
-            f"{core.last_nis[b, a, OUT]:>8.3g} {err:>8.3g} {trk:>8.3g} {core.last_reward[b, a]:>9.3g}"
+            f"{core.last_nis[b, a, OUT]:>8.3g} {err:>8.3g} {trk:>8.3g} {core.last_reward[b, a]:>9.3g} "
+            f"{_event_label(float(fv[a]), float(fw[a])):>12}"
         )
     return "\n".join(lines)

@@ -276,6 +276,26 @@ EPISODE_ARRAYS = [
             },
         ),
         ("default/uncertain-dynamics+range-bearing", "rukf", {}),
+        # noise events, early enough for a 4 s episode (and randomised strengths)
+        (
+            "default/sensor-degradation",
+            "rukf",
+            {
+                "events__event_earliest": 0.5,
+                "events__degradation_duration": (0.5, 1.5),
+                "randomization__enabled": True,
+            },
+        ),
+        (
+            "default/measurement-outliers+range-bearing",
+            "fixed:1,1",
+            {"events__event_earliest": 0.5, "events__outlier_duration": (1.0, 2.0)},
+        ),
+        (
+            "default/process-bursts",
+            "aukf",
+            {"events__event_earliest": 0.5, "events__burst_duration": (0.5, 1.0)},
+        ),
     ],
 )
 def test_compiled_episode_equals_stepwise_loop(

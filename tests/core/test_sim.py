@@ -15,7 +15,7 @@ from mas_rukf_env.core.kernel import NOM, OUT, PROBE, ST_BOUND, ST_NONFINITE
 from mas_rukf_env.core.rng import make_streams
 
 STATE_FIELDS = [f.name for f in dataclasses.fields(sim.SimState)]
-RECORDS = ("x", "x_hat", "u", "y", "y_mask")
+RECORDS = ("x", "x_hat", "u", "y", "y_mask", "vscale", "wscale")
 # every array PeriodOutput reports (taken from the dataclass, so new fields are covered too)
 OUT_ARRAYS = [f.name for f in dataclasses.fields(sim.PeriodOutput) if f.name not in RECORDS]
 
