@@ -137,3 +137,62 @@ def test_padding_may_hold_nan_but_the_valid_part_may_not(tmp_path, good):
     assert d["length"].tolist() == [100, 60]
     with pytest.raises(ValueError, match="'x' has NaN or inf"):
         load_dataset(_tampered(tmp_path, good, x=x, length=np.array([100, 61])))
+
+
+def test_noise_events_are_recorded(tmp_path):
+    cfg = mre.get_scenario(
+        "default/sensor-degradation",
+        plant__horizon=3.0,
+        events__event_earliest=0.5,
+        events__degradation_duration=(0.5, 1.0),
+        events__burst_windows=1,
+        events__burst_duration=(0.3, 0.6),
+    )
+    mre.register_scenario(cfg, "test/dataset-events")
+    path = tmp_path / "ev.npz"
+    export_dataset(str(path), ["test/dataset-events"], [4], estimator="fixed:1,1")
+    d = load_dataset(str(path))
+    ref = mre.simulate(cfg, "fixed:1,1", seed=4)
+    np.testing.assert_array_equal(d["v_scale"][0], ref.extra["vscale"])
+    np.testing.assert_array_equal(d["w_scale"][0], ref.extra["wscale"])
+    np.testing.assert_array_equal(d["event"][0], ref.event_flags())
+    assert d["event"].any() and not d["event"].all()
+    assert d["header"]["events"]["degradation_windows"] == 2
+    # inside a degradation window the measurement residual is that much larger
+    resid = d["y"][0] - d["x"][0, ..., :2]
+    big = d["v_scale"][0] > 1.0
+    ratio = np.sqrt((resid[big] ** 2).mean() / (resid[~big] ** 2).mean())
+    assert 2.0 < ratio < 12.0
+    # a dataset without events: multipliers 1, no flags
+    plain = tmp_path / "plain.npz"
+    mre.register_scenario(mre.get_scenario("default/comm-delay", plant__horizon=1.0), "test/dataset-plain")
+    export_dataset(str(plain), ["test/dataset-plain"], [0])
+    p = load_dataset(str(plain))
+    assert np.all(p["v_scale"] == 1.0) and np.all(p["w_scale"] == 1.0) and not p["event"].any()
+
+
+def test_event_flags_must_match_the_multipliers(tmp_path):
+    import json
+
+    mre.register_scenario(
+        mre.get_scenario("default/process-bursts", plant__horizon=1.0, events__event_earliest=0.2),
+        "test/ds-ev2",
+    )
+    path = tmp_path / "e.npz"
+    export_dataset(str(path), ["test/ds-ev2"], [0], estimator="fixed:1,1")
+    with np.load(path) as z:
+        data = {k: z[k] for k in z.files}
+    data["event"] = ~data["event"]
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **data)
+    with pytest.raises(ValueError, match="'event' must be set exactly"):
+        load_dataset(str(bad))
+    # a file of format version 2 (before the events) still loads, with no events
+    header = json.loads(str(data["header"]))
+    header["format_version"] = 2
+    old = {k: v for k, v in data.items() if k not in ("v_scale", "w_scale", "event")}
+    old["header"] = np.array(json.dumps(header))
+    legacy = tmp_path / "v2.npz"
+    np.savez(legacy, **old)
+    d = load_dataset(str(legacy))
+    assert np.all(d["v_scale"] == 1.0) and not d["event"].any()

@@ -64,6 +64,9 @@ class HeadroomArgs:
     runs_dir: str | None = field(
         default=None, metadata={"help": "also every finished run folder under this folder"}
     )
+    overrides: tuple[str, ...] = field(
+        default=(), metadata={"help": "scenario overrides key=value of every scenario (plant__horizon=10.0)"}
+    )
     penalty: float = field(
         default=10.0, metadata={"help": "RMSE (m) counted for an episode that lost the plant"}
     )
@@ -135,14 +138,17 @@ def _runs_for(args: HeadroomArgs) -> list[str]:
     return runs
 
 
-def _scenario(args: HeadroomArgs, scenario: str, runs: list[Any]) -> dict[str, Any]:
+def _scenario(
+    args: HeadroomArgs, scenario: str, runs: list[Any], overrides: dict[str, Any]
+) -> dict[str, Any]:
     from mas_rukf_env.agents import NisBandTuner
+    from mas_rukf_env.policy_runner import run_policy
 
     import mas_rukf_env as mre
 
     from .evaluate import condition_config
 
-    cfg = condition_config(scenario, {}, "train")
+    cfg = condition_config(scenario, overrides, "train")
     C, D = cfg.grid.shape
     H = cfg.plant.horizon
     cells = [(i, j) for i in range(C) for j in range(D)]
@@ -187,7 +193,11 @@ def _scenario(args: HeadroomArgs, scenario: str, runs: list[Any]) -> dict[str, A
         )
         if run.args.reward_mode == "error":
             label += " [privileged]"
-        per_tuner[label] = [episode_row(mre.simulate(cfg, tuner, seed=s), cfg, args.penalty) for s in seeds]
+        # the env of the run's reward mode: a policy's observations include its last reward
+        per_tuner[label] = [
+            episode_row(run_policy(cfg, tuner, s, reward_mode=run.args.reward_mode), cfg, args.penalty)
+            for s in seeds
+        ]
     return {
         "scenario": scenario,
         "best_cell": list(best),
@@ -237,6 +247,9 @@ def run_headroom(args: HeadroomArgs) -> list[dict[str, Any]]:
     for s in args.scenarios:
         if s not in known:
             raise ValueError(f"scenarios: unknown scenario {s!r}")
+    from .train_base import parse_overrides
+
+    overrides = parse_overrides(args.overrides)
     loaded = []
     if args.runs or args.runs_dir:
         from .train import load_run
@@ -244,8 +257,8 @@ def run_headroom(args: HeadroomArgs) -> list[dict[str, Any]]:
         loaded = [load_run(d) for d in _runs_for(args)]
     results = []
     for scenario in args.scenarios:
-        mine = [r for r in loaded if r.args.scenario == scenario and not r.args.overrides]
-        results.append(_scenario(args, scenario, mine))
+        mine = [r for r in loaded if r.args.scenario == scenario and r.overrides == overrides]
+        results.append(_scenario(args, scenario, mine, overrides))
         print(markdown(results[-1:], args), flush=True)
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "headroom.json"), "w") as f:

@@ -101,3 +101,31 @@ def test_vector_render() -> None:
     venv.reset(seed=0)
     frames = venv.render()
     assert len(frames) == 2 and frames[0].dtype == np.uint8
+
+
+def test_noise_events_are_shown() -> None:
+    """An events scenario gets a timeline strip (red shading) and an ansi event column."""
+    kw = {"plant__horizon": 4.0, "events__event_earliest": 0.2, "events__degradation_duration": (2.0, 3.0)}
+    par = mre.parallel_env(scenario="default/sensor-degradation", render_mode="rgb_array", **kw)
+    par.reset(seed=1)
+    plain = mre.parallel_env(
+        scenario="default/uncertain-dynamics", render_mode="rgb_array", plant__horizon=4.0
+    )
+    plain.reset(seed=1)
+    core = par.unwrapped.core
+    while not (core.state.vscale[0, int(core.state.k[0])] != 1.0).any():
+        par.step({a: 4 for a in par.agents})
+    frame, ref = par.render(), plain.render()
+
+    def reddish(img):
+        r, g, b = (img[..., c].astype(int) for c in range(3))
+        return (r - g > 60) & (r - b > 60)
+
+    h = frame.shape[0]
+    assert reddish(frame[int(0.75 * h) :]).sum() > 200  # the timeline's shading
+    assert reddish(ref[int(0.75 * ref.shape[0]) :]).sum() < 50
+    text = render.render_ansi(core, 0)
+    assert "event" in text.splitlines()[1] and "R x" in text
+    assert "R x" not in render.render_ansi(plain.unwrapped.core, 0)
+    par.close()
+    plain.close()
