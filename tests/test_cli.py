@@ -103,7 +103,18 @@ def test_warmup_fills_an_empty_cache_for_the_next_process(tmp_path):
     assert " 0 signatures compiled" in second
 
 
-COMMANDS = ("simulate", "bench", "train", "evaluate", "alignment", "reproduce", "dataset", "sweep", "warmup")
+COMMANDS = (
+    "simulate",
+    "bench",
+    "train",
+    "evaluate",
+    "alignment",
+    "headroom",
+    "reproduce",
+    "dataset",
+    "sweep",
+    "warmup",
+)
 
 
 @pytest.mark.parametrize("cmd", COMMANDS)

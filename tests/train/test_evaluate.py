@@ -300,3 +300,23 @@ def test_quick_trains_both_learners_and_compares_them(tmp_path: Path) -> None:
     for t in summary["quick"]["runs"].values():
         assert 0.0 < t["env_share_of_learn"] < 1.0
     assert any(p["x"] == "ppo-shared" and p["y"] == "tabular-q (frozen)" for p in summary["improvement"])
+
+
+def test_evaluate_takes_a_list_of_scenarios(tmp_path: Path) -> None:
+    """--scenario A B: each preset is reported on its own (here on its baselines only)."""
+    out = tmp_path / "eval"
+    (tmp_path / "none").mkdir()
+    code = main(
+        ["evaluate", "--scenario", "default/sensor-degradation", "default/comm-delay", "--baselines", "nominal",
+         "--conditions", "train", "--seeds", "1", "--n-boot", "50", "--runs-dir", str(tmp_path / "none"),
+         "--out", str(out), "--workers", "1", "--no-progress-bar"]
+    )  # fmt: skip
+    assert code == 0
+    with open(out / "episodes.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert {r["scenario"] for r in rows} == {"default/sensor-degradation", "default/comm-delay"}
+    saved = json.loads((out / "summary.json").read_text())
+    assert {a["scenario"] for a in saved["aggregate"]} == {"default/sensor-degradation", "default/comm-delay"}
+    assert EvaluateArgs(scenario="default/comm-delay").scenario == (
+        "default/comm-delay",
+    )  # one name still works
