@@ -677,6 +677,9 @@ def write_results_md(
     ]
     for name, rel in sorted(copied.items()):
         lines += [f"### {name}", "", f"![{name}]({rel})", ""]
+    from .headroom import docs_block
+
+    kept = docs_block(path)  # the section `mas-rukf headroom --docs` wrote stays
     with open(path, "w") as fh:
-        fh.write("\n".join(lines) + "\n")
+        fh.write("\n".join(lines) + "\n" + (f"\n{kept}\n" if kept else ""))
     return path
