@@ -27,7 +27,7 @@ def _loop(cfg, seed: int = 3, periods: int = 40):
     Q, R = G.cell_matrices(cfg.grid, np.ones((1, cfg.n_agents, 2), dtype=np.int64))
     xs = []
     for _ in range(periods):
-        st, out = sim.step(st, sim.FilterChoice(Q, R, Q, R), streams, cfg, run_nominal=False, run_probe=False)
+        st, _ = sim.step(st, sim.FilterChoice(Q, R, Q, R), streams, cfg, run_nominal=False, run_probe=False)
         xs.append(st.x.copy())
     rng = {s: getattr(streams[0], s).bit_generator.state for s in SOURCES}
     return np.array(xs), rng, st
@@ -196,9 +196,9 @@ def test_events_config_names_the_bad_field(field: str, value, words: str) -> Non
 
 
 def test_randomization_event_ranges_validated() -> None:
-    with pytest.raises(ValueError, match="RandomizationConfig.event_outlier_prob_test="):
+    with pytest.raises(ValueError, match=r"RandomizationConfig\.event_outlier_prob_test="):
         RandomizationConfig(event_outlier_prob_test=(0.5, 1.5))
-    with pytest.raises(ValueError, match="RandomizationConfig.log10_burst_train="):
+    with pytest.raises(ValueError, match=r"RandomizationConfig\.log10_burst_train="):
         RandomizationConfig(log10_burst_train=(-1.0, 1.0))
 
 
@@ -208,7 +208,7 @@ def test_period_records_and_sim_result_carry_the_events() -> None:
     st = sim.init(cfg, streams)
     Q, R = G.cell_matrices(cfg.grid, np.ones((1, cfg.n_agents, 2), dtype=np.int64))
     T = cfg.tuning.period
-    for p in range(cfg.n_periods):
+    for _ in range(cfg.n_periods):
         k0 = int(st.k[0])
         full = st.vscale
         st, out = sim.step(st, sim.FilterChoice(Q, R, Q, R), streams, cfg, record=True)

@@ -52,3 +52,21 @@ def test_summarise_paired_difference() -> None:
 def test_headroom_rejects_unknown_scenarios(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unknown scenario 'default/nope'"):
         run_headroom(HeadroomArgs(scenarios=("default/nope",), out=str(tmp_path)))
+
+
+def test_docs_section_is_replaced_not_appended(tmp_path: Path) -> None:
+    from mas_rukf_env.train.headroom import BEGIN, END, docs_block
+
+    doc = tmp_path / "results.md"
+    doc.write_text("# Results\n\nkept text\n")
+    args = HeadroomArgs(
+        scenarios=("default/uncertain-dynamics",), seeds=1, scan_seeds=1, overrides=("plant__horizon=1.0",),
+        out=str(tmp_path / "o"), docs=True, docs_path=str(doc),
+    )  # fmt: skip
+    run_headroom(args)
+    run_headroom(args)
+    text = doc.read_text()
+    assert text.startswith("# Results\n\nkept text\n") and text.count(BEGIN) == text.count(END) == 1
+    block = docs_block(str(doc))
+    assert "`mas-rukf headroom --scenarios default/uncertain-dynamics --seeds 1 --scan-seeds 1" in block
+    assert "### `default/uncertain-dynamics`" in block
