@@ -30,14 +30,20 @@ def run_policy(
 ) -> Any:
     """Run ``policy`` for one episode of ``cfg`` with ``seed``; returns a :class:`SimResult`.
 
-    ``action_mode`` defaults to the policy's ``action_mode`` attribute, else ``"move"``.
+    ``action_mode`` defaults to the policy's ``action_mode`` attribute, else ``"move"``; the env's
+    ``obs_history`` is the policy's ``obs_history`` attribute, else 1.
     """
     from .envs.parallel import MasRukfParallelEnv
 
     if not (hasattr(policy, "act") and hasattr(policy, "reset")):
         raise ValueError(f"estimator={policy!r}: a policy needs reset(env) and act(observations, infos)")
     mode = str(action_mode or getattr(policy, "action_mode", "move"))
-    env = MasRukfParallelEnv(scenario=cfg, action_mode=mode, reward_mode=reward_mode)
+    env = MasRukfParallelEnv(
+        scenario=cfg,
+        action_mode=mode,
+        reward_mode=reward_mode,
+        obs_history=int(getattr(policy, "obs_history", 1)),
+    )
     env.core.record = True
     obs, infos = env.reset(seed=seed)
     policy.reset(env)

@@ -255,8 +255,17 @@ _SB3_EXTRA = (
 
 
 def _sb3_extra(model: Any) -> dict[str, Any]:
-    """What SB3 keeps between rollouts outside the weights (restored on resume)."""
-    return {k: getattr(model, k, None) for k in _SB3_EXTRA}
+    """What SB3 keeps between rollouts outside the weights (restored on resume); for
+    RecurrentPPO also the LSTM states of the last step (``lstm``: actor and critic (h, c), each
+    ``(layers, n_envs, hidden)``, as numpy arrays)."""
+    out = {k: getattr(model, k, None) for k in _SB3_EXTRA}
+    lstm = getattr(model, "_last_lstm_states", None)
+    if lstm is not None:
+        out["lstm"] = {
+            "pi": [t.detach().cpu().numpy().copy() for t in lstm.pi],
+            "vf": [t.detach().cpu().numpy().copy() for t in lstm.vf],
+        }
+    return out
 
 
 def _restore_sb3_extra(model: Any, extra: dict[str, Any]) -> None:
@@ -267,6 +276,30 @@ def _restore_sb3_extra(model: Any, extra: dict[str, Any]) -> None:
         if k in ("ep_info_buffer", "ep_success_buffer") and v is not None:
             v = deque(v, maxlen=model._stats_window_size)
         setattr(model, k, v)
+    have = getattr(model, "_last_lstm_states", None)
+    if have is None:
+        return
+    lstm = extra.get("lstm")
+    if not isinstance(lstm, dict) or set(lstm) != {"pi", "vf"}:
+        raise ValueError("the checkpoint of a recurrent model holds no LSTM states")
+    import torch
+    from sb3_contrib.common.recurrent.type_aliases import RNNStates
+
+    def tensors(name: str, cur: tuple[Any, ...]) -> tuple[Any, ...]:
+        arrs = lstm[name]
+        if not isinstance(arrs, list) or len(arrs) != len(cur):
+            raise ValueError(f"the checkpoint's LSTM states {name!r} are not (h, c)")
+        out = []
+        for a, c in zip(arrs, cur):
+            if not isinstance(a, np.ndarray) or a.shape != tuple(c.shape):
+                raise ValueError(
+                    f"the checkpoint's LSTM state {name!r} has shape {getattr(a, 'shape', a)}, "
+                    f"the model's {tuple(c.shape)}"
+                )
+            out.append(torch.as_tensor(a, dtype=c.dtype, device=c.device))
+        return tuple(out)
+
+    model._last_lstm_states = RNNStates(tensors("pi", have.pi), tensors("vf", have.vf))
 
 
 def save_replay_buffer(path: str, buffer: Any) -> None:

@@ -18,6 +18,7 @@ import numpy as np
 
 from . import selection
 from .figures import DEFAULT_DPI, save_figure
+from .train_base import is_deep_rl
 
 # ---------------------------------------------------------------------------------------------
 # 5. figures
@@ -37,7 +38,7 @@ def _slug(s: str) -> str:
 
 
 def _color(tuner: str) -> str:
-    if tuner.split("-")[0] in ("ppo", "a2c", "dqn", "sac"):
+    if is_deep_rl(tuner):
         return "tab:red"
     return "tab:blue" if tuner.startswith("tabular") else "0.6"
 
@@ -119,7 +120,7 @@ def fig_profiles(
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for tu in dict.fromkeys(r["tuner"] for r in sel):
         v = np.array([r["rmse_0_50_pen"] for r in sel if r["tuner"] == tu])
-        style = "-" if tu.startswith(("ppo", "a2c", "dqn", "sac", "tabular")) else "--"
+        style = "-" if is_deep_rl(tu) or tu.startswith("tabular") else "--"
         ax.plot(
             taus, (v[None, :] <= taus[:, None]).mean(axis=1), style, label=tu, lw=1.6 if style == "-" else 1.0
         )
@@ -306,7 +307,7 @@ def fig_cells(
     for name, tr in trajs.items():
         t = np.array(tr["t"])
         cells = np.array(tr["cells"], dtype=np.float64)  # (P, A, 2)
-        rl = name.split("-")[0] in ("ppo", "a2c", "dqn", "sac")
+        rl = is_deep_rl(name)
         for k, ax in enumerate(axes):
             (line,) = ax.plot(
                 t, cells[:, :, k].mean(axis=1), lw=1.8 if rl else 1.1, zorder=3 if rl else 2, label=name

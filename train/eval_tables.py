@@ -15,9 +15,10 @@ from typing import Any
 import numpy as np
 
 from . import selection, stats
+from .train_base import SB3_ALGOS, is_deep_rl
 
 PRIMARY = "rmse_0_50_pen"  # the metric of every paired comparison
-DEEP_RL = ("ppo", "a2c", "dqn", "sac")
+DEEP_RL = SB3_ALGOS  # the algorithms of the deep-RL learners (labels: train_base.is_deep_rl)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -211,7 +212,7 @@ def comparisons(aggs: list[dict[str, Any]]) -> list[tuple[str, str]]:
     info = {a["tuner"]: a for a in aggs if a["condition"] == "all"}
     learners = [t for t, a in info.items() if a["family"] == "learner"]
     baselines = [t for t, a in info.items() if a["family"] == "baseline"]
-    learners.sort(key=lambda t: 0 if t.split("-")[0] in DEEP_RL else 1)
+    learners.sort(key=lambda t: 0 if is_deep_rl(t) else 1)
     pairs = [(x, y) for x in learners for y in baselines]
     for i, x in enumerate(learners):
         for y in learners[i + 1 :]:

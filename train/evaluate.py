@@ -61,8 +61,9 @@ from .eval_figures import (
     fig_return_vs_rmse,
     fig_scan,
 )
-from .eval_tables import DEEP_RL, PRIMARY, aggregate, comparisons, improvement, markdown_table
+from .eval_tables import PRIMARY, aggregate, comparisons, improvement, markdown_table
 from .figures import DEFAULT_DPI, FIG_FORMATS, check_figure_args, figure_path
+from .train_base import is_deep_rl
 
 __all__ = ["BASELINES", "EvaluateArgs", "run_evaluate"]
 
@@ -113,7 +114,10 @@ class EvaluateArgs:
     )
     learners: tuple[str, ...] = field(
         default=PROTOCOL_LEARNERS,
-        metadata={"help": "--protocol: learners as algo or algo:sharing (ppo:shared, tabular-q, dqn:shared)"},
+        metadata={
+            "help": "--protocol: learners as algo, algo:sharing or algo:sharing:hK (observation history "
+            "of K periods): ppo:shared, tabular-q, dqn:shared, ppo:shared:h4, recurrent-ppo:shared"
+        },
     )
     train_seeds: int = field(default=5, metadata={"help": "--protocol: training seeds 0..n-1 per learner"})
     budget: int = field(
@@ -438,10 +442,14 @@ def scan_table(rows: list[dict[str, Any]], shape: tuple[int, int]) -> dict[str, 
 # main
 
 
-def parse_learner(spec: str) -> tuple[str, str]:
-    """``"ppo:shared"`` -> ("ppo", "shared"); a bare algorithm takes ``shared``."""
-    algo, _, sharing = spec.partition(":")
-    return algo, sharing or "shared"
+def parse_learner(spec: str) -> tuple[str, str, int]:
+    """``"ppo:shared"`` -> ("ppo", "shared", 1); a bare algorithm takes ``shared``; a third
+    part ``hK`` sets the observation history (``"ppo:shared:h4"`` -> ("ppo", "shared", 4))."""
+    algo, _, rest = spec.partition(":")
+    sharing, _, hist = rest.partition(":")
+    if hist and not (hist[0] == "h" and hist[1:].isdigit() and int(hist[1:]) >= 1):
+        raise ValueError(f"learners: {spec!r}: the third part must be hK, the observation history (h4)")
+    return algo, sharing or "shared", int(hist[1:]) if hist else 1
 
 
 def _train_one(targs: Any) -> dict[str, Any]:
@@ -491,9 +499,14 @@ def train_learners(
     jobs = []
     for seed in range(n_seeds):  # seed-major: the pool works on every learner from the start
         for spec in learners:
-            algo, sharing = parse_learner(spec)
-            name = f"{scenario}__{algo}-{sharing}__{seed}__{stamp}"
-            jobs.append(TrainArgs(algo=algo, sharing=sharing, seed=seed, run_name=name, **common))
+            algo, sharing, hist = parse_learner(spec)
+            h = f"-h{hist}" if hist > 1 else ""
+            name = f"{scenario}__{algo}-{sharing}{h}__{seed}__{stamp}"
+            jobs.append(
+                TrainArgs(
+                    algo=algo, sharing=sharing, seed=seed, run_name=name, **{"obs_history": hist, **common}
+                )
+            )
     t0 = time.perf_counter()
     outs: list[dict[str, Any]] = []
     bar = tqdm(total=len(jobs), desc="training", unit="run", disable=not args.progress_bar)
@@ -688,7 +701,9 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
     with open(os.path.join(args.out, "table.md"), "w") as f:
         f.write(table + "\n")
     figures = []
-    learner_prefixes = (*DEEP_RL, "tabular")
+
+    def learner(t: str) -> bool:
+        return is_deep_rl(t) or t.startswith("tabular")
     for g in groups:
         slug = _slug(g)
         win, fmt, dpi = windows[g]["all"], args.fig_format, args.dpi
@@ -706,7 +721,7 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
         keep = {
             r["tuner"]: r["trajectory"]
             for r in first
-            if r["tuner"].split("-")[0] in (*learner_prefixes, "heuristic")
+            if learner(r["tuner"]) or r["tuner"].startswith("heuristic")
         }
         if keep and g in best:
             p = figure_path(args.out, f"cells_{slug}", fmt)
@@ -726,7 +741,7 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
             modal = {
                 a["tuner"]: a["cell_mode"] for a in aggs if a["scenario"] == g and a["condition"] == "all"
             }
-            marks = {t: c for t, c in modal.items() if c and t.split("-")[0] in learner_prefixes}
+            marks = {t: c for t, c in modal.items() if c and learner(t)}
             fig_scan(scans[g], condition_config(groups[g]["scenario"], groups[g]["overrides"], "train"), best[g], marks,
                      f"{g}: fixed cells on the training distribution ({args.scan_seeds} seeds per cell)", p, dpi)  # fmt: skip
             figures.append(p)

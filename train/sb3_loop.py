@@ -1,4 +1,4 @@
-"""The SB3 training loop of ``mas-rukf train`` (PPO, A2C, DQN, SAC).
+"""The SB3 training loop of ``mas-rukf train`` (PPO, A2C, DQN, SAC, sb3-contrib's RecurrentPPO).
 
 The training env chain (base env, timer, ``VecMonitor``, optional ``VecNormalize``: :class:`_EnvChain`),
 the model and its hyperparameters (:func:`_make_model`), loading an SB3 model zip without unpickling
@@ -88,6 +88,7 @@ def make_base_env(args: TrainArgs, cfg: Any) -> Any:
             action_mode=args.action_mode,
             reward_mode=args.reward_mode,
             render_mode=None,
+            obs_history=args.obs_history,
         )
         return DummyVecEnv([make for _ in range(args.num_envs)])
     from mas_rukf_env.envs.sb3 import make_sb3_env
@@ -101,6 +102,7 @@ def make_base_env(args: TrainArgs, cfg: Any) -> Any:
         reward_mode=args.reward_mode,
         max_memory_gb=1e9,
         monitor=False,  # _EnvChain adds its own VecMonitor
+        obs_history=args.obs_history,
     )
 
 
@@ -156,9 +158,24 @@ class _EnvChain:
 
 
 def _algo_cls(algo: str) -> Any:
+    if algo == "recurrent-ppo":
+        try:
+            from sb3_contrib import RecurrentPPO
+        except ImportError:  # pragma: no cover  (sb3-contrib is a dependency of the [rl] extra)
+            raise ValueError("algo='recurrent-ppo' needs sb3-contrib (pip install sb3-contrib)") from None
+        return RecurrentPPO
     from stable_baselines3 import A2C, DQN, PPO, SAC
 
     return {"ppo": PPO, "a2c": A2C, "dqn": DQN, "sac": SAC}[algo]
+
+
+def _policy_name(algo: str) -> str:
+    """The SB3 policy of an algorithm: an MLP, or for recurrent-ppo an LSTM before the MLP."""
+    return "MlpLstmPolicy" if algo == "recurrent-ppo" else "MlpPolicy"
+
+
+# the LSTM of recurrent-ppo (sb3-contrib's default is 256 units, about 4x slower on a CPU)
+LSTM_HIDDEN_SIZE = 64
 
 
 def _model_kwargs(args: TrainArgs, n: int) -> dict[str, Any]:
@@ -171,7 +188,9 @@ def _model_kwargs(args: TrainArgs, n: int) -> dict[str, Any]:
         "learning_rate": args.learning_rate,
         "policy_kwargs": {"net_arch": list(args.net_arch)},
     }
-    if args.algo == "ppo":
+    if args.algo == "recurrent-ppo":
+        kw["policy_kwargs"]["lstm_hidden_size"] = LSTM_HIDDEN_SIZE
+    if args.algo in ("ppo", "recurrent-ppo"):
         assert args.n_steps is not None and args.batch_size is not None
         kw.update(
             n_steps=args.n_steps,
@@ -212,7 +231,7 @@ def _make_model(args: TrainArgs, env: Any, tb_dir: str | None) -> Any:
     """The SB3 model; an error of SB3 about the arguments becomes a ``ValueError`` naming them."""
     kw = _model_kwargs(args, env.num_envs)
     try:
-        return _algo_cls(args.algo)(policy="MlpPolicy", env=env, tensorboard_log=tb_dir, **kw)
+        return _algo_cls(args.algo)(policy=_policy_name(args.algo), env=env, tensorboard_log=tb_dir, **kw)
     except (AssertionError, TypeError, ValueError, RuntimeError) as e:
         msg = str(e) or type(e).__name__
         raise ValueError(
@@ -272,7 +291,9 @@ def load_sb3_model(path: str, args: TrainArgs, env: Any, device: str = "cpu") ->
             f"{path}: SB3 model data holds pickled entries {unknown} that mas-rukf cannot rebuild; "
             "not loaded (unpickling them could run code)"
         )
-    skel = cls(policy="MlpPolicy", env=env, _init_setup_model=False, **_model_kwargs(args, env.num_envs))
+    skel = cls(
+        policy=_policy_name(args.algo), env=env, _init_setup_model=False, **_model_kwargs(args, env.num_envs)
+    )
     # SB3 never saves these (the env, the policy object, buffers, logger): a file that sets them is crafted
     excluded = set(skel._excluded_save_params())
     strange = [k for k in data if k in excluded or k.startswith("__")]
@@ -330,6 +351,7 @@ def _callbacks(run: _Run, chain: _EnvChain, total: int, stop: _StopFlag) -> Any:
                 "centralised" if args.sharing == "centralised" else "shared",
                 args.action_mode,
                 chain.norm if args.normalize else None,
+                args.obs_history,
             )
 
         def _on_step(self) -> bool:

@@ -1,4 +1,5 @@
-"""``mas-rukf train``: deep-RL (SB3 PPO, A2C, DQN, SAC) and tabular-Q covariance tuners.
+"""``mas-rukf train``: deep-RL (SB3 PPO, A2C, DQN, SAC; sb3-contrib RecurrentPPO) and tabular-Q
+covariance tuners.
 
 Reads top to bottom:
 
@@ -19,6 +20,12 @@ Reads top to bottom:
    *test* split (``evaluations.npz``); Ctrl-C (or SIGTERM) writes a checkpoint at the next
    rollout start and ends with a ``resume with: ...`` line;
 5. save the final model, ``final.json`` (its checksums) and ``timing.json``.
+
+``--algo recurrent-ppo`` trains sb3-contrib's ``RecurrentPPO`` (``MlpLstmPolicy``: an LSTM of
+:data:`~mas_rukf_env.train.sb3_loop.LSTM_HIDDEN_SIZE` units before the MLP) with PPO's defaults;
+its checkpoints also hold the LSTM states of the last step. ``--obs-history K`` (any SB3
+algorithm) trains on observations of the last K decision periods (the env's ``obs_history``);
+it is stored in ``config.json``, so loading and evaluating the run rebuild the same env.
 
 ``--algo tabular-q`` runs :class:`mas_rukf_env.agents.tabular_q.TabularQTuner` over whole training episodes
 (its tables carry across episodes) through the same run-folder machinery. ``--wiring safe`` (the
@@ -123,7 +130,10 @@ __all__ = [
 
 @dataclass(frozen=True)
 class TrainArgs:
-    algo: str = field(default="ppo", metadata={"help": "ppo | a2c | dqn | sac | tabular-q"})
+    algo: str = field(
+        default="ppo",
+        metadata={"help": "ppo | a2c | dqn | sac | recurrent-ppo (sb3-contrib RecurrentPPO, LSTM) | tabular-q"},
+    )
     scenario: str = field(default="default/uncertain-dynamics", metadata={"help": "scenario preset"})
     action_mode: str | None = field(
         default=None,
@@ -167,6 +177,13 @@ class TrainArgs:
         default=(),
         metadata={
             "help": "scenario overrides key=value (get_scenario keys, JSON values): plant__horizon=2.0"
+        },
+    )
+    obs_history: int = field(
+        default=1,
+        metadata={
+            "help": "decision periods per observation: the last K periods' 14 features, oldest first "
+            "(1: the last period only; SB3 algorithms)"
         },
     )
     normalize: bool = field(default=True, metadata={"help": "VecNormalize the observations"})
@@ -387,6 +404,7 @@ def check_args(args: TrainArgs, where: str = "") -> None:
     for name in (
         "total_timesteps",
         "num_envs",
+        "obs_history",
         "eval_freq",
         "checkpoint_freq",
         "keep_checkpoints",
@@ -453,6 +471,10 @@ def resolve_args(args: TrainArgs, where: str = "") -> TrainArgs:
             raise ValueError(f"{where}sharing='centralised': tabular-q needs shared or per-agent")
         if mode != "move":
             raise ValueError(f"{where}action_mode={mode!r}: tabular-q moves on the grid (action_mode='move')")
+        if args.obs_history != 1:
+            raise ValueError(
+                f"{where}obs_history={args.obs_history!r}: tabular-q's state is its grid cell (obs_history=1)"
+            )
     else:
         if args.sharing == "per-agent":
             raise ValueError(
@@ -466,8 +488,10 @@ def resolve_args(args: TrainArgs, where: str = "") -> TrainArgs:
             mode = mode or "move"
         allowed = {
             ("ppo", False): ("move", "cell", "continuous"),
+            ("recurrent-ppo", False): ("move", "cell", "continuous"),
             ("a2c", False): ("move", "cell", "continuous"),
             ("ppo", True): ("move", "cell", "joint-cell", "continuous"),
+            ("recurrent-ppo", True): ("move", "cell", "joint-cell", "continuous"),
             ("a2c", True): ("move", "cell", "joint-cell", "continuous"),
             ("dqn", False): ("move", "cell"),
             ("dqn", True): ("joint-cell",),
@@ -480,13 +504,19 @@ def resolve_args(args: TrainArgs, where: str = "") -> TrainArgs:
             )
     defaults: dict[str, Any] = {
         "ppo": {"learning_rate": 3e-4, "n_steps": 512 if central else 256, "batch_size": 512, "n_epochs": 10},
+        "recurrent-ppo": {
+            "learning_rate": 3e-4,
+            "n_steps": 512 if central else 256,
+            "batch_size": 512,
+            "n_epochs": 10,
+        },
         "a2c": {"learning_rate": 7e-4, "n_steps": 32 if central else 8},
         "dqn": {"learning_rate": 5e-4, "batch_size": 256, "learning_starts": 2000},
         "sac": {"learning_rate": 3e-4, "batch_size": 256, "learning_starts": 2000},
         "tabular-q": {},
     }[args.algo]
     fill = {k: v for k, v in defaults.items() if getattr(args, k) is None}
-    if args.algo in ("ppo", "a2c") and args.ent_coef is None:
+    if args.algo in ("ppo", "recurrent-ppo", "a2c") and args.ent_coef is None:
         fill["ent_coef"] = 0.0
     return dataclasses.replace(args, action_mode=mode, resume=None, restart=False, **fill)
 
@@ -516,17 +546,22 @@ def _check_run_memory(args: TrainArgs, cfg: Any, where: str = "") -> None:
     if args.sharing == "centralised":
         need = int(need * 1.5)  # num_envs separate Gymnasium envs, each with its own objects
     n_sub = args.num_envs * (1 if args.sharing == "centralised" else A)
-    obs = OBS_DIM * (A if args.sharing == "centralised" else 1)
+    obs = args.obs_history * OBS_DIM * (A if args.sharing == "centralised" else 1)
     act = 2 * A if args.sharing == "centralised" else 2
     if args.algo in ("dqn", "sac"):
         need += args.buffer_size * (2 * 4 * obs + 8 * act + 3 * 4)
     elif args.algo in ("ppo", "a2c") and args.n_steps is not None:
         need += args.n_steps * n_sub * 4 * (obs + act + 6)
+    elif args.algo == "recurrent-ppo" and args.n_steps is not None:
+        from .sb3_loop import LSTM_HIDDEN_SIZE
+
+        # and the actor's and critic's LSTM states (h, c) of every step
+        need += args.n_steps * n_sub * 4 * (obs + act + 6 + 4 * LSTM_HIDDEN_SIZE)
     what = f"num_envs={args.num_envs}" + (
         f", buffer_size={args.buffer_size}"
         if args.algo in ("dqn", "sac")
         else f", n_steps={args.n_steps}"
-        if args.algo in ("ppo", "a2c")
+        if args.algo in ("ppo", "a2c", "recurrent-ppo")
         else ""
     )
     check_memory(
@@ -802,7 +837,9 @@ class TrainedRun:
                 self._norm = load_vecnormalize(self.norm_path)
                 self._norm.training = False
         sharing = "centralised" if self.args.sharing == "centralised" else "shared"
-        return SB3PolicyTuner(self._model, True, sharing, self.args.action_mode, self._norm)
+        return SB3PolicyTuner(
+            self._model, True, sharing, self.args.action_mode, self._norm, self.args.obs_history
+        )
 
 
 def run_status(run_dir: str) -> tuple[str, str]:

@@ -21,7 +21,9 @@ if TYPE_CHECKING:
     from .train import TrainArgs
 
 
-ALGOS = ("ppo", "a2c", "dqn", "sac", "tabular-q")
+# the SB3 algorithms (recurrent-ppo: sb3-contrib's RecurrentPPO with an LSTM policy) and tabular Q
+SB3_ALGOS = ("ppo", "a2c", "dqn", "sac", "recurrent-ppo")
+ALGOS = (*SB3_ALGOS, "tabular-q")
 SHARINGS = ("shared", "centralised", "per-agent")
 ENV_ID = "mas_rukf_env/CovarianceTuning-v0"
 TRAIN_SEED_BASE = 2**30
@@ -83,12 +85,21 @@ def _safe_name(name: str, what: str) -> str:
 
 
 def run_label(args: TrainArgs) -> str:
-    """The tuner's name in evaluations: ``ppo-shared``, ``ppo-centralised``, ``tabular-q``, ..."""
+    """The tuner's name in evaluations: ``ppo-shared``, ``ppo-centralised``, ``tabular-q``,
+    ``recurrent-ppo-shared``, ``ppo-shared-h4`` (``obs_history=4``), ..."""
     if args.algo == "tabular-q":
         name = "tabular-q" if args.sharing == "shared" else "tabular-q-per-agent"
     else:
         name = f"{args.algo}-{args.sharing}"
+    if args.obs_history > 1:
+        name = f"{name}-h{args.obs_history}"
     return name if args.reward_mode == "energy" else f"{name} (reward={args.reward_mode})"
+
+
+def is_deep_rl(label: str) -> bool:
+    """Whether a tuner label (:func:`run_label`) names an SB3 learner (``recurrent-ppo-...``
+    included)."""
+    return label.startswith(tuple(f"{a}-" for a in SB3_ALGOS))
 
 
 def train_seed(seed: int) -> int:

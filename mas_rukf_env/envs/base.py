@@ -61,9 +61,12 @@ __all__ = [
     "PRIVILEGED_REWARD_MODES",
     "REWARD_MODES",
     "TuningCore",
+    "check_obs_history",
     "check_reset_options",
     "make_config",
     "period_reward",
+    "push_frame",
+    "repeat_frame",
 ]
 
 DEFAULT_SCENARIO = "default/uncertain-dynamics"
@@ -176,6 +179,31 @@ def check_reset_options(options: Any, allowed: Sequence[str] = ()) -> dict[str, 
     return options
 
 
+def check_obs_history(obs_history: Any) -> int:
+    """``obs_history``: the number k of decision periods an observation holds, an integer >= 1
+    (not a bool); ``ValueError`` otherwise."""
+    if not _is_int(obs_history) or obs_history < 1:
+        raise ValueError(f"obs_history={obs_history!r}: must be an integer >= 1 (1: the last period only)")
+    return int(obs_history)
+
+
+def repeat_frame(frame: np.ndarray, k: int) -> np.ndarray:
+    """The history at an episode start: ``frame (..., D)`` repeated k times, ``(..., k * D)``.
+
+    Repeating (rather than zero-padding) keeps every slot inside the observation bounds and
+    makes the history of a reset look like k periods spent at the initial cell.
+    """
+    return np.tile(frame, (1,) * (frame.ndim - 1) + (k,))
+
+
+def push_frame(stack: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """``stack (..., k * D)`` (oldest period first) with its oldest frame dropped and
+    ``frame (..., D)`` appended: a new array of the stack's shape (k = 1: ``frame`` itself)."""
+    D = frame.shape[-1]
+    assert stack.shape[:-1] == frame.shape[:-1] and stack.shape[-1] % D == 0, (stack.shape, frame.shape)
+    return np.concatenate([stack[..., D:], frame], axis=-1)
+
+
 def _real_arg(name: str, value: Any) -> float:
     """A finite real constructor argument (int or float; not bool, str or None)."""
     if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
@@ -208,8 +236,13 @@ class TuningCore:
         nis_target: m of the ``"nis"`` reward -|NIS - m| (the measurement dimension, 2).
         max_cycles: cap on the episode length in decision periods (default ``cfg.n_periods``).
         record: ask the core for per-plant-step records (``last_output.x``, ``x_hat``, ``u``).
+        obs_history: k, the number of decision periods each observation holds: the per-period
+            features (:data:`OBS_FEATURES`) of the last k periods concatenated, oldest first
+            (:func:`push_frame`); at reset the reset features are repeated k times
+            (:func:`repeat_frame`). 1 (default): the last period only.
 
-    Arrays (B scenarios, A agents, D = :data:`OBS_DIM`): ``obs (B, A, D)`` float32;
+    Arrays (B scenarios, A agents, D = :data:`OBS_DIM`, k = ``obs_history``): ``obs (B, A, k * D)``
+    float32 (``obs_dim = k * D``), ``frame (B, A, D)`` float32 (the last period's features);
     ``cells, probe_cells, prev_cells (B, A, 2)`` int; ``log_scales (B, A, 2)`` (log10 q, log10 r)
     of the output filter; ``periods (B,)``; ``done (B,)``.
     """
@@ -224,6 +257,7 @@ class TuningCore:
         nis_target: float = 2.0,
         max_cycles: int | None = None,
         record: bool = False,
+        obs_history: int = 1,
     ) -> None:
         if not isinstance(cfg, ScenarioConfig):
             raise ValueError(f"cfg={cfg!r}: must be a ScenarioConfig")
@@ -248,6 +282,8 @@ class TuningCore:
             raise ValueError(f"max_cycles={max_cycles!r}: must be an integer >= 1 or None")
         self.max_cycles = max_cycles
         self.record = bool(record)
+        self.obs_history = k = check_obs_history(obs_history)
+        self.obs_dim = k * OBS_DIM
         # the PeriodOutput of the last step() (rows: the scenarios that call stepped)
         self._last_output: sim.PeriodOutput | None = None
         self.grid_shape = (C, D) = cfg.grid.shape
@@ -271,7 +307,9 @@ class TuningCore:
             self.agent_action_space = spaces.Discrete(C * D)
         else:
             self.agent_action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
-        self.agent_observation_space = spaces.Box(OBS_LOW.copy(), OBS_HIGH.copy(), dtype=np.float32)
+        self.agent_observation_space = spaces.Box(
+            np.tile(OBS_LOW, k), np.tile(OBS_HIGH, k), dtype=np.float32
+        )
 
         self.streams: list[NoiseStreams | None] = [None] * B
         self._roots: list[np.random.SeedSequence | None] = [None] * B
@@ -287,8 +325,15 @@ class TuningCore:
         self.periods = np.zeros(B, dtype=np.int64)
         self.done = np.zeros(B, dtype=bool)
         self.ready = np.zeros(B, dtype=bool)  # reset and not done: may step
-        self.obs = np.zeros((B, A, OBS_DIM), dtype=np.float32)
+        self.frame = np.zeros((B, A, OBS_DIM), dtype=np.float32)
+        self.obs = np.zeros((B, A, self.obs_dim), dtype=np.float32)
         self.last_nis = np.zeros((B, A, 3))
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # a training checkpoint written before obs_history existed: one period per observation
+        if "obs_history" not in state:
+            state = {**state, "obs_history": 1, "obs_dim": OBS_DIM, "frame": state["obs"].copy()}
+        self.__dict__.update(state)
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -398,7 +443,7 @@ class TuningCore:
         ``seeds[k]`` (an int) restarts scenario ``index[k]`` from ``make_streams(seed)``; ``None``
         continues that scenario's seed sequence (fresh entropy if it was never seeded), so a
         seeded reset followed by unseeded resets is reproducible. Returns observations
-        ``(n, A, D)`` and infos of the reset scenarios.
+        ``(n, A, k * D)`` and infos of the reset scenarios.
         """
         idx, full = self._index(index)
         if seeds is None:
@@ -438,7 +483,8 @@ class TuningCore:
         obs[..., 0:2] = point
         obs[..., 2:4] = point
         obs[..., 11] = 1.0
-        self.obs[idx] = self._clip_obs(obs)
+        self.frame[idx] = frame = self._clip_obs(obs)
+        self.obs[idx] = repeat_frame(frame, self.obs_history)
         return self.obs[idx].copy(), self._infos(
             idx, new, None, np.zeros((idx.size, self.n_agents)), np.zeros((idx.size, self.n_agents))
         )
@@ -450,7 +496,7 @@ class TuningCore:
         """One decision period for scenarios ``index`` (default all) with ``actions``.
 
         ``actions``: ``(n, A)`` integers or ``(n, A, 2)`` reals (see :meth:`check_actions`).
-        Returns ``obs (n, A, D)`` float32, ``rewards (n, A)`` float64, ``terminated (n,)``,
+        Returns ``obs (n, A, k * D)`` float32, ``rewards (n, A)`` float64, ``terminated (n,)``,
         ``truncated (n,)`` and infos (arrays with leading axis n). Raises ``RuntimeError`` for a
         scenario that was not reset or whose episode ended, and ``ValueError`` for bad actions,
         before anything changes.
@@ -544,7 +590,8 @@ class TuningCore:
         obs[..., 10] = (self.periods[idx] / self.episode_length)[:, None]
         obs[..., 11] = np.where(out.steps[:, None] > 0, out.n_meas / np.maximum(out.steps, 1)[:, None], 1.0)
         obs[..., 12:14] = out.logdet[..., [OUT, PROBE]]
-        self.obs[idx] = self._clip_obs(obs)
+        self.frame[idx] = frame = self._clip_obs(obs)
+        self.obs[idx] = push_frame(self.obs[idx], frame)
         infos = self._infos(idx, sub, out, r, adv, base)
         return self.obs[idx].copy(), r, terminated, truncated, infos
 

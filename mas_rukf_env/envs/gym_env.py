@@ -16,7 +16,6 @@ from ..config import ScenarioConfig
 from .base import (
     DEFAULT_REWARD_MODE,
     DEFAULT_SCENARIO,
-    OBS_DIM,
     TuningCore,
     check_reset_options,
     check_seed,
@@ -30,7 +29,8 @@ CENTRAL_ACTION_MODES = ("move", "cell", "joint-cell", "continuous")
 
 
 def central_spaces(core: TuningCore, action_mode: str) -> tuple[spaces.Box, spaces.Space]:
-    """Observation ``Box (A * 14,)`` and action space of the centralised view of ``core``."""
+    """Observation ``Box (A * k * 14,)`` (k = ``core.obs_history``) and action space of the
+    centralised view of ``core``."""
     A = core.n_agents
     low, high = core.agent_observation_space.low, core.agent_observation_space.high
     obs = spaces.Box(np.tile(low, A), np.tile(high, A), dtype=np.float32)
@@ -90,7 +90,10 @@ class CovarianceTuningEnv(gym.Env):
     ``Box((A * 14,), float32)``: the agents' 14-value observations concatenated, agent-major
     (per agent: output cell (2), probe cell (2), log10 innovation energies of the output, probe
     and nominal filters (3), mean NIS of output and probe (2), last reward, time fraction,
-    measurement fraction; bounds in :data:`mas_rukf_env.envs.base.OBS_LOW`/``OBS_HIGH``).
+    measurement fraction, log det S of output and probe; bounds in
+    :data:`mas_rukf_env.envs.base.OBS_LOW`/``OBS_HIGH``). With ``obs_history=k``:
+    ``Box((A * k * 14,), float32)``, agent-major, each agent's last k periods oldest first
+    (repeated at reset; see :class:`MasRukfParallelEnv`).
 
     ## Rewards
 
@@ -122,7 +125,7 @@ class CovarianceTuningEnv(gym.Env):
     gymnasium.make("mas_rukf_env/CovarianceTuning-v0", scenario="default/uncertain-dynamics",
                    action_mode="move", reward_mode="energy", render_mode=None,
                    randomize=None, split=None, divergence_penalty=-10.0, nis_target=2.0,
-                   max_cycles=None, **overrides)
+                   max_cycles=None, obs_history=1, **overrides)
     ```
 
     ``overrides`` are scenario overrides (``plant__horizon=5.0``); any other keyword raises
@@ -132,7 +135,7 @@ class CovarianceTuningEnv(gym.Env):
 
     ## Version History
 
-    * v0: initial release.
+    * v0: initial release; ``obs_history`` added later (its default keeps the v0 observations).
     """
 
     metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 10}  # noqa: RUF012
@@ -148,6 +151,7 @@ class CovarianceTuningEnv(gym.Env):
         divergence_penalty: float = -10.0,
         nis_target: float = 2.0,
         max_cycles: int | None = None,
+        obs_history: int = 1,
         **overrides: Any,
     ) -> None:
         self.render_mode = check_render_mode(render_mode)
@@ -155,7 +159,14 @@ class CovarianceTuningEnv(gym.Env):
         core_mode = _check_mode(action_mode)
         self.cfg = make_config(scenario, randomize, split, **overrides)
         self.core = TuningCore(
-            self.cfg, 1, core_mode, reward_mode, divergence_penalty, nis_target, max_cycles
+            self.cfg,
+            1,
+            core_mode,
+            reward_mode,
+            divergence_penalty,
+            nis_target,
+            max_cycles,
+            obs_history=obs_history,
         )
         self.n_agents = self.cfg.n_agents
         self.observation_space, self.action_space = central_spaces(self.core, action_mode)
@@ -168,7 +179,7 @@ class CovarianceTuningEnv(gym.Env):
         check_reset_options(options)
         super().reset(seed=seed)
         obs, infos = self.core.reset(seeds=[seed])
-        return obs[0].reshape(self.n_agents * OBS_DIM), TuningCore.scenario_info(infos, 0)
+        return obs[0].reshape(self.n_agents * self.core.obs_dim), TuningCore.scenario_info(infos, 0)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if not self.core.started or not self.core.ready[0]:
@@ -193,7 +204,7 @@ class CovarianceTuningEnv(gym.Env):
             batch = arr[None]
         obs, r, term, trunc, infos = self.core.step(batch)
         return (
-            obs[0].reshape(self.n_agents * OBS_DIM),
+            obs[0].reshape(self.n_agents * self.core.obs_dim),
             float(r[0].mean()),
             bool(term[0]),
             bool(trunc[0]),
@@ -202,7 +213,7 @@ class CovarianceTuningEnv(gym.Env):
 
     def state(self) -> np.ndarray:
         """The current observation (a copy); the centralised env's state for a critic."""
-        return self.core.obs[0].reshape(self.n_agents * OBS_DIM).copy()
+        return self.core.obs[0].reshape(self.n_agents * self.core.obs_dim).copy()
 
     def render(self) -> np.ndarray | str | None:
         if not self.core.started:

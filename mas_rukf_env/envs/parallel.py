@@ -19,7 +19,6 @@ from ..config import ScenarioConfig
 from .base import (
     DEFAULT_REWARD_MODE,
     DEFAULT_SCENARIO,
-    OBS_DIM,
     TuningCore,
     check_reset_options,
     make_config,
@@ -78,8 +77,15 @@ class MasRukfParallelEnv(ParallelEnv):
 
     At reset the innovation, NIS, log det S and reward features are 0 and the measurement
     fraction is 1.
+
+    With ``obs_history=k`` (default 1: the table above) each observation holds the last k
+    periods: ``Box((k * 14,), float32)``, the 14 features of period t-k+1 first and of period t
+    last (the bounds tiled k times). At reset the reset features fill all k slots (repeated,
+    not zero-padded: Gymnasium's ``FrameStackObservation(padding_type="reset")`` convention), so
+    the first observations look like k periods at the initial cell.
+
     ``state()`` (for a centralised critic) concatenates all agents' observations
-    (``(A * 14,)`` float32, ``state_space``).
+    (``(A * k * 14,)`` float32, ``state_space``).
 
     ## Rewards
 
@@ -138,9 +144,10 @@ class MasRukfParallelEnv(ParallelEnv):
     mas_rukf_env.parallel_env(scenario="default/uncertain-dynamics", action_mode="move",
                               reward_mode="energy", render_mode=None, randomize=None,
                               split=None, divergence_penalty=-10.0, nis_target=2.0,
-                              max_cycles=None, **overrides)
+                              max_cycles=None, obs_history=1, **overrides)
     ```
 
+    ``obs_history``: the periods per observation (an integer >= 1, see the observation space);
     ``scenario``: a preset name (:func:`mas_rukf_env.list_scenarios`) or a ``ScenarioConfig``;
     ``overrides``: ``get_scenario`` keys such as ``plant__horizon=2.0``; ``randomize``/``split``
     override ``cfg.randomization.enabled``/``split``; ``render_mode``: ``None``, ``"human"``,
@@ -148,7 +155,7 @@ class MasRukfParallelEnv(ParallelEnv):
 
     ## Version History
 
-    * v0: initial release.
+    * v0: initial release; ``obs_history`` added later (its default keeps the v0 observations).
     """
 
     metadata: dict[str, Any] = {  # noqa: RUF012  (PettingZoo declares it an instance attribute)
@@ -169,12 +176,20 @@ class MasRukfParallelEnv(ParallelEnv):
         divergence_penalty: float = -10.0,
         nis_target: float = 2.0,
         max_cycles: int | None = None,
+        obs_history: int = 1,
         **overrides: Any,
     ) -> None:
         self.render_mode = check_render_mode(render_mode)
         self.cfg = make_config(scenario, randomize, split, **overrides)
         self.core = TuningCore(
-            self.cfg, 1, action_mode, reward_mode, divergence_penalty, nis_target, max_cycles
+            self.cfg,
+            1,
+            action_mode,
+            reward_mode,
+            divergence_penalty,
+            nis_target,
+            max_cycles,
+            obs_history=obs_history,
         )
         self.possible_agents = [f"agent_{i}" for i in range(self.cfg.n_agents)]
         self.agents: list[str] = []
@@ -278,8 +293,8 @@ class MasRukfParallelEnv(ParallelEnv):
         return dict(zip(self.possible_agents, TuningCore.agent_infos(infos, 0)))
 
     def state(self) -> np.ndarray:
-        """All agents' current observations concatenated, ``(A * 14,)`` float32."""
-        return self.core.obs[0].reshape(self.cfg.n_agents * OBS_DIM).copy()
+        """All agents' current observations concatenated, ``(A * k * 14,)`` float32."""
+        return self.core.obs[0].reshape(self.cfg.n_agents * self.core.obs_dim).copy()
 
     def render(self) -> np.ndarray | str | None:
         if not self.core.started:

@@ -3,7 +3,7 @@
 One shared policy acts for all agents: the adapter wraps a
 :class:`~mas_rukf_env.envs.vector.CovarianceTuningVectorEnv` of N scenarios (``SAME_STEP``
 autoreset) and exposes ``num_envs = N * A`` sub-environments with the per-agent observation
-``Box((14,), float32)`` and action space. Sub-environment ``n * A + a`` is agent a of scenario n.
+``Box((k * 14,), float32)`` (k = ``obs_history``, default 1) and action space. Sub-environment ``n * A + a`` is agent a of scenario n.
 
 Unlike SuperSuit's conversion (``pettingzoo_env_to_vec_env_v1`` + ``concat_vec_envs_v1``) it
 seeds each scenario differently (``seed(seed)``, so ``PPO(..., seed=0)`` works and copies do not
@@ -28,7 +28,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 
 from ..config import ScenarioConfig
-from .base import DEFAULT_REWARD_MODE, DEFAULT_SCENARIO, OBS_DIM, check_reset_options, check_seed
+from .base import DEFAULT_REWARD_MODE, DEFAULT_SCENARIO, check_reset_options, check_seed
 from .vector import CovarianceTuningVectorEnv
 
 try:
@@ -57,7 +57,7 @@ class SB3ParameterSharingVecEnv(VecEnv):
         num_scenarios: N, scenario copies stepped in one core call (its memory is checked by
             :func:`~mas_rukf_env.envs.vector.estimate_memory`; ``max_memory_gb=...`` raises the cap).
 
-    Observations ``(N * A, 12)`` float32, rewards ``(N * A,)`` float32 (each agent's own),
+    Observations ``(N * A, k * 14)`` float32 (``obs_history=k`` in ``env_kwargs``), rewards ``(N * A,)`` float32 (each agent's own),
     dones ``(N * A,)``: all agents of a scenario end together and are reset in the same step;
     the done step's infos carry ``terminal_observation`` and ``TimeLimit.truncated``.
     ``get_attr``/``set_attr``/``env_method`` act on the one wrapped vector env (``get_attr``
@@ -118,7 +118,7 @@ class SB3ParameterSharingVecEnv(VecEnv):
         self._reset_seeds()
         self._reset_options()
         self.reset_infos = [{} for _ in range(self.num_envs)]
-        return obs.reshape(self.num_envs, OBS_DIM)
+        return obs.reshape(self.num_envs, self.venv.core.obs_dim)
 
     # ------------------------------------------------------------------ stepping
     def step_async(self, actions: np.ndarray) -> None:
@@ -144,7 +144,7 @@ class SB3ParameterSharingVecEnv(VecEnv):
                         "terminal_observation": final[n, a].copy(),
                         "TimeLimit.truncated": bool(trunc[n] and not term[n]),
                     }
-        return (obs.reshape(self.num_envs, OBS_DIM), rewards.reshape(-1).astype(np.float32), done, out_infos)
+        return (obs.reshape(self.num_envs, self.venv.core.obs_dim), rewards.reshape(-1).astype(np.float32), done, out_infos)
 
     # ------------------------------------------------------------------ VecEnv plumbing
     def close(self) -> None:

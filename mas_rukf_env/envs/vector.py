@@ -110,7 +110,7 @@ class CovarianceTuningVectorEnv(VectorEnv):
 
     ## Observation Space
 
-    ``Box((N, A * 12), float32)`` (see the single environment).
+    ``Box((N, A * k * 14), float32)`` with k = ``obs_history`` (see the single environment).
 
     ## Rewards
 
@@ -144,7 +144,7 @@ class CovarianceTuningVectorEnv(VectorEnv):
                               action_mode="move", reward_mode="energy", render_mode=None,
                               autoreset_mode=AutoresetMode.NEXT_STEP, randomize=None, split=None,
                               divergence_penalty=-10.0, nis_target=2.0, max_cycles=None,
-                              max_memory_gb=None, **overrides)
+                              max_memory_gb=None, obs_history=1, **overrides)
     ```
 
     ``max_memory_gb`` caps the estimated memory of the batch (:func:`estimate_memory`; default
@@ -176,6 +176,7 @@ class CovarianceTuningVectorEnv(VectorEnv):
         nis_target: float = 2.0,
         max_cycles: int | None = None,
         max_memory_gb: float | None = None,
+        obs_history: int = 1,
         **overrides: Any,
     ) -> None:
         if (
@@ -206,6 +207,7 @@ class CovarianceTuningVectorEnv(VectorEnv):
             divergence_penalty,
             nis_target,
             max_cycles,
+            obs_history=obs_history,
         )
         self.n_agents = self.cfg.n_agents
         self.autoreset_mode = mode
@@ -257,9 +259,9 @@ class CovarianceTuningVectorEnv(VectorEnv):
     def step_agents(
         self, actions: Any
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """:meth:`step` with per-agent results: ``obs (N, A, 12)``, ``rewards (N, A)``, flags ``(N,)``.
+        """:meth:`step` with per-agent results: ``obs (N, A, k * 14)``, ``rewards (N, A)``, flags ``(N,)``.
 
-        With ``SAME_STEP`` autoreset, ``infos["final_obs"]`` is ``(N, A, 12)`` (zeros where not final).
+        With ``SAME_STEP`` autoreset, ``infos["final_obs"]`` is ``(N, A, k * 14)`` (zeros where not final).
         """
         core = self.core
         N, A = self.num_envs, self.n_agents
@@ -295,7 +297,7 @@ class CovarianceTuningVectorEnv(VectorEnv):
         done = term | trunc
         if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
             didx = np.flatnonzero(done)
-            final_obs = np.zeros((N, A, OBS_DIM), dtype=np.float32)
+            final_obs = np.zeros((N, A, core.obs_dim), dtype=np.float32)
             final_obs[didx] = core.obs[didx]
             final_info = {k: v.copy() for k, v in infos.items()}
             _, rinfo = core.reset(didx)
@@ -312,12 +314,12 @@ class CovarianceTuningVectorEnv(VectorEnv):
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         obs, rewards, term, trunc, infos = self.step_agents(actions)
         if "final_obs" in infos:
-            infos["final_obs"] = infos["final_obs"].reshape(self.num_envs, self.n_agents * OBS_DIM)
-        return obs.reshape(self.num_envs, self.n_agents * OBS_DIM), rewards.mean(axis=1), term, trunc, infos
+            infos["final_obs"] = infos["final_obs"].reshape(self.num_envs, self.n_agents * self.core.obs_dim)
+        return obs.reshape(self.num_envs, self.n_agents * self.core.obs_dim), rewards.mean(axis=1), term, trunc, infos
 
     # ------------------------------------------------------------------ helpers
     def _obs(self) -> np.ndarray:
-        return self.core.obs.reshape(self.num_envs, self.n_agents * OBS_DIM).copy()
+        return self.core.obs.reshape(self.num_envs, self.n_agents * self.core.obs_dim).copy()
 
     def _merge(self, parts: list[tuple[np.ndarray, dict[str, np.ndarray]]]) -> dict[str, np.ndarray]:
         if len(parts) == 1 and parts[0][0].size == self.num_envs:
@@ -344,7 +346,7 @@ class CovarianceTuningVectorEnv(VectorEnv):
         return self._with_masks(full, mask)
 
     def state(self) -> np.ndarray:
-        """Each sub-environment's current observation, ``(N, A * 12)`` float32 (a centralised state)."""
+        """Each sub-environment's current observation, ``(N, A * k * 14)`` float32 (a centralised state)."""
         return self._obs()
 
     def render(self) -> tuple[Any, ...] | None:
