@@ -10,7 +10,7 @@ __all__ = ["EXTRAS", "missing", "require"]
 
 # extra -> the modules it provides (what the code imports)
 EXTRAS = {
-    "rl": ("stable_baselines3", "torch", "rich", "tqdm"),
+    "rl": ("stable_baselines3", "sb3_contrib", "torch", "rich", "tqdm"),
     "plots": ("matplotlib", "tqdm"),
     "ray": ("ray",),
     "docs": ("pdoc",),
