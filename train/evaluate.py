@@ -704,6 +704,7 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
 
     def learner(t: str) -> bool:
         return is_deep_rl(t) or t.startswith("tabular")
+
     for g in groups:
         slug = _slug(g)
         win, fmt, dpi = windows[g]["all"], args.fig_format, args.dpi

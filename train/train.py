@@ -132,7 +132,9 @@ __all__ = [
 class TrainArgs:
     algo: str = field(
         default="ppo",
-        metadata={"help": "ppo | a2c | dqn | sac | recurrent-ppo (sb3-contrib RecurrentPPO, LSTM) | tabular-q"},
+        metadata={
+            "help": "ppo | a2c | dqn | sac | recurrent-ppo (sb3-contrib RecurrentPPO, LSTM) | tabular-q"
+        },
     )
     scenario: str = field(default="default/uncertain-dynamics", metadata={"help": "scenario preset"})
     action_mode: str | None = field(

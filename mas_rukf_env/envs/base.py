@@ -307,9 +307,7 @@ class TuningCore:
             self.agent_action_space = spaces.Discrete(C * D)
         else:
             self.agent_action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
-        self.agent_observation_space = spaces.Box(
-            np.tile(OBS_LOW, k), np.tile(OBS_HIGH, k), dtype=np.float32
-        )
+        self.agent_observation_space = spaces.Box(np.tile(OBS_LOW, k), np.tile(OBS_HIGH, k), dtype=np.float32)
 
         self.streams: list[NoiseStreams | None] = [None] * B
         self._roots: list[np.random.SeedSequence | None] = [None] * B

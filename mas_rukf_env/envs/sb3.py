@@ -144,7 +144,12 @@ class SB3ParameterSharingVecEnv(VecEnv):
                         "terminal_observation": final[n, a].copy(),
                         "TimeLimit.truncated": bool(trunc[n] and not term[n]),
                     }
-        return (obs.reshape(self.num_envs, self.venv.core.obs_dim), rewards.reshape(-1).astype(np.float32), done, out_infos)
+        return (
+            obs.reshape(self.num_envs, self.venv.core.obs_dim),
+            rewards.reshape(-1).astype(np.float32),
+            done,
+            out_infos,
+        )
 
     # ------------------------------------------------------------------ VecEnv plumbing
     def close(self) -> None:

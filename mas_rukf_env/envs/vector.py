@@ -315,7 +315,13 @@ class CovarianceTuningVectorEnv(VectorEnv):
         obs, rewards, term, trunc, infos = self.step_agents(actions)
         if "final_obs" in infos:
             infos["final_obs"] = infos["final_obs"].reshape(self.num_envs, self.n_agents * self.core.obs_dim)
-        return obs.reshape(self.num_envs, self.n_agents * self.core.obs_dim), rewards.mean(axis=1), term, trunc, infos
+        return (
+            obs.reshape(self.num_envs, self.n_agents * self.core.obs_dim),
+            rewards.mean(axis=1),
+            term,
+            trunc,
+            infos,
+        )
 
     # ------------------------------------------------------------------ helpers
     def _obs(self) -> np.ndarray:

@@ -143,7 +143,9 @@ def test_vector_env_stacks_each_sub_env_like_the_single_env(same_step: bool) -> 
             o, _, te, tr, _ = s.step(act[b])
             hist[b].append(o.reshape(6, OBS_DIM))
             if same_step and (te or tr):
-                np.testing.assert_array_equal(infos["final_obs"][b], np.concatenate(hist[b], axis=-1).reshape(-1))
+                np.testing.assert_array_equal(
+                    infos["final_obs"][b], np.concatenate(hist[b], axis=-1).reshape(-1)
+                )
                 o = s.reset()[0].reshape(6, OBS_DIM)
                 hist[b] = deque([o] * k, maxlen=k)
         done = term | trunc

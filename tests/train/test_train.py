@@ -239,6 +239,9 @@ def test_argument_validation() -> None:
         ("--algo", "ppo", "--action-mode", "continuous"),
         ("--algo", "ppo", "--sharing", "centralised", "--action-mode", "joint-cell"),
         ("--algo", "tabular-q", "--sharing", "per-agent"),
+        ("--algo", "recurrent-ppo", "--sharing", "centralised", "--action-mode", "cell"),
+        ("--algo", "recurrent-ppo", "--action-mode", "continuous", "--obs-history", "2"),
+        ("--algo", "sac", "--learning-starts", "100", "--obs-history", "3"),
     ],
 )
 def test_every_algorithm_trains_resumes_and_evaluates(tmp_path: Path, extra: tuple[str, ...]) -> None:

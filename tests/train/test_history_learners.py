@@ -1,0 +1,187 @@
+"""History-aware learners: ``--algo recurrent-ppo`` (LSTM) and ``--obs-history K``.
+
+RecurrentPPO trains a few hundred steps, checkpoints, resumes to the uninterrupted parameters
+(which needs the checkpointed LSTM states) and loads as a tuner; the tuner keeps the LSTM state
+across periods and resets it at an episode start; ``--obs-history`` is stored in the run folder
+and loading rebuilds the same env.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from mas_rukf_env.agents import SB3PolicyTuner
+from mas_rukf_env.train.cli import main
+from mas_rukf_env.train.evaluate import parse_learner
+from mas_rukf_env.train.train import TrainArgs, latest_checkpoint, load_run, resolve_args
+from mas_rukf_env.train.train_base import is_deep_rl, run_label
+
+import mas_rukf_env as mre
+from mas_rukf_env.atomic import load_state
+from mas_rukf_env.envs import OBS_DIM
+
+from .test_train import TINY, _params, _same, rewind
+
+CFG = mre.get_scenario("default/uncertain-dynamics", plant__horizon=2.0)
+
+
+def _train(tmp_path: Path, *extra: str) -> Path:
+    before = set(tmp_path.glob("*"))
+    assert main(["train", "--runs-dir", str(tmp_path), *TINY, *extra]) == 0
+    (run,) = set(tmp_path.glob("*")) - before
+    return run
+
+
+def test_recurrent_ppo_trains_checkpoints_resumes_and_loads(tmp_path: Path) -> None:
+    run = _train(
+        tmp_path, "--algo", "recurrent-ppo", "--total-timesteps", "768", "--n-steps", "32",
+        "--checkpoint-freq", "192", "--eval-freq", "384", "--keep-checkpoints", "10",
+    )  # fmt: skip
+    cfg = json.loads((run / "config.json").read_text())["args"]
+    assert cfg["algo"] == "recurrent-ppo" and cfg["batch_size"] >= 32 * 6  # the whole rollout
+    r = load_run(str(run))
+    assert r.complete and r.label == "recurrent-ppo-shared"
+    tuner = r.make_tuner()
+    assert type(r._model).__name__ == "RecurrentPPO" and r._model.num_timesteps == 768
+    lstm = r._model.policy.lstm_actor
+    assert lstm.hidden_size == 64
+    # the checkpoint holds the LSTM states of the last step: (layers, 6 sub-envs, hidden)
+    ck = latest_checkpoint(str(run))
+    assert ck is not None
+    from mas_rukf_env.train.checkpoints import state_classes
+
+    st = load_state(str(run / "checkpoints" / ck["files"]["state"]), state_classes(), "sb3-checkpoint")
+    h, c = st["sb3"]["lstm"]["pi"]
+    assert h.shape == c.shape == (1, 6, 64) and np.abs(h).sum() > 0
+    res = mre.simulate(CFG, tuner, seed=0)
+    assert res.cells.shape == (20, 6, 2) and np.isfinite(res.rmse).all()
+    assert tuner.state is not None and tuner.state[0].shape == (1, 6, 64)
+    # resume from the first checkpoint reproduces the uninterrupted parameters; with zero LSTM
+    # states at the resumed rollout it would not (the rollouts would differ)
+    copy = tmp_path / "copy"
+    shutil.copytree(run, copy)
+    steps = sorted(
+        int(m.group(1))
+        for f in (copy / "checkpoints").iterdir()
+        if (m := re.match(r"^manifest_(\d+)\.json$", f.name))
+    )
+    rewind(copy, steps[0])
+    assert main(["train", "--resume", str(copy), "--no-progress-bar"]) == 0
+    assert _same(_params(run), _params(copy))
+
+
+def test_resume_refuses_a_recurrent_checkpoint_without_lstm_states(tmp_path: Path) -> None:
+    from mas_rukf_env.train.checkpoints import _restore_sb3_extra
+
+    run = _train(tmp_path, "--algo", "recurrent-ppo", "--total-timesteps", "192", "--n-steps", "32")
+    r = load_run(str(run))
+    r.make_tuner()
+    with pytest.raises(ValueError, match="LSTM"):
+        _restore_sb3_extra(r._model, {})
+    bad = {"lstm": {"pi": [np.zeros((1, 2, 64))] * 2, "vf": [np.zeros((1, 2, 64))] * 2}}
+    with pytest.raises(ValueError, match="shape"):
+        _restore_sb3_extra(r._model, bad)
+
+
+class _CountingModel:
+    """A recurrent model stand-in: its state counts the calls since the last episode start, and
+    the action is that count (mod 5), so the actions show whether the state was carried."""
+
+    def __init__(self) -> None:
+        from gymnasium import spaces
+
+        self.action_space = spaces.Discrete(5)
+        self.calls: list[tuple[Any, bool]] = []
+
+    def predict(
+        self, obs: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = False
+    ) -> tuple[np.ndarray, Any]:
+        start = bool(np.all(episode_start))
+        assert np.all(np.asarray(episode_start) == start)
+        self.calls.append((state, start))
+        n = 0 if state is None or start else int(state[0][0, 0, 0])
+        nxt = np.full((1, obs.shape[0], 1), n + 1.0)
+        return np.full(obs.shape[0], n % 5), (nxt, nxt)
+
+
+def test_tuner_carries_the_lstm_state_within_an_episode_and_resets_it() -> None:
+    model = _CountingModel()
+    tuner = SB3PolicyTuner(model, action_mode="move")
+    for seed in (0, 1):
+        model.calls.clear()
+        res = mre.simulate(CFG, tuner, seed=seed)
+        assert res.cells.shape[0] == 20
+        starts = [s for _, s in model.calls]
+        assert starts == [True] + [False] * 19  # the first period of each episode only
+        assert model.calls[0][0] is None  # reset() dropped the last episode's state
+        counts = [int(st[0][0, 0, 0]) for st, _ in model.calls[1:]]
+        assert counts == list(range(1, 20))  # each period gets the previous period's state
+
+
+def test_obs_history_run_folder_loads_the_same_env(tmp_path: Path) -> None:
+    run = _train(
+        tmp_path, "--algo", "ppo", "--obs-history", "3", "--total-timesteps", "192", "--n-steps", "32"
+    )
+    assert json.loads((run / "config.json").read_text())["args"]["obs_history"] == 3
+    r = load_run(str(run))
+    assert r.label == "ppo-shared-h3"
+    tuner = r.make_tuner()
+    assert tuner.obs_history == 3 and r._model.observation_space.shape == (3 * OBS_DIM,)
+    assert r._norm.obs_rms.mean.shape == (3 * OBS_DIM,)
+    res = mre.simulate(CFG, tuner, seed=0)  # run_policy builds the env with the tuner's history
+    assert res.cells.shape == (20, 6, 2)
+    env = mre.parallel_env(scenario=CFG)  # the wrong history is refused, not silently misread
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="obs_history=3"):
+        tuner.reset(env)
+
+
+def test_obs_history_centralised_and_dqn(tmp_path: Path) -> None:
+    run = _train(
+        tmp_path, "--algo", "ppo", "--sharing", "centralised", "--obs-history", "2",
+        "--total-timesteps", "64", "--n-steps", "32", "--num-envs", "2",
+    )  # fmt: skip
+    r = load_run(str(run))
+    r.make_tuner()
+    assert r._model.observation_space.shape == (6 * 2 * OBS_DIM,)
+    assert mre.simulate(CFG, r.make_tuner(), seed=0).cells.shape == (20, 6, 2)
+    run = _train(
+        tmp_path, "--algo", "dqn", "--obs-history", "2", "--total-timesteps", "192", "--learning-starts", "50",
+    )  # fmt: skip
+    r = load_run(str(run))
+    assert mre.simulate(CFG, r.make_tuner(), seed=0).cells.shape == (20, 6, 2)
+    assert r._model.observation_space.shape == (2 * OBS_DIM,)
+
+
+def test_arguments_labels_and_learner_specs() -> None:
+    assert resolve_args(TrainArgs(algo="recurrent-ppo")).action_mode == "move"
+    with pytest.raises(ValueError, match="obs_history"):
+        resolve_args(TrainArgs(obs_history=0))
+    with pytest.raises(ValueError, match="tabular-q"):
+        resolve_args(TrainArgs(algo="tabular-q", obs_history=2))
+    assert run_label(TrainArgs(algo="ppo", obs_history=4)) == "ppo-shared-h4"
+    assert run_label(TrainArgs(algo="recurrent-ppo")) == "recurrent-ppo-shared"
+    assert is_deep_rl("recurrent-ppo-shared") and is_deep_rl("ppo-shared-h4") and not is_deep_rl("rukf")
+    assert parse_learner("ppo:shared:h4") == ("ppo", "shared", 4)
+    assert parse_learner("recurrent-ppo") == ("recurrent-ppo", "shared", 1)
+    with pytest.raises(ValueError, match="hK"):
+        parse_learner("ppo:shared:4")
+
+
+def test_a_config_without_obs_history_loads_with_one_period(tmp_path: Path) -> None:
+    """A run folder written before obs_history existed (no such key in config.json) loads as
+    obs_history=1."""
+    run = _train(tmp_path, "--algo", "ppo", "--total-timesteps", "192", "--n-steps", "32")
+    p = run / "config.json"
+    doc = json.loads(p.read_text())
+    del doc["args"]["obs_history"]
+    p.write_text(json.dumps(doc))
+    r = load_run(str(run))
+    assert r.args.obs_history == 1 and r.label == "ppo-shared"
+    assert mre.simulate(CFG, r.make_tuner(), seed=0).cells.shape == (20, 6, 2)
