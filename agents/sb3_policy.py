@@ -35,8 +35,8 @@ class SB3PolicyTuner:
             next period of the episode (``episode_start`` is True at the first period only);
             for any other model the state stays ``None``.
         deterministic: greedy actions (the mode of the policy) instead of samples.
-        sharing: ``"shared"`` (per-agent observations ``(A, 12)`` in, one action per agent out)
-            or ``"centralised"`` (observation ``(A * 12,)`` in, all agents' actions out).
+        sharing: ``"shared"`` (per-agent observations ``(A, k * 14)`` in, one action per agent
+            out) or ``"centralised"`` (observation ``(A * k * 14,)`` in, all agents' actions out).
         action_mode: the training env's action mode: ``"move"``, ``"cell"``, ``"continuous"`` or,
             centralised only, ``"joint-cell"``; ``None`` infers it from the model's action space.
         obs_normalizer: the training run's ``VecNormalize`` (its ``normalize_obs`` is applied to
