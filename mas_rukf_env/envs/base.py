@@ -152,6 +152,39 @@ def make_config(
     return cfg
 
 
+def build_core(
+    scenario: str | ScenarioConfig,
+    num_envs: int,
+    action_mode: str,
+    reward_mode: str,
+    randomize: bool | None,
+    split: str | None,
+    divergence_penalty: float,
+    nis_target: float,
+    max_cycles: int | None,
+    obs_history: int,
+    overrides: dict[str, Any],
+    before: Any = None,
+) -> TuningCore:
+    """The :class:`TuningCore` of an environment's constructor arguments (every env builds its
+    core here): :func:`make_config` of ``scenario``, ``randomize``, ``split`` and ``overrides``,
+    then ``before(cfg)`` (for example a memory check) before anything is allocated.
+    ``action_mode`` is the core's (``move``, ``cell`` or ``continuous``)."""
+    cfg = make_config(scenario, randomize, split, **overrides)
+    if before is not None:
+        before(cfg)
+    return TuningCore(
+        cfg,
+        num_envs,
+        action_mode,
+        reward_mode,
+        divergence_penalty,
+        nis_target,
+        max_cycles,
+        obs_history=obs_history,
+    )
+
+
 def _is_int(v: Any) -> bool:
     """An integer that is not a bool."""
     return isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_)

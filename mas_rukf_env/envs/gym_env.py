@@ -17,9 +17,9 @@ from .base import (
     DEFAULT_REWARD_MODE,
     DEFAULT_SCENARIO,
     TuningCore,
+    build_core,
     check_reset_options,
     check_seed,
-    make_config,
 )
 from .render import RENDER_MODES, Renderer, check_render_mode
 
@@ -157,17 +157,11 @@ class CovarianceTuningEnv(gym.Env):
         self.render_mode = check_render_mode(render_mode)
         self.action_mode = action_mode
         core_mode = _check_mode(action_mode)
-        self.cfg = make_config(scenario, randomize, split, **overrides)
-        self.core = TuningCore(
-            self.cfg,
-            1,
-            core_mode,
-            reward_mode,
-            divergence_penalty,
-            nis_target,
-            max_cycles,
-            obs_history=obs_history,
-        )
+        self.core = build_core(
+            scenario, 1, core_mode, reward_mode, randomize, split, divergence_penalty, nis_target,
+            max_cycles, obs_history, overrides,
+        )  # fmt: skip
+        self.cfg = self.core.cfg
         self.n_agents = self.cfg.n_agents
         self.observation_space, self.action_space = central_spaces(self.core, action_mode)
         self._renderer = Renderer(self.render_mode)

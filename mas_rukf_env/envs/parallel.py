@@ -20,8 +20,8 @@ from .base import (
     DEFAULT_REWARD_MODE,
     DEFAULT_SCENARIO,
     TuningCore,
+    build_core,
     check_reset_options,
-    make_config,
 )
 from .render import RENDER_MODES, Renderer, check_render_mode
 
@@ -180,17 +180,11 @@ class MasRukfParallelEnv(ParallelEnv):
         **overrides: Any,
     ) -> None:
         self.render_mode = check_render_mode(render_mode)
-        self.cfg = make_config(scenario, randomize, split, **overrides)
-        self.core = TuningCore(
-            self.cfg,
-            1,
-            action_mode,
-            reward_mode,
-            divergence_penalty,
-            nis_target,
-            max_cycles,
-            obs_history=obs_history,
-        )
+        self.core = build_core(
+            scenario, 1, action_mode, reward_mode, randomize, split, divergence_penalty, nis_target,
+            max_cycles, obs_history, overrides,
+        )  # fmt: skip
+        self.cfg = self.core.cfg
         self.possible_agents = [f"agent_{i}" for i in range(self.cfg.n_agents)]
         self.agents: list[str] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}

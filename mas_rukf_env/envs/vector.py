@@ -20,10 +20,9 @@ from .base import (
     DEFAULT_REWARD_MODE,
     DEFAULT_SCENARIO,
     OBS_DIM,
-    TuningCore,
+    build_core,
     check_reset_options,
     check_seed,
-    make_config,
 )
 from .gym_env import _check_mode, central_spaces, to_core_actions
 from .render import RENDER_MODES, Renderer, check_render_mode
@@ -196,19 +195,14 @@ class CovarianceTuningVectorEnv(VectorEnv):
         self.num_envs = int(num_envs)
         self.render_mode = check_render_mode(render_mode)
         self.action_mode = action_mode
-        self.cfg = make_config(scenario, randomize, split, **overrides)
-        # refuse a batch that would not fit before allocating it (estimate_memory)
-        check_memory(f"num_envs={self.num_envs}", estimate_memory(self.cfg, self.num_envs), max_memory_gb)
-        self.core = TuningCore(
-            self.cfg,
-            self.num_envs,
-            _check_mode(action_mode),
-            reward_mode,
-            divergence_penalty,
-            nis_target,
-            max_cycles,
-            obs_history=obs_history,
-        )
+        n = self.num_envs
+        self.core = build_core(
+            scenario, n, _check_mode(action_mode), reward_mode, randomize, split, divergence_penalty,
+            nis_target, max_cycles, obs_history, overrides,
+            # refuse a batch that would not fit before allocating it (estimate_memory)
+            before=lambda cfg: check_memory(f"num_envs={n}", estimate_memory(cfg, n), max_memory_gb),
+        )  # fmt: skip
+        self.cfg = self.core.cfg
         self.n_agents = self.cfg.n_agents
         self.autoreset_mode = mode
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
