@@ -69,9 +69,7 @@ in ``docs/evaluation.md``.
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import json
-import math
 import os
 import signal
 import sys
@@ -89,9 +87,10 @@ from mas_rukf_env.atomic import (
 
 from .checkpoints import find_checkpoint, latest_checkpoint, load_vecnormalize
 from .checkpoints import state_classes as state_classes
+from .hyperparams import check_hyperparams
 from .run_folder import _has_tensorboard as _has_tensorboard
 from .run_folder import _new_run_dir, _Run, _StopFlag
-from .sb3_loop import _algo_cls, _EnvChain, _make_model, _train_sb3, load_sb3_model, make_base_env
+from .sb3_loop import _EnvChain, _make_model, _train_sb3, load_sb3_model, make_base_env
 from .tabular_loop import _train_tabular
 from .train_base import (
     ALGOS,
@@ -99,9 +98,9 @@ from .train_base import (
     MAX_SEED,
     SHARINGS,
     TRAIN_SEED_BASE,
-    _number,
     _read_json,
     _safe_name,
+    check_field_types,
     effective_overrides,
     parse_overrides,
     run_label,
@@ -260,142 +259,10 @@ RECURRENT_BATCH_SIZE = 1 << 20
 SESSION_FIELDS = ("resume", "restart", "progress_bar", "torch_threads", "verbose", "max_env_memory_gb")
 
 
-def _type_ok(v: Any, tp: Any) -> tuple[bool, str]:
-    """Whether ``v`` fits the annotation ``tp`` (the field types TrainArgs uses), and its name."""
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    if origin in (typing.Union, __import__("types").UnionType):
-        oks = [_type_ok(v, a) for a in args]
-        return any(ok for ok, _ in oks), " or ".join(n for _, n in oks)
-    if tp is type(None):
-        return v is None, "None"
-    if origin in (tuple, list):
-        el = args[0]
-        ok = isinstance(v, tuple | list) and all(_type_ok(x, el)[0] for x in v)
-        return ok, f"a list of {_type_ok(0, el)[1]}"
-    if tp is bool:
-        return isinstance(v, bool), "a bool"
-    if tp is int:
-        return isinstance(v, int) and not isinstance(v, bool), "an integer"
-    if tp is float:
-        ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-        return ok, "a finite number"
-    if tp is str:
-        return isinstance(v, str), "a string"
-    return True, str(tp)  # pragma: no cover
-
-
-def _check_types(args: TrainArgs, where: str) -> None:
-    hints = typing.get_type_hints(TrainArgs)
-    for f in dataclasses.fields(TrainArgs):
-        v = getattr(args, f.name)
-        ok, want = _type_ok(v, hints[f.name])
-        if not ok:
-            raise ValueError(f"{where}{f.name}={v!r}: must be {want}, got {type(v).__name__}")
-
-
-# SB3 constructor arguments mas-rukf sets itself (refused in --hyperparams)
-_RESERVED_HP = {"policy", "env", "seed", "device", "verbose", "tensorboard_log", "_init_setup_model"}
-# value rules of the SB3 hyperparameters: (kind, bound)
-_HP_RULES: dict[str, tuple[str, float]] = {
-    **dict.fromkeys(
-        ("n_steps", "batch_size", "n_epochs", "buffer_size", "target_update_interval"), ("int", 1)
-    ),
-    **dict.fromkeys(("stats_window_size",), ("int", 1)),
-    **dict.fromkeys(("learning_starts",), ("int", 0)),
-    **dict.fromkeys(("gradient_steps", "sde_sample_freq"), ("int", -1)),
-    **dict.fromkeys(
-        (
-            "gamma",
-            "gae_lambda",
-            "tau",
-            "exploration_fraction",
-            "exploration_initial_eps",
-            "exploration_final_eps",
-        ),
-        ("unit", 0),
-    ),
-    **dict.fromkeys(("learning_rate", "clip_range", "max_grad_norm", "rms_prop_eps"), ("pos", 0)),
-    **dict.fromkeys(("vf_coef",), ("nonneg", 0)),
-    **dict.fromkeys(("target_kl", "clip_range_vf"), ("pos-or-none", 0)),
-    **dict.fromkeys(
-        (
-            "normalize_advantage",
-            "use_rms_prop",
-            "use_sde",
-            "use_sde_at_warmup",
-            "optimize_memory_usage",
-            "sde_sample_freq_bool",
-        ),
-        ("bool", 0),
-    ),
-    **dict.fromkeys(("policy_kwargs", "replay_buffer_kwargs", "rollout_buffer_kwargs"), ("dict", 0)),
-}
-
-
-def _check_hyperparams(algo: str, hp: dict[str, Any], where: str) -> None:
-    """Every key an argument of the algorithm's constructor, with a value of the right kind."""
-    import difflib
-
-    cls = _algo_cls(algo)
-    params = set(inspect.signature(cls.__init__).parameters) - {"self", "args", "kwargs"}
-    for k, v in hp.items():
-        if k in _RESERVED_HP:
-            raise ValueError(f"{where}hyperparams: {k!r} is set by mas-rukf train (use its own option)")
-        if k not in params:
-            close = difflib.get_close_matches(k, sorted(params - _RESERVED_HP), n=3)
-            hint = f"; did you mean {close}" if close else f"; {algo} takes {sorted(params - _RESERVED_HP)}"
-            raise ValueError(f"{where}hyperparams: {k!r} is not an argument of SB3 {cls.__name__}{hint}")
-        kind, bound = _HP_RULES.get(k, ("any", 0))
-        bad = False
-        if kind == "int":
-            bad = not (isinstance(v, int) and not isinstance(v, bool) and v >= bound)
-            if k == "gradient_steps" and v == 0:
-                bad = True
-        elif kind == "unit":
-            bad = not (_number(v) and 0.0 <= v <= 1.0)
-        elif kind == "pos":
-            bad = not (_number(v) and v > 0)
-        elif kind == "nonneg":
-            bad = not (_number(v) and v >= 0)
-        elif kind == "pos-or-none":
-            bad = v is not None and not (_number(v) and v > 0)
-        elif kind == "bool":
-            bad = not isinstance(v, bool)
-        elif kind == "dict":
-            bad = not isinstance(v, dict)
-        elif k == "ent_coef":
-            bad = not (
-                (_number(v) and v >= 0) or (algo == "sac" and isinstance(v, str) and v.startswith("auto"))
-            )
-        elif k == "train_freq":
-            ok_int = isinstance(v, int) and not isinstance(v, bool) and v >= 1
-            ok_pair = (
-                isinstance(v, list)
-                and len(v) == 2
-                and isinstance(v[0], int)
-                and not isinstance(v[0], bool)
-                and v[0] >= 1
-                and v[1] in ("step", "episode")
-            )
-            bad = not (ok_int or ok_pair)
-        if bad:
-            rule = {
-                "int": f"an integer >= {bound:g}" + (" (not 0)" if k == "gradient_steps" else ""),
-                "unit": "a number in [0, 1]",
-                "pos": "a number > 0",
-                "nonneg": "a number >= 0",
-                "pos-or-none": "null or a number > 0",
-                "bool": "true or false",
-                "dict": "a JSON object",
-            }.get(kind, "a valid value (see the SB3 documentation)")
-            raise ValueError(f"{where}hyperparams: {k}={v!r}: must be {rule}")
-
-
 def check_args(args: TrainArgs, where: str = "") -> None:
     """Every argument's type and range, before anything is built or written (``where`` prefixes
     the message, e.g. the config.json it came from). Raises ``ValueError`` naming the argument."""
-    _check_types(args, where)
+    check_field_types(args, where)
     if args.algo not in ALGOS:
         raise ValueError(f"{where}algo={args.algo!r}: must be one of {list(ALGOS)}")
     if args.sharing not in SHARINGS:
@@ -462,7 +329,7 @@ def check_args(args: TrainArgs, where: str = "") -> None:
         if args.algo == "tabular-q" and hp:
             raise ValueError(f"{where}hyperparams: tabular-q takes no SB3 hyperparameters")
         if args.algo != "tabular-q":
-            _check_hyperparams(args.algo, hp, where)
+            check_hyperparams(args.algo, hp, where)
 
 
 def resolve_args(args: TrainArgs, where: str = "") -> TrainArgs:
@@ -699,7 +566,7 @@ def run_train(args: TrainArgs) -> dict[str, Any]:
     resume_dir = args.resume
     try:
         if args.resume:
-            _check_types(args, "")
+            check_field_types(args, "")
             run_dir = args.resume
             if not os.path.isdir(run_dir):
                 raise ValueError(f"resume={run_dir!r}: no such run folder")

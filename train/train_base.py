@@ -8,9 +8,11 @@ and the JSON helpers of the run folder. It imports no other training module, so
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
+import typing
 from typing import TYPE_CHECKING, Any, BinaryIO
 
 import numpy as np
@@ -130,3 +132,39 @@ def _json_default(o: Any) -> Any:
 def _read_json(path: str) -> Any:
     with open(path, encoding="utf-8") as f:
         return json.load(f)
+
+
+def _type_ok(v: Any, tp: Any) -> tuple[bool, str]:
+    """Whether ``v`` fits the annotation ``tp`` (the field types of the args dataclasses), and its name."""
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, __import__("types").UnionType):
+        oks = [_type_ok(v, a) for a in args]
+        return any(ok for ok, _ in oks), " or ".join(n for _, n in oks)
+    if tp is type(None):
+        return v is None, "None"
+    if origin in (tuple, list):
+        el = args[0]
+        ok = isinstance(v, tuple | list) and all(_type_ok(x, el)[0] for x in v)
+        return ok, f"a list of {_type_ok(0, el)[1]}"
+    if tp is bool:
+        return isinstance(v, bool), "a bool"
+    if tp is int:
+        return isinstance(v, int) and not isinstance(v, bool), "an integer"
+    if tp is float:
+        ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+        return ok, "a finite number"
+    if tp is str:
+        return isinstance(v, str), "a string"
+    return True, str(tp)  # pragma: no cover
+
+
+def check_field_types(args: Any, where: str) -> None:
+    """Every field of the dataclass instance ``args`` fits its annotation; raises ``ValueError``
+    naming the field, the value and the type it must have (``where`` prefixes the message)."""
+    hints = typing.get_type_hints(type(args))
+    for f in dataclasses.fields(args):
+        v = getattr(args, f.name)
+        ok, want = _type_ok(v, hints[f.name])
+        if not ok:
+            raise ValueError(f"{where}{f.name}={v!r}: must be {want}, got {type(v).__name__}")
