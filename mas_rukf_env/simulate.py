@@ -5,6 +5,8 @@ Estimators:
     ``"oracle"``   the output filter uses this episode's true Q and R.
     ``"fixed:i,j"`` the output filter uses grid cell (i, j).
     ``"aukf"``     the output filter is the adaptive UKF (starting from the nominal Q and R).
+    ``"sage-husa"`` the output filter is the Sage-Husa adaptive UKF (``cfg.sage_husa``).
+    ``"vb-akf"``   the output filter is the variational-Bayes adaptive UKF (``cfg.vb``).
     ``"rukf"``     Algorithm 1 online: nominal UKF, grid UKF and output filter with a tabular
                    Q-learner per agent, wired as ``cfg.tuning.mode`` says (``literal``/``safe``).
     a policy       any object with ``act(observations, infos) -> actions`` (and optionally
@@ -29,7 +31,7 @@ from .core import grid as G
 from .core import qlearning as QL
 from .core import sim
 from .core.kernel import NOM, OUT, PROBE
-from .core.layout import Draws, EpisodeConst, EpisodeResults, KernelOptions, LearnerArgs
+from .core.layout import ADAPT_NONE, Draws, EpisodeConst, EpisodeResults, KernelOptions, LearnerArgs
 from .core.rewards import REWARD_FORMS, probe_advantage, reference_filter
 from .core.rng import make_streams
 from .results import SimResult, _result
@@ -55,7 +57,7 @@ def fixed_cell(name: str, arg: str = "estimator") -> tuple[int, int] | None:
 
 def parse_estimator(estimator: str, cfg: ScenarioConfig) -> tuple[str, tuple[int, int] | None]:
     """Validate an estimator name; ``"fixed:i,j"`` -> ("fixed", (i, j))."""
-    if estimator in ("nominal", "oracle", "aukf", "rukf"):
+    if estimator in ("nominal", "oracle", "rukf") or estimator in sim.ADAPT_MODES:
         return estimator, None
     cell = fixed_cell(estimator)
     if cell is not None:
@@ -65,7 +67,8 @@ def parse_estimator(estimator: str, cfg: ScenarioConfig) -> tuple[str, tuple[int
             raise ValueError(f"estimator={estimator!r}: cell outside the {C}x{D} grid")
         return "fixed", (i, j)
     raise ValueError(
-        f"estimator={estimator!r}: must be 'nominal', 'oracle', 'fixed:i,j', 'aukf', 'rukf' or a policy"
+        f"estimator={estimator!r}: must be 'nominal', 'oracle', 'fixed:i,j', 'aukf', 'sage-husa', "
+        "'vb-akf', 'rukf' or a policy"
     )
 
 
@@ -101,7 +104,7 @@ def _start(cfg: ScenarioConfig, kind: str, seed: int, q_table: np.ndarray | None
     A = cfg.n_agents
     C, D = cfg.grid.shape
     streams = [make_streams(seed)]
-    state = sim.init(cfg, streams, aukf=(kind == "aukf"))
+    state = sim.init(cfg, streams, adapt=sim.ADAPT_MODES.get(kind, ADAPT_NONE))
     table = np.zeros((A, C, D, 5)) if q_table is None else np.array(q_table, dtype=np.float64)
     if table.shape != (A, C, D, 5):
         raise ValueError(f"q_table: expected shape {(A, C, D, 5)}, got {table.shape}")
@@ -211,7 +214,7 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
         T,
         lrn,
         cp.kernel_args,
-        EpisodeConst(state.LQ, state.LR, state.fault_scale, state.dynamics_scale, state.aukf),
+        EpisodeConst(state.LQ, state.LR, state.fault_scale, state.dynamics_scale, state.adapt),
         Draws(wz, vz, mu, lu),
         sim._kernel_state(state),
         EpisodeResults(cells, probe_cells, rewards, nis, nll, nees, steps, rec_x, rec_xh, rec_u),
@@ -259,7 +262,7 @@ def _simulate_stepwise(
 
     s_out = np.broadcast_to(np.array(cfg.grid.init_cell), (A, 2)).copy()
     fixed_choice = None
-    if kind in ("nominal", "oracle", "aukf", "fixed"):
+    if kind != "rukf":
         Q, R = _fixed_matrices(cfg, state, kind, cell)
         fixed_choice = sim.FilterChoice(Q, R, Q, R)
     tuning = cfg.tuning

@@ -16,7 +16,7 @@ Reads top to bottom:
    still learning online); the baselines ``rukf`` (the untrained safe RUKF, online learning
    only), the best fixed cell, the per-episode hindsight-best fixed cell (every cell run on the
    episode, the lowest penalised 0-50 s RMSE kept: the ceiling of any constant tuner), the
-   NIS-band heuristic, the nominal UKF, the oracle UKF (true Q, R) and the AUKF;
+   NIS-band heuristic, the nominal UKF, the oracle UKF (true Q, R), the AUKF and the Sage-Husa and VB adaptive UKFs;
 4. per tuner, scenario and condition: IQM and mean of the true position RMSE over the whole
    episode (0-50 s, the primary metric), the fault window (5-15 s) and after settling
    (15-50 s), with 95 % intervals (a stratified bootstrap over the evaluation episodes; for a
@@ -67,7 +67,17 @@ from .parallel import pmap
 
 __all__ = ["BASELINES", "EvaluateArgs", "run_evaluate"]
 
-BASELINES = ("rukf", "best-fixed", "hindsight-best", "heuristic", "nominal", "oracle", "aukf")
+BASELINES = (
+    "rukf",
+    "best-fixed",
+    "hindsight-best",
+    "heuristic",
+    "nominal",
+    "oracle",
+    "aukf",
+    "sage-husa",
+    "vb-akf",
+)
 BASELINE_LABELS = {"rukf": "rukf (untrained, online)", "hindsight-best": "hindsight-best fixed (ceiling)"}
 CONDITIONS = ("train", "test")
 QUICK_SCENARIO = "default/uncertain-dynamics"

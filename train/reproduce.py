@@ -41,6 +41,8 @@ ESTIMATORS = (
     "oracle",
     "best-fixed",
     "aukf",
+    "sage-husa",
+    "vb-akf",
     "rukf-literal",
     "rukf-safe",
     "heuristic",
@@ -86,8 +88,9 @@ class ReproduceArgs:
 def estimator_setup(name: str, cfg: Any, best_cell: tuple[int, int] | None) -> tuple[Any, Any]:
     """Config variant and ``simulate`` estimator for a table row name."""
     import mas_rukf_env as mre
+    from mas_rukf_env.core.sim import ADAPT_MODES
 
-    if name in ("nominal", "oracle", "aukf"):
+    if name in ("nominal", "oracle") or name in ADAPT_MODES:
         return cfg, name
     if name == "best-fixed":
         if best_cell is None:
@@ -471,6 +474,12 @@ def run_reproduce(args: ReproduceArgs) -> dict:
         for sc in scenarios:
             if sc.split("/")[1].startswith("uncertain-dynamics"):
                 timing[sc] = compute_ratio(sc, "rukf-literal" if sc.startswith("paper/") else "rukf-safe")
+    adaptive_names = [e for e in ADAPTIVE if e in args.estimators]
+    timing_adaptive = {
+        sc: adaptive_timing(sc, adaptive_names)
+        for sc in scenarios
+        if adaptive_names and sc.split("/")[1].startswith("uncertain-dynamics")
+    }
 
     # 4. figures, tables, files
     figures = []
@@ -513,6 +522,8 @@ def run_reproduce(args: ReproduceArgs) -> dict:
         "scan": {k: {m: np.where(np.isfinite(v[m]), v[m], -1).tolist() for m in v} for k, v in scans.items()},
         "aggregate": aggs,
         "timing": timing,
+        "timing_adaptive": timing_adaptive,
+        "registry": mre.list_scenarios(),
         "wall_s": wall,
     }
     with open(os.path.join(args.out, "summary.json"), "w") as f:
@@ -536,24 +547,57 @@ def _agg(aggs: list[dict], sc: str, est: str) -> dict | None:
     return next((a for a in aggs if a["scenario"] == sc and a["estimator"] == est), None)
 
 
+def episode_cpu_time(cfg: Any, estimator: Any, repeats: int) -> float:
+    """CPU time (s) of one whole ``simulate`` episode of ``cfg.plant.horizon`` (setup included):
+    the fastest of ``repeats`` runs, seeds 0..repeats-1, after a warm-up run, per simulated second
+    times the horizon (a run that lost the plant early counts at its rate, not its shorter
+    length). Process CPU time and the minimum, because on a shared machine the wall time, and
+    even its median, moves with the other processes' load (under a load of 8 on 2 cores the
+    median wall time flipped the compute claim)."""
+    import mas_rukf_env as mre
+
+    mre.simulate(cfg, estimator, seed=0, record=False)
+    rates = []
+    for k in range(repeats):
+        t0 = time.process_time()
+        res = mre.simulate(cfg, estimator, seed=k, record=False)
+        cpu = time.process_time() - t0
+        sim_s = res.t_div if res.diverged else cfg.plant.horizon
+        rates.append(cpu / max(sim_s, cfg.plant.dt))
+    return float(min(rates) * cfg.plant.horizon)
+
+
 def compute_ratio(
     scenario: str, rukf_cfg_name: str, horizon: float = 5.0, repeats: int = 7
 ) -> dict[str, float]:
-    """Median wall time of RUKF and AUKF episodes of equal length (both keep the plant for 5 s)."""
+    """CPU time of RUKF and AUKF episodes of equal length (both keep the plant for 5 s),
+    :func:`episode_cpu_time`."""
     import mas_rukf_env as mre
 
     base = mre.get_scenario(scenario, plant__horizon=horizon)
     cfg_r, est_r = estimator_setup(rukf_cfg_name, base, None)
-    mre.simulate(cfg_r, est_r, seed=0, record=False)
-    mre.simulate(base, "aukf", seed=0, record=False)
-    tr = [mre.simulate(cfg_r, est_r, seed=k, record=False).wall_time for k in range(repeats)]
-    ta = [mre.simulate(base, "aukf", seed=k, record=False).wall_time for k in range(repeats)]
     return {
-        "rukf_s": float(np.median(tr)),
-        "aukf_s": float(np.median(ta)),
+        "rukf_s": episode_cpu_time(cfg_r, est_r, repeats),
+        "aukf_s": episode_cpu_time(base, "aukf", repeats),
         "horizon": horizon,
         "repeats": repeats,
     }
+
+
+# the adaptive output filters of the results' adaptive section, and what they are compared with
+ADAPTIVE = ("aukf", "sage-husa", "vb-akf")
+ADAPTIVE_REFERENCES = ("rukf-safe", "best-fixed")
+
+
+def adaptive_timing(
+    scenario: str, names: list[str], horizon: float = 5.0, repeats: int = 7
+) -> dict[str, float]:
+    """CPU time (s) of ``horizon``-second episodes of each adaptive filter (all keep the plant for
+    the first 5 s) and of the nominal UKF (one filter, no adaptation), :func:`episode_cpu_time`."""
+    import mas_rukf_env as mre
+
+    base = mre.get_scenario(scenario, plant__horizon=horizon)
+    return {name: episode_cpu_time(base, name, repeats) for name in [*names, "nominal"]}
 
 
 def _num(v: float, digits: int = 3) -> str:
@@ -608,9 +652,64 @@ def claims(aggs: list[dict], scenarios: list[str], timing: dict[str, dict]) -> l
         out.append(
             f"RUKF needs 5% less computation than AUKF on `{sc}`: {'holds' if q <= 0.95 else 'does not hold'}. "
             f"The RUKF runs three UKFs per agent, the AUKF one; over the first {t['horizon']:g} s (before either "
-            f"loses the plant), median of {t['repeats']} runs, whole closed loop: RUKF {1e3 * t['rukf_s']:.1f} ms, "
+            f"loses the plant), CPU time, fastest of {t['repeats']} runs, whole closed loop: RUKF {1e3 * t['rukf_s']:.1f} ms, "
             f"AUKF {1e3 * t['aukf_s']:.1f} ms, ratio {q:.2f}."
         )
+    return out
+
+
+def adaptive_table(aggs: list[dict], scenarios: list[str]) -> str:
+    """Survival, RMSE over the whole episode and the fault window, peak true AEM and compute
+    (ms per simulated second) of the adaptive filters beside the RUKF and the best fixed cell."""
+    head = (
+        "| scenario | estimator | survival | RMSE 0-50 | RMSE 5-15 | peak AEM_true | t_div (s) "
+        "| ms per simulated s |"
+    )
+    lines = [head, "|" + "---|" * 8]
+    for sc in scenarios:
+        for est in (*ADAPTIVE, *ADAPTIVE_REFERENCES):
+            a = _agg(aggs, sc, est)
+            if a is None:
+                continue
+            lines.append(
+                f"| {sc} | {est} | {_fmt(a, 'survived')} | {_fmt(a, 'rmse_0_50')} | {_fmt(a, 'rmse_5_15')} "
+                f"| {_fmt(a, 'aem_true_peak', 2)} | {_fmt(a, 't_div', 2)} | {_fmt(a, 'ms_per_sim_s', 2)} |"
+            )
+    return "\n".join(lines)
+
+
+def adaptive_findings(aggs: list[dict], scenarios: list[str]) -> list[str]:
+    """Per new adaptive filter, where it beats the untrained RUKF and the best fixed cell: more
+    survivors, or the same survival (all seeds) and a lower whole-episode RMSE whose CIs do not
+    overlap (plain sentences)."""
+    out = []
+    for est in ADAPTIVE[1:]:
+        wins: dict[str, list[str]] = {ref: [] for ref in ADAPTIVE_REFERENCES}
+        n_sc = 0
+        survived = 0.0
+        for sc in scenarios:
+            a = _agg(aggs, sc, est)
+            if a is None:
+                continue
+            n_sc += 1
+            survived += a["survived"]
+            for ref in ADAPTIVE_REFERENCES:
+                r = _agg(aggs, sc, ref)
+                if r is None:
+                    continue
+                if a["survived"] > r["survived"]:
+                    wins[ref].append(f"`{sc}` (survival {a['survived']:.2f} vs {r['survived']:.2f})")
+                elif a["survived"] == r["survived"] == 1.0 and a["rmse_0_50_hi"] < r["rmse_0_50_lo"]:
+                    wins[ref].append(
+                        f"`{sc}` (RMSE 0-50 s {a['rmse_0_50']:.3f} vs {r['rmse_0_50']:.3f} m, CIs apart)"
+                    )
+        if n_sc == 0:
+            continue
+        parts = [f"`{est}` keeps the plant in {survived / n_sc:.2f} of its episodes over {n_sc} presets"]
+        for ref in ADAPTIVE_REFERENCES:
+            w = wins[ref]
+            parts.append(f"it plainly beats `{ref}` on {len(w)} of them" + (": " + ", ".join(w) if w else ""))
+        out.append("; ".join(parts) + ".")
     return out
 
 
@@ -641,7 +740,8 @@ def write_results_md(
         + "over the seeds that kept the plant (n given when fewer), divergence time over those that lost it.",
         "",
         "Estimators: `nominal` (mis-specified Q, R), `oracle` (the episode's true Q, R), `best-fixed` (the best "
-        "cell of the fixed-cell scan), `aukf` (windowed covariance matching + fading), `rukf-literal` "
+        "cell of the fixed-cell scan), `aukf` (windowed covariance matching + fading), `sage-husa` and `vb-akf` "
+        "(the adaptive UKFs of `docs/adaptive.md`), `rukf-literal` "
         "(Algorithm 1 as written), `rukf-safe` (safe wiring: exploration never reaches the controller), "
         "`heuristic` (NIS band + covariance-matched R), `tabular-q` (the safe learner warm-started with tables "
         f"trained over {args.train_episodes} training episodes). See `docs/modelling.md` for every choice.",
@@ -658,6 +758,32 @@ def write_results_md(
         "",
         f"Best fixed cells (scan): {summary['best_cells']}",
         "",
+    ]
+    if any(_agg(aggs, sc, e) for sc in scenarios for e in ADAPTIVE[1:]):
+        registry = summary.get("registry", [])
+        covered = sum(sc in scenarios for sc in registry)
+        lines += [
+            "## Adaptive UKFs: Sage-Husa and variational Bayes",
+            "",
+            "The classical adaptive filters of `docs/adaptive.md` (`sage-husa`: Sage-Husa with fading "
+            "factor b, adapting Q and R; `vb-akf`: Sarkka-Nummenmaa VB for R with a Sage-Husa-form Q), "
+            f"on {covered} of the registry's {len(registry)} presets, beside the AUKF, the untrained "
+            "safe RUKF and the best fixed cell. RMSE in m (true position error; survivors), peak true "
+            "AEM from 5 s on, ms of wall time per simulated second (whole closed loop; it moves with the "
+            "load of the shared machine, and a run that lost the plant early is short: the CPU-time lines "
+            "below compare the cost).",
+            "",
+            adaptive_table(aggs, scenarios),
+            "",
+        ]
+        lines += [f"- {c}" for c in adaptive_findings(aggs, scenarios)]
+        for sc, t in sorted(summary.get("timing_adaptive", {}).items()):
+            cells = ", ".join(f"{k} {1e3 * v:.1f} ms" for k, v in t.items())
+            lines.append(
+                f"- Compute on `{sc}`, 5-s episodes (all keep the plant), CPU time of the whole episode, fastest of 7 runs: {cells}."
+            )
+        lines.append("")
+    lines += [
         "## Figures",
         "",
     ]

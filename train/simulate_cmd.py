@@ -17,7 +17,9 @@ __all__ = ["SimulateArgs", "run_simulate"]
 @dataclass(frozen=True)
 class SimulateArgs:
     scenario: str = field(default="default/uncertain-dynamics", metadata={"help": "scenario preset"})
-    estimator: str = field(default="rukf", metadata={"help": "nominal | oracle | fixed:i,j | aukf | rukf"})
+    estimator: str = field(
+        default="rukf", metadata={"help": "nominal | oracle | fixed:i,j | aukf | sage-husa | vb-akf | rukf"}
+    )
     seed: int = field(default=0, metadata={"help": "episode seed"})
     json_out: str | None = field(
         default=None, metadata={"help": "write the time series as JSON here (NaN and inf as null)"}

@@ -13,14 +13,16 @@ per stage, all re-exported here (``kernel as K`` reaches every name):
 * :mod:`~mas_rukf_env.core.controller`: the CNN basis and the terminal sliding mode's helpers;
 * :mod:`~mas_rukf_env.core.faults`: the fault signal, delayed neighbour reads;
 * :mod:`~mas_rukf_env.core.lanes`: the vectorised lane blocks of the filters;
+* :mod:`~mas_rukf_env.core.adaptive`: the Sage-Husa and VB noise estimates of the output filter;
 * :mod:`~mas_rukf_env.core.outputs`: the period's sums turned into the reported means.
 
 A period step runs these stages in order (the ``# ----`` sections of :func:`run_period`):
 communication (delayed, dropped neighbour data), controller, NEES, plant and filter time
 updates, process noise, consensus sums, measurements and measurement updates, the lane-by-lane
-commit with the AUKF's window update, history, records and divergence. The communication,
-controller and AUKF sections stay inline: moved into functions of their own they cost the AUKF
-episode ~6 %.
+commit with the adaptive output filter's noise update (the AUKF's window inline, Sage-Husa and
+VB through :mod:`~mas_rukf_env.core.adaptive`, selected per scenario by ``EpisodeConst.adapt``),
+history, records and divergence. The communication, controller and AUKF sections stay inline:
+moved into functions of their own they cost the AUKF episode ~6 %.
 
 Layout (batch first, agents next): true states ``x (B, A, 4)``, filters ``xf (B, A, 3, 4)`` and
 ``Pf (B, A, 3, 4, 4)`` with filter index ``NOM = 0`` (nominal UKF), ``PROBE = 1`` (grid UKF),
@@ -46,6 +48,15 @@ import numpy as np
 from numba import prange
 
 from ._jit import njit
+from .adaptive import (
+    ig_to_r,
+    q_match,
+    r_match,
+    sage_husa_weight,
+    vb_forget,
+    vb_iterate,
+    vb_prior_r,
+)
 from .controller import (  # noqa: F401  (re-exported)
     _beta,
     beta_patch,
@@ -104,6 +115,10 @@ from .lanes import (  # noqa: F401  (re-exported)
     _update_block,
 )
 from .layout import (  # noqa: F401  (re-exported: the kernel contract)
+    ADAPT_AUKF,
+    ADAPT_NONE,
+    ADAPT_SAGE_HUSA,
+    ADAPT_VB,
     FAULT_DELAY,
     FAULT_NONE,
     FAULT_PHASE,
@@ -297,11 +312,12 @@ def run_scenarios(
     a_win = prm.a_win
     a_thr = prm.a_thr
     a_fmax = prm.a_fmax
+    adp = prm.adp
     LQ = ep.LQ
     LR = ep.LR
     fscale = ep.fscale
     dscale = ep.dscale
-    aukf = ep.aukf
+    adapt = ep.adapt
     Q_probe = cov.Q_probe
     Q_out = cov.Q_out
     R_probe = cov.R_probe
@@ -322,6 +338,7 @@ def run_scenarios(
     win = kst.win
     wcount = kst.wcount
     fade = kst.fade
+    ig = kst.ig
     status = kst.status
     t_div = kst.t_div
     resets = kst.resets
@@ -354,6 +371,8 @@ def run_scenarios(
     S = np.empty((NZ, NZ))
     Pzz = np.empty((NZ, NZ))
     dxv = np.empty(NX)
+    xm = np.empty(NX)  # the adaptive output filter's prior (Sage-Husa, VB)
+    Pm = np.empty((NX, NX))
     post = np.empty(NZ)
     y = np.empty(NZ)
     ya = np.empty((A, NZ))
@@ -452,7 +471,7 @@ def run_scenarios(
         for l in range(nl):
             bk = l // NB
             _lane_qr(
-                LI, bk, l - bk * NB, lane_i[l], lane_f[l], b, lane_f[l] == OUT and aukf[b],
+                LI, bk, l - bk * NB, lane_i[l], lane_f[l], b, lane_f[l] == OUT and adapt[b] != ADAPT_NONE,
                 Qnom, Rnom, Qa, Ra, fade, Q_probe, Q_out, R_probe, R_out,
             )  # fmt: skip
         for step in range(T):
@@ -600,7 +619,7 @@ def run_scenarios(
                         LI[bk, (LI_P + e) * NB + ll] = Pf[b, i, f, pa, pa]
                     else:
                         LI[bk, (LI_P + e) * NB + ll] = 0.5 * (Pf[b, i, f, pa, pb] + Pf[b, i, f, pb, pa])
-                if f == OUT and aukf[b]:  # the AUKF's Q, R and fading factor change every step
+                if f == OUT and adapt[b] != ADAPT_NONE:  # adaptive Q, R (and fading) change every step
                     _lane_qr(
                         LI, bk, ll, i, f, b, True, Qnom, Rnom, Qa, Ra, fade, Q_probe, Q_out, R_probe, R_out
                     )
@@ -664,8 +683,14 @@ def run_scenarios(
                         continue
                     if f == PROBE and not run_probe:
                         continue
-                    use_aukf = f == OUT and aukf[b]
+                    use_adapt = f == OUT and adapt[b] != ADAPT_NONE
+                    use_aukf = f == OUT and adapt[b] == ADAPT_AUKF
+                    # Sage-Husa and VB keep the prior (x, P) for their Q; VB takes the scalar
+                    # update, with its own R
+                    use_new = use_adapt and not use_aukf
+                    use_vb = use_new and adapt[b] == ADAPT_VB
                     fd = fade[b, i] if use_aukf else 1.0
+                    vb_block = False  # VB's nu and Pzz from the lane block
                     ok = True
                     nis_v = 0.0
                     bk = l // NB
@@ -679,7 +704,7 @@ def run_scenarios(
                             i,
                             f,
                             b,
-                            use_aukf,
+                            use_adapt,
                             Qnom,
                             Rnom,
                             Qa,
@@ -706,7 +731,9 @@ def run_scenarios(
                         )
                         scalar_update = True
                     else:
-                        scalar_update = not (vec_update and LO[bk, LO_OKB * NB + ll] != 0.0)
+                        vec_ok = vec_update and LO[bk, LO_OKB * NB + ll] != 0.0
+                        scalar_update = use_vb or not vec_ok
+                        vb_block = use_vb and vec_ok
                         if scalar_update or f == OUT:
                             _filter_qr(
                                 Qf,
@@ -715,7 +742,7 @@ def run_scenarios(
                                 i,
                                 f,
                                 b,
-                                use_aukf,
+                                use_adapt,
                                 Qnom,
                                 Rnom,
                                 Qa,
@@ -736,7 +763,33 @@ def run_scenarios(
                             for s in range(NSIG):
                                 for q in range(NX):
                                     Xf[s, q] = SY[bk, q * NPT + _pofs(s, nlp[bk]) + ll]
+                    if use_vb and ok:
+                        vb_forget(ig[b, i], adp.vb_rho)
                     if ok and has_y:
+                        if use_new and scalar_update:  # xf, Pf hold the prior
+                            for p in range(NX):
+                                xm[p] = xf[b, i, f, p]
+                                for q in range(NX):
+                                    Pm[p, q] = Pf[b, i, f, p, q]
+                        elif use_new:  # the lane block's prior
+                            for q in range(NX):
+                                xm[q] = LO[bk, (LO_XM + q) * NB + ll]
+                            for e in range(10):
+                                v = LO[bk, (LO_PM + e) * NB + ll]
+                                Pm[_TRI_A[e], _TRI_B[e]] = v
+                                Pm[_TRI_B[e], _TRI_A[e]] = v
+                        if use_vb:
+                            vb_prior_r(ig[b, i], adp.vb_r_floor, Rf)
+                        if vb_block:
+                            # Sarkka-Nummenmaa iterations in measurement space on the block's nu and
+                            # Pzz (they do not depend on R), then one update with the last R
+                            nu[0] = LO[bk, LO_NU * NB + ll]
+                            nu[1] = LO[bk, (LO_NU + 1) * NB + ll]
+                            Pzz[0, 0] = LO[bk, LO_PZZ * NB + ll]
+                            Pzz[0, 1] = LO[bk, (LO_PZZ + 1) * NB + ll]
+                            Pzz[1, 0] = Pzz[0, 1]
+                            Pzz[1, 1] = LO[bk, (LO_PZZ + 2) * NB + ll]
+                            vb_iterate(ig[b, i], nu, Pzz, adp.vb_iters, adp.vb_r_floor, Rf)
                         if scalar_update:
                             ok, nis_v = ukf_update_h(
                                 xf[b, i, f],
@@ -750,6 +803,19 @@ def run_scenarios(
                                 Xf if not redraw else Xs,
                                 wk,
                             )
+                            if ok and use_vb and not vb_block:
+                                # the same iterations on the scalar update's nu and Pzz, then the
+                                # update again with the last iteration's R
+                                vb_iterate(ig[b, i], nu, Pzz, adp.vb_iters, adp.vb_r_floor, Rf)
+                                if adp.vb_iters > 1:
+                                    for p in range(NX):
+                                        xf[b, i, f, p] = xm[p]
+                                        for q in range(NX):
+                                            Pf[b, i, f, p, q] = Pm[p, q]
+                                    ok, nis_v = ukf_update_h(
+                                        xf[b, i, f], Pf[b, i, f], Rf, y, mtype, Hm, ut, redraw,
+                                        Xf if not redraw else Xs, wk,
+                                    )  # fmt: skip
                         else:
                             for q in range(NX):
                                 xf[b, i, f, q] = LO[bk, (LO_XP + q) * NB + ll]
@@ -803,6 +869,18 @@ def run_scenarios(
                         if f == OUT:
                             postfit[b, i] += post[0] * post[0] + post[1] * post[1]
                             hph[b, i] += hph_trace(Pzz, S, Rf)
+                    if use_new and has_y:
+                        # Sage-Husa / VB noise estimates (core/adaptive.py)
+                        if use_vb:
+                            ig_to_r(ig[b, i], adp.vb_r_floor, Ra[b, i])
+                            q_match(
+                                Qa[b, i], Pm, Pf[b, i, f], dxv, adp.vb_q_weight, adp.vb_q_form, adp.vb_q_floor
+                            )
+                        else:
+                            d_k = sage_husa_weight(adp.sh_b, wcount[b, i])
+                            r_match(Ra[b, i], nu, Pzz, S, post, d_k, adp.sh_r_floor)
+                            q_match(Qa[b, i], Pm, Pf[b, i, f], dxv, d_k, adp.sh_q_form, adp.sh_q_floor)
+                        wcount[b, i] += 1
                     if use_aukf and has_y:
                         # windowed covariance matching (diagonal), then the fading factor
                         slot = int(wcount[b, i]) % a_win

@@ -12,8 +12,10 @@ unless said otherwise, Python ``float``/``int``/``bool`` scalars.
 
 * :class:`KernelParams`: everything the config fixes (built once per config,
   :func:`mas_rukf_env.core.sim.core_params`; its arrays are read-only but ``fprof``).
-* :class:`EpisodeConst`: the per-episode constants of a batch (true noise factors, scales, AUKF
-  flags).
+* :class:`AdaptParams`: the settings of the adaptive output filters (Sage-Husa, VB), a record
+  inside :class:`KernelParams`.
+* :class:`EpisodeConst`: the per-episode constants of a batch (true noise factors, scales, the
+  output filter's adaptive mode ``ADAPT_*``).
 * :class:`FilterCov`: the period's covariances of the grid UKF and the output filter.
 * :class:`Draws`: the period's random draws.
 * :class:`KernelState`: everything that evolves, modified in place.
@@ -30,6 +32,10 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = [
+    "ADAPT_AUKF",
+    "ADAPT_NONE",
+    "ADAPT_SAGE_HUSA",
+    "ADAPT_VB",
     "FAULT_DELAY",
     "FAULT_NONE",
     "FAULT_PHASE",
@@ -45,10 +51,14 @@ __all__ = [
     "OUT",
     "POSITION",
     "PROBE",
+    "Q_FORM_FULL",
+    "Q_FORM_GAIN",
+    "Q_FORM_NONE",
     "RANGE_BEARING",
     "ST_BOUND",
     "ST_NONFINITE",
     "ST_OK",
+    "AdaptParams",
     "Draws",
     "EpisodeConst",
     "EpisodeResults",
@@ -77,6 +87,35 @@ FM_NOMINAL, FM_TRUE, FM_KINEMATIC = 0, 1, 2
 FAULT_NONE, FAULT_UNCERTAINTY, FAULT_DELAY, FAULT_PHASE = 0, 1, 2, 3
 # status bits of a scenario
 ST_OK, ST_NONFINITE, ST_BOUND = 0, 1, 2
+# adaptive modes of the output filter (EpisodeConst.adapt): none (the period's Q_out, R_out),
+# the AUKF (windowed covariance matching + fading), Sage-Husa, variational Bayes
+ADAPT_NONE, ADAPT_AUKF, ADAPT_SAGE_HUSA, ADAPT_VB = 0, 1, 2, 3
+# the process-noise estimate of Sage-Husa / VB (core/adaptive.py:q_match): K nu nu' K' + P+ - P- + Q
+# ("full"), K nu nu' K' ("gain"), Q kept at the nominal ("none")
+Q_FORM_FULL, Q_FORM_GAIN, Q_FORM_NONE = 0, 1, 2
+
+
+class AdaptParams(NamedTuple):
+    """The adaptive output filters' settings (``SageHusaConfig``, ``VBConfig``;
+    ``docs/adaptive.md``).
+
+    Sage-Husa: sh_b fading factor b of the weights d_k = (1 - b) / (1 - b^(k+1)); sh_q_form
+    (``Q_FORM_*``); sh_r_floor, sh_q_floor the floors of the diagonals of R, Q.
+    VB: vb_rho forgetting of the inverse-Gamma parameters; vb_iters fixed-point iterations per
+    measurement; vb_q_form (``Q_FORM_*``); vb_q_weight the weight 1 - rho_q of a step's Q
+    evidence; vb_r_floor, vb_q_floor floors.
+    """
+
+    sh_b: float
+    sh_q_form: int
+    sh_r_floor: float
+    sh_q_floor: float
+    vb_rho: float
+    vb_iters: int
+    vb_q_form: int
+    vb_q_weight: float
+    vb_r_floor: float
+    vb_q_floor: float
 
 
 class KernelParams(NamedTuple):
@@ -141,19 +180,22 @@ class KernelParams(NamedTuple):
     a_win: int
     a_thr: float
     a_fmax: float
+    # Sage-Husa and VB
+    adp: AdaptParams
 
 
 class EpisodeConst(NamedTuple):
     """Per-episode constants: LQ (B, 4, 4), LR (B, 2, 2) Cholesky factors of the true noise;
     fscale (B,) communication-fault scale; dscale (B,) dynamics scale (the true plant's Table-1
-    fault deviation from row 1 and its disturbance are multiplied by it); aukf (B,) bool,
-    whether the output filter is the AUKF."""
+    fault deviation from row 1 and its disturbance are multiplied by it); adapt (B,) int, the
+    output filter's adaptive mode (``ADAPT_NONE``, ``ADAPT_AUKF``, ``ADAPT_SAGE_HUSA``,
+    ``ADAPT_VB``)."""
 
     LQ: np.ndarray
     LR: np.ndarray
     fscale: np.ndarray
     dscale: np.ndarray
-    aukf: np.ndarray
+    adapt: np.ndarray
 
 
 class FilterCov(NamedTuple):
@@ -180,8 +222,12 @@ class KernelState(NamedTuple):
     """What evolves, modified in place: k (B,) int step index; x (B, A, 4); W (B, A, 2, Nb);
     xf (B, A, 3, 4); Pf (B, A, 3, 4, 4); hist (B, H, A, 4) ring buffer of output estimates
     indexed by step % H; recv (B, A, A, 4) last neighbour estimate received by agent i from j;
-    Qa (B, A, 4, 4), Ra (B, A, 2, 2) AUKF estimates; win (B, A, Nw, 8) window of (nu, post-fit
-    residual, K nu); wcount (B, A); fade (B, A); status (B,) int; t_div (B,); resets (B, A, 3) int.
+    Qa (B, A, 4, 4), Ra (B, A, 2, 2) the adaptive output filter's estimates (AUKF, Sage-Husa,
+    VB); win (B, A, Nw, 8) AUKF window of (nu, post-fit residual, K nu); wcount (B, A) measured
+    steps of the adaptive filter (AUKF window count, Sage-Husa's k); fade (B, A) AUKF fading
+    factor (1 otherwise); ig (B, A, 2, 2) VB inverse-Gamma parameters, ig[..., 0, :] = alpha and
+    ig[..., 1, :] = beta per measurement component; status (B,) int; t_div (B,); resets
+    (B, A, 3) int.
     """
 
     k: np.ndarray
@@ -196,6 +242,7 @@ class KernelState(NamedTuple):
     win: np.ndarray
     wcount: np.ndarray
     fade: np.ndarray
+    ig: np.ndarray
     status: np.ndarray
     t_div: np.ndarray
     resets: np.ndarray

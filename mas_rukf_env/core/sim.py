@@ -27,10 +27,27 @@ import numpy as np
 from ..config import ScenarioConfig, as_array
 from . import kernel as K
 from ._jit import DirectCall
-from .layout import Draws, EpisodeConst, FilterCov, KernelOptions, KernelParams, KernelState, PeriodBuffers
+from .layout import (
+    ADAPT_AUKF,
+    ADAPT_NONE,
+    ADAPT_SAGE_HUSA,
+    ADAPT_VB,
+    Q_FORM_FULL,
+    Q_FORM_GAIN,
+    Q_FORM_NONE,
+    AdaptParams,
+    Draws,
+    EpisodeConst,
+    FilterCov,
+    KernelOptions,
+    KernelParams,
+    KernelState,
+    PeriodBuffers,
+)
 from .rng import NoiseStreams
 
 __all__ = [
+    "ADAPT_MODES",
     "CoreParams",
     "FilterChoice",
     "PeriodOutput",
@@ -47,6 +64,9 @@ FAST_TRIG = True
 
 _MEAS = {"position": K.POSITION, "range-bearing": K.RANGE_BEARING, "linear": K.LINEAR}
 _FMODEL = {"nominal": K.FM_NOMINAL, "true": K.FM_TRUE, "kinematic": K.FM_KINEMATIC}
+_QFORM = {"full": Q_FORM_FULL, "gain": Q_FORM_GAIN, "none": Q_FORM_NONE}
+# the output filter's adaptive modes by estimator name (simulate's built-in adaptive estimators)
+ADAPT_MODES = {"aukf": ADAPT_AUKF, "sage-husa": ADAPT_SAGE_HUSA, "vb-akf": ADAPT_VB}
 _FAULT = {
     "none": K.FAULT_NONE,
     "uncertainty": K.FAULT_UNCERTAINTY,
@@ -179,6 +199,18 @@ def _core_params(cfg: ScenarioConfig) -> CoreParams:
         cfg.aukf.window,
         cfg.aukf.threshold,
         cfg.aukf.fading_max,
+        AdaptParams(
+            cfg.sage_husa.b,
+            _QFORM[cfg.sage_husa.q_form],
+            cfg.sage_husa.r_floor,
+            cfg.sage_husa.q_floor,
+            cfg.vb.rho,
+            cfg.vb.iterations,
+            _QFORM[cfg.vb.q_form],
+            1.0 - cfg.vb.rho_q,
+            cfg.vb.r_floor,
+            cfg.vb.q_floor,
+        ),
     )
     object.__setattr__(out, "kernel_args", kernel_args)
     return out
@@ -195,8 +227,9 @@ class SimState:
         xf, Pf: ``(B, A, 3, 4)``, ``(B, A, 3, 4, 4)`` the three filters.
         hist: ``(B, H, A, 4)`` ring buffer of output estimates (communication delay).
         recv: ``(B, A, A, 4)`` last neighbour estimate each agent received.
-        Qa, Ra, win, wcount, fade: AUKF state of the output filter.
-        aukf: ``(B,)`` whether the output filter is the AUKF.
+        Qa, Ra, win, wcount, fade, ig: the adaptive output filter's state (AUKF, Sage-Husa, VB;
+            :class:`~mas_rukf_env.core.layout.KernelState`).
+        adapt: ``(B,)`` the output filter's adaptive mode (``layout.ADAPT_*``; 0: none).
         status: ``(B,)`` 0 = running, else divergence bits (1 non-finite, 2 bound).
         t_div: ``(B,)`` divergence time (s), ``nan`` while running.
         resets: ``(B, A, 3)`` how often a side filter was restarted after breaking.
@@ -217,7 +250,8 @@ class SimState:
     win: np.ndarray
     wcount: np.ndarray
     fade: np.ndarray
-    aukf: np.ndarray
+    ig: np.ndarray
+    adapt: np.ndarray
     status: np.ndarray
     t_div: np.ndarray
     resets: np.ndarray
@@ -254,7 +288,8 @@ class SimState:
             win=self.win.copy(),
             wcount=self.wcount.copy(),
             fade=self.fade.copy(),
-            aukf=self.aukf,
+            ig=self.ig.copy(),
+            adapt=self.adapt,
             status=self.status.copy(),
             t_div=self.t_div.copy(),
             resets=self.resets.copy(),
@@ -280,7 +315,7 @@ class SimState:
         return out
 
 
-_EPISODE_CONSTANTS = frozenset({"aukf", "Q_true", "R_true", "LQ", "LR", "fault_scale", "dynamics_scale"})
+_EPISODE_CONSTANTS = frozenset({"adapt", "Q_true", "R_true", "LQ", "LR", "fault_scale", "dynamics_scale"})
 
 
 @dataclass(frozen=True)
@@ -394,12 +429,17 @@ def _episode_noise(
 
 
 def init(
-    cfg: ScenarioConfig, streams: Sequence[NoiseStreams], aukf: bool | Sequence[bool] = False
+    cfg: ScenarioConfig,
+    streams: Sequence[NoiseStreams],
+    aukf: bool | Sequence[bool] = False,
+    adapt: int | Sequence[int] | None = None,
 ) -> SimState:
     """A fresh batch of ``len(streams)`` episodes at t = 0.
 
     Each scenario draws its episode noise levels (domain randomisation) from ``streams[b].domain``
-    and its initial estimation error from ``streams[b].init``.
+    and its initial estimation error from ``streams[b].init``. The output filter's adaptive mode
+    per scenario is ``adapt`` (``layout.ADAPT_*``, or an estimator name of :data:`ADAPT_MODES`),
+    else ``ADAPT_AUKF`` where ``aukf`` is true and ``ADAPT_NONE`` elsewhere.
     """
     B = len(streams)
     A = cfg.n_agents
@@ -423,7 +463,20 @@ def init(
     Pf = np.broadcast_to(P0, (B, A, 3, 4, 4)).copy()
     hist = np.repeat(xh[:, None, :, :], cp.n_hist, axis=1)
     recv = np.repeat(xh[:, None, :, :], A, axis=1)  # recv[b, i, j] = x_hat_j
-    aukf_arr = np.broadcast_to(np.asarray(aukf, dtype=bool), (B,)).copy()
+    if adapt is None:
+        mode = np.where(np.broadcast_to(np.asarray(aukf, dtype=bool), (B,)), ADAPT_AUKF, ADAPT_NONE)
+    else:
+        items = [adapt] if isinstance(adapt, str | int) else list(adapt)
+        codes = [ADAPT_MODES[a] if isinstance(a, str) else int(a) for a in items]
+        mode = np.broadcast_to(np.asarray(codes, dtype=np.int64), (B,))
+        if not np.isin(mode, (ADAPT_NONE, ADAPT_AUKF, ADAPT_SAGE_HUSA, ADAPT_VB)).all():
+            raise ValueError(f"adapt={adapt!r}: must be ADAPT_* codes or names of {sorted(ADAPT_MODES)}")
+    adapt_arr = np.ascontiguousarray(mode, dtype=np.int64)
+    # VB's inverse-Gamma prior: alpha_0, beta_0 = alpha_0 diag(R_nominal)
+    vb = cfg.vb
+    ig = np.empty((B, A, 2, 2))
+    ig[:, :, 0, :] = vb.alpha0
+    ig[:, :, 1, :] = vb.alpha0 * np.diagonal(cp.Rnom)
     Qa = np.broadcast_to(cp.Qnom, (B, A, 4, 4)).copy()
     Ra = np.broadcast_to(cp.Rnom, (B, A, 2, 2)).copy()
     return SimState(
@@ -439,7 +492,8 @@ def init(
         win=np.zeros((B, A, cfg.aukf.window, 8)),
         wcount=np.zeros((B, A)),
         fade=np.ones((B, A)),
-        aukf=aukf_arr,
+        ig=ig,
+        adapt=adapt_arr,
         status=np.zeros(B, dtype=np.int64),
         t_div=np.full(B, np.nan),
         resets=np.zeros((B, A, 3), dtype=np.int64),
@@ -516,7 +570,7 @@ def step(
     args = (
         T,
         cp.kernel_args,
-        EpisodeConst(s.LQ, s.LR, s.fault_scale, s.dynamics_scale, s.aukf),
+        EpisodeConst(s.LQ, s.LR, s.fault_scale, s.dynamics_scale, s.adapt),
         FilterCov(_c(choice.Q_probe), _c(choice.Q_out), _c(choice.R_probe), _c(choice.R_out)),
         Draws(wz, vz, mu, lu),
         _kernel_state(s),

@@ -38,7 +38,7 @@ def estimate_memory(cfg: ScenarioConfig, num_envs: int) -> int:
     """Estimated peak bytes of ``num_envs`` scenario copies of ``cfg`` while they step.
 
     Per copy: the closed-loop state (true states, CNN weights, three filters, the delay history,
-    received estimates, the AUKF window, noise matrices) twice (``step`` evolves a copy), the
+    received estimates, the adaptive filter's window and parameters, noise matrices) twice (``step`` evolves a copy), the
     period's noise draws, the adapter's arrays and about 9 KiB of Python objects (eight noise
     generators). Measured against ``tracemalloc`` in ``tests/reliability/test_runs.py``: the
     default preset needs ~72 KiB per copy.
@@ -51,7 +51,7 @@ def estimate_memory(cfg: ScenarioConfig, num_envs: int) -> int:
     T = cfg.tuning.period
     W = cfg.aukf.window
     state = 8 * (
-        A * (4 + 2 * nb + 12 + 48 + 16 + 4 + 8 * W + 2 + 3) + H * A * 4 + A * A * 4 + 2 * (16 + 4) + 6
+        A * (4 + 2 * nb + 12 + 48 + 16 + 4 + 8 * W + 2 + 4 + 3) + H * A * 4 + A * A * 4 + 2 * (16 + 4) + 6
     )
     draws = 8 * T * A * (6 + (1 if cfg.measurement.dropout_prob > 0 else 0))
     if cfg.fault.link_dropout_prob > 0:

@@ -264,6 +264,8 @@ EPISODE_ARRAYS = [
         ("paper/uncertain-dynamics", "rukf", {}),  # literal wiring, epsilon-greedy
         ("default/uncertain-dynamics", "fixed:2,1", {}),
         ("default/uncertain-dynamics", "aukf", {}),
+        ("default/uncertain-dynamics", "sage-husa", {"measurement__dropout_prob": 0.1}),
+        ("default/uncertain-dynamics+range-bearing", "vb-akf", {}),
         ("default/uncertain-dynamics", "oracle", {"randomization__enabled": True}),
         (
             "default/comm-delay",

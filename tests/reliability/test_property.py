@@ -18,6 +18,10 @@ finite, except ``t_div`` which is ``inf`` exactly while running and a finite tim
 (0, horizon] once the loop diverged, which ends the episode (terminated, not truncated); no
 numpy ``RuntimeWarning`` (turned into errors).
 
+``test_adaptive_estimators_no_nan_escapes`` runs the same scenario draws (valid ones) through
+``simulate`` with the adaptive output filters (Sage-Husa, VB, AUKF) and random settings of
+theirs: per-period values finite, records finite up to the step that lost the plant.
+
 One configuration-and-action-sequence is one episode driven by one action stream (a vector env
 of N sub-environments runs N of them per draw). The counts are printed, and written as JSON to
 ``$MAS_RUKF_RELIABILITY_REPORT`` when that variable is set. ``MAS_RUKF_PROPERTY_EXAMPLES``
@@ -706,3 +710,52 @@ def test_spec_builder_covers_the_documented_extremes() -> None:
         build({**base, "invalid": "disconnected"})
     env = make_config(cfg)
     assert env is cfg
+
+
+# --------------------------------------------------------------------------------------------
+# the built-in adaptive estimators (simulate's compiled episode, not the env)
+# --------------------------------------------------------------------------------------------
+
+ADAPTIVE_SETTINGS = st.fixed_dictionaries(
+    {
+        "sage_husa__b": st.one_of(st.just(0.98), st.floats(1e-3, 1 - 1e-6)),
+        "sage_husa__q_form": st.sampled_from(["full", "gain", "none"]),
+        "vb__rho": st.one_of(st.just(1.0), st.floats(1e-3, 1.0)),
+        "vb__iterations": st.integers(1, 6),
+        "vb__alpha0": st.floats(1e-3, 1e3),
+        "vb__q_form": st.sampled_from(["full", "gain", "none"]),
+        "vb__rho_q": st.floats(1e-3, 1 - 1e-6),
+    }
+)
+
+
+def _check_sim_result(res: Any, horizon: float) -> None:
+    """Per-period values finite; the records finite up to the step the loop was lost at."""
+    for name in ("nis", "nll", "nees", "rewards"):
+        v = np.asarray(getattr(res, name))
+        assert np.isfinite(v).all(), name
+    n = len(res.t) - (1 if res.diverged else 0)  # the last record is the state that diverged
+    for name in ("x_hat", "rmse", "aem", "rem"):
+        v = np.asarray(getattr(res, name))
+        if v.shape[:1] == res.t.shape:
+            assert np.isfinite(v[:n]).all(), name
+    assert res.diverged or np.isfinite(res.x_hat).all()
+    assert not res.diverged or 0 < res.t_div <= horizon + 1e-9
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+@settings(max_examples=int(os.environ.get("MAS_RUKF_PROPERTY_ADAPTIVE", "80")), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])  # fmt: skip
+@given(s=specs(), est=st.sampled_from(["sage-husa", "vb-akf", "aukf"]), adapt=ADAPTIVE_SETTINGS)
+def test_adaptive_estimators_no_nan_escapes(s: dict[str, Any], est: str, adapt: dict[str, Any]) -> None:
+    from mas_rukf_env import get_scenario, simulate
+
+    if _invalid_kind(s) is not None:
+        return
+    try:
+        cfg = get_scenario(build(s), **adapt)
+    except ValueError as e:
+        assert str(e).startswith(CROSS_RULES), str(e)
+        return
+    res = simulate(cfg, est, seed=s["seed"])
+    _check_sim_result(res, cfg.plant.horizon)

@@ -222,14 +222,14 @@ def test_evaluate_pipeline(runs: Path, tmp_path: Path) -> None:
     summary = run_evaluate(args)
     tuners = {
         "ppo-shared", "tabular-q (frozen)", "tabular-q (online)", "rukf (untrained, online)",
-        "hindsight-best fixed (ceiling)", "heuristic", "nominal", "oracle", "aukf",
+        "hindsight-best fixed (ceiling)", "heuristic", "nominal", "oracle", "aukf", "sage-husa", "vb-akf",
     }  # fmt: skip
     with open(out / "episodes.csv") as f:
         rows = list(csv.DictReader(f))
     names = {r["tuner"] for r in rows}
-    assert tuners <= names and any(n.startswith("best-fixed ") for n in names) and len(names) == 10
-    # ppo: 2 training seeds; tabular frozen and online; 7 baselines; 2 conditions x 3 seeds
-    assert len(rows) == (2 + 1 + 1 + 7) * 2 * 3
+    assert tuners <= names and any(n.startswith("best-fixed ") for n in names) and len(names) == 12
+    # ppo: 2 training seeds; tabular frozen and online; 9 baselines; 2 conditions x 3 seeds
+    assert len(rows) == (2 + 1 + 1 + 9) * 2 * 3
     assert {r["train_seed"] for r in rows if r["tuner"] == "ppo-shared"} == {"0", "1"}
     assert {r["condition"] for r in rows} == {"train", "test"}
     assert {int(r["seed"]) for r in rows} == {20_000, 20_001, 20_002}
