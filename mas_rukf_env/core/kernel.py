@@ -138,6 +138,7 @@ from .layout import (  # noqa: F401  (re-exported: the kernel contract)
     ST_BOUND,
     ST_NONFINITE,
     ST_OK,
+    AdaptParams,
     Draws,
     EpisodeConst,
     FilterCov,
@@ -312,7 +313,10 @@ def run_scenarios(
     a_win = prm.a_win
     a_thr = prm.a_thr
     a_fmax = prm.a_fmax
-    adp = prm.adp
+    adp = AdaptParams(
+        prm.sh_b, prm.sh_q_form, prm.sh_r_floor, prm.sh_q_floor, prm.vb_rho, prm.vb_iters,
+        prm.vb_q_form, prm.vb_q_weight, prm.vb_r_floor, prm.vb_q_floor,
+    )  # fmt: skip
     LQ = ep.LQ
     LR = ep.LR
     fscale = ep.fscale

@@ -12,8 +12,8 @@ unless said otherwise, Python ``float``/``int``/``bool`` scalars.
 
 * :class:`KernelParams`: everything the config fixes (built once per config,
   :func:`mas_rukf_env.core.sim.core_params`; its arrays are read-only but ``fprof``).
-* :class:`AdaptParams`: the settings of the adaptive output filters (Sage-Husa, VB), a record
-  inside :class:`KernelParams`.
+* :class:`AdaptParams`: the settings of the adaptive output filters (Sage-Husa, VB), flat in
+  :class:`KernelParams` and rebuilt as one record inside the kernel.
 * :class:`EpisodeConst`: the per-episode constants of a batch (true noise factors, scales, the
   output filter's adaptive mode ``ADAPT_*``).
 * :class:`FilterCov`: the period's covariances of the grid UKF and the output filter.
@@ -180,8 +180,18 @@ class KernelParams(NamedTuple):
     a_win: int
     a_thr: float
     a_fmax: float
-    # Sage-Husa and VB
-    adp: AdaptParams
+    # Sage-Husa and VB: the fields of AdaptParams, flat (the kernel rebuilds the record; a record
+    # nested in KernelParams cannot go through sim's DirectCall entry point)
+    sh_b: float
+    sh_q_form: int
+    sh_r_floor: float
+    sh_q_floor: float
+    vb_rho: float
+    vb_iters: int
+    vb_q_form: int
+    vb_q_weight: float
+    vb_r_floor: float
+    vb_q_floor: float
 
 
 class EpisodeConst(NamedTuple):

@@ -199,7 +199,7 @@ def _core_params(cfg: ScenarioConfig) -> CoreParams:
         cfg.aukf.window,
         cfg.aukf.threshold,
         cfg.aukf.fading_max,
-        AdaptParams(
+        *AdaptParams(
             cfg.sage_husa.b,
             _QFORM[cfg.sage_husa.q_form],
             cfg.sage_husa.r_floor,
@@ -471,7 +471,7 @@ def init(
         mode = np.broadcast_to(np.asarray(codes, dtype=np.int64), (B,))
         if not np.isin(mode, (ADAPT_NONE, ADAPT_AUKF, ADAPT_SAGE_HUSA, ADAPT_VB)).all():
             raise ValueError(f"adapt={adapt!r}: must be ADAPT_* codes or names of {sorted(ADAPT_MODES)}")
-    adapt_arr = np.ascontiguousarray(mode, dtype=np.int64)
+    adapt_arr = np.array(mode, dtype=np.int64)  # a writable copy: the kernel has one signature
     # VB's inverse-Gamma prior: alpha_0, beta_0 = alpha_0 diag(R_nominal)
     vb = cfg.vb
     ig = np.empty((B, A, 2, 2))
