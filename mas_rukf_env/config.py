@@ -13,8 +13,6 @@ covariance is read as its diagonal. ``as_array`` turns them back into ``numpy`` 
 from __future__ import annotations
 
 import math
-import numbers
-from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -38,167 +36,37 @@ __all__ = [
     "as_array",
 ]
 
-Matrix = tuple[tuple[float, ...], ...]
-Vector = tuple[float, ...]
+from ._validate import (  # noqa: F401  (the validators; as_array and the limits are public here)
+    LOG10_RANGE_BOUNDS,
+    MAX_AUKF_WINDOW,
+    MAX_DELAY_STEPS,
+    NOISE_CHOL_EPS,
+    Matrix,
+    Vector,
+    _choice,
+    _cholesky_ok,
+    _covariance,
+    _factorisable,
+    _fail,
+    _finite_real,
+    _flag,
+    _integer,
+    _matrix,
+    _numeric,
+    _positive,
+    _probability,
+    _range,
+    _real,
+    _set,
+    _table,
+    _vector,
+    as_array,
+)
+from .config_adaptive import Q_FORMS, AUKFConfig, SageHusaConfig, VBConfig  # noqa: F401  (re-exported)
 
-
-def as_array(value: Any) -> np.ndarray:
-    """Return a float64 copy of a config matrix or vector."""
-    return np.array(value, dtype=np.float64)
-
-
-def _set(obj: Any, name: str, value: Any) -> None:
-    object.__setattr__(obj, name, value)
-
-
-def _fail(owner: str, name: str, value: Any, why: str) -> None:
-    raise ValueError(f"{owner}.{name}={value!r}: {why}")
-
-
-# Upper bounds that keep a valid config from asking for absurd memory (see docs/reliability.md).
-MAX_AUKF_WINDOW = 10_000
-MAX_DELAY_STEPS = 10_000
-LOG10_RANGE_BOUNDS = (-15.0, 5.0)
-
-
-def _numeric(owner: str, name: str, value: Any) -> np.ndarray:
-    """``value`` as a float64 array; rejects strings, bools, objects and ragged nesting."""
-    try:
-        raw = np.asarray(value)
-    except (TypeError, ValueError):
-        _fail(owner, name, value, "must be a (rectangular) array of numbers")
-    if raw.dtype.kind not in "iuf":
-        _fail(owner, name, value, f"must be numbers, got {raw.dtype.name} values")
-    return raw.astype(np.float64)
-
-
-def _vector(owner: str, name: str, value: Any, length: int | None = None) -> Vector:
-    arr = _numeric(owner, name, value)
-    if arr.ndim != 1:
-        _fail(owner, name, value, "must be one-dimensional")
-    if length is not None and arr.shape[0] != length:
-        _fail(owner, name, value, f"must have length {length}, got {arr.shape[0]}")
-    if not np.all(np.isfinite(arr)):
-        _fail(owner, name, value, "must be finite")
-    return tuple(float(v) for v in arr)
-
-
-def _table(owner: str, name: str, value: Any, cols: int, what: str) -> Matrix:
-    """A finite ``(rows >= 1, cols)`` matrix (x_init, f_gains, fault profiles)."""
-    arr = _numeric(owner, name, value)
-    if arr.ndim != 2 or arr.shape[0] < 1 or arr.shape[1] != cols or not np.all(np.isfinite(arr)):
-        _fail(owner, name, value, f"must be a finite {what}")
-    return tuple(tuple(float(v) for v in row) for row in arr)
-
-
-def _matrix(owner: str, name: str, value: Any, n: int | None = None) -> Matrix:
-    arr = _numeric(owner, name, value)
-    if arr.ndim == 1:
-        arr = np.diag(arr)
-    if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
-        _fail(owner, name, value, "must be a square matrix or the diagonal of one")
-    if n is not None and arr.shape[0] != n:
-        _fail(owner, name, value, f"must be {n}x{n}, got {arr.shape[0]}x{arr.shape[1]}")
-    if not np.all(np.isfinite(arr)):
-        _fail(owner, name, value, "must be finite")
-    return tuple(tuple(float(v) for v in row) for row in arr)
-
-
-def _covariance(owner: str, name: str, value: Any, n: int, definite: bool = True) -> Matrix:
-    mat = _matrix(owner, name, value, n)
-    arr = np.array(mat)
-    if not np.allclose(arr, arr.T, rtol=1e-10, atol=1e-14):
-        _fail(owner, name, value, "must be symmetric")
-    eig = np.linalg.eigvalsh(arr)
-    if definite and eig.min() <= 0.0:
-        _fail(owner, name, value, f"must be positive definite (smallest eigenvalue {eig.min():.3g})")
-    if not definite and eig.min() < -1e-14 * max(1.0, abs(eig.max())):
-        _fail(owner, name, value, f"must be positive semi-definite (smallest eigenvalue {eig.min():.3g})")
-    return mat
-
-
-# sim.init factorises the true noise covariances as cholesky(M + 1e-300 I) and P0 as cholesky(P0)
-NOISE_CHOL_EPS = 1e-300
-
-
-def _cholesky_ok(arr: np.ndarray, eps: float) -> bool:
-    if not np.all(np.isfinite(arr)):
-        return False
-    try:
-        np.linalg.cholesky(arr + eps * np.eye(arr.shape[0]))
-    except np.linalg.LinAlgError:
-        return False
-    return True
-
-
-def _factorisable(owner: str, name: str, value: Any, mat: Matrix, eps: float = NOISE_CHOL_EPS) -> Matrix:
-    """``mat`` must factorise the way the core factorises it (singular PSD matrices whose
-    noise-free components are correlated with others do not)."""
-    if not _cholesky_ok(np.array(mat), eps):
-        _fail(
-            owner,
-            name,
-            value,
-            "cannot be Cholesky-factorised (a singular covariance may only have noise-free "
-            "components that are uncorrelated with the others)",
-        )
-    return mat
-
-
-def _real(owner: str, name: str, value: Any) -> float:
-    """A real number (int or float, not bool or str); may be non-finite."""
-    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
-        _fail(owner, name, value, f"must be a number, got {type(value).__name__}")
-    return float(value)
-
-
-def _finite_real(owner: str, name: str, value: Any) -> float:
-    v = _real(owner, name, value)
-    if not math.isfinite(v):
-        _fail(owner, name, value, "must be finite")
-    return v
-
-
-def _positive(owner: str, name: str, value: Any, strict: bool = True) -> float:
-    v = _real(owner, name, value)
-    if not math.isfinite(v) or (v <= 0.0 if strict else v < 0.0):
-        _fail(owner, name, value, "must be finite and " + ("> 0" if strict else ">= 0"))
-    return v
-
-
-def _integer(owner: str, name: str, value: Any, lo: int, hi: int | None = None) -> int:
-    ok = isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
-    if not ok or value < lo or (hi is not None and value > hi):
-        rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
-        _fail(owner, name, value, f"must be an integer {rng}")
-    return int(value)
-
-
-def _flag(owner: str, name: str, value: Any) -> bool:
-    if not isinstance(value, bool | np.bool_):
-        _fail(owner, name, value, f"must be a bool, got {type(value).__name__}")
-    return bool(value)
-
-
-def _probability(owner: str, name: str, value: Any) -> float:
-    v = _positive(owner, name, value, strict=False)
-    if v > 1.0:
-        _fail(owner, name, value, "must be a probability in [0, 1]")
-    return v
-
-
-def _choice(owner: str, name: str, value: Any, options: Sequence[str]) -> str:
-    if not isinstance(value, str) or value not in options:
-        _fail(owner, name, value, f"must be one of {list(options)}")
-    return str(value)
-
-
-def _range(owner: str, name: str, value: Any) -> tuple[float, float]:
-    lo, hi = _vector(owner, name, value, 2)
-    if lo > hi:
-        _fail(owner, name, value, "must be (low, high) with low <= high")
-    return (lo, hi)
-
+# their public home, and the name that run folders store them under (mas_rukf_env.atomic)
+for _cls in (AUKFConfig, SageHusaConfig, VBConfig):
+    _cls.__module__ = __name__
 
 # Table 2 of the paper: nominal initial states [x1, x2, v1, v2].
 PAPER_X_INIT: Matrix = (
@@ -753,114 +621,6 @@ class TuningConfig:
         _set(self, "alpha", _probability(o, "alpha", self.alpha))
         _set(self, "gamma", _probability(o, "gamma", self.gamma))
         _set(self, "epsilon", _probability(o, "epsilon", self.epsilon))
-
-
-@dataclass(frozen=True)
-class AUKFConfig:
-    """Adaptive UKF baseline: windowed covariance matching with an adaptive fading factor.
-
-    Attributes:
-        window: N, innovations kept for covariance matching (the paper: 50).
-        threshold: the fading factor is used when the window's innovations are too large for
-            their predicted covariance: ``m * sum(mean nu_k^2) / tr(S) > threshold * m`` (a
-            trace-ratio form of the mean-NIS test; the paper's "adaptive threshold factor", 3).
-        fading_max: upper bound of the fading factor (our reading of the paper's 6000).
-    """
-
-    window: int = 50
-    threshold: float = 3.0
-    fading_max: float = 6000.0
-
-    def __post_init__(self) -> None:
-        o = "AUKFConfig"
-        _set(self, "window", _integer(o, "window", self.window, 2, MAX_AUKF_WINDOW))
-        _set(self, "threshold", _positive(o, "threshold", self.threshold))
-        fm = _positive(o, "fading_max", self.fading_max)
-        if fm < 1:
-            _fail(o, "fading_max", self.fading_max, "must be >= 1")
-        _set(self, "fading_max", fm)
-
-
-Q_FORMS = ("full", "gain", "none")
-
-
-def _open_unit(owner: str, name: str, value: Any) -> float:
-    v = _real(owner, name, value)
-    if not (0.0 < v < 1.0):
-        _fail(owner, name, value, "must be in (0, 1)")
-    return v
-
-
-@dataclass(frozen=True)
-class SageHusaConfig:
-    """Sage-Husa adaptive output filter (``simulate(cfg, "sage-husa")``, ``docs/adaptive.md``).
-
-    Both noise covariances are estimated recursively with the weights
-    d_k = (1 - b) / (1 - b^(k+1)) of the k-th measured step:
-    R_k = (1 - d) R + d (nu nu' - Pzz), Q_k = (1 - d) Q + d (K nu nu' K' + P+ - P- + Q).
-
-    Attributes:
-        b: fading factor in (0, 1); 1 / (1 - b) is the effective memory in measured steps.
-        q_form: ``"full"`` (the form above; a step whose result would not be positive definite
-            leaves Q as it is), ``"gain"`` (K nu nu' K' only, always positive semi-definite but
-            biased upwards) or ``"none"`` (Q stays at the nominal).
-        r_floor, q_floor: floors of the diagonals of the estimates (the safeguards that keep
-            R and Q positive definite).
-    """
-
-    b: float = 0.98
-    q_form: str = "full"
-    r_floor: float = 1e-8
-    q_floor: float = 1e-12
-
-    def __post_init__(self) -> None:
-        o = "SageHusaConfig"
-        _set(self, "b", _open_unit(o, "b", self.b))
-        _set(self, "q_form", _choice(o, "q_form", self.q_form, Q_FORMS))
-        _set(self, "r_floor", _positive(o, "r_floor", self.r_floor))
-        _set(self, "q_floor", _positive(o, "q_floor", self.q_floor))
-
-
-@dataclass(frozen=True)
-class VBConfig:
-    """Variational-Bayes adaptive output filter (``simulate(cfg, "vb-akf")``, ``docs/adaptive.md``).
-
-    R: Sarkka & Nummenmaa (2009), a diagonal R with independent inverse-Gamma posteriors
-    IG(alpha_i, beta_i), forgotten by ``rho`` at every step and refined by ``iterations``
-    fixed-point iterations per measurement. Q: not the inverse-Wishart treatment of Huang et al.
-    (2018), but the Sage-Husa "full" matching of the state correction with a constant weight
-    1 - ``rho_q`` (``q_form`` as in :class:`SageHusaConfig`).
-
-    Attributes:
-        rho: forgetting factor of (alpha, beta) in (0, 1]; 1 keeps R constant in time.
-        iterations: fixed-point iterations N per measurement (1 to 20).
-        alpha0: prior shape alpha_0 > 0 (the prior is worth ~2 alpha_0 measurements); the prior
-            scale is beta_0 = alpha_0 diag(R_nominal).
-        q_form: ``"full"``, ``"gain"`` or ``"none"`` (see :class:`SageHusaConfig`).
-        rho_q: forgetting of the Q estimate in (0, 1): a step's evidence has weight 1 - rho_q.
-        r_floor, q_floor: floors of the diagonals of R and Q.
-    """
-
-    rho: float = 0.98
-    iterations: int = 3
-    alpha0: float = 1.0
-    q_form: str = "full"
-    rho_q: float = 0.98
-    r_floor: float = 1e-8
-    q_floor: float = 1e-12
-
-    def __post_init__(self) -> None:
-        o = "VBConfig"
-        rho = _positive(o, "rho", self.rho)
-        if rho > 1.0:
-            _fail(o, "rho", self.rho, "must be in (0, 1]")
-        _set(self, "rho", rho)
-        _set(self, "iterations", _integer(o, "iterations", self.iterations, 1, 20))
-        _set(self, "alpha0", _positive(o, "alpha0", self.alpha0))
-        _set(self, "q_form", _choice(o, "q_form", self.q_form, Q_FORMS))
-        _set(self, "rho_q", _open_unit(o, "rho_q", self.rho_q))
-        _set(self, "r_floor", _positive(o, "r_floor", self.r_floor))
-        _set(self, "q_floor", _positive(o, "q_floor", self.q_floor))
 
 
 @dataclass(frozen=True)

@@ -16,20 +16,18 @@ per stage, all re-exported here (``kernel as K`` reaches every name):
 * :mod:`~mas_rukf_env.core.adaptive`: the Sage-Husa and VB noise estimates of the output filter;
 * :mod:`~mas_rukf_env.core.outputs`: the period's sums turned into the reported means.
 
-A period step runs these stages in order (the ``# ----`` sections of :func:`run_period`):
-communication (delayed, dropped neighbour data), controller, NEES, plant and filter time
-updates, process noise, consensus sums, measurements and measurement updates, the lane-by-lane
-commit with the adaptive output filter's noise update (the AUKF's window inline, Sage-Husa and
-VB through :mod:`~mas_rukf_env.core.adaptive`, selected per scenario by ``EpisodeConst.adapt``),
-history, records and divergence. The communication, controller and AUKF sections stay inline:
-moved into functions of their own they cost the AUKF episode ~6 %.
+A period step runs these stages in order (the ``# ----`` sections of :func:`run_scenarios`):
+communication, controller, NEES, plant and filter time updates, process noise, consensus sums,
+measurements and measurement updates, the lane-by-lane commit with the adaptive output filter's
+noise update (AUKF, Sage-Husa or VB by ``EpisodeConst.adapt``, :mod:`~.adaptive`), history,
+records and divergence. The communication and controller sections stay inline (as functions
+they cost the AUKF episode ~6 %); the AUKF update is inlined by numba (``inline="always"``).
 
 Layout (batch first, agents next): true states ``x (B, A, 4)``, filters ``xf (B, A, 3, 4)`` and
 ``Pf (B, A, 3, 4, 4)`` with filter index ``NOM = 0`` (nominal UKF), ``PROBE = 1`` (grid UKF),
 ``OUT = 2`` (the output filter whose estimate feeds the controller).
 
-Arrays passed in are modified in place; :mod:`mas_rukf_env.core.sim` copies the state first, so
-the public ``step`` is pure.
+Arrays passed in are modified in place; :mod:`~.sim` copies the state first (``step`` is pure).
 
 Inside :func:`run_period` the filters of one scenario step run as *lanes* (agent, filter) in
 structure-of-arrays blocks (:func:`_predict_block`, :func:`_update_block`) whose loops LLVM
@@ -49,6 +47,7 @@ from numba import prange
 
 from ._jit import njit
 from .adaptive import (
+    aukf_update,
     ig_to_r,
     q_match,
     r_match,
@@ -113,6 +112,7 @@ from .lanes import (  # noqa: F401  (re-exported)
     _rk4_points,
     _sigma_lanes,
     _update_block,
+    lane_blocks,
 )
 from .layout import (  # noqa: F401  (re-exported: the kernel contract)
     ADAPT_AUKF,
@@ -253,17 +253,11 @@ def run_scenarios(
     position RMSE and mean NEES; steps (B,) plant steps run; rec_x, rec_xh (B, T, A, 4);
     rec_u (B, T, A, 2).
 
-    ``fast_trig`` evaluates the RK4's sin/cos with :func:`fast_sin`/:func:`fast_cos` (within 1
-    ulp of libm); ``False`` gives results bit-identical to a loop over the scalar helpers
-    (:func:`rk4_staged`, :func:`ukf_predict_staged`, :func:`ukf_update`).
+    ``fast_trig``: the RK4's sin/cos by :func:`fast_sin`/:func:`fast_cos` (within 1 ulp of libm);
+    ``False``: bit-identical to a loop over the scalar helpers (:func:`rk4_staged`, ...).
 
-    The filters of one scenario step run as lanes (agent-major, filter order NOM, PROBE, OUT)
-    in blocks of :data:`NB` through :func:`_predict_block` and :func:`_update_block`, whose
-    loops LLVM vectorises; their results are then committed lane by lane in that order,
-    so a side filter that broke restarts from the output filter's previous posterior exactly as
-    in the scalar loop. A lane whose fast path failed (P or S not positive definite, a large
-    sin/cos argument, range-bearing measurement, no sigma-point redraw) is redone by the scalar
-    helpers, which carry the jitter fallback.
+    The filters run as lanes (module docstring, :func:`~.lanes.lane_blocks`), committed lane by
+    lane so that a side filter that broke restarts from the output filter's previous posterior.
     """
     # the records' fields as locals (the body reads them as plain variables)
     dt = prm.dt
@@ -390,8 +384,7 @@ def run_scenarios(
     u = np.empty((A, 2))
     delta_f = np.empty(A)
     csum = np.empty((A, NX))
-    # what each agent last received from each neighbour: carried in the state only when links
-    # drop (else every step reads every neighbour afresh and the state holds (B, 0, 0, 4))
+    # received estimates: state only when links drop (else read afresh, state (B, 0, 0, 4))
     keep_recv = recv.shape[1] == A
     rscratch = np.empty((A, A, NX))
     ncount = np.empty(A)
@@ -404,52 +397,18 @@ def run_scenarios(
     Gf = np.empty((3, 2))
     Df = np.empty((3, 2))
     for a in range(A):
-        c = 0.0
+        ncount[a] = 0.0
         for j in range(A):
-            if adj[a, j] > 0.0:
-                c += 1.0
-        ncount[a] = c
+            ncount[a] += 1.0 if adj[a, j] > 0.0 else 0.0
     slope = 2.0 * k_u * krob / eps  # m k_u k / eps with m = 2, Eq. (8)
     bl1 = (2.0 - nu_c) * mu ** (nu_c - 1.0)
     bl2 = (nu_c - 1.0) * mu ** (nu_c - 2.0)
 
-    # ---- filter lanes: (agent, filter) pairs in blocks of NB; a block's loops run over its
-    # lanes padded to a multiple of 4 with benign lanes (x = 0, P = I, R = I) ----------------
-    nl = A * (1 + int(run_nom) + int(run_probe))
-    nblk = (nl + NB - 1) // NB
-    lane_i = np.zeros(nl, dtype=np.int64)
-    lane_f = np.zeros(nl, dtype=np.int64)
-    nl = 0
-    for i in range(A):
-        for f in range(3):
-            if (f == NOM and not run_nom) or (f == PROBE and not run_probe):
-                continue
-            lane_i[nl] = i
-            lane_f[nl] = f
-            nl += 1
-    nlp = np.empty(nblk, dtype=np.int64)
-    for bk in range(nblk):
-        cnt = min(NB, nl - bk * NB)
-        nlp[bk] = ((cnt + 3) // 4) * 4
+    # ---- filter lanes: (agent, filter) pairs in blocks of NB (see lanes.lane_blocks) -------
+    lane_i, lane_f, nlp, LI, LO, SX, SY, SU, SB = lane_blocks(A, run_nom, run_probe, h1, h2)
+    nl = lane_i.shape[0]
+    nblk = nlp.shape[0]
     vec_update = mtype == POSITION and redraw
-    LI = np.zeros((nblk, N_LI * NB))
-    LO = np.zeros((nblk, N_LO * NB))
-    SX = np.zeros(NX * NPT)
-    SY = np.zeros((nblk, NX * NPT))
-    SU = np.zeros(NX * NPT)
-    SB = np.zeros(NPT)
-    for bk in range(nblk):
-        for ll in range(NB):
-            for e in (0, 2, 5, 9):
-                LI[bk, (LI_P + e) * NB + ll] = 1.0
-            LI[bk, LI_FADE * NB + ll] = 1.0
-            LI[bk, LI_R * NB + ll] = 1.0
-            LI[bk, (LI_R + 2) * NB + ll] = 1.0
-    for l in range(nl):
-        bk = l // NB
-        ll = l - bk * NB
-        LI[bk, LI_HH * NB + ll] = 0.5 * h1[lane_i[l]]
-        LI[bk, (LI_HH + 1) * NB + ll] = 0.5 * h2[lane_i[l]]
     # the plant's A points
     NA = ((A + 7) // 8) * 8
     PX = np.zeros((NX, NA))
@@ -897,63 +856,10 @@ def run_scenarios(
                             q_match(Qa[b, i], Pm, Pf[b, i, f], dxv, d_k, adp.sh_q_form, adp.sh_q_floor)
                         wcount[b, i] += 1
                     if use_aukf and has_y:
-                        # windowed covariance matching (diagonal), then the fading factor
-                        slot = int(wcount[b, i]) % a_win
-                        win[b, i, slot, 0] = nu[0]
-                        win[b, i, slot, 1] = nu[1]
-                        win[b, i, slot, 2] = post[0]
-                        win[b, i, slot, 3] = post[1]
-                        for q in range(NX):
-                            win[b, i, slot, 4 + q] = dxv[q]
-                        wcount[b, i] += 1
-                        nw = min(int(wcount[b, i]), a_win)
-                        if nw >= a_win:
-                            cn0 = 0.0
-                            cn1 = 0.0
-                            ce0 = 0.0
-                            ce1 = 0.0
-                            nis_w = 0.0
-                            for s_ in range(nw):
-                                cn0 += win[b, i, s_, 0] ** 2
-                                cn1 += win[b, i, s_, 1] ** 2
-                                ce0 += win[b, i, s_, 2] ** 2
-                                ce1 += win[b, i, s_, 3] ** 2
-                            cn0 /= nw
-                            cn1 /= nw
-                            ce0 /= nw
-                            ce1 /= nw
-                            # R = C_eps + Pzz S^-1 R (post-fit residual matching), diagonal
-                            det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
-                            si00 = S[1, 1] / det
-                            si11 = S[0, 0] / det
-                            si01 = -S[0, 1] / det
-                            m00 = Pzz[0, 0] * si00 + Pzz[0, 1] * si01
-                            m01 = Pzz[0, 0] * si01 + Pzz[0, 1] * si11
-                            m10 = Pzz[1, 0] * si00 + Pzz[1, 1] * si01
-                            m11 = Pzz[1, 0] * si01 + Pzz[1, 1] * si11
-                            r0 = ce0 + m00 * Rf[0, 0] + m01 * Rf[1, 0]
-                            r1 = ce1 + m10 * Rf[0, 1] + m11 * Rf[1, 1]
-                            Ra[b, i, 0, 0] = max(r0, 1e-8)
-                            Ra[b, i, 1, 1] = max(r1, 1e-8)
-                            Ra[b, i, 0, 1] = 0.0
-                            Ra[b, i, 1, 0] = 0.0
-                            for q in range(NX):
-                                cq = 0.0
-                                for s_ in range(nw):
-                                    cq += win[b, i, s_, 4 + q] ** 2
-                                for p in range(NX):
-                                    Qa[b, i, p, q] = 0.0
-                                Qa[b, i, q, q] = max(cq / nw, 1e-12)
-                            # fading factor (strong-tracking form), used when the window's
-                            # innovations are too large for their predicted covariance
-                            nis_w = (cn0 + cn1) / (S[0, 0] + S[1, 1]) * 2.0
-                            if nis_w > a_thr * 2.0:
-                                lam = (cn0 + cn1 - Ra[b, i, 0, 0] - Ra[b, i, 1, 1]) / max(
-                                    Pzz[0, 0] + Pzz[1, 1], 1e-300
-                                )
-                                fade[b, i] = min(max(lam, 1.0), a_fmax)
-                            else:
-                                fade[b, i] = 1.0
+                        aukf_update(
+                            win[b, i], wcount[b], fade[b], i, Ra[b, i], Qa[b, i], nu, post, dxv, S, Pzz, Rf,
+                            a_win, a_thr, a_fmax,
+                        )  # fmt: skip
                 if has_y:
                     n_meas[b, i] += 1.0
                 e0 = x[b, i, 0] - xf[b, i, OUT, 0]

@@ -489,3 +489,49 @@ def _filter_qr(Qf, Rf, want_q, i, f, b, use_aukf, Qnom, Rnom, Qa, Ra, Q_probe, Q
                 Rf[p, q] = R_probe[b, i, p, q]
             else:
                 Rf[p, q] = R_out[b, i, p, q]
+
+
+@njit(cache=True, error_model="numpy")
+def lane_blocks(A: int, run_nom: bool, run_probe: bool, h1: np.ndarray, h2: np.ndarray):  # type: ignore[no-untyped-def]
+    """The lanes of a scenario step, set up once per kernel call: (agent, filter) pairs, agent
+    major in filter order NOM, PROBE, OUT (side filters only when run), in blocks of NB whose
+    loops run over the lanes padded to a multiple of 4 with benign lanes (x = 0, P = I, R = I).
+
+    Returns ``lane_i, lane_f (nl,)`` int, ``nlp (nblk,)`` padded lane counts, the block inputs
+    ``LI (nblk, N_LI * NB)`` (P = I, fade = 1, R = I, h/2 per lane), outputs ``LO``, and the
+    sigma-point work arrays ``SX``, ``SY (nblk, .)``, ``SU``, ``SB``."""
+    nl = A * (1 + int(run_nom) + int(run_probe))
+    nblk = (nl + NB - 1) // NB
+    lane_i = np.zeros(nl, dtype=np.int64)
+    lane_f = np.zeros(nl, dtype=np.int64)
+    nl = 0
+    for i in range(A):
+        for f in range(3):
+            if (f == NOM and not run_nom) or (f == PROBE and not run_probe):
+                continue
+            lane_i[nl] = i
+            lane_f[nl] = f
+            nl += 1
+    nlp = np.empty(nblk, dtype=np.int64)
+    for bk in range(nblk):
+        cnt = min(NB, nl - bk * NB)
+        nlp[bk] = ((cnt + 3) // 4) * 4
+    LI = np.zeros((nblk, N_LI * NB))
+    LO = np.zeros((nblk, N_LO * NB))
+    SX = np.zeros(NX * NPT)
+    SY = np.zeros((nblk, NX * NPT))
+    SU = np.zeros(NX * NPT)
+    SB = np.zeros(NPT)
+    for bk in range(nblk):
+        for ll in range(NB):
+            for e in (0, 2, 5, 9):
+                LI[bk, (LI_P + e) * NB + ll] = 1.0
+            LI[bk, LI_FADE * NB + ll] = 1.0
+            LI[bk, LI_R * NB + ll] = 1.0
+            LI[bk, (LI_R + 2) * NB + ll] = 1.0
+    for l in range(nl):
+        bk = l // NB
+        ll = l - bk * NB
+        LI[bk, LI_HH * NB + ll] = 0.5 * h1[lane_i[l]]
+        LI[bk, (LI_HH + 1) * NB + ll] = 0.5 * h2[lane_i[l]]
+    return lane_i, lane_f, nlp, LI, LO, SX, SY, SU, SB

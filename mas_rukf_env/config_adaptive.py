@@ -1,0 +1,118 @@
+"""The adaptive output filters' settings (AUKF, Sage-Husa, VB), parts of
+:class:`mas_rukf_env.config.ScenarioConfig` (and re-exported there); validated like every
+config dataclass. The equations they parameterise are in ``docs/adaptive.md``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from ._validate import MAX_AUKF_WINDOW, _choice, _fail, _integer, _positive, _real, _set
+
+
+@dataclass(frozen=True)
+class AUKFConfig:
+    """Adaptive UKF baseline: windowed covariance matching with an adaptive fading factor.
+
+    Attributes:
+        window: N, innovations kept for covariance matching (the paper: 50).
+        threshold: the fading factor is used when the window's innovations are too large for
+            their predicted covariance: ``m * sum(mean nu_k^2) / tr(S) > threshold * m`` (a
+            trace-ratio form of the mean-NIS test; the paper's "adaptive threshold factor", 3).
+        fading_max: upper bound of the fading factor (our reading of the paper's 6000).
+    """
+
+    window: int = 50
+    threshold: float = 3.0
+    fading_max: float = 6000.0
+
+    def __post_init__(self) -> None:
+        o = "AUKFConfig"
+        _set(self, "window", _integer(o, "window", self.window, 2, MAX_AUKF_WINDOW))
+        _set(self, "threshold", _positive(o, "threshold", self.threshold))
+        fm = _positive(o, "fading_max", self.fading_max)
+        if fm < 1:
+            _fail(o, "fading_max", self.fading_max, "must be >= 1")
+        _set(self, "fading_max", fm)
+
+
+Q_FORMS = ("full", "gain", "none")
+
+
+def _open_unit(owner: str, name: str, value: Any) -> float:
+    v = _real(owner, name, value)
+    if not (0.0 < v < 1.0):
+        _fail(owner, name, value, "must be in (0, 1)")
+    return v
+
+
+@dataclass(frozen=True)
+class SageHusaConfig:
+    """Sage-Husa adaptive output filter (``simulate(cfg, "sage-husa")``, ``docs/adaptive.md``).
+
+    Both noise covariances are estimated recursively with the weights
+    d_k = (1 - b) / (1 - b^(k+1)) of the k-th measured step:
+    R_k = (1 - d) R + d (nu nu' - Pzz), Q_k = (1 - d) Q + d (K nu nu' K' + P+ - P- + Q).
+
+    Attributes:
+        b: fading factor in (0, 1); 1 / (1 - b) is the effective memory in measured steps.
+        q_form: ``"full"`` (the form above; a step whose result would not be positive definite
+            leaves Q as it is), ``"gain"`` (K nu nu' K' only, always positive semi-definite but
+            biased upwards) or ``"none"`` (Q stays at the nominal).
+        r_floor, q_floor: floors of the diagonals of the estimates (the safeguards that keep
+            R and Q positive definite).
+    """
+
+    b: float = 0.98
+    q_form: str = "full"
+    r_floor: float = 1e-8
+    q_floor: float = 1e-12
+
+    def __post_init__(self) -> None:
+        o = "SageHusaConfig"
+        _set(self, "b", _open_unit(o, "b", self.b))
+        _set(self, "q_form", _choice(o, "q_form", self.q_form, Q_FORMS))
+        _set(self, "r_floor", _positive(o, "r_floor", self.r_floor))
+        _set(self, "q_floor", _positive(o, "q_floor", self.q_floor))
+
+
+@dataclass(frozen=True)
+class VBConfig:
+    """Variational-Bayes adaptive output filter (``simulate(cfg, "vb-akf")``, ``docs/adaptive.md``).
+
+    R: Sarkka & Nummenmaa (2009), a diagonal R with independent inverse-Gamma posteriors
+    IG(alpha_i, beta_i), forgotten by ``rho`` at every step and refined by ``iterations``
+    fixed-point iterations per measurement. Q: not the inverse-Wishart treatment of Huang et al.
+    (2018), but the Sage-Husa "full" matching of the state correction with a constant weight
+    1 - ``rho_q`` (``q_form`` as in :class:`SageHusaConfig`).
+
+    Attributes:
+        rho: forgetting factor of (alpha, beta) in (0, 1]; 1 keeps R constant in time.
+        iterations: fixed-point iterations N per measurement (1 to 20).
+        alpha0: prior shape alpha_0 > 0 (the prior is worth ~2 alpha_0 measurements); the prior
+            scale is beta_0 = alpha_0 diag(R_nominal).
+        q_form: ``"full"``, ``"gain"`` or ``"none"`` (see :class:`SageHusaConfig`).
+        rho_q: forgetting of the Q estimate in (0, 1): a step's evidence has weight 1 - rho_q.
+        r_floor, q_floor: floors of the diagonals of R and Q.
+    """
+
+    rho: float = 0.98
+    iterations: int = 3
+    alpha0: float = 1.0
+    q_form: str = "full"
+    rho_q: float = 0.98
+    r_floor: float = 1e-8
+    q_floor: float = 1e-12
+
+    def __post_init__(self) -> None:
+        o = "VBConfig"
+        rho = _positive(o, "rho", self.rho)
+        if rho > 1.0:
+            _fail(o, "rho", self.rho, "must be in (0, 1]")
+        _set(self, "rho", rho)
+        _set(self, "iterations", _integer(o, "iterations", self.iterations, 1, 20))
+        _set(self, "alpha0", _positive(o, "alpha0", self.alpha0))
+        _set(self, "q_form", _choice(o, "q_form", self.q_form, Q_FORMS))
+        _set(self, "rho_q", _open_unit(o, "rho_q", self.rho_q))
+        _set(self, "r_floor", _positive(o, "r_floor", self.r_floor))
+        _set(self, "q_floor", _positive(o, "q_floor", self.q_floor))
