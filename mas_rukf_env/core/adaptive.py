@@ -24,7 +24,6 @@ from .layout import NX, Q_FORM_FULL, Q_FORM_NONE
 from .linalg import _chol4
 
 __all__ = [
-    "aukf_update",
     "ig_to_r",
     "q_match",
     "r_match",
@@ -225,84 +224,3 @@ def ig_to_r(ig: np.ndarray, floor: float, R: np.ndarray) -> None:
     R[1, 1] = max(ig[1, 1] / ig[0, 1], floor)
     R[0, 1] = 0.0
     R[1, 0] = 0.0
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def aukf_update(
-    win: np.ndarray,
-    wc: np.ndarray,
-    fade: np.ndarray,
-    i: int,
-    Ra: np.ndarray,
-    Qa: np.ndarray,
-    nu: np.ndarray,
-    post: np.ndarray,
-    dx: np.ndarray,
-    S: np.ndarray,
-    Pzz: np.ndarray,
-    Rf: np.ndarray,
-    a_win: int,
-    a_thr: float,
-    a_fmax: float,
-) -> None:
-    """The AUKF's step after agent ``i``'s measurement update: windowed covariance matching
-    (diagonal), then the fading factor, in place.
-
-    ``win (Nw, 8)`` the agent's window of (nu, post-fit residual, K nu) with the ring count
-    ``wc[i]`` (``wc (A,)``), ``fade (A,)`` the fading factors, ``Ra (2, 2)``, ``Qa (4, 4)`` its
-    estimates; ``Rf`` the R of the update. Inlined into the kernel (numba IR), so it costs what
-    the code did inline (a called function cost the AUKF episode ~6 %)."""
-    slot = int(wc[i]) % a_win
-    win[slot, 0] = nu[0]
-    win[slot, 1] = nu[1]
-    win[slot, 2] = post[0]
-    win[slot, 3] = post[1]
-    for q in range(NX):
-        win[slot, 4 + q] = dx[q]
-    wc[i] += 1
-    nw = min(int(wc[i]), a_win)
-    if nw >= a_win:
-        cn0 = 0.0
-        cn1 = 0.0
-        ce0 = 0.0
-        ce1 = 0.0
-        nis_w = 0.0
-        for s_ in range(nw):
-            cn0 += win[s_, 0] ** 2
-            cn1 += win[s_, 1] ** 2
-            ce0 += win[s_, 2] ** 2
-            ce1 += win[s_, 3] ** 2
-        cn0 /= nw
-        cn1 /= nw
-        ce0 /= nw
-        ce1 /= nw
-        # R = C_eps + Pzz S^-1 R (post-fit residual matching), diagonal
-        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
-        si00 = S[1, 1] / det
-        si11 = S[0, 0] / det
-        si01 = -S[0, 1] / det
-        m00 = Pzz[0, 0] * si00 + Pzz[0, 1] * si01
-        m01 = Pzz[0, 0] * si01 + Pzz[0, 1] * si11
-        m10 = Pzz[1, 0] * si00 + Pzz[1, 1] * si01
-        m11 = Pzz[1, 0] * si01 + Pzz[1, 1] * si11
-        r0 = ce0 + m00 * Rf[0, 0] + m01 * Rf[1, 0]
-        r1 = ce1 + m10 * Rf[0, 1] + m11 * Rf[1, 1]
-        Ra[0, 0] = max(r0, 1e-8)
-        Ra[1, 1] = max(r1, 1e-8)
-        Ra[0, 1] = 0.0
-        Ra[1, 0] = 0.0
-        for q in range(NX):
-            cq = 0.0
-            for s_ in range(nw):
-                cq += win[s_, 4 + q] ** 2
-            for p in range(NX):
-                Qa[p, q] = 0.0
-            Qa[q, q] = max(cq / nw, 1e-12)
-        # fading factor (strong-tracking form), used when the window's
-        # innovations are too large for their predicted covariance
-        nis_w = (cn0 + cn1) / (S[0, 0] + S[1, 1]) * 2.0
-        if nis_w > a_thr * 2.0:
-            lam = (cn0 + cn1 - Ra[0, 0] - Ra[1, 1]) / max(Pzz[0, 0] + Pzz[1, 1], 1e-300)
-            fade[i] = min(max(lam, 1.0), a_fmax)
-        else:
-            fade[i] = 1.0

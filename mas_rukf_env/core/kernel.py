@@ -20,8 +20,8 @@ A period step runs these stages in order (the ``# ----`` sections of :func:`run_
 communication, controller, NEES, plant and filter time updates, process noise, consensus sums,
 measurements and measurement updates, the lane-by-lane commit with the adaptive output filter's
 noise update (AUKF, Sage-Husa or VB by ``EpisodeConst.adapt``, :mod:`~.adaptive`), history,
-records and divergence. The communication and controller sections stay inline (as functions
-they cost the AUKF episode ~6 %); the AUKF update is inlined by numba (``inline="always"``).
+records and divergence. The communication, controller and AUKF sections stay inline: as
+functions (even numba-inlined ones) they cost the AUKF episode 5-6 %.
 
 Layout (batch first, agents next): true states ``x (B, A, 4)``, filters ``xf (B, A, 3, 4)`` and
 ``Pf (B, A, 3, 4, 4)`` with filter index ``NOM = 0`` (nominal UKF), ``PROBE = 1`` (grid UKF),
@@ -47,7 +47,6 @@ from numba import prange
 
 from ._jit import njit
 from .adaptive import (
-    aukf_update,
     ig_to_r,
     q_match,
     r_match,
@@ -260,107 +259,32 @@ def run_scenarios(
     lane so that a side filter that broke restarts from the output filter's previous posterior.
     """
     # the records' fields as locals (the body reads them as plain variables)
-    dt = prm.dt
-    n_total = prm.n_total
-    h1 = prm.h1
-    h2 = prm.h2
-    gains = prm.gains
-    switch = prm.switch
-    damp = prm.damp
-    dfreq = prm.dfreq
-    fmode = prm.fmode
-    fdist = prm.fdist
-    bound = prm.bound
-    mtype = prm.mtype
-    Hm = prm.Hm
-    p_meas_drop = prm.p_meas_drop
-    adj = prm.adj
-    bl = prm.bl
-    fault_mode = prm.fault_mode
-    fprof = prm.fprof
-    p_link_drop = prm.p_link_drop
-    nu_c = prm.nu_c
-    sigma1 = prm.sigma1
-    sigma2 = prm.sigma2
-    mu = prm.mu
-    K1 = prm.K1
-    K2 = prm.K2
-    krob = prm.krob
-    eps = prm.eps
-    k_u = prm.k_u
-    delta = prm.delta
-    order = prm.order
-    cnorm = prm.cnorm
-    cclip = prm.cclip
-    wmin = prm.wmin
-    wmax = prm.wmax
-    epsw = prm.epsw
-    true_fb = prm.true_fb
-    Wm = prm.Wm
-    Wc = prm.Wc
-    csig = prm.csig
-    jitter = prm.jitter
-    redraw = prm.redraw
-    cgain = prm.cgain
-    Qnom = prm.Qnom
-    Rnom = prm.Rnom
-    a_win = prm.a_win
-    a_thr = prm.a_thr
-    a_fmax = prm.a_fmax
+    dt, n_total, h1, h2, gains, switch = prm.dt, prm.n_total, prm.h1, prm.h2, prm.gains, prm.switch
+    damp, dfreq, fmode, fdist, bound = prm.damp, prm.dfreq, prm.fmode, prm.fdist, prm.bound
+    mtype, Hm, p_meas_drop, adj, bl = prm.mtype, prm.Hm, prm.p_meas_drop, prm.adj, prm.bl
+    fault_mode, fprof, p_link_drop, nu_c = prm.fault_mode, prm.fprof, prm.p_link_drop, prm.nu_c
+    sigma1, sigma2, mu, K1, K2, krob = prm.sigma1, prm.sigma2, prm.mu, prm.K1, prm.K2, prm.krob
+    eps, k_u, delta, order, cnorm, cclip = prm.eps, prm.k_u, prm.delta, prm.order, prm.cnorm, prm.cclip
+    wmin, wmax, epsw, true_fb, Wm, Wc = prm.wmin, prm.wmax, prm.epsw, prm.true_fb, prm.Wm, prm.Wc
+    csig, jitter, redraw, cgain, Qnom = prm.csig, prm.jitter, prm.redraw, prm.cgain, prm.Qnom
+    Rnom, a_win, a_thr, a_fmax = prm.Rnom, prm.a_win, prm.a_thr, prm.a_fmax
     adp = AdaptParams(
         prm.sh_b, prm.sh_q_form, prm.sh_r_floor, prm.sh_q_floor, prm.vb_rho, prm.vb_iters,
         prm.vb_q_form, prm.vb_q_weight, prm.vb_r_floor, prm.vb_q_floor,
     )  # fmt: skip
-    LQ = ep.LQ
-    LR = ep.LR
-    fscale = ep.fscale
-    dscale = ep.dscale
-    adapt = ep.adapt
-    vscale = ep.vscale
+    LQ, LR, fscale, dscale, adapt, vscale = ep.LQ, ep.LR, ep.fscale, ep.dscale, ep.adapt, ep.vscale
     wscale = ep.wscale
     ev_v = vscale.shape[1] > 1
     ev_w = wscale.shape[1] > 1
-    Q_probe = cov.Q_probe
-    Q_out = cov.Q_out
-    R_probe = cov.R_probe
-    R_out = cov.R_out
-    wz = drw.wz
-    vz = drw.vz
-    mu_drop = drw.mu_drop
-    lu_drop = drw.lu_drop
-    k = kst.k
-    x = kst.x
-    W = kst.W
-    xf = kst.xf
-    Pf = kst.Pf
-    hist = kst.hist
-    recv = kst.recv
-    Qa = kst.Qa
-    Ra = kst.Ra
-    win = kst.win
-    wcount = kst.wcount
-    fade = kst.fade
-    ig = kst.ig
-    status = kst.status
-    t_div = kst.t_div
-    resets = kst.resets
-    energy = buf.energy
-    nis = buf.nis
-    logdet = buf.logdet
-    n_meas = buf.n_meas
-    msgs = buf.msgs
-    postfit = buf.postfit
-    hph = buf.hph
-    rmse = buf.rmse
-    nees = buf.nees
-    steps = buf.steps
-    rec_x = buf.rec_x
-    rec_xh = buf.rec_xh
-    rec_u = buf.rec_u
-    run_nom = opt.run_nom
-    run_probe = opt.run_probe
-    record = opt.record
-    fast_trig = opt.fast_trig
+    Q_probe, Q_out, R_probe, R_out = cov.Q_probe, cov.Q_out, cov.R_probe, cov.R_out
+    wz, vz, mu_drop, lu_drop = drw.wz, drw.vz, drw.mu_drop, drw.lu_drop
+    k, x, W, xf, Pf, hist, recv, Qa = kst.k, kst.x, kst.W, kst.xf, kst.Pf, kst.hist, kst.recv, kst.Qa
+    Ra, win, wcount, fade, ig, status = kst.Ra, kst.win, kst.wcount, kst.fade, kst.ig, kst.status
+    t_div, resets = kst.t_div, kst.resets
+    energy, nis, logdet, n_meas, msgs = buf.energy, buf.nis, buf.logdet, buf.n_meas, buf.msgs
+    postfit, hph, rmse, nees, steps, rec_x = buf.postfit, buf.hph, buf.rmse, buf.nees, buf.steps, buf.rec_x
+    rec_xh, rec_u = buf.rec_xh, buf.rec_u
+    run_nom, run_probe, record, fast_trig = opt.run_nom, opt.run_probe, opt.record, opt.fast_trig
     A = x.shape[1]
     H = hist.shape[1]
     Nb = W.shape[3]
@@ -856,10 +780,63 @@ def run_scenarios(
                             q_match(Qa[b, i], Pm, Pf[b, i, f], dxv, d_k, adp.sh_q_form, adp.sh_q_floor)
                         wcount[b, i] += 1
                     if use_aukf and has_y:
-                        aukf_update(
-                            win[b, i], wcount[b], fade[b], i, Ra[b, i], Qa[b, i], nu, post, dxv, S, Pzz, Rf,
-                            a_win, a_thr, a_fmax,
-                        )  # fmt: skip
+                        # windowed covariance matching (diagonal), then the fading factor
+                        slot = int(wcount[b, i]) % a_win
+                        win[b, i, slot, 0] = nu[0]
+                        win[b, i, slot, 1] = nu[1]
+                        win[b, i, slot, 2] = post[0]
+                        win[b, i, slot, 3] = post[1]
+                        for q in range(NX):
+                            win[b, i, slot, 4 + q] = dxv[q]
+                        wcount[b, i] += 1
+                        nw = min(int(wcount[b, i]), a_win)
+                        if nw >= a_win:
+                            cn0 = 0.0
+                            cn1 = 0.0
+                            ce0 = 0.0
+                            ce1 = 0.0
+                            nis_w = 0.0
+                            for s_ in range(nw):
+                                cn0 += win[b, i, s_, 0] ** 2
+                                cn1 += win[b, i, s_, 1] ** 2
+                                ce0 += win[b, i, s_, 2] ** 2
+                                ce1 += win[b, i, s_, 3] ** 2
+                            cn0 /= nw
+                            cn1 /= nw
+                            ce0 /= nw
+                            ce1 /= nw
+                            # R = C_eps + Pzz S^-1 R (post-fit residual matching), diagonal
+                            det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+                            si00 = S[1, 1] / det
+                            si11 = S[0, 0] / det
+                            si01 = -S[0, 1] / det
+                            m00 = Pzz[0, 0] * si00 + Pzz[0, 1] * si01
+                            m01 = Pzz[0, 0] * si01 + Pzz[0, 1] * si11
+                            m10 = Pzz[1, 0] * si00 + Pzz[1, 1] * si01
+                            m11 = Pzz[1, 0] * si01 + Pzz[1, 1] * si11
+                            r0 = ce0 + m00 * Rf[0, 0] + m01 * Rf[1, 0]
+                            r1 = ce1 + m10 * Rf[0, 1] + m11 * Rf[1, 1]
+                            Ra[b, i, 0, 0] = max(r0, 1e-8)
+                            Ra[b, i, 1, 1] = max(r1, 1e-8)
+                            Ra[b, i, 0, 1] = 0.0
+                            Ra[b, i, 1, 0] = 0.0
+                            for q in range(NX):
+                                cq = 0.0
+                                for s_ in range(nw):
+                                    cq += win[b, i, s_, 4 + q] ** 2
+                                for p in range(NX):
+                                    Qa[b, i, p, q] = 0.0
+                                Qa[b, i, q, q] = max(cq / nw, 1e-12)
+                            # fading factor (strong-tracking form), used when the window's
+                            # innovations are too large for their predicted covariance
+                            nis_w = (cn0 + cn1) / (S[0, 0] + S[1, 1]) * 2.0
+                            if nis_w > a_thr * 2.0:
+                                lam = (cn0 + cn1 - Ra[b, i, 0, 0] - Ra[b, i, 1, 1]) / max(
+                                    Pzz[0, 0] + Pzz[1, 1], 1e-300
+                                )
+                                fade[b, i] = min(max(lam, 1.0), a_fmax)
+                            else:
+                                fade[b, i] = 1.0
                 if has_y:
                     n_meas[b, i] += 1.0
                 e0 = x[b, i, 0] - xf[b, i, OUT, 0]
