@@ -7,7 +7,7 @@ Per scenario preset, on its randomised *training* distribution:
 2. on ``--seeds`` evaluation episodes (seeds ``20000 + k``, the seeds of ``mas-rukf evaluate``)
    every cell is run, which gives the best constant cell's episodes and, per episode, the
    **hindsight-best constant** cell (the ceiling of any constant tuner);
-3. the same episodes run the baselines ``aukf``, the NIS-band ``heuristic``
+3. the same episodes run the baselines ``aukf``, ``sage-husa``, ``vb-akf``, the NIS-band ``heuristic``
    (:class:`~mas_rukf_env.agents.NisBandTuner`) and the untrained safe ``rukf``, and every trained
    run given with ``--runs`` / found under ``--runs-dir`` for that scenario (a privileged PPO on
    ``--reward-mode error`` is the ceiling of adaptive tuners).
@@ -195,7 +195,10 @@ def _scenario(
         best_label: grid_rows[best],
         "hindsight-best constant (ceiling of constants)": hind_rows,
     }
-    per_tuner["aukf"] = [episode_row(mre.simulate(cfg, "aukf", seed=s), cfg, args.penalty) for s in seeds]
+    for adaptive in ("aukf", "sage-husa", "vb-akf"):  # the classical adaptive UKFs
+        per_tuner[adaptive] = [
+            episode_row(mre.simulate(cfg, adaptive, seed=s), cfg, args.penalty) for s in seeds
+        ]
     per_tuner["heuristic (NIS band)"] = [
         episode_row(mre.simulate(cfg, NisBandTuner(), seed=s), cfg, args.penalty) for s in seeds
     ]

@@ -209,6 +209,7 @@ def run_episode(
         Q_out[0] = fixed_Q
         R_probe[0] = fixed_R
         R_out[0] = fixed_R
+    one = kst.x.shape[0]  # the one scenario (an int64, not the literal 1)
     for p in range(n_periods):
         # ---- the learner's cells for this period (simulate's loop) ----------------------------
         if mode == MODE_SAFE:
@@ -235,7 +236,8 @@ def run_episode(
                 )
         # ---- sim.step ---------------------------------------------------------------------------
         # run_period of the one scenario (called directly: each wrapper level would optimise
-        # the inlined kernel again at the first compile)
+        # the inlined kernel again at the first compile); b0, b1 as int64 values, not literals,
+        # so that sim.step's call (b1 = B) reuses this compiled signature
         K.run_scenarios(
             T,
             prm,
@@ -248,8 +250,8 @@ def run_episode(
                 res.rec_x[p], res.rec_xh[p], res.rec_u[p],
             ),
             opt,
-            0,
-            1,
+            one - 1,
+            one,
         )  # fmt: skip
         div = status[0] != K.ST_OK
         n = steps_p[0]

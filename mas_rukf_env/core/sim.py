@@ -688,7 +688,7 @@ def step(
     if threads > 1:  # scenarios over numba's threads, up to 4 chunks each (same bits)
         RUN_PERIOD_PARALLEL(*args, min(B, 4 * threads))
     else:
-        RUN_PERIOD(*args)
+        RUN_PERIOD(*args, 0, B)
     div = s.status != K.ST_OK
     ev = _period_events(state, T) if record else {}
     out = PeriodOutput(
@@ -759,8 +759,10 @@ def _kernel_state(s: SimState) -> KernelState:
     return KernelState(*_KERNEL_FIELDS(s))
 
 
-RUN_PERIOD = DirectCall(K.run_period)
-"""``K.run_period`` without numba's per-call type dispatch (see :class:`~._jit.DirectCall`)."""
+RUN_PERIOD = DirectCall(K.run_scenarios)
+"""``K.run_scenarios`` (called with the whole batch, ``b0, b1 = 0, B``) without numba's per-call
+type dispatch (see :class:`~._jit.DirectCall`). Not ``K.run_period``, its one-line wrapper: LLVM
+inlines the kernel into each caller, so a wrapper compiles it once more (15 s at a cold start)."""
 RUN_PERIOD_PARALLEL = DirectCall(K.run_period_parallel)
 """``K.run_period_parallel``, which :func:`step` calls for a batch of two or more scenarios when
 numba has more than one thread (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``)."""

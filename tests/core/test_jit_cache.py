@@ -273,7 +273,7 @@ def test_sim_step_calls_the_kernel_without_dispatch():
     env.reset(seed=0)
     for _ in range(2):
         env.step({a: 4 for a in env.agents})
-    assert isinstance(sim.RUN_PERIOD, _jit.DirectCall) and sim.RUN_PERIOD.dispatcher is kernel.run_period
+    assert isinstance(sim.RUN_PERIOD, _jit.DirectCall) and sim.RUN_PERIOD.dispatcher is kernel.run_scenarios
     assert sim.RUN_PERIOD._entry is not None and sim.RUN_PERIOD._check  # the suite checks every call
 
 

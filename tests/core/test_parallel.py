@@ -69,7 +69,7 @@ def test_parallel_kernel_equals_serial_for_every_chunking(threads, monkeypatch) 
     threads(1)
     serial = _episode(cfg, SEEDS, AUKF, 6)
     for n in (1, 3, len(SEEDS), 64):  # chunks per call (more chunks than scenarios is capped)
-        monkeypatch.setattr(sim, "RUN_PERIOD", lambda *args, n=n: sim.RUN_PERIOD_PARALLEL(*args, n))
+        monkeypatch.setattr(sim, "RUN_PERIOD", lambda *args, n=n: sim.RUN_PERIOD_PARALLEL(*args[:-2], n))
         _assert_same(serial, _episode(cfg, SEEDS, AUKF, 6))
 
 
