@@ -85,8 +85,12 @@ def test_warmup_reports_the_cache(capsys):
     assert main(["warmup"]) == 0
     out = capsys.readouterr().out
     assert "warmed up in" in out and "signatures compiled" in out
-    # what warmup promises: the compiled episode and the per-period kernel are ready
-    assert episode.run_episode.signatures and kernel.run_period.signatures
+    # what warmup promises: the compiled episode and the per-period kernel (serial, and the
+    # parallel one of a vector env when numba has threads) are ready
+    assert episode.run_episode.signatures and kernel.run_scenarios.signatures
+    import numba
+
+    assert bool(kernel.run_period_parallel.signatures) == (numba.get_num_threads() > 1)
 
 
 @pytest.mark.slow
