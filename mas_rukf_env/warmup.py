@@ -25,6 +25,7 @@ def warmup() -> dict[str, Any]:
     """
     import numpy as np
 
+    from .core import sim
     from .envs.parallel import parallel_env
     from .envs.vector import CovarianceTuningVectorEnv
     from .scenarios import get_scenario
@@ -38,9 +39,11 @@ def warmup() -> dict[str, Any]:
     env = parallel_env(scenario=cfg)  # the per-period kernel behind sim.step and every env
     env.reset(seed=0)
     env.step(dict.fromkeys(env.agents, 4))
-    venv = CovarianceTuningVectorEnv(num_envs=2, scenario=cfg, action_mode="continuous")
+    # a batch large enough for the parallel kernel (compiled when numba has threads)
+    n = max(2, sim.PARALLEL_MIN_BATCH)
+    venv = CovarianceTuningVectorEnv(num_envs=n, scenario=cfg, action_mode="continuous")
     venv.reset(seed=0)
-    venv.step(np.zeros((2, cfg.n_agents, 2)))
+    venv.step(np.zeros((n, cfg.n_agents, 2)))
     after = cache_stats()
     return {
         "path": loc.path,

@@ -684,7 +684,7 @@ def step(
         ),
         KernelOptions(run_nominal, run_probe, record, FAST_TRIG),
     )
-    threads = numba.get_num_threads() if B > 1 else 1
+    threads = numba.get_num_threads() if B >= PARALLEL_MIN_BATCH else 1
     if threads > 1:  # scenarios over numba's threads, up to 4 chunks each (same bits)
         RUN_PERIOD_PARALLEL(*args, min(B, 4 * threads))
     else:
@@ -764,8 +764,14 @@ RUN_PERIOD = DirectCall(K.run_scenarios)
 type dispatch (see :class:`~._jit.DirectCall`). Not ``K.run_period``, its one-line wrapper: LLVM
 inlines the kernel into each caller, so a wrapper compiles it once more (15 s at a cold start)."""
 RUN_PERIOD_PARALLEL = DirectCall(K.run_period_parallel)
-"""``K.run_period_parallel``, which :func:`step` calls for a batch of two or more scenarios when
-numba has more than one thread (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``)."""
+"""``K.run_period_parallel``, which :func:`step` calls for a batch of at least
+:data:`PARALLEL_MIN_BATCH` scenarios when numba has more than one thread (``NUMBA_NUM_THREADS``,
+``numba.set_num_threads``)."""
+PARALLEL_MIN_BATCH = 16
+"""The smallest batch that :func:`step` spreads over threads. Smaller batches gain little (16
+scenarios: 1.2x on 2 threads) and, in a PPO training of 4 scenarios, the thread pool next to
+torch's made ``learn()`` 40 % slower (docs/performance.md, "Threads"); set it to 2 to thread
+every batch."""
 
 
 def _c(a: np.ndarray) -> np.ndarray:

@@ -74,11 +74,17 @@ def test_parallel_kernel_equals_serial_for_every_chunking(threads, monkeypatch) 
 
 
 @pytest.mark.skipif(MAX_THREADS < 2, reason="numba was started with one thread (NUMBA_NUM_THREADS=1)")
-def test_any_thread_count_gives_the_same_bits(threads) -> None:
+def test_any_thread_count_gives_the_same_bits(threads, monkeypatch) -> None:
+    monkeypatch.setattr(sim, "PARALLEL_MIN_BATCH", 2)  # thread this batch of 11
+    calls = []
+    par = sim.RUN_PERIOD_PARALLEL
+    monkeypatch.setattr(sim, "RUN_PERIOD_PARALLEL", lambda *a: calls.append(a[-1]) or par(*a))
     cfg = get_scenario("default/uncertain-dynamics", **CFG)
     threads(1)
     one = _episode(cfg, SEEDS, AUKF, 8)
     assert np.flatnonzero(one[0].status).tolist() == POISONED  # the others ran every period
+    assert not calls  # one thread: the serial kernel
     for n in sorted({2, MAX_THREADS}):
         threads(n)
         _assert_same(one, _episode(cfg, SEEDS, AUKF, 8))
+    assert calls and all(c == min(len(SEEDS), 4 * n) for c in calls[-8:])  # the parallel kernel ran
