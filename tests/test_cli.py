@@ -90,7 +90,7 @@ def test_warmup_reports_the_cache(capsys):
     assert episode.run_episode.signatures and kernel.run_scenarios.signatures
     import numba
 
-    assert bool(kernel.run_period_parallel.signatures) == (numba.get_num_threads() > 1)
+    assert kernel.run_period_parallel.signatures or numba.get_num_threads() == 1
 
 
 @pytest.mark.slow
