@@ -24,6 +24,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import machine, table, write_json
 
+# (key, header, format) of the printed table and of docs/benchmarks.md's (benchmarks/run_all.py)
+COLUMNS = [
+    ("threads", "threads", "d"),
+    ("batch", "scenarios", "d"),
+    ("vector_step_ms", "vector env step ms", ".3f"),
+    ("speedup", "speed-up", ".2f"),
+    ("sim_step_ms", "sim.step ms", ".3f"),
+    ("sim_speedup", "sim.step speed-up", ".2f"),
+    ("identical", "same bits", ""),
+]
+
 
 def _vector(B: int, steps: int, repeats: int) -> tuple[float, np.ndarray]:
     import gymnasium as gym
@@ -108,20 +119,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     out = run(tuple(a.threads), a.batch, a.steps, a.repeats)
-    print(
-        table(
-            out["threads"],
-            [
-                ("threads", "threads", "d"),
-                ("batch", "scenarios", "d"),
-                ("vector_step_ms", "vector env step ms", ".3f"),
-                ("speedup", "speed-up", ".2f"),
-                ("sim_step_ms", "sim.step ms", ".3f"),
-                ("sim_speedup", "sim.step speed-up", ".2f"),
-                ("identical", "same bits", "s"),
-            ],
-        )
-    )
+    print(table(out["threads"], COLUMNS))
     write_json(a.json, out)
     return out
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.bench_threads import COLUMNS as THREAD_COLUMNS
 from benchmarks.common import ROOT, machine
 
 SCRIPTS = {
@@ -193,18 +194,7 @@ def render(res: dict, elapsed: dict[str, float]) -> str:
             "env step adds its serial Python work (draws per scenario, probe moves, observations) to the",
             "parallel kernel. `same bits`: the final observations equal those of the first thread count.",
             "",
-            _md_table(
-                res["threads"]["threads"],
-                [
-                    ("threads", "threads", "d"),
-                    ("batch", "scenarios", "d"),
-                    ("vector_step_ms", "vector env step ms", ".3f"),
-                    ("speedup", "speed-up", ".2f"),
-                    ("sim_step_ms", "sim.step ms", ".3f"),
-                    ("sim_speedup", "sim.step speed-up", ".2f"),
-                    ("identical", "same bits", ""),
-                ],
-            ),
+            _md_table(res["threads"]["threads"], THREAD_COLUMNS),
             "",
         ]
     if elapsed:

@@ -200,18 +200,7 @@ def _model_kwargs(args: TrainArgs, n: int) -> dict[str, Any]:
         )
     elif args.algo == "a2c":
         kw.update(n_steps=args.n_steps, ent_coef=args.ent_coef)
-    elif args.algo == "dqn":
-        kw.update(
-            buffer_size=args.buffer_size,
-            learning_starts=args.learning_starts,
-            batch_size=args.batch_size,
-            train_freq=1,
-            gradient_steps=max(1, n // 12),
-            target_update_interval=2000,
-            exploration_fraction=0.2,
-            exploration_final_eps=0.05,
-        )
-    else:  # sac
+    else:  # dqn, sac: off-policy, one replay buffer
         kw.update(
             buffer_size=args.buffer_size,
             learning_starts=args.learning_starts,
@@ -219,6 +208,8 @@ def _model_kwargs(args: TrainArgs, n: int) -> dict[str, Any]:
             train_freq=1,
             gradient_steps=max(1, n // 12),
         )
+        if args.algo == "dqn":
+            kw.update(target_update_interval=2000, exploration_fraction=0.2, exploration_final_eps=0.05)
     if args.hyperparams:
         hp = json.loads(args.hyperparams)
         if isinstance(hp.get("train_freq"), list):
