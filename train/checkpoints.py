@@ -170,6 +170,7 @@ def state_classes() -> list[type]:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     import mas_rukf_env.config as C
+    from mas_rukf_env.core.drawahead import DrawAhead
     from mas_rukf_env.core.rng import NoiseStreams
     from mas_rukf_env.core.sim import PeriodOutput, SimState
     from mas_rukf_env.envs.base import TuningCore
@@ -185,6 +186,7 @@ def state_classes() -> list[type]:
         SimState,
         PeriodOutput,
         NoiseStreams,
+        DrawAhead,
         Renderer,
         CovarianceTuningVectorEnv,
         SB3ParameterSharingVecEnv,

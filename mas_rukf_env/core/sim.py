@@ -315,10 +315,10 @@ class SimState:
         idx = np.asarray(index)
         return SimState(**{f.name: getattr(self, f.name)[idx] for f in dataclasses.fields(self)})
 
-    def put(self, index: np.ndarray | Sequence[int], other: SimState) -> SimState:
-        """A copy with the sub-batch ``index`` replaced by ``other``."""
+    def put(self, index: np.ndarray | Sequence[int], other: SimState, inplace: bool = False) -> SimState:
+        """A copy with the sub-batch ``index`` replaced by ``other`` (``inplace``: ``self``)."""
         idx = np.asarray(index)
-        out = self.copy()
+        out = self if inplace else self.copy()
         for f in dataclasses.fields(self):
             getattr(out, f.name)[idx] = getattr(other, f.name)
         return out
@@ -637,11 +637,17 @@ def step(
     run_nominal: bool = True,
     run_probe: bool = True,
     record: bool = False,
+    draws: Draws | None = None,
+    inplace: bool = False,
 ) -> tuple[SimState, PeriodOutput]:
     """Advance every scenario by one decision period (``cfg.tuning.period`` plant steps).
 
     Scenarios that already diverged are left as they are. ``run_nominal``/``run_probe`` skip the
-    side filters when a caller does not need them (a fixed-cell or AUKF run).
+    side filters when a caller does not need them (a fixed-cell or AUKF run). ``draws``: the
+    period's draws, made by the caller from ``streams`` (the env's
+    :class:`~mas_rukf_env.core.drawahead.DrawAhead`); by default ``step`` draws them itself.
+    ``inplace``: advance ``state`` itself instead of a copy (for a caller that holds the only
+    reference to it, as the env does; it saves the copy of the batch's state per period).
     """
     B, A = state.x.shape[:2]
     if len(streams) != B:
@@ -658,9 +664,16 @@ def step(
             )
     T = cfg.tuning.period
     cp = core_params(cfg)
-    s = state.evolve()
     was = state.status != K.ST_OK
-    wz, vz, mu, lu = _draw(cfg, streams, T, A)
+    s = state if inplace else state.evolve()
+    if draws is None:
+        wz, vz, mu, lu = _draw(cfg, streams, T, A)
+    else:
+        wz, vz, mu, lu = draws
+        if wz.shape != (B, T, A, 4) or vz.shape != (B, T, A, 2):
+            raise ValueError(
+                f"draws: expected wz {(B, T, A, 4)}, vz {(B, T, A, 2)}, got {wz.shape}, {vz.shape}"
+            )
     # outputs: the kernel zeroes, fills and normalises them (sanitised: see PeriodOutput)
     energy = np.empty((B, A, 3))
     nis = np.empty((B, A, 3))
@@ -779,9 +792,10 @@ def _c(a: np.ndarray) -> np.ndarray:
     return a if a.flags.c_contiguous and a.dtype == np.float64 else np.ascontiguousarray(a, dtype=np.float64)
 
 
-def sync_filter(state: SimState, dst: int, src: int) -> SimState:
-    """A copy of ``state`` with filter ``dst``'s (x, P) set to filter ``src``'s (Algorithm 1 line 20)."""
-    out = dataclasses.replace(state, xf=state.xf.copy(), Pf=state.Pf.copy())
+def sync_filter(state: SimState, dst: int, src: int, inplace: bool = False) -> SimState:
+    """A copy of ``state`` with filter ``dst``'s (x, P) set to filter ``src``'s (Algorithm 1
+    line 20); ``inplace``: ``state`` itself, changed (for a caller that holds the only reference)."""
+    out = state if inplace else dataclasses.replace(state, xf=state.xf.copy(), Pf=state.Pf.copy())
     out.xf[:, :, dst] = state.xf[:, :, src]
     out.Pf[:, :, dst] = state.Pf[:, :, src]
     return out

@@ -25,27 +25,45 @@ from . import sim
 from .layout import NOM, OUT, PROBE
 from .rng import NoiseStreams
 
-__all__ = ["after_period", "before_period", "probe_moves"]
+__all__ = ["after_period", "before_period", "moves_from_draw", "probe_draw", "probe_moves"]
+
+
+def probe_draw(cfg: ScenarioConfig, gen: np.random.Generator, size: tuple[int, ...]) -> np.ndarray | None:
+    """The safe wiring's raw probe draws of ``size`` (``(A,)`` per period) from one ``probe``
+    stream: ints in [0, 5) (``random-move``), uniforms (``random-neighbour``), ``None`` (``none``)."""
+    if cfg.tuning.probe == "random-move":
+        return gen.integers(0, 5, size=size)
+    if cfg.tuning.probe == "random-neighbour":
+        return gen.random(size)
+    return None
+
+
+def moves_from_draw(cfg: ScenarioConfig, raw: np.ndarray | None, cells: np.ndarray) -> np.ndarray:
+    """The probe moves ``(n, A)`` int from the raw draws ``(n, A)`` of :func:`probe_draw` and the
+    cells ``(n, A, 2)`` the output filter keeps."""
+    if raw is None:
+        return np.full(cells.shape[:2], 4, dtype=np.int64)
+    if cfg.tuning.probe == "random-neighbour":
+        return G.neighbour_moves(cells, raw, cfg.grid.shape)
+    return raw.astype(np.int64, copy=False)
 
 
 def probe_moves(cfg: ScenarioConfig, streams: Sequence[NoiseStreams], cells: np.ndarray) -> np.ndarray:
     """The safe wiring's probe moves ``(n, A)`` int from the cells ``(n, A, 2)`` the output
     filter keeps; one draw per agent from each scenario's ``probe`` stream (none for ``none``)."""
-    n, A = cells.shape[:2]
-    probe = cfg.tuning.probe
-    if probe == "random-move":
-        return np.stack([st.probe.integers(0, 5, size=A) for st in streams]).astype(np.int64)
-    if probe == "random-neighbour":
-        u = np.stack([st.probe.random(A) for st in streams])
-        return G.neighbour_moves(cells, u, cfg.grid.shape)
-    return np.full((n, A), 4, dtype=np.int64)
+    A = cells.shape[1]
+    if cfg.tuning.probe not in ("random-move", "random-neighbour"):
+        return moves_from_draw(cfg, None, cells)
+    raw = np.stack([probe_draw(cfg, st.probe, (A,)) for st in streams])  # type: ignore[misc]
+    return moves_from_draw(cfg, raw, cells)
 
 
-def before_period(cfg: ScenarioConfig, state: sim.SimState) -> sim.SimState:
-    """safe: the grid UKF starts the period from the output filter's posterior."""
-    return sim.sync_filter(state, PROBE, OUT) if cfg.tuning.mode == "safe" else state
+def before_period(cfg: ScenarioConfig, state: sim.SimState, inplace: bool = False) -> sim.SimState:
+    """safe: the grid UKF starts the period from the output filter's posterior (``inplace``:
+    in ``state`` itself, see :func:`~mas_rukf_env.core.sim.sync_filter`)."""
+    return sim.sync_filter(state, PROBE, OUT, inplace) if cfg.tuning.mode == "safe" else state
 
 
-def after_period(cfg: ScenarioConfig, state: sim.SimState) -> sim.SimState:
+def after_period(cfg: ScenarioConfig, state: sim.SimState, inplace: bool = False) -> sim.SimState:
     """literal: the grid UKF restarts from the nominal UKF (Algorithm 1 line 20)."""
-    return sim.sync_filter(state, PROBE, NOM) if cfg.tuning.mode == "literal" else state
+    return sim.sync_filter(state, PROBE, NOM, inplace) if cfg.tuning.mode == "literal" else state

@@ -18,7 +18,9 @@ The RUKF wiring copies the ``"rukf"`` branch of :func:`mas_rukf_env.simulate.sim
   (``sync_filter(state, PROBE, OUT)``).
 
 Because every scenario owns its noise streams, a batch of N scenarios seeded s_0..s_{N-1} gives
-exactly the trajectories of N batches of one with those seeds.
+exactly the trajectories of N batches of one with those seeds. The period draws come from
+:class:`~mas_rukf_env.core.drawahead.DrawAhead`, a block of periods per generator call: the same
+numbers as drawing period by period.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from ..config import ScenarioConfig, as_array
 from ..core import grid as G
 from ..core import metrics as M
 from ..core import sim, wiring
+from ..core.drawahead import DrawAhead
 from ..core.kernel import NOM, OUT, PROBE
 from ..core.rewards import (
     DEFAULT_REWARD_MODE,
@@ -343,6 +346,8 @@ class TuningCore:
         self.agent_observation_space = spaces.Box(np.tile(OBS_LOW, k), np.tile(OBS_HIGH, k), dtype=np.float32)
 
         self.streams: list[NoiseStreams | None] = [None] * B
+        # the period draws of every scenario, a block of periods per generator call
+        self.draw_ahead = DrawAhead(cfg, B)
         self._roots: list[np.random.SeedSequence | None] = [None] * B
         self._state: sim.SimState | None = None
         init = np.array(cfg.grid.init_cell, dtype=np.int64)
@@ -364,6 +369,10 @@ class TuningCore:
         # a training checkpoint written before obs_history existed: one period per observation
         if "obs_history" not in state:
             state = {**state, "obs_history": 1, "obs_dim": OBS_DIM, "frame": state["obs"].copy()}
+        # ... or before the draws ahead: the streams are where the episode is, so an empty
+        # DrawAhead continues them exactly
+        if "draw_ahead" not in state:
+            state = {**state, "draw_ahead": DrawAhead(state["cfg"], state["batch_size"])}
         self.__dict__.update(state)
 
     # ------------------------------------------------------------------ helpers
@@ -374,7 +383,9 @@ class TuningCore:
 
     @property
     def state(self) -> sim.SimState:
-        """The batch's closed-loop state (privileged: true states, filters); after ``reset``."""
+        """The batch's closed-loop state (privileged: true states, filters); after ``reset``.
+
+        The live state: ``step`` advances its arrays in place, so ``.copy()`` what you keep."""
         if self._state is None:
             raise RuntimeError("the environment has no state yet: call reset() first")
         return self._state
@@ -495,7 +506,8 @@ class TuningCore:
                 self.streams[b] = make_streams(root.spawn(1)[0])
             streams.append(self.streams[b])
         new = sim.init(self.cfg, streams)
-        self._state = new if full or self._state is None else self._state.put(idx, new)
+        self.draw_ahead.restart(idx)
+        self._state = new if full or self._state is None else self._state.put(idx, new, inplace=True)
         if full:
             self._last_output = None
         C0 = np.broadcast_to(np.array(self.cfg.grid.init_cell, dtype=np.int64), (idx.size, self.n_agents, 2))
@@ -554,13 +566,13 @@ class TuningCore:
         else:
             out_log = self._lo + (a + 1.0) * 0.5 * (self._hi - self._lo)
             out_cell = self._nearest_cell(out_log)
-        streams = [self.streams[b] for b in idx]
+        draws, raw_probe = self.draw_ahead.next(idx, self.streams)
         # the probe (grid) UKF, wired as simulate(estimator="rukf") does
         if cfg.tuning.mode == "literal":
             probe_cell, probe_log, base = out_cell, out_log, prev
             pm = a.copy() if self.action_mode == "move" else self._infer_move(prev, out_cell)
         else:
-            pm = wiring.probe_moves(cfg, streams, out_cell)  # type: ignore[arg-type]
+            pm = wiring.moves_from_draw(cfg, raw_probe, out_cell)
             base = out_cell
             if self.action_mode == "continuous":
                 probe_log = np.clip(out_log + G.MOVES[pm] * self._log_step, self._lo, self._hi)
@@ -574,10 +586,14 @@ class TuningCore:
         else:
             Qo, Ro = G.cell_matrices(cfg.grid, out_cell)
             Qp, Rp = G.cell_matrices(cfg.grid, probe_cell)
-        sub = wiring.before_period(cfg, self._state if full else self._state.take(idx))
-        sub, out = sim.step(sub, sim.FilterChoice(Qo, Ro, Qp, Rp), streams, cfg, record=self.record)  # type: ignore[arg-type]
-        sub = wiring.after_period(cfg, sub)
-        self._state = sub if full else self._state.put(idx, sub)
+        # in place: the core's state is its own (``state`` is the live one), and a sub-batch is
+        # a copy already
+        sub = wiring.before_period(cfg, self._state if full else self._state.take(idx), inplace=True)
+        streams = [self.streams[b] for b in idx]
+        choice = sim.FilterChoice(Qo, Ro, Qp, Rp)
+        sub, out = sim.step(sub, choice, streams, cfg, record=self.record, draws=draws, inplace=True)  # type: ignore[arg-type]
+        sub = wiring.after_period(cfg, sub, inplace=True)
+        self._state = sub if full else self._state.put(idx, sub, inplace=True)
         self._last_output = out
 
         # rewards

@@ -37,12 +37,13 @@ def estimate_memory(cfg: ScenarioConfig, num_envs: int) -> int:
     """Estimated peak bytes of ``num_envs`` scenario copies of ``cfg`` while they step.
 
     Per copy: the closed-loop state (true states, CNN weights, three filters, the delay history,
-    received estimates, the adaptive filter's window and parameters, noise matrices) twice (``step`` evolves a copy), the
-    period's noise draws, the adapter's arrays and about 9 KiB of Python objects (eight noise
+    received estimates, the adaptive filter's window and parameters, noise matrices) twice (a
+    partial step works on a copy), the noise draws of the periods drawn ahead, the adapter's arrays and about 9 KiB of Python objects (eight noise
     generators). Measured against ``tracemalloc`` in ``tests/reliability/test_runs.py``: the
-    default preset needs ~72 KiB per copy.
+    default preset needs ~116 KiB per copy (~47 KiB of it the 16 periods of draws ahead).
     """
     from ..core import sim
+    from ..core.drawahead import block_periods
 
     A = cfg.n_agents
     nb = cfg.controller.n_basis
@@ -52,9 +53,11 @@ def estimate_memory(cfg: ScenarioConfig, num_envs: int) -> int:
     state = 8 * (
         A * (4 + 2 * nb + 12 + 48 + 16 + 4 + 8 * W + 2 + 4 + 3) + H * A * 4 + A * A * 4 + 2 * (16 + 4) + 6
     )
-    draws = 8 * T * A * (6 + (1 if cfg.measurement.dropout_prob > 0 else 0))
+    draws = 8 * T * A * (6 + (1 if cfg.measurement.dropout_prob > 0 else 0)) + 8 * A
     if cfg.fault.link_dropout_prob > 0:
         draws += 8 * T * A * A
+    # the blocks drawn ahead (core.drawahead), and one period's gathered copy
+    draws *= block_periods(cfg) + 1
     adapter = 4 * A * OBS_DIM + 8 * A * 40
     per_copy = 2 * state + draws + adapter + 9 * 1024 + 4 * 1024
     return int(num_envs) * per_copy
@@ -273,7 +276,9 @@ class CovarianceTuningVectorEnv(VectorEnv):
                     f"step() on sub-environments {bad} whose episode ended: reset them with "
                     "options={'reset_mask': mask} (autoreset_mode=DISABLED)"
                 )
-        step_idx = np.flatnonzero(~np.isin(np.arange(N), reset_idx))
+        stepping = np.ones(N, dtype=bool)
+        stepping[reset_idx] = False
+        step_idx = np.flatnonzero(stepping)
         rewards = np.zeros((N, A))
         term = np.zeros(N, dtype=bool)
         trunc = np.zeros(N, dtype=bool)

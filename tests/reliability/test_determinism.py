@@ -238,6 +238,16 @@ def _streams(run: dict[str, Any], names: tuple[str, ...]) -> list[dict[str, Any]
     return [{s: st[s] for s in names} for st in run["rng"]]
 
 
+@pytest.fixture
+def equal_blocks(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The env draws its streams a block of periods ahead (``core.drawahead``), and the
+    link-dropout uniforms would make the block shorter: with blocks of one length in both runs,
+    the streams' positions compare too."""
+    from mas_rukf_env.core import drawahead
+
+    monkeypatch.setattr(drawahead, "BLOCK_BYTES", 1 << 20)
+
+
 OTHER_THAN = {
     "meas_dropout": tuple(s for s in SOURCES if s != "meas_dropout"),
     "link_dropout": tuple(s for s in SOURCES if s != "link_dropout"),
@@ -245,7 +255,7 @@ OTHER_THAN = {
 
 
 @pytest.mark.parametrize("scenario", ["default/comm-delay", "paper/comm-uncertainty+range-bearing"])
-def test_dropouts_drawn_but_never_dropping_change_nothing(scenario: str) -> None:
+def test_dropouts_drawn_but_never_dropping_change_nothing(scenario: str, equal_blocks: None) -> None:
     off = _closed_loop(scenario=scenario)
     for kw, source in (
         ({"measurement__dropout_prob": 1e-300}, "meas_dropout"),
@@ -262,7 +272,7 @@ def test_dropouts_drawn_but_never_dropping_change_nothing(scenario: str) -> None
         assert _eq(_streams(off, (source,))[-1], _streams(off, (source,))[0])
 
 
-def test_real_dropouts_do_not_shift_the_plant_noise() -> None:
+def test_real_dropouts_do_not_shift_the_plant_noise(equal_blocks: None) -> None:
     """With true-state feedback the estimates cannot steer the plant, so the true trajectory
     (driven by the process-noise stream alone) is identical whatever is dropped."""
     base = {"scenario": "default/uncertain-dynamics", "controller__feedback": "true"}
