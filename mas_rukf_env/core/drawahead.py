@@ -164,19 +164,21 @@ class DrawAhead:
         # refill; a scenario's entries are replaced when its streams change)
         self._gens: list[Any] | None = None
         self._held: list[list[np.random.Generator] | None] = [None] * B
+        self._stale: set[int] = set(range(B))
 
     def _sync(self, todo: list[int], streams: Sequence[NoiseStreams | None]) -> list[Any]:
-        """numba's generator lists (by stream), holding the current streams of scenarios ``todo``."""
+        """numba's generator lists (by stream), holding the current streams of scenarios ``todo``
+        (those restarted since their last refill are replaced)."""
         if self._gens is None:
             first = streams[todo[0]]
             self._gens = [List([getattr(first, name)] * self.batch_size) for name in _STREAMS]
-        for b in todo:
+            self._stale.update(range(self.batch_size))
+        for b in self._stale.intersection(todo):
             gens = [getattr(streams[b], name) for name in _STREAMS]
-            held = self._held[b]
-            if held is None or any(g is not h for g, h in zip(gens, held)):
-                for lst, g in zip(self._gens, gens):
-                    lst[b] = g
-                self._held[b] = gens  # keeps the generators numba's lists point to alive
+            for lst, g in zip(self._gens, gens):
+                lst[b] = g
+            self._held[b] = gens  # keeps the generators numba's lists point to alive
+            self._stale.discard(b)
         return self._gens
 
     def _refill(self, streams: Sequence[NoiseStreams | None]) -> None:
@@ -200,6 +202,7 @@ class DrawAhead:
     def restart(self, idx: np.ndarray) -> None:
         """Scenarios ``idx`` start new streams: their next period draws a new block."""
         self.cursor[idx] = self.periods
+        self._stale.update(np.asarray(idx).tolist())
 
     def next(
         self, idx: np.ndarray, streams: Sequence[NoiseStreams | None]
@@ -227,7 +230,7 @@ class DrawAhead:
 
     def __getstate__(self) -> dict[str, Any]:
         # the blocks and cursors; numba's generator lists are rebuilt at the next refill
-        return {k: v for k, v in self.__dict__.items() if k not in ("_ones", "_gens", "_held")}
+        return {k: v for k, v in self.__dict__.items() if k not in ("_ones", "_gens", "_held", "_stale")}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)

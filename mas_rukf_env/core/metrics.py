@@ -12,7 +12,7 @@ import numpy as np
 
 from ._jit import njit
 
-__all__ = ["aem", "leader", "rem", "rmse", "tracking_error", "trajectory_metrics"]
+__all__ = ["aem", "leader", "period_metrics", "rem", "rmse", "tracking_error", "trajectory_metrics"]
 
 
 def leader(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -99,3 +99,50 @@ def trajectory_metrics(x: np.ndarray, x_hat: np.ndarray, x0: np.ndarray) -> dict
         out,
     )
     return dict(zip(("aem", "rem", "aem_true", "rem_true", "rmse", "tracking"), out, strict=True))
+
+
+_BIG = 1e12
+
+
+@njit(cache=True, error_model="numpy")
+def _san(v: float) -> float:
+    """``v`` with nan and inf replaced by +-1e12 (``rewards._finite``)."""
+    if math.isnan(v):
+        return _BIG
+    if math.isinf(v):
+        return _BIG if v > 0 else -_BIG
+    return v
+
+
+@njit(cache=True, error_model="numpy")
+def _period_metrics(k, dt, x, xf, f, track, aem_est, rem_est):  # type: ignore[no-untyped-def]
+    B, A = x.shape[0], x.shape[1]
+    for b in range(B):
+        t = k[b] * dt
+        c0 = 0.5 * math.cos(t)
+        c1 = 0.5 * math.sin(t)
+        s_aem = 0.0
+        s_rem = 0.0
+        for i in range(A):
+            d0 = x[b, i, 0] - c0
+            d1 = x[b, i, 1] - c1
+            track[b, i] = _san(math.sqrt(d0 * d0 + d1 * d1))
+            e0 = xf[b, i, f, 0] - c0
+            e1 = xf[b, i, f, 1] - c1
+            s_aem += e0 * e0 + e1 * e1
+            for j in range(A):
+                g0 = xf[b, i, f, 0] - xf[b, j, f, 0]
+                g1 = xf[b, i, f, 1] - xf[b, j, f, 1]
+                s_rem += g0 * g0 + g1 * g1
+        aem_est[b] = _san(math.sqrt(s_aem))
+        rem_est[b] = _san(math.sqrt(0.5 * s_rem))
+
+
+def period_metrics(k: np.ndarray, dt: float, x: np.ndarray, xf: np.ndarray, f: int) -> tuple[np.ndarray, ...]:
+    """At each scenario's time ``k dt``: the true tracking error of every agent ``(B, A)``, and
+    the AEM and REM of filter ``f``'s estimates ``(B,)`` (Eqs. 28-29), non-finite values as
+    +-1e12: the env's per-period infos in one compiled pass (the numpy forms above, tested)."""
+    B, A = x.shape[:2]
+    track, aem_est, rem_est = np.empty((B, A)), np.empty(B), np.empty(B)
+    _period_metrics(k, float(dt), x, xf, int(f), track, aem_est, rem_est)
+    return track, aem_est, rem_est

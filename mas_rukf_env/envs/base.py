@@ -650,16 +650,13 @@ class TuningCore:
         """Infos of scenarios ``idx``; ``state`` is their sub-batch (or the whole batch)."""
         st = state if state.batch_size == idx.size else state.take(idx)
         t = st.k * self.cfg.plant.dt
-        x0, _ = M.leader(t)
-        xh = st.xf[:, :, OUT, :2]
-        san = _finite
-        # after a divergence the states may hold inf/nan: the metrics are sanitised, so the
-        # arithmetic must not warn (or raise under np.seterr(all="raise"))
-        with np.errstate(invalid="ignore", over="ignore"):
-            track = san(np.sqrt(((st.x[..., :2] - x0[:, None, :]) ** 2).sum(-1)))
-            aem_est = san(M.aem(xh, x0))
-            rem_est = san(M.rem(xh))
-            rmse0 = san(np.sqrt(((st.x[..., :2] - xh) ** 2).sum(-1))) if out is None else None
+        # after a divergence the states may hold inf/nan: the metrics are sanitised (+-1e12)
+        track, aem_est, rem_est = M.period_metrics(st.k, self.cfg.plant.dt, st.x, st.xf, OUT)
+        rmse0 = None
+        if out is None:
+            with np.errstate(invalid="ignore", over="ignore"):
+                xh = st.xf[:, :, OUT, :2]
+                rmse0 = _finite(np.sqrt(((st.x[..., :2] - xh) ** 2).sum(-1)))
         if out is None:
             rmse = rmse0
             nis = np.zeros_like(rmse)

@@ -42,3 +42,26 @@ def test_trajectory_metrics_closed_form() -> None:
     assert m["aem_true"][0] == np.sqrt(25 + 0 + 1)
     assert m["rem_true"][0] == np.sqrt(25 + 20 + 1)  # |p0-p1|^2 + |p0-p2|^2 + |p1-p2|^2
     assert m["rmse"][0] == np.sqrt(26 / 3) and m["aem"][0] == 0.0
+
+
+def test_period_metrics_are_the_numpy_forms() -> None:
+    """The env's compiled per-period infos against leader/aem/rem/tracking (and sanitised)."""
+    from mas_rukf_env.core.rewards import _finite
+
+    rng = np.random.default_rng(3)
+    B, A = 5, 6
+    k = rng.integers(0, 5000, size=B)
+    x = rng.normal(size=(B, A, 4))
+    xf = rng.normal(size=(B, A, 3, 4))
+    x[1, 2, 0] = np.inf
+    xf[2, 0, 1, 1] = np.nan
+    xf[3, 4, 1, 0] = -np.inf
+    track, aem_est, rem_est = M.period_metrics(k, 0.01, x, xf, 1)
+    x0, _ = M.leader(k * 0.01)
+    with np.errstate(invalid="ignore", over="ignore"):
+        np.testing.assert_allclose(
+            track, _finite(np.linalg.norm(x[..., :2] - x0[:, None], axis=-1)), rtol=1e-13
+        )
+        np.testing.assert_allclose(aem_est, _finite(M.aem(xf[:, :, 1, :2], x0)), rtol=1e-13)
+        np.testing.assert_allclose(rem_est, _finite(M.rem(xf[:, :, 1, :2])), rtol=1e-13)
+    assert track[1, 2] == 1e12 and aem_est[2] == 1e12 and rem_est[3] == 1e12
