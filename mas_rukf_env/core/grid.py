@@ -27,9 +27,7 @@ MOVES = np.array([[1, 0], [-1, 0], [0, -1], [0, 1], [0, 0]], dtype=np.int64)
 def apply_move(cells: np.ndarray, moves: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """Move cells ``(..., 2)`` by actions ``(...)``; a move off the grid stays put."""
     new = cells + MOVES[np.asarray(moves, dtype=np.int64)]
-    new[..., 0] = np.clip(new[..., 0], 0, shape[0] - 1)
-    new[..., 1] = np.clip(new[..., 1], 0, shape[1] - 1)
-    return new
+    return np.minimum(np.maximum(new, 0, out=new), np.array([shape[0] - 1, shape[1] - 1]), out=new)
 
 
 def neighbour_moves(cells: np.ndarray, u: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
