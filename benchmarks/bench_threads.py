@@ -3,10 +3,12 @@
 For each thread count (``numba.set_num_threads``, up to ``NUMBA_NUM_THREADS``): the step time
 of ``gym.make_vec(mas_rukf_env.ENV_ID, num_envs=B, vectorization_mode="vector_entry_point")`` with
 random actions (the median block of ``--steps`` steps), and the median ``sim.step`` time of a
-B-scenario batch (``default/uncertain-dynamics``, the RUKF trio). Every thread count steps its
-own env, and the counts take turns block by block (``--repeats`` rounds), so that a drift of a
-shared machine's speed touches them alike. The envs' last observations are compared across
-thread counts: ``same bits`` must be yes (the same actions give the same bits for any count).
+B-scenario batch (``default/uncertain-dynamics``, the RUKF trio). Each thread count runs in a
+fresh process, as a user runs one env, and the counts take turns (``--rounds``). Two envs
+stepped by turns in one process evict each other's data from the per-core caches: that cost the
+two-thread env 0.2 ms a step here, an artefact of the benchmark. The envs' last observations are
+compared across thread counts: ``same bits`` must be yes (the same actions give the same bits
+for any count).
 
     python benchmarks/bench_threads.py [--threads 1 2] [--batch 64] [--json out.json]
 """
@@ -87,9 +89,34 @@ class _SimStep:
         return statistics.median(times)
 
 
-def run(threads=(1, 2), batch: int = 64, steps: int = 20, repeats: int = 7) -> dict:  # type: ignore[no-untyped-def]
-    """Each thread count has its own env; the counts take turns, block by block (a drift of the
-    machine's speed then touches every count alike), and each figure is the median block."""
+def _worker(threads: int, batch: int, steps: int, blocks: int) -> dict:
+    """One thread count in this process: the median block of the vector env and of sim.step,
+    and a digest of the env's last observations."""
+    import hashlib
+
+    import numba
+
+    numba.set_num_threads(threads)
+    env = _Vector(batch, steps)
+    vec = [env.block() for _ in range(blocks)]
+    assert env.obs is not None
+    digest = hashlib.sha256(np.ascontiguousarray(env.obs).tobytes()).hexdigest()
+    env.env.close()
+    del env  # one batch in memory at a time (a second one's data would crowd the caches)
+    sim_step = _SimStep(batch)
+    sim = [sim_step.block() for _ in range(blocks)]
+    return {"vector_s": statistics.median(vec), "sim_s": statistics.median(sim), "obs_sha256": digest}
+
+
+def run(threads=(1, 2), batch: int = 64, steps: int = 40, repeats: int = 15, rounds: int = 3) -> dict:  # type: ignore[no-untyped-def]
+    """Every (round, thread count) runs in a fresh process, as a user runs one env: ``repeats``
+    blocks of ``steps`` steps, the median block kept. The counts take turns round by round, so
+    that a drift of a shared machine's speed touches them alike; a count's time is the median
+    over rounds, its speed-up the median of its per-round ratios to the first count's."""
+    import json
+    import os
+    import subprocess
+
     import numba
 
     top = numba.config.NUMBA_NUM_THREADS
@@ -99,37 +126,36 @@ def run(threads=(1, 2), batch: int = 64, steps: int = 20, repeats: int = 7) -> d
             print(f"skipping {n} threads: numba has {top} (NUMBA_NUM_THREADS)", file=sys.stderr)
         else:
             counts.append(n)
-    envs, sims = {}, {}
-    for n in counts:
-        numba.set_num_threads(n)
-        envs[n], sims[n] = _Vector(batch, steps), _SimStep(batch)
-    vec_t: dict[int, list[float]] = {n: [] for n in counts}
-    sim_t: dict[int, list[float]] = {n: [] for n in counts}
-    for _ in range(repeats):
+    here = Path(__file__).resolve()
+    res: dict[int, list[dict]] = {n: [] for n in counts}
+    for _ in range(rounds):
         for n in counts:
-            numba.set_num_threads(n)
-            vec_t[n].append(envs[n].block())
-            sim_t[n].append(sims[n].block())
+            cmd = [sys.executable, str(here), "--worker", str(n), "--batch", str(batch)]
+            cmd += ["--steps", str(steps), "--repeats", str(repeats)]
+            env = {**os.environ, "PYTHONPATH": str(here.parents[1])}
+            out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
+            res[n].append(json.loads(out.strip().splitlines()[-1]))
     rows = []
-    ref = envs[counts[0]].obs if counts else None
+    ref = res[counts[0]][-1]["obs_sha256"] if counts else None
     for n in counts:
+        vec = [r["vector_s"] for r in res[n]]
         rows.append(
             {
                 "threads": n,
                 "batch": batch,
-                "vector_step_ms": statistics.median(vec_t[n]) * 1e3,
-                "vector_steps_per_s": 1.0 / statistics.median(vec_t[n]),
-                "sim_step_ms": statistics.median(sim_t[n]) * 1e3,
-                "identical": "yes" if np.array_equal(envs[n].obs, ref) else "NO",
+                "vector_step_ms": statistics.median(vec) * 1e3,
+                "vector_steps_per_s": 1.0 / statistics.median(vec),
+                "sim_step_ms": statistics.median(r["sim_s"] for r in res[n]) * 1e3,
+                "identical": "yes" if all(r["obs_sha256"] == ref for r in res[n]) else "NO",
+                "rounds_ms": [round(v * 1e3, 3) for v in vec],
             }
         )
-        envs[n].env.close()
-    base = rows[0] if rows else None
-    for r in rows:
-        assert base is not None
-        r["speedup"] = base["vector_step_ms"] / r["vector_step_ms"]
-        r["sim_speedup"] = base["sim_step_ms"] / r["sim_step_ms"]
-    return {"machine": machine(), "threads": rows, "steps": steps, "repeats": repeats}
+    if counts:
+        b = res[counts[0]]
+        for row, n in zip(rows, counts):
+            row["speedup"] = statistics.median(x["vector_s"] / y["vector_s"] for x, y in zip(b, res[n]))
+            row["sim_speedup"] = statistics.median(x["sim_s"] / y["sim_s"] for x, y in zip(b, res[n]))
+    return {"machine": machine(), "threads": rows, "steps": steps, "repeats": repeats, "rounds": rounds}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -137,10 +163,17 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--steps", type=int, default=40, help="env steps per timed block")
-    ap.add_argument("--repeats", type=int, default=15, help="rounds of blocks")
+    ap.add_argument("--repeats", type=int, default=15, help="timed blocks per process")
+    ap.add_argument("--rounds", type=int, default=3, help="processes per thread count, taking turns")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
-    out = run(tuple(a.threads), a.batch, a.steps, a.repeats)
+    if a.worker is not None:
+        import json
+
+        print(json.dumps(_worker(a.worker, a.batch, a.steps, a.repeats)))
+        return {}
+    out = run(tuple(a.threads), a.batch, a.steps, a.repeats, a.rounds)
     print(table(out["threads"], COLUMNS))
     write_json(a.json, out)
     return out

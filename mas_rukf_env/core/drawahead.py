@@ -29,6 +29,7 @@ The generators run up to ``K`` periods ahead of the episode, so a checkpoint of 
 
 from __future__ import annotations
 
+import types
 from collections.abc import Sequence
 from typing import Any
 
@@ -67,17 +68,25 @@ def _fill_blocks(todo, used, gp, gm, gd, gl, gq, wz, vz, mu, lu, pint, pflt, mu_
     for j in prange(todo.size):
         b = todo[j]
         c = used[j]
+        # (element loops: an array assignment between views of one array copies through a
+        # temporary, an allocation per period and scenario)
         for k in range(K - c):
-            wz[k, b] = wz[k + c, b]
-            vz[k, b] = vz[k + c, b]
-            if mu_on:
-                mu[k, b] = mu[k + c, b]
-            if lu_on:
-                lu[k, b] = lu[k + c, b]
-            if probe == _PROBE_INT:
-                pint[k, b] = pint[k + c, b]
-            elif probe == _PROBE_UNIFORM:
-                pflt[k, b] = pflt[k + c, b]
+            for t in range(T):
+                for a in range(A):
+                    for d in range(4):
+                        wz[k, b, t, a, d] = wz[k + c, b, t, a, d]
+                    for d in range(2):
+                        vz[k, b, t, a, d] = vz[k + c, b, t, a, d]
+                    if mu_on:
+                        mu[k, b, t, a] = mu[k + c, b, t, a]
+                    if lu_on:
+                        for e in range(A):
+                            lu[k, b, t, a, e] = lu[k + c, b, t, a, e]
+            for a in range(A):
+                if probe == _PROBE_INT:
+                    pint[k, b, a] = pint[k + c, b, a]
+                elif probe == _PROBE_UNIFORM:
+                    pflt[k, b, a] = pflt[k + c, b, a]
         g = gp[b]
         for k in range(K - c, K):
             for t in range(T):
@@ -115,8 +124,18 @@ def _fill_blocks(todo, used, gp, gm, gd, gl, gq, wz, vz, mu, lu, pint, pflt, mu_
                     pflt[k, b, a] = g.random()
 
 
+def _twin(func: Any, name: str) -> Any:
+    """``func`` under another name: numba's cache tells its entries apart by the function's
+    name and signature, not by its options, so a serial and a parallel compilation of one
+    function would load each other's machine code."""
+    twin = types.FunctionType(func.__code__, func.__globals__, name, func.__defaults__, func.__closure__)
+    twin.__qualname__ = name
+    twin.__doc__ = func.__doc__
+    return twin
+
+
 fill_blocks = njit(cache=True, parallel=True)(_fill_blocks)
-fill_blocks_serial = njit(cache=True)(_fill_blocks)
+fill_blocks_serial = njit(cache=True)(_twin(_fill_blocks, "_fill_blocks_serial"))
 """``fill_blocks`` on the calling thread: for batches under ``sim.PARALLEL_MIN_BATCH`` or with
 one numba thread, as the kernel (no thread pool is started: a process that forks stays safe)."""
 

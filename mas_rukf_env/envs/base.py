@@ -335,6 +335,7 @@ class TuningCore:
         # (C, D, 2) log10 scales of every cell; affine maps of cells / log scales onto [-1, 1]
         self._log_table = np.stack(np.meshgrid(self._log_q, self._log_r, indexing="ij"), axis=-1)
         self._cell_affine = _affine(np.zeros(2), np.array([C - 1.0, D - 1.0]))
+        self._cell_tables()
         self._log_affine = _affine(self._lo, self._hi)
 
         if action_mode == "move":
@@ -374,6 +375,18 @@ class TuningCore:
         if "draw_ahead" not in state:
             state = {**state, "draw_ahead": DrawAhead(state["cfg"], state["batch_size"])}
         self.__dict__.update(state)
+        if "_Q_cells" not in state:
+            self._cell_tables()
+
+    def _cell_tables(self) -> None:
+        """``grid.cell_matrices`` of every Q index ``(C, 4, 4)`` and R index ``(D, 2, 2)``."""
+        C, D = self.cfg.grid.shape
+        self._Q_cells, _ = G.cell_matrices(
+            self.cfg.grid, np.stack([np.arange(C), np.zeros(C, dtype=np.int64)], -1)
+        )
+        _, self._R_cells = G.cell_matrices(
+            self.cfg.grid, np.stack([np.zeros(D, dtype=np.int64), np.arange(D)], -1)
+        )
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -403,6 +416,10 @@ class TuningCore:
         """Decision periods per episode: ``cfg.n_periods``, capped by ``max_cycles``."""
         n = self.cfg.n_periods
         return n if self.max_cycles is None else max(1, min(n, int(self.max_cycles)))
+
+    def _cell_matrices(self, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``grid.cell_matrices(cfg.grid, cells)`` from the tables (the same numbers)."""
+        return self._Q_cells[cells[..., 0]], self._R_cells[cells[..., 1]]
 
     def _cell_log(self, cells: np.ndarray) -> np.ndarray:
         return self._log_table[cells[..., 0], cells[..., 1]]
@@ -584,8 +601,8 @@ class TuningCore:
             Qo, Ro = G.scale_matrices(cfg.grid, out_log[..., 0], out_log[..., 1])
             Qp, Rp = G.scale_matrices(cfg.grid, probe_log[..., 0], probe_log[..., 1])
         else:
-            Qo, Ro = G.cell_matrices(cfg.grid, out_cell)
-            Qp, Rp = G.cell_matrices(cfg.grid, probe_cell)
+            Qo, Ro = self._cell_matrices(out_cell)
+            Qp, Rp = self._cell_matrices(probe_cell)
         # in place: the core's state is its own (``state`` is the live one), and a sub-batch is
         # a copy already
         sub = wiring.before_period(cfg, self._state if full else self._state.take(idx), inplace=True)

@@ -339,9 +339,11 @@ class CovarianceTuningVectorEnv(VectorEnv):
 
     @staticmethod
     def _with_masks(infos: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
-        for k in [k for k in infos if not k.startswith("_")]:
-            if f"_{k}" not in infos:
-                infos[f"_{k}"] = mask.copy()
+        keys = [k for k in infos if not k.startswith("_") and f"_{k}" not in infos]
+        # one array, a row per key: every mask is its own memory, made in one call
+        rows = np.broadcast_to(mask, (len(keys), mask.size)).copy()
+        for k, row in zip(keys, rows):
+            infos[f"_{k}"] = row
         return infos
 
     def _vector_infos(self, infos: dict[str, np.ndarray], idx: np.ndarray) -> dict[str, Any]:
