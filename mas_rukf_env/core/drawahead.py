@@ -224,12 +224,13 @@ class DrawAhead:
         self._stale.update(np.asarray(idx).tolist())
 
     def next(
-        self, idx: np.ndarray, streams: Sequence[NoiseStreams | None]
+        self, idx: np.ndarray, streams: Sequence[NoiseStreams | None], whole: bool = False
     ) -> tuple[Draws, np.ndarray | None]:
         """The next period's draws of scenarios ``idx`` (``streams``: the whole batch's, by
         scenario) as ``Draws`` with leading axis ``idx.size``, and the raw probe draws
-        ``(n, A)`` (``None`` when no probe is drawn). Read-only: the arrays may be views of the
-        blocks."""
+        ``(n, A)`` (``None`` when no probe is drawn). ``whole``: ``Draws`` for the whole batch
+        instead, whose rows ``idx`` are these (the other rows are not draws to use: for
+        ``sim.step(..., active=...)``). Read-only: the arrays may be views of the blocks."""
         cur = self.cursor[idx]
         if np.any(cur >= self.periods):
             self._refill(streams)
@@ -237,14 +238,20 @@ class DrawAhead:
         self.cursor[idx] = cur + 1
         n = idx.size
         c = int(cur[0])
-        if n == self.batch_size and bool(np.all(cur == c)) and bool(np.all(idx == np.arange(n))):
+        pr = self.pr[cur, idx] if self.pr is not None else None
+        every = n == self.batch_size and bool(np.all(idx == np.arange(n)))
+        if bool(np.all(cur == c)) and (whole or every):
             pick: Any = c  # the whole batch, in step: the period's slab, no copy
+        elif whole:
+            rows = np.zeros(self.batch_size, dtype=np.int64)
+            rows[idx] = cur
+            pick = (rows, np.arange(self.batch_size))
         else:
             pick = (cur, idx)
+        m = self.batch_size if whole else n
         wz, vz = self.wz[pick], self.vz[pick]
-        mu = self.mu[pick] if self.mu is not None else self._ones[0][:n]
-        lu = self.lu[pick] if self.lu is not None else self._ones[1][:n]
-        pr = self.pr[pick] if self.pr is not None else None
+        mu = self.mu[pick] if self.mu is not None else self._ones[0][:m]
+        lu = self.lu[pick] if self.lu is not None else self._ones[1][:m]
         return Draws(wz, vz, mu, lu), pr
 
     def __getstate__(self) -> dict[str, Any]:

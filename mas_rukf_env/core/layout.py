@@ -58,6 +58,7 @@ __all__ = [
     "ST_BOUND",
     "ST_NONFINITE",
     "ST_OK",
+    "ST_PAUSED",
     "AdaptParams",
     "Draws",
     "EpisodeConst",
@@ -85,8 +86,9 @@ POSITION, RANGE_BEARING, LINEAR = 0, 1, 2
 FM_NOMINAL, FM_TRUE, FM_KINEMATIC = 0, 1, 2
 # fault modes
 FAULT_NONE, FAULT_UNCERTAINTY, FAULT_DELAY, FAULT_PHASE = 0, 1, 2, 3
-# status bits of a scenario
-ST_OK, ST_NONFINITE, ST_BOUND = 0, 1, 2
+# status bits of a scenario (ST_PAUSED: set by sim.step around the kernel for the scenarios a
+# call does not step; the kernel skips any scenario whose status is not ST_OK)
+ST_OK, ST_NONFINITE, ST_BOUND, ST_PAUSED = 0, 1, 2, 4
 # adaptive modes of the output filter (EpisodeConst.adapt): none (the period's Q_out, R_out),
 # the AUKF (windowed covariance matching + fading), Sage-Husa, variational Bayes
 ADAPT_NONE, ADAPT_AUKF, ADAPT_SAGE_HUSA, ADAPT_VB = 0, 1, 2, 3

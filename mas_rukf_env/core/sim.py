@@ -35,6 +35,7 @@ from .layout import (
     Q_FORM_FULL,
     Q_FORM_GAIN,
     Q_FORM_NONE,
+    ST_PAUSED,
     AdaptParams,
     Draws,
     EpisodeConst,
@@ -390,6 +391,17 @@ class PeriodOutput:
         """``(B, A, 3)`` mean innovation NLL per measurement, log det S + nu' S^-1 nu."""
         return self.nis + self.logdet
 
+    def rows(self, index: np.ndarray) -> PeriodOutput:
+        """The scenarios ``index`` (``t`` is per step and stays whole)."""
+        idx = np.asarray(index)
+        return PeriodOutput(
+            **{
+                f.name: v if f.name == "t" or v is None else v[idx]
+                for f in dataclasses.fields(self)
+                for v in (getattr(self, f.name),)
+            }
+        )
+
 
 def _chol(M: np.ndarray) -> np.ndarray:
     """Lower Cholesky factor of a PSD batch, tolerating exact zeros (noise-free components).
@@ -639,6 +651,7 @@ def step(
     record: bool = False,
     draws: Draws | None = None,
     inplace: bool = False,
+    active: np.ndarray | None = None,
 ) -> tuple[SimState, PeriodOutput]:
     """Advance every scenario by one decision period (``cfg.tuning.period`` plant steps).
 
@@ -648,6 +661,10 @@ def step(
     :class:`~mas_rukf_env.core.drawahead.DrawAhead`); by default ``step`` draws them itself.
     ``inplace``: advance ``state`` itself instead of a copy (for a caller that holds the only
     reference to it, as the env does; it saves the copy of the batch's state per period).
+    ``active``: ``(B,)`` bool, step only these scenarios; the others are left as they are (the
+    kernel skips them as it skips diverged ones: their rows of ``choice`` and ``draws`` are not
+    read, their rows of the output are zeros), so a caller stepping part of a batch needs no
+    copy of the rest.
     """
     B, A = state.x.shape[:2]
     if len(streams) != B:
@@ -666,6 +683,11 @@ def step(
     cp = core_params(cfg)
     was = state.status != K.ST_OK
     s = state if inplace else state.evolve()
+    paused = None
+    if active is not None:
+        paused = np.flatnonzero(~np.asarray(active, dtype=bool))
+        held = s.status[paused].copy()
+        s.status[paused] |= ST_PAUSED
     if draws is None:
         wz, vz, mu, lu = _draw(cfg, streams, T, A)
     else:
@@ -702,6 +724,8 @@ def step(
         RUN_PERIOD_PARALLEL(*args, min(B, 4 * threads))
     else:
         RUN_PERIOD(*args, 0, B)
+    if paused is not None:
+        s.status[paused] = held
     div = s.status != K.ST_OK
     ev = _period_events(state, T) if record else {}
     out = PeriodOutput(
@@ -792,10 +816,17 @@ def _c(a: np.ndarray) -> np.ndarray:
     return a if a.flags.c_contiguous and a.dtype == np.float64 else np.ascontiguousarray(a, dtype=np.float64)
 
 
-def sync_filter(state: SimState, dst: int, src: int, inplace: bool = False) -> SimState:
+def sync_filter(
+    state: SimState, dst: int, src: int, inplace: bool = False, rows: np.ndarray | None = None
+) -> SimState:
     """A copy of ``state`` with filter ``dst``'s (x, P) set to filter ``src``'s (Algorithm 1
-    line 20); ``inplace``: ``state`` itself, changed (for a caller that holds the only reference)."""
+    line 20); ``inplace``: ``state`` itself, changed (for a caller that holds the only
+    reference); ``rows``: only these scenarios."""
     out = state if inplace else dataclasses.replace(state, xf=state.xf.copy(), Pf=state.Pf.copy())
-    out.xf[:, :, dst] = state.xf[:, :, src]
-    out.Pf[:, :, dst] = state.Pf[:, :, src]
+    if rows is None:
+        out.xf[:, :, dst] = state.xf[:, :, src]
+        out.Pf[:, :, dst] = state.Pf[:, :, src]
+    else:
+        out.xf[rows, :, dst] = state.xf[rows, :, src]
+        out.Pf[rows, :, dst] = state.Pf[rows, :, src]
     return out

@@ -58,12 +58,16 @@ def probe_moves(cfg: ScenarioConfig, streams: Sequence[NoiseStreams], cells: np.
     return moves_from_draw(cfg, raw, cells)
 
 
-def before_period(cfg: ScenarioConfig, state: sim.SimState, inplace: bool = False) -> sim.SimState:
-    """safe: the grid UKF starts the period from the output filter's posterior (``inplace``:
-    in ``state`` itself, see :func:`~mas_rukf_env.core.sim.sync_filter`)."""
-    return sim.sync_filter(state, PROBE, OUT, inplace) if cfg.tuning.mode == "safe" else state
+def before_period(
+    cfg: ScenarioConfig, state: sim.SimState, inplace: bool = False, rows: np.ndarray | None = None
+) -> sim.SimState:
+    """safe: the grid UKF starts the period from the output filter's posterior (``inplace``,
+    ``rows``: see :func:`~mas_rukf_env.core.sim.sync_filter`)."""
+    return sim.sync_filter(state, PROBE, OUT, inplace, rows) if cfg.tuning.mode == "safe" else state
 
 
-def after_period(cfg: ScenarioConfig, state: sim.SimState, inplace: bool = False) -> sim.SimState:
+def after_period(
+    cfg: ScenarioConfig, state: sim.SimState, inplace: bool = False, rows: np.ndarray | None = None
+) -> sim.SimState:
     """literal: the grid UKF restarts from the nominal UKF (Algorithm 1 line 20)."""
-    return sim.sync_filter(state, PROBE, NOM, inplace) if cfg.tuning.mode == "literal" else state
+    return sim.sync_filter(state, PROBE, NOM, inplace, rows) if cfg.tuning.mode == "literal" else state

@@ -188,6 +188,14 @@ def build_core(
     )
 
 
+def _whole(m: np.ndarray, idx: np.ndarray, B: int) -> np.ndarray:
+    """``m`` (rows ``idx``) as a whole batch's ``(B, ...)``; the other rows are zeros, which the
+    kernel does not read (it skips the scenarios that ``sim.step(..., active=...)`` pauses)."""
+    out = np.zeros((B, *m.shape[1:]))
+    out[idx] = m
+    return out
+
+
 def _is_int(v: Any) -> bool:
     """An integer that is not a bool."""
     return isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_)
@@ -583,7 +591,7 @@ class TuningCore:
         else:
             out_log = self._lo + (a + 1.0) * 0.5 * (self._hi - self._lo)
             out_cell = self._nearest_cell(out_log)
-        draws, raw_probe = self.draw_ahead.next(idx, self.streams)
+        draws, raw_probe = self.draw_ahead.next(idx, self.streams, whole=True)
         # the probe (grid) UKF, wired as simulate(estimator="rukf") does
         if cfg.tuning.mode == "literal":
             probe_cell, probe_log, base = out_cell, out_log, prev
@@ -603,14 +611,17 @@ class TuningCore:
         else:
             Qo, Ro = self._cell_matrices(out_cell)
             Qp, Rp = self._cell_matrices(probe_cell)
-        # in place: the core's state is its own (``state`` is the live one), and a sub-batch is
-        # a copy already
-        sub = wiring.before_period(cfg, self._state if full else self._state.take(idx), inplace=True)
-        streams = [self.streams[b] for b in idx]
-        choice = sim.FilterChoice(Qo, Ro, Qp, Rp)
-        sub, out = sim.step(sub, choice, streams, cfg, record=self.record, draws=draws, inplace=True)  # type: ignore[arg-type]
-        sub = wiring.after_period(cfg, sub, inplace=True)
-        self._state = sub if full else self._state.put(idx, sub, inplace=True)
+        # the whole batch in place (the core's state is its own: ``state`` is the live one);
+        # a sub-batch steps with the other scenarios paused, so nothing else is copied
+        rows, active = (None, None) if full else (idx, np.isin(np.arange(self.batch_size), idx))
+        mats = (Qo, Ro, Qp, Rp) if full else tuple(_whole(m, idx, self.batch_size) for m in (Qo, Ro, Qp, Rp))
+        st = wiring.before_period(cfg, self._state, inplace=True, rows=rows)
+        st, out = sim.step(
+            st, sim.FilterChoice(*mats), self.streams, cfg,  # type: ignore[arg-type]
+            record=self.record, draws=draws, inplace=True, active=active,
+        )  # fmt: skip
+        self._state = wiring.after_period(cfg, st, inplace=True, rows=rows)
+        out = out if full else out.rows(idx)
         self._last_output = out
 
         # rewards
@@ -647,7 +658,7 @@ class TuningCore:
         obs[..., 12:14] = out.logdet[..., [OUT, PROBE]]
         self.frame[idx] = frame = self._clip_obs(obs)
         self.obs[idx] = push_frame(self.obs[idx], frame)
-        infos = self._infos(idx, sub, out, r, adv, base)
+        infos = self._infos(idx, self._state, out, r, adv, base)
         return self.obs[idx].copy(), r, terminated, truncated, infos
 
     @staticmethod
@@ -665,15 +676,15 @@ class TuningCore:
         base: np.ndarray | None = None,
     ) -> dict[str, np.ndarray]:
         """Infos of scenarios ``idx``; ``state`` is their sub-batch (or the whole batch)."""
-        st = state if state.batch_size == idx.size else state.take(idx)
-        t = st.k * self.cfg.plant.dt
+        whole = state.batch_size != idx.size
+        k, x, xf = (state.k[idx], state.x[idx], state.xf[idx]) if whole else (state.k, state.x, state.xf)
+        t = k * self.cfg.plant.dt
         # after a divergence the states may hold inf/nan: the metrics are sanitised (+-1e12)
-        track, aem_est, rem_est = M.period_metrics(st.k, self.cfg.plant.dt, st.x, st.xf, OUT)
+        track, aem_est, rem_est = M.period_metrics(k, self.cfg.plant.dt, x, xf, OUT)
         rmse0 = None
         if out is None:
             with np.errstate(invalid="ignore", over="ignore"):
-                xh = st.xf[:, :, OUT, :2]
-                rmse0 = _finite(np.sqrt(((st.x[..., :2] - xh) ** 2).sum(-1)))
+                rmse0 = _finite(np.sqrt(((x[..., :2] - xf[:, :, OUT, :2]) ** 2).sum(-1)))
         if out is None:
             rmse = rmse0
             nis = np.zeros_like(rmse)

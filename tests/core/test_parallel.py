@@ -88,3 +88,40 @@ def test_any_thread_count_gives_the_same_bits(threads, monkeypatch) -> None:
         threads(n)
         _assert_same(one, _episode(cfg, SEEDS, AUKF, 8))
     assert calls and all(c == min(len(SEEDS), 4 * n) for c in calls[-8:])  # the parallel kernel ran
+
+
+def test_paused_scenarios_are_untouched_and_the_others_step_as_alone(threads) -> None:
+    """``sim.step(..., active=mask)``: the active scenarios get the bits of a step of their
+    sub-batch alone, the paused ones keep every bit of their state (one or more threads)."""
+    cfg = get_scenario("default/uncertain-dynamics", **CFG)
+    B, A = len(SEEDS), cfg.n_agents
+    C, D = cfg.grid.shape
+    active = np.array([s % 3 != 1 for s in SEEDS])
+    idx = np.flatnonzero(active)
+    for n in sorted({1, min(2, MAX_THREADS)}):
+        threads(n)
+        streams = [make_streams(s) for s in SEEDS]
+        state = sim.init(cfg, streams, aukf=AUKF)
+        state.xf[POISONED, 0, OUT, 0] = np.nan
+        rng = np.random.default_rng(1)
+        Qo, Ro = G.cell_matrices(cfg.grid, rng.integers(0, [C, D], size=(B, A, 2)))
+        choice = sim.FilterChoice(Qo, Ro, Qo, Ro)
+        draws = sim._draw(cfg, streams, cfg.tuning.period, A)
+        before = state.copy()
+        whole, out = sim.step(state.copy(), choice, streams, cfg, draws=sim.Draws(*draws), inplace=True, active=active)  # fmt: skip
+        sub_choice = sim.FilterChoice(*(m[idx] for m in (Qo, Ro, Qo, Ro)))
+        sub_draws = sim.Draws(*(d[idx] if d.shape[0] == B else d[: idx.size] for d in draws))
+        alone, out_alone = sim.step(
+            before.take(idx), sub_choice, [streams[b] for b in idx], cfg, draws=sub_draws
+        )
+        for name in STATE_FIELDS:
+            got = getattr(whole, name)
+            np.testing.assert_array_equal(got[idx], getattr(alone, name), err_msg=name, strict=True)
+            np.testing.assert_array_equal(
+                got[~active], getattr(before, name)[~active], err_msg=name, strict=True
+            )
+        for name in ("energy", "nis", "rmse", "steps", "diverged", "newly_diverged", "t_div"):
+            np.testing.assert_array_equal(
+                getattr(out.rows(idx), name), getattr(out_alone, name), err_msg=name
+            )
+        assert not out.newly_diverged[~active].any()

@@ -67,7 +67,7 @@ def test_one_period_blocks_are_sim_step_s_own_draws(monkeypatch: pytest.MonkeyPa
     ref = _run(_core(cfg, 2, 16, monkeypatch), 20)
     core = _core(cfg, 2, 1, monkeypatch)
 
-    def nxt(idx, streams):  # no draws ahead at all: sim.step draws from the streams
+    def nxt(idx, streams, whole=False):  # no draws ahead at all: sim.step draws from the streams
         raws = [wiring.probe_draw(cfg, streams[b].probe, (core.n_agents,)) for b in idx]
         return None, np.stack(raws)
 
