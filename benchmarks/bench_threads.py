@@ -3,7 +3,8 @@
 For each thread count (``numba.set_num_threads``, up to ``NUMBA_NUM_THREADS``): the step time
 of ``gym.make_vec(mas_rukf_env.ENV_ID, num_envs=B, vectorization_mode="vector_entry_point")`` with
 random actions (the median block of ``--steps`` steps), and the median ``sim.step`` time of a
-B-scenario batch (``default/uncertain-dynamics``, the RUKF trio). Each thread count runs in a
+B-scenario batch (``default/uncertain-dynamics``, the RUKF trio), and of ``simulate_many`` over
+8 seeds (the compiled RUKF episode, threads over episodes). Each thread count runs in a
 fresh process, as a user runs one env, and the counts take turns (``--rounds``). Two envs
 stepped by turns in one process evict each other's data from the per-core caches: that cost the
 two-thread env 0.2 ms a step here, an artefact of the benchmark. The envs' last observations are
@@ -35,6 +36,8 @@ COLUMNS = [
     ("speedup", "speed-up", ".2f"),
     ("sim_step_ms", "sim.step ms", ".3f"),
     ("sim_speedup", "sim.step speed-up", ".2f"),
+    ("episodes_ms", "simulate_many 8 ep. ms", ".1f"),
+    ("episodes_speedup", "its speed-up", ".2f"),
     ("identical", "same bits", ""),
 ]
 
@@ -105,7 +108,27 @@ def _worker(threads: int, batch: int, steps: int, blocks: int) -> dict:
     del env  # one batch in memory at a time (a second one's data would crowd the caches)
     sim_step = _SimStep(batch)
     sim = [sim_step.block() for _ in range(blocks)]
-    return {"vector_s": statistics.median(vec), "sim_s": statistics.median(sim), "obs_sha256": digest}
+    del sim_step
+    episodes = _episodes(threads, max(3, blocks // 5))
+    return {
+        "vector_s": statistics.median(vec),
+        "sim_s": statistics.median(sim),
+        "episodes_s": episodes,
+        "obs_sha256": digest,
+    }
+
+
+def _episodes(threads: int, repeats: int) -> float:
+    """The median time of ``simulate_many`` over 8 seeds (``rukf``, 50 s episodes, no records)."""
+    import mas_rukf_env as mre
+
+    mre.simulate_many("default/uncertain-dynamics", "rukf", seeds=range(2), record=False, threads=threads)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        mre.simulate_many("default/uncertain-dynamics", "rukf", seeds=range(8), record=False, threads=threads)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
 
 
 def run(threads=(1, 2), batch: int = 64, steps: int = 40, repeats: int = 15, rounds: int = 3) -> dict:  # type: ignore[no-untyped-def]
@@ -146,6 +169,7 @@ def run(threads=(1, 2), batch: int = 64, steps: int = 40, repeats: int = 15, rou
                 "vector_step_ms": statistics.median(vec) * 1e3,
                 "vector_steps_per_s": 1.0 / statistics.median(vec),
                 "sim_step_ms": statistics.median(r["sim_s"] for r in res[n]) * 1e3,
+                "episodes_ms": statistics.median(r["episodes_s"] for r in res[n]) * 1e3,
                 "identical": "yes" if all(r["obs_sha256"] == ref for r in res[n]) else "NO",
                 "rounds_ms": [round(v * 1e3, 3) for v in vec],
             }
@@ -155,6 +179,9 @@ def run(threads=(1, 2), batch: int = 64, steps: int = 40, repeats: int = 15, rou
         for row, n in zip(rows, counts):
             row["speedup"] = statistics.median(x["vector_s"] / y["vector_s"] for x, y in zip(b, res[n]))
             row["sim_speedup"] = statistics.median(x["sim_s"] / y["sim_s"] for x, y in zip(b, res[n]))
+            row["episodes_speedup"] = statistics.median(
+                x["episodes_s"] / y["episodes_s"] for x, y in zip(b, res[n])
+            )
     return {"machine": machine(), "threads": rows, "steps": steps, "repeats": repeats, "rounds": rounds}
 
 

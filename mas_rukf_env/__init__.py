@@ -41,7 +41,7 @@ from .core._jit import cache_info
 from .envs.parallel import env, parallel_env, raw_env
 from .errors import UnknownArgumentError
 from .scenarios import get_scenario, list_scenarios, register_scenario
-from .simulate import SimResult, simulate
+from .simulate import SimResult, simulate, simulate_many
 
 _source_tree.install(_Path(__file__).resolve().parent)  # mas_rukf_env.agents/.train in a checkout
 
@@ -79,4 +79,5 @@ __all__ = [
     "raw_env",
     "register_scenario",
     "simulate",
+    "simulate_many",
 ]

@@ -16,6 +16,10 @@ The built-in estimators run as one compiled call per episode (:mod:`mas_rukf_env
 which is :func:`_simulate_stepwise` (one :func:`mas_rukf_env.core.sim.step` per decision period)
 without the Python between periods; tests hold the two equal bit for bit. A policy runs through
 the PettingZoo environment, one ``sim.step`` per period.
+
+:func:`simulate_many` runs the episodes of several seeds on numba's thread count: the compiled
+episode releases the GIL, so the episodes run side by side in threads, each the same bits as
+``simulate`` alone.
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ from .core.rng import make_streams
 from .results import SimResult, _result
 from .scenarios import get_scenario
 
-__all__ = ["SimResult", "fixed_cell", "parse_estimator", "simulate"]
+__all__ = ["SimResult", "fixed_cell", "parse_estimator", "simulate", "simulate_many"]
 
 
 def fixed_cell(name: str, arg: str = "estimator") -> tuple[int, int] | None:
@@ -98,6 +102,43 @@ def simulate(
         # the compiled episode draws its probe moves up front; this probe depends on the cell
         return _simulate_stepwise(cfg, estimator, seed, record, q_table)
     return _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table)
+
+
+def simulate_many(
+    cfg: ScenarioConfig | str,
+    estimator: Any = "rukf",
+    seeds: Any = (0,),
+    record: bool = True,
+    q_table: np.ndarray | None = None,
+    threads: int | None = None,
+) -> list[SimResult]:
+    """``[simulate(cfg, estimator, seed=s, record=record, q_table=q_table) for s in seeds]``,
+    the episodes spread over ``threads`` threads (default numba's thread count:
+    ``NUMBA_NUM_THREADS``, ``numba.set_num_threads``). The compiled episode of a built-in
+    estimator releases the GIL, so episodes run side by side; each result is the same bits as
+    ``simulate``'s alone (tested), in the order of ``seeds``. A policy object, and the stepwise
+    ``random-neighbour`` RUKF, run one after the other: they step in Python."""
+    import numba
+
+    if isinstance(cfg, str):
+        cfg = get_scenario(cfg)
+    seeds = [int(s) for s in seeds]
+    n = numba.get_num_threads() if threads is None else int(threads)
+    if n < 1:
+        raise ValueError(f"threads={threads!r}: must be >= 1")
+    compiled = isinstance(estimator, str) and not (
+        parse_estimator(estimator, cfg)[0] == "rukf" and cfg.tuning.probe == "random-neighbour"
+    )
+
+    def one(seed: int) -> SimResult:
+        return simulate(cfg, estimator, seed=seed, record=record, q_table=q_table)
+
+    if n == 1 or not compiled or len(seeds) < 2:
+        return [one(s) for s in seeds]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=min(n, len(seeds)), thread_name_prefix="mas-rukf-sim") as pool:
+        return list(pool.map(one, seeds))
 
 
 def _start(cfg: ScenarioConfig, kind: str, seed: int, q_table: np.ndarray | None):

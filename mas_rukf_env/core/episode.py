@@ -128,7 +128,7 @@ def _copy_filter(xf, Pf, dst, src):  # type: ignore[no-untyped-def]
                 Pf[0, i, dst, q, r] = Pf[0, i, src, q, r]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run_episode(
     n_periods: int,
     T: int,

@@ -125,3 +125,65 @@ def test_paused_scenarios_are_untouched_and_the_others_step_as_alone(threads) ->
                 getattr(out.rows(idx), name), getattr(out_alone, name), err_msg=name
             )
         assert not out.newly_diverged[~active].any()
+
+
+@pytest.mark.parametrize("estimator", ["rukf", "fixed:1,2", "aukf"])
+def test_simulate_many_is_simulate_per_seed(estimator: str) -> None:
+    """``simulate_many`` on two threads: every result the same bits as ``simulate`` alone, in
+    the order of the seeds (the wall time aside)."""
+    import mas_rukf_env as mre
+
+    cfg = get_scenario("default/uncertain-dynamics", plant__horizon=2.0, **CFG)
+    seeds = [5, 0, 3]
+    many = mre.simulate_many(cfg, estimator, seeds=seeds, threads=2)
+    for seed, got in zip(seeds, many, strict=True):
+        want = mre.simulate(cfg, estimator, seed=seed)
+        for f in dataclasses.fields(want):
+            if f.name in ("wall_time", "extra"):
+                continue
+            a, b = getattr(got, f.name), getattr(want, f.name)
+            if isinstance(b, np.ndarray):
+                np.testing.assert_array_equal(a, b, err_msg=f.name, strict=True)
+            else:
+                assert a == b or (a != a and b != b), f.name
+    with pytest.raises(ValueError, match="threads"):
+        mre.simulate_many(cfg, "rukf", seeds=[0, 1], threads=0)
+
+
+def test_simulate_many_runs_episodes_side_by_side() -> None:
+    """The compiled episode releases the GIL: two threads overlap in time (each episode's
+    compiled loop is timed in its own thread, and the spans intersect)."""
+    import threading
+    import time
+
+    import mas_rukf_env as mre
+    from mas_rukf_env.core import episode as EP
+
+    cfg = get_scenario("default/uncertain-dynamics", plant__horizon=5.0)
+    mre.simulate(cfg, "rukf", seed=0)  # compiled
+    spans: list[tuple[float, float]] = []
+    real = EP.run_episode
+
+    def timed(*args):  # type: ignore[no-untyped-def]
+        t0 = time.perf_counter()
+        out = real(*args)
+        spans.append((t0, time.perf_counter()))
+        return out
+
+    EP.run_episode = timed
+    try:
+        barrier = threading.Barrier(2)
+
+        def go(seed: int) -> None:
+            barrier.wait()
+            mre.simulate(cfg, "rukf", seed=seed)
+
+        ts = [threading.Thread(target=go, args=(s,)) for s in (1, 2)]
+        for t in ts:
+            t.start()
+        for t in ts:
+            t.join()
+    finally:
+        EP.run_episode = real
+    (a0, a1), (b0, b1) = spans
+    assert max(a0, b0) < min(a1, b1), spans
