@@ -3,7 +3,9 @@
 Each case runs in a new interpreter with ``MAS_RUKF_CACHE_DIR`` pointing at a temporary folder
 (empty for the cold start, filled by it for the warm start) and times: ``import mas_rukf_env``,
 the first ``simulate(default/uncertain-dynamics, rukf)`` (compiles or loads the kernel and the
-compiled episode), a first ``sim.step`` (the kernel's Python entry) and a second episode.
+compiled episode), a first ``sim.step`` (the kernel's Python entry), a second episode and a
+first PettingZoo env step. A third process starts cold with an env step (an RL user who never
+calls ``simulate``: the compiled episode is not compiled).
 
     python benchmarks/bench_startup.py [--json out.json]
 """
@@ -40,15 +42,33 @@ sim.step(s, sim.FilterChoice(Q, R, Q, R), streams, cfg)
 t3 = time.perf_counter()
 mre.simulate("default/uncertain-dynamics", "rukf", seed=1, record=False)
 t4 = time.perf_counter()
+env = mre.parallel_env()
+env.reset(seed=0)
+env.step({a: 4 for a in env.agents})
+t5 = time.perf_counter()
 print(json.dumps({"import_s": t1 - t0, "first_episode_s": t2 - t1, "first_step_s": t3 - t2,
-                  "second_episode_s": t4 - t3}))
+                  "second_episode_s": t4 - t3, "first_env_step_s": t5 - t4}))
+"""
+
+# an RL user's first process: an env step before any simulate (the per-period kernel and the
+# env's helpers compile; the compiled episode does not)
+ENV_SNIPPET = r"""
+import json, time
+t0 = time.perf_counter()
+import mas_rukf_env as mre
+t1 = time.perf_counter()
+env = mre.parallel_env()
+env.reset(seed=0)
+env.step({a: 4 for a in env.agents})
+t2 = time.perf_counter()
+print(json.dumps({"import_s": t1 - t0, "first_env_step_s": t2 - t1}))
 """
 
 
-def _start(cache_dir: str) -> dict:
+def _start(cache_dir: str, snippet: str = SNIPPET) -> dict:
     env = dict(os.environ, MAS_RUKF_CACHE_DIR=cache_dir, NUMBA_CACHE_DIR=cache_dir, NUMBA_NUM_THREADS="1")
     out = subprocess.run(
-        [sys.executable, "-c", SNIPPET], capture_output=True, text=True, env=env, check=True, cwd=ROOT
+        [sys.executable, "-c", snippet], capture_output=True, text=True, env=env, check=True, cwd=ROOT
     )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -57,7 +77,13 @@ def run() -> dict:
     with tempfile.TemporaryDirectory() as d:
         cold = _start(d)
         warm = _start(d)
-    rows = [{"start": "cold (empty cache)", **cold}, {"start": "warm (cache hit)", **warm}]
+    with tempfile.TemporaryDirectory() as d:
+        env_first = _start(d, ENV_SNIPPET)
+    rows = [
+        {"start": "cold (empty cache)", **cold},
+        {"start": "warm (cache hit)", **warm},
+        {"start": "cold, env step first", **env_first},
+    ]
     return {"machine": machine(), "startup": rows}
 
 
@@ -75,6 +101,7 @@ def main(argv: list[str] | None = None) -> dict:
                 ("first_episode_s", "1st episode s", ".2f"),
                 ("first_step_s", "1st sim.step s", ".3f"),
                 ("second_episode_s", "2nd episode s", ".3f"),
+                ("first_env_step_s", "1st env step s", ".3f"),
             ],
         )
     )

@@ -100,10 +100,11 @@ def timed(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict:
 
 
 def table(rows: Sequence[dict], columns: Sequence[tuple[str, str, str]]) -> str:
-    """A fixed-width text table; ``columns`` are (key, header, format)."""
+    """A fixed-width text table; ``columns`` are (key, header, format); a missing key is "-"."""
     heads = [h for _, h, _ in columns]
     cells = [
-        [format(r[k], f) if isinstance(r[k], int | float) else str(r[k]) for k, _, f in columns] for r in rows
+        [format(r[k], f) if isinstance(r.get(k), int | float) else str(r.get(k, "-")) for k, _, f in columns]
+        for r in rows
     ]
     widths = [max(len(h), *(len(c[j]) for c in cells)) if cells else len(h) for j, h in enumerate(heads)]
     lines = ["  ".join(h.rjust(w) for h, w in zip(heads, widths)), "  ".join("-" * w for w in widths)]

@@ -37,7 +37,7 @@ from gymnasium import spaces
 from ..config import ScenarioConfig, as_array
 from ..core import grid as G
 from ..core import metrics as M
-from ..core import sim, wiring
+from ..core import observe, sim, wiring
 from ..core.drawahead import DrawAhead
 from ..core.kernel import NOM, OUT, PROBE
 from ..core.rewards import (
@@ -579,7 +579,6 @@ class TuningCore:
         a = self.check_actions(actions, idx.size)
         cfg = self.cfg
         shape = self.grid_shape
-        A = self.n_agents
         prev = self.cells[idx]
         # the output filter's covariances for the coming period
         if self.action_mode == "move":
@@ -645,18 +644,14 @@ class TuningCore:
         self.last_reward[idx] = r
         self.last_nis[idx] = out.nis
 
-        # observations
-        obs = np.empty((idx.size, A, OBS_DIM))
-        obs[..., 0:2] = self._normalised_point(out_cell, out_log)
-        obs[..., 2:4] = self._normalised_point(probe_cell, probe_log)
+        # observations (the log10 stays numpy's, the rest is one compiled pass)
         nm = np.maximum(out.n_meas, 1.0)[..., None]
-        obs[..., 4:7] = np.log10(out.energy[..., _EORDER] / nm + _TINY)
-        obs[..., 7:9] = out.nis[..., [OUT, PROBE]]
-        obs[..., 9] = r
-        obs[..., 10] = (self.periods[idx] / self.episode_length)[:, None]
-        obs[..., 11] = np.where(out.steps[:, None] > 0, out.n_meas / np.maximum(out.steps, 1)[:, None], 1.0)
-        obs[..., 12:14] = out.logdet[..., [OUT, PROBE]]
-        self.frame[idx] = frame = self._clip_obs(obs)
+        log_energy = np.log10(out.energy[..., _EORDER] / nm + _TINY)
+        self.frame[idx] = frame = observe.frame(
+            self._normalised_point(out_cell, out_log), self._normalised_point(probe_cell, probe_log),
+            log_energy, out.nis, r, self.periods[idx] / self.episode_length, out.n_meas, out.steps,
+            out.logdet, _OBS_LOW64, _OBS_HIGH64,
+        )  # fmt: skip
         self.obs[idx] = push_frame(self.obs[idx], frame)
         infos = self._infos(idx, self._state, out, r, adv, base)
         return self.obs[idx].copy(), r, terminated, truncated, infos

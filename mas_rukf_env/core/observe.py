@@ -1,0 +1,79 @@
+"""The env's observation frame of a period in one compiled pass (``TuningCore.step``).
+
+Feature order (``OBS_DIM`` = 14, ``mas_rukf_env.envs.base``): the output filter's cell (or log
+scales) mapped to [-1, 1] (2), the probe's (2), log10 mean innovation energy of the output,
+probe and nominal filters (3), mean NIS of the output and probe filters (2), the period's reward
+(1), the episode's elapsed fraction (1), measurements received per step (1, or 1 for a period
+without steps), mean log det S of the output and probe filters (2). Non-finite values become
++-1e12 before the clip to ``[low, high]``, and the frame is float32: the numpy form it replaced
+(kept in the tests) gives the same bits.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._jit import njit
+from .layout import OUT, PROBE
+
+__all__ = ["frame"]
+
+_BIG = 1e12
+
+
+@njit(cache=True, error_model="numpy")
+def _frame(p_out, p_probe, log_energy, nis, r, frac, n_meas, steps, logdet, lo, hi, out):  # type: ignore[no-untyped-def]
+    n, A = r.shape
+    v = np.empty(14)
+    for b in range(n):
+        for a in range(A):
+            v[0] = p_out[b, a, 0]
+            v[1] = p_out[b, a, 1]
+            v[2] = p_probe[b, a, 0]
+            v[3] = p_probe[b, a, 1]
+            v[4] = log_energy[b, a, 0]
+            v[5] = log_energy[b, a, 1]
+            v[6] = log_energy[b, a, 2]
+            v[7] = nis[b, a, OUT]
+            v[8] = nis[b, a, PROBE]
+            v[9] = r[b, a]
+            v[10] = frac[b]
+            v[11] = n_meas[b, a] / max(steps[b], 1) if steps[b] > 0 else 1.0
+            v[12] = logdet[b, a, OUT]
+            v[13] = logdet[b, a, PROBE]
+            for d in range(14):
+                x = v[d]
+                if math.isnan(x):
+                    x = _BIG
+                elif math.isinf(x):
+                    x = _BIG if x > 0 else -_BIG
+                x = max(x, lo[d])
+                x = min(x, hi[d])
+                out[b, a, d] = np.float32(x)
+
+
+def frame(
+    p_out: np.ndarray,
+    p_probe: np.ndarray,
+    log_energy: np.ndarray,
+    nis: np.ndarray,
+    r: np.ndarray,
+    frac: np.ndarray,
+    n_meas: np.ndarray,
+    steps: np.ndarray,
+    logdet: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+) -> np.ndarray:
+    """The ``(n, A, 14)`` float32 frame (see module docstring); ``log_energy (n, A, 3)`` in the
+    order output, probe, nominal; ``frac (n,)``; ``lo``, ``hi`` ``(14,)`` float64."""
+    n, A = r.shape
+    out = np.empty((n, A, 14), dtype=np.float32)
+    _frame(
+        np.ascontiguousarray(p_out, dtype=np.float64), np.ascontiguousarray(p_probe, dtype=np.float64),
+        log_energy, nis, np.ascontiguousarray(r, dtype=np.float64), np.ascontiguousarray(frac, dtype=np.float64),
+        n_meas, np.ascontiguousarray(steps, dtype=np.int64), logdet, lo, hi, out,
+    )  # fmt: skip
+    return out
