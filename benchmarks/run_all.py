@@ -44,7 +44,7 @@ def _md_table(rows: list[dict], cols: list[tuple[str, str, str]]) -> str:
     body = [
         "| "
         + " | ".join(
-            format(r[k], f) if f and isinstance(r[k], int | float) else str(r[k]) for k, _, f in cols
+            format(r[k], f) if f and isinstance(r.get(k), int | float) else str(r.get(k, "-")) for k, _, f in cols
         )
         + " |"
         for r in rows
@@ -151,7 +151,7 @@ def render(res: dict, elapsed: dict[str, float]) -> str:
             "## Start-up (`bench_startup.py`)",
             "",
             "A fresh interpreter each; cold = empty `MAS_RUKF_CACHE_DIR` (everything compiles), warm = the",
-            "cache the cold start wrote.",
+            "cache the cold start wrote; the third row is a cold process whose first call is an env step.",
             "",
             _md_table(
                 res["startup"]["startup"],
@@ -161,6 +161,7 @@ def render(res: dict, elapsed: dict[str, float]) -> str:
                     ("first_episode_s", "first RUKF episode s", ".2f"),
                     ("first_step_s", "first sim.step s", ".3f"),
                     ("second_episode_s", "second episode s", ".3f"),
+                    ("first_env_step_s", "first env step s", ".3f"),
                 ],
             ),
             "",
@@ -190,9 +191,12 @@ def render(res: dict, elapsed: dict[str, float]) -> str:
             "",
             "The one section with more than one numba thread (`numba.set_num_threads`): a",
             '`gym.make_vec(..., vectorization_mode="vector_entry_point")` step of B scenarios with',
-            "random actions, and the `sim.step` inside it (`default/uncertain-dynamics`, RUKF trio). The",
-            "env step adds its serial Python work (draws per scenario, probe moves, observations) to the",
-            "parallel kernel. `same bits`: the final observations equal those of the first thread count.",
+            "random actions, a `sim.step` of B scenarios (`default/uncertain-dynamics`, RUKF trio) and",
+            "`simulate_many` over 8 RUKF episodes. Each thread count runs in fresh processes, the counts",
+            "taking turns round by round; a time is the median over rounds of each process's median",
+            "block, a speed-up the median of the per-round ratios. The env step adds its serial Python",
+            "work (rewards, observations, infos) to the parallel kernel and the parallel refill of its",
+            "draws. `same bits`: the final observations equal those of the first thread count.",
             "",
             _md_table(res["threads"]["threads"], THREAD_COLUMNS),
             "",
