@@ -233,7 +233,8 @@ class SimState:
         Qa, Ra, win, wcount, fade, ig: the adaptive output filter's state (AUKF, Sage-Husa, VB;
             :class:`~mas_rukf_env.core.layout.KernelState`).
         adapt: ``(B,)`` the output filter's adaptive mode (``layout.ADAPT_*``; 0: none).
-        status: ``(B,)`` 0 = running, else divergence bits (1 non-finite, 2 bound).
+        status: ``(B,)`` 0 = running, else divergence bits (1 non-finite, 2 bound; 4 = paused,
+            set only inside ``step(..., active=...)``).
         t_div: ``(B,)`` divergence time (s), ``nan`` while running.
         resets: ``(B, A, 3)`` how often a side filter was restarted after breaking.
         Q_true, R_true: ``(B, 4, 4)``, ``(B, 2, 2)`` this episode's true noise.
