@@ -44,7 +44,8 @@ def _md_table(rows: list[dict], cols: list[tuple[str, str, str]]) -> str:
     body = [
         "| "
         + " | ".join(
-            format(r[k], f) if f and isinstance(r.get(k), int | float) else str(r.get(k, "-")) for k, _, f in cols
+            format(r[k], f) if f and isinstance(r.get(k), int | float) else str(r.get(k, "-"))
+            for k, _, f in cols
         )
         + " |"
         for r in rows
