@@ -195,3 +195,32 @@ def test_numba_s_fill_is_numpy_s(case: str, parallel: bool, monkeypatch: pytest.
             np.testing.assert_array_equal(got[:, b], want, err_msg=f"{name} topped-up block of {b}")
         for n in drawahead._STREAMS:
             assert getattr(sa[b], n).bit_generator.state == getattr(sb[b], n).bit_generator.state, (b, n)
+
+
+@pytest.mark.parametrize("case", ["default", "dropouts"])
+def test_sub_batch_steps_are_each_scenario_alone(case: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Stepping scenarios of a batch in changing subsets (so their blocks fall out of step, and
+    the others are paused) gives each scenario the episode it has alone in a batch of one."""
+    cfg = _cfg(case)
+    B = 3
+    core = _core(cfg, B, 16, monkeypatch)
+    core.reset(seeds=[20, 21, 22])
+    alone = [_core(cfg, 1, 16, monkeypatch) for _ in range(B)]
+    for b, c in enumerate(alone):
+        c.reset(seeds=[20 + b])
+    rng = np.random.default_rng(4)
+    subsets = [[0, 1, 2], [0, 2], [1], [0, 1, 2], [2], [0, 1], [0, 1, 2], [1, 2]]
+    for step in range(12):
+        idx = np.array(subsets[step % len(subsets)])
+        idx = idx[core.ready[idx]]
+        if idx.size == 0:
+            break
+        act = rng.integers(0, 5, size=(idx.size, core.n_agents))
+        obs, r, te, tr, infos = core.step(act, None if idx.size == B else idx)
+        for k, b in enumerate(idx):
+            o1, r1, te1, tr1, i1 = alone[b].step(act[k : k + 1])
+            np.testing.assert_array_equal(obs[k], o1[0], err_msg=f"step {step} scenario {b}")
+            np.testing.assert_array_equal(r[k], r1[0])
+            np.testing.assert_array_equal(infos["probe_move"][k], i1["probe_move"][0])
+    for b in range(B):
+        np.testing.assert_array_equal(core.state.x[b], alone[b].state.x[0])
