@@ -559,9 +559,10 @@ class TuningCore:
 
     # ------------------------------------------------------------------ step
     def step(
-        self, actions: Any, index: np.ndarray | Sequence[int] | None = None
+        self, actions: Any, index: np.ndarray | Sequence[int] | None = None, with_infos: bool = True
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-        """One decision period for scenarios ``index`` (default all) with ``actions``.
+        """One decision period for scenarios ``index`` (default all) with ``actions``
+        (``with_infos=False``: the infos are ``{}``, for an adapter that does not pass them on).
 
         ``actions``: ``(n, A)`` integers or ``(n, A, 2)`` reals (see :meth:`check_actions`).
         Returns ``obs (n, A, k * D)`` float32, ``rewards (n, A)`` float64, ``terminated (n,)``,
@@ -653,7 +654,7 @@ class TuningCore:
             out.logdet, _OBS_LOW64, _OBS_HIGH64,
         )  # fmt: skip
         self.obs[idx] = push_frame(self.obs[idx], frame)
-        infos = self._infos(idx, self._state, out, r, adv, base)
+        infos = self._infos(idx, self._state, out, r, adv, base) if with_infos else {}
         return self.obs[idx].copy(), r, terminated, truncated, infos
 
     @staticmethod

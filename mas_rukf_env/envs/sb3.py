@@ -133,7 +133,8 @@ class SB3ParameterSharingVecEnv(VecEnv):
         if acts.shape not in ok:
             raise ValueError(f"actions: expected shape {ok[0]}, got {acts.shape}")
         acts = acts.reshape(N, A, 2) if self._continuous else acts.reshape(N, A)
-        obs, rewards, term, trunc, infos = self.venv.step_agents(acts)
+        # only the final observations are passed on: the per-period infos are not built
+        obs, rewards, term, trunc, infos = self.venv.step_agents(acts, with_infos=False)
         done = np.repeat(term | trunc, A)
         out_infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         if done.any():

@@ -254,11 +254,13 @@ class CovarianceTuningVectorEnv(VectorEnv):
 
     # ------------------------------------------------------------------ step
     def step_agents(
-        self, actions: Any
+        self, actions: Any, with_infos: bool = True
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """:meth:`step` with per-agent results: ``obs (N, A, k * 14)``, ``rewards (N, A)``, flags ``(N,)``.
 
         With ``SAME_STEP`` autoreset, ``infos["final_obs"]`` is ``(N, A, k * 14)`` (zeros where not final).
+        ``with_infos=False`` (the SB3 adapter, which passes on only the final observations):
+        ``infos`` holds ``final_obs`` (and its mask) alone, and the per-period infos are not built.
         """
         core = self.core
         N, A = self.num_envs, self.n_agents
@@ -287,12 +289,14 @@ class CovarianceTuningVectorEnv(VectorEnv):
             _, rinfo = core.reset(reset_idx)
             parts.append((reset_idx, rinfo))
         if step_idx.size:
-            _, r, te, tr, sinfo = core.step(full[step_idx], None if step_idx.size == N else step_idx)
+            _, r, te, tr, sinfo = core.step(
+                full[step_idx], None if step_idx.size == N else step_idx, with_infos=with_infos
+            )
             rewards[step_idx] = r
             term[step_idx] = te
             trunc[step_idx] = tr
             parts.append((step_idx, sinfo))
-        infos: dict[str, Any] = self._merge(parts)
+        infos: dict[str, Any] = self._merge(parts) if with_infos else {}
         done = term | trunc
         if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
             didx = np.flatnonzero(done)
@@ -300,14 +304,16 @@ class CovarianceTuningVectorEnv(VectorEnv):
             final_obs[didx] = core.obs[didx]
             final_info = {k: v.copy() for k, v in infos.items()}
             _, rinfo = core.reset(didx)
-            for k, v in rinfo.items():
-                infos[k][didx] = v
+            if with_infos:
+                for k, v in rinfo.items():
+                    infos[k][didx] = v
+                infos["final_info"] = self._with_masks(final_info, done)
+                infos["_final_info"] = done.copy()
             infos["final_obs"] = final_obs
-            infos["final_info"] = self._with_masks(final_info, done)
             infos["_final_obs"] = done.copy()
-            infos["_final_info"] = done.copy()
         self._autoreset = done if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(N, dtype=bool)
-        infos = self._with_masks(infos, np.ones(N, dtype=bool))
+        if with_infos:
+            infos = self._with_masks(infos, np.ones(N, dtype=bool))
         return core.obs.copy(), rewards, term, trunc, infos
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:

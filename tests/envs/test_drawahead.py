@@ -221,6 +221,7 @@ def test_sub_batch_steps_are_each_scenario_alone(case: str, monkeypatch: pytest.
             o1, r1, te1, tr1, i1 = alone[b].step(act[k : k + 1])
             np.testing.assert_array_equal(obs[k], o1[0], err_msg=f"step {step} scenario {b}")
             np.testing.assert_array_equal(r[k], r1[0])
+            assert (te[k], tr[k]) == (te1[0], tr1[0])
             np.testing.assert_array_equal(infos["probe_move"][k], i1["probe_move"][0])
     for b in range(B):
         np.testing.assert_array_equal(core.state.x[b], alone[b].state.x[0])
