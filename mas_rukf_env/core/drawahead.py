@@ -33,7 +33,6 @@ import types
 from collections.abc import Sequence
 from typing import Any
 
-import numba
 import numpy as np
 from numba import prange
 from numba.typed import List
@@ -57,6 +56,27 @@ _STREAMS = ("process", "measurement", "meas_dropout", "link_dropout", "probe")
 _PROBE_NONE, _PROBE_INT, _PROBE_UNIFORM = 0, 1, 2
 
 
+@njit(cache=True)
+def _shift(arr, b, c):  # type: ignore[no-untyped-def]
+    """Periods ``c..K-1`` of scenario ``b``'s block to ``0..K-c-1`` (element loops: an array
+    assignment between views of one array copies through a temporary)."""
+    for k in range(arr.shape[0] - c):
+        dst = arr[k, b].reshape(-1)
+        src = arr[k + c, b].reshape(-1)
+        for i in range(dst.size):
+            dst[i] = src[i]
+
+
+@njit(cache=True)
+def _draw(g, arr, b, k0, normal):  # type: ignore[no-untyped-def]
+    """Periods ``k0..K-1`` of scenario ``b``'s block from ``g``, in C order: standard normals
+    (``normal``) or uniforms."""
+    for k in range(k0, arr.shape[0]):
+        flat = arr[k, b].reshape(-1)
+        for i in range(flat.size):
+            flat[i] = g.standard_normal() if normal else g.random()
+
+
 def _fill_blocks(todo, used, gp, gm, gd, gl, gq, wz, vz, mu, lu, pint, pflt, mu_on, lu_on, probe):  # type: ignore[no-untyped-def]
     """Top up the blocks of scenarios ``todo`` over numba's threads: scenario ``b = todo[j]``
     has used the first ``c = used[j]`` periods of its ``(K, B, ...)`` block column ``b``; the
@@ -64,64 +84,29 @@ def _fill_blocks(todo, used, gp, gm, gd, gl, gq, wz, vz, mu, lu, pint, pflt, mu_
     (process), ``gm[b]`` (measurement), ``gd[b]``, ``gl[b]`` (dropouts) and ``gq[b]`` (probe).
     numba's generators run numpy's algorithms on the same bit generators: the numbers, and the
     generators' states after, are those of numpy's bulk draws (tested equal)."""
-    K, _, T, A, _ = wz.shape
+    K, A = wz.shape[0], wz.shape[3]
     for j in prange(todo.size):
         b = todo[j]
         c = used[j]
-        # (element loops: an array assignment between views of one array copies through a
-        # temporary, an allocation per period and scenario)
-        for k in range(K - c):
-            for t in range(T):
-                for a in range(A):
-                    for d in range(4):
-                        wz[k, b, t, a, d] = wz[k + c, b, t, a, d]
-                    for d in range(2):
-                        vz[k, b, t, a, d] = vz[k + c, b, t, a, d]
-                    if mu_on:
-                        mu[k, b, t, a] = mu[k + c, b, t, a]
-                    if lu_on:
-                        for e in range(A):
-                            lu[k, b, t, a, e] = lu[k + c, b, t, a, e]
-            for a in range(A):
-                if probe == _PROBE_INT:
-                    pint[k, b, a] = pint[k + c, b, a]
-                elif probe == _PROBE_UNIFORM:
-                    pflt[k, b, a] = pflt[k + c, b, a]
-        g = gp[b]
-        for k in range(K - c, K):
-            for t in range(T):
-                for a in range(A):
-                    for d in range(4):
-                        wz[k, b, t, a, d] = g.standard_normal()
-        g = gm[b]
-        for k in range(K - c, K):
-            for t in range(T):
-                for a in range(A):
-                    for d in range(2):
-                        vz[k, b, t, a, d] = g.standard_normal()
+        _shift(wz, b, c)
+        _draw(gp[b], wz, b, K - c, True)
+        _shift(vz, b, c)
+        _draw(gm[b], vz, b, K - c, True)
         if mu_on:
-            g = gd[b]
-            for k in range(K - c, K):
-                for t in range(T):
-                    for a in range(A):
-                        mu[k, b, t, a] = g.random()
+            _shift(mu, b, c)
+            _draw(gd[b], mu, b, K - c, False)
         if lu_on:
-            g = gl[b]
-            for k in range(K - c, K):
-                for t in range(T):
-                    for a in range(A):
-                        for e in range(A):
-                            lu[k, b, t, a, e] = g.random()
+            _shift(lu, b, c)
+            _draw(gl[b], lu, b, K - c, False)
         if probe == _PROBE_INT:
+            _shift(pint, b, c)
             vals = gq[b].integers(0, 5, c * A)
             for k in range(c):
                 for a in range(A):
                     pint[K - c + k, b, a] = vals[k * A + a]
         elif probe == _PROBE_UNIFORM:
-            g = gq[b]
-            for k in range(K - c, K):
-                for a in range(A):
-                    pflt[k, b, a] = g.random()
+            _shift(pflt, b, c)
+            _draw(gq[b], pflt, b, K - c, False)
 
 
 def _twin(func: Any, name: str) -> Any:
@@ -208,8 +193,7 @@ class DrawAhead:
         gens = self._sync(todo, streams)
         p3, p4 = _DUMMY
         pr = self.pr if self.pr is not None else p3
-        threads = numba.get_num_threads() if self.batch_size >= sim.PARALLEL_MIN_BATCH else 1
-        (fill_blocks if threads > 1 else fill_blocks_serial)(
+        (fill_blocks if sim.thread_count(self.batch_size) > 1 else fill_blocks_serial)(
             np.asarray(todo, dtype=np.int64), self.cursor[todo], *gens, self.wz, self.vz,
             self.mu if self.mu is not None else p4, self.lu if self.lu is not None else _DUMMY5,
             pr if pr.dtype == np.int64 else _DUMMY_INT, pr if pr.dtype == np.float64 else p3,
@@ -224,34 +208,29 @@ class DrawAhead:
         self._stale.update(np.asarray(idx).tolist())
 
     def next(
-        self, idx: np.ndarray, streams: Sequence[NoiseStreams | None], whole: bool = False
+        self, idx: np.ndarray, streams: Sequence[NoiseStreams | None]
     ) -> tuple[Draws, np.ndarray | None]:
         """The next period's draws of scenarios ``idx`` (``streams``: the whole batch's, by
-        scenario) as ``Draws`` with leading axis ``idx.size``, and the raw probe draws
-        ``(n, A)`` (``None`` when no probe is drawn). ``whole``: ``Draws`` for the whole batch
-        instead, whose rows ``idx`` are these (the other rows are not draws to use: for
-        ``sim.step(..., active=...)``). Read-only: the arrays may be views of the blocks."""
+        scenario): ``Draws`` of the whole batch whose rows ``idx`` are these (the other rows are
+        not draws to use: for ``sim.step(..., active=...)``), and the raw probe draws ``(n, A)``
+        of ``idx`` (``None`` when no probe is drawn). Read-only: the arrays may be views of the
+        blocks."""
         cur = self.cursor[idx]
         if np.any(cur >= self.periods):
             self._refill(streams)
             cur = self.cursor[idx]
         self.cursor[idx] = cur + 1
-        n = idx.size
-        c = int(cur[0])
         pr = self.pr[cur, idx] if self.pr is not None else None
-        every = n == self.batch_size and bool(np.all(idx == np.arange(n)))
-        if bool(np.all(cur == c)) and (whole or every):
-            pick: Any = c  # the whole batch, in step: the period's slab, no copy
-        elif whole:
+        c = int(cur[0])
+        if bool(np.all(cur == c)):
+            pick: Any = c  # the stepping scenarios are in step: the period's slab, no copy
+        else:
             rows = np.zeros(self.batch_size, dtype=np.int64)
             rows[idx] = cur
             pick = (rows, np.arange(self.batch_size))
-        else:
-            pick = (cur, idx)
-        m = self.batch_size if whole else n
         wz, vz = self.wz[pick], self.vz[pick]
-        mu = self.mu[pick] if self.mu is not None else self._ones[0][:m]
-        lu = self.lu[pick] if self.lu is not None else self._ones[1][:m]
+        mu = self.mu[pick] if self.mu is not None else self._ones[0]
+        lu = self.lu[pick] if self.lu is not None else self._ones[1]
         return Draws(wz, vz, mu, lu), pr
 
     def __getstate__(self) -> dict[str, Any]:

@@ -12,7 +12,16 @@ import numpy as np
 
 from ._jit import njit
 
-__all__ = ["aem", "leader", "period_metrics", "rem", "rmse", "tracking_error", "trajectory_metrics"]
+__all__ = [
+    "aem",
+    "leader",
+    "period_metrics",
+    "rem",
+    "rmse",
+    "sanitise",
+    "tracking_error",
+    "trajectory_metrics",
+]
 
 
 def leader(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -105,7 +114,7 @@ _BIG = 1e12
 
 
 @njit(cache=True, error_model="numpy")
-def _san(v: float) -> float:
+def sanitise(v: float) -> float:
     """``v`` with nan and inf replaced by +-1e12 (``rewards._finite``)."""
     if math.isnan(v):
         return _BIG
@@ -126,7 +135,7 @@ def _period_metrics(k, dt, x, xf, f, track, aem_est, rem_est):  # type: ignore[n
         for i in range(A):
             d0 = x[b, i, 0] - c0
             d1 = x[b, i, 1] - c1
-            track[b, i] = _san(math.sqrt(d0 * d0 + d1 * d1))
+            track[b, i] = sanitise(math.sqrt(d0 * d0 + d1 * d1))
             e0 = xf[b, i, f, 0] - c0
             e1 = xf[b, i, f, 1] - c1
             s_aem += e0 * e0 + e1 * e1
@@ -134,8 +143,8 @@ def _period_metrics(k, dt, x, xf, f, track, aem_est, rem_est):  # type: ignore[n
                 g0 = xf[b, i, f, 0] - xf[b, j, f, 0]
                 g1 = xf[b, i, f, 1] - xf[b, j, f, 1]
                 s_rem += g0 * g0 + g1 * g1
-        aem_est[b] = _san(math.sqrt(s_aem))
-        rem_est[b] = _san(math.sqrt(0.5 * s_rem))
+        aem_est[b] = sanitise(math.sqrt(s_aem))
+        rem_est[b] = sanitise(math.sqrt(0.5 * s_rem))
 
 
 def period_metrics(k: np.ndarray, dt: float, x: np.ndarray, xf: np.ndarray, f: int) -> tuple[np.ndarray, ...]:

@@ -11,16 +11,13 @@ without steps), mean log det S of the output and probe filters (2). Non-finite v
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from ._jit import njit
 from .layout import OUT, PROBE
+from .metrics import sanitise
 
 __all__ = ["frame"]
-
-_BIG = 1e12
 
 
 @njit(cache=True, error_model="numpy")
@@ -44,12 +41,7 @@ def _frame(p_out, p_probe, log_energy, nis, r, frac, n_meas, steps, logdet, lo, 
             v[12] = logdet[b, a, OUT]
             v[13] = logdet[b, a, PROBE]
             for d in range(14):
-                x = v[d]
-                if math.isnan(x):
-                    x = _BIG
-                elif math.isinf(x):
-                    x = _BIG if x > 0 else -_BIG
-                x = max(x, lo[d])
+                x = max(sanitise(v[d]), lo[d])
                 x = min(x, hi[d])
                 out[b, a, d] = np.float32(x)
 

@@ -720,7 +720,7 @@ def step(
         ),
         KernelOptions(run_nominal, run_probe, record, FAST_TRIG),
     )
-    threads = numba.get_num_threads() if B >= PARALLEL_MIN_BATCH else 1
+    threads = thread_count(B)
     if threads > 1:  # scenarios over numba's threads, up to 4 chunks each (same bits)
         RUN_PERIOD_PARALLEL(*args, min(B, 4 * threads))
     else:
@@ -810,6 +810,12 @@ PARALLEL_MIN_BATCH = 16
 scenarios: 1.2x on 2 threads) and, in a PPO training of 4 scenarios, the thread pool next to
 torch's made ``learn()`` 40 % slower (docs/performance.md, "Threads"); set it to 2 to thread
 every batch."""
+
+
+def thread_count(batch_size: int) -> int:
+    """The threads a batch of ``batch_size`` scenarios runs on: numba's thread count from
+    :data:`PARALLEL_MIN_BATCH` scenarios up, else 1 (the kernel and the env's refill of draws)."""
+    return numba.get_num_threads() if batch_size >= PARALLEL_MIN_BATCH else 1
 
 
 def _c(a: np.ndarray) -> np.ndarray:

@@ -591,7 +591,7 @@ class TuningCore:
         else:
             out_log = self._lo + (a + 1.0) * 0.5 * (self._hi - self._lo)
             out_cell = self._nearest_cell(out_log)
-        draws, raw_probe = self.draw_ahead.next(idx, self.streams, whole=True)
+        draws, raw_probe = self.draw_ahead.next(idx, self.streams)
         # the probe (grid) UKF, wired as simulate(estimator="rukf") does
         if cfg.tuning.mode == "literal":
             probe_cell, probe_log, base = out_cell, out_log, prev
@@ -613,7 +613,9 @@ class TuningCore:
             Qp, Rp = self._cell_matrices(probe_cell)
         # the whole batch in place (the core's state is its own: ``state`` is the live one);
         # a sub-batch steps with the other scenarios paused, so nothing else is copied
-        rows, active = (None, None) if full else (idx, np.isin(np.arange(self.batch_size), idx))
+        rows, active = (None, None) if full else (idx, np.zeros(self.batch_size, dtype=bool))
+        if active is not None:
+            active[idx] = True
         mats = (Qo, Ro, Qp, Rp) if full else tuple(_whole(m, idx, self.batch_size) for m in (Qo, Ro, Qp, Rp))
         st = wiring.before_period(cfg, self._state, inplace=True, rows=rows)
         st, out = sim.step(

@@ -67,7 +67,7 @@ def test_one_period_blocks_are_sim_step_s_own_draws(monkeypatch: pytest.MonkeyPa
     ref = _run(_core(cfg, 2, 16, monkeypatch), 20)
     core = _core(cfg, 2, 1, monkeypatch)
 
-    def nxt(idx, streams, whole=False):  # no draws ahead at all: sim.step draws from the streams
+    def nxt(idx, streams):  # no draws ahead at all: sim.step draws from the streams
         raws = [wiring.probe_draw(cfg, streams[b].probe, (core.n_agents,)) for b in idx]
         return None, np.stack(raws)
 
@@ -134,7 +134,8 @@ def test_sim_step_checks_the_draws_it_is_given() -> None:
     cfg = make_config("default/uncertain-dynamics")
     core = TuningCore(cfg, batch_size=2)
     core.reset(seeds=[0, 1])
-    draws, _ = core.draw_ahead.next(np.array([0]), core.streams)  # one scenario's, not two
+    draws, _ = core.draw_ahead.next(np.array([0, 1]), core.streams)
+    draws = type(draws)(*(d[:1] for d in draws))  # one scenario's, not two
     A = cfg.n_agents
     Q, R = np.broadcast_to(np.eye(4), (2, A, 4, 4)).copy(), np.broadcast_to(np.eye(2), (2, A, 2, 2)).copy()
     with pytest.raises(ValueError, match="draws: expected"):
