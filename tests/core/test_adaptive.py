@@ -32,6 +32,8 @@ from mas_rukf_env.core.layout import (
 from mas_rukf_env.core.rng import make_streams
 from mas_rukf_env.simulate import parse_estimator, simulate
 
+from .linear_model import kinematic
+
 
 def _linear_cfg(**overrides):
     """The closed loop made linear-Gaussian: f = 0, no disturbance, a kinematic filter model."""
@@ -71,16 +73,6 @@ def _run(cfg, est: str, seed: int, record: bool = True):
 # --------------------------------------------------------------------------------------------
 
 
-def _kinematic(dt: float):
-    F = np.eye(4)
-    F[0, 2] = F[1, 3] = dt
-    Bu = np.zeros((4, 2))
-    Bu[0, 0] = Bu[1, 1] = 0.5 * dt * dt
-    Bu[2, 0] = Bu[3, 1] = dt
-    H = np.hstack([np.eye(2), np.zeros((2, 2))])
-    return F, Bu, H
-
-
 def _pd(M: np.ndarray, floor: float) -> bool:
     if np.any(np.diag(M) < floor):
         return False
@@ -107,7 +99,7 @@ def _q_ref(Q, Pm, Pp, dx, w, form, floor):
 
 def _reference(x, P, Q, R, u, y, mask, dt, est, cfg):
     """A linear KF with the Sage-Husa or VB noise estimates; per step x, final (Q, R, alpha, beta)."""
-    F, Bu, H = _kinematic(dt)
+    F, Bu, H = kinematic(dt)
     sh, vb = cfg.sage_husa, cfg.vb
     alpha = np.full(2, vb.alpha0)
     beta = alpha * np.diag(R)

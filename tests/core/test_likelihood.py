@@ -21,6 +21,8 @@ from mas_rukf_env.core import sim
 from mas_rukf_env.core.kernel import NOM, OUT, PROBE
 from mas_rukf_env.core.rng import make_streams
 
+from .linear_model import kinematic
+
 
 def _linear_cfg(**overrides):
     return mre.get_scenario(
@@ -34,12 +36,7 @@ def _linear_cfg(**overrides):
 
 def _kf_period(x, P, Q, R, u, y, mask, dt):
     """Linear KF over one period: x+ = F x + B u, y = [I 0] x; returns (mean log det S, mean NLL)."""
-    F = np.eye(4)
-    F[0, 2] = F[1, 3] = dt
-    Bu = np.zeros((4, 2))
-    Bu[0, 0] = Bu[1, 1] = 0.5 * dt * dt
-    Bu[2, 0] = Bu[3, 1] = dt
-    H = np.hstack([np.eye(2), np.zeros((2, 2))])
+    F, Bu, H = kinematic(dt)
     ld, nll, n = 0.0, 0.0, 0
     for k in range(u.shape[0]):
         x = F @ x + Bu @ u[k]
