@@ -38,6 +38,7 @@ from ..config import ScenarioConfig, as_array
 from ..core import grid as G
 from ..core import metrics as M
 from ..core import observe, sim, wiring
+from ..core.cells import PROBE_MOVE, PROBE_NEIGHBOUR, PROBE_NONE, CellTables, period_cells
 from ..core.drawahead import DrawAhead
 from ..core.kernel import NOM, OUT, PROBE
 from ..core.rewards import (
@@ -374,6 +375,10 @@ class TuningCore:
         self.obs = np.zeros((B, A, self.obs_dim), dtype=np.float32)
         self.last_nis = np.zeros((B, A, 3))
 
+    def __getstate__(self) -> dict[str, Any]:
+        # the cell tables are the config's (rebuilt on load): a state file holds no extra class
+        return {k: v for k, v in self.__dict__.items() if k != "_tables"}
+
     def __setstate__(self, state: dict[str, Any]) -> None:
         # a training checkpoint written before obs_history existed: one period per observation
         if "obs_history" not in state:
@@ -383,17 +388,23 @@ class TuningCore:
         if "draw_ahead" not in state:
             state = {**state, "draw_ahead": DrawAhead(state["cfg"], state["batch_size"])}
         self.__dict__.update(state)
-        if "_Q_cells" not in state:
+        if "_tables" not in state:
             self._cell_tables()
 
     def _cell_tables(self) -> None:
-        """``grid.cell_matrices`` of every Q index ``(C, 4, 4)`` and R index ``(D, 2, 2)``."""
+        """``grid.cell_matrices`` of every Q index ``(C, 4, 4)`` and R index ``(D, 2, 2)``, and the
+        :class:`~mas_rukf_env.core.cells.CellTables` of :func:`~mas_rukf_env.core.cells.period_cells`."""
         C, D = self.cfg.grid.shape
         self._Q_cells, _ = G.cell_matrices(
             self.cfg.grid, np.stack([np.arange(C), np.zeros(C, dtype=np.int64)], -1)
         )
         _, self._R_cells = G.cell_matrices(
             self.cfg.grid, np.stack([np.zeros(D, dtype=np.int64), np.arange(D)], -1)
+        )
+        self._tables = CellTables(self._Q_cells, self._R_cells, self._log_table, *self._cell_affine)
+        probe = self.cfg.tuning.probe
+        self._probe_kind = {"random-move": PROBE_MOVE, "random-neighbour": PROBE_NEIGHBOUR}.get(
+            probe, PROBE_NONE
         )
 
     # ------------------------------------------------------------------ helpers
@@ -579,38 +590,33 @@ class TuningCore:
             )
         a = self.check_actions(actions, idx.size)
         cfg = self.cfg
-        shape = self.grid_shape
         prev = self.cells[idx]
-        # the output filter's covariances for the coming period
-        if self.action_mode == "move":
-            out_cell = G.apply_move(prev, a, shape)
-            out_log = self._cell_log(out_cell)
-        elif self.action_mode == "cell":
-            out_cell = G.index_cell(a, shape)
-            out_log = self._cell_log(out_cell)
+        draws, raw_probe = self.draw_ahead.next(idx, self.streams)
+        literal = cfg.tuning.mode == "literal"
+        if self.action_mode != "continuous":
+            # the output filter's and the probe (grid) UKF's cells and covariances, wired as
+            # simulate(estimator="rukf") does, in one compiled pass
+            pc = period_cells(
+                prev, a, self.action_mode == "cell", literal, self._probe_kind, raw_probe, self._tables
+            )
+            out_cell, out_log, pm, probe_cell, probe_log = pc[:5]
+            p_out, p_probe, Qo, Ro, Qp, Rp = pc[5:]
+            base = prev if literal else out_cell
         else:
             out_log = self._lo + (a + 1.0) * 0.5 * (self._hi - self._lo)
             out_cell = self._nearest_cell(out_log)
-        draws, raw_probe = self.draw_ahead.next(idx, self.streams)
-        # the probe (grid) UKF, wired as simulate(estimator="rukf") does
-        if cfg.tuning.mode == "literal":
-            probe_cell, probe_log, base = out_cell, out_log, prev
-            pm = a.copy() if self.action_mode == "move" else self._infer_move(prev, out_cell)
-        else:
-            pm = wiring.moves_from_draw(cfg, raw_probe, out_cell)
-            base = out_cell
-            if self.action_mode == "continuous":
+            if literal:
+                probe_cell, probe_log, base = out_cell, out_log, prev
+                pm = self._infer_move(prev, out_cell)
+            else:
+                pm = wiring.moves_from_draw(cfg, raw_probe, out_cell)
+                base = out_cell
                 probe_log = np.clip(out_log + G.MOVES[pm] * self._log_step, self._lo, self._hi)
                 probe_cell = self._nearest_cell(probe_log)
-            else:
-                probe_cell = G.apply_move(out_cell, pm, shape)
-                probe_log = self._cell_log(probe_cell)
-        if self.action_mode == "continuous":
             Qo, Ro = G.scale_matrices(cfg.grid, out_log[..., 0], out_log[..., 1])
             Qp, Rp = G.scale_matrices(cfg.grid, probe_log[..., 0], probe_log[..., 1])
-        else:
-            Qo, Ro = self._cell_matrices(out_cell)
-            Qp, Rp = self._cell_matrices(probe_cell)
+            p_out = self._normalised_point(out_cell, out_log)
+            p_probe = self._normalised_point(probe_cell, probe_log)
         # the whole batch in place (the core's state is its own: ``state`` is the live one);
         # a sub-batch steps with the other scenarios paused, so nothing else is copied
         rows, active = (None, None) if full else (idx, np.zeros(self.batch_size, dtype=bool))
@@ -651,8 +657,7 @@ class TuningCore:
         nm = np.maximum(out.n_meas, 1.0)[..., None]
         log_energy = np.log10(out.energy[..., _EORDER] / nm + _TINY)
         self.frame[idx] = frame = observe.frame(
-            self._normalised_point(out_cell, out_log), self._normalised_point(probe_cell, probe_log),
-            log_energy, out.nis, r, self.periods[idx] / self.episode_length, out.n_meas, out.steps,
+            p_out, p_probe, log_energy, out.nis, r, self.periods[idx] / self.episode_length, out.n_meas, out.steps,
             out.logdet, _OBS_LOW64, _OBS_HIGH64,
         )  # fmt: skip
         self.obs[idx] = push_frame(self.obs[idx], frame)
