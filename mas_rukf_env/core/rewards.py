@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from ..config import ScenarioConfig
-from ._jit import njit
+from ._jit import DirectCall, njit
 from .kernel import NOM, OUT, PROBE
 from .sim import PeriodOutput
 
@@ -24,6 +24,7 @@ __all__ = [
     "log_ratio",
     "nll_advantage",
     "period_reward",
+    "period_rewards",
     "probe_advantage",
     "reference_filter",
 ]
@@ -142,3 +143,107 @@ def period_reward(
     else:
         raise ValueError(f"reward_mode={mode!r}: must be one of {list(REWARD_MODES)}")
     return np.minimum(np.maximum(_finite(r, REWARD_CLIP), -REWARD_CLIP), REWARD_CLIP)
+
+
+# ---- the env's rewards of a period in one compiled pass (TuningCore.step) -------------------
+# A twin of probe_advantage + period_reward + the divergence penalty, element by element, with
+# numpy's semantics (NaN through np.clip, -0.0 of a negated 0, _finite's +-REWARD_CLIP);
+# tests/core/test_rewards_compiled.py holds it to them bit for bit. The "energy" mode's log stays
+# numpy's (``neglog``): numpy's SIMD log differs from libm's in the last bit now and then.
+
+
+@njit(cache=True)
+def _clip_nan(v: float, lo: float, hi: float) -> float:
+    """np.clip of one value (NaN stays NaN)."""
+    if math.isnan(v):
+        return v
+    return min(max(v, lo), hi)
+
+
+@njit(cache=True)
+def _rewards(
+    mode,
+    form,
+    ref_f,
+    literal,
+    energy,
+    nis,
+    logdet,
+    n_meas,
+    rmse,
+    neglog,
+    nis_target,
+    diverged,
+    penalty,
+    adv,
+    r,
+):  # type: ignore[no-untyped-def]
+    n, A = n_meas.shape
+    for b in range(n):
+        for a in range(A):
+            measured = n_meas[b, a] > 0
+            # probe_advantage
+            if form == 2:  # nll
+                d = _clip_nan(
+                    (nis[b, a, ref_f] + logdet[b, a, ref_f]) - (nis[b, a, PROBE] + logdet[b, a, PROBE]),
+                    -LOG_CLIP,
+                    LOG_CLIP,
+                )
+            elif form == 0:  # paper
+                d = energy[b, a, ref_f] - energy[b, a, PROBE]
+            else:  # log-ratio
+                d = log_ratio(energy[b, a, ref_f], energy[b, a, PROBE])
+            g = d if measured else 0.0
+            adv[b, a] = g
+            # period_reward
+            if mode == 0:  # energy
+                v = neglog[b, a] if measured else 0.0
+            elif mode == 1:  # nll
+                v = -(nis[b, a, OUT] + logdet[b, a, OUT]) if measured else 0.0
+            elif mode == 2:  # innovation
+                v = g if literal else -g
+            elif mode == 3:  # nis
+                v = -abs(nis[b, a, OUT] - nis_target) if measured else 0.0
+            else:  # error
+                v = -rmse[b, a]
+            if math.isnan(v):
+                v = REWARD_CLIP
+            elif math.isinf(v):
+                v = REWARD_CLIP if v > 0 else -REWARD_CLIP
+            v = min(max(v, -REWARD_CLIP), REWARD_CLIP)
+            r[b, a] = penalty if diverged[b] else v
+
+
+_REWARDS = DirectCall(_rewards)
+
+
+def period_rewards(
+    mode: str, out: PeriodOutput, cfg: ScenarioConfig, nis_target: float, penalty: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(adv, r)``, both ``(B, A)``: :func:`probe_advantage` (the form ``cfg.tuning.reward``) and
+    :func:`period_reward` of ``mode``, with ``penalty`` for every agent of a scenario that diverged
+    in the period, in one compiled pass (the same bits as those rules)."""
+    if mode not in REWARD_MODES:
+        raise ValueError(f"reward_mode={mode!r}: must be one of {list(REWARD_MODES)}")
+    form = cfg.tuning.reward
+    if form not in REWARD_FORMS:
+        raise ValueError(f"form={form!r}: must be one of {REWARD_FORMS}")
+    B, A = out.n_meas.shape
+    if mode == "energy":
+        nm = np.maximum(out.n_meas, 1.0)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            neglog = -np.log(out.energy[..., OUT] / nm + _ENERGY_TINY)
+    else:
+        neglog = np.zeros((1, 1))
+    adv = np.empty((B, A))
+    r = np.empty((B, A))
+    _REWARDS(
+        REWARD_MODES.index(mode), REWARD_FORMS.index(form), reference_filter(cfg), cfg.tuning.mode == "literal",
+        _f64(out.energy), _f64(out.nis), _f64(out.logdet), _f64(out.n_meas), _f64(out.rmse), _f64(neglog),
+        float(nis_target), np.ascontiguousarray(out.diverged, dtype=np.bool_), float(penalty), adv, r,
+    )  # fmt: skip
+    return adv, r
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)

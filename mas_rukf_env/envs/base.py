@@ -48,7 +48,8 @@ from ..core.rewards import (
     REWARD_MODES,
     _finite,
     period_reward,
-    probe_advantage,
+    period_rewards,
+    probe_advantage,  # noqa: F401  (re-exported)
 )
 from ..core.rng import NoiseStreams, make_streams
 from ..errors import UnknownArgumentError
@@ -570,10 +571,16 @@ class TuningCore:
 
     # ------------------------------------------------------------------ step
     def step(
-        self, actions: Any, index: np.ndarray | Sequence[int] | None = None, with_infos: bool = True
+        self,
+        actions: Any,
+        index: np.ndarray | Sequence[int] | None = None,
+        with_infos: bool = True,
+        checked: bool = False,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """One decision period for scenarios ``index`` (default all) with ``actions``
-        (``with_infos=False``: the infos are ``{}``, for an adapter that does not pass them on).
+        (``with_infos=False``: the infos are ``{}``, for an adapter that does not pass them on;
+        ``checked=True``: ``actions`` is what :meth:`check_actions` returned, for an adapter that
+        validated them already).
 
         ``actions``: ``(n, A)`` integers or ``(n, A, 2)`` reals (see :meth:`check_actions`).
         Returns ``obs (n, A, k * D)`` float32, ``rewards (n, A)`` float64, ``terminated (n,)``,
@@ -588,7 +595,7 @@ class TuningCore:
                 f"step() on scenario(s) {bad.tolist()} whose episode has ended or not started: "
                 "call reset() first"
             )
-        a = self.check_actions(actions, idx.size)
+        a = actions if checked else self.check_actions(actions, idx.size)
         cfg = self.cfg
         prev = self.cells[idx]
         draws, raw_probe = self.draw_ahead.next(idx, self.streams)
@@ -632,12 +639,9 @@ class TuningCore:
         out = out if full else out.rows(idx)
         self._last_output = out
 
-        # rewards
-        with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
-            adv = probe_advantage(out, cfg)  # a ratio of 1e12 to ~0 overflows before the clip
-        r = period_reward(self.reward_mode, out, cfg, adv, self.nis_target)
+        # rewards: probe_advantage, period_reward and the divergence penalty in one compiled pass
+        adv, r = period_rewards(self.reward_mode, out, cfg, self.nis_target, self.divergence_penalty)
         terminated = out.diverged.copy()
-        r = np.where(terminated[:, None], self.divergence_penalty, r)
 
         # bookkeeping
         self.periods[idx] += 1

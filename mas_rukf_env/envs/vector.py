@@ -289,8 +289,9 @@ class CovarianceTuningVectorEnv(VectorEnv):
             _, rinfo = core.reset(reset_idx)
             parts.append((reset_idx, rinfo))
         if step_idx.size:
+            every = step_idx.size == N
             _, r, te, tr, sinfo = core.step(
-                full[step_idx], None if step_idx.size == N else step_idx, with_infos=with_infos
+                full if every else full[step_idx], None if every else step_idx, with_infos, checked=True
             )
             rewards[step_idx] = r
             term[step_idx] = te
@@ -322,7 +323,7 @@ class CovarianceTuningVectorEnv(VectorEnv):
             infos["final_obs"] = infos["final_obs"].reshape(self.num_envs, self.n_agents * self.core.obs_dim)
         return (
             obs.reshape(self.num_envs, self.n_agents * self.core.obs_dim),
-            rewards.mean(axis=1),
+            np.add.reduce(rewards, axis=1) / self.n_agents,  # rewards.mean(axis=1), without its checks
             term,
             trunc,
             infos,
