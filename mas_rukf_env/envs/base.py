@@ -598,6 +598,7 @@ class TuningCore:
         a = actions if checked else self.check_actions(actions, idx.size)
         cfg = self.cfg
         prev = self.cells[idx]
+        sel = slice(None) if full else idx  # the whole batch: views, not fancy-index copies
         draws, raw_probe = self.draw_ahead.next(idx, self.streams)
         literal = cfg.tuning.mode == "literal"
         if self.action_mode != "continuous":
@@ -644,29 +645,29 @@ class TuningCore:
         terminated = out.diverged.copy()
 
         # bookkeeping
-        self.periods[idx] += 1
-        truncated = (self.periods[idx] >= self.episode_length) & ~terminated
-        self.done[idx] = terminated | truncated
-        self.ready[idx] = ~self.done[idx]
-        self.prev_cells[idx] = prev
-        self.cells[idx] = out_cell
-        self.log_scales[idx] = out_log
-        self.probe_cells[idx] = probe_cell
-        self.probe_log_scales[idx] = probe_log
-        self.probe_moves[idx] = pm
-        self.last_reward[idx] = r
-        self.last_nis[idx] = out.nis
+        self.periods[sel] += 1
+        truncated = (self.periods[sel] >= self.episode_length) & ~terminated
+        self.done[sel] = terminated | truncated
+        self.ready[sel] = ~self.done[sel]
+        self.prev_cells[sel] = prev
+        self.cells[sel] = out_cell
+        self.log_scales[sel] = out_log
+        self.probe_cells[sel] = probe_cell
+        self.probe_log_scales[sel] = probe_log
+        self.probe_moves[sel] = pm
+        self.last_reward[sel] = r
+        self.last_nis[sel] = out.nis
 
         # observations (the log10 stays numpy's, the rest is one compiled pass)
         nm = np.maximum(out.n_meas, 1.0)[..., None]
         log_energy = np.log10(out.energy[..., _EORDER] / nm + _TINY)
-        self.frame[idx] = frame = observe.frame(
-            p_out, p_probe, log_energy, out.nis, r, self.periods[idx] / self.episode_length, out.n_meas, out.steps,
+        self.frame[sel] = frame = observe.frame(
+            p_out, p_probe, log_energy, out.nis, r, self.periods[sel] / self.episode_length, out.n_meas, out.steps,
             out.logdet, _OBS_LOW64, _OBS_HIGH64,
         )  # fmt: skip
-        self.obs[idx] = push_frame(self.obs[idx], frame)
-        infos = self._infos(idx, self._state, out, r, adv, base) if with_infos else {}
-        return self.obs[idx].copy(), r, terminated, truncated, infos
+        self.obs[sel] = push_frame(self.obs[sel], frame)
+        infos = self._infos(idx, self._state, out, r, adv, base, full) if with_infos else {}
+        return self.obs[sel].copy(), r, terminated, truncated, infos
 
     @staticmethod
     def _clip_obs(obs: np.ndarray) -> np.ndarray:
@@ -681,19 +682,19 @@ class TuningCore:
         r: np.ndarray,
         adv: np.ndarray,
         base: np.ndarray | None = None,
+        full: bool = False,
     ) -> dict[str, np.ndarray]:
-        """Infos of scenarios ``idx``; ``state`` is their sub-batch (or the whole batch)."""
+        """Infos of scenarios ``idx``; ``state`` is their sub-batch (or the whole batch);
+        ``full``: ``idx`` is the whole batch in order."""
         whole = state.batch_size != idx.size
+        sel = slice(None) if full else idx  # (a fancy index copies: the copies below are the infos')
         k, x, xf = (state.k[idx], state.x[idx], state.xf[idx]) if whole else (state.k, state.x, state.xf)
         t = k * self.cfg.plant.dt
         # after a divergence the states may hold inf/nan: the metrics are sanitised (+-1e12)
         track, aem_est, rem_est = M.period_metrics(k, self.cfg.plant.dt, x, xf, OUT)
-        rmse0 = None
         if out is None:
             with np.errstate(invalid="ignore", over="ignore"):
-                rmse0 = _finite(np.sqrt(((x[..., :2] - xf[:, :, OUT, :2]) ** 2).sum(-1)))
-        if out is None:
-            rmse = rmse0
+                rmse = _finite(np.sqrt(((x[..., :2] - xf[:, :, OUT, :2]) ** 2).sum(-1)))
             nis = np.zeros_like(rmse)
             nll = np.zeros_like(rmse)
             logdet = np.zeros_like(rmse)
@@ -716,7 +717,7 @@ class TuningCore:
             "t_div": t_div,
             "diverged": diverged,
             "time": t.astype(np.float64),
-            "period": self.periods[idx].copy(),
+            "period": self.periods[sel].copy(),
             "rmse": rmse,
             "tracking_error": track,
             "nis": nis,
@@ -726,13 +727,13 @@ class TuningCore:
             "hph": hph,
             "reward": np.array(r, dtype=np.float64),
             "probe_advantage": np.array(adv, dtype=np.float64),
-            "cell": self.cells[idx].copy(),
-            "probe_cell": self.probe_cells[idx].copy(),
-            "prev_cell": self.prev_cells[idx].copy(),
-            "probe_base": (self.cells[idx] if base is None else base).copy(),
-            "probe_move": self.probe_moves[idx].copy(),
-            "log_scales": self.log_scales[idx].copy(),
-            "probe_log_scales": self.probe_log_scales[idx].copy(),
+            "cell": self.cells[sel].copy(),
+            "probe_cell": self.probe_cells[sel].copy(),
+            "prev_cell": self.prev_cells[sel].copy(),
+            "probe_base": (self.cells[sel] if base is None else base).copy(),
+            "probe_move": self.probe_moves[sel].copy(),
+            "log_scales": self.log_scales[sel].copy(),
+            "probe_log_scales": self.probe_log_scales[sel].copy(),
         }
 
     # ------------------------------------------------------------------ views for adapters
