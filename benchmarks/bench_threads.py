@@ -34,6 +34,9 @@ COLUMNS = [
     ("batch", "scenarios", "d"),
     ("vector_step_ms", "vector env step ms", ".3f"),
     ("speedup", "speed-up", ".2f"),
+    ("paired_speedup", "paired speed-up", ".2f"),
+    ("paired_iqr", "its IQR", ""),
+    ("ceiling", "busy-loop speed-up", ".2f"),
     ("sim_step_ms", "sim.step ms", ".3f"),
     ("sim_speedup", "sim.step speed-up", ".2f"),
     ("episodes_ms", "simulate_many 8 ep. ms", ".1f"),
@@ -118,6 +121,52 @@ def _worker(threads: int, batch: int, steps: int, blocks: int) -> dict:
     }
 
 
+def _busy_loop():  # type: ignore[no-untyped-def]
+    """A compute-bound ``prange`` loop of 64 equal iterations (no memory traffic): what the
+    machine's cores give at this moment, the ceiling of any speed-up measured beside it."""
+    from numba import njit, prange
+
+    @njit(parallel=True, cache=True)
+    def busy(x, n):  # type: ignore[no-untyped-def]
+        for c in prange(x.shape[0]):
+            s = 0.0
+            for i in range(n):
+                s += np.sin(s + i * 1e-3)
+            x[c] = s
+
+    return busy
+
+
+def _paired(threads: int, batch: int, steps: int, pairs: int) -> list[tuple[float, float]]:
+    """One env in this process, stepped in blocks that alternate between 1 and ``threads``
+    threads (``numba.set_num_threads``): per pair, the ratio of the 1-thread block to the
+    ``threads`` block after it, and the same ratio of :func:`_busy_loop` run beside them for about
+    as long. Blocks a fraction of a second apart see the same load on a shared machine, so the
+    ratios drift less than the times of separate processes."""
+    import numba
+
+    numba.set_num_threads(threads)
+    env = _Vector(batch, steps)
+    busy, x = _busy_loop(), np.zeros(64)
+    busy(x, 10)
+
+    def timed(n: int) -> float:
+        t0 = time.perf_counter()
+        busy(x, n)
+        return time.perf_counter() - t0
+
+    numba.set_num_threads(1)
+    n = max(10, int(10_000 * env.block() * steps / max(timed(10_000), 1e-9)))  # as long as a block
+    out = []
+    for _ in range(pairs):
+        numba.set_num_threads(1)
+        one, b1 = env.block(), timed(n)
+        numba.set_num_threads(threads)
+        out.append((one / env.block(), b1 / timed(n)))
+    env.env.close()
+    return out
+
+
 def _episodes(threads: int, repeats: int) -> float:
     """The median time of ``simulate_many`` over 8 seeds (``rukf``, 50 s episodes, no records)."""
     import mas_rukf_env as mre
@@ -131,11 +180,15 @@ def _episodes(threads: int, repeats: int) -> float:
     return statistics.median(times)
 
 
-def run(threads=(1, 2), batch: int = 64, steps: int = 40, repeats: int = 15, rounds: int = 3) -> dict:  # type: ignore[no-untyped-def]
+def run(
+    threads=(1, 2), batch: int = 64, steps: int = 40, repeats: int = 15, rounds: int = 3, pairs: int = 40
+) -> dict:  # type: ignore[no-untyped-def]
     """Every (round, thread count) runs in a fresh process, as a user runs one env: ``repeats``
     blocks of ``steps`` steps, the median block kept. The counts take turns round by round, so
     that a drift of a shared machine's speed touches them alike; a count's time is the median
-    over rounds, its speed-up the median of its per-round ratios to the first count's."""
+    over rounds, its speed-up the median of its per-round ratios to the first count's. The
+    paired speed-up: one more process per count, ``pairs`` block pairs of 1 and n threads
+    (:func:`_paired`), the median ratio and its interquartile range."""
     import json
     import os
     import subprocess
@@ -182,7 +235,23 @@ def run(threads=(1, 2), batch: int = 64, steps: int = 40, repeats: int = 15, rou
             row["episodes_speedup"] = statistics.median(
                 x["episodes_s"] / y["episodes_s"] for x, y in zip(b, res[n])
             )
-    return {"machine": machine(), "threads": rows, "steps": steps, "repeats": repeats, "rounds": rounds}
+        for row, n in zip(rows, counts):
+            if n == 1:
+                row["paired_speedup"], row["paired_iqr"], row["ceiling"] = 1.0, "-", 1.0
+                continue
+            cmd = [sys.executable, str(here), "--paired", str(n), "--batch", str(batch)]
+            cmd += ["--steps", str(steps), "--repeats", str(pairs)]
+            env = {**os.environ, "PYTHONPATH": str(here.parents[1])}
+            out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
+            pairs_out = np.array(json.loads(out.strip().splitlines()[-1]))
+            q1, q2, q3 = np.percentile(pairs_out[:, 0], [25, 50, 75])
+            row["paired_speedup"], row["paired_iqr"] = float(q2), f"{q1:.2f}-{q3:.2f}"
+            row["ceiling"] = float(np.median(pairs_out[:, 1]))
+            row["paired_ratios"] = [round(r, 3) for r in pairs_out[:, 0]]
+            row["ceiling_ratios"] = [round(r, 3) for r in pairs_out[:, 1]]
+    return {
+        "machine": machine(), "threads": rows, "steps": steps, "repeats": repeats, "rounds": rounds, "pairs": pairs,
+    }  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -192,7 +261,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--steps", type=int, default=40, help="env steps per timed block")
     ap.add_argument("--repeats", type=int, default=15, help="timed blocks per process")
     ap.add_argument("--rounds", type=int, default=3, help="processes per thread count, taking turns")
+    ap.add_argument("--pairs", type=int, default=40, help="block pairs of the paired speed-up")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--paired", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.worker is not None:
@@ -200,7 +271,12 @@ def main(argv: list[str] | None = None) -> dict:
 
         print(json.dumps(_worker(a.worker, a.batch, a.steps, a.repeats)))
         return {}
-    out = run(tuple(a.threads), a.batch, a.steps, a.repeats, a.rounds)
+    if a.paired is not None:
+        import json
+
+        print(json.dumps(_paired(a.paired, a.batch, a.steps, a.repeats)))
+        return {}
+    out = run(tuple(a.threads), a.batch, a.steps, a.repeats, a.rounds, a.pairs)
     print(table(out["threads"], COLUMNS))
     write_json(a.json, out)
     return out

@@ -38,6 +38,7 @@ from .core.kernel import OUT
 from .core.layout import ADAPT_NONE, Draws, EpisodeConst, EpisodeResults, KernelOptions, LearnerArgs
 from .core.rewards import REWARD_FORMS, probe_advantage, reference_filter
 from .core.rng import make_streams
+from .core.threads import num_threads
 from .results import SimResult, _result
 from .scenarios import get_scenario
 
@@ -118,12 +119,11 @@ def simulate_many(
     estimator releases the GIL, so episodes run side by side; each result is the same bits as
     ``simulate``'s alone (tested), in the order of ``seeds``. A policy object, and the stepwise
     ``random-neighbour`` RUKF, run one after the other: they step in Python."""
-    import numba
 
     if isinstance(cfg, str):
         cfg = get_scenario(cfg)
     seeds = [int(s) for s in seeds]
-    n = numba.get_num_threads() if threads is None else int(threads)
+    n = num_threads() if threads is None else int(threads)
     if n < 1:
         raise ValueError(f"threads={threads!r}: must be >= 1")
     compiled = isinstance(estimator, str) and not (

@@ -77,12 +77,6 @@ __all__ = [
 ENV_VAR = "MAS_RUKF_CACHE_DIR"
 CHECK_VAR = "MAS_RUKF_CHECK_SIGNATURES"
 
-# numba's OpenMP thread pool (the parallel kernel's, loaded at its first call) spins between
-# parallel regions by default. A batch's period is one short region after another, with Python
-# (and torch) in between: spinning workers take the cores those need, and on a loaded machine a
-# region waits for a descheduled spinner (measured here with 2 threads under load: 1.6 ms per
-# launch spinning, 8 us passive). A value set by the user is kept (see docs/performance.md).
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 _OFF = ("off", "none", "no", "false", "0")
 CORE_DIR = Path(__file__).resolve().parent
 

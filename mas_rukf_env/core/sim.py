@@ -21,7 +21,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
-import numba
 import numpy as np
 
 from ..config import ScenarioConfig, as_array
@@ -46,6 +45,7 @@ from .layout import (
     PeriodBuffers,
 )
 from .rng import NoiseStreams
+from .threads import num_threads
 
 __all__ = [
     "ADAPT_MODES",
@@ -815,7 +815,7 @@ every batch."""
 def thread_count(batch_size: int) -> int:
     """The threads a batch of ``batch_size`` scenarios runs on: numba's thread count from
     :data:`PARALLEL_MIN_BATCH` scenarios up, else 1 (the kernel and the env's refill of draws)."""
-    return numba.get_num_threads() if batch_size >= PARALLEL_MIN_BATCH else 1
+    return num_threads() if batch_size >= PARALLEL_MIN_BATCH else 1
 
 
 def _c(a: np.ndarray) -> np.ndarray:

@@ -1,0 +1,96 @@
+"""numba's thread pool: how many threads a batch runs on, and how the pool's idle workers wait.
+
+A batched step is one short parallel region (the kernel, ~2.5 ms for 64 scenarios on two
+threads) after another, with ~0.4 ms of Python in between. How numba's OpenMP workers wait
+between regions decides what the threads are worth. Measured on the 2-vCPU development VM
+(``benchmarks/bench_threads.py``, 64 scenarios, paired 1/2-thread blocks, six processes per
+setting taking turns; docs/performance.md, "Threads"):
+
+* sleep at once (``MAS_RUKF_OMP_SPIN=0``): 1.53x on an otherwise idle machine; 4.99 ms a
+  2-thread step with a CPU hog beside it (one thread: ~5.0 ms);
+* spin 3 M turns of libgomp's wait loop (~45 ms), then sleep: 1.65x;
+* spin 30 M turns (~0.45 s), then sleep, the default: 1.72x; 6.76 ms beside the hog;
+* spin for ever (``OMP_WAIT_POLICY=ACTIVE``): 1.78x; 6.10 ms beside the hog.
+
+A sleeping worker costs a wake-up per region (~0.3 ms on this VM); a spinning one catches the
+next region awake, but where other work takes the cores a spinner that was descheduled holds
+the region up. So the default (:data:`SPIN_COUNT`) spins long enough to bridge the Python
+between two periods and stops soon after the last one; on a machine shared with other work,
+run one thread per process (``NUMBA_NUM_THREADS=1``) or set ``MAS_RUKF_OMP_SPIN=0``.
+
+Importing the package sets ``GOMP_SPINCOUNT`` = :data:`SPIN_COUNT` and
+``OMP_WAIT_POLICY=PASSIVE`` (a policy that spins that long, then sleeps) unless the user set
+either variable (then their settings are libgomp's), so that numba's pool starts with them
+however it is started first (``numba.set_num_threads``, a parallel step); :func:`launch`, which
+the package calls before its first parallel region, starts the pool and takes the two variables
+out of the environment again. libgomp reads them once, when it loads; torch's own OpenMP runtime
+sees them only when ``import torch`` comes between the two. ``MAS_RUKF_OMP_SPIN=0`` makes the
+workers sleep at once (no spin), another integer sets the spin count. A pool numba started
+before the package was imported keeps the settings of that moment.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import numba
+
+__all__ = ["SPIN_COUNT", "SPIN_VAR", "launch", "num_threads"]
+
+SPIN_VAR = "MAS_RUKF_OMP_SPIN"
+SPIN_COUNT = 30_000_000
+"""Turns of libgomp's wait loop before an idle worker sleeps (~15 ns each on the development VM)."""
+
+_LOCK = threading.Lock()
+_LAUNCHED = False
+
+
+def _pool_settings() -> dict[str, str]:
+    """The OpenMP variables numba's pool starts with: none when the user set either."""
+    raw = os.environ.get(SPIN_VAR, "").strip()
+    try:
+        spin = SPIN_COUNT if raw == "" else int(raw)
+    except ValueError:
+        raise ValueError(f"{SPIN_VAR}={raw!r}: must be an integer >= 0 (turns of the wait loop)") from None
+    if spin < 0:
+        raise ValueError(f"{SPIN_VAR}={raw!r}: must be an integer >= 0 (turns of the wait loop)")
+    if "OMP_WAIT_POLICY" in os.environ or "GOMP_SPINCOUNT" in os.environ:
+        return {}  # the user's OpenMP settings, as they are
+    return {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": str(spin)}
+
+
+def _pool_started() -> bool:
+    from numba.np.ufunc import parallel
+
+    return bool(getattr(parallel, "_is_initialized", False))
+
+
+def launch() -> None:
+    """Start numba's thread pool (once) and take the variables the import set out of the
+    environment again (module docstring). A no-op after the first call."""
+    global _LAUNCHED
+    if _LAUNCHED:
+        return
+    with _LOCK:
+        if _LAUNCHED:
+            return
+        from numba.np.ufunc import parallel
+
+        parallel._launch_threads()
+        for k, v in _ADDED.items():
+            if os.environ.get(k) == v:
+                del os.environ[k]
+        _LAUNCHED = True
+
+
+def num_threads() -> int:
+    """numba's thread count (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``), the pool
+    started by :func:`launch` first."""
+    launch()
+    return numba.get_num_threads()
+
+
+# the settings numba's pool starts with, however it is started first (module docstring)
+_ADDED = {} if _pool_started() else _pool_settings()
+os.environ.update(_ADDED)
