@@ -11,7 +11,12 @@ two-thread env 0.2 ms a step here, an artefact of the benchmark. The envs' last 
 compared across thread counts: ``same bits`` must be yes (the same actions give the same bits
 for any count).
 
-    python benchmarks/bench_threads.py [--threads 1 2] [--batch 64] [--json out.json]
+The paired speed-up steps one env in one more process per count, in blocks that alternate
+between 1 and n threads (``--pairs``): neighbouring blocks see the same load of a shared
+machine. Beside each block a compute-bound ``prange`` loop is timed for about as long (the
+``busy-loop speed-up``): what the cores gave at that moment, the ceiling of the others.
+
+    python benchmarks/bench_threads.py [--threads 1 2] [--batch 64] [--pairs 40] [--json out.json]
 """
 
 from __future__ import annotations
@@ -112,6 +117,9 @@ def _worker(threads: int, batch: int, steps: int, blocks: int) -> dict:
     sim_step = _SimStep(batch)
     sim = [sim_step.block() for _ in range(blocks)]
     del sim_step
+    # numba's idle workers spin ~0.45 s after the last parallel region (core/threads.py) and take
+    # a core from simulate_many's threads meanwhile: let them go to sleep first
+    time.sleep(1.0)
     episodes = _episodes(threads, max(3, blocks // 5))
     return {
         "vector_s": statistics.median(vec),
