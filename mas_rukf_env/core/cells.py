@@ -11,8 +11,6 @@ step); the rules stay those of :mod:`mas_rukf_env.core.grid` and
 to them.
 """
 
-from __future__ import annotations
-
 from typing import NamedTuple
 
 import numpy as np
@@ -157,7 +155,7 @@ def period_cells(
     _RUN(
         np.ascontiguousarray(prev, dtype=np.int64), np.ascontiguousarray(actions, dtype=np.int64),
         bool(by_cell), bool(literal), int(probe) if raw is not None else PROBE_NONE, r, C, D,
-        tables.Q, tables.R, tables.log, tables.scale, tables.shift, tuple(res),
+        *(np.ascontiguousarray(t, dtype=np.float64) for t in tables), tuple(res),
     )  # fmt: skip
     return res
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jit import njit
+from ._jit import DirectCall, njit
 from .layout import OUT, PROBE
 from .metrics import sanitise
 
@@ -63,9 +63,17 @@ def frame(
     order output, probe, nominal; ``frac (n,)``; ``lo``, ``hi`` ``(14,)`` float64."""
     n, A = r.shape
     out = np.empty((n, A, 14), dtype=np.float32)
-    _frame(
-        np.ascontiguousarray(p_out, dtype=np.float64), np.ascontiguousarray(p_probe, dtype=np.float64),
-        log_energy, nis, np.ascontiguousarray(r, dtype=np.float64), np.ascontiguousarray(frac, dtype=np.float64),
-        n_meas, np.ascontiguousarray(steps, dtype=np.int64), logdet, lo, hi, out,
+    f = _f64  # every array C-contiguous of one dtype: the one signature _FRAME was compiled for
+    _FRAME(
+        f(p_out), f(p_probe), f(log_energy), f(nis), f(r), f(frac), f(n_meas),
+        np.ascontiguousarray(steps, dtype=np.int64), f(logdet), f(lo), f(hi), out,
     )  # fmt: skip
     return out
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+_FRAME = DirectCall(_frame)
+"""``_frame`` without numba's per-call typing of its 12 arguments (their types never change)."""

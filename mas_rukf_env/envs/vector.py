@@ -278,25 +278,25 @@ class CovarianceTuningVectorEnv(VectorEnv):
                     f"step() on sub-environments {bad} whose episode ended: reset them with "
                     "options={'reset_mask': mask} (autoreset_mode=DISABLED)"
                 )
-        stepping = np.ones(N, dtype=bool)
-        stepping[reset_idx] = False
-        step_idx = np.flatnonzero(stepping)
-        rewards = np.zeros((N, A))
-        term = np.zeros(N, dtype=bool)
-        trunc = np.zeros(N, dtype=bool)
         parts: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
-        if reset_idx.size:
+        if not reset_idx.size:  # every scenario steps: the core's arrays are the batch's
+            _, rewards, term, trunc, sinfo = core.step(full, None, with_infos, checked=True)
+            parts.append((np.arange(N), sinfo))
+        else:
+            stepping = np.ones(N, dtype=bool)
+            stepping[reset_idx] = False
+            step_idx = np.flatnonzero(stepping)
+            rewards = np.zeros((N, A))
+            term = np.zeros(N, dtype=bool)
+            trunc = np.zeros(N, dtype=bool)
             _, rinfo = core.reset(reset_idx)
             parts.append((reset_idx, rinfo))
-        if step_idx.size:
-            every = step_idx.size == N
-            _, r, te, tr, sinfo = core.step(
-                full if every else full[step_idx], None if every else step_idx, with_infos, checked=True
-            )
-            rewards[step_idx] = r
-            term[step_idx] = te
-            trunc[step_idx] = tr
-            parts.append((step_idx, sinfo))
+            if step_idx.size:
+                _, r, te, tr, sinfo = core.step(full[step_idx], step_idx, with_infos, checked=True)
+                rewards[step_idx] = r
+                term[step_idx] = te
+                trunc[step_idx] = tr
+                parts.append((step_idx, sinfo))
         infos: dict[str, Any] = self._merge(parts) if with_infos else {}
         done = term | trunc
         if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
