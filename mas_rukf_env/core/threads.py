@@ -18,15 +18,16 @@ the region up. So the default (:data:`SPIN_COUNT`) spins long enough to bridge t
 between two periods and stops soon after the last one; on a machine shared with other work,
 run one thread per process (``NUMBA_NUM_THREADS=1``) or set ``MAS_RUKF_OMP_SPIN=0``.
 
-Importing the package sets ``GOMP_SPINCOUNT`` = :data:`SPIN_COUNT` and
-``OMP_WAIT_POLICY=PASSIVE`` (a policy that spins that long, then sleeps) unless the user set
-either variable (then their settings are libgomp's), so that numba's pool starts with them
-however it is started first (``numba.set_num_threads``, a parallel step); :func:`launch`, which
-the package calls before its first parallel region, starts the pool and takes the two variables
-out of the environment again. libgomp reads them once, when it loads; torch's own OpenMP runtime
-sees them only when ``import torch`` comes between the two. ``MAS_RUKF_OMP_SPIN=0`` makes the
-workers sleep at once (no spin), another integer sets the spin count. A pool numba started
-before the package was imported keeps the settings of that moment.
+Importing the package starts numba's pool (:func:`launch`, ~1 ms) with ``GOMP_SPINCOUNT`` =
+:data:`SPIN_COUNT` and ``OMP_WAIT_POLICY=PASSIVE`` (a policy that spins that long, then sleeps)
+unless the user set either variable (then their settings are libgomp's), and takes the two
+variables out of the environment again: libgomp reads them once, when it loads, and torch's own
+OpenMP runtime, which loads with ``import torch``, must not see them. When they leaked into it
+(imported after this package), a PPO training of 16 scenarios took 40-43 s instead of 22-24 s.
+``MAS_RUKF_OMP_SPIN=0`` makes the workers sleep at once (no spin), another integer sets the
+spin count. A pool numba started before the package was imported keeps the settings of that
+moment; the thread count and threading layer are numba's settings at the import
+(``NUMBA_NUM_THREADS``, ``NUMBA_THREADING_LAYER``; ``numba.set_num_threads`` works as ever).
 """
 
 from __future__ import annotations
@@ -67,8 +68,8 @@ def _pool_started() -> bool:
 
 
 def launch() -> None:
-    """Start numba's thread pool (once) and take the variables the import set out of the
-    environment again (module docstring). A no-op after the first call."""
+    """Start numba's thread pool (once; the import does) and take the variables the import set
+    out of the environment again (module docstring). A no-op after the first call."""
     global _LAUNCHED
     if _LAUNCHED:
         return
@@ -91,6 +92,8 @@ def num_threads() -> int:
     return numba.get_num_threads()
 
 
-# the settings numba's pool starts with, however it is started first (module docstring)
+# numba's pool starts now (~1 ms), with these settings, which then leave the environment again
+# (module docstring)
 _ADDED = {} if _pool_started() else _pool_settings()
 os.environ.update(_ADDED)
+launch()

@@ -280,6 +280,7 @@ def test_sim_step_calls_the_kernel_without_dispatch():
 _POOL = """
 import ctypes, os, sys
 import gymnasium as gym, mas_rukf_env
+print("import", os.environ.get("OMP_WAIT_POLICY"), os.environ.get("GOMP_SPINCOUNT"))  # what torch would see
 env = gym.make_vec(mas_rukf_env.ENV_ID, num_envs=16, vectorization_mode="vector_entry_point")
 env.reset(seed=0)
 env.step(env.action_space.sample())  # 16 scenarios: the parallel kernel starts numba's pool
@@ -315,7 +316,7 @@ def test_numba_pool_spins_a_while_then_sleeps_and_the_environment_is_left_as_it_
     from mas_rukf_env.core.threads import SPIN_COUNT
 
     printed, icv = _pool()
-    assert printed == ["env", "None", "None"]
+    assert printed == ["import", "None", "None", "env", "None", "None"]
     assert icv["OMP_WAIT_POLICY"] == "PASSIVE" and icv["GOMP_SPINCOUNT"] == str(SPIN_COUNT)
     _, icv = _pool(MAS_RUKF_OMP_SPIN="0")  # sleep at once
     assert icv["OMP_WAIT_POLICY"] == "PASSIVE" and icv["GOMP_SPINCOUNT"] == "0"
@@ -344,7 +345,7 @@ def test_a_pool_started_by_set_num_threads_after_the_import_gets_the_same_settin
 )
 def test_numba_pool_keeps_the_users_openmp_settings() -> None:
     printed, icv = _pool(OMP_WAIT_POLICY="ACTIVE")
-    assert printed == ["env", "ACTIVE", "None"]
+    assert printed == ["import", "ACTIVE", "None", "env", "ACTIVE", "None"]
     assert icv["OMP_WAIT_POLICY"] == "ACTIVE" and int(icv["GOMP_SPINCOUNT"]) > 10**9  # libgomp's "for ever"
     _, icv = _pool(GOMP_SPINCOUNT="1234")
     assert icv["GOMP_SPINCOUNT"] == "1234"
