@@ -96,4 +96,8 @@ def num_threads() -> int:
 # (module docstring)
 _ADDED = {} if _pool_started() else _pool_settings()
 os.environ.update(_ADDED)
-launch()
+try:
+    launch()
+except ValueError:  # no threading layer (say NUMBA_THREADING_LAYER=tbb without tbb): numba
+    for _k in _ADDED:  # raises again at the first parallel call, where it matters
+        os.environ.pop(_k, None)
