@@ -57,6 +57,7 @@ from pathlib import Path
 from typing import Any
 
 import numba
+import numpy as np
 from numba.core import caching
 
 from .._version import __version__
@@ -65,6 +66,7 @@ __all__ = [
     "ENV_VAR",
     "CacheLocation",
     "DirectCall",
+    "c64",
     "cache_info",
     "cache_stats",
     "candidates",
@@ -319,6 +321,12 @@ def cache_stats() -> dict[str, int]:
     loaded = sum(sum(d.stats.cache_hits.values()) for d in _DISPATCHERS)
     compiled = sum(sum(d.stats.cache_misses.values()) for d in _DISPATCHERS)
     return {"functions": len(_DISPATCHERS), "loaded": int(loaded), "compiled": int(compiled)}
+
+
+def c64(a: Any) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (itself when it is one): the one layout a
+    :class:`DirectCall` of a float64 array argument was compiled for."""
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 class DirectCall:

@@ -15,14 +15,17 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._jit import DirectCall, njit
-from .grid import MOVES
+from ..config import GridConfig, as_array
+from ._jit import DirectCall, c64, njit
+from .grid import MOVES, cell_matrices
 
 __all__ = ["PROBE_MOVE", "PROBE_NEIGHBOUR", "PROBE_NONE", "CellTables", "PeriodCells", "period_cells"]
 
 PROBE_NONE, PROBE_MOVE, PROBE_NEIGHBOUR = 0, 1, 2
 """How the safe wiring's probe moves come from the raw draws: ``same`` (always "stay"), ``random-move``
 (ints in [0, 5)), ``random-neighbour`` (uniforms, :func:`~.grid.neighbour_moves`)."""
+PROBE_KINDS = {"same": PROBE_NONE, "random-move": PROBE_MOVE, "random-neighbour": PROBE_NEIGHBOUR}
+"""``cfg.tuning.probe`` -> the probe code of :func:`period_cells`."""
 
 
 class CellTables(NamedTuple):
@@ -35,6 +38,17 @@ class CellTables(NamedTuple):
     log: np.ndarray
     scale: np.ndarray
     shift: np.ndarray
+
+
+def cell_tables(grid: GridConfig, scale: np.ndarray, shift: np.ndarray) -> CellTables:
+    """The :class:`CellTables` of ``grid`` (``grid.cell_matrices`` of every index, the log10
+    scales of every cell), with the point map ``cell * scale + shift``."""
+    C, D = grid.shape
+    Q, _ = cell_matrices(grid, np.stack([np.arange(C), np.zeros(C, dtype=np.int64)], -1))
+    _, R = cell_matrices(grid, np.stack([np.zeros(D, dtype=np.int64), np.arange(D)], -1))
+    lq, lr = np.log10(as_array(grid.q_values)), np.log10(as_array(grid.r_values))
+    log = np.stack(np.meshgrid(lq, lr, indexing="ij"), axis=-1)
+    return CellTables(Q, R, log, c64(scale), c64(shift))
 
 
 class PeriodCells(NamedTuple):
@@ -151,11 +165,11 @@ def period_cells(
         np.empty((n, A, 2), dtype=np.int64), np.empty((n, A, 2)), np.empty((n, A, 2)), np.empty((n, A, 2)),
         np.empty((n, A, 4, 4)), np.empty((n, A, 2, 2)), np.empty((n, A, 4, 4)), np.empty((n, A, 2, 2)),
     )  # fmt: skip
-    r = np.zeros((1, 1)) if raw is None else np.ascontiguousarray(raw, dtype=np.float64)
+    r = np.zeros((1, 1)) if raw is None else c64(raw)
     _RUN(
         np.ascontiguousarray(prev, dtype=np.int64), np.ascontiguousarray(actions, dtype=np.int64),
         bool(by_cell), bool(literal), int(probe) if raw is not None else PROBE_NONE, r, C, D,
-        *(np.ascontiguousarray(t, dtype=np.float64) for t in tables), tuple(res),
+        *(c64(t) for t in tables), tuple(res),
     )  # fmt: skip
     return res
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jit import DirectCall, njit
+from ._jit import DirectCall, c64, njit
 from .layout import OUT, PROBE
 from .metrics import sanitise
 
@@ -63,16 +63,12 @@ def frame(
     order output, probe, nominal; ``frac (n,)``; ``lo``, ``hi`` ``(14,)`` float64."""
     n, A = r.shape
     out = np.empty((n, A, 14), dtype=np.float32)
-    f = _f64  # every array C-contiguous of one dtype: the one signature _FRAME was compiled for
+    f = c64  # every array C-contiguous of one dtype: the one signature _FRAME was compiled for
     _FRAME(
         f(p_out), f(p_probe), f(log_energy), f(nis), f(r), f(frac), f(n_meas),
         np.ascontiguousarray(steps, dtype=np.int64), f(logdet), f(lo), f(hi), out,
     )  # fmt: skip
     return out
-
-
-def _f64(a: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 _FRAME = DirectCall(_frame)

@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from ..config import ScenarioConfig
-from ._jit import DirectCall, njit
+from ._jit import DirectCall, c64, njit
 from .kernel import NOM, OUT, PROBE
 from .sim import PeriodOutput
 
@@ -239,11 +239,7 @@ def period_rewards(
     r = np.empty((B, A))
     _REWARDS(
         REWARD_MODES.index(mode), REWARD_FORMS.index(form), reference_filter(cfg), cfg.tuning.mode == "literal",
-        _f64(out.energy), _f64(out.nis), _f64(out.logdet), _f64(out.n_meas), _f64(out.rmse), _f64(neglog),
+        c64(out.energy), c64(out.nis), c64(out.logdet), c64(out.n_meas), c64(out.rmse), c64(neglog),
         float(nis_target), np.ascontiguousarray(out.diverged, dtype=np.bool_), float(penalty), adv, r,
     )  # fmt: skip
     return adv, r
-
-
-def _f64(a: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(a, dtype=np.float64)

@@ -25,7 +25,7 @@ import numpy as np
 
 from ..config import ScenarioConfig, as_array
 from . import kernel as K
-from ._jit import DirectCall
+from ._jit import DirectCall, c64
 from .layout import (
     ADAPT_AUKF,
     ADAPT_NONE,
@@ -712,7 +712,7 @@ def step(
         T,
         cp.kernel_args,
         EpisodeConst(s.LQ, s.LR, s.fault_scale, s.dynamics_scale, s.adapt, s.vscale, s.wscale),
-        FilterCov(_c(choice.Q_probe), _c(choice.Q_out), _c(choice.R_probe), _c(choice.R_out)),
+        FilterCov(c64(choice.Q_probe), c64(choice.Q_out), c64(choice.R_probe), c64(choice.R_out)),
         Draws(wz, vz, mu, lu),
         _kernel_state(s),
         PeriodBuffers(
@@ -818,11 +818,6 @@ def thread_count(batch_size: int) -> int:
     return num_threads() if batch_size >= PARALLEL_MIN_BATCH else 1
 
 
-def _c(a: np.ndarray) -> np.ndarray:
-    """A C-contiguous float64 array (the kernel has one compiled signature)."""
-    return a if a.flags.c_contiguous and a.dtype == np.float64 else np.ascontiguousarray(a, dtype=np.float64)
-
-
 def sync_filter(
     state: SimState, dst: int, src: int, inplace: bool = False, rows: np.ndarray | None = None
 ) -> SimState:
@@ -830,10 +825,7 @@ def sync_filter(
     line 20); ``inplace``: ``state`` itself, changed (for a caller that holds the only
     reference); ``rows``: only these scenarios."""
     out = state if inplace else dataclasses.replace(state, xf=state.xf.copy(), Pf=state.Pf.copy())
-    if rows is None:
-        out.xf[:, :, dst] = state.xf[:, :, src]
-        out.Pf[:, :, dst] = state.Pf[:, :, src]
-    else:
-        out.xf[rows, :, dst] = state.xf[rows, :, src]
-        out.Pf[rows, :, dst] = state.Pf[rows, :, src]
+    sel = slice(None) if rows is None else rows
+    out.xf[sel, :, dst] = state.xf[sel, :, src]
+    out.Pf[sel, :, dst] = state.Pf[sel, :, src]
     return out

@@ -34,11 +34,11 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from ..config import ScenarioConfig, as_array
+from ..config import ScenarioConfig
 from ..core import grid as G
 from ..core import metrics as M
 from ..core import observe, sim, wiring
-from ..core.cells import PROBE_MOVE, PROBE_NEIGHBOUR, PROBE_NONE, CellTables, period_cells
+from ..core.cells import PROBE_KINDS, cell_tables, period_cells
 from ..core.drawahead import DrawAhead
 from ..core.kernel import NOM, OUT, PROBE
 from ..core.rewards import (
@@ -340,10 +340,7 @@ class TuningCore:
         self._log_step = np.array(
             [(self._hq - self._lq) / max(C - 1, 1), (self._hr - self._lr) / max(D - 1, 1)]
         )
-        self._log_q = np.log10(as_array(cfg.grid.q_values))
-        self._log_r = np.log10(as_array(cfg.grid.r_values))
-        # (C, D, 2) log10 scales of every cell; affine maps of cells / log scales onto [-1, 1]
-        self._log_table = np.stack(np.meshgrid(self._log_q, self._log_r, indexing="ij"), axis=-1)
+        # affine maps of cells / log scales onto [-1, 1]; the cells' covariances and log10 scales
         self._cell_affine = _affine(np.zeros(2), np.array([C - 1.0, D - 1.0]))
         self._cell_tables()
         self._log_affine = _affine(self._lo, self._hi)
@@ -393,20 +390,10 @@ class TuningCore:
             self._cell_tables()
 
     def _cell_tables(self) -> None:
-        """``grid.cell_matrices`` of every Q index ``(C, 4, 4)`` and R index ``(D, 2, 2)``, and the
-        :class:`~mas_rukf_env.core.cells.CellTables` of :func:`~mas_rukf_env.core.cells.period_cells`."""
-        C, D = self.cfg.grid.shape
-        self._Q_cells, _ = G.cell_matrices(
-            self.cfg.grid, np.stack([np.arange(C), np.zeros(C, dtype=np.int64)], -1)
-        )
-        _, self._R_cells = G.cell_matrices(
-            self.cfg.grid, np.stack([np.zeros(D, dtype=np.int64), np.arange(D)], -1)
-        )
-        self._tables = CellTables(self._Q_cells, self._R_cells, self._log_table, *self._cell_affine)
-        probe = self.cfg.tuning.probe
-        self._probe_kind = {"random-move": PROBE_MOVE, "random-neighbour": PROBE_NEIGHBOUR}.get(
-            probe, PROBE_NONE
-        )
+        """The :class:`~mas_rukf_env.core.cells.CellTables` and probe code of
+        :func:`~mas_rukf_env.core.cells.period_cells` (the config's; rebuilt on load)."""
+        self._tables = cell_tables(self.cfg.grid, *self._cell_affine)
+        self._probe_kind = PROBE_KINDS[self.cfg.tuning.probe]
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -437,12 +424,8 @@ class TuningCore:
         n = self.cfg.n_periods
         return n if self.max_cycles is None else max(1, min(n, int(self.max_cycles)))
 
-    def _cell_matrices(self, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``grid.cell_matrices(cfg.grid, cells)`` from the tables (the same numbers)."""
-        return self._Q_cells[cells[..., 0]], self._R_cells[cells[..., 1]]
-
     def _cell_log(self, cells: np.ndarray) -> np.ndarray:
-        return self._log_table[cells[..., 0], cells[..., 1]]
+        return self._tables.log[cells[..., 0], cells[..., 1]]
 
     def _nearest_cell(self, log_scales: np.ndarray) -> np.ndarray:
         C, D = self.grid_shape

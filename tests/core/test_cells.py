@@ -13,10 +13,8 @@ from mas_rukf_env import get_scenario
 from mas_rukf_env.config import as_array
 from mas_rukf_env.core import grid as G
 from mas_rukf_env.core import wiring
-from mas_rukf_env.core.cells import PROBE_MOVE, PROBE_NEIGHBOUR, PROBE_NONE, CellTables, period_cells
+from mas_rukf_env.core.cells import PROBE_KINDS, PROBE_NEIGHBOUR, CellTables, cell_tables, period_cells
 from mas_rukf_env.envs.base import TuningCore
-
-PROBES = {"random-move": PROBE_MOVE, "random-neighbour": PROBE_NEIGHBOUR, "same": PROBE_NONE}
 
 
 def _grid_cfg(C: int, D: int, probe: str):  # type: ignore[no-untyped-def]
@@ -30,13 +28,9 @@ def _grid_cfg(C: int, D: int, probe: str):  # type: ignore[no-untyped-def]
 
 def _tables(cfg) -> CellTables:  # type: ignore[no-untyped-def]
     C, D = cfg.grid.shape
-    Q, _ = G.cell_matrices(cfg.grid, np.stack([np.arange(C), np.zeros(C, dtype=np.int64)], -1))
-    _, R = G.cell_matrices(cfg.grid, np.stack([np.zeros(D, dtype=np.int64), np.arange(D)], -1))
-    lq, lr = np.log10(as_array(cfg.grid.q_values)), np.log10(as_array(cfg.grid.r_values))
-    log = np.stack(np.meshgrid(lq, lr, indexing="ij"), axis=-1)
     span = np.array([C - 1.0, D - 1.0])
     scale = np.where(span > 0, 2.0 / np.where(span > 0, span, 1.0), 0.0)
-    return CellTables(Q, R, log, scale, np.where(span > 0, -1.0, 0.0))
+    return cell_tables(cfg.grid, scale, np.where(span > 0, -1.0, 0.0))
 
 
 def _numpy(prev, act, by_cell, literal, cfg, raw, t):  # type: ignore[no-untyped-def]
@@ -51,13 +45,14 @@ def _numpy(prev, act, by_cell, literal, cfg, raw, t):  # type: ignore[no-untyped
         probe = G.apply_move(out, pm, shape)
     Qo, Ro = G.cell_matrices(cfg.grid, out)
     Qp, Rp = G.cell_matrices(cfg.grid, probe)
-    log = lambda c: t.log[c[..., 0], c[..., 1]]  # noqa: E731
+    lq, lr = np.log10(as_array(cfg.grid.q_values)), np.log10(as_array(cfg.grid.r_values))
+    log = lambda c: np.stack([lq[c[..., 0]], lr[c[..., 1]]], -1)  # noqa: E731
     point = lambda c: c * t.scale + t.shift  # noqa: E731
     return out, log(out), pm, probe, log(probe), point(out), point(probe), Qo, Ro, Qp, Rp
 
 
 @pytest.mark.parametrize("shape", [(4, 4), (1, 5), (3, 1), (2, 6)])
-@pytest.mark.parametrize("probe", list(PROBES))
+@pytest.mark.parametrize("probe", list(PROBE_KINDS))
 @pytest.mark.parametrize("by_cell", [False, True])
 @pytest.mark.parametrize("literal", [False, True])
 def test_period_cells_is_the_numpy_rules(shape, probe, by_cell, literal) -> None:  # type: ignore[no-untyped-def]
@@ -73,7 +68,7 @@ def test_period_cells_is_the_numpy_rules(shape, probe, by_cell, literal) -> None
     if probe == "random-neighbour":
         raw[0, :3] = 0.0
         raw[1, :3] = np.nextafter(1.0, 0.0)
-    got = period_cells(prev, act, by_cell, literal, PROBES[probe], raw, t)
+    got = period_cells(prev, act, by_cell, literal, PROBE_KINDS[probe], raw, t)
     want = _numpy(prev, act, by_cell, literal, cfg, raw, t)
     names = ["out_cell", "out_log", "probe_moves", "probe_cell", "probe_log", "out_point", "probe_point"]
     for name, g, w in zip(names + ["Q_out", "R_out", "Q_probe", "R_probe"], got, want):
