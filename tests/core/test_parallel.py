@@ -159,7 +159,9 @@ def test_simulate_many_runs_episodes_side_by_side() -> None:
     import mas_rukf_env as mre
     from mas_rukf_env.core import episode as EP
 
-    cfg = get_scenario("default/uncertain-dynamics", plant__horizon=5.0)
+    # 20 s episodes (~15 ms each): long against the start-up jitter of two threads on a loaded
+    # machine (5 s episodes of ~4 ms once missed each other by 0.8 ms beside another test worker)
+    cfg = get_scenario("default/uncertain-dynamics", plant__horizon=20.0)
     mre.simulate(cfg, "rukf", seed=0)  # compiled
     spans: list[tuple[float, float]] = []
     real = EP.run_episode
