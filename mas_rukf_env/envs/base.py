@@ -63,6 +63,7 @@ __all__ = [
     "OBS_FEATURES",
     "OBS_HIGH",
     "OBS_LOW",
+    "OBS_REWARD_MODE",
     "PRIVILEGED_REWARD_MODES",
     "REWARD_MODES",
     "TuningCore",
@@ -88,7 +89,10 @@ OBS_FEATURES = (
     "log_energy_nom",  # 6: ... nominal UKF
     "nis_out",  # 7: mean NIS of the output filter over the period
     "nis_probe",  # 8: mean NIS of the probe
-    "last_reward",  # 9: this agent's last reward
+    # 9: this agent's last ``energy`` reward, whatever the env's reward mode: an observation never
+    # depends on the reward mode (under "error" the reward is the true error, which a deployed
+    # tuner cannot see)
+    "last_energy_reward",
     "time",  # 10: fraction of the episode elapsed
     "meas_frac",  # 11: fraction of the period's plant steps with a measurement
     "logdet_out",  # 12: mean log det S of the output filter (with nis_out: its innovation NLL)
@@ -103,6 +107,8 @@ _OBS_LOW64 = OBS_LOW.astype(np.float64)
 _OBS_HIGH64 = OBS_HIGH.astype(np.float64)
 
 _TINY = 1e-30
+# the reward mode of observation feature 9 (deployable: computed from the innovations)
+OBS_REWARD_MODE = "energy"
 # filter order of the energy features: output, probe, nominal
 _EORDER = [OUT, PROBE, NOM]
 
@@ -640,17 +646,24 @@ class TuningCore:
         self.probe_moves[sel] = pm
         self.last_reward[sel] = r
         self.last_nis[sel] = out.nis
+        # feature 9 is the deployable energy reward under every reward mode (no privileged feature)
+        r_obs = r if self.reward_mode == OBS_REWARD_MODE else self._obs_reward(out, cfg)
 
         # observations (the log10 stays numpy's, the rest is one compiled pass)
         nm = np.maximum(out.n_meas, 1.0)[..., None]
         log_energy = np.log10(out.energy[..., _EORDER] / nm + _TINY)
         self.frame[sel] = frame = observe.frame(
-            p_out, p_probe, log_energy, out.nis, r, self.periods[sel] / self.episode_length, out.n_meas, out.steps,
+            p_out, p_probe, log_energy, out.nis, r_obs, self.periods[sel] / self.episode_length, out.n_meas, out.steps,
             out.logdet, _OBS_LOW64, _OBS_HIGH64,
         )  # fmt: skip
         self.obs[sel] = push_frame(self.obs[sel], frame)
         infos = self._infos(idx, self._state, out, r, adv, base, full) if with_infos else {}
         return self.obs[sel].copy(), r, terminated, truncated, infos
+
+    def _obs_reward(self, out: sim.PeriodOutput, cfg: ScenarioConfig) -> np.ndarray:
+        """The ``(n, A)`` energy rewards of a period (observation feature 9), with the divergence
+        penalty, when the env's own reward mode is another one."""
+        return period_rewards(OBS_REWARD_MODE, out, cfg, self.nis_target, self.divergence_penalty)[1]
 
     @staticmethod
     def _clip_obs(obs: np.ndarray) -> np.ndarray:

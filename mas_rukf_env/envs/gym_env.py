@@ -89,8 +89,8 @@ class CovarianceTuningEnv(gym.Env):
 
     ``Box((A * 14,), float32)``: the agents' 14-value observations concatenated, agent-major
     (per agent: output cell (2), probe cell (2), log10 innovation energies of the output, probe
-    and nominal filters (3), mean NIS of output and probe (2), last reward, time fraction,
-    measurement fraction, log det S of output and probe; bounds in
+    and nominal filters (3), mean NIS of output and probe (2), last `energy` reward (under every
+    reward mode), time fraction, measurement fraction, log det S of output and probe; bounds in
     :data:`mas_rukf_env.envs.base.OBS_LOW`/``OBS_HIGH``). With ``obs_history=k``:
     ``Box((A * k * 14,), float32)``, agent-major, each agent's last k periods oldest first
     (repeated at reset; see :class:`MasRukfParallelEnv`).

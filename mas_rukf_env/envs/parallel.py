@@ -70,7 +70,7 @@ class MasRukfParallelEnv(ParallelEnv):
     | 2-3 | probe cell, normalised the same way | [-1, 1] |
     | 4-6 | log10 mean innovation energy nu'nu per measurement: output, probe, nominal UKF | [-10, 10] |
     | 7-8 | mean NIS of the output filter and of the probe over the period | [0, 100] |
-    | 9 | this agent's last reward | [-100, 100] |
+    | 9 | this agent's last `energy` reward (under every reward mode: no observation depends on the reward mode) | [-100, 100] |
     | 10 | fraction of the episode elapsed | [0, 1] |
     | 11 | fraction of the period's steps with a measurement | [0, 1] |
     | 12-13 | mean log det S of the output filter and of the probe (NIS + log det S = the NLL) | [-50, 50] |
