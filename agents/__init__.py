@@ -14,7 +14,7 @@ name goes through it.
 """
 
 from .base import Tuner
-from .baselines import FixedCellTuner, NearestOracleTuner, RandomTuner
+from .baselines import EventOracleTuner, FixedCellTuner, NearestOracleTuner, RandomTuner, widened_grid_config
 from .heuristic import NisBandTuner
 from .registry import TUNER_NAMES, make_tuner
 from .sb3_policy import SB3PolicyTuner
@@ -22,6 +22,7 @@ from .tabular_q import TabularQTuner, load_q_tables, save_q_tables
 
 __all__ = [
     "TUNER_NAMES",
+    "EventOracleTuner",
     "FixedCellTuner",
     "NearestOracleTuner",
     "NisBandTuner",
@@ -32,4 +33,5 @@ __all__ = [
     "load_q_tables",
     "make_tuner",
     "save_q_tables",
+    "widened_grid_config",
 ]

@@ -8,7 +8,7 @@ import numpy as np
 
 from .base import core_of, require_action_mode
 
-__all__ = ["FixedCellTuner", "NearestOracleTuner", "RandomTuner"]
+__all__ = ["EventOracleTuner", "FixedCellTuner", "NearestOracleTuner", "RandomTuner", "widened_grid_config"]
 
 
 def _towards(cell: tuple[int, int], target: tuple[int, int]) -> int:
@@ -104,3 +104,71 @@ class RandomTuner:
             return {a: self.rng.uniform(-1, 1, 2).astype(np.float32) for a in observations}
         n = int(self.space.n)
         return {a: int(self.rng.integers(0, n)) for a in observations}
+
+
+class EventOracleTuner:
+    """The event oracle (privileged): a base (Q, R) scaled each period by the true event factor.
+
+    A second ceiling for the benchmark's event tasks: it knows, for the coming decision period,
+    each agent's true measurement-noise variance factor (the mean of ``vscale ** 2`` over the
+    period's steps: sensor degradation and outliers) and the true process-noise bursts (the mean
+    of ``wscale ** 2``), and sets
+
+    * ``log10 r = log10 r0 + log10(mean vscale^2)``;
+    * ``log10 q = log10(q0 + (mean wscale^2 - 1) * Q_true[2, 2])`` (the burst's added velocity
+      variance on top of the base cell's q, in the grid's Q_shape units).
+
+    It runs in ``action_mode="continuous"`` and needs a grid whose log range covers the scaled
+    values (:func:`widened_grid_config`); actions outside it are clipped by the env. Without
+    events it holds ``(q0, r0)``, the base cell.
+    """
+
+    action_mode = "continuous"
+
+    def __init__(self, log_q0: float, log_r0: float) -> None:
+        self.log_q0 = float(log_q0)
+        self.log_r0 = float(log_r0)
+
+    def reset(self, env: Any) -> None:
+        require_action_mode(env, ("continuous",), "EventOracleTuner")
+        self.core = core_of(env)
+        from mas_rukf_env.core.grid import log_range
+
+        (self.lq, self.hq), (self.lr, self.hr) = log_range(self.core.cfg.grid)
+        self.T = int(self.core.cfg.tuning.period)
+        self.agents = list(env.possible_agents)
+
+    def _factor(self, scale: np.ndarray, k: int) -> np.ndarray:
+        """Mean variance factor of the coming period per agent, ``(A,)``."""
+        s = np.asarray(scale)
+        if s.shape[0] == 1:
+            return np.ones(len(self.agents))
+        w = s[k : k + self.T]
+        return (w**2).mean(axis=0) if w.shape[0] else np.ones(len(self.agents))
+
+    def act(self, observations: dict[str, Any], infos: dict[str, dict[str, Any]]) -> dict[str, Any]:
+        st = self.core.state
+        k = int(st.k[0])
+        fv = self._factor(st.vscale[0], k)
+        fw = self._factor(st.wscale[0], k)
+        qv = np.asarray(st.Q_true[0])[..., 2, 2]  # the true velocity variance, () or (A,)
+        log_r = self.log_r0 + np.log10(fv)
+        log_q = np.log10(10.0**self.log_q0 + (fw - 1.0) * qv)
+        a_q = 2.0 * (log_q - self.lq) / (self.hq - self.lq) - 1.0
+        a_r = 2.0 * (log_r - self.lr) / (self.hr - self.lr) - 1.0
+        acts = np.clip(np.stack([a_q, a_r], axis=-1), -1.0, 1.0).astype(np.float32)
+        return {a: acts[i] for i, a in enumerate(self.agents) if a in observations}
+
+
+def widened_grid_config(cfg: Any, decades_q: float = 4.0, decades_r: float = 4.5) -> Any:
+    """``cfg`` with its grid's Q and R ranges extended upwards by ``decades_q`` / ``decades_r``
+    decades (4 values each, log-spaced from the grid's lowest value): the continuous action range
+    of :class:`EventOracleTuner`. Nothing else of the scenario changes (same noise draws)."""
+    import dataclasses
+
+    g = cfg.grid
+    q = np.asarray(g.q_values, dtype=np.float64)
+    r = np.asarray(g.r_values, dtype=np.float64)
+    qv = tuple(float(v) for v in np.logspace(np.log10(q[0]), np.log10(q[-1]) + decades_q, 4))
+    rv = tuple(float(v) for v in np.logspace(np.log10(r[0]), np.log10(r[-1]) + decades_r, 4))
+    return dataclasses.replace(cfg, grid=dataclasses.replace(g, q_values=qv, r_values=rv))

@@ -56,7 +56,10 @@ def add_dataclass_args(parser: argparse.ArgumentParser, cls: type) -> None:
         flag = "--" + f.name.replace("_", "-")
         help_ = plain(f.metadata.get("help", "")).replace("%", "%%")
         if f.metadata.get("positional"):
-            parser.add_argument(f.name, type=tp, help=help_)
+            if seq:
+                parser.add_argument(f.name, type=tp, help=help_, nargs="*")
+            else:
+                parser.add_argument(f.name, type=tp, help=help_)
             continue
         if tp is bool:
             act = parser.add_argument(

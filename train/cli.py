@@ -17,6 +17,7 @@ REQUIRES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "headroom": (("rl",), ("stable_baselines3", "torch")),
     "reproduce": (("plots",), ("matplotlib", "tqdm")),
     "sweep": (("plots",), ("tqdm",)),
+    "benchmark": (("plots",), ("matplotlib", "tqdm")),
 }
 
 
@@ -42,6 +43,7 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
         "evaluate trained tuners and baselines on held-out seeds and noise levels",
     )
     from .alignment import AlignmentArgs, run_alignment
+    from .benchmark import BenchmarkArgs, run_benchmark
     from .headroom import HeadroomArgs, run_headroom
 
     cmds["headroom"] = (
@@ -49,7 +51,11 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
         run_headroom,
         "measure the best constant cell, the hindsight-best cell and adaptive tuners per scenario",
     )
-
+    cmds["benchmark"] = (
+        BenchmarkArgs,
+        run_benchmark,
+        "rank tuners on the suite where adaptation pays, against shipped reference results",
+    )
     cmds["alignment"] = (
         AlignmentArgs,
         run_alignment,
