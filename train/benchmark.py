@@ -354,15 +354,82 @@ def _episode(entry: Entry, cfg: Any, seed: int, best: tuple[int, int] | None) ->
         tuner = _load_factory(entry.spec)()
         return episode_row(run_policy(cfg, tuner, seed), cfg)
     if entry.kind == "run":
-        from .train import load_run
-
-        if entry.spec not in _RUNS:
-            _RUNS[entry.spec] = load_run(entry.spec)
-        tuner = _RUNS[entry.spec].make_tuner()
+        tuner = _load(entry.spec).make_tuner()
         if entry.learn is not None:
             tuner.learn = entry.learn
         return episode_row(run_policy(cfg, tuner, seed), cfg)
     raise ValueError(f"entry kind {entry.kind!r}")
+
+
+class _Episode:
+    """The part of a :class:`~mas_rukf_env.results.SimResult` that :func:`episode_row` reads,
+    for one scenario of a batch (the same methods, so the same numbers)."""
+
+    from mas_rukf_env.results import SimResult as _R
+
+    window_rms = _R.window_rms
+    event_flags = _R.event_flags
+    event_rms = _R.event_rms
+
+    def __init__(self, cfg: Any, x: np.ndarray, x_hat: np.ndarray, state: Any, b: int) -> None:
+        from mas_rukf_env.core import metrics as M
+
+        self.t = (np.arange(x.shape[0]) + 1) * cfg.plant.dt
+        self.x, self.x_hat = x, x_hat
+        self.rmse = M.trajectory_metrics(x, x_hat, M.leader(self.t)[0])["rmse"]
+        self.diverged = bool(state.diverged[b])
+        self.t_div = float(state.t_div[b])
+        self.extra = {"vscale": state.vscale[b], "wscale": state.wscale[b]}
+
+
+def batched_policy_rows(tuner: Any, cfg: Any, seeds: list[int]) -> list[dict[str, float]]:
+    """:func:`episode_row` of an SB3 policy tuner (:class:`~mas_rukf_env.agents.SB3PolicyTuner`,
+    shared, not recurrent) on the episodes ``seeds``, all stepped in one batched core with one
+    policy call per period: the same episodes as ``run_policy(cfg, tuner, seed)`` one by one
+    (``tests/train/test_benchmark.py`` holds them equal), ~10x faster."""
+    from mas_rukf_env.envs.base import TuningCore
+
+    B, A = len(seeds), cfg.n_agents
+    core = TuningCore(cfg, B, tuner.action_mode, record=True, obs_history=tuner.obs_history)
+    obs, _ = core.reset(seeds=list(seeds))
+    xs: list[list[np.ndarray]] = [[] for _ in range(B)]
+    xhs: list[list[np.ndarray]] = [[] for _ in range(B)]
+    live = np.arange(B)
+    while live.size:
+        X = np.asarray(obs, dtype=np.float32).reshape(live.size * A, -1)
+        acts, _ = tuner.model.predict(tuner._normalise(X), deterministic=tuner.deterministic)
+        if tuner.action_mode == "continuous":
+            acts = np.clip(np.asarray(acts, dtype=np.float32).reshape(live.size, A, 2), -1.0, 1.0)
+        else:
+            acts = np.asarray(acts, dtype=np.int64).reshape(live.size, A)
+        obs, _, term, trunc, _ = core.step(acts, index=live, with_infos=False)
+        out = core.last_output
+        for k, b in enumerate(live):
+            n = int(out.steps[k])
+            xs[b].append(out.x[k, :n])
+            xhs[b].append(out.x_hat[k, :n])
+        keep = ~(term | trunc)
+        live, obs = live[keep], obs[keep]
+    st = core.state
+    return [
+        episode_row(_Episode(cfg, np.concatenate(xs[b]), np.concatenate(xhs[b]), st, b), cfg)
+        for b in range(B)
+    ]
+
+
+def _batchable(entry: Entry) -> bool:
+    if entry.kind != "run":
+        return False
+    run = _load(entry.spec)
+    return run.args.algo != "tabular-q" and run.args.algo != "recurrent-ppo" and run.args.sharing == "shared"
+
+
+def _load(d: str) -> Any:
+    from .train import load_run
+
+    if d not in _RUNS:
+        _RUNS[d] = load_run(d)
+    return _RUNS[d]
 
 
 def _job(job: dict[str, Any]) -> list[dict[str, Any]]:
@@ -371,7 +438,10 @@ def _job(job: dict[str, Any]) -> list[dict[str, Any]]:
     cfg = task_config(job["task"], job["condition"])
     best = tuple(job["best"]) if job.get("best") else None
     rows = []
-    for s in job["seeds"]:
+    batched = (
+        batched_policy_rows(_load(entry.spec).make_tuner(), cfg, job["seeds"]) if _batchable(entry) else None
+    )
+    for k, s in enumerate(job["seeds"]):
         rows.append(
             {
                 "task": job["task"],
@@ -380,7 +450,7 @@ def _job(job: dict[str, Any]) -> list[dict[str, Any]]:
                 "tuner": entry.label,
                 "family": entry.family,
                 "train_seed": entry.train_seed,
-                **_episode(entry, cfg, s, best),  # type: ignore[arg-type]
+                **(batched[k] if batched is not None else _episode(entry, cfg, s, best)),  # type: ignore[arg-type]
             }
         )
     return rows

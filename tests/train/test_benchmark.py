@@ -193,3 +193,24 @@ def test_a_run_of_rukf_on_the_whole_suite_prints_scores(tmp_path) -> None:
     )
     assert board["tuners"]["rukf"]["aggregate"]["tasks"] == len(B.TASKS)
     assert (tmp_path / "leaderboard.md").exists() and (tmp_path / "scores.png").exists()
+
+
+@pytest.mark.parametrize("obs_history", [1, 3])
+def test_batched_policy_episodes_equal_run_policy_one_by_one(obs_history: int) -> None:
+    """An (untrained, deterministic) SB3 policy: the batched evaluator's rows are run_policy's."""
+    from mas_rukf_env.agents import SB3PolicyTuner
+    from stable_baselines3 import PPO
+
+    from mas_rukf_env.envs.sb3 import make_sb3_env
+    from mas_rukf_env.policy_runner import run_policy
+
+    cfg = make_config(TASK, True, "test", plant__horizon=2.5, events__event_earliest=0.5)
+    venv = make_sb3_env(cfg, num_envs=1, obs_history=obs_history)
+    model = PPO("MlpPolicy", venv, seed=0, device="cpu", n_steps=8, batch_size=8)
+    tuner = SB3PolicyTuner(model, True, "shared", "move", None, obs_history)
+    seeds = [20001, 20002, 20003]
+    got = B.batched_policy_rows(tuner, cfg, seeds)
+    for s, row in zip(seeds, got, strict=True):
+        want = B.episode_row(run_policy(cfg, tuner, s), cfg)
+        np.testing.assert_equal(row, want)  # bit for bit (nan t_div of a surviving episode)
+    assert any(np.isfinite(r["rmse_event"]) for r in got)
