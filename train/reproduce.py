@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from . import stats
 from .figures import DEFAULT_DPI, FIG_FORMATS, check_figure_args, figure_path, save_figure
 from .parallel import pmap
 from .selection import best_fixed_cell, fault_window, scan_jobs, scan_table
@@ -208,17 +209,13 @@ def _train_job(job: dict) -> dict:
 def bootstrap_ci(
     values: np.ndarray, n_boot: int = 2000, level: float = 0.95, seed: int = 0
 ) -> tuple[float, float, float]:
-    """Mean and percentile-bootstrap CI of the mean of the finite ``values`` (nan if none)."""
+    """Mean and percentile-bootstrap CI of the mean of the finite ``values`` (nan if none):
+    :func:`mas_rukf_env.train.stats.stratified_bootstrap_ci` of one stratum (the same draws)."""
     v = np.asarray(values, dtype=np.float64)
     v = v[np.isfinite(v)]
     if v.size == 0:
         return float("nan"), float("nan"), float("nan")
-    if v.size == 1:
-        return float(v[0]), float(v[0]), float(v[0])
-    rng = np.random.default_rng(seed)
-    means = v[rng.integers(0, v.size, size=(n_boot, v.size))].mean(axis=1)
-    lo, hi = np.quantile(means, [(1 - level) / 2, 1 - (1 - level) / 2])
-    return float(v.mean()), float(lo), float(hi)
+    return stats.stratified_bootstrap_ci(v, stats.mean, n_boot=n_boot, level=level, seed=seed)
 
 
 METRICS = (

@@ -3,10 +3,10 @@
 Following Agarwal et al., *Deep RL at the Edge of the Statistical Precipice* (NeurIPS 2021,
 the ``rliable`` library), without the dependency:
 
-* :func:`iqm`: the interquartile mean, the mean of the middle 50 % of the values. For ``n``
-  not divisible by 4 the boundary values count with fractional weights (the mean of the
-  quantile function over [0.25, 0.75]), so the IQM is continuous in the data and equals
-  ``scipy.stats.trim_mean(x, 0.25)`` whenever ``n % 4 == 0``.
+* :func:`iqm`: the interquartile mean, rliable's definition: ``scipy.stats.trim_mean(x, 0.25)``,
+  the mean of the sorted values left after cutting ``floor(n / 4)`` from each end (at
+  ``n = 10``: the 3rd to the 8th smallest). Where ``n`` is not a multiple of 4 this keeps a
+  little more than the middle half; it is what the RL literature's IQM tables use.
 * :func:`stratified_bootstrap_ci`: a percentile-bootstrap interval of a statistic of pooled
   values, resampling with replacement *within* each stratum (task), so that every bootstrap
   sample has as many values from each task as the data.
@@ -46,22 +46,27 @@ Statistic = Callable[[np.ndarray], np.ndarray]
 def iqm_weights(n: int) -> np.ndarray:
     """Weights ``(n,)`` (summing to 1) of the sorted values in the interquartile mean.
 
-    Sorted value k covers the quantile interval [k/n, (k+1)/n]; its weight is the length of that
-    interval's overlap with [0.25, 0.75], divided by 0.5.
+    ``scipy.stats.trim_mean(x, 0.25)``'s rule: ``g = floor(n / 4)`` values are cut from each
+    end, the other ``n - 2 g`` count equally.
     """
     if n < 1:
         raise ValueError(f"n={n!r}: need at least one value")
-    edges = np.arange(n + 1) / n
-    overlap = np.clip(np.minimum(edges[1:], 0.75) - np.maximum(edges[:-1], 0.25), 0.0, None)
-    return overlap / 0.5
+    g = int(0.25 * n)  # scipy: int(proportiontocut * nobs)
+    w = np.zeros(n)
+    w[g : n - g] = 1.0 / (n - 2 * g)
+    return w
 
 
 def iqm(x: np.ndarray | Sequence[float], axis: int = -1) -> np.ndarray:
-    """Interquartile mean of ``x`` along ``axis`` (a float for a 1-d input; ``nan`` if any is)."""
+    """Interquartile mean of ``x`` along ``axis``: ``scipy.stats.trim_mean(x, 0.25, axis)``
+    (a float for a 1-d input; ``nan`` if any value is)."""
     a = np.moveaxis(np.asarray(x, dtype=np.float64), axis, -1)
-    w = iqm_weights(a.shape[-1])
-    keep = w > 0  # the outer quarters never enter (so an infinite outlier there does no harm)
-    out = np.sort(a, axis=-1)[..., keep] @ w[keep]
+    n = a.shape[-1]
+    if n < 1:
+        raise ValueError(f"n={n!r}: need at least one value")
+    g = int(0.25 * n)
+    # the cut quarters never enter (so an infinite outlier there does no harm)
+    out = np.sort(a, axis=-1)[..., g : n - g].mean(axis=-1)
     out = np.where(np.isnan(a).any(axis=-1), np.nan, out)
     return out if out.ndim else float(out)  # type: ignore[return-value]
 

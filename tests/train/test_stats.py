@@ -22,10 +22,11 @@ from scipy import stats as sps
 def test_iqm_of_known_arrays() -> None:
     assert iqm(np.arange(1.0, 9.0)) == pytest.approx(4.5)  # mean of 3, 4, 5, 6
     assert iqm([4.0, 1.0, 3.0, 2.0]) == pytest.approx(2.5)  # mean of 2, 3 (order does not matter)
-    # n = 10: the 3rd and 8th smallest values count half (quantile interval [0.25, 0.75])
-    x = np.array([1, 2, 3, 4, 5, 6, 7, 8, 9, 1000.0])
-    assert iqm(x) == pytest.approx(0.1 * 3 + 0.2 * (4 + 5 + 6 + 7) + 0.1 * 8)
+    # n = 10: floor(10 / 4) = 2 cut from each end, the 3rd to the 8th smallest count equally
+    x = np.array([9, 1000.0, 1, 2, 3, 4, 5, 6, 7, 8])
+    assert iqm(x) == pytest.approx((3 + 4 + 5 + 6 + 7 + 8) / 6)
     assert iqm_weights(10).sum() == pytest.approx(1.0)
+    np.testing.assert_array_equal(iqm_weights(10) > 0, [False] * 2 + [True] * 6 + [False] * 2)
     # robust to a quarter of outliers, even infinite ones, unlike the mean
     y = np.r_[np.ones(6), np.full(2, np.inf)]
     assert iqm(y) == 1.0 and mean(y) == np.inf
@@ -34,9 +35,18 @@ def test_iqm_of_known_arrays() -> None:
 
 def test_iqm_matches_scipy_trim_mean_and_broadcasts() -> None:
     rng = np.random.default_rng(0)
-    for n in (4, 8, 20, 100):
+    # rliable's IQM; sizes that are not a multiple of 4 are where a quantile-weighted IQM differs
+    for n in (1, 2, 3, 5, 6, 7, 9, 10, 11, 13, 15, 4, 8, 20, 37, 100, 201):
         x = rng.standard_cauchy(n)
-        assert iqm(x) == pytest.approx(sps.trim_mean(x, 0.25))
+        assert iqm(x) == pytest.approx(sps.trim_mean(x, 0.25), rel=1e-12, abs=1e-12), n
+        w = iqm_weights(n)
+        assert w.sum() == pytest.approx(1.0) and np.sort(x) @ w == pytest.approx(iqm(x), rel=1e-12, abs=1e-12)
+    # the case: n = 10 lognormal values, trim_mean 1.1732 (fractional weights gave 1.1595)
+    y = np.random.default_rng(0).lognormal(size=10)
+    assert iqm(y) == pytest.approx(sps.trim_mean(y, 0.25)) == pytest.approx(1.1732, abs=1e-4)
+    for shape, axis in (((5, 10), 1), ((10, 3), 0), ((2, 7, 6), 1)):
+        z = rng.normal(size=shape)
+        np.testing.assert_allclose(iqm(z, axis=axis), sps.trim_mean(z, 0.25, axis=axis), rtol=1e-12)
     m = rng.normal(size=(7, 12))
     np.testing.assert_allclose(iqm(m), [iqm(r) for r in m])
     np.testing.assert_allclose(iqm(m, axis=0), [iqm(c) for c in m.T])
