@@ -142,6 +142,74 @@ def test_top_level_help_is_plain_text(capsys):
     assert "``" not in out and "mas-rukf: the package's command line" in out
 
 
+def test_plain_drops_bold_stars_but_keeps_powers():
+    from mas_rukf_env.train.args import plain
+
+    assert plain("seeds (0..2**32-1)") == "seeds (0..2**32-1)"
+    assert plain("**not** below 2**31 or 2**32, ``x``") == "not below 2**31 or 2**32, x"
+
+
+def test_seed_help_shows_the_power(capsys):
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "(0..2**32-1)" in out and "232-1" not in out
+
+
+def _help(cmd, capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "1000")  # no line breaks at the hyphens of the choices
+    with pytest.raises(SystemExit) as e:
+        main([cmd, "--help"])
+    assert e.value.code == 0
+    return " ".join(capsys.readouterr().out.split())
+
+
+def test_options_with_fixed_values_list_them_and_refuse_others(capsys, monkeypatch):
+    from mas_rukf_env.train.evaluate import BASELINES
+    from mas_rukf_env.train.reproduce import ESTIMATORS
+
+    from mas_rukf_env.core.rewards import REWARD_MODES
+
+    out = _help("reproduce", capsys, monkeypatch)
+    assert "--fig-format {png,pdf,svg}" in out
+    assert "one or more of: " + ", ".join(ESTIMATORS) in out
+    assert "one or more of: paper, default" in out and "one or more of: position, range-bearing" in out
+    out = _help("evaluate", capsys, monkeypatch)
+    assert "--reward-mode {" + ",".join(REWARD_MODES) + "}" in out
+    assert "one or more of: " + ", ".join(BASELINES) in out
+    assert "--backend {local,ray}" in _help("sweep", capsys, monkeypatch)
+    for argv, opt in (
+        (["reproduce", "--estimators", "rukf", "bogus"], "--estimators"),
+        (["reproduce", "--fig-format", "jpg"], "--fig-format"),
+        (["evaluate", "--reward-mode", "bogus"], "--reward-mode"),
+    ):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 2
+        assert f"argument {opt}: invalid choice: " in capsys.readouterr().err
+
+
+def test_reproduce_takes_simulates_name_rukf_and_the_old_rukf_safe():
+    import argparse
+
+    from mas_rukf_env.train.args import add_dataclass_args, from_namespace
+    from mas_rukf_env.train.reproduce import ESTIMATORS, ReproduceArgs, estimator_setup
+
+    assert "rukf" in ESTIMATORS and "rukf-safe" not in ESTIMATORS
+    parser = argparse.ArgumentParser()
+    add_dataclass_args(parser, ReproduceArgs)
+    args = from_namespace(ReproduceArgs, parser.parse_args(["--estimators", "aukf", "rukf-safe", "rukf"]))
+    assert args.estimators == ("aukf", "rukf")  # the alias becomes its name, once
+    assert ReproduceArgs(estimators=("rukf-safe",)).estimators == ("rukf",)
+    import mas_rukf_env as mre
+
+    cfg = mre.get_scenario("paper/uncertain-dynamics")
+    assert estimator_setup("rukf-safe", cfg, None) == estimator_setup("rukf", cfg, None)
+    # on default/* reproduce's rukf is simulate's rukf: the preset's own tuning settings
+    d = mre.get_scenario("default/uncertain-dynamics")
+    assert estimator_setup("rukf", d, None) == (d, "rukf")
+
+
 def test_unknown_flag_prints_the_subcommand_usage(capsys):
     with pytest.raises(SystemExit) as e:
         main(["simulate", "--bogus", "1"])

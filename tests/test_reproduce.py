@@ -33,7 +33,7 @@ def test_reproduce_tiny_budget_writes_every_figure_and_table(tmp_path):
             "nominal",
             "aukf",
             "best-fixed",
-            "rukf-safe",
+            "rukf-safe",  # the old name of rukf: still accepted
             "heuristic",
             "tabular-q",
             "--out",
@@ -44,7 +44,7 @@ def test_reproduce_tiny_budget_writes_every_figure_and_table(tmp_path):
     names = set(os.listdir(out))
     for f in (
         "fig3_default_aukf.png",
-        "fig4_default_rukf-safe.png",
+        "fig4_default_rukf.png",
         "fig5_default_uncertain-dynamics.png",
         "fig6_default_comm-uncertainty.png",
         "fig7_default_comm-delay.png",
@@ -60,12 +60,12 @@ def test_reproduce_tiny_budget_writes_every_figure_and_table(tmp_path):
     rows = {(a["scenario"], a["estimator"]): a for a in summary["aggregate"]}
     # the mis-specified nominal UKF loses the plant; the safe RUKF keeps it
     assert rows[("default/uncertain-dynamics", "nominal")]["survived"] == 0.0
-    assert rows[("default/uncertain-dynamics", "rukf-safe")]["survived"] == 1.0
+    assert rows[("default/uncertain-dynamics", "rukf")]["survived"] == 1.0
     # the whole-episode RMSE first, then the fault window, then after settling; the peak true AEM
     header = (out / "table.md").read_text().splitlines()[0]
     assert header.index("RMSE 0-50") < header.index("RMSE 5-15") < header.index("RMSE 15-50")
     assert "peak AEM_true" in header
-    r = rows[("default/uncertain-dynamics", "rukf-safe")]
+    r = rows[("default/uncertain-dynamics", "rukf")]
     assert 0.0 < r["rmse_0_50"] and 0.0 < r["rmse_5_15"] and r["aem_true_peak"] > 0.0
 
 
@@ -86,7 +86,7 @@ def test_reproduce_is_deterministic(tmp_path):
         "default",
         "--estimators",
         "best-fixed",
-        "rukf-safe",
+        "rukf",
     ]
     outs = []
     for k in range(2):

@@ -7,24 +7,50 @@ import dataclasses
 import re
 import types
 import typing
+from collections.abc import Sequence
 from typing import Any, TypeVar
 
 T = TypeVar("T")
 
 _ROLE = re.compile(r":[a-z]+:`~?([^`]+)`")  # :func:`~a.b` -> group 1 "a.b"
+# **bold**: opened after a space or punctuation, closed before one; not the ** of 2**32
+_BOLD = re.compile(r"(?<![\w*])\*\*(?=\S)(.+?)(?<=\S)\*\*(?![\w*])")
 
 
 def plain(text: str) -> str:
     """reST/markdown markup of a docstring or help text as plain terminal text:
     ``:func:`~a.b.c``` -> ``c``, ``:class:`a.B``` -> ``a.B``, double and single backticks and
-    ``**bold**`` dropped."""
+    the stars of ``**bold**`` dropped (a power such as ``2**32`` stays)."""
 
     def role(m: re.Match[str]) -> str:
         target = m.group(1)
         return target.rsplit(".", 1)[-1] if m.group(0).split("`")[1].startswith("~") else target
 
     text = _ROLE.sub(role, text)
-    return text.replace("``", "").replace("`", "").replace("**", "")
+    return _BOLD.sub(r"\1", text.replace("``", "").replace("`", ""))
+
+
+class Choices(tuple):
+    """The values an option accepts, as argparse shows them (``{a,b,c}``), plus ``aliases``:
+    old names that are accepted too but not listed (``Choices(("rukf",), {"rukf-safe": "rukf"})``).
+    The dataclass maps an alias to its name (``canonical``)."""
+
+    aliases: dict[str, str]
+
+    def __new__(cls, names: Sequence[str], aliases: dict[str, str] | None = None) -> Choices:
+        self = super().__new__(cls, names)
+        self.aliases = dict(aliases or {})
+        bad = {a: n for a, n in self.aliases.items() if n not in names}
+        if bad:
+            raise ValueError(f"aliases={bad!r}: every alias must name one of {list(names)}")
+        return self
+
+    def __contains__(self, value: object) -> bool:
+        return super().__contains__(value) or value in self.aliases
+
+    def canonical(self, value: str) -> str:
+        """``value``'s name (itself unless it is an alias)."""
+        return self.aliases.get(value, value)
 
 
 def _show(value: Any) -> str:
@@ -47,28 +73,37 @@ def _base_type(tp: Any) -> tuple[Any, bool]:
 
 def add_dataclass_args(parser: argparse.ArgumentParser, cls: type) -> None:
     """One option per field of ``cls``: ``--field-name``, its ``metadata["help"]`` as plain text,
-    and its default, once (not when the help already says what the default is, nor for
-    ``None`` or an empty value)."""
+    its ``metadata["choices"]`` (a sequence or :class:`Choices`; argparse lists them and
+    refuses any other value) and its default, once (not when the help already says what the
+    default is, nor for ``None`` or an empty value)."""
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         tp, seq = _base_type(hints[f.name])
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc,operator]
         flag = "--" + f.name.replace("_", "-")
         help_ = plain(f.metadata.get("help", "")).replace("%", "%%")
+        choices = f.metadata.get("choices")
         if f.metadata.get("positional"):
             if seq:
-                parser.add_argument(f.name, type=tp, help=help_, nargs="*")
+                parser.add_argument(f.name, type=tp, help=help_, nargs="*", choices=choices)
             else:
-                parser.add_argument(f.name, type=tp, help=help_)
+                parser.add_argument(f.name, type=tp, help=help_, choices=choices)
             continue
         if tp is bool:
             act = parser.add_argument(
                 flag, action=argparse.BooleanOptionalAction, default=default, help=help_
             )
+        elif seq and choices:
+            # one metavar and the list once in the help, not "{a,b,c} [{a,b,c} ...]" in the usage
+            shown_choices = ", ".join(str(c) for c in choices).replace("%", "%%")
+            act = parser.add_argument(
+                flag, type=tp, nargs="+", default=default, choices=choices,
+                metavar=f.name.upper(), help=f"{help_}; one or more of: {shown_choices}",
+            )  # fmt: skip
         elif seq:
             act = parser.add_argument(flag, type=tp, nargs="+", default=default, help=help_)
         else:
-            act = parser.add_argument(flag, type=tp, default=default, help=help_)
+            act = parser.add_argument(flag, type=tp, default=default, help=help_, choices=choices)
         # (Python 3.10's BooleanOptionalAction appends "(default: ...)" itself)
         # "(default: ...)", "...: the env's default)"; not "default/..." (a preset) or "families: paper, default"
         if default not in (None, "", ()) and not re.search(

@@ -51,6 +51,8 @@ from typing import Any
 
 import numpy as np
 
+from mas_rukf_env.core.rewards import REWARD_MODES
+
 from . import selection
 from .eval_figures import (
     _slug,
@@ -109,10 +111,15 @@ class EvaluateArgs:
         default=CONDITIONS,
         metadata={"help": "train: held-out seeds, training ranges; test: the test split (see the table)"},
     )
-    baselines: tuple[str, ...] = field(default=BASELINES, metadata={"help": f"baselines among {BASELINES}"})
+    baselines: tuple[str, ...] = field(
+        default=BASELINES, metadata={"help": "baselines", "choices": BASELINES}
+    )
     tabular_modes: tuple[str, ...] = field(
         default=TABULAR_MODES,
-        metadata={"help": "how tabular-Q runs are evaluated: frozen (tables fixed), online (still learning)"},
+        metadata={
+            "help": "how tabular-Q runs are evaluated: frozen (tables fixed), online (still learning)",
+            "choices": TABULAR_MODES,
+        },
     )
     scan_seeds: int = field(default=3, metadata={"help": "seeds per cell of the best-fixed-cell scan"})
     penalty_rmse: float = field(default=10.0, metadata={"help": "RMSE (m) a diverged episode counts with"})
@@ -138,7 +145,11 @@ class EvaluateArgs:
         metadata={"help": "--protocol: training budget of every learner (agent-decisions = SB3 timesteps)"},
     )
     reward_mode: str | None = field(
-        default=None, metadata={"help": "--protocol/--quick: training reward mode (None: the env's default)"}
+        default=None,
+        metadata={
+            "help": "--protocol/--quick: training reward mode (None: the env's default)",
+            "choices": REWARD_MODES,
+        },
     )
     train_overrides: tuple[str, ...] = field(
         default=(), metadata={"help": "--protocol/--quick: scenario overrides key=value of the training runs"}
@@ -156,9 +167,7 @@ class EvaluateArgs:
     )
     progress_bar: bool = field(default=True, metadata={"help": "progress bars"})
     torch_threads: int = field(default=1, metadata={"help": "torch threads per process"})
-    fig_format: str = field(
-        default="png", metadata={"help": f"figure file format: {' | '.join(FIG_FORMATS)}"}
-    )
+    fig_format: str = field(default="png", metadata={"help": "figure file format", "choices": FIG_FORMATS})
     dpi: int = field(
         default=DEFAULT_DPI, metadata={"help": "figure resolution (raster parts of pdf/svg too)"}
     )

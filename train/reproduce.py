@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from . import stats
+from .args import Choices
 from .figures import DEFAULT_DPI, FIG_FORMATS, check_figure_args, figure_path, save_figure
 from .parallel import pmap
 from .selection import best_fixed_cell, fault_window, scan_jobs, scan_table
@@ -45,10 +46,13 @@ ESTIMATORS = (
     "sage-husa",
     "vb-akf",
     "rukf-literal",
-    "rukf-safe",
+    "rukf",
     "heuristic",
     "tabular-q",
 )
+# old names still accepted (``mas-rukf reproduce --estimators rukf-safe``): rukf is simulate's name
+ESTIMATOR_ALIASES = {"rukf-safe": "rukf"}
+MEASUREMENTS = ("position", "range-bearing")
 FIG_TITLES = {
     "uncertain-dynamics": "uncertain dynamics",
     "comm-uncertainty": "communication uncertainty",
@@ -61,18 +65,27 @@ class ReproduceArgs:
     seeds: int = field(default=10, metadata={"help": "evaluation seeds per (scenario, estimator)"})
     scan_seeds: int = field(default=3, metadata={"help": "seeds per cell of the fixed-cell scan"})
     train_episodes: int = field(default=5, metadata={"help": "training episodes of the tabular-Q warm start"})
-    families: tuple[str, ...] = field(default=FAMILIES, metadata={"help": "preset families: paper, default"})
-    faults: tuple[str, ...] = field(default=FAULTS, metadata={"help": "scenarios within each family"})
-    measurements: tuple[str, ...] = field(
-        default=("position",), metadata={"help": "measurement models: position, range-bearing"}
+    families: tuple[str, ...] = field(
+        default=FAMILIES, metadata={"help": "preset families", "choices": FAMILIES}
     )
-    estimators: tuple[str, ...] = field(default=ESTIMATORS, metadata={"help": "estimators to compare"})
+    faults: tuple[str, ...] = field(
+        default=FAULTS, metadata={"help": "scenarios within each family", "choices": FAULTS}
+    )
+    measurements: tuple[str, ...] = field(
+        default=("position",), metadata={"help": "measurement models", "choices": MEASUREMENTS}
+    )
+    estimators: tuple[str, ...] = field(
+        default=ESTIMATORS,
+        metadata={
+            "help": "estimators to compare (rukf: the safe wiring, simulate's rukf on default/*; "
+            "rukf-safe is an alias)",
+            "choices": Choices(ESTIMATORS, ESTIMATOR_ALIASES),
+        },
+    )
     out: str = field(default="results/reproduce", metadata={"help": "output folder for figures, CSV, JSON"})
     workers: int = field(default=2, metadata={"help": "worker processes"})
     docs: bool = field(default=False, metadata={"help": "also write docs/results.md and docs/figures/"})
-    fig_format: str = field(
-        default="png", metadata={"help": f"figure file format: {' | '.join(FIG_FORMATS)}"}
-    )
+    fig_format: str = field(default="png", metadata={"help": "figure file format", "choices": FIG_FORMATS})
     dpi: int = field(
         default=DEFAULT_DPI, metadata={"help": "figure resolution (raster parts of pdf/svg too)"}
     )
@@ -80,6 +93,10 @@ class ReproduceArgs:
         default=1000,
         metadata={"help": "evaluation seeds are offset+0..offset+n-1 (training and scan seeds come before)"},
     )
+
+    def __post_init__(self) -> None:
+        names = tuple(ESTIMATOR_ALIASES.get(e, e) for e in self.estimators)
+        object.__setattr__(self, "estimators", tuple(dict.fromkeys(names)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -101,7 +118,8 @@ def estimator_setup(name: str, cfg: Any, best_cell: tuple[int, int] | None) -> t
         return mre.get_scenario(
             cfg, tuning__mode="literal", tuning__reward="paper", tuning__epsilon=0.1
         ), "rukf"
-    if name in ("rukf-safe", "tabular-q"):
+    name = ESTIMATOR_ALIASES.get(name, name)
+    if name in ("rukf", "tabular-q"):
         return mre.get_scenario(
             cfg, tuning__mode="safe", tuning__reward="log-ratio", tuning__probe="random-move"
         ), "rukf"
@@ -401,7 +419,7 @@ def run_reproduce(args: ReproduceArgs) -> dict:
             raise ValueError(f"estimators: {e!r} is not one of {ESTIMATORS}")
     os.makedirs(args.out, exist_ok=True)
     for m in args.measurements:
-        if m not in ("position", "range-bearing"):
+        if m not in MEASUREMENTS:
             raise ValueError(f"measurements: {m!r} is not 'position' or 'range-bearing'")
     suffix = {"position": "", "range-bearing": "+range-bearing"}
     scenarios = [
@@ -470,7 +488,7 @@ def run_reproduce(args: ReproduceArgs) -> dict:
     if "aukf" in args.estimators:
         for sc in scenarios:
             if sc.split("/")[1].startswith("uncertain-dynamics"):
-                timing[sc] = compute_ratio(sc, "rukf-literal" if sc.startswith("paper/") else "rukf-safe")
+                timing[sc] = compute_ratio(sc, "rukf-literal" if sc.startswith("paper/") else "rukf")
     adaptive_names = [e for e in ADAPTIVE if e in args.estimators]
     timing_adaptive = {
         sc: adaptive_timing(sc, adaptive_names)
@@ -490,7 +508,7 @@ def run_reproduce(args: ReproduceArgs) -> dict:
         fig_metrics(series, f"Fig. {n} ({fam}/*): {FIG_TITLES[fault]}", p, args.dpi)
         figures.append(p)
         if fault == "uncertain-dynamics":
-            for num, est in ((3, "aukf"), (4, "rukf-literal" if fam.startswith("paper") else "rukf-safe")):
+            for num, est in ((3, "aukf"), (4, "rukf-literal" if fam.startswith("paper") else "rukf")):
                 if est in series:
                     p = figure_path(args.out, f"fig{num}_{fam.replace('+', '_')}_{est}", args.fig_format)
                     fig_errors(
@@ -583,7 +601,7 @@ def compute_ratio(
 
 # the adaptive output filters of the results' adaptive section, and what they are compared with
 ADAPTIVE = ("aukf", "sage-husa", "vb-akf")
-ADAPTIVE_REFERENCES = ("rukf-safe", "best-fixed")
+ADAPTIVE_REFERENCES = ("rukf", "best-fixed")
 
 
 def adaptive_timing(
@@ -606,7 +624,7 @@ def claims(aggs: list[dict], scenarios: list[str], timing: dict[str, dict]) -> l
     out = []
     # 1. RUKF beats AUKF
     for sc in scenarios:
-        rukf_name = "rukf-literal" if sc.startswith("paper/") else "rukf-safe"
+        rukf_name = "rukf-literal" if sc.startswith("paper/") else "rukf"
         r, a = _agg(aggs, sc, rukf_name), _agg(aggs, sc, "aukf")
         if r is None or a is None:
             continue
@@ -627,7 +645,7 @@ def claims(aggs: list[dict], scenarios: list[str], timing: dict[str, dict]) -> l
         )
     # 2. AEM/REM converge after ~15 s
     for sc in scenarios:
-        rukf_name = "rukf-literal" if sc.startswith("paper/") else "rukf-safe"
+        rukf_name = "rukf-literal" if sc.startswith("paper/") else "rukf"
         r = _agg(aggs, sc, rukf_name)
         if r is None:
             continue

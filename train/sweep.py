@@ -79,13 +79,18 @@ _CLI_OPTIONS = ("workers", "retries", "timeout", "backend", "address", "out", "m
 _NAME = re.compile(r"^[A-Za-z0-9_=+-][A-Za-z0-9_.=+-]*$")
 
 
+BACKENDS = ("local", "ray")
+
+
 @dataclass(frozen=True)
 class SweepArgs:
     config: str = field(default="", metadata={"help": "sweep config file (JSON or TOML)", "positional": True})
     out: str = field(
         default="runs/sweeps", metadata={"help": "parent folder; the sweep writes <out>/<name>/"}
     )
-    backend: str = field(default="local", metadata={"help": "local (process pool) | ray"})
+    backend: str = field(
+        default="local", metadata={"help": "local (a process pool) or ray", "choices": BACKENDS}
+    )
     workers: int = field(default=2, metadata={"help": "concurrent jobs (local backend)"})
     retries: int = field(default=1, metadata={"help": "retries of a failed job (train jobs resume)"})
     address: str | None = field(
@@ -501,8 +506,8 @@ def _inside(root: str, path: str, what: str) -> None:
 
 
 def run_sweep(args: SweepArgs) -> dict[str, Any]:
-    if args.backend not in ("local", "ray"):
-        raise ValueError(f"backend={args.backend!r}: must be 'local' or 'ray'")
+    if args.backend not in BACKENDS:
+        raise ValueError(f"backend={args.backend!r}: must be one of {list(BACKENDS)}")
     for name in ("workers", "max_jobs"):
         if getattr(args, name) < 1:
             raise ValueError(f"{name}={getattr(args, name)!r}: must be >= 1")
