@@ -35,6 +35,14 @@ A root is usable when its keyed directory can be created and written, or when it
 a cache for this key (a read-only, prebuilt cache, for example a container image's: what it lacks
 is compiled in memory, with one warning, and not saved). When no root is usable the functions
 are compiled in memory in every process (``cache=False``) and one ``RuntimeWarning`` says so.
+
+numba's index files are pickles: whoever can write the keyed directory or a file in it can run
+code as this user when a cached function is loaded. So every location, whatever gave it (an
+environment variable, the user cache, the temporary directory, a read-only prebuilt cache), must
+pass :func:`trust_problem` (the directory and its files belong to this user or root and nobody
+else can write them); one that does not is refused with a one-line ``RuntimeWarning`` naming the
+reason, and the functions are compiled in memory (no other location is tried: the one that was
+asked for is not silently replaced).
 Only this package's functions are affected: ``NUMBA_CACHE_DIR`` and numba's global configuration
 are left as they are.
 
@@ -44,6 +52,7 @@ are left as they are.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import os
@@ -51,10 +60,11 @@ import stat
 import sys
 import tempfile
 import threading
+import uuid
 import warnings
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numba
 import numpy as np
@@ -74,6 +84,7 @@ __all__ = [
     "core_sources",
     "njit",
     "source_key",
+    "trust_problem",
 ]
 
 ENV_VAR = "MAS_RUKF_CACHE_DIR"
@@ -90,7 +101,8 @@ class CacheLocation:
     Attributes:
         path: the keyed cache directory; ``None`` when nothing is cached (compiled in memory).
         source: which candidate gave it: ``"MAS_RUKF_CACHE_DIR"``, ``"NUMBA_CACHE_DIR"``,
-            ``"user"``, ``"temp"``; ``"off"`` (``MAS_RUKF_CACHE_DIR=off``) or ``"none"`` (no
+            ``"user"``, ``"temp"``; ``"off"`` (``MAS_RUKF_CACHE_DIR=off``), ``"untrusted"`` (the
+            first existing keyed directory failed :func:`trust_problem`, see ``tried``) or ``"none"`` (no
             candidate was usable).
         key: the cache key (:func:`source_key`).
         writable: whether new compilations are saved (``False`` for a read-only prebuilt cache).
@@ -161,26 +173,61 @@ def candidates() -> list[tuple[str, str]]:
     return out
 
 
+def _entry_problem(path: str, st: os.stat_result, want_dir: bool) -> str | None:
+    """Why one cache entry (``st`` from ``os.lstat(path)``) may be another user's, or None."""
+    kind_ok = stat.S_ISDIR(st.st_mode) if want_dir else stat.S_ISREG(st.st_mode)
+    if not kind_ok:
+        what = "a directory" if want_dir else "a regular file"
+        return f"{path} is not {what} (or is a symbolic link)"
+    if os.name == "nt":  # no POSIX owner or mode bits to check
+        return None
+    if st.st_uid not in (os.getuid(), 0):
+        return f"{path} is owned by uid {st.st_uid}, not by this user or root"
+    if st.st_mode & 0o022:
+        return f"{path} is writable by {'group' if st.st_mode & 0o020 else 'others'} (mode {st.st_mode & 0o777:o})"
+    return None
+
+
+def trust_problem(folder: str) -> str | None:
+    """Why the compiled code cached in ``folder`` must not be loaded, or None when it may be.
+
+    The one rule for every cache location. numba's ``*.nbi`` index files are pickles, read at
+    the first call of a cached function, so whoever can write the folder, or one of its files,
+    runs code as this user. ``folder`` must be a directory, not a symbolic link, owned by this
+    user or root and not writable by group or others; every entry in it must be a regular file
+    (no symbolic link) with the same owner and mode rule. On Windows only the kinds are checked.
+
+    Only ``folder`` and its entries are checked, once, when the location is chosen; a parent
+    writable by another user (without the sticky bit) could still swap the folder afterwards.
+    """
+    try:
+        problem = _entry_problem(folder, os.lstat(folder), want_dir=True)
+        if problem is not None:
+            return problem
+        with os.scandir(folder) as entries:
+            for entry in entries:
+                problem = _entry_problem(entry.path, entry.stat(follow_symlinks=False), want_dir=False)
+                if problem is not None:
+                    return problem
+    except OSError as e:
+        return f"{folder}: {type(e).__name__}: {e.strerror or e}"
+    return None
+
+
 def _private(d: str) -> str | None:
     """Create ``d`` (mode 0700) if needed; a reason why it must not be used, or None."""
     try:
         os.makedirs(d, mode=0o700, exist_ok=True)
-        st = os.lstat(d)
+        return _entry_problem(d, os.lstat(d), want_dir=True)
     except OSError as e:
         return f"{type(e).__name__}: {e.strerror or e}"
-    if not stat.S_ISDIR(st.st_mode):
-        return "not a directory (or a symbolic link)"
-    if hasattr(os, "getuid") and st.st_uid != os.getuid():
-        return f"owned by uid {st.st_uid}, not by this user"
-    if st.st_mode & 0o022:
-        return "writable by other users"
-    return None
 
 
 def _writable(path: str) -> str | None:
     """Create ``path`` and write a file into it; a reason why that failed, or None."""
     try:
-        os.makedirs(path, exist_ok=True)
+        # 0755 whatever the umask (002 is common): the folder must pass trust_problem
+        os.makedirs(path, mode=0o755, exist_ok=True)
         tempfile.TemporaryFile(dir=path).close()
     except OSError as e:
         return f"{type(e).__name__}: {e.strerror or e}"
@@ -199,21 +246,24 @@ def choose(roots: Iterable[tuple[str, str]], key: str, version: str = __version_
 
     A root is used when ``<root>/<version>-<key>`` can be created and written, or, read-only,
     when it already holds a cache; ``"temp"`` roots must also be private (:func:`candidates`).
-    ``MAS_RUKF_CACHE_DIR=off`` stops the search: no cache.
+    A keyed directory that exists but fails :func:`trust_problem` stops the search: no cache
+    (``source="untrusted"``, the reason in ``tried``). ``MAS_RUKF_CACHE_DIR=off`` stops it too.
     """
     tried: list[tuple[str, str, str]] = []
     for source, root in roots:
         if source == ENV_VAR and root.strip().lower() in _OFF:
             return CacheLocation(None, "off", key, False, tuple(tried))
         path = os.path.join(root, f"{version}-{key}")
-        why = _private(os.path.dirname(root)) if source == "temp" else None
-        if why is None:
-            why = _writable(path)
-            if why is None:
-                return CacheLocation(path, source, key, True, tuple(tried))
-            if _populated(path):
-                return CacheLocation(path, source, key, False, tuple(tried))
-        tried.append((source, path, why))
+        private = _private(os.path.dirname(root)) if source == "temp" else None
+        unwritable = private or _writable(path)
+        if unwritable is not None and not (private is None and _populated(path)):
+            tried.append((source, path, unwritable))
+            continue
+        distrust = trust_problem(path)
+        if distrust is not None:
+            tried.append((source, path, distrust))
+            return CacheLocation(None, "untrusted", key, False, tuple(tried))
+        return CacheLocation(path, source, key, unwritable is None, tuple(tried))
     return CacheLocation(None, "none", key, False, tuple(tried))
 
 
@@ -234,7 +284,14 @@ def cache_info() -> CacheLocation:
     with _lock:
         if _location is None:
             _location = choose(candidates(), source_key(core_sources()))
-            if _location.source == "none":
+            if _location.source == "untrusted":
+                source, _, why = _location.tried[-1]
+                _warn_once(
+                    "untrusted",
+                    f"mas_rukf_env: refusing the compiled-code cache of {source} ({why}; its pickles "
+                    "could run another user's code); compiling in memory, without a cache",
+                )
+            elif _location.source == "none":
                 tried = "; ".join(f"{s} {p}: {why}" for s, p, why in _location.tried)
                 _warn_once(
                     "none",
@@ -277,11 +334,44 @@ class _Impl(_ImplBase):
     _locator_classes = [_Locator]  # noqa: RUF012  (numba's class attribute)
 
 
+class _CacheFile(caching.IndexDataCacheFile):
+    """numba's index and data files, created mode 0644 (less the umask) instead of 0666: with a
+    umask of 002 numba's files would be group-writable, and refused by :func:`trust_problem`
+    at the next start."""
+
+    @contextlib.contextmanager
+    def _open_for_write(self, filepath: str) -> Iterator[BinaryIO]:
+        tmpname = f"{filepath}.tmp.{uuid.uuid4().hex[:16]}"
+        try:
+            flags = (
+                os.O_WRONLY
+                | os.O_CREAT
+                | os.O_EXCL
+                | getattr(os, "O_NOFOLLOW", 0)
+                | getattr(os, "O_BINARY", 0)
+            )
+            with os.fdopen(os.open(tmpname, flags, 0o644), "wb") as f:
+                yield f
+            os.replace(tmpname, filepath)
+        except Exception:
+            with contextlib.suppress(OSError):
+                os.unlink(tmpname)
+            raise
+
+
 class _FunctionCache(caching.FunctionCache):
     """numba's per-function cache in the keyed directory; a failed save (a read-only prebuilt
     cache) warns once and keeps the compiled function in memory."""
 
     _impl_class = _Impl
+
+    def __init__(self, py_func: Callable[..., Any]) -> None:
+        super().__init__(py_func)
+        self._cache_file = _CacheFile(
+            cache_path=self._cache_path,
+            filename_base=self._impl.filename_base,
+            source_stamp=self._impl.locator.get_source_stamp(),
+        )
 
     def save_overload(self, sig: Any, data: Any) -> None:
         try:

@@ -119,7 +119,7 @@ def test_shared_temp_dir_is_refused(clean_env, tmp_path):
     shared.mkdir()
     shared.chmod(0o777)  # another user could have planted pickles in it
     loc = _jit.choose([("temp", str(shared / "numba"))], "k3")
-    assert loc.path is None and "writable by other users" in loc.tried[0][2]
+    assert loc.path is None and "is writable by group (mode 777)" in loc.tried[0][2]
     if os.getuid() == 0:  # root can hand the directory to someone else
         shared.chmod(0o700)
         os.chown(shared, 65534, -1)
