@@ -28,7 +28,7 @@ from .config import (
 )
 from .errors import UnknownArgumentError
 
-__all__ = ["get_scenario", "list_scenarios", "register_scenario"]
+__all__ = ["FINE_RATIO_R_VALUES", "fine_ratio", "get_scenario", "list_scenarios", "register_scenario"]
 
 _FAULTS = {
     "uncertain-dynamics": FaultConfig(mode="none"),
@@ -108,6 +108,22 @@ _EVENTS = {
 }
 
 
+# A non-degenerate alternative to the default grid (docs/benchmark.md, "The grid's q/r
+# degeneracy"): the estimate depends on q/r only, so on the default grid (q in whole decades,
+# r in half decades) cells (i, j) and (i + 1, j + 2) are the same estimator and the 16 cells hold
+# 10 distinct ratios. With r in quarter decades every cell has its own ratio: 16 distinct ratios,
+# log10(q/r) from -2.25 to +1.5 in steps of 0.25 (q moves by a decade, r by a quarter decade).
+FINE_RATIO_R_VALUES = tuple(float(v) for v in np.logspace(-2.5, -1.75, 4))
+
+
+def fine_ratio(cfg: ScenarioConfig) -> ScenarioConfig:
+    """``cfg`` on the non-degenerate grid: the same q values, r in quarter decades
+    (:data:`FINE_RATIO_R_VALUES`); presets ``default/*+fine-ratio``."""
+    return dataclasses.replace(
+        cfg, name=cfg.name + "+fine-ratio", grid=dataclasses.replace(cfg.grid, r_values=FINE_RATIO_R_VALUES)
+    )
+
+
 def _with_events(events: EventsConfig, name: str) -> ScenarioConfig:
     return dataclasses.replace(_default(FaultConfig(mode="none"), name), events=events)
 
@@ -122,6 +138,8 @@ for _ename, _events in _EVENTS.items():
     _cfg = _with_events(_events, f"default/{_ename}")
     _PRESETS[_cfg.name] = _cfg
     _PRESETS[_cfg.name + "+range-bearing"] = _range_bearing(_cfg)
+for _name in [n for n in _PRESETS if n.startswith("default/") and "+" not in n]:
+    _PRESETS[_name + "+fine-ratio"] = fine_ratio(_PRESETS[_name])
 
 
 def register_scenario(cfg: ScenarioConfig, name: str | None = None) -> None:

@@ -333,3 +333,37 @@ def test_register_scenario() -> None:
         scenarios._PRESETS.pop("test/custom-period-20", None)
     with pytest.raises(ValueError, match="ScenarioConfig"):
         mre.register_scenario("not a config", "x")
+
+
+def _log_ratios(cfg) -> set[float]:
+    return {round(float(np.log10(q / r)), 6) for q in cfg.grid.q_values for r in cfg.grid.r_values}
+
+
+def test_fine_ratio_grid_has_a_distinct_q_over_r_per_cell() -> None:
+    """The default grid's 16 cells hold 10 q/r ratios ((i, j) and (i + 1, j + 2) coincide); the
+    ``+fine-ratio`` presets change only r, so that every cell has its own ratio."""
+    bases = [n for n in list_scenarios() if n.startswith("default/") and "+" not in n]
+    assert len(bases) >= 6
+    for base in bases:
+        cfg, fine = get_scenario(base), get_scenario(base + "+fine-ratio")
+        assert fine.name == base + "+fine-ratio"
+        assert dataclasses.replace(fine, name=cfg.name, grid=cfg.grid) == cfg
+        np.testing.assert_array_equal(fine.grid.q_values, cfg.grid.q_values)
+        assert len(_log_ratios(cfg)) == 10
+        assert len(_log_ratios(fine)) == cfg.grid.shape[0] * cfg.grid.shape[1] == 16
+        # the range of r stays inside the default grid's (no new extrapolation)
+        assert min(cfg.grid.r_values) <= min(fine.grid.r_values) < max(fine.grid.r_values) <= max(cfg.grid.r_values)
+
+
+def test_cells_with_one_q_over_r_ratio_are_one_estimator() -> None:
+    """Why the default grid is degenerate: the filter's gain depends on q/r only, so cells (1, 1)
+    and (2, 3) of the default grid (same ratio) differ only in the start-up transient (P0 is not
+    scaled with them): whole-episode RMSE within 0.1 %, while a cell with another ratio is 50 % off."""
+    cfg = get_scenario("default/uncertain-dynamics")
+    q, r = cfg.grid.q_values, cfg.grid.r_values
+    assert np.isclose(q[1] / r[1], q[2] / r[3])
+    a, b, c = (mre.simulate(cfg, f"fixed:{cell}", seed=3).rmse for cell in ("1,1", "2,3", "1,2"))
+    half = len(a) // 2
+    assert abs(a.mean() / b.mean() - 1) < 1e-3
+    assert np.abs(a[half:] - b[half:]).max() < 1e-3
+    assert abs(a.mean() / c.mean() - 1) > 0.3
