@@ -65,6 +65,7 @@ __all__ = [
     "REFERENCE",
     "TASKS",
     "BenchmarkArgs",
+    "by_condition",
     "load_reference",
     "resolve_tuners",
     "run_benchmark",
@@ -685,89 +686,161 @@ def _ci(t: tuple[float, float, float], d: int = 2) -> str:
     return f"{_f(t[0], d)} [{_f(t[1], d)}, {_f(t[2], d)}]"
 
 
+def by_condition(
+    rows: list[dict[str, Any]], tasks: tuple[str, ...] = TASKS, n_boot: int = 2000
+) -> dict[str, Any]:
+    """:func:`scores` of both conditions together, with ``"conditions"``: the same table of each
+    condition alone (``train``: in distribution; ``test``: under the test split's shift)."""
+    board = scores(rows, tasks, n_boot)
+    board["conditions"] = {
+        c: scores([r for r in rows if r["condition"] == c], tasks, n_boot)
+        for c in CONDITIONS
+        if any(r["condition"] == c for r in rows)
+    }
+    return board
+
+
+def _boards(board: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    return board.get("conditions") or {"both": board}
+
+
+def _seeds(res: dict[str, Any]) -> str:
+    return "/".join(map(str, sorted({v["train_seeds"] for v in res["tasks"].values()})))
+
+
 def markdown(board: dict[str, Any], tasks: tuple[str, ...] = TASKS, highlight: tuple[str, ...] = ()) -> str:
-    """The leaderboard (aggregate, then per task) as markdown; ``highlight`` tuners in bold."""
-    present = [t for t in tasks if t in board["tasks"]]
+    """The leaderboard as markdown: per condition the headroom, the aggregate and per-task scores,
+    and the learners per training seed; ``highlight`` tuners in bold. ``board`` comes from
+    :func:`by_condition` (or :func:`scores`: one block for all episodes)."""
+    boards = _boards(board)
+    label = {"train": "train condition (held-out seeds of the training distribution)",
+             "test": "test condition (the test split: shifted noise, faults and dynamics)",
+             "both": "both conditions"}  # fmt: skip
+    present = [t for t in tasks if any(t in b["tasks"] for b in boards.values())]
     short = {t: t.split("/")[-1] for t in present}
     lines = [
-        "| task | best constant (m) | ceiling (m) | headroom |",
-        "|---|---|---|---|",
+        "| task | condition | best constant (m) | survived | ceiling (m) | headroom |",
+        "|---|---|---|---|---|---|",
     ]
     for t in present:
-        p = board["tasks"][t]
-        lines.append(
-            f"| {short[t]} | {p['best_constant']:.4f} | {p['ceiling']:.4f} | {100 * p['headroom']:.1f} % |"
-        )
-    lines += [
-        "",
-        "| tuner | family | tasks | seeds | score mean [95 % CI] | score IQM [95 % CI] | P(better than best constant) | P(better than rukf) | "
-        + " | ".join(f"{short[t]}" for t in present)
-        + " |",
-        "|---|---|---|---|---|---|---|---|" + "---|" * len(present),
-    ]
-    order = sorted(
-        board["tuners"].items(), key=lambda kv: -kv[1].get("aggregate", {}).get("mean", (-1e9,))[0]
-    )
-    for name, res in order:
-        if "aggregate" not in res:
-            continue
-        ag = res["aggregate"]
-        seeds = sorted({v["train_seeds"] for v in res["tasks"].values()})
-        cells = []
-        for t in present:
-            v = res["tasks"].get(t)
-            cells.append("—" if v is None else f"{_ci(v['score'])} ({v['survival'][0]}/{v['survival'][1]})")
-        label = f"**{name}**" if name in highlight else name
-        lines.append(
-            f"| {label} | {res['family']} | {ag['tasks']} | {'/'.join(map(str, seeds))} | {_ci(ag['mean'])} | "
-            f"{_ci(ag['iqm'])} | {_f(ag['poi_vs_best_constant'])} | {_f(ag['poi_vs_rukf'])} | "
-            + " | ".join(cells)
-            + " |"
-        )
-    lines += ["", "Per task: score [95 % CI] (episodes survived / run). Learners per training seed:", ""]
-    lines += ["| tuner | task | per-seed scores | seeds beating the best constant | paired diff. vs best constant (m) [95 % CI] | vs rukf (m) [95 % CI] |",
-              "|---|---|---|---|---|---|"]  # fmt: skip
-    for name, res in order:
-        for t in present:
-            v = res["tasks"].get(t)
-            if v is None or v["train_seeds"] < 2:
+        for c, b in boards.items():
+            if t not in b["tasks"]:
                 continue
+            p = b["tasks"][t]
+            sv = b["tuners"].get(BEST, {}).get("tasks", {}).get(t, {}).get("survival", (0, 0))
             lines.append(
-                f"| {name} | {short[t]} | {', '.join(_f(s) for s in v['per_seed_score'])} | "
-                f"{v['seeds_beating_best_constant']}/{v['train_seeds']} | {_ci(v.get('diff_vs_best', (np.nan,) * 3), 4)} | "
-                f"{_ci(v.get('diff_vs_rukf', (np.nan,) * 3), 4)} |"
+                f"| {short[t]} | {c} | {p['best_constant']:.4f} | {sv[0]}/{sv[1]} | {p['ceiling']:.4f} | "
+                f"{100 * p['headroom']:.1f} % |"
             )
+    names = sorted(
+        {n for b in boards.values() for n, r in b["tuners"].items() if "aggregate" in r},
+        key=lambda n: (
+            -max(b["tuners"].get(n, {}).get("aggregate", {}).get("iqm", (-1e9,))[0] for b in boards.values())
+        ),
+    )
+    conds = list(boards)
+    head = "| tuner | family | seeds | " + " | ".join(
+        f"{c}: score mean [95 % CI] | {c}: IQM [95 % CI] | {c}: P(> best const.) | {c}: P(> rukf)"
+        for c in conds
+    )
+    lines += ["", head + " |", "|---|---|---|" + "---|---|---|---|" * len(conds)]
+    for n in names:
+        cells, fam, seeds = [], "", ""
+        for c in conds:
+            res = boards[c]["tuners"].get(n, {})
+            ag = res.get("aggregate")
+            if ag is None:
+                cells += ["—"] * 4
+                continue
+            fam, seeds = res["family"], _seeds(res)
+            cells += [_ci(ag["mean"]), _ci(ag["iqm"]), _f(ag["poi_vs_best_constant"]), _f(ag["poi_vs_rukf"])]
+        lines.append(
+            f"| {f'**{n}**' if n in highlight else n} | {fam} | {seeds} | " + " | ".join(cells) + " |"
+        )
+    for c in conds:
+        b = boards[c]
+        lines += ["", f"Per task, {label.get(c, c)}: score [95 % CI] (episodes survived / run)", ""]
+        lines += [
+            "| tuner | " + " | ".join(short[t] for t in present) + " |",
+            "|---|" + "---|" * len(present),
+        ]
+        for n in names:
+            res = b["tuners"].get(n)
+            if not res or "aggregate" not in res:
+                continue
+            row = []
+            for t in present:
+                v = res["tasks"].get(t)
+                row.append("—" if v is None else f"{_ci(v['score'])} ({v['survival'][0]}/{v['survival'][1]})")
+            lines.append(f"| {f'**{n}**' if n in highlight else n} | " + " | ".join(row) + " |")
+    per_seed = ["| tuner | task | condition | per-seed scores | seeds beating the best constant | "
+                "paired diff. vs best constant (m) [95 % CI] | vs rukf (m) [95 % CI] |",
+                "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for n in names:
+        for t in present:
+            for c in conds:
+                v = boards[c]["tuners"].get(n, {}).get("tasks", {}).get(t)
+                if v is None or v["train_seeds"] < 2:
+                    continue
+                per_seed.append(
+                    f"| {n} | {short[t]} | {c} | {', '.join(_f(s) for s in v['per_seed_score'])} | "
+                    f"{v['seeds_beating_best_constant']}/{v['train_seeds']} | "
+                    f"{_ci(v.get('diff_vs_best', (np.nan,) * 3), 4)} | {_ci(v.get('diff_vs_rukf', (np.nan,) * 3), 4)} |"
+                )
+    if len(per_seed) > 2:
+        lines += ["", "Learners per training seed:", "", *per_seed]
     return "\n".join(lines)
 
 
 def figure(board: dict[str, Any], path: str, highlight: tuple[str, ...] = ()) -> str:
-    """Score bars: per tuner its aggregate mean with the interval and each task's score as a dot."""
+    """Score bars, one panel per condition: per tuner the IQM of its per-(task, seed) scores with
+    the interval, each task's score as a marker; scores below -3 are drawn at -3 and labelled."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    items = [(n, r) for n, r in board["tuners"].items() if "aggregate" in r]
-    items.sort(key=lambda kv: kv[1]["aggregate"]["mean"][0])
-    fig, ax = plt.subplots(figsize=(8, 0.38 * max(len(items), 3) + 1.4))
-    if not items:
-        ax.text(0.5, 0.5, "no tuner with scores", ha="center", va="center", transform=ax.transAxes)
+    boards = _boards(board)
+    names = sorted({n for b in boards.values() for n, r in b["tuners"].items() if "aggregate" in r})
+    key = {
+        n: max(b["tuners"].get(n, {}).get("aggregate", {}).get("iqm", (-1e9,))[0] for b in boards.values())
+        for n in names
+    }
+    names.sort(key=lambda n: key[n])
+    lo_x = -3.0
+    fig, axes = plt.subplots(
+        1,
+        len(boards),
+        figsize=(4.6 * len(boards) + 1.2, 0.34 * max(len(names), 3) + 1.6),
+        sharey=True,
+        squeeze=False,
+    )
     markers = dict(zip(TASKS, "os^D", strict=True))
-    for y, (name, res) in enumerate(items):
-        m, lo, hi = res["aggregate"]["mean"]
-        ax.barh(y, m, color="#c44e52" if name in highlight else "#8da0cb", alpha=0.8)
-        ax.plot([lo, hi], [y, y], color="k", lw=1.5)
-        for t, v in res["tasks"].items():
-            ax.plot(v["score"][0], y, markers.get(t, "o"), color="k", ms=4, mfc="none")
-    for t, mk in markers.items():
-        ax.plot([], [], mk, color="k", mfc="none", ms=4, label=t.split("/")[-1])
-    ax.axvline(0, color="grey", lw=0.8)
-    ax.axvline(1, color="grey", lw=0.8, ls="--")
-    ax.set_yticks(range(len(items)), [n for n, _ in items], fontsize=7)
-    ax.set_xlabel("normalised score (0: best constant cell, 1: ceiling); bar: mean over tasks, 95 % CI")
-    ax.set_xlim(max(-3.0, min([ax.get_xlim()[0], -0.2])), max(1.4, ax.get_xlim()[1]))
-    if items:
-        ax.legend(fontsize=7, loc="lower right", title="task score", title_fontsize=7)
+    for ax, (c, b) in zip(axes[0], boards.items(), strict=True):
+        if not names:
+            ax.text(0.5, 0.5, "no tuner with scores", ha="center", va="center", transform=ax.transAxes)
+        for y, n in enumerate(names):
+            ag = b["tuners"].get(n, {}).get("aggregate")
+            if ag is None:
+                continue
+            m, lo, hi = ag["iqm"]
+            ax.barh(y, max(m, lo_x), color="#c44e52" if n in highlight else "#8da0cb", alpha=0.8)
+            ax.plot([max(lo, lo_x), max(min(hi, 1.6), lo_x)], [y, y], color="k", lw=1.5)
+            if m < lo_x:
+                ax.text(lo_x + 0.05, y, f"{m:.1f}", va="center", fontsize=6)
+            for t, v in b["tuners"][n]["tasks"].items():
+                ax.plot(max(v["score"][0], lo_x), y, markers.get(t, "o"), color="k", ms=4, mfc="none")
+        for t, mk in markers.items():
+            ax.plot([], [], mk, color="k", mfc="none", ms=4, label=t.split("/")[-1])
+        ax.axvline(0, color="grey", lw=0.8)
+        ax.axvline(1, color="grey", lw=0.8, ls="--")
+        ax.set_xlim(lo_x, 1.6)
+        ax.set_title(f"{c} condition" if c != "both" else "both conditions", fontsize=9)
+        ax.set_xlabel("normalised score (0: best constant, 1: ceiling)\nbar: IQM over (task, seed), 95 % CI")
+        if names:
+            ax.legend(fontsize=6, loc="lower right", title="task score", title_fontsize=6)
+    axes[0][0].set_yticks(range(len(names)), names, fontsize=7)
+    axes[0][0].set_ylabel("tuner")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
@@ -880,7 +953,7 @@ def run_benchmark(args: BenchmarkArgs) -> dict[str, Any]:
         shown = shown + [r for r in new]
     allrows = [r for r in shown if r["tuner"] != CEILING]
     allrows += _ceiling_rows(allrows)
-    board = scores(allrows, args.tasks, args.n_boot)
+    board = by_condition(allrows, args.tasks, args.n_boot)
     os.makedirs(args.out, exist_ok=True)
     md = markdown(board, args.tasks, tuple(sorted(new_labels)))
     with open(os.path.join(args.out, "leaderboard.md"), "w") as f:

@@ -92,9 +92,15 @@ def test_a_tuner_missing_episodes_gets_no_score() -> None:
 
 def test_markdown_and_figure(tmp_path) -> None:
     rows = _reference()
-    board = B.scores(rows, (TASK,), n_boot=50)
+    board = B.by_condition(rows, (TASK,), n_boot=50)
+    assert set(board["conditions"]) == set(B.CONDITIONS)
+    for c in B.CONDITIONS:  # each condition alone: its own episodes only
+        assert board["conditions"][c]["tasks"][TASK]["episodes"] == sum(
+            1 for r in rows if r["tuner"] == B.BEST and r["condition"] == c
+        )
     md = B.markdown(board, (TASK,), highlight=(B.RUKF,))
     assert "**rukf**" in md and "sensor-degradation" in md
+    assert "Per task, train condition" in md and "Per task, test condition" in md
     path = B.figure(board, str(tmp_path / "s.png"))
     assert os.path.getsize(path) > 1000
 
