@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import struct
 
+import numpy as np
 import pytest
 from mas_rukf_env.train import selection
 from mas_rukf_env.train.evaluate import markdown_table
@@ -99,3 +100,123 @@ def test_evaluate_table_labels_its_columns_with_the_windows_used():
     assert "RMSE 0-5 s IQM" in h5 and "RMSE 0.5-1.5 s IQM" in h5 and "RMSE 1.5-5 s IQM" in h5
     assert "AEM_est 5 s" in h5 and "15-50" not in h5 and "0-50" not in h5
     assert "RMSE 0-50 s IQM" in h50 and "RMSE 15-50 s IQM" in h50
+
+
+# ---------------------------------------------------------------------------------------------
+# what the figures show: every axis labelled, a panel with nothing to show says so, no warnings
+
+
+@pytest.fixture
+def captured(monkeypatch):
+    """The figures that reproduce's and evaluate's figure functions would save, kept open."""
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+    from mas_rukf_env.train import eval_figures, reproduce
+
+    figs: list = []
+    for mod in (reproduce, eval_figures):
+        monkeypatch.setattr(mod, "save_figure", lambda fig, path, dpi=150: figs.append(fig))
+    yield figs
+    for f in figs:
+        plt.close(f)
+
+
+def _assert_labelled(fig) -> None:
+    """Every y axis of the first column and every x axis of the last row has a label (shared axes
+    show theirs there), and so does every colorbar (no subplot spec)."""
+    for ax in fig.axes:
+        spec = ax.get_subplotspec()
+        if spec is None or spec.is_first_col():
+            assert ax.get_ylabel().strip(), f"{ax.get_title()!r}: no y label"
+        if spec is not None and spec.is_last_row():
+            assert ax.get_xlabel().strip(), f"{ax.get_title()!r}: no x label"
+
+
+def _panel_texts(ax) -> list[str]:
+    return [t.get_text() for t in ax.texts]
+
+
+def _series(n: int, rng, stop: int | None = None) -> dict:
+    m = n if stop is None else stop
+    t = (np.arange(n) * 0.05)[:m]
+    return {
+        "t": t.tolist(),
+        **{k: (0.1 + rng.random(m)).tolist() for k in ("aem", "rem", "aem_true", "rem_true", "rmse")},
+        **{k: rng.normal(size=(m, 6, 2)).tolist() for k in ("e_est", "e_true", "e_track")},
+    }
+
+
+def test_reproduce_figures_label_every_axis_and_draw_a_mean_not_ten_lines(captured):
+    import warnings
+
+    from mas_rukf_env.train import reproduce
+
+    rng = np.random.default_rng(0)
+    names = list(reproduce.ESTIMATORS)
+    kept = {"rukf", "best-fixed", "heuristic"}
+    series = {e: _series(200, rng, None if e in kept else 150) for e in names}
+    cfg = __import__("mas_rukf_env").get_scenario("default/uncertain-dynamics")
+    scan = {"rmse": rng.random(cfg.grid.shape) + 0.01, "survival": rng.random(cfg.grid.shape)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        reproduce.fig_errors(series["rukf"], "fig4", "x.png")
+        reproduce.fig_metrics(series, "fig5", "x.png", highlight=("aukf", "rukf", "best-fixed"))
+        reproduce.fig_scan(scan, cfg, "scan", "x.png")
+        reproduce.fig_metrics({}, "fig5, nothing recorded", "x.png")
+    fig4, fig5, fig_scan, empty = captured
+    for f in (fig4, fig5, fig_scan):
+        _assert_labelled(f)
+    assert [ax.get_ylabel() for ax in fig5.axes] == ["AEM_est (m)", "REM_est (m)", "AEM_true (m)", "RMSE (m)"]
+    assert all(ax.get_ylabel().endswith("(m)") for ax in fig4.axes)
+    assert [ax.get_ylabel() for ax in fig_scan.axes[2:]] == [
+        "log10(RMSE / 1 m)",
+        "fraction of the scan's seeds (0-1)",
+    ]
+    for ax in fig5.axes:
+        # the mean of those that kept the plant plus the three highlighted: 4 lines, not 10
+        lines = [ln for ln in ax.get_lines() if len(ln.get_xdata()) > 1]
+        assert len(lines) == 4, [ln.get_label() for ln in lines]
+        assert "mean of the 3 that kept the plant" in [ln.get_label() for ln in lines]
+    assert all("no estimator recorded a series" in _panel_texts(ax) for ax in empty.axes)
+
+
+def test_evaluate_figures_say_when_a_panel_is_empty_without_warnings(captured, tmp_path):
+    import warnings
+
+    from mas_rukf_env.train import eval_figures
+
+    run = tmp_path / "ppo@0"
+    (run / "monitor").mkdir(parents=True)
+    (run / "monitor" / "0.monitor.csv").write_text(
+        '#{"t_start": 0}\nr,l,t\n' + "".join(f"{-k},{50},{k}\n" for k in range(1, 30))
+    )
+    bare = tmp_path / "bare@0"
+    bare.mkdir()
+    rows = [
+        {"scenario": "g", "tuner": "rukf", "condition": "train", "rmse_0_50_pen": 0.05,
+         "rmse_0_50": 0.05, "return": float("nan"), "survived": 1.0}
+    ]  # fmt: skip
+    agg = {"scenario": "g", "condition": "train", "tuner": "rukf", "survival": 1.0}
+    agg.update(rmse_0_50_pen_iqm=0.05, rmse_0_50_pen_iqm_lo=0.04, rmse_0_50_pen_iqm_hi=0.06)
+    agg.update(rmse_0_50_pen_mean=0.05)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        eval_figures.fig_learning_curves([str(run)], ["ppo@0"], "x.png")
+        eval_figures.fig_learning_curves([str(bare)], ["bare@0"], "x.png")
+        eval_figures.fig_return_vs_rmse(rows, "g", "x.png")
+        eval_figures.fig_bars([agg], "g", ("train", "test"), 10.0, "x.png")
+        eval_figures.fig_profiles(rows, "g", 10.0, "x.png")
+    curves, bare_curves, ret, bars, _ = captured
+    for f in captured:
+        _assert_labelled(f)
+    assert [ax.get_ylabel() for ax in curves.axes] == [
+        "training reward per decision (no unit)",
+        "true position RMSE (m), diverged = penalty",
+    ]
+    assert not _panel_texts(curves.axes[0])  # the training curve is drawn
+    assert any("no evaluations during training" in t for t in _panel_texts(curves.axes[1]))
+    assert any("no training episodes finished" in t for t in _panel_texts(bare_curves.axes[0]))
+    assert any("no surviving episode with an env return" in t for t in _panel_texts(ret.axes[0]))
+    assert ret.axes[0].get_legend() is None and curves.axes[1].get_legend() is None
+    assert "no episodes in condition 'test'" in _panel_texts(bars.axes[1])
+    assert "no episodes in condition 'all'" in _panel_texts(bars.axes[2])

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from . import selection
-from .figures import DEFAULT_DPI, save_figure
+from .figures import DEFAULT_DPI, GRID_Q_LABEL, GRID_R_LABEL, empty_panel, legend_if_any, save_figure
 from .train_base import is_deep_rl
 
 # ---------------------------------------------------------------------------------------------
@@ -85,13 +85,16 @@ def fig_bars(
             ax.text(
                 0.99 * xmax, k - 0.3, f"survival {a['survival']:.2f}", ha="right", va="center", fontsize=7
             )
+        if not sel:
+            empty_panel(ax, f"no episodes in condition {c!r}")
         ax.set_yticks(y, [a["tuner"] for a in sel], fontsize=8)
         ax.set_xlim(0, xmax)
         ax.set_ylim(len(sel) - 0.4, -0.7)
         ax.set_title(f"condition: {c}", fontsize=10)
         ax.set_xlabel(f"true position RMSE {window} (m)")
         ax.grid(alpha=0.3, axis="x")
-    axes[0].legend(fontsize=7, loc="lower right")
+    axes[0].set_ylabel("tuner")
+    legend_if_any(axes[0], fontsize=7, loc="lower right")
     fig.suptitle(
         f"{group}: IQM (bar) with 95% bootstrap CI (over training seeds, then episodes), mean (dot); diverged episodes count "
         f"{penalty:g} m",
@@ -113,6 +116,13 @@ def fig_profiles(
     plt = _plt()
     sel = [r for r in rows if r["scenario"] == group]
     vals = np.array([r["rmse_0_50_pen"] for r in sel])
+    if not vals.size:
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        empty_panel(ax, f"{group}: no episodes to profile")
+        ax.set_xlabel(rf"$\tau$: true position RMSE {window} (m)")
+        ax.set_ylabel(r"fraction of episodes with RMSE $\leq \tau$ (0-1)")
+        save_figure(fig, path, dpi)
+        return
     alive = vals[vals < penalty]
     lo = max(float(vals.min()) * 0.8, 1e-4)
     top = float(alive.max()) * 1.3 if alive.size else penalty * 1.2
@@ -131,10 +141,10 @@ def fig_profiles(
     ax.set_xticks(ticks, [f"{v:g}" for v in ticks])
     ax.minorticks_off()
     ax.set_xlabel(rf"$\tau$: true position RMSE {window} (m); a diverged episode never counts")
-    ax.set_ylabel(r"fraction of episodes with RMSE $\leq \tau$")
+    ax.set_ylabel(r"fraction of episodes with RMSE $\leq \tau$ (0-1)")
     ax.set_title(f"{group}: performance profiles (train and test conditions pooled)", fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    legend_if_any(ax, fontsize=8)
     fig.tight_layout()
     save_figure(fig, path, dpi)
 
@@ -155,12 +165,15 @@ def fig_return_vs_rmse(
                 a = np.array(pts)
                 ax.scatter(a[:, 0], a[:, 1], marker=mk, s=22, alpha=0.75, color=_color(tu) if _color(tu) != "0.6" else None,
                            label=f"{tu} ({c})")  # fmt: skip
-    ax.set_yscale("log")
-    ax.set_xlabel("return: sum over decisions of the env reward (mean over agents)")
+    if sel:
+        ax.set_yscale("log")
+    else:
+        empty_panel(ax, "no surviving episode with an env return (only tuners run through the env have one)")
+    ax.set_xlabel("return: sum over decisions of the env reward, mean over agents (no unit)")
     ax.set_ylabel(f"true position RMSE {window} (m)")
     ax.set_title(f"{group}: return against true error, one point per episode", fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    legend_if_any(ax, fontsize=7)
     fig.tight_layout()
     save_figure(fig, path, dpi)
 
@@ -185,15 +198,22 @@ def fig_scan(
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
     q, r = cfg.grid.q_values, cfg.grid.r_values
     panels = (
-        (axes[0], scan["reward"], "mean env reward per decision (higher: more reward)", "viridis"),
+        (
+            axes[0],
+            scan["reward"],
+            "mean env reward per decision (higher: more reward)",
+            "viridis",
+            "reward per decision (no unit)",
+        ),
         (
             axes[1],
             scan["rmse_0_50"],
             f"true position RMSE {selection.window_labels(cfg.plant.horizon)['all']}, survivors (lower: better)",
             "viridis_r",
+            "RMSE (m)",
         ),
     )
-    for ax, data, label, cmap in panels:
+    for ax, data, label, cmap, unit in panels:
         im = ax.imshow(data, origin="lower", cmap=cmap)
         for i in range(data.shape[0]):
             for j in range(data.shape[1]):
@@ -217,10 +237,10 @@ def fig_scan(
             )
         ax.set_xticks(range(len(r)), [f"{v:.2g}" for v in r])
         ax.set_yticks(range(len(q)), [f"{v:.2g}" for v in q])
-        ax.set_xlabel("r (R = r R_shape)")
-        ax.set_ylabel("q (Q = q Q_shape)")
+        ax.set_xlabel(GRID_R_LABEL)
+        ax.set_ylabel(GRID_Q_LABEL)
         ax.set_title(label, fontsize=9)
-        fig.colorbar(im, ax=ax)
+        fig.colorbar(im, ax=ax, label=unit)
     if marks:
         fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=len(marks) + 1, fontsize=8,
                    title="markers: the learners' modal cells", title_fontsize=8)  # fmt: skip
@@ -250,6 +270,7 @@ def fig_learning_curves(run_dirs: list[str], labels: list[str], path: str, dpi: 
     groups: dict[str, list[str]] = {}
     for d, lab in zip(run_dirs, labels):
         groups.setdefault(lab.split("@")[0], []).append(d)
+    drawn_curves = drawn_evals = False
     for gi, (name, dirs) in enumerate(groups.items()):
         color = f"C{gi % 10}"
         curves, evals = [], []
@@ -270,23 +291,34 @@ def fig_learning_curves(run_dirs: list[str], labels: list[str], path: str, dpi: 
             ys = np.array([np.interp(grid, c[0], c[1]) for c in curves])
             axes[0].plot(grid, ys.mean(axis=0), color=color, label=lab)
             axes[0].fill_between(grid, ys.min(axis=0), ys.max(axis=0), color=color, alpha=0.2)
+            drawn_curves = True
         if evals:
             n = min(e[0].size for e in evals)
             ts = evals[0][0][:n]
             ys = np.array([e[1][:n] for e in evals])
             axes[1].plot(ts, ys.mean(axis=0), "o-", color=color, label=lab)
             axes[1].fill_between(ts, ys.min(axis=0), ys.max(axis=0), color=color, alpha=0.2)
+            drawn_evals = True
     axes[0].set_title(
         "training episodes: mean reward per decision (binned; band: min-max over seeds)", fontsize=10
     )
     axes[0].set_xlabel("timesteps (agent-decisions)")
+    axes[0].set_ylabel("training reward per decision (no unit)")
     axes[1].set_title("held-out test-split episodes during training: true RMSE 0-end", fontsize=10)
     axes[1].set_xlabel("timesteps (agent-decisions)")
-    axes[1].set_ylabel("RMSE (m), diverged = penalty")
-    axes[1].set_yscale("log")
+    axes[1].set_ylabel("true position RMSE (m), diverged = penalty")
+    if not drawn_curves:
+        empty_panel(axes[0], "no training episodes finished (no monitor rows)")
+    if drawn_evals:
+        axes[1].set_yscale("log")
+    else:
+        empty_panel(
+            axes[1],
+            "no evaluations during training\n(a run shorter than its evaluation interval, or eval_episodes=0)",
+        )
     for ax in axes:
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        legend_if_any(ax, fontsize=8)
     fig.tight_layout()
     save_figure(fig, path, dpi)
 
@@ -315,12 +347,24 @@ def fig_cells(
             ax.fill_between(
                 t, cells[:, :, k].min(axis=1), cells[:, :, k].max(axis=1), color=line.get_color(), alpha=0.12
             )
-    for k, (ax, lab) in enumerate(zip(axes, ("Q index i (q)", "R index j (r)"))):
+    for k, (ax, lab) in enumerate(
+        zip(axes, ("Q index i (grid row, no unit)", "R index j (grid column, no unit)"))
+    ):
         ax.axhline(best[k], color="k", lw=1.5, ls="-", alpha=0.6, label=f"best fixed cell {best}")
         ax.axhline(tc[k], color="k", lw=1.0, ls=":", label=f"nearest true noise {tc}")
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, ncol=3)
+    if not trajs:
+        for ax in axes:
+            ax.text(
+                0.5,
+                0.5,
+                "no tuner recorded its chosen cells",
+                transform=ax.transAxes,
+                ha="center",
+                color="0.35",
+            )
+    legend_if_any(axes[0], fontsize=7, ncol=3)
     axes[1].set_xlabel("t (s)")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()

@@ -6,10 +6,24 @@ from __future__ import annotations
 import os
 from typing import Any
 
-__all__ = ["DEFAULT_DPI", "FIG_FORMATS", "check_figure_args", "figure_path", "save_figure"]
+__all__ = [
+    "DEFAULT_DPI",
+    "FIG_FORMATS",
+    "GRID_Q_LABEL",
+    "GRID_R_LABEL",
+    "check_figure_args",
+    "empty_panel",
+    "figure_path",
+    "legend_if_any",
+    "save_figure",
+]
 
 FIG_FORMATS = ("png", "pdf", "svg")
 DEFAULT_DPI = 150
+
+# the axes of a (Q, R) grid heatmap: the scales are plain numbers multiplying the shapes
+GRID_Q_LABEL = "q (Q = q Q_shape; a scale, no unit)"
+GRID_R_LABEL = "r (R = r R_shape; a scale, no unit)"
 
 # no creation date in vector files, so that the same figure gives the same bytes
 _METADATA: dict[str, dict[str, Any]] = {"pdf": {"CreationDate": None}, "svg": {"Date": None}, "png": {}}
@@ -42,3 +56,16 @@ def save_figure(fig: Any, path: str, dpi: int = DEFAULT_DPI) -> None:
         fig.savefig(path, dpi=dpi, format=fmt, metadata=_METADATA[fmt])
 
     plt.close(fig)
+
+
+def empty_panel(ax: Any, message: str) -> None:
+    """Say in the panel that it has nothing to show (``message``), instead of an empty frame."""
+    ax.text(0.5, 0.5, message, transform=ax.transAxes, ha="center", va="center", fontsize=9, color="0.35")
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def legend_if_any(ax: Any, **kwargs: Any) -> None:
+    """``ax.legend(**kwargs)`` if anything in ``ax`` has a label (matplotlib warns otherwise)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kwargs)

@@ -30,7 +30,17 @@ import numpy as np
 
 from . import stats
 from .args import Choices
-from .figures import DEFAULT_DPI, FIG_FORMATS, check_figure_args, figure_path, save_figure
+from .figures import (
+    DEFAULT_DPI,
+    FIG_FORMATS,
+    GRID_Q_LABEL,
+    GRID_R_LABEL,
+    check_figure_args,
+    empty_panel,
+    figure_path,
+    legend_if_any,
+    save_figure,
+)
 from .parallel import pmap
 from .selection import best_fixed_cell, fault_window, scan_jobs, scan_table
 
@@ -322,11 +332,11 @@ def fig_errors(series: dict, title: str, path: str, dpi: int = DEFAULT_DPI) -> N
     plt = _plt()
     t = np.array(series["t"])
     fig, axes = plt.subplots(3, 2, figsize=(11, 9), sharex=True)
-    for row, (key, label) in enumerate(
+    for row, (key, label, short) in enumerate(
         (
-            ("e_est", r"$\hat x_i - x_0$ (paper, on estimates)"),
-            ("e_true", r"$\hat x_i - x_i$ (true estimation error)"),
-            ("e_track", r"$x_i - x_0$ (true tracking error)"),
+            ("e_est", r"$\hat x_i - x_0$ (paper, on estimates)", r"$\hat x_i - x_0$ (m)"),
+            ("e_true", r"$\hat x_i - x_i$ (true estimation error)", r"$\hat x_i - x_i$ (m)"),
+            ("e_track", r"$x_i - x_0$ (true tracking error)", r"$x_i - x_0$ (m)"),
         )
     ):
         e = np.array(series[key])
@@ -335,9 +345,12 @@ def fig_errors(series: dict, title: str, path: str, dpi: int = DEFAULT_DPI) -> N
             if e.size:
                 for a in range(e.shape[1]):
                     ax.plot(t, e[:, a, comp], lw=0.8, label=f"agent {a + 1}")
+            else:
+                empty_panel(ax, "no samples recorded")
             ax.set_title(f"{label}, component {comp + 1}", fontsize=9)
+            ax.set_ylabel(short)
             ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7, ncol=3)
+    legend_if_any(axes[0, 0], fontsize=7, ncol=3)
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
     fig.suptitle(title)
@@ -345,28 +358,70 @@ def fig_errors(series: dict, title: str, path: str, dpi: int = DEFAULT_DPI) -> N
     save_figure(fig, path, dpi)
 
 
-def fig_metrics(series_by_est: dict[str, dict], title: str, path: str, dpi: int = DEFAULT_DPI) -> None:
-    """Figures 5-7: AEM_est and REM_est per estimator, plus true AEM, REM and RMSE."""
+# the y-axes of Figures 5-7: (series key, panel title, axis label)
+METRIC_PANELS = (
+    ("aem", "AEM_est (Eq. 28, on estimates)", "AEM_est (m)"),
+    ("rem", "REM_est (Eq. 29, on estimates)", "REM_est (m)"),
+    ("aem_true", "AEM on true states", "AEM_true (m)"),
+    ("rmse", "true position estimation RMSE", "RMSE (m)"),
+)
+
+
+def fig_metrics(
+    series_by_est: dict[str, dict],
+    title: str,
+    path: str,
+    dpi: int = DEFAULT_DPI,
+    highlight: tuple[str, ...] = ("aukf", "rukf-literal", "rukf", "best-fixed"),
+) -> None:
+    """Figures 5-7: AEM_est and REM_est, plus true AEM, REM and RMSE, for seed 0.
+
+    Ten raw lines on top of each other show nothing, so each panel draws the mean (and the
+    min-max band) of the estimators that kept the plant to the end, the ``highlight``
+    estimators as lines (the paper's comparison, AUKF against RUKF, and the best fixed cell),
+    and for every other estimator that lost the plant only a cross where it lost it."""
     plt = _plt()
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
-    panels = (
-        ("aem", "AEM_est (Eq. 28, on estimates)"),
-        ("rem", "REM_est (Eq. 29, on estimates)"),
-        ("aem_true", "AEM on true states"),
-        ("rmse", "true position estimation RMSE"),
-    )
-    for ax, (key, label) in zip(axes.flat, panels):
-        for est, s in series_by_est.items():
-            t = np.array(s["t"])
-            if t.size:
-                ax.plot(t, np.array(s[key]), lw=1.0, label=est)
+    runs = {est: s for est, s in series_by_est.items() if len(s["t"])}
+    n_end = max((len(s["t"]) for s in runs.values()), default=0)
+    kept = [est for est, s in runs.items() if len(s["t"]) == n_end]
+    lines = [est for est in highlight if est in runs]
+    lost = [est for est in runs if est not in kept and est not in lines]
+    for ax, (key, label, ylabel) in zip(axes.flat, METRIC_PANELS):
         ax.set_title(label, fontsize=9)
-        ax.set_yscale("log")
+        ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7)
+        if not runs:
+            empty_panel(ax, "no estimator recorded a series")
+            continue
+        if kept:
+            t = np.array(runs[kept[0]]["t"])
+            v = np.array([runs[e][key] for e in kept], dtype=np.float64)
+            ax.fill_between(t, v.min(axis=0), v.max(axis=0), color="0.8", lw=0,
+                            label=f"min-max of the {len(kept)} that kept the plant")  # fmt: skip
+            ax.plot(
+                t,
+                v.mean(axis=0),
+                color="k",
+                lw=1.3,
+                zorder=3,
+                label=f"mean of the {len(kept)} that kept the plant",
+            )
+        for k, est in enumerate(lines):
+            t, v = np.array(runs[est]["t"]), np.array(runs[est][key], dtype=np.float64)
+            (ln,) = ax.plot(t, v, lw=0.8, alpha=0.85, color=f"C{k}", label=est)
+            if est not in kept:
+                ax.plot(t[-1:], v[-1:], "x", color=ln.get_color(), ms=7, mew=1.8)
+        for est in lost:
+            t, v = np.array(runs[est]["t"]), np.array(runs[est][key], dtype=np.float64)
+            ax.plot(t[-1:], v[-1:], "x", color="0.35", ms=6, mew=1.2)
+        if lost:  # one legend entry for the crosses
+            ax.plot([], [], "x", color="0.35", ls="none", label="lost the plant here: " + ", ".join(lost))
+        ax.set_yscale("log")
+    legend_if_any(axes[0, 0], fontsize=7)
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
-    fig.suptitle(title + " (seed 0; a curve that stops lost the plant)")
+    fig.suptitle(title + " (seed 0; a line that ends in x lost the plant)")
     fig.tight_layout()
     save_figure(fig, path, dpi)
 
@@ -377,15 +432,15 @@ def fig_scan(scan: dict[str, np.ndarray], cfg: Any, title: str, path: str, dpi: 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     q = cfg.grid.q_values
     r = cfg.grid.r_values
-    for ax, data, label in (
-        (axes[0], np.log10(rmse), "log10 RMSE 0-50 s (survivors; the selection metric)"),
-        (axes[1], surv, "survival fraction"),
+    for ax, data, label, unit in (
+        (axes[0], np.log10(rmse), "log10 RMSE 0-50 s (survivors; the selection metric)", "log10(RMSE / 1 m)"),
+        (axes[1], surv, "survival fraction", "fraction of the scan's seeds (0-1)"),
     ):
         im = ax.imshow(data, origin="lower", cmap="viridis")
         ax.set_xticks(range(len(r)), [f"{v:.2g}" for v in r])
         ax.set_yticks(range(len(q)), [f"{v:.2g}" for v in q])
-        ax.set_xlabel("r (R = r R_shape)")
-        ax.set_ylabel("q (Q = q Q_shape)")
+        ax.set_xlabel(GRID_R_LABEL)
+        ax.set_ylabel(GRID_Q_LABEL)
         ax.set_title(label, fontsize=9)
         for i in range(data.shape[0]):
             for j in range(data.shape[1]):
@@ -399,7 +454,7 @@ def fig_scan(scan: dict[str, np.ndarray], cfg: Any, title: str, path: str, dpi: 
                     color="w",
                     fontsize=8,
                 )
-        fig.colorbar(im, ax=ax)
+        fig.colorbar(im, ax=ax, label=unit)
     fig.suptitle(title)
     fig.tight_layout()
     save_figure(fig, path, dpi)
@@ -505,7 +560,14 @@ def run_reproduce(args: ReproduceArgs) -> dict:
         series = {r["estimator"]: r["series"] for r in rows if r["scenario"] == sc and "series" in r}
         n = {"uncertain-dynamics": 5, "comm-uncertainty": 6, "comm-delay": 7}[fault]
         p = figure_path(args.out, f"fig{n}_{fam.replace('+', '_')}_{fault}", args.fig_format)
-        fig_metrics(series, f"Fig. {n} ({fam}/*): {FIG_TITLES[fault]}", p, args.dpi)
+        rukf_name = "rukf-literal" if fam.startswith("paper") else "rukf"
+        fig_metrics(
+            series,
+            f"Fig. {n} ({fam}/*): {FIG_TITLES[fault]}",
+            p,
+            args.dpi,
+            highlight=("aukf", rukf_name, "best-fixed"),
+        )
         figures.append(p)
         if fault == "uncertain-dynamics":
             for num, est in ((3, "aukf"), (4, "rukf-literal" if fam.startswith("paper") else "rukf")):
