@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Create .venv with everything the package, its tests and its tools need.
-# Torch comes as the CPU build 2.13.0 (installed first, so no other requirement pulls a CUDA build).
+# Torch comes as the CPU build 2.13.0 (installed first, so no other requirement pulls a CUDA build):
+# from PyTorch's CPU index where it is reachable, else from the configured index (tools/torch_cpu.sh).
 set -euo pipefail
 cd "$(dirname "$0")"
 PY=${PYTHON:-python3}
@@ -8,12 +9,18 @@ if [ ! -x .venv/bin/python ]; then
     "$PY" -m venv .venv
 fi
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
+source tools/torch_cpu.sh
+read -r -a TORCH_INDEX <<<"$(torch_index_args .venv/bin/python)"
+echo "torch $TORCH_VERSION from: ${TORCH_INDEX[1]:-the configured index} (CPU build)"
 if ! .venv/bin/python -c "import torch" >/dev/null 2>&1; then
-    .venv/bin/python -m pip install -q "torch==2.13.0"
+    .venv/bin/python -m pip install -q "${TORCH_INDEX[@]}" "torch==$TORCH_VERSION"
 fi
 # torch pinned on this line too: a requirement that wanted another torch fails here instead of
 # pulling a multi-GB CUDA build
-.venv/bin/python -m pip install -q -e ".[dev,tensorboard]" "torch==2.13.0"
+.venv/bin/python -m pip install -q "${TORCH_INDEX[@]}" -e ".[dev,tensorboard]" "torch==$TORCH_VERSION"
+if .venv/bin/python -c "import sys, torch; sys.exit(torch.version.cuda is None)" 2>/dev/null; then
+    echo "setup.sh: warning: .venv has a CUDA build of torch (uninstall it and rerun for the CPU build)" >&2
+fi
 echo "environment ready: .venv ($(.venv/bin/python -c 'import torch, numba, gymnasium; print("torch", torch.__version__, "numba", numba.__version__, "gymnasium", gymnasium.__version__)'))"
 # Compile the closed-loop kernels once now (~30-60 s on a fresh machine) into the user's numba cache
 # (docs/install.md), so that the first episode of every later process starts in well under a second.

@@ -7,6 +7,8 @@ cd "$(dirname "$0")/../.."
 if [ ! -x .venv-benchmarl/bin/python ]; then
     python3 -m venv .venv-benchmarl
 fi
-.venv-benchmarl/bin/python -m pip install -q "torch==2.13.0"
-.venv-benchmarl/bin/python -m pip install -q benchmarl "torch==2.13.0" -e .
+source tools/torch_cpu.sh
+read -r -a TORCH_INDEX <<<"$(torch_index_args .venv-benchmarl/bin/python)"
+.venv-benchmarl/bin/python -m pip install -q "${TORCH_INDEX[@]}" "torch==$TORCH_VERSION"
+.venv-benchmarl/bin/python -m pip install -q "${TORCH_INDEX[@]}" benchmarl "torch==$TORCH_VERSION" -e .
 .venv-benchmarl/bin/python examples/benchmarl/mappo_ippo.py --frames "${FRAMES:-2000}" --horizon 1.0

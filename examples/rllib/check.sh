@@ -6,6 +6,8 @@ cd "$(dirname "$0")/../.."
 if [ ! -x .venv-rllib/bin/python ]; then
     python3 -m venv .venv-rllib
 fi
-.venv-rllib/bin/python -m pip install -q "torch==2.13.0"
-.venv-rllib/bin/python -m pip install -q "ray[rllib]>=2.40" -e .
+source tools/torch_cpu.sh
+read -r -a TORCH_INDEX <<<"$(torch_index_args .venv-rllib/bin/python)"
+.venv-rllib/bin/python -m pip install -q "${TORCH_INDEX[@]}" "torch==$TORCH_VERSION"
+.venv-rllib/bin/python -m pip install -q "${TORCH_INDEX[@]}" "ray[rllib]>=2.40" -e .
 .venv-rllib/bin/python examples/rllib/train_rllib_ppo.py --iterations "${ITERATIONS:-2}"

@@ -6,6 +6,8 @@ cd "$(dirname "$0")/../.."
 if [ ! -x .venv-torchrl/bin/python ]; then
     python3 -m venv .venv-torchrl
 fi
-.venv-torchrl/bin/python -m pip install -q "torch==2.13.0"
-.venv-torchrl/bin/python -m pip install -q torchrl "torch==2.13.0" -e .
+source tools/torch_cpu.sh
+read -r -a TORCH_INDEX <<<"$(torch_index_args .venv-torchrl/bin/python)"
+.venv-torchrl/bin/python -m pip install -q "${TORCH_INDEX[@]}" "torch==$TORCH_VERSION"
+.venv-torchrl/bin/python -m pip install -q "${TORCH_INDEX[@]}" torchrl "torch==$TORCH_VERSION" -e .
 .venv-torchrl/bin/python examples/torchrl/torchrl_envs.py
