@@ -12,6 +12,9 @@
   where ``flock`` is not supported). A second writer gets :class:`LockedError`, which says who holds
   the lock.
 * :func:`sha256_file`: the checksum that checkpoint manifests list.
+* :func:`refuse_links`: a folder that holds a symbolic link is refused (a file written or
+  appended through a link planted in a run folder, say one received as an archive, would land
+  outside it). The lock files are opened with ``O_NOFOLLOW`` as well.
 * :func:`save_state` / :func:`load_state`: an object graph (numbers, strings, arrays, lists, dicts,
   numpy generators and seed sequences, and instances of an explicit list of classes) as one
   ``.npz`` file: the arrays as ``.npy`` members, the rest as JSON. Loading never unpickles and never
@@ -49,6 +52,7 @@ __all__ = [
     "atomic_save",
     "atomic_write",
     "load_state",
+    "refuse_links",
     "remove_temp_files",
     "save_state",
     "sha256_file",
@@ -57,6 +61,7 @@ __all__ = [
 
 _HOST = re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname() or "host")[:64] or "host"
 _TEMP = re.compile(r"^\.(?P<name>.+)\.(?P<host>[A-Za-z0-9-]+)\.(?P<pid>\d+)\.(?P<tok>[0-9a-f]{8})\.tmp$")
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
 # temporary files of versions before this one: ".<name>.<mkstemp token>.tmp"
 _LEGACY_TEMP = re.compile(r"^\..+\.tmp$")
 
@@ -197,6 +202,38 @@ def sha256_file(path: str) -> str:
 # folder locks
 
 
+def find_link(folder: str) -> str | None:
+    """The first symbolic link that is ``folder`` or lies under it (none is followed), or None."""
+    if os.path.islink(folder):
+        return folder
+    for dirpath, dirnames, filenames in os.walk(folder, followlinks=False):
+        for name in sorted(dirnames + filenames):
+            p = os.path.join(dirpath, name)
+            if os.path.islink(p):
+                return p
+    return None
+
+
+def refuse_links(folder: str, what: str = "folder") -> None:
+    """``ValueError`` naming the link when ``folder`` is, or holds, a symbolic link.
+
+    The files of a run folder that are not written atomically (the lock, the monitor CSV that a
+    resumed run truncates and appends to, TensorBoard's event files) would be written through a
+    link, to wherever it points; an atomic write into a linked sub-folder would too. A folder
+    with links is therefore refused as a whole, before anything is opened for writing.
+    """
+    link = find_link(folder)
+    if link is not None:
+        try:
+            target = os.readlink(link)
+        except OSError:
+            target = "?"
+        raise ValueError(
+            f"{what} {folder}: {link} is a symbolic link (to {target}); writes through it would land "
+            f"outside the {what}. Replace it with the file it points to, or remove it"
+        )
+
+
 class LockedError(ValueError):
     """Another process holds the lock (the message says which)."""
 
@@ -269,7 +306,14 @@ class FolderLock:
 
         os.makedirs(self.folder, exist_ok=True)
         if not self._excl:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | _NOFOLLOW, 0o666)
+            except OSError as e:
+                if e.errno != errno.ELOOP:
+                    raise
+                raise ValueError(
+                    f"{self.path} is a symbolic link; refusing to lock {self.what} through it"
+                ) from None
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -284,7 +328,7 @@ class FolderLock:
                 self.fd = fd
                 return True
         try:
-            fd = os.open(self.path + ".excl", os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666)
+            fd = os.open(self.path + ".excl", os.O_RDWR | os.O_CREAT | os.O_EXCL | _NOFOLLOW, 0o666)
         except FileExistsError:
             info = self._read_excl()
             if info and info.get("host") == socket.gethostname() and not _pid_alive(int(info.get("pid", 0))):

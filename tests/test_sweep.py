@@ -381,6 +381,12 @@ def test_kill_9_of_a_sweep_stops_its_job_and_a_rerun_resumes_it(tmp_path):
     cfg = json.loads((job / "config.json").read_text())
     cfg["args"]["total_timesteps"] = ck + 192
     (job / "config.json").write_text(json.dumps(cfg))
+    from mas_rukf_env.atomic import sha256_file
+
+    # the manifests record the config's digest (resume refuses an unrecorded edit): stamp the new one
+    for m in [job / "checkpoints" / "latest.json", *(job / "checkpoints").glob("manifest_*.json")]:
+        doc = json.loads(m.read_text())
+        m.write_text(json.dumps({**doc, "config_sha256": sha256_file(str(job / "config.json"))}))
     rerun = _sweep_proc(path, out)
     _, err = rerun.communicate(timeout=300)
     assert rerun.returncode == 0, err

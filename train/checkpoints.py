@@ -38,7 +38,11 @@ _CKPT_FILE = re.compile(r"^[a-z_]+_(\d+)\.(zip|pkl|npz)$")
 _MANIFEST = re.compile(r"^manifest_(\d+)\.json$")
 
 
-def _manifest(timesteps: int, folder: str, files: dict[str, str]) -> dict[str, Any]:
+def _manifest(
+    timesteps: int, folder: str, files: dict[str, str], config_sha256: str | None = None
+) -> dict[str, Any]:
+    """The manifest of ``files`` (names in ``folder``): sha256 and size of each, and the sha256
+    of the run's ``config.json`` (``config_sha256``) that the files were trained under."""
     sha, size = {}, {}
     for fname in files.values():
         p = os.path.join(folder, fname)
@@ -51,6 +55,7 @@ def _manifest(timesteps: int, folder: str, files: dict[str, str]) -> dict[str, A
         "sha256": sha,
         "bytes": size,
         "time": time.time(),
+        **({} if config_sha256 is None else {"config_sha256": config_sha256}),
     }
 
 

@@ -20,7 +20,14 @@ from typing import TYPE_CHECKING, Any, BinaryIO
 
 import numpy as np
 
-from mas_rukf_env.atomic import FolderLock, atomic_save, atomic_write, remove_temp_files
+from mas_rukf_env.atomic import (
+    FolderLock,
+    atomic_save,
+    atomic_write,
+    refuse_links,
+    remove_temp_files,
+    sha256_file,
+)
 
 from .checkpoints import _CKPT_FILE, _MANIFEST, _manifest
 from .train_base import (
@@ -45,6 +52,13 @@ def _new_run_dir(args: TrainArgs) -> tuple[str, FolderLock]:
     os.makedirs(args.runs_dir, exist_ok=True)
     if args.run_name:
         path = os.path.join(args.runs_dir, _safe_name(args.run_name, "run_name"))
+        if os.path.islink(path):
+            raise ValueError(
+                f"run_name={args.run_name!r}: {path} is a symbolic link (to {os.readlink(path)}); a run "
+                f"is written only inside --runs-dir {args.runs_dir}: choose another --run-name"
+            )
+        if os.path.isdir(path):
+            refuse_links(path, "run folder")
         lock = FolderLock(path, ".lock", "run folder").acquire()
         if os.path.exists(os.path.join(path, "config.json")) or os.path.isdir(
             os.path.join(path, "checkpoints")
@@ -66,6 +80,13 @@ def _new_run_dir(args: TrainArgs) -> tuple[str, FolderLock]:
             k += 1
             continue
         return path, FolderLock(path, ".lock", "run folder").acquire()
+
+
+def config_digest(run_dir: str) -> str | None:
+    """The sha256 of the run's ``config.json`` (None while there is none): every checkpoint
+    manifest and ``final.json`` record it, so that an edit of the config after training is seen."""
+    p = os.path.join(run_dir, "config.json")
+    return sha256_file(p) if os.path.isfile(p) else None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -102,10 +123,12 @@ class _Run:
         self.eval_s = 0.0
         self.ckpt_s = 0.0
         self.session_start = time.perf_counter()
+        self.config_sha256: str | None = None  # of config.json, recorded in every manifest
 
     def open(self) -> None:
         os.makedirs(self.ckpt_dir, exist_ok=True)
         os.makedirs(os.path.dirname(self.monitor_path), exist_ok=True)
+        self.config_sha256 = config_digest(self.dir)
 
     def write_config(self) -> None:
         import mas_rukf_env
@@ -122,6 +145,7 @@ class _Run:
                 "command": sys.argv,
             },
         )
+        self.config_sha256 = config_digest(self.dir)
 
     # evaluation on held-out test-split episodes ---------------------------------------------
     def evaluate(self, make_tuner: Callable[[], Any], timesteps: int) -> dict[str, float]:
@@ -188,7 +212,7 @@ class _Run:
         for name, (fname, saver) in writers.items():
             atomic_save(os.path.join(self.ckpt_dir, fname), saver)
             files[name] = fname
-        m = _manifest(timesteps, self.ckpt_dir, files)
+        m = _manifest(timesteps, self.ckpt_dir, files, self.config_sha256)
         _write_json(os.path.join(self.ckpt_dir, f"manifest_{int(timesteps)}.json"), m)
         _write_json(os.path.join(self.ckpt_dir, "latest.json"), m)
         self.last_ckpt = timesteps
@@ -258,7 +282,9 @@ class _Run:
     def write_final(self, timesteps: int, files: dict[str, str]) -> None:
         """``final.json``: the final files with their sha256 (written after them: the run is
         complete once it exists)."""
-        _write_json(os.path.join(self.dir, "final.json"), _manifest(timesteps, self.dir, files))
+        _write_json(
+            os.path.join(self.dir, "final.json"), _manifest(timesteps, self.dir, files, self.config_sha256)
+        )
 
 
 def _versions(pkg_version: str) -> dict[str, str]:

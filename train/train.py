@@ -81,6 +81,7 @@ from mas_rukf_env.atomic import (
     FolderLock,
     atomic_save,
     atomic_write,
+    refuse_links,
     remove_temp_files,
     sha256_file,
 )
@@ -89,17 +90,19 @@ from .checkpoints import find_checkpoint, latest_checkpoint, load_vecnormalize
 from .checkpoints import state_classes as state_classes
 from .hyperparams import check_hyperparams
 from .run_folder import _has_tensorboard as _has_tensorboard
-from .run_folder import _new_run_dir, _Run, _StopFlag
+from .run_folder import _new_run_dir, _Run, _StopFlag, config_digest
 from .sb3_loop import _EnvChain, _make_model, _train_sb3, load_sb3_model, make_base_env
 from .tabular_loop import _train_tabular
 from .train_base import (
     ALGOS,
+    CHECKPOINT_FORMAT,
     EVAL_SEED_OFFSET,
     MAX_SEED,
     SHARINGS,
     TRAIN_SEED_BASE,
     _read_json,
     _safe_name,
+    as_json,
     check_field_types,
     effective_overrides,
     parse_overrides,
@@ -478,7 +481,40 @@ def _args_from_config(run_dir: str) -> TrainArgs:
     }
     kw: dict[str, Any] = {k: tuple(v) if k in seq and isinstance(v, list) else v for k, v in saved.items()}
     args = TrainArgs(**kw)
-    return resolve_args(dataclasses.replace(args, resume=None, restart=False), where=f"{p}: args.")
+    args = resolve_args(dataclasses.replace(args, resume=None, restart=False), where=f"{p}: args.")
+    _check_scenario_config(p, doc, args)
+    return args
+
+
+def _check_scenario_config(p: str, doc: dict[str, Any], args: TrainArgs) -> None:
+    """``ValueError`` naming ``p`` when its ``args`` disagree with the ``scenario_config`` it
+    recorded at the start of the run: the scenario's name and the value of every override.
+
+    An edit of ``args.scenario`` or ``args.overrides`` would otherwise make ``evaluate`` report
+    the policy as another scenario's result. Only what the args set is compared, not the whole
+    config, so that a preset or a field added in a later version does not fail older runs.
+    """
+    stored = doc.get("scenario_config")
+    if not isinstance(stored, dict):
+        raise ValueError(f"{p}: needs an object 'scenario_config' (the config the run trained on)")
+    cfg_train, _ = _scenario_configs(args, f"{p}: args.")
+    built = as_json(dataclasses.asdict(cfg_train))
+    if stored.get("name") != built["name"]:
+        raise ValueError(
+            f"{p}: args.scenario={args.scenario!r}, but the run trained on scenario_config.name="
+            f"{stored.get('name')!r} (the file was edited)"
+        )
+    for key in effective_overrides(args):
+        mine: Any = built
+        theirs: Any = stored
+        for part in key.split("__"):
+            mine = mine.get(part) if isinstance(mine, dict) else None
+            theirs = theirs.get(part) if isinstance(theirs, dict) else None
+        if mine != theirs:
+            raise ValueError(
+                f"{p}: args.overrides gives {key}={mine!r}, but the run trained with "
+                f"scenario_config.{key.replace('__', '.')}={theirs!r} (the file was edited)"
+            )
 
 
 def _warm_up(cfg: Any) -> None:
@@ -572,6 +608,7 @@ def run_train(args: TrainArgs) -> dict[str, Any]:
                 raise ValueError(f"resume={run_dir!r}: no such run folder")
             if not os.path.exists(os.path.join(run_dir, "config.json")):
                 raise ValueError(f"resume={run_dir!r}: not a run folder (no config.json)")
+            refuse_links(run_dir, "run folder")
             lock = FolderLock(run_dir, ".lock", "run folder").acquire()
             saved = _args_from_config(run_dir)
             ignored = _ignored_options(args, saved)
@@ -601,6 +638,12 @@ def run_train(args: TrainArgs) -> dict[str, Any]:
                 ckpt, notes = None, ["--restart: starting the run over (its checkpoints were deleted)"]
             else:
                 ckpt, notes = find_checkpoint(run_dir)
+                if ckpt is not None and ckpt.get("config_sha256") not in (None, config_digest(run_dir)):
+                    raise ValueError(
+                        f"{os.path.join(run_dir, 'config.json')} was edited after the checkpoint at "
+                        f"timestep {ckpt['timesteps']} (its sha256 differs from the manifest's): restore "
+                        "it, or train the run over with --restart"
+                    )
                 if ckpt is None and os.path.exists(os.path.join(run_dir, "final.json")):
                     raise ValueError(
                         f"{run_dir}: the run is complete (final.json) but has no checkpoint to continue "
@@ -737,6 +780,15 @@ def run_status(run_dir: str) -> tuple[str, str]:
         sha = m.get("sha256") if isinstance(m, dict) else None
         if not isinstance(files, dict) or not isinstance(sha, dict) or not files:
             return "damaged", f"{fin} lists no files with checksums"
+        if m.get("format") != CHECKPOINT_FORMAT:
+            return "damaged", f"{fin} has format {m.get('format')!r}, not {CHECKPOINT_FORMAT}"
+        cfg_sha = m.get("config_sha256")  # runs of earlier versions did not record it
+        if cfg_sha is not None and cfg_sha != config_digest(run_dir):
+            return (
+                "damaged",
+                f"{os.path.join(run_dir, 'config.json')} was edited after the run ended "
+                "(its sha256 differs from final.json's)",
+            )
         for fname in files.values():
             p = os.path.join(run_dir, str(fname))
             if os.path.basename(str(fname)) != fname or not os.path.isfile(p):

@@ -129,6 +129,12 @@ def _json_default(o: Any) -> Any:
     return str(o)
 
 
+def as_json(obj: Any) -> Any:
+    """``obj`` as :func:`_write_json` writes it and ``json.load`` reads it back (tuples as lists,
+    numpy values as Python ones, NaN as None): what a JSON file of the run holds for it."""
+    return json.loads(strict_json(obj, default=_json_default))
+
+
 def _read_json(path: str) -> Any:
     with open(path, encoding="utf-8") as f:
         return json.load(f)

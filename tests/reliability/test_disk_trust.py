@@ -164,3 +164,164 @@ def test_cache_files_written_under_umask_002_pass_the_rule(tmp_path):
     path2, stats2 = json.loads(again.stdout.splitlines()[-1])
     assert path2 == path and stats2["loaded"] == 1 and stats2["compiled"] == 0
     assert "refusing" not in again.stderr
+
+
+# -- 2-4. run folders: links, --run-name links, a tampered config.json or final.json ------------
+
+SHORT = ["--overrides", "plant__horizon=2.0"]
+TINY = ["--num-envs", "1", "--no-progress-bar", "--eval-episodes", "1", *SHORT]
+PPO = ["--algo", "ppo", "--n-steps", "32", "--checkpoint-freq", "192", "--eval-freq", "384"]
+
+
+@pytest.fixture(scope="module")
+def ref(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A finished PPO run of 384 timesteps (checkpoints at 192 and 384)."""
+    from mas_rukf_env.train.cli import main
+
+    runs = tmp_path_factory.mktemp("ref")
+    assert (
+        main(["train", "--runs-dir", str(runs), "--run-name", "ref", *TINY, *PPO, "--total-timesteps", "384"])
+        == 0
+    )
+    return runs / "ref"
+
+
+@pytest.fixture()
+def unfinished(ref: Path, tmp_path: Path) -> Path:
+    """The reference run without its final files: ``--resume`` continues it."""
+    import shutil
+
+    c = tmp_path / "runs" / "copy"
+    shutil.copytree(ref, c)
+    for f in ("final_model.zip", "final_vecnormalize.npz", "final.json"):
+        (c / f).unlink()
+    return c
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("planted", ["monitor/train.monitor.csv", ".lock", "checkpoints"])
+def test_a_link_in_a_run_folder_is_refused_and_its_target_untouched(unfinished, tmp_path, capsys, planted):
+    from mas_rukf_env.train.cli import main
+
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    (victim / "file").write_bytes(b"the victim's data\n" * 100)
+    link = unfinished / planted
+    if link.is_dir():
+        import shutil
+
+        shutil.move(link, victim / "dir")
+        link.symlink_to(victim / "dir")
+    else:
+        link.unlink(missing_ok=True)
+        link.symlink_to(victim / "file")
+    before = _snapshot(victim)
+    assert main(["train", "--resume", str(unfinished), "--no-progress-bar"]) == 2
+    err = capsys.readouterr().err
+    assert f"run folder {unfinished}: {link} is a symbolic link (to {victim}" in err
+    assert _snapshot(victim) == before and not (unfinished / "final.json").exists()
+
+
+def test_a_lock_file_that_is_a_link_is_not_followed(tmp_path):
+    from mas_rukf_env.atomic import FolderLock
+
+    (tmp_path / "victim").write_bytes(b"keep")
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / ".lock").symlink_to(tmp_path / "victim")
+    with pytest.raises(
+        ValueError, match=r"\.lock is a symbolic link; refusing to lock run folder through it"
+    ):
+        FolderLock(str(tmp_path / "run"), ".lock", "run folder").acquire()
+    assert (tmp_path / "victim").read_bytes() == b"keep"
+
+
+def test_a_run_name_that_is_a_link_writes_nothing_outside_runs_dir(tmp_path, capsys):
+    from mas_rukf_env.train.cli import main
+
+    runs, elsewhere = tmp_path / "runs", tmp_path / "elsewhere"
+    runs.mkdir()
+    elsewhere.mkdir()
+    (runs / "link").symlink_to(elsewhere)
+    args = ["train", "--runs-dir", str(runs), "--run-name", "link", *TINY, *PPO, "--total-timesteps", "192"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert f"run_name='link': {runs / 'link'} is a symbolic link (to {elsewhere})" in err
+    assert list(elsewhere.iterdir()) == []
+
+
+def _edit_config(run: Path, edit) -> None:
+    import json
+
+    p = run / "config.json"
+    doc = json.loads(p.read_text())
+    edit(doc)
+    p.write_text(json.dumps(doc, indent=1))
+
+
+def _copy(ref: Path, tmp_path: Path) -> Path:
+    import shutil
+
+    return Path(shutil.copytree(ref, tmp_path / "copy"))
+
+
+def test_a_config_json_edited_to_another_scenario_is_damaged(ref, tmp_path):
+    from mas_rukf_env.train.train import load_run, run_status
+
+    assert run_status(str(ref)) == ("complete", "")
+    run = _copy(ref, tmp_path)
+    _edit_config(run, lambda d: d["args"].update(scenario="default/comm-delay"))
+    status, why = run_status(str(run))
+    assert status == "damaged"
+    assert why == (
+        f"{run / 'config.json'}: args.scenario='default/comm-delay', but the run trained on "
+        "scenario_config.name='default/uncertain-dynamics' (the file was edited)"
+    )
+    with pytest.raises(ValueError, match="the file was edited"):
+        load_run(str(run))
+
+
+def test_a_config_json_with_edited_overrides_is_damaged(ref, tmp_path):
+    from mas_rukf_env.train.train import run_status
+
+    run = _copy(ref, tmp_path)
+    _edit_config(run, lambda d: d["args"].update(overrides=["plant__horizon=4.0"]))
+    assert run_status(str(run))[1] == (
+        f"{run / 'config.json'}: args.overrides gives plant__horizon=4.0, but the run trained with "
+        "scenario_config.plant.horizon=2.0 (the file was edited)"
+    )
+
+
+def test_any_edit_of_config_json_after_the_run_is_seen_by_its_digest(ref, tmp_path):
+    from mas_rukf_env.train.train import run_status
+
+    run = _copy(ref, tmp_path)
+    _edit_config(run, lambda d: d.update(created="2020-01-01 00:00:00"))  # consistent, but edited
+    assert run_status(str(run)) == (
+        "damaged",
+        f"{run / 'config.json'} was edited after the run ended (its sha256 differs from final.json's)",
+    )
+
+
+def test_a_final_json_of_another_format_is_damaged(ref, tmp_path):
+    import json
+
+    from mas_rukf_env.train.train import run_status
+
+    run = _copy(ref, tmp_path)
+    fin = json.loads((run / "final.json").read_text())
+    for fmt in (1, "2", None):
+        (run / "final.json").write_text(json.dumps({**fin, "format": fmt}))
+        assert run_status(str(run)) == ("damaged", f"{run / 'final.json'} has format {fmt!r}, not 2")
+
+
+def test_resume_refuses_a_config_json_edited_after_its_checkpoint(unfinished, capsys):
+    from mas_rukf_env.train.cli import main
+
+    _edit_config(unfinished, lambda d: d.update(created="2020-01-01 00:00:00"))
+    assert main(["train", "--resume", str(unfinished), "--no-progress-bar"]) == 2
+    err = capsys.readouterr().err
+    assert f"{unfinished / 'config.json'} was edited after the checkpoint at timestep 384" in err
+    assert "--restart" in err and not (unfinished / "final.json").exists()

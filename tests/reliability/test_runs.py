@@ -38,6 +38,7 @@ from mas_rukf_env.atomic import (
     load_state,
     remove_temp_files,
     save_state,
+    sha256_file,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -408,6 +409,10 @@ def test_evaluate_skips_incomplete_and_duplicate_runs(ref: Path, tmp_path: Path,
     shutil.copytree(ref, runs / "f-seed1")
     cfg["args"]["seed"] = 1
     (runs / "f-seed1" / "config.json").write_text(json.dumps(cfg))
+    # as if trained so: final.json records the digest of the config (an unstamped edit is damage)
+    fin = json.loads((runs / "f-seed1" / "final.json").read_text())
+    fin["config_sha256"] = sha256_file(str(runs / "f-seed1" / "config.json"))
+    (runs / "f-seed1" / "final.json").write_text(json.dumps(fin))
     got = discover_runs(EvaluateArgs(runs_dir=str(runs)))
     assert got == [str(runs / "a"), str(runs / "f-seed1")]
     err = capsys.readouterr().err

@@ -26,7 +26,7 @@ from mas_rukf_env.train.train import (
 )
 
 import mas_rukf_env as mre
-from mas_rukf_env.atomic import load_state
+from mas_rukf_env.atomic import load_state, sha256_file
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = ["--overrides", "plant__horizon=2.0"]  # 20 decision periods per episode
@@ -205,6 +205,10 @@ def test_sigkill_leaves_the_last_checkpoint_loadable(tmp_path: Path) -> None:
     cfg = json.loads((run / "config.json").read_text())
     cfg["args"]["total_timesteps"] = ck["timesteps"] + 192
     (run / "config.json").write_text(json.dumps(cfg))
+    # the manifests record the config's digest (resume refuses an unrecorded edit): stamp the new one
+    for m in [d / "latest.json", *d.glob("manifest_*.json")]:
+        doc = json.loads(m.read_text())
+        m.write_text(json.dumps({**doc, "config_sha256": sha256_file(str(run / "config.json"))}))
     assert main(["train", "--resume", str(run), "--no-progress-bar"]) == 0
     assert load_run(str(run)).complete and not list(d.glob(".*.tmp"))
 
