@@ -4,6 +4,9 @@ installed (package-dir mapping) and from a checkout (mas_rukf_env._source_tree).
 from __future__ import annotations
 
 import importlib
+import json
+import os
+import re
 import shutil
 import subprocess
 import sys
@@ -106,5 +109,160 @@ def test_wheel_has_one_top_level_name_and_no_torch(tmp_path):
     assert "mas_rukf_env/agents/tabular_q.py" in names and "mas_rukf_env/train/cli.py" in names
     assert "mas-rukf = mas_rukf_env.train.cli:main" in eps
     assert "License-Expression: MIT" in meta
+    assert "License-File: LICENSE" in meta
+    assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)
+    classifiers = {
+        ln.removeprefix("Classifier: ") for ln in meta.splitlines() if ln.startswith("Classifier:")
+    }
+    assert {"Intended Audience :: Science/Research", "Typing :: Typed"} <= classifiers
+    assert not any(c.startswith("License ::") for c in classifiers)  # the SPDX expression says it
+    assert "Keywords:" in meta and "unscented Kalman filter" in meta
     core = [ln for ln in meta.splitlines() if ln.startswith("Requires-Dist:") and "extra ==" not in ln]
     assert core and not any(w in ln for ln in core for w in ("torch", "stable-baselines3", "matplotlib"))
+
+
+PAPER_TITLE = (
+    "Consensus Tracking of Multi-Agent Systems in Presence of Uncertain Dynamics and Communications Faults"
+)
+
+
+def test_license_and_citations_name_the_same_paper_and_holder():
+    lic = (ROOT / "LICENSE").read_text()
+    assert lic.startswith("MIT License") and "Copyright (c) 2026 the mas-rukf-env authors" in lic
+    cff = (ROOT / "CITATION.cff").read_text()
+    assert cff.startswith("cff-version: 1.2.0") and "license: MIT" in cff
+    assert f'title: "{PAPER_TITLE}"' in cff
+    readme = (ROOT / "README.md").read_text()
+    assert f"title = {{{PAPER_TITLE}}}" in readme  # the BibTeX entry
+    assert "/work/shared" not in readme and "../shared" not in readme  # only files of the repository
+    version = re.search(r'__version__ = "([^"]+)"', (ROOT / "mas_rukf_env" / "_version.py").read_text())
+    assert version and f"version: {version.group(1)}" in cff
+    pyproject = (ROOT / "pyproject.toml").read_text()
+    assert 'license = "MIT"' in pyproject and 'license-files = ["LICENSE"]' in pyproject
+
+
+# ---------------------------------------------------------------------------------------------
+# setup.sh installs the CPU build of torch: what its pip commands would install, resolved by pip
+
+_NETWORK_HINTS = (
+    "Could not fetch URL",
+    "NewConnectionError",
+    "Max retries exceeded",
+    "Temporary failure in name resolution",
+    "Network is unreachable",
+    "Read timed out",
+    "ConnectTimeout",
+)
+_SHIM = """#!{python}
+import json, os, sys
+
+a = sys.argv[1:]
+if a[:2] == ["-m", "pip"]:  # what setup.sh asks pip to do, not done
+    with open(os.environ["SETUP_PIP_LOG"], "a") as f:
+        f.write(json.dumps(a[2:]) + "\\n")
+    sys.exit(0)
+if a[:1] == ["-"]:  # the index probe of tools/torch_cpu.sh runs for real
+    os.execv({python!r}, [{python!r}, *a])
+if a[:1] == ["-c"] and "print(" in a[1]:
+    print("(shim)")
+    sys.exit(0)
+sys.exit(1)  # "import torch": not installed yet
+"""
+
+
+def _setup_pip_installs(tmp_path: Path) -> list[list[str]]:
+    """The `pip install` argument lists setup.sh runs in a fresh .venv (a shim python logs them)."""
+    root = tmp_path / "checkout"
+    (root / "tools").mkdir(parents=True)
+    shutil.copy(ROOT / "setup.sh", root / "setup.sh")
+    shutil.copy(ROOT / "tools" / "torch_cpu.sh", root / "tools" / "torch_cpu.sh")
+    bin_ = root / ".venv" / "bin"
+    bin_.mkdir(parents=True)
+    (bin_ / "python").write_text(_SHIM.format(python=sys.executable))
+    (bin_ / "mas-rukf").write_text("#!/bin/sh\nexit 0\n")
+    for f in bin_.iterdir():
+        f.chmod(0o755)
+    log = tmp_path / "pip.log"
+    out = subprocess.run(
+        ["bash", str(root / "setup.sh")], env={**os.environ, "SETUP_PIP_LOG": str(log)},
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    calls = [json.loads(ln) for ln in log.read_text().splitlines()]
+    installs = [c[1:] for c in calls if c[:1] == ["install"] and "--upgrade" not in c]
+    assert len(installs) == 2, calls  # torch alone first, then the package with torch pinned
+    return [[a for a in c if a != "-q"] for c in installs]
+
+
+def _dry_run(args: list[str], tmp_path: Path) -> dict[str, str]:
+    """name (normalised, PEP 503) -> version of everything `pip install <args>` would install into
+    an empty venv."""
+    report = tmp_path / "report.json"
+    out = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--dry-run", "--ignore-installed", "--no-build-isolation",
+         "--quiet", "--report", str(report), *args],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+        env={**os.environ, "PIP_DEFAULT_TIMEOUT": "15", "PIP_RETRIES": "1"},
+    )  # fmt: skip
+    if out.returncode != 0 and any(h in out.stderr for h in _NETWORK_HINTS):
+        pytest.skip(f"the package index is unreachable: {out.stderr.strip().splitlines()[-1]}")
+    assert out.returncode == 0, out.stderr[-3000:]
+    items = json.loads(report.read_text())["install"]
+    return {re.sub(r"[-_.]+", "-", i["metadata"]["name"]).lower(): i["metadata"]["version"] for i in items}
+
+
+def _no_cuda(pkgs: dict[str, str]) -> None:
+    cuda = sorted(n for n in pkgs if n.startswith("nvidia-") or n == "triton")
+    assert not cuda, f"torch {pkgs.get('torch')} would bring {cuda}"
+    assert pkgs["torch"].split("+")[0] == "2.13.0"
+
+
+def test_setup_installs_torch_first_without_cuda_packages(tmp_path):
+    torch_step, package_step = _setup_pip_installs(tmp_path)
+    assert torch_step[-1] == "torch==2.13.0" and "torch==2.13.0" in package_step
+    if "--extra-index-url" in torch_step:  # PyTorch's CPU index answered: both steps use it
+        url = torch_step[torch_step.index("--extra-index-url") + 1]
+        assert url == "https://download.pytorch.org/whl/cpu" and url in package_step
+    _no_cuda(_dry_run(torch_step, tmp_path))
+
+
+@pytest.mark.slow
+def test_setup_installs_the_whole_environment_without_cuda_packages(tmp_path):
+    _, package_step = _setup_pip_installs(tmp_path)
+    pkgs = _dry_run(package_step, tmp_path)  # ~30 s: every [dev,tensorboard] requirement
+    _no_cuda(pkgs)
+    assert "stable-baselines3" in pkgs and "torchrl" in pkgs
+
+
+def test_torch_index_probe_falls_back_fast_where_the_index_does_not_answer():
+    import time
+
+    t0 = time.perf_counter()
+    out = subprocess.run(
+        ["bash", "-c", f"source {ROOT / 'tools' / 'torch_cpu.sh'} && torch_index_args {sys.executable}"],
+        env={**os.environ, "TORCH_CPU_INDEX": "http://127.0.0.1:9/whl/cpu"},  # the discard port: refused
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 0 and out.stdout.strip() == "" and time.perf_counter() - t0 < 15
+
+
+def test_gym_make_with_the_module_prefix_needs_no_import():
+    """Config-driven tools pass only an id: Gymnasium's "module:id" form imports the package."""
+    code = """
+import sys
+import gymnasium as gym
+assert "mas_rukf_env" not in sys.modules
+try:
+    gym.make("mas_rukf_env/CovarianceTuning-v0")
+except gym.error.NamespaceNotFound:
+    print("no namespace without the import")
+env = gym.make("mas_rukf_env:mas_rukf_env/CovarianceTuning-v0", scenario="default/uncertain-dynamics",
+               action_mode="cell")
+obs, info = env.reset(seed=0)
+obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+print("stepped", obs.shape, type(env.unwrapped).__name__)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "no namespace without the import" in out.stdout
+    assert "stepped" in out.stdout and "CovarianceTuningEnv" in out.stdout
