@@ -83,8 +83,11 @@ def test_warmup_reports_the_cache(capsys):
     loc = mre.cache_info()
     assert out.startswith("numba cache: ") and (loc.path is None or loc.path in out)
     assert main(["warmup"]) == 0
-    out = capsys.readouterr().out
+    out, err = capsys.readouterr()
     assert "warmed up in" in out and "signatures compiled" in out
+    # progress on stderr: each stage as it starts and ends, with its count and time
+    for k, stage in enumerate(["the whole-episode kernel", "the per-period kernel", "a batched step"]):
+        assert f"[{k + 1}/3] {stage}\n" in err and f"[{k + 1}/3] {stage}: " in err
     # what warmup promises: the compiled episode and the per-period kernel (serial, and the
     # parallel one of a vector env when numba has threads) are ready
     assert episode.run_episode.signatures and kernel.run_scenarios.signatures
@@ -101,8 +104,10 @@ def test_warmup_fills_an_empty_cache_for_the_next_process(tmp_path):
 
     env = {**os.environ, "MAS_RUKF_CACHE_DIR": str(tmp_path)}
     cmd = [sys.executable, "-m", "mas_rukf_env.train.cli", "warmup"]
-    first = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900, check=True).stdout
+    run = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900, check=True)
+    first = run.stdout
     assert str(tmp_path) in first and " 0 signatures compiled" not in first
+    assert "  compiling run_episode(" in run.stderr  # one line per signature as it starts
     second = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900, check=True).stdout
     assert " 0 signatures compiled" in second
 

@@ -33,10 +33,13 @@ def run_warmup(args: WarmupArgs) -> dict:
         for source, path, why in loc["tried"]:
             print(f"  skipped {source} {path}: {why}")
         return loc
+    import sys
+
     from mas_rukf_env.warmup import warmup
 
-    out = warmup()
-    print(f"numba cache: {_describe(out)}")
+    loc = dataclasses.asdict(cache_info())
+    print(f"numba cache: {_describe(loc)}", flush=True)
+    out = warmup(progress=lambda line: print(line, file=sys.stderr, flush=True))
     for source, path, why in out["tried"]:
         print(f"  skipped {source} {path}: {why}")
     print(

@@ -48,6 +48,11 @@ are left as they are.
 
 :func:`cache_info` tells where the cache is (``mas-rukf warmup --info`` prints it);
 ``mas-rukf warmup`` compiles everything into it (see ``docs/install.md``).
+
+The first compilation of a process (a signature the cache does not hold) logs one line to stderr
+through the ``mas_rukf_env.compile`` logger (level WARNING; silence it with
+``logging.getLogger("mas_rukf_env.compile").setLevel(logging.ERROR)``): what is compiled, about
+how long it takes, and where it is cached, so that a first run does not look like a hang.
 """
 
 from __future__ import annotations
@@ -55,6 +60,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
+import logging
 import os
 import stat
 import sys
@@ -385,6 +391,46 @@ class _FunctionCache(caching.FunctionCache):
 
 
 _DISPATCHERS: list[Any] = []
+COMPILE_LOG = logging.getLogger("mas_rukf_env.compile")
+_announced = threading.Event()
+# called with (function name, signature) at every cache miss, just before numba compiles it
+COMPILE_LISTENERS: list[Callable[[str, Any], None]] = []
+
+
+def _announce_compile(name: str) -> None:
+    """Log, once per process, that compiling has begun (with the first function's name)."""
+    if _announced.is_set():
+        return
+    _announced.set()
+    path = cache_info().path
+    where = (
+        f"cached in {path}: later processes load it in well under a second"
+        if path is not None
+        else "compiled in memory, without a cache: every process compiles again"
+    )
+    COMPILE_LOG.warning(
+        "mas_rukf_env: compiling the closed-loop kernels for this configuration (first: %s); "
+        "this takes about 30 s to 3 min on a 2-core machine; %s ('mas-rukf warmup' compiles "
+        "every signature ahead of time)",
+        name,
+        where,
+    )
+
+
+def _announce_misses(disp: Any) -> None:
+    """Make ``disp``'s cache lookups announce the first miss (a compilation follows it)."""
+    cache = disp._cache
+    load = cache.load_overload
+
+    def load_overload(sig: Any, target_context: Any) -> Any:
+        data = load(sig, target_context)
+        if data is None:
+            _announce_compile(disp.py_func.__name__)
+            for listener in list(COMPILE_LISTENERS):
+                listener(disp.py_func.__name__, sig)
+        return data
+
+    cache.load_overload = load_overload
 
 
 def njit(*args: Any, cache: bool = False, **options: Any) -> Any:
@@ -395,6 +441,7 @@ def njit(*args: Any, cache: bool = False, **options: Any) -> Any:
         disp = numba.njit(**options)(func)
         if cache and cache_info().path is not None:
             disp._cache = _FunctionCache(disp.py_func)
+        _announce_misses(disp)
         _DISPATCHERS.append(disp)
         return disp
 

@@ -358,3 +358,53 @@ def test_a_bad_spin_count_is_refused_with_the_variable_named(monkeypatch: pytest
         monkeypatch.setenv(threads.SPIN_VAR, bad)
         with pytest.raises(ValueError, match=f"MAS_RUKF_OMP_SPIN={bad!r}"):
             threads._pool_settings()
+
+
+_ADD_ONE = """
+from mas_rukf_env.core._jit import njit
+
+
+@njit(cache=True)
+def add_one(x):
+    return x + 1.0
+"""
+
+
+@pytest.mark.parametrize("cache", ["dir", "off"])
+def test_the_first_compilation_of_a_process_says_so_once(tmp_path, cache):
+    """One line on stderr when a process starts compiling (not when it loads from the cache)."""
+    (tmp_path / "mod_add_one.py").write_text(_ADD_ONE)
+    code = "import mod_add_one as m; print(m.add_one(1.0), m.add_one(2))"
+    env = {
+        **os.environ,
+        "PYTHONPATH": f"{tmp_path}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+        "MAS_RUKF_CACHE_DIR": str(tmp_path / "cache") if cache == "dir" else "off",
+    }
+
+    def run() -> str:
+        out = subprocess.run(
+            [sys.executable, "-c", code], env=env, cwd=tmp_path, capture_output=True, text=True
+        )
+        assert out.returncode == 0 and out.stdout.split() == ["2.0", "3.0"], out.stderr
+        return out.stderr
+
+    first = run()  # two signatures compiled: one line
+    assert first.count("mas_rukf_env: compiling the closed-loop kernels") == 1, first
+    assert "(first: add_one)" in first and "'mas-rukf warmup'" in first
+    if cache == "dir":
+        assert f"cached in {tmp_path / 'cache'}" in first
+        assert "compiling" not in run()  # loaded from the cache: silent
+    else:
+        assert "compiled in memory, without a cache" in first
+        assert "compiling the closed-loop kernels" in run()
+
+
+def test_the_compile_line_can_be_silenced(tmp_path):
+    (tmp_path / "mod_add_one.py").write_text(_ADD_ONE)
+    code = (
+        "import logging; logging.getLogger('mas_rukf_env.compile').setLevel(logging.ERROR)\n"
+        "import mod_add_one as m; print(m.add_one(1.0))"
+    )
+    env = {**os.environ, "PYTHONPATH": str(tmp_path), "MAS_RUKF_CACHE_DIR": "off"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=tmp_path, capture_output=True, text=True)
+    assert out.returncode == 0 and "compiling" not in out.stderr, out.stderr
