@@ -182,6 +182,9 @@ def test_a_config_without_obs_history_loads_with_one_period(tmp_path: Path) -> N
     doc = json.loads(p.read_text())
     del doc["args"]["obs_history"]
     p.write_text(json.dumps(doc))
+    fin = json.loads((run / "final.json").read_text())
+    del fin["config_sha256"]  # nor did those versions record the config's digest
+    (run / "final.json").write_text(json.dumps(fin))
     r = load_run(str(run))
     assert r.args.obs_history == 1 and r.label == "ppo-shared"
     assert mre.simulate(CFG, r.make_tuner(), seed=0).cells.shape == (20, 6, 2)
