@@ -89,6 +89,7 @@ def make_base_env(args: TrainArgs, cfg: Any) -> Any:
             reward_mode=args.reward_mode,
             render_mode=None,
             obs_history=args.obs_history,
+            max_memory_gb=1e9,  # checked for the whole run (_check_run_memory), with its limit
         )
         return DummyVecEnv([make for _ in range(args.num_envs)])
     from mas_rukf_env.envs.sb3 import make_sb3_env

@@ -421,7 +421,7 @@ def _check_run_memory(args: TrainArgs, cfg: Any, where: str = "") -> None:
     from mas_rukf_env.envs.vector import check_memory, estimate_memory
 
     A = cfg.n_agents
-    need = estimate_memory(cfg, args.num_envs)
+    need = estimate_memory(cfg, args.num_envs, args.obs_history)
     if args.sharing == "centralised":
         need = int(need * 1.5)  # num_envs separate Gymnasium envs, each with its own objects
     n_sub = args.num_envs * (1 if args.sharing == "centralised" else A)
@@ -436,18 +436,37 @@ def _check_run_memory(args: TrainArgs, cfg: Any, where: str = "") -> None:
 
         # and the actor's and critic's LSTM states (h, c) of every step
         need += args.n_steps * n_sub * 4 * (obs + act + 6 + 4 * LSTM_HIDDEN_SIZE)
-    what = f"num_envs={args.num_envs}" + (
-        f", buffer_size={args.buffer_size}"
-        if args.algo in ("dqn", "sac")
-        else f", n_steps={args.n_steps}"
-        if args.algo in ("ppo", "a2c", "recurrent-ppo")
-        else ""
+    if args.normalize:  # VecNormalize's float64 normalised copy of the observations
+        need += 8 * n_sub * obs
+    # the networks' first layers (obs x width float32 weights, their gradients and Adam's two
+    # moments): actor and critic (DQN: the Q-network and its target; SAC: the actor, two
+    # critics and their targets); recurrent-ppo's LSTMs take the observation (4 gates)
+    if args.algo != "tabular-q":
+        nets = 5 if args.algo == "sac" else 2
+        if args.algo == "recurrent-ppo":
+            from .sb3_loop import LSTM_HIDDEN_SIZE
+
+            width = 4 * LSTM_HIDDEN_SIZE
+        else:
+            width = args.net_arch[0] if args.net_arch else 1
+        need += nets * 4 * 4 * obs * width
+    what = (
+        f"num_envs={args.num_envs}"
+        + (
+            f", buffer_size={args.buffer_size}"
+            if args.algo in ("dqn", "sac")
+            else f", n_steps={args.n_steps}"
+            if args.algo in ("ppo", "a2c", "recurrent-ppo")
+            else ""
+        )
+        + (f", obs_history={args.obs_history}" if args.obs_history > 1 else "")
     )
     check_memory(
         f"{where}{what}",
         need,
         args.max_env_memory_gb,
         "--max-env-memory-gb",
+        "fewer copies" + (" or a shorter obs_history" if args.obs_history > 1 else ""),
     )
 
 

@@ -144,8 +144,13 @@ class MasRukfParallelEnv(ParallelEnv):
     mas_rukf_env.parallel_env(scenario="default/uncertain-dynamics", action_mode="move",
                               reward_mode="energy", render_mode=None, randomize=None,
                               split=None, divergence_penalty=-10.0, nis_target=2.0,
-                              max_cycles=None, obs_history=1, **overrides)
+                              max_cycles=None, obs_history=1, max_memory_gb=None,
+                              **overrides)
     ```
+
+    ``max_memory_gb`` caps the estimated memory (:func:`~mas_rukf_env.envs.vector.estimate_memory`;
+    default ``$MAS_RUKF_MAX_ENV_MEMORY_GB``, else min(4 GiB, half the RAM)): a longer
+    ``obs_history`` raises ``ValueError`` before anything is allocated.
 
     ``obs_history``: the periods per observation (an integer >= 1, see the observation space);
     ``scenario``: a preset name (:func:`mas_rukf_env.list_scenarios`) or a ``ScenarioConfig``;
@@ -177,12 +182,17 @@ class MasRukfParallelEnv(ParallelEnv):
         nis_target: float = 2.0,
         max_cycles: int | None = None,
         obs_history: int = 1,
+        max_memory_gb: float | None = None,
         **overrides: Any,
     ) -> None:
+        from .vector import check_env_memory  # (vector imports this module)
+
         self.render_mode = check_render_mode(render_mode)
         self.core = build_core(
             scenario, 1, action_mode, reward_mode, randomize, split, divergence_penalty, nis_target,
             max_cycles, obs_history, overrides,
+            # refuse a history that would not fit before allocating it
+            before=lambda cfg: check_env_memory(cfg, 1, obs_history, max_memory_gb, "max_memory_gb"),
         )  # fmt: skip
         self.cfg = self.core.cfg
         self.possible_agents = [f"agent_{i}" for i in range(self.cfg.n_agents)]
