@@ -739,23 +739,31 @@ def markdown(board: dict[str, Any], tasks: tuple[str, ...] = TASKS, highlight: t
         ),
     )
     conds = list(boards)
-    head = "| tuner | family | seeds | " + " | ".join(
+    head = "| tuner | family | seeds | tasks | " + " | ".join(
         f"{c}: score mean [95 % CI] | {c}: IQM [95 % CI] | {c}: P(> best const.) | {c}: P(> rukf)"
         for c in conds
     )
-    lines += ["", head + " |", "|---|---|---|" + "---|---|---|---|" * len(conds)]
+    lines += [
+        "",
+        "Aggregate over the tasks each tuner was run on (`tasks`): compare rows with the same tasks.",
+        "",
+        head + " |",
+        "|---|---|---|---|" + "---|---|---|---|" * len(conds),
+    ]
     for n in names:
-        cells, fam, seeds = [], "", ""
+        cells, fam, seeds, n_tasks = [], "", "", 0
         for c in conds:
             res = boards[c]["tuners"].get(n, {})
             ag = res.get("aggregate")
             if ag is None:
                 cells += ["—"] * 4
                 continue
-            fam, seeds = res["family"], _seeds(res)
+            fam, seeds, n_tasks = res["family"], _seeds(res), max(n_tasks, int(ag["tasks"]))
             cells += [_ci(ag["mean"]), _ci(ag["iqm"]), _f(ag["poi_vs_best_constant"]), _f(ag["poi_vs_rukf"])]
         lines.append(
-            f"| {f'**{n}**' if n in highlight else n} | {fam} | {seeds} | " + " | ".join(cells) + " |"
+            f"| {f'**{n}**' if n in highlight else n} | {fam} | {seeds} | {n_tasks} | "
+            + " | ".join(cells)
+            + " |"
         )
     for c in conds:
         b = boards[c]

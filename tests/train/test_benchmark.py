@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -220,3 +221,68 @@ def test_batched_policy_episodes_equal_run_policy_one_by_one(obs_history: int) -
         want = B.episode_row(run_policy(cfg, tuner, s), cfg)
         np.testing.assert_equal(row, want)  # bit for bit (nan t_div of a surviving episode)
     assert any(np.isfinite(r["rmse_event"]) for r in got)
+
+
+HOLD_CELL = """
+class HoldCell:
+    action_mode = "cell"
+
+    def reset(self, env):
+        pass
+
+    def act(self, observations, infos):
+        return {a: 5 for a in observations}  # cell index i * 4 + j: here (1, 1)
+
+
+def make_tuner():
+    return HoldCell()
+"""
+
+
+def test_the_docs_own_tuner_example_runs_and_holds_its_cell(tmp_path, monkeypatch) -> None:
+    """docs/benchmark.md's "add your own tuner" factory: it resolves, runs, and holds (1, 1)."""
+    import mas_rukf_env as mre
+
+    docs = (Path(__file__).resolve().parents[2] / "docs" / "benchmark.md").read_text()
+    assert "return {a: 5 for a in observations}" in docs and "def make_tuner():" in docs
+    (tmp_path / "my_hold_cell.py").write_text(HOLD_CELL)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    (entry,) = B.resolve_tuners(["my_hold_cell:make_tuner"])
+    assert entry.kind == "factory"
+    cfg = make_config(TASK, True, "train", plant__horizon=3.0)
+    got = B._episode(entry, cfg, 20000, None)
+    want = B.episode_row(mre.simulate(cfg, "fixed:1,1", seed=20000, record=True), cfg)
+    assert got == pytest.approx(want, rel=1e-9, nan_ok=True)
+
+
+def test_the_sweep_resumes_from_what_the_reference_holds(tmp_path) -> None:
+    """benchmarks/suite_remaining.py: a job is done when the reference has its label, task, seed."""
+    import importlib.util
+    import json
+
+    from mas_rukf_env.train import sweep
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "suite_remaining.py"
+    spec = importlib.util.spec_from_file_location("suite_remaining", path)
+    assert spec is not None and spec.loader is not None
+    R = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(R)
+
+    config = sweep.load_config(os.path.join(R.HERE, "suite-sweep.json"))
+    jobs = sweep.expand(config)
+    assert len(jobs) == 80
+    row = {"task": "default/sensor-degradation", "train_seed": 3}
+    rows = [
+        {**row, "tuner": "ppo-shared-h4"},
+        {**row, "tuner": "tabular-q (frozen)"},  # tabular Q is done with both of its labels only
+        {**row, "tuner": "ppo-shared-h4", "task": "default/comm-delay"},
+    ]
+    todo, summary = R.remaining(config, rows)
+    assert len(todo) == 79
+    assert summary[("ppo-shared-h4", "default/sensor-degradation")] == {"have": [3], "missing": [0, 1, 2, 4]}
+    assert summary[("tabular-q (frozen)", "default/sensor-degradation")]["have"] == []
+    out = tmp_path / "rest.json"
+    assert R.main(["--write", str(out)]) == 0
+    rest = sweep.expand(json.loads(out.read_text()))
+    by_name = {j.name: j for j in jobs}
+    assert rest and all(by_name[j.name].args == j.args for j in rest)  # the same names and options
