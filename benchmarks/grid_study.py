@@ -9,7 +9,7 @@ randomised training distribution:
   penalised RMSE, the hindsight-best constant's and the untrained RUKF's;
 * every episode's true R scale, and which episodes the RUKF loses before the first event.
 
-    python benchmarks/grid_study.py --seeds 20 --out benchmarks/results/grid_study.json
+    python benchmarks/grid_study.py --seeds 10 --tasks default/sensor-degradation default/measurement-outliers default/process-bursts default/uncertain-dynamics --out benchmarks/data/grid_study.json
 """
 
 from __future__ import annotations
@@ -91,7 +91,7 @@ def main() -> None:
     p.add_argument("--tasks", nargs="+", default=["default/sensor-degradation", "default/uncertain-dynamics"])
     p.add_argument("--seeds", type=int, default=20)
     p.add_argument("--scan-seeds", type=int, default=10)
-    p.add_argument("--out", default="benchmarks/results/grid_study.json")
+    p.add_argument("--out", default="benchmarks/data/grid_study.json")
     a = p.parse_args()
     seeds = [20000 + k for k in range(a.seeds)]
     scan = [30000 + k for k in range(a.scan_seeds)]
