@@ -12,6 +12,9 @@
   where ``flock`` is not supported). A second writer gets :class:`LockedError`, which says who holds
   the lock.
 * :func:`sha256_file`: the checksum that checkpoint manifests list.
+* :func:`check_writable_folder`: a folder to write into (or to create) is checked before any
+  work starts, so that a read-only mount or a file in its place fails at once, with its reason;
+  :func:`os_error_text` says what an ``OSError`` met (a full disk, say) in one line.
 * :func:`refuse_links`: a folder that holds a symbolic link is refused (a file written or
   appended through a link planted in a run folder, say one received as an archive, would land
   outside it). The lock files are opened with ``O_NOFOLLOW`` as well.
@@ -51,7 +54,9 @@ __all__ = [
     "atomic_json",
     "atomic_save",
     "atomic_write",
+    "check_writable_folder",
     "load_state",
+    "os_error_text",
     "refuse_links",
     "remove_temp_files",
     "save_state",
@@ -188,6 +193,39 @@ def remove_temp_files(folder: str, own_only: bool = True) -> list[str]:
         except FileNotFoundError:  # pragma: no cover - removed meanwhile
             pass
     return removed
+
+
+def check_writable_folder(path: str, what: str, file: bool = False) -> None:
+    """``ValueError`` naming ``what`` (an argument, ``--runs-dir``) and ``path`` unless this
+    process can create files in the folder ``path``, or create ``path`` itself (``file=True``:
+    ``path`` is a file to write, and this is checked for its folder): the nearest existing
+    ancestor must be a folder, writable (not on a read-only file system, with write permission).
+    Checks only: nothing is created, so a caller can check before it computes."""
+    p = os.path.abspath(path)
+    probe = os.path.dirname(p) if file else p
+    while not os.path.lexists(probe) and os.path.dirname(probe) != probe:
+        probe = os.path.dirname(probe)
+    if not os.path.isdir(probe):
+        where = "" if probe == p else f"{probe} "
+        raise ValueError(f"{what} {path}: {where}is a file, not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        try:
+            ro = bool(os.statvfs(probe).f_flag & os.ST_RDONLY)
+        except (OSError, AttributeError):  # pragma: no cover - no statvfs
+            ro = False
+        why = "read-only file system" if ro else "no write permission"
+        raise ValueError(f"{what} {path}: cannot create files in {probe} ({why})")
+
+
+def os_error_text(err: OSError, where: str | None = None) -> str:
+    """One line for an ``OSError``: the file (or ``where``, when the error names none), the
+    system's message and the errno's name: ``/runs/r/checkpoints: No space left on device
+    (ENOSPC)``."""
+    name = errno.errorcode.get(err.errno, "") if isinstance(err.errno, int) else ""
+    msg = err.strerror or str(err)
+    files = [str(f) for f in (err.filename, err.filename2) if f is not None]
+    at = " -> ".join(files) if files else where
+    return (f"{at}: " if at else "") + msg + (f" ({name})" if name else "")
 
 
 def sha256_file(path: str) -> str:

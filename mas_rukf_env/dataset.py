@@ -28,11 +28,11 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import atomic_write
+from .atomic import atomic_write, check_writable_folder
 from .config import ScenarioConfig, as_array
 from .scenarios import get_scenario
 
-__all__ = ["FORMAT_VERSION", "SCHEMA", "export_dataset", "fault_signals", "load_dataset"]
+__all__ = ["FORMAT_VERSION", "SCHEMA", "check_output", "export_dataset", "fault_signals", "load_dataset"]
 
 FORMAT_VERSION = 3  # 2: per-period innovation likelihood terms, dynamics scale; 3: noise events
 _LEGACY_VERSIONS = (2,)
@@ -126,8 +126,10 @@ def export_dataset(
     if not seeds:
         raise ValueError("seeds: need at least one seed")
     single = len(cfgs) == 1
+    outs = [path if single else os.path.join(path, _file_name(cfg)) for cfg in cfgs]
+    check_output(path, len(cfgs))  # before the episodes are computed
     written = []
-    for cfg in cfgs:
+    for cfg, out in zip(cfgs, outs, strict=True):
         N = cfg.plant.n_steps
         P = cfg.n_periods
         A = cfg.n_agents
@@ -182,10 +184,27 @@ def export_dataset(
             "events": dataclasses.asdict(cfg.events),
             "schema": {k: list(v) for k, v in SCHEMA.items()},
         }
-        out = path if single else os.path.join(path, cfg.name.replace("/", "_").replace("+", "_") + ".npz")
         _write_npz(out, data, header)
         written.append(out)
     return {"files": written, "episodes": len(seeds) * len(cfgs)}
+
+
+def _file_name(cfg: ScenarioConfig) -> str:
+    """The file of a scenario in an export of several: ``default_uncertain-dynamics.npz``."""
+    return cfg.name.replace("/", "_").replace("+", "_") + ".npz"
+
+
+def check_output(path: str, n_scenarios: int, what: str = "path") -> None:
+    """``ValueError`` naming ``what`` unless an export of ``n_scenarios`` can be written to
+    ``path``: a file (not a folder) in a folder this process can write (one scenario), or a
+    folder it can create files in (several). Nothing is created; :func:`export_dataset` checks
+    this before it computes any episode."""
+    if n_scenarios == 1:
+        if os.path.isdir(path):
+            raise ValueError(f"{what} {path}: is a folder; one scenario is written to a .npz file")
+        check_writable_folder(path, what, file=True)
+    else:
+        check_writable_folder(path, what)
 
 
 def _write_npz(path: str, data: dict[str, np.ndarray], header: dict[str, Any]) -> None:

@@ -111,6 +111,13 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, KeyError) as err:
         print(f"mas-rukf {ns.command}: error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:  # the file system (read-only, full, ...): one line, not a traceback
+        from mas_rukf_env.atomic import os_error_text
+
+        print(f"mas-rukf {ns.command}: error: {os_error_text(err)}", file=sys.stderr)
+        for note in getattr(err, "__notes__", ()):  # what to do next (train: the resume line)
+            print(note, file=sys.stderr)
+        return 1
     return 0
 
 

@@ -23,8 +23,9 @@ class DatasetArgs:
 
 
 def run_dataset(args: DatasetArgs) -> dict:
-    from mas_rukf_env.dataset import export_dataset, load_dataset
+    from mas_rukf_env.dataset import check_output, export_dataset, load_dataset
 
+    check_output(args.out, len(args.scenarios), "--out")  # before any episode is computed
     summary = export_dataset(args.out, args.scenarios, args.seeds, args.estimator)
     for f in summary["files"]:
         d = load_dataset(f)

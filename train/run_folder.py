@@ -59,6 +59,8 @@ def _new_run_dir(args: TrainArgs) -> tuple[str, FolderLock]:
             )
         if os.path.isdir(path):
             refuse_links(path, "run folder")
+        elif os.path.lexists(path):
+            raise ValueError(f"run_name={args.run_name!r}: {path} is a file, not a run folder")
         lock = FolderLock(path, ".lock", "run folder").acquire()
         if os.path.exists(os.path.join(path, "config.json")) or os.path.isdir(
             os.path.join(path, "checkpoints")

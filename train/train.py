@@ -81,6 +81,7 @@ from mas_rukf_env.atomic import (
     FolderLock,
     atomic_save,
     atomic_write,
+    check_writable_folder,
     refuse_links,
     remove_temp_files,
     sha256_file,
@@ -567,6 +568,7 @@ def _prepare_new(args: TrainArgs) -> tuple[TrainArgs, Any, Any, Any]:
     """Everything of a new run that can fail, before anything is written: the arguments, the
     configs, the memory estimate, the env and the model (SB3 validates its hyperparameters)."""
     args = resolve_args(args)
+    check_writable_folder(args.runs_dir, "--runs-dir")  # before the minutes of compiling
     cfg_train, cfg_eval = _scenario_configs(args)
     _check_run_memory(args, cfg_train)
     import torch
@@ -717,6 +719,19 @@ def run_train(args: TrainArgs) -> dict[str, Any]:
                 file=sys.stderr,
             )
             raise SystemExit(143 if stop.signum == signal.SIGTERM else 130)
+    except OSError as e:  # a full disk, say: one line and how to continue (the checkpoints are whole)
+        where = resume_dir or (run.dir if run is not None else None)
+        err = OSError(e.errno, e.strerror or str(e), e.filename if e.filename is not None else where)
+        if where is not None and os.path.exists(os.path.join(where, "config.json")):
+            try:
+                last = (
+                    find_checkpoint(where)[0] if os.path.isdir(os.path.join(where, "checkpoints")) else None
+                )
+            except (OSError, ValueError):
+                last = None
+            # cli.main prints the notes after the error line
+            err.__notes__ = [_resume_hint(where, None if last is None else last["timesteps"])]
+        raise err from None
     except KeyboardInterrupt:  # Ctrl-C before training started
         where = resume_dir or (run.dir if run is not None else None)
         if where is not None and os.path.exists(os.path.join(where, "config.json")):

@@ -4,6 +4,10 @@ computed or written before it."""
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
+import sys
 import time
 import tracemalloc
 from pathlib import Path
@@ -118,3 +122,174 @@ def test_train_counts_obs_history_in_its_memory_check(tmp_path, capsys):
     assert "num_envs=1, n_steps=32, obs_history=2000000: needs an estimated" in err, err
     assert "use fewer copies or a shorter obs_history, or raise the limit with --max-env-memory-gb" in err
     assert not runs.exists() or list(runs.iterdir()) == []
+
+
+# -- 6. file-system errors: clear errors, before any work --------------------------------------
+
+_CLI = "import sys\nfrom mas_rukf_env.train.cli import main\n{prelude}\nsys.exit(main(sys.argv[1:]))"
+# fails the subprocess at once if the command gets as far as computing
+_NO_WORK = (
+    "import mas_rukf_env.dataset as _d, mas_rukf_env.train.train as _t\n"
+    "_d._episode = lambda *a, **k: sys.exit('computed an episode')\n"
+    "_t._warm_up = lambda *a, **k: sys.exit('warmed up the kernels')\n"
+)
+
+
+def _cli_in_a_read_only_folder(tmp_path: Path, *argv: str) -> tuple[subprocess.CompletedProcess[str], str]:
+    """``mas-rukf argv`` ({RO} replaced by a read-only folder) in a fresh process, and the reason
+    the folder is read-only: permissions for a user, a read-only mount (in a private mount
+    namespace) for root, whom permissions do not stop."""
+    ro = tmp_path / "ro"
+    ro.mkdir(parents=True)
+    code = _CLI.format(prelude=_NO_WORK)
+    args = [a.replace("{RO}", str(ro)) for a in argv]
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "NUMBA_NUM_THREADS": "1"}
+    if os.getuid() != 0:
+        ro.chmod(0o555)
+        try:
+            cmd = [sys.executable, "-c", code, *args]
+            return subprocess.run(
+                cmd, capture_output=True, text=True, env=env, timeout=300
+            ), "no write permission"
+        finally:
+            ro.chmod(0o755)
+    if shutil.which("unshare") is None or subprocess.run(["unshare", "-m", "true"]).returncode != 0:
+        pytest.skip("root without a private mount namespace: cannot make a read-only folder")
+    script = 'mount -t tmpfs -o ro tmpfs "$0" && exec "$@"'
+    cmd = ["unshare", "-m", "sh", "-c", script, str(ro), sys.executable, "-c", code, *args]
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300), "read-only file system"
+
+
+def test_a_read_only_runs_dir_is_refused_before_compiling(tmp_path):
+    out, why = _cli_in_a_read_only_folder(
+        tmp_path, "train", "--runs-dir", "{RO}/runs", *TINY, *PPO, "--total-timesteps", "192"
+    )
+    ro = tmp_path / "ro"
+    assert out.returncode == 2, out.stderr[-3000:]
+    assert (
+        out.stderr.strip()
+        .splitlines()[-1]
+        .startswith(f"mas-rukf train: error: --runs-dir {ro}/runs: cannot create files in {ro} (")
+    ), out.stderr
+    assert why in out.stderr and "Traceback" not in out.stderr
+    assert list(ro.iterdir()) == []
+
+
+def test_a_dataset_out_in_a_read_only_folder_is_refused_before_any_episode(tmp_path):
+    out, why = _cli_in_a_read_only_folder(tmp_path, "dataset", "--seeds", "0", "--out", "{RO}/d.npz")
+    ro = tmp_path / "ro"
+    assert out.returncode == 2, out.stderr[-3000:]
+    assert (
+        out.stderr.strip()
+        == f"mas-rukf dataset: error: --out {ro}/d.npz: cannot create files in {ro} ({why})"
+    )
+    # several scenarios: --out is a folder to create in the read-only one
+    out, why = _cli_in_a_read_only_folder(
+        tmp_path / "b", "dataset", "--seeds", "0", "--scenarios", "default/comm-delay", "default/process-bursts",
+        "--out", "{RO}/sets",
+    )  # fmt: skip
+    assert out.returncode == 2 and f"--out {tmp_path / 'b' / 'ro'}/sets: cannot create files" in out.stderr
+
+
+def test_a_runs_dir_or_run_name_that_is_a_file_is_a_clear_error(tmp_path, capsys, monkeypatch):
+    import mas_rukf_env.train.train as train_mod
+    from mas_rukf_env.train.cli import main
+
+    monkeypatch.setattr(train_mod, "_warm_up", lambda *a: pytest.fail("compiled before the check"))
+    f = tmp_path / "file"
+    f.write_bytes(b"keep")
+    argv = [*TINY, *PPO, "--total-timesteps", "192"]
+    assert main(["train", "--runs-dir", str(f), *argv]) == 2
+    assert (
+        capsys.readouterr().err.strip() == f"mas-rukf train: error: --runs-dir {f}: is a file, not a folder"
+    )
+    assert main(["train", "--runs-dir", str(f / "sub"), *argv]) == 2
+    assert f"--runs-dir {f / 'sub'}: {f} is a file, not a folder" in capsys.readouterr().err
+    assert f.read_bytes() == b"keep"
+    monkeypatch.undo()
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    (runs / "r").write_bytes(b"keep")
+    assert main(["train", "--runs-dir", str(runs), "--run-name", "r", *argv]) == 2
+    assert f"run_name='r': {runs / 'r'} is a file, not a run folder" in capsys.readouterr().err
+    assert (runs / "r").read_bytes() == b"keep"
+
+
+def test_a_dataset_out_that_is_a_file_or_folder_is_refused_before_any_episode(tmp_path, capsys, monkeypatch):
+    from mas_rukf_env.train.cli import main
+
+    import mas_rukf_env.dataset as ds
+
+    monkeypatch.setattr(ds, "_episode", lambda *a: pytest.fail("computed an episode before the check"))
+    f = tmp_path / "file"
+    f.write_bytes(b"keep")
+    assert main(["dataset", "--seeds", "0", "--out", str(f / "d.npz")]) == 2
+    assert (
+        capsys.readouterr().err.strip()
+        == f"mas-rukf dataset: error: --out {f / 'd.npz'}: {f} is a file, not a folder"
+    )
+    assert main(["dataset", "--seeds", "0", "--out", str(tmp_path)]) == 2
+    assert f"--out {tmp_path}: is a folder; one scenario is written to a .npz file" in capsys.readouterr().err
+
+
+def test_an_os_error_of_any_command_is_one_line(tmp_path, capsys, monkeypatch):
+    """The backstop in cli.main: an OSError no check foresaw is one line naming the file."""
+    import errno
+
+    import mas_rukf_env.train.simulate_cmd as sim_cmd
+    from mas_rukf_env.train.cli import main
+
+    def full(path, obj):
+        raise OSError(errno.ENOSPC, "No space left on device", path)
+
+    monkeypatch.setattr(sim_cmd, "atomic_json", full)
+    out = tmp_path / "s.json"
+    assert main(["simulate", "--scenario", "paper/uncertain-dynamics", "--json-out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err == f"mas-rukf simulate: error: {out}: No space left on device (ENOSPC)\n"
+
+
+# -- 7. a full disk during training: one error line and the resume line --------------------------
+
+
+def _policy(run: Path) -> dict[str, np.ndarray]:
+    from mas_rukf_env.train.train import load_run
+
+    r = load_run(str(run))
+    r.make_tuner()
+    return {k: v.detach().numpy().copy() for k, v in r._model.policy.state_dict().items()}
+
+
+def test_a_full_disk_during_training_says_how_to_resume(tmp_path, capsys, monkeypatch):
+    import errno
+
+    import mas_rukf_env.train.run_folder as run_folder
+    from mas_rukf_env.train.cli import main
+
+    argv = [*TINY, *PPO, "--total-timesteps", "384"]
+    assert main(["train", "--runs-dir", str(tmp_path / "ref"), "--run-name", "r", *argv]) == 0
+    capsys.readouterr()
+    real = run_folder.atomic_save
+
+    def full_at_384(path: str, save) -> None:
+        def partly(tmp: str) -> None:
+            with open(tmp, "wb") as f:
+                f.write(b"the first bytes")
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        real(path, partly if "_384." in os.path.basename(path) else save)
+
+    monkeypatch.setattr(run_folder, "atomic_save", full_at_384)
+    run = tmp_path / "runs" / "r"
+    assert main(["train", "--runs-dir", str(tmp_path / "runs"), "--run-name", "r", *argv]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-2:] == [
+        f"mas-rukf train: error: {run}: No space left on device (ENOSPC)",
+        f"resume with: mas-rukf train --resume {run} (last checkpoint: timestep 192)",
+    ], err
+    assert not [p.name for p in run.rglob(".*.tmp")]  # the partial file is gone
+    # space freed: the resumed run is the uninterrupted one
+    monkeypatch.undo()
+    assert main(["train", "--resume", str(run), "--no-progress-bar"]) == 0
+    ref, got = _policy(tmp_path / "ref" / "r"), _policy(run)
+    assert ref.keys() == got.keys() and all(np.array_equal(ref[k], got[k]) for k in ref)
