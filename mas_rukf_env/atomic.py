@@ -165,12 +165,14 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def remove_temp_files(folder: str, own_only: bool = True) -> list[str]:
+def remove_temp_files(folder: str, own_only: bool = True, name: str | None = None) -> list[str]:
     """Remove the temporary files of :func:`atomic_save` in ``folder``; returns their names.
 
-    ``own_only=True``: only this process's. ``own_only=False`` (the caller holds the folder's
-    lock): also those of processes on this host that are no longer running, and those of older
-    versions (no pid in the name). A live process's temporary file is never removed."""
+    ``own_only=True``: only this process's. ``own_only=False``: also those of processes on this
+    host that are no longer running, and (the caller holds the folder's lock) those of older
+    versions (no pid in the name). ``name``: only the temporary files of the file ``name`` in
+    ``folder``, and none of older versions (a folder that is not locked: a dataset's, say). A
+    live process's temporary file is never removed."""
     removed: list[str] = []
     try:
         names = os.listdir(folder)
@@ -183,9 +185,9 @@ def remove_temp_files(folder: str, own_only: bool = True) -> list[str]:
             pid, host = int(m["pid"]), m["host"]
             mine = host == _HOST and pid == me
             stale = host == _HOST and pid != me and not _pid_alive(pid)
-            if not (mine or (not own_only and stale)):
+            if not (mine or (not own_only and stale)) or (name is not None and m["name"] != name):
                 continue
-        elif own_only or not _LEGACY_TEMP.match(f):
+        elif own_only or name is not None or not _LEGACY_TEMP.match(f):
             continue
         try:
             os.unlink(os.path.join(folder, f))

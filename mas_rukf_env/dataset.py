@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import atomic_write, check_writable_folder
+from .atomic import atomic_write, check_writable_folder, remove_temp_files
 from .config import ScenarioConfig, as_array
 from .scenarios import get_scenario
 
@@ -128,6 +128,12 @@ def export_dataset(
     single = len(cfgs) == 1
     outs = [path if single else os.path.join(path, _file_name(cfg)) for cfg in cfgs]
     check_output(path, len(cfgs))  # before the episodes are computed
+    # the temporary files of an export that was killed (its process is gone)
+    removed = [
+        f
+        for out in outs
+        for f in remove_temp_files(os.path.dirname(os.path.abspath(out)), False, os.path.basename(out))
+    ]
     written = []
     for cfg, out in zip(cfgs, outs, strict=True):
         N = cfg.plant.n_steps
@@ -186,7 +192,7 @@ def export_dataset(
         }
         _write_npz(out, data, header)
         written.append(out)
-    return {"files": written, "episodes": len(seeds) * len(cfgs)}
+    return {"files": written, "episodes": len(seeds) * len(cfgs), "removed_temp_files": removed}
 
 
 def _file_name(cfg: ScenarioConfig) -> str:

@@ -23,10 +23,17 @@ class DatasetArgs:
 
 
 def run_dataset(args: DatasetArgs) -> dict:
+    import sys
+
     from mas_rukf_env.dataset import check_output, export_dataset, load_dataset
 
     check_output(args.out, len(args.scenarios), "--out")  # before any episode is computed
     summary = export_dataset(args.out, args.scenarios, args.seeds, args.estimator)
+    if summary["removed_temp_files"]:
+        print(
+            f"removed temporary files of an interrupted export: {summary['removed_temp_files']}",
+            file=sys.stderr,
+        )
     for f in summary["files"]:
         d = load_dataset(f)
         print(

@@ -293,3 +293,59 @@ def test_a_full_disk_during_training_says_how_to_resume(tmp_path, capsys, monkey
     assert main(["train", "--resume", str(run), "--no-progress-bar"]) == 0
     ref, got = _policy(tmp_path / "ref" / "r"), _policy(run)
     assert ref.keys() == got.keys() and all(np.array_equal(ref[k], got[k]) for k in ref)
+
+
+# -- 10. a killed dataset export leaves no temporary file behind -------------------------------
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, np.ndarray]]:
+    import mas_rukf_env as mre
+    from mas_rukf_env.dataset import export_dataset
+
+    mre.register_scenario(mre.get_scenario("default/uncertain-dynamics", plant__horizon=1.0), "test/trust-1s")
+    path = tmp_path_factory.mktemp("ds") / "d.npz"
+    export_dataset(str(path), ["test/trust-1s"], [0])
+    with np.load(path, allow_pickle=False) as z:
+        return path, {k: z[k] for k in z.files}
+
+
+def test_the_temporary_file_of_a_killed_export_is_removed_by_the_next(dataset, tmp_path, capsys):
+    import signal
+
+    from mas_rukf_env.train.cli import main
+
+    from mas_rukf_env.atomic import _HOST
+
+    out = tmp_path / "out" / "d.npz"
+    out.parent.mkdir()
+    # an export killed while it writes (kill -9: no handler runs)
+    code = (
+        "import sys, time\nfrom mas_rukf_env.atomic import atomic_write\n"
+        "def write(f):\n    f.write(b'part'); f.flush(); print('writing', flush=True); time.sleep(120)\n"
+        "atomic_write(sys.argv[1], write)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE, text=True, env=env
+    )
+    try:
+        assert proc.stdout is not None and proc.stdout.readline() == "writing\n"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    (left,) = [p.name for p in out.parent.iterdir()]
+    assert left.startswith(f".d.npz.{_HOST}.{proc.pid}.") and left.endswith(".tmp")
+    # kept: a live process's temporary file of the same name, another file's, one of an old version
+    kept = {
+        f".d.npz.{_HOST}.1.0123abcd.tmp",
+        f".other.npz.{_HOST}.{proc.pid}.0123abcd.tmp",
+        ".d.npz.x7Yq_9.tmp",
+    }
+    for k in kept:
+        (out.parent / k).write_bytes(b"keep")
+    assert main(["dataset", "--scenarios", "test/trust-1s", "--seeds", "0", "--out", str(out)]) == 0
+    assert f"removed temporary files of an interrupted export: [{left!r}]" in capsys.readouterr().err
+    assert {p.name for p in out.parent.iterdir()} == kept | {"d.npz"}
