@@ -15,7 +15,10 @@ not 1. Per decision period (P periods): the output filter's covariance at the en
 and its grid cell.
 
 Files of format version 2 (before the noise events) load with ``v_scale = w_scale = 1`` and no
-``event`` flags: their scenarios had no events.
+``event`` flags: their scenarios had no events. The header of format 4 holds the grid size
+``grid = [C, D]``, and every cell index must lie inside it; a file of format 2 or 3 (no grid size)
+is checked against the grid of the scenario its header names (a preset, or one registered in the
+process that loads it), and refused with that reason where the scenario is not known.
 """
 
 from __future__ import annotations
@@ -34,8 +37,9 @@ from .scenarios import get_scenario
 
 __all__ = ["FORMAT_VERSION", "SCHEMA", "check_output", "export_dataset", "fault_signals", "load_dataset"]
 
-FORMAT_VERSION = 3  # 2: per-period innovation likelihood terms, dynamics scale; 3: noise events
-_LEGACY_VERSIONS = (2,)
+# 2: per-period innovation likelihood terms, dynamics scale; 3: noise events; 4: the grid size
+FORMAT_VERSION = 4
+_LEGACY_VERSIONS = (2, 3)
 _EVENT_ARRAYS = ("v_scale", "w_scale", "event")
 
 # name: (shape, dtype, meaning); E episodes, N plant steps, P periods, A agents
@@ -187,6 +191,7 @@ def export_dataset(
             "dt": cfg.plant.dt,
             "measurement": cfg.measurement.model,
             "fault": cfg.fault.mode,
+            "grid": list(cfg.grid.shape),  # (C, D): q and r values; every cell index lies inside
             "events": dataclasses.asdict(cfg.events),
             "schema": {k: list(v) for k, v in SCHEMA.items()},
         }
@@ -229,9 +234,31 @@ def _psd(M: np.ndarray) -> tuple[bool, bool]:
     return True, bool(np.all(lam.min(axis=-1) >= -1e-9 * scale))
 
 
-def _check_contents(path: str, data: dict[str, np.ndarray]) -> None:
+def _grid_shape(path: str, header: dict[str, Any], version: Any) -> tuple[tuple[int, int], str]:
+    """The grid size ``(C, D)`` of the header (format 4), or for an older file the grid of the
+    scenario it names (a preset, or one registered in this process); and where it came from."""
+    grid = header.get("grid")
+    if grid is None and version in _LEGACY_VERSIONS:
+        name = header.get("scenario")
+        try:
+            return get_scenario(name).grid.shape, f"of scenario {name!r}"  # type: ignore[arg-type]
+        except (KeyError, ValueError, TypeError):
+            raise ValueError(
+                f"{path}: a file of format version {version} has no grid size in its header, and its "
+                f"scenario {name!r} is not known here: register it (mas_rukf_env.register_scenario) "
+                "before loading, or export the dataset again"
+            ) from None
+    if not isinstance(grid, list) or len(grid) != 2 or not all(type(n) is int and n >= 1 for n in grid):
+        raise ValueError(
+            f"{path}: header 'grid' must be [C, D], two integers >= 1 (the grid size), got {grid!r}"
+        )
+    return (grid[0], grid[1]), "of the header"
+
+
+def _check_contents(path: str, data: dict[str, np.ndarray], grid: tuple[tuple[int, int], str]) -> None:
     """What the schema's shapes cannot say: lengths, finiteness of the valid part, a monotone
-    time axis, symmetric PSD covariances, non-negative seeds and scales."""
+    time axis, cells inside the grid (``grid``: its size and where it came from), symmetric PSD
+    covariances, non-negative seeds and scales."""
     N = data["x"].shape[1]
     P = data["P_hat"].shape[1]
     t = data["t"]
@@ -269,6 +296,15 @@ def _check_contents(path: str, data: dict[str, np.ndarray]) -> None:
             raise ValueError(f"{path}: array {k!r} has NaN or inf in a completed period")
     if np.any(data["cells"][pvalid] < 0):
         raise ValueError(f"{path}: array 'cells' has a negative cell index in a completed period")
+    (C, D), source = grid
+    outside = pvalid[:, :, None] & (data["cells"] >= np.array([C, D])).any(axis=-1)  # (E, P, A)
+    if outside.any():
+        e, per, ag = (int(n) for n in np.argwhere(outside)[0])
+        i, j = (int(v) for v in data["cells"][e, per, ag])
+        raise ValueError(
+            f"{path}: array 'cells' has cell ({i}, {j}) at [{e}, {per}, {ag}], outside the "
+            f"{C} x {D} grid {source}"
+        )
     Ph = data["P_hat"][pvalid]
     if not np.all(np.isfinite(Ph)):
         raise ValueError(f"{path}: array 'P_hat' has NaN or inf in a completed period")
@@ -332,5 +368,5 @@ def load_dataset(path: str) -> dict[str, Any]:
             raise ValueError(
                 f"{path}: array {k!r} has shape {data[k].shape} {data[k].dtype}, expected {want} {dtype}"
             )
-    _check_contents(path, data)
+    _check_contents(path, data, _grid_shape(path, header, version))
     return {**data, "header": header}

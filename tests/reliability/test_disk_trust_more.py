@@ -295,7 +295,7 @@ def test_a_full_disk_during_training_says_how_to_resume(tmp_path, capsys, monkey
     assert ref.keys() == got.keys() and all(np.array_equal(ref[k], got[k]) for k in ref)
 
 
-# -- 10. a killed dataset export leaves no temporary file behind -------------------------------
+# -- 8. a dataset's cell indices lie inside the grid its header records ------------------------
 
 
 @pytest.fixture(scope="module")
@@ -308,6 +308,72 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, n
     export_dataset(str(path), ["test/trust-1s"], [0])
     with np.load(path, allow_pickle=False) as z:
         return path, {k: z[k] for k in z.files}
+
+
+def _saved(tmp_path: Path, data: dict[str, np.ndarray], header: dict | None = None, **arrays) -> str:
+    import json
+
+    out = {**data, **arrays}
+    if header is not None:
+        out["header"] = np.array(json.dumps(header))
+    p = tmp_path / "bad.npz"
+    np.savez(p, **out)
+    return str(p)
+
+
+def test_a_cell_index_outside_the_grid_is_refused(dataset, tmp_path):
+    import json
+
+    import mas_rukf_env as mre
+    from mas_rukf_env.dataset import load_dataset
+
+    path, data = dataset
+    C, D = mre.get_scenario("test/trust-1s").grid.shape
+    header = json.loads(str(data["header"]))
+    assert header["format_version"] == 4 and header["grid"] == [C, D]
+    assert load_dataset(str(path))["header"]["grid"] == [C, D]
+    for i, j in ((999, 0), (0, D), (C, D - 1)):
+        cells = data["cells"].copy()
+        cells[0, 0, 0] = (i, j)
+        bad = _saved(tmp_path, data, cells=cells)
+        with pytest.raises(ValueError) as e:
+            load_dataset(bad)
+        assert str(e.value) == (
+            f"{bad}: array 'cells' has cell ({i}, {j}) at [0, 0, 0], outside the {C} x {D} grid of the header"
+        )
+    for grid in (None, [C], [C, 0], [C, "5"], [C, True], "5x5"):
+        h = {**header, "grid": grid} if grid is not None else {k: v for k, v in header.items() if k != "grid"}
+        with pytest.raises(ValueError, match=r"header 'grid' must be \[C, D\], two integers >= 1"):
+            load_dataset(_saved(tmp_path, data, h))
+
+
+def test_an_older_dataset_is_checked_against_its_scenarios_grid(dataset, tmp_path):
+    import json
+
+    from mas_rukf_env.dataset import load_dataset
+
+    _, data = dataset
+    v3 = {k: v for k, v in json.loads(str(data["header"])).items() if k != "grid"}
+    v3["format_version"] = 3
+    assert load_dataset(_saved(tmp_path, data, v3))["header"]["format_version"] == 3  # still loads
+    cells = data["cells"].copy()
+    cells[0, 0, 0] = (999, 0)
+    with pytest.raises(
+        ValueError,
+        match=r"cell \(999, 0\) at \[0, 0, 0\], outside the 4 x 4 grid of scenario 'test/trust-1s'$",
+    ):
+        load_dataset(_saved(tmp_path, data, v3, cells=cells))
+    bad = _saved(tmp_path, data, {**v3, "scenario": "test/never-registered"})
+    with pytest.raises(ValueError) as e:
+        load_dataset(bad)
+    assert str(e.value) == (
+        f"{bad}: a file of format version 3 has no grid size in its header, and its scenario "
+        "'test/never-registered' is not known here: register it (mas_rukf_env.register_scenario) "
+        "before loading, or export the dataset again"
+    )
+
+
+# -- 10. a killed dataset export leaves no temporary file behind -------------------------------
 
 
 def test_the_temporary_file_of_a_killed_export_is_removed_by_the_next(dataset, tmp_path, capsys):
