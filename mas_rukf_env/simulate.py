@@ -92,6 +92,8 @@ def simulate(
     the loop of :func:`_simulate_stepwise` (one :func:`mas_rukf_env.core.sim.step` per period)
     without its per-period Python work, with the same draws and the same result, bit for bit.
     """
+    if isinstance(seed, bool | np.bool_) or (isinstance(seed, int | np.integer) and seed < 0):
+        raise ValueError(f"seed={seed!r}: must be a non-negative integer")
     if isinstance(cfg, str):
         cfg = get_scenario(cfg)
     if not isinstance(estimator, str):

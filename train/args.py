@@ -71,14 +71,34 @@ def _base_type(tp: Any) -> tuple[Any, bool]:
     return tp, False
 
 
+def at_least(minimum: int) -> Any:
+    """An argparse ``type``: an integer >= ``minimum``; anything else is argparse's usage error
+    naming the option (``argument --repeats: must be an integer >= 1, got '0'``)."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = None
+        if v is None or v < minimum:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}")
+        return v
+
+    parse.__name__ = f"integer >= {minimum}"
+    return parse
+
+
 def add_dataclass_args(parser: argparse.ArgumentParser, cls: type) -> None:
     """One option per field of ``cls``: ``--field-name``, its ``metadata["help"]`` as plain text,
     its ``metadata["choices"]`` (a sequence or :class:`Choices`; argparse lists them and
-    refuses any other value) and its default, once (not when the help already says what the
-    default is, nor for ``None`` or an empty value)."""
+    refuses any other value), its ``metadata["min"]`` (an integer field's smallest value: a
+    smaller one is argparse's error naming the option) and its default, once (not when the help
+    already says what the default is, nor for ``None`` or an empty value)."""
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         tp, seq = _base_type(hints[f.name])
+        if "min" in f.metadata:
+            tp = at_least(int(f.metadata["min"]))
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc,operator]
         flag = "--" + f.name.replace("_", "-")
         help_ = plain(f.metadata.get("help", "")).replace("%", "%%")

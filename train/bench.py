@@ -27,7 +27,9 @@ class BenchArgs:
         default=("paper/uncertain-dynamics", "default/uncertain-dynamics"),
         metadata={"help": "scenario presets to time (paper/* episodes end when the loop is lost)"},
     )
-    repeats: int = field(default=7, metadata={"help": "episodes per estimator (the median is reported)"})
+    repeats: int = field(
+        default=7, metadata={"help": "episodes per estimator (the median is reported)", "min": 1}
+    )
     estimators: tuple[str, ...] = field(
         default=("rukf", "aukf", "nominal", "fixed:1,1"), metadata={"help": "estimators to time"}
     )
@@ -70,6 +72,8 @@ def run_bench(args: BenchArgs) -> dict:
 
     import mas_rukf_env as mre
 
+    if isinstance(args.repeats, bool) or not isinstance(args.repeats, int) or args.repeats < 1:
+        raise ValueError(f"repeats={args.repeats!r}: must be an integer >= 1 (episodes per estimator)")
     numba.set_num_threads(1)
     results: dict = {"machine": machine(), "episodes": {}}
     print(f"machine: {results['machine']}")

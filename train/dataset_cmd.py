@@ -12,7 +12,9 @@ __all__ = ["DatasetArgs", "run_dataset"]
 @dataclass(frozen=True)
 class DatasetArgs:
     scenarios: tuple[str, ...] = field(default=("default/uncertain-dynamics",), metadata={"help": "presets"})
-    seeds: tuple[int, ...] = field(default=(0, 1, 2), metadata={"help": "episode seeds"})
+    seeds: tuple[int, ...] = field(
+        default=(0, 1, 2), metadata={"help": "episode seeds (integers >= 0)", "min": 0}
+    )
     estimator: str = field(
         default="rukf",
         metadata={"help": f"{' | '.join(TUNER_NAMES)} (the tuner that runs the loop)"},

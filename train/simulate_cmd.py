@@ -20,7 +20,7 @@ class SimulateArgs:
     estimator: str = field(
         default="rukf", metadata={"help": "nominal | oracle | fixed:i,j | aukf | sage-husa | vb-akf | rukf"}
     )
-    seed: int = field(default=0, metadata={"help": "episode seed"})
+    seed: int = field(default=0, metadata={"help": "episode seed (an integer >= 0)", "min": 0})
     json_out: str | None = field(
         default=None, metadata={"help": "write the time series as JSON here (NaN and inf as null)"}
     )

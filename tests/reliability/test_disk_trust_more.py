@@ -373,6 +373,45 @@ def test_an_older_dataset_is_checked_against_its_scenarios_grid(dataset, tmp_pat
     )
 
 
+# -- 9. argument errors that name the argument --------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("argv", "msg"),
+    [
+        (
+            ["bench", "--repeats", "0"],
+            "mas-rukf bench: error: argument --repeats: must be an integer >= 1, got '0'",
+        ),
+        (["bench", "--repeats", "-3"], "argument --repeats: must be an integer >= 1, got '-3'"),
+        (
+            ["simulate", "--seed", "-1"],
+            "mas-rukf simulate: error: argument --seed: must be an integer >= 0, got '-1'",
+        ),
+        (["simulate", "--seed", "x"], "argument --seed: must be an integer >= 0, got 'x'"),
+        (["dataset", "--seeds", "0", "-2"], "argument --seeds: must be an integer >= 0, got '-2'"),
+    ],
+)
+def test_a_count_or_seed_out_of_range_is_a_usage_error_naming_it(argv, msg, capsys):
+    from mas_rukf_env.train.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    assert msg in capsys.readouterr().err
+
+
+def test_the_library_calls_name_the_argument_too():
+    from mas_rukf_env.train.bench import BenchArgs, run_bench
+
+    import mas_rukf_env as mre
+
+    with pytest.raises(ValueError, match=r"^repeats=0: must be an integer >= 1"):
+        run_bench(BenchArgs(repeats=0, startup=False))
+    with pytest.raises(ValueError, match=r"^seed=-1: must be a non-negative integer$"):
+        mre.simulate("paper/uncertain-dynamics", "nominal", seed=-1)
+
+
 # -- 10. a killed dataset export leaves no temporary file behind -------------------------------
 
 
