@@ -352,7 +352,12 @@ def test_fine_ratio_grid_has_a_distinct_q_over_r_per_cell() -> None:
         assert len(_log_ratios(cfg)) == 10
         assert len(_log_ratios(fine)) == cfg.grid.shape[0] * cfg.grid.shape[1] == 16
         # the range of r stays inside the default grid's (no new extrapolation)
-        assert min(cfg.grid.r_values) <= min(fine.grid.r_values) < max(fine.grid.r_values) <= max(cfg.grid.r_values)
+        assert (
+            min(cfg.grid.r_values)
+            <= min(fine.grid.r_values)
+            < max(fine.grid.r_values)
+            <= max(cfg.grid.r_values)
+        )
 
 
 def test_cells_with_one_q_over_r_ratio_are_one_estimator() -> None:

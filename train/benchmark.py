@@ -405,6 +405,7 @@ def batched_policy_rows(tuner: Any, cfg: Any, seeds: list[int]) -> list[dict[str
             acts = np.asarray(acts, dtype=np.int64).reshape(live.size, A)
         obs, _, term, trunc, _ = core.step(acts, index=live, with_infos=False)
         out = core.last_output
+        assert out.x is not None and out.x_hat is not None  # core.record is on
         for k, b in enumerate(live):
             n = int(out.steps[k])
             xs[b].append(out.x[k, :n])
