@@ -25,7 +25,11 @@ Reads top to bottom:
 :data:`~mas_rukf_env.train.sb3_loop.LSTM_HIDDEN_SIZE` units before the MLP) with PPO's defaults;
 its checkpoints also hold the LSTM states of the last step. ``--obs-history K`` (any SB3
 algorithm) trains on observations of the last K decision periods (the env's ``obs_history``);
-it is stored in ``config.json``, so loading and evaluating the run rebuild the same env.
+it is stored in ``config.json``, so loading and evaluating the run rebuild the same env. Its
+default, :func:`default_obs_history`, is :data:`EVENT_OBS_HISTORY` (4) on scenarios with noise
+events (sensor degradation, outliers, process bursts), where history made PPO on the ``energy``
+reward beat the best constant cell on every training seed (``docs/benchmark.md``), and 1
+elsewhere and for tabular Q.
 
 ``--algo tabular-q`` runs :class:`mas_rukf_env.agents.tabular_q.TabularQTuner` over whole training episodes
 (its tables carry across episodes) through the same run-folder machinery. ``--wiring safe`` (the
@@ -184,11 +188,12 @@ class TrainArgs:
             "help": "scenario overrides key=value (get_scenario keys, JSON values): plant__horizon=2.0"
         },
     )
-    obs_history: int = field(
-        default=1,
+    obs_history: int | None = field(
+        default=None,
         metadata={
             "help": "decision periods per observation: the last K periods' 14 features, oldest first "
-            "(1: the last period only; SB3 algorithms)"
+            "(SB3 algorithms; None: 4 on scenarios with noise events, where it made energy-PPO "
+            "reliable, 1 otherwise and for tabular-q)"
         },
     )
     normalize: bool = field(default=True, metadata={"help": "VecNormalize the observations"})
@@ -277,10 +282,11 @@ def check_args(args: TrainArgs, where: str = "") -> None:
         raise ValueError(f"{where}reward_mode={args.reward_mode!r}: must be one of {list(REWARD_MODES)}")
     if args.wiring not in ("safe", "scenario"):
         raise ValueError(f"{where}wiring={args.wiring!r}: must be 'safe' or 'scenario'")
+    if args.obs_history is not None and args.obs_history < 1:
+        raise ValueError(f"{where}obs_history={args.obs_history!r}: must be >= 1 (or None for the default)")
     for name in (
         "total_timesteps",
         "num_envs",
-        "obs_history",
         "eval_freq",
         "checkpoint_freq",
         "keep_checkpoints",
@@ -336,9 +342,32 @@ def check_args(args: TrainArgs, where: str = "") -> None:
             check_hyperparams(args.algo, hp, where)
 
 
+EVENT_OBS_HISTORY = 4  # the decision periods an SB3 learner sees on a scenario with noise events
+
+
+def default_obs_history(algo: str, cfg: Any) -> int:
+    """``obs_history`` when none is given: :data:`EVENT_OBS_HISTORY` for an SB3 algorithm on a
+    scenario ``cfg`` with noise events (sensor degradation, outliers or process bursts), else 1.
+
+    On ``default/sensor-degradation`` PPO-shared on the ``energy`` reward beat the best constant
+    cell on 5 of 5 training seeds with the last 4 periods in its observation, where without history
+    the same training is better or worse than that cell depending on its seed (the benchmark's
+    ``ppo-shared-h4`` and ``ppo-shared`` rows, ``docs/benchmark.md``). On a stationary scenario
+    history gained little (``docs/evaluation.md``), so the smaller observation stays.
+    """
+    if algo == "tabular-q":
+        return 1
+    ev = cfg.events
+    events = ev.degradation_windows > 0 or ev.outliers != "none" or ev.burst_windows > 0
+    return EVENT_OBS_HISTORY if events else 1
+
+
 def resolve_args(args: TrainArgs, where: str = "") -> TrainArgs:
     """Validate ``args`` and fill the per-algorithm defaults (a new, frozen ``TrainArgs``)."""
     check_args(args, where)
+    if args.obs_history is None:
+        cfg_train, _ = _scenario_configs(args, where)
+        args = dataclasses.replace(args, obs_history=default_obs_history(args.algo, cfg_train))
     central = args.sharing == "centralised"
     mode = args.action_mode
     if args.algo == "tabular-q":
@@ -417,16 +446,18 @@ def _scenario_configs(args: TrainArgs, where: str = "") -> tuple[Any, Any]:
 
 
 def _check_run_memory(args: TrainArgs, cfg: Any, where: str = "") -> None:
-    """The environments' and SB3 buffers' estimated memory against the limit."""
+    """The environments' and SB3 buffers' estimated memory against the limit (resolved ``args``)."""
+    assert args.obs_history is not None, "resolve_args fills obs_history"
+    hist = args.obs_history
     from mas_rukf_env.envs.base import OBS_DIM
     from mas_rukf_env.envs.vector import check_memory, estimate_memory
 
     A = cfg.n_agents
-    need = estimate_memory(cfg, args.num_envs, args.obs_history)
+    need = estimate_memory(cfg, args.num_envs, hist)
     if args.sharing == "centralised":
         need = int(need * 1.5)  # num_envs separate Gymnasium envs, each with its own objects
     n_sub = args.num_envs * (1 if args.sharing == "centralised" else A)
-    obs = args.obs_history * OBS_DIM * (A if args.sharing == "centralised" else 1)
+    obs = hist * OBS_DIM * (A if args.sharing == "centralised" else 1)
     act = 2 * A if args.sharing == "centralised" else 2
     if args.algo in ("dqn", "sac"):
         need += args.buffer_size * (2 * 4 * obs + 8 * act + 3 * 4)
@@ -460,14 +491,14 @@ def _check_run_memory(args: TrainArgs, cfg: Any, where: str = "") -> None:
             if args.algo in ("ppo", "a2c", "recurrent-ppo")
             else ""
         )
-        + (f", obs_history={args.obs_history}" if args.obs_history > 1 else "")
+        + (f", obs_history={hist}" if hist > 1 else "")
     )
     check_memory(
         f"{where}{what}",
         need,
         args.max_env_memory_gb,
         "--max-env-memory-gb",
-        "fewer copies" + (" or a shorter obs_history" if args.obs_history > 1 else ""),
+        "fewer copies" + (" or a shorter obs_history" if hist > 1 else ""),
     )
 
 

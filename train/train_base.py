@@ -93,7 +93,7 @@ def run_label(args: TrainArgs) -> str:
         name = "tabular-q" if args.sharing == "shared" else "tabular-q-per-agent"
     else:
         name = f"{args.algo}-{args.sharing}"
-    if args.obs_history > 1:
+    if (args.obs_history or 1) > 1:  # None (not resolved yet): the default of a stationary run
         name = f"{name}-h{args.obs_history}"
     return name if args.reward_mode == "energy" else f"{name} (reward={args.reward_mode})"
 

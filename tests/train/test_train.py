@@ -271,3 +271,33 @@ def test_every_algorithm_trains_resumes_and_evaluates(tmp_path: Path, extra: tup
     rewind(copy, steps[0])
     assert main(["train", "--resume", str(copy), "--no-progress-bar"]) == 0
     assert _same(_params(run), _params(copy))
+
+
+@pytest.mark.parametrize(
+    "scenario, algo, want",
+    [
+        ("default/sensor-degradation", "ppo", 4),
+        ("default/measurement-outliers", "dqn", 4),
+        ("default/process-bursts", "sac", 4),
+        ("default/uncertain-dynamics", "ppo", 1),
+        ("paper/comm-delay", "ppo", 1),
+        ("default/sensor-degradation", "tabular-q", 1),
+    ],
+)
+def test_obs_history_defaults_to_4_on_event_scenarios(scenario, algo, want):
+    from mas_rukf_env.train.train import TrainArgs, resolve_args
+
+    args = resolve_args(TrainArgs(scenario=scenario, algo=algo))
+    assert args.obs_history == want
+    assert resolve_args(TrainArgs(scenario=scenario, algo=algo, obs_history=1)).obs_history == 1  # kept
+    if algo != "tabular-q":
+        assert resolve_args(TrainArgs(scenario=scenario, algo=algo, obs_history=2)).obs_history == 2
+
+
+def test_obs_history_default_follows_overrides_that_switch_events_off():
+    from mas_rukf_env.train.train import TrainArgs, resolve_args
+
+    args = TrainArgs(scenario="default/sensor-degradation", overrides=("events__degradation_windows=0",))
+    assert resolve_args(args).obs_history == 1
+    with pytest.raises(ValueError, match="obs_history=0: must be >= 1"):
+        resolve_args(TrainArgs(obs_history=0))
