@@ -246,3 +246,17 @@ def test_training_without_tensorboard_logs_the_rest(monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "tensorboard", None)  # [rl] without [tensorboard]
     assert _has_tensorboard() is False
     assert "pip install 'mas-rukf-env[tensorboard]'" in capsys.readouterr().out
+
+
+def test_warmup_cache_dir_points_the_cache_at_a_folder(tmp_path, capsys):
+    """--cache-dir: the folder a container image or a cluster shares (--info compiles nothing)."""
+    from mas_rukf_env.train.cli import main
+
+    folder = tmp_path / "shared cache"
+    assert main(["warmup", "--cache-dir", str(folder), "--info"]) == 0
+    out = capsys.readouterr().out
+    assert f"numba cache: {folder}/0.1.0-" in out or f"numba cache: {folder}/" in out
+    assert "(from MAS_RUKF_CACHE_DIR, writable)" in out and folder.is_dir()
+    (tmp_path / "file").write_text("")
+    assert main(["warmup", "--cache-dir", str(tmp_path / "file"), "--info"]) == 2
+    assert "--cache-dir" in capsys.readouterr().err

@@ -12,6 +12,13 @@ class WarmupArgs:
     info: bool = field(
         default=False, metadata={"help": "only print where the compiled kernels are cached; compile nothing"}
     )
+    cache_dir: str | None = field(
+        default=None,
+        metadata={
+            "help": "fill (or show, with --info) this cache folder instead of the usual location: one "
+            "that a container image or a cluster's workers share read-only (MAS_RUKF_CACHE_DIR=DIR)"
+        },
+    )
 
 
 def _describe(loc: dict) -> str:
@@ -22,8 +29,40 @@ def _describe(loc: dict) -> str:
     return f"{loc['path']} (from {loc['source']}, {mode})"
 
 
+def _in_cache_dir(args: WarmupArgs) -> dict:
+    """Run ``mas-rukf warmup`` in a child process whose ``MAS_RUKF_CACHE_DIR`` is ``args.cache_dir``
+    (the cache location is fixed when the package's compiled functions are defined, at import)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    folder = os.path.abspath(os.path.expanduser(str(args.cache_dir)))
+    if os.path.exists(folder) and not os.path.isdir(folder):
+        raise ValueError(f"--cache-dir {args.cache_dir}: is a file, not a folder")
+    os.makedirs(folder, mode=0o755, exist_ok=True)
+    code = (
+        "import json, sys; from mas_rukf_env.train.warmup_cmd import WarmupArgs, run_warmup; "
+        f"out = run_warmup(WarmupArgs(info={bool(args.info)!r})); "
+        "print('\\n' + json.dumps({k: out[k] for k in ('path', 'source', 'writable')}))"
+    )
+    env = {**os.environ, "MAS_RUKF_CACHE_DIR": folder}
+    proc = subprocess.run([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True)
+    lines = proc.stdout.rstrip("\n").splitlines()
+    print("\n".join(lines[:-2]), flush=True)
+    if proc.returncode != 0:
+        raise ValueError(f"--cache-dir {args.cache_dir}: warmup failed (exit status {proc.returncode})")
+    out: dict = json.loads(lines[-1])
+    if out["path"] is None or not str(out["path"]).startswith(folder):
+        raise ValueError(f"--cache-dir {args.cache_dir}: not usable as a cache (see the warning above)")
+    return out
+
+
 def run_warmup(args: WarmupArgs) -> dict:
     import dataclasses
+
+    if args.cache_dir is not None:
+        return _in_cache_dir(args)
 
     from mas_rukf_env.core._jit import cache_info
 
