@@ -1,8 +1,12 @@
-"""The tuners usable by name: the one name-to-tuner table.
+"""The tuners usable by name, as :mod:`mas_rukf_env.agents` exports them.
 
-``make_tuner(name)`` returns a fresh tuner and the ``action_mode`` of the env it runs in; the
-dataset export (``mas-rukf dataset --estimator``), ``mas-rukf evaluate`` and
-``mas-rukf reproduce`` take their tuners from here.
+The table itself is :mod:`mas_rukf_env.tuners` (built-in entries, ``register_tuner`` and the
+``mas_rukf_env.tuners`` entry points); this module keeps its names where they were.
+
+``make_tuner(name)`` returns a fresh tuner and the ``action_mode`` of the env it runs in;
+``simulate(cfg, name)``, ``mas-rukf simulate``, the dataset export (``mas-rukf dataset
+--estimator``), ``mas-rukf evaluate``, ``mas-rukf reproduce`` and ``mas-rukf benchmark`` take
+their tuners from there.
 
 * ``rukf``, ``tabular-q``: :class:`TabularQTuner` (the safe or literal learner, as
   ``cfg.tuning`` says), ``"move"``;
@@ -18,39 +22,9 @@ rather than walking there.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any
-
-from mas_rukf_env.simulate import fixed_cell
-
-from .baselines import FixedCellTuner, NearestOracleTuner, RandomTuner
-from .heuristic import NisBandTuner
-from .tabular_q import TabularQTuner
+from mas_rukf_env.tuners import make_tuner, tuner_names
 
 __all__ = ["TUNER_NAMES", "make_tuner"]
 
-# name: (a fresh tuner, the env's action mode)
-_TUNERS: dict[str, tuple[Callable[[], Any], str]] = {
-    "rukf": (TabularQTuner, "move"),
-    "tabular-q": (TabularQTuner, "move"),
-    "heuristic": (NisBandTuner, "move"),
-    "random": (RandomTuner, "move"),
-    "nearest-oracle": (NearestOracleTuner, "cell"),
-}
-
-TUNER_NAMES: tuple[str, ...] = (*_TUNERS, "fixed:i,j")
-
-
-def make_tuner(name: str, arg: str = "name") -> tuple[Any, str]:
-    """A fresh tuner for ``name`` (one of :data:`TUNER_NAMES`) and its action mode.
-
-    ``arg`` names the caller's argument in the ``ValueError`` of an unknown name, which lists
-    the valid names. The cell of ``fixed:i,j`` is checked against the grid at ``reset(env)``.
-    """
-    cell = fixed_cell(name, arg)
-    if cell is not None:
-        return FixedCellTuner(cell), "cell"
-    if isinstance(name, str) and name in _TUNERS:
-        factory, mode = _TUNERS[name]
-        return factory(), mode
-    raise ValueError(f"{arg}={name!r}: not a tuner name; must be one of {', '.join(TUNER_NAMES)}")
+# the built-in names and the fixed:i,j pattern (tuner_names() adds the registered and plugin ones)
+TUNER_NAMES: tuple[str, ...] = tuner_names(plugins=False)

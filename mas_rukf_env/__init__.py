@@ -40,8 +40,10 @@ from .config import (
 from .core._jit import cache_info
 from .envs.parallel import env, parallel_env, raw_env
 from .errors import UnknownArgumentError
+from .reward_modes import register_reward_mode
 from .scenarios import get_scenario, list_scenarios, register_scenario
 from .simulate import SimResult, simulate, simulate_many
+from .tuners import register_tuner
 
 _source_tree.install(_Path(__file__).resolve().parent)  # mas_rukf_env.agents/.train in a checkout
 
@@ -77,7 +79,9 @@ __all__ = [
     "list_scenarios",
     "parallel_env",
     "raw_env",
+    "register_reward_mode",
     "register_scenario",
+    "register_tuner",
     "simulate",
     "simulate_many",
 ]

@@ -1,0 +1,82 @@
+"""Names from outside the package: the entry-point lookup behind the registries.
+
+A registry (:mod:`mas_rukf_env.tuners`, :mod:`mas_rukf_env.reward_modes`) holds its built-in
+entries and those added with its ``register_*`` function. A name it does not hold is looked up,
+once, among the installed distributions' entry points of its group (``mas_rukf_env.tuners``,
+``mas_rukf_env.reward_modes``); only the entry point of that name is imported, the first time the
+name is asked for. Listing the names (an error message, ``--help``) reads the entry points'
+names without importing any of them.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata as md
+import re
+from typing import Any
+
+__all__ = ["PluginError", "check_name", "entry_point_names", "load_entry_point"]
+
+# a registered name: no ":" (``fixed:i,j``, ``module:callable``), no space, not empty
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
+_CACHE: dict[str, dict[str, md.EntryPoint]] = {}
+
+
+class PluginError(RuntimeError):
+    """An entry point that fails to load, or whose object fails to build; the message names the
+    entry point, its group and the distribution that declares it."""
+
+
+def check_name(kind: str, name: Any) -> str:
+    """``name`` if it is a valid registry name (letters, digits, ``_.+-``; no ``:``), else a
+    ``ValueError`` naming ``kind``."""
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise ValueError(
+            f"{kind} name {name!r}: must be a non-empty string of letters, digits and _ . + - "
+            "(no ':' and no spaces)"
+        )
+    return name
+
+
+def _entry_points(group: str) -> dict[str, md.EntryPoint]:
+    if group not in _CACHE:
+        found: dict[str, md.EntryPoint] = {}
+        for ep in md.entry_points(group=group):
+            found.setdefault(ep.name, ep)  # the first distribution on sys.path wins, as for imports
+        _CACHE[group] = found
+    return _CACHE[group]
+
+
+def entry_point_names(group: str) -> tuple[str, ...]:
+    """The names of the entry points of ``group``, sorted (none of them is imported)."""
+    return tuple(sorted(_entry_points(group)))
+
+
+def distribution(ep: md.EntryPoint) -> str:
+    """``"name version"`` of the distribution that declares ``ep``."""
+    dist = getattr(ep, "dist", None)
+    if dist is None:
+        return "an unknown distribution"
+    return f"{dist.metadata['Name'] or dist.name} {dist.version}"
+
+
+def load_entry_point(group: str, name: str) -> tuple[Any, str] | None:
+    """``(object, distribution)`` of the entry point ``name`` of ``group``, ``None`` when no
+    installed distribution declares one; a :class:`PluginError` naming the distribution when
+    it fails to import."""
+    ep = _entry_points(group).get(name)
+    if ep is None:
+        return None
+    dist = distribution(ep)
+    try:
+        obj = ep.load()
+    except Exception as e:
+        raise PluginError(
+            f"entry point {name!r} ({ep.value}) of group {group!r}, declared by the distribution "
+            f"{dist}, failed to load: {type(e).__name__}: {e}"
+        ) from e
+    return obj, dist
+
+
+def refresh() -> None:
+    """Forget the entry points read so far (after installing a distribution in this process)."""
+    _CACHE.clear()

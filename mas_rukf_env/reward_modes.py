@@ -1,0 +1,180 @@
+"""The reward-mode registry: every ``reward_mode`` an environment takes, in one table.
+
+The built-in modes (:data:`BUILTIN`: ``energy``, ``nll``, ``innovation``, ``nis``, ``error``)
+are compiled (:func:`mas_rukf_env.core.rewards.period_rewards`, one pass per period with the
+probe advantage and the divergence penalty). A mode from outside the package is a Python
+function of the period's outputs::
+
+    def my_reward(out, cfg, adv):  # -> (B, A) array, one reward per scenario and agent
+        ...
+
+with ``out`` the period's :class:`~mas_rukf_env.core.sim.PeriodOutput` (``(B, A, 3)`` arrays
+over the three filters, indexed by :data:`mas_rukf_env.core.kernel.NOM`, ``OUT`` (the output
+filter) and ``PROBE``: ``energy``, ``nis``, ``nll``, ``logdet``; ``(B, A)``: ``n_meas``,
+``rmse`` (privileged: the true error); ``(B,)``: ``diverged``, ``steps``), ``cfg`` the
+:class:`~mas_rukf_env.config.ScenarioConfig` and ``adv`` the ``(B, A)`` probe advantage of
+``cfg.tuning.reward`` (:func:`mas_rukf_env.core.rewards.probe_advantage`). The env then does
+what it does for a built-in mode: NaN becomes ``+REWARD_CLIP``, the rewards are clipped to
+``+-REWARD_CLIP`` and every agent of a scenario that diverged in the period gets the divergence
+penalty. Observation feature 9 stays the compiled ``energy`` reward.
+
+A Python mode costs one Python call per environment step on top of the compiled pass (which
+still runs, for the probe advantage and feature 9): a few microseconds for a numpy one-liner, so
+a few per cent of a batch-of-one step, less on a vector env; it is not compiled into
+``simulate()``'s episode loop (``simulate`` has no reward modes).
+
+Two ways in, looked up after the built-in modes:
+
+* :func:`register_reward_mode` (``mas_rukf_env.register_reward_mode``), in this process;
+* the entry points of the group ``mas_rukf_env.reward_modes`` of the installed distributions,
+  each the reward function itself, imported the first time its name is asked for.
+
+``mas-rukf train`` checks ``--reward-mode`` against the built-in modes only; a registered mode
+works in every environment (``parallel_env``, ``gymnasium.make``, the vector and SB3 envs).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import _plugins
+from .core.rewards import PRIVILEGED_REWARD_MODES, REWARD_CLIP, REWARD_MODES
+
+__all__ = [
+    "BUILTIN",
+    "GROUP",
+    "RewardMode",
+    "python_rewards",
+    "register_reward_mode",
+    "reward_mode",
+    "reward_mode_names",
+]
+
+GROUP = "mas_rukf_env.reward_modes"
+
+_DESCRIPTIONS = {
+    "energy": "-log of the output filter's mean innovation energy per measurement (the default)",
+    "nll": "-the output filter's mean innovation negative log-likelihood",
+    "innovation": "the probe advantage of cfg.tuning.reward (negated under the safe wiring)",
+    "nis": "-|NIS - nis_target| of the output filter",
+    "error": "-the true position RMSE (privileged: for ceilings, not for deployment)",
+}
+
+
+@dataclass(frozen=True)
+class RewardMode:
+    """One reward mode: ``fn`` is ``None`` for a compiled built-in mode, else the Python
+    function ``fn(out, cfg, adv) -> (B, A)`` (module docstring)."""
+
+    name: str
+    fn: Callable[..., Any] | None
+    privileged: bool = False
+    description: str = ""
+    source: str = "register_reward_mode"
+
+
+BUILTIN: dict[str, RewardMode] = {
+    m: RewardMode(m, None, m in PRIVILEGED_REWARD_MODES, _DESCRIPTIONS.get(m, ""), "built-in")
+    for m in REWARD_MODES
+}
+_REGISTERED: dict[str, RewardMode] = {}
+
+
+def register_reward_mode(
+    name: str,
+    fn: Callable[..., Any],
+    *,
+    privileged: bool = False,
+    description: str = "",
+    replace: bool = False,
+) -> RewardMode:
+    """Make ``fn(out, cfg, adv) -> (B, A)`` the reward mode ``name`` of every environment
+    (``parallel_env(reward_mode=name)``, ``gymnasium.make(ENV_ID, reward_mode=name)``, ...).
+
+    ``privileged``: the reward reads the true state (``out.rmse``), as ``"error"`` does. A
+    built-in name or one already registered (unless ``replace``) is a ``ValueError``.
+    Registration lasts for this process; an entry point of the group ``mas_rukf_env.reward_modes``
+    reaches every process.
+    """
+    name = _plugins.check_name("reward mode", name)
+    if not callable(fn):
+        raise ValueError(f"reward mode {name!r}: fn={fn!r} is not callable")
+    if name in BUILTIN:
+        raise ValueError(f"reward mode {name!r}: a built-in mode; choose another name")
+    if name in _REGISTERED and not replace:
+        raise ValueError(
+            f"reward mode {name!r}: already registered ({_REGISTERED[name].source}); pass replace=True"
+        )
+    entry = RewardMode(name, fn, bool(privileged), str(description), "register_reward_mode")
+    _REGISTERED[name] = entry
+    return entry
+
+
+def _find(name: Any) -> RewardMode | None:
+    if not isinstance(name, str):
+        return None
+    entry = BUILTIN.get(name) or _REGISTERED.get(name)
+    if entry is not None or not _plugins._NAME.match(name):
+        return entry
+    found = _plugins.load_entry_point(GROUP, name)
+    if found is None:
+        return None
+    fn, dist = found
+    if not callable(fn):
+        raise _plugins.PluginError(
+            f"entry point {name!r} of group {GROUP!r}, declared by the distribution {dist}: {fn!r} is "
+            "not callable (it must be a function fn(out, cfg, adv) -> (B, A) rewards)"
+        )
+    entry = RewardMode(
+        name, fn, bool(getattr(fn, "privileged", False)), fn.__doc__ or "", f"entry point of {dist}"
+    )
+    _REGISTERED[name] = entry
+    return entry
+
+
+def reward_mode_names(plugins: bool = True) -> tuple[str, ...]:
+    """The built-in modes, the registered ones and the entry points' (``plugins``; not imported)."""
+    names = [*BUILTIN, *_REGISTERED]
+    if plugins:
+        names += [n for n in _plugins.entry_point_names(GROUP) if n not in names]
+    return tuple(names)
+
+
+def reward_mode(name: Any, arg: str = "reward_mode") -> RewardMode:
+    """The :class:`RewardMode` of ``name``; a ``ValueError`` naming ``arg`` and listing the
+    modes when there is none."""
+    entry = _find(name)
+    if entry is None:
+        raise ValueError(f"{arg}={name!r}: must be one of {list(reward_mode_names())}")
+    return entry
+
+
+def python_rewards(mode: RewardMode, out: Any, cfg: Any, adv: np.ndarray, penalty: float) -> np.ndarray:
+    """The ``(B, A)`` rewards of the Python mode ``mode`` for one period: ``mode.fn(out, cfg,
+    adv)``, NaN as ``+REWARD_CLIP``, clipped to ``+-REWARD_CLIP``, ``penalty`` for every agent of
+    a scenario that diverged (the built-in modes' rules)."""
+    assert mode.fn is not None
+    B, A = out.n_meas.shape
+    try:
+        r = np.asarray(mode.fn(out, cfg, adv), dtype=np.float64)
+    except Exception as e:
+        if mode.source.startswith("entry point"):
+            raise _plugins.PluginError(
+                f"reward mode {mode.name!r} ({mode.source}): {type(e).__name__}: {e}"
+            ) from e
+        raise
+    if r.shape != (B, A):
+        try:
+            r = np.broadcast_to(r, (B, A))
+        except ValueError:
+            raise ValueError(
+                f"reward mode {mode.name!r} ({mode.source}): returned shape {r.shape}, expected {(B, A)} "
+                "(scenarios, agents)"
+            ) from None
+    r = np.nan_to_num(r, nan=REWARD_CLIP, posinf=REWARD_CLIP, neginf=-REWARD_CLIP)
+    r = np.minimum(np.maximum(r, -REWARD_CLIP), REWARD_CLIP)
+    return np.where(np.asarray(out.diverged, dtype=bool)[:, None], float(penalty), r)

@@ -1,0 +1,263 @@
+"""The tuner registry: every tuner usable by name, in one table.
+
+A tuner is any object with ``reset(env)`` and ``act(observations, infos) -> actions`` over the
+PettingZoo env (:mod:`mas_rukf_env.agents`). An entry of the registry (:class:`TunerEntry`)
+holds its name, the ``action_mode`` of the env it runs in (``None``: the tuner's own
+``action_mode`` attribute, else ``"move"``), its family (the benchmark's column: ``baseline``,
+``baseline (privileged)`` for one that reads the true noise, ``user`` for a plugin), a
+description and a zero-argument factory that returns a fresh tuner.
+
+Three sources, looked up in this order:
+
+1. the built-in tuners (:data:`BUILTIN`, the table below);
+2. :func:`register_tuner` (``mas_rukf_env.register_tuner``), in this process: a worker process
+   of ``mas-rukf evaluate``/``benchmark`` started by ``spawn`` does not see it (a forked one
+   does); an entry point does;
+3. the entry points of the group ``mas_rukf_env.tuners`` of the installed distributions, each a
+   zero-argument callable that returns a tuner (which may declare ``action_mode``), imported the
+   first time its name is asked for (:mod:`mas_rukf_env._plugins`).
+
+Besides the names, the pattern ``fixed:i,j`` is the :class:`~mas_rukf_env.agents.FixedCellTuner`
+on cell (i, j), ``"cell"`` mode.
+
+Every command that takes a tuner by name goes through :func:`make_tuner`: ``simulate(cfg,
+name)`` and ``mas-rukf simulate --estimator`` (names that are not a compiled estimator of
+:data:`mas_rukf_env.simulate.COMPILED_ESTIMATORS`), ``mas-rukf dataset --estimator``,
+``mas-rukf evaluate --baselines``, ``mas-rukf reproduce --estimators`` and ``mas-rukf
+benchmark``. Their name lists and ``--help`` come from :func:`tuner_names`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from . import _plugins
+
+__all__ = [
+    "BUILTIN",
+    "GROUP",
+    "PATTERNS",
+    "RESERVED",
+    "TunerEntry",
+    "is_tuner",
+    "make_tuner",
+    "register_tuner",
+    "tuner_entry",
+    "tuner_names",
+]
+
+GROUP = "mas_rukf_env.tuners"  # the entry-point group of plugin tuners
+PATTERNS = ("fixed:i,j",)
+# names the commands give to estimators that are not tuners: a registered tuner cannot take them
+RESERVED = (
+    "nominal",
+    "oracle",
+    "aukf",
+    "sage-husa",
+    "vb-akf",
+    "best-fixed",
+    "best-constant",
+    "hindsight-best",
+    "event-oracle",
+    "rukf-literal",
+    "rukf-safe",
+    "ceiling",
+)
+
+
+@dataclass(frozen=True)
+class TunerEntry:
+    """One tuner of the registry (see the module docstring)."""
+
+    name: str
+    factory: Callable[[], Any]
+    action_mode: str | None = None
+    family: str = "user"
+    description: str = ""
+    source: str = "register_tuner"
+
+    def make(self) -> tuple[Any, str]:
+        """A fresh tuner and the action mode of the env it runs in."""
+        from .envs.base import ACTION_MODES
+
+        try:
+            tuner = self.factory()
+        except Exception as e:
+            if self.source.startswith("entry point"):
+                raise _plugins.PluginError(
+                    f"tuner {self.name!r} ({self.source}): {type(e).__name__}: {e}"
+                ) from e
+            raise
+        if not (hasattr(tuner, "reset") and hasattr(tuner, "act")):
+            raise TypeError(
+                f"tuner {self.name!r} ({self.source}): its factory returned {tuner!r}, which has no "
+                "reset(env) and act(observations, infos)"
+            )
+        mode = self.action_mode or getattr(tuner, "action_mode", None) or "move"
+        if mode not in ACTION_MODES:
+            raise ValueError(
+                f"tuner {self.name!r}: action_mode={mode!r}: must be one of {list(ACTION_MODES)}"
+            )
+        return tuner, str(mode)
+
+
+def _lazy(path: str) -> Callable[[], Any]:
+    """A factory that imports ``module:attr`` when first called (the registry imports no tuner)."""
+    mod, _, attr = path.partition(":")
+
+    def factory() -> Any:
+        return getattr(importlib.import_module(mod), attr)()
+
+    factory.__qualname__ = factory.__name__ = attr
+    return factory
+
+
+def _builtin(name: str, path: str, mode: str, family: str, description: str) -> TunerEntry:
+    return TunerEntry(name, _lazy(path), mode, family, description, "built-in")
+
+
+# the built-in tuners: name -> entry; each takes its default arguments
+BUILTIN: dict[str, TunerEntry] = {
+    e.name: e
+    for e in (
+        _builtin(
+            "rukf",
+            "mas_rukf_env.agents.tabular_q:TabularQTuner",
+            "move",
+            "baseline",
+            "the grid Q-learner of Algorithm 1, untrained (safe or literal wiring as cfg.tuning says); "
+            "simulate() runs its compiled twin",
+        ),
+        _builtin(
+            "tabular-q",
+            "mas_rukf_env.agents.tabular_q:TabularQTuner",
+            "move",
+            "baseline",
+            "the same learner through the env (mas-rukf reproduce: warm-started tables)",
+        ),
+        _builtin(
+            "heuristic",
+            "mas_rukf_env.agents.heuristic:NisBandTuner",
+            "move",
+            "baseline",
+            "NIS band on Q + covariance-matched R",
+        ),
+        _builtin(
+            "random",
+            "mas_rukf_env.agents.baselines:RandomTuner",
+            "move",
+            "baseline",
+            "a random walk over the grid (seed 0)",
+        ),
+        _builtin(
+            "nearest-oracle",
+            "mas_rukf_env.agents.baselines:NearestOracleTuner",
+            "cell",
+            "baseline (privileged)",
+            "the cell nearest the episode's true noise, set at once",
+        ),
+    )
+}
+_REGISTERED: dict[str, TunerEntry] = {}  # register_tuner and the entry points loaded so far
+
+
+def register_tuner(
+    name: str,
+    factory: Callable[[], Any],
+    action_mode: str | None = None,
+    *,
+    family: str = "user",
+    description: str = "",
+    replace: bool = False,
+) -> TunerEntry:
+    """Make ``factory`` (a zero-argument callable returning a fresh tuner) usable by ``name``
+    everywhere a tuner name is taken: ``simulate(cfg, name)``, ``mas-rukf simulate --estimator
+    name``, ``evaluate``, ``reproduce``, ``benchmark``, ``dataset``.
+
+    ``action_mode``: ``"move"``, ``"cell"`` or ``"continuous"``; ``None`` (default): the tuner's
+    ``action_mode`` attribute, else ``"move"``. A built-in name, a name the commands reserve
+    (:data:`RESERVED`) or one already registered (unless ``replace``) is a ``ValueError``.
+    Registration lasts for this process (see the module docstring for worker processes).
+    """
+    name = _plugins.check_name("tuner", name)
+    if not callable(factory):
+        raise ValueError(f"tuner {name!r}: factory={factory!r} is not callable")
+    if action_mode is not None:
+        from .envs.base import ACTION_MODES
+
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode={action_mode!r}: must be one of {list(ACTION_MODES)} or None")
+    if name in BUILTIN or name in RESERVED:
+        raise ValueError(f"tuner {name!r}: a built-in name; choose another")
+    if name in _REGISTERED and not replace:
+        raise ValueError(
+            f"tuner {name!r}: already registered ({_REGISTERED[name].source}); pass replace=True"
+        )
+    entry = TunerEntry(name, factory, action_mode, str(family), str(description), "register_tuner")
+    _REGISTERED[name] = entry
+    return entry
+
+
+def _find(name: str) -> TunerEntry | None:
+    if not isinstance(name, str):
+        return None
+    entry = BUILTIN.get(name) or _REGISTERED.get(name)
+    if entry is not None or name in RESERVED or not _plugins._NAME.match(name):
+        return entry
+    found = _plugins.load_entry_point(GROUP, name)
+    if found is None:
+        return None
+    factory, dist = found
+    if not callable(factory):
+        raise _plugins.PluginError(
+            f"entry point {name!r} of group {GROUP!r}, declared by the distribution {dist}: "
+            f"{factory!r} is not callable (it must be a zero-argument callable returning a tuner)"
+        )
+    entry = TunerEntry(
+        name, factory, None, "user", getattr(factory, "__doc__", None) or "", f"entry point of {dist}"
+    )
+    _REGISTERED[name] = entry
+    return entry
+
+
+def is_tuner(name: Any) -> bool:
+    """Whether ``name`` is a registered tuner name (not a ``fixed:i,j`` pattern); an entry point
+    of that name is loaded (and a :class:`~mas_rukf_env._plugins.PluginError` if it fails)."""
+    return _find(name) is not None
+
+
+def tuner_names(plugins: bool = True) -> tuple[str, ...]:
+    """Every tuner name: the built-in ones, the registered ones, the entry points' (``plugins``;
+    read, not imported) and the pattern ``fixed:i,j``, in that order."""
+    names = [*BUILTIN, *_REGISTERED]
+    if plugins:
+        names += [n for n in _plugins.entry_point_names(GROUP) if n not in names and n not in RESERVED]
+    return (*names, *PATTERNS)
+
+
+def tuner_entry(name: str, arg: str = "name") -> TunerEntry:
+    """The :class:`TunerEntry` of ``name``; a ``ValueError`` naming the argument ``arg`` and
+    listing the names when there is none."""
+    entry = _find(name)
+    if entry is None:
+        raise ValueError(f"{arg}={name!r}: not a tuner name; must be one of {', '.join(tuner_names())}")
+    return entry
+
+
+def make_tuner(name: str, arg: str = "name") -> tuple[Any, str]:
+    """A fresh tuner for ``name`` (one of :func:`tuner_names`) and its action mode.
+
+    ``arg`` names the caller's argument in the ``ValueError`` of an unknown name, which lists
+    the valid names. The cell of ``fixed:i,j`` is checked against the grid at ``reset(env)``.
+    """
+    from .simulate import fixed_cell
+
+    cell = fixed_cell(name, arg)
+    if cell is not None:
+        from mas_rukf_env.agents import FixedCellTuner
+
+        return FixedCellTuner(cell), "cell"
+    return tuner_entry(name, arg).make()
