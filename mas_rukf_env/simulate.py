@@ -9,6 +9,11 @@ Estimators:
     ``"vb-akf"``   the output filter is the variational-Bayes adaptive UKF (``cfg.vb``).
     ``"rukf"``     Algorithm 1 online: nominal UKF, grid UKF and output filter with a tabular
                    Q-learner per agent, wired as ``cfg.tuning.mode`` says (``literal``/``safe``).
+    a tuner name   a tuner of the registry (:mod:`mas_rukf_env.tuners`: ``"heuristic"``,
+                   ``"random"``, ``"nearest-oracle"``, ``"tabular-q"``, a name given to
+                   :func:`mas_rukf_env.register_tuner` or by an entry point), run through the
+                   PettingZoo environment in its action mode; ``"rukf"`` and ``"fixed:i,j"``
+                   stay the compiled estimators above.
     a policy       any object with ``act(observations, infos) -> actions`` (and optionally
                    ``reset(env)``), run through the PettingZoo environment.
 
@@ -41,8 +46,12 @@ from .core.rng import make_streams
 from .core.threads import num_threads
 from .results import SimResult, _result
 from .scenarios import get_scenario
+from .tuners import is_tuner, make_tuner, tuner_names
 
-__all__ = ["SimResult", "fixed_cell", "parse_estimator", "simulate", "simulate_many"]
+__all__ = ["COMPILED_ESTIMATORS", "SimResult", "fixed_cell", "parse_estimator", "simulate", "simulate_many"]
+
+# the estimators simulate() runs as one compiled call per episode (every other name is a tuner)
+COMPILED_ESTIMATORS = ("nominal", "oracle", "fixed:i,j", *sim.ADAPT_MODES, "rukf")
 
 
 def fixed_cell(name: str, arg: str = "estimator") -> tuple[int, int] | None:
@@ -61,8 +70,8 @@ def fixed_cell(name: str, arg: str = "estimator") -> tuple[int, int] | None:
 
 
 def parse_estimator(estimator: str, cfg: ScenarioConfig) -> tuple[str, tuple[int, int] | None]:
-    """Validate an estimator name; ``"fixed:i,j"`` -> ("fixed", (i, j))."""
-    if estimator in ("nominal", "oracle", "rukf") or estimator in sim.ADAPT_MODES:
+    """Validate a compiled estimator's name; ``"fixed:i,j"`` -> ("fixed", (i, j))."""
+    if estimator in COMPILED_ESTIMATORS:
         return estimator, None
     cell = fixed_cell(estimator)
     if cell is not None:
@@ -71,10 +80,27 @@ def parse_estimator(estimator: str, cfg: ScenarioConfig) -> tuple[str, tuple[int
         if not (0 <= i < C and 0 <= j < D):
             raise ValueError(f"estimator={estimator!r}: cell outside the {C}x{D} grid")
         return "fixed", (i, j)
+    tuners = [n for n in tuner_names() if n not in COMPILED_ESTIMATORS]
     raise ValueError(
-        f"estimator={estimator!r}: must be 'nominal', 'oracle', 'fixed:i,j', 'aukf', 'sage-husa', "
-        "'vb-akf', 'rukf' or a policy"
+        f"estimator={estimator!r}: must be one of {', '.join(COMPILED_ESTIMATORS)}, a tuner name "
+        f"({', '.join(tuners)}) or a policy"
     )
+
+
+def _is_compiled(estimator: Any) -> bool:
+    return isinstance(estimator, str) and (estimator in COMPILED_ESTIMATORS or estimator.startswith("fixed:"))
+
+
+def _run_tuner(cfg: ScenarioConfig, name: str, seed: int, q_table: np.ndarray | None) -> SimResult:
+    """The registered tuner ``name`` through the PettingZoo env, in its action mode."""
+    from .policy_runner import run_policy
+
+    if q_table is not None:
+        raise ValueError(f"q_table: only the compiled 'rukf' takes one, not the tuner {name!r}")
+    tuner, mode = make_tuner(name, "estimator")
+    res: SimResult = run_policy(cfg, tuner, seed, action_mode=mode)
+    res.estimator = name
+    return res
 
 
 def simulate(
@@ -87,6 +113,8 @@ def simulate(
     """Run one whole episode of ``cfg`` with ``estimator`` (see module docstring).
 
     ``q_table`` (``(A, C, D, 5)``) warm-starts the ``rukf`` learners (learning across episodes).
+    A tuner name (not a compiled estimator) runs like ``simulate(cfg, tuner)`` with the
+    registry's tuner and action mode (:func:`mas_rukf_env.tuners.make_tuner`).
 
     The built-in estimators run as one compiled call (:func:`mas_rukf_env.core.episode.run_episode`):
     the loop of :func:`_simulate_stepwise` (one :func:`mas_rukf_env.core.sim.step` per period)
@@ -100,6 +128,8 @@ def simulate(
         from .policy_runner import run_policy
 
         return run_policy(cfg, estimator, seed)
+    if not _is_compiled(estimator) and is_tuner(estimator):
+        return _run_tuner(cfg, estimator, seed, q_table)
     kind, cell = parse_estimator(estimator, cfg)
     if kind == "rukf" and cfg.tuning.probe == "random-neighbour":
         # the compiled episode draws its probe moves up front; this probe depends on the cell
@@ -120,7 +150,7 @@ def simulate_many(
     ``NUMBA_NUM_THREADS``, ``numba.set_num_threads``). The compiled episode of a built-in
     estimator releases the GIL, so episodes run side by side; each result is the same bits as
     ``simulate``'s alone (tested), in the order of ``seeds``. A policy object, and the stepwise
-    ``random-neighbour`` RUKF, run one after the other: they step in Python."""
+    ``random-neighbour`` RUKF and a tuner name, run one after the other: they step in Python."""
 
     if isinstance(cfg, str):
         cfg = get_scenario(cfg)
@@ -128,7 +158,7 @@ def simulate_many(
     n = num_threads() if threads is None else int(threads)
     if n < 1:
         raise ValueError(f"threads={threads!r}: must be >= 1")
-    compiled = isinstance(estimator, str) and not (
+    compiled = _is_compiled(estimator) and not (
         parse_estimator(estimator, cfg)[0] == "rukf" and cfg.tuning.probe == "random-neighbour"
     )
 
