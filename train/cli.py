@@ -29,7 +29,7 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
         "simulate": (
             SimulateArgs,
             run_simulate,
-            "run one episode of a built-in estimator and print its metrics",
+            "run one episode of an estimator or a registered tuner and print its metrics",
         ),
         "bench": (BenchArgs, run_bench, "time whole episodes of the closed-loop core"),
     }

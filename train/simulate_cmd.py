@@ -1,4 +1,8 @@
-"""``mas-rukf simulate``: one episode of a built-in estimator, its headline metrics.
+"""``mas-rukf simulate``: one episode of an estimator or a tuner, its headline metrics.
+
+``--estimator`` is a compiled estimator (:data:`mas_rukf_env.simulate.COMPILED_ESTIMATORS`) or
+a tuner of the registry (:mod:`mas_rukf_env.tuners`: the built-in ones, those of installed
+``mas_rukf_env.tuners`` entry points), as ``simulate(cfg, estimator)`` takes them.
 
 ``--json-out`` is strict JSON (RFC 8259), written atomically: a metric that is NaN (e.g. an
 RMSE window after a divergence) or infinite (``t_div`` of an episode that never diverged) is
@@ -10,6 +14,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from mas_rukf_env.atomic import atomic_json
+from mas_rukf_env.simulate import COMPILED_ESTIMATORS
+from mas_rukf_env.tuners import tuner_names
+
+_TUNERS = [n for n in tuner_names(plugins=False) if n not in COMPILED_ESTIMATORS]
 
 __all__ = ["SimulateArgs", "run_simulate"]
 
@@ -18,7 +26,11 @@ __all__ = ["SimulateArgs", "run_simulate"]
 class SimulateArgs:
     scenario: str = field(default="default/uncertain-dynamics", metadata={"help": "scenario preset"})
     estimator: str = field(
-        default="rukf", metadata={"help": "nominal | oracle | fixed:i,j | aukf | sage-husa | vb-akf | rukf"}
+        default="rukf",
+        metadata={
+            "help": f"a compiled estimator ({' | '.join(COMPILED_ESTIMATORS)}) or a tuner "
+            f"({' | '.join(_TUNERS)} | a plugin's name)"
+        },
     )
     seed: int = field(default=0, metadata={"help": "episode seed (an integer >= 0)", "min": 0})
     json_out: str | None = field(
