@@ -53,6 +53,8 @@ from ..core.rewards import (
 )
 from ..core.rng import NoiseStreams, make_streams
 from ..errors import UnknownArgumentError
+from ..reward_modes import python_rewards
+from ..reward_modes import reward_mode as _reward_mode
 from ..scenarios import get_scenario
 
 __all__ = [
@@ -283,7 +285,10 @@ class TuningCore:
             from the current output cell), ``"cell"`` (Discrete(C*D), absolute cell
             ``i * D + j``) or ``"continuous"`` (Box(-1, 1, (2,)) mapped linearly onto the grid's
             log10 ranges of the Q and R scales).
-        reward_mode: one of :data:`REWARD_MODES` (default ``"energy"``; see the environments' docs).
+        reward_mode: one of :data:`REWARD_MODES` (default ``"energy"``; see the environments' docs)
+            or a mode of the registry (:mod:`mas_rukf_env.reward_modes`: ``register_reward_mode``,
+            the ``mas_rukf_env.reward_modes`` entry points), a Python function of the period's
+            outputs.
         divergence_penalty: every agent's reward in the period the loop diverges.
         nis_target: m of the ``"nis"`` reward -|NIS - m| (the measurement dimension, 2).
         max_cycles: cap on the episode length in decision periods (default ``cfg.n_periods``).
@@ -317,8 +322,8 @@ class TuningCore:
             raise ValueError(f"batch_size={batch_size!r}: must be an integer >= 1")
         if not isinstance(action_mode, str) or action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode={action_mode!r}: must be one of {list(ACTION_MODES)}")
-        if not isinstance(reward_mode, str) or reward_mode not in REWARD_MODES:
-            raise ValueError(f"reward_mode={reward_mode!r}: must be one of {list(REWARD_MODES)}")
+        # a compiled built-in mode (fn None) or a registered Python one
+        self._reward = _reward_mode(reward_mode)
         pen = _real_arg("divergence_penalty", divergence_penalty)
         tgt = _real_arg("nis_target", nis_target)
         if tgt < 0:
@@ -380,8 +385,9 @@ class TuningCore:
         self.last_nis = np.zeros((B, A, 3))
 
     def __getstate__(self) -> dict[str, Any]:
-        # the cell tables are the config's (rebuilt on load): a state file holds no extra class
-        return {k: v for k, v in self.__dict__.items() if k != "_tables"}
+        # the cell tables are the config's and the reward mode is the registry's (both rebuilt on
+        # load): a state file holds no extra class and no function
+        return {k: v for k, v in self.__dict__.items() if k not in ("_tables", "_reward")}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         # a training checkpoint written before obs_history existed: one period per observation
@@ -394,6 +400,8 @@ class TuningCore:
         self.__dict__.update(state)
         if "_tables" not in state:
             self._cell_tables()
+        if "_reward" not in state:
+            self._reward = _reward_mode(self.reward_mode)
 
     def _cell_tables(self) -> None:
         """The :class:`~mas_rukf_env.core.cells.CellTables` and probe code of
@@ -630,7 +638,14 @@ class TuningCore:
         self._last_output = out
 
         # rewards: probe_advantage, period_reward and the divergence penalty in one compiled pass
-        adv, r = period_rewards(self.reward_mode, out, cfg, self.nis_target, self.divergence_penalty)
+        if self._reward.fn is None:
+            adv, r = period_rewards(self.reward_mode, out, cfg, self.nis_target, self.divergence_penalty)
+            r_energy = r if self.reward_mode == OBS_REWARD_MODE else None
+        else:  # a Python reward mode: the compiled pass gives adv and feature 9, then the function
+            adv, r_energy = period_rewards(
+                OBS_REWARD_MODE, out, cfg, self.nis_target, self.divergence_penalty
+            )
+            r = python_rewards(self._reward, out, cfg, adv, self.divergence_penalty)
         terminated = out.diverged.copy()
 
         # bookkeeping
@@ -647,7 +662,7 @@ class TuningCore:
         self.last_reward[sel] = r
         self.last_nis[sel] = out.nis
         # feature 9 is the deployable energy reward under every reward mode (no privileged feature)
-        r_obs = r if self.reward_mode == OBS_REWARD_MODE else self._obs_reward(out, cfg)
+        r_obs = r_energy if r_energy is not None else self._obs_reward(out, cfg)
 
         # observations (the log10 stays numpy's, the rest is one compiled pass)
         nm = np.maximum(out.n_meas, 1.0)[..., None]
