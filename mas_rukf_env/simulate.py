@@ -48,7 +48,15 @@ from .results import SimResult, _result
 from .scenarios import get_scenario
 from .tuners import is_tuner, make_tuner, tuner_names
 
-__all__ = ["COMPILED_ESTIMATORS", "SimResult", "fixed_cell", "parse_estimator", "simulate", "simulate_many"]
+__all__ = [
+    "COMPILED_ESTIMATORS",
+    "SimResult",
+    "fixed_cell",
+    "parse_estimator",
+    "runs_as_tuner",
+    "simulate",
+    "simulate_many",
+]
 
 # the estimators simulate() runs as one compiled call per episode (every other name is a tuner)
 COMPILED_ESTIMATORS = ("nominal", "oracle", "fixed:i,j", *sim.ADAPT_MODES, "rukf")
@@ -91,6 +99,12 @@ def _is_compiled(estimator: Any) -> bool:
     return isinstance(estimator, str) and (estimator in COMPILED_ESTIMATORS or estimator.startswith("fixed:"))
 
 
+def runs_as_tuner(estimator: Any) -> bool:
+    """Whether ``simulate(cfg, estimator)`` runs the name ``estimator`` as a registered tuner
+    through the env (a tuner name that is not a compiled estimator); loads a plugin of that name."""
+    return isinstance(estimator, str) and not _is_compiled(estimator) and is_tuner(estimator)
+
+
 def _run_tuner(cfg: ScenarioConfig, name: str, seed: int, q_table: np.ndarray | None) -> SimResult:
     """The registered tuner ``name`` through the PettingZoo env, in its action mode."""
     from .policy_runner import run_policy
@@ -128,7 +142,7 @@ def simulate(
         from .policy_runner import run_policy
 
         return run_policy(cfg, estimator, seed)
-    if not _is_compiled(estimator) and is_tuner(estimator):
+    if runs_as_tuner(estimator):
         return _run_tuner(cfg, estimator, seed, q_table)
     kind, cell = parse_estimator(estimator, cfg)
     if kind == "rukf" and cfg.tuning.probe == "random-neighbour":

@@ -7,7 +7,7 @@ import dataclasses
 import re
 import types
 import typing
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 T = TypeVar("T")
@@ -33,20 +33,31 @@ def plain(text: str) -> str:
 class Choices(tuple):
     """The values an option accepts, as argparse shows them (``{a,b,c}``), plus ``aliases``:
     old names that are accepted too but not listed (``Choices(("rukf",), {"rukf-safe": "rukf"})``).
-    The dataclass maps an alias to its name (``canonical``)."""
+    The dataclass maps an alias to its name (``canonical``). ``accept``: a test of further
+    values that are accepted but not listed (a registry's names, plugins included, looked up only
+    when given: :func:`mas_rukf_env.tuners.is_tuner`)."""
 
     aliases: dict[str, str]
+    accept: Callable[[str], bool] | None
 
-    def __new__(cls, names: Sequence[str], aliases: dict[str, str] | None = None) -> Choices:
+    def __new__(
+        cls,
+        names: Sequence[str],
+        aliases: dict[str, str] | None = None,
+        accept: Callable[[str], bool] | None = None,
+    ) -> Choices:
         self = super().__new__(cls, names)
         self.aliases = dict(aliases or {})
+        self.accept = accept
         bad = {a: n for a, n in self.aliases.items() if n not in names}
         if bad:
             raise ValueError(f"aliases={bad!r}: every alias must name one of {list(names)}")
         return self
 
     def __contains__(self, value: object) -> bool:
-        return super().__contains__(value) or value in self.aliases
+        if super().__contains__(value) or value in self.aliases:
+            return True
+        return self.accept is not None and isinstance(value, str) and bool(self.accept(value))
 
     def canonical(self, value: str) -> str:
         """``value``'s name (itself unless it is an alias)."""

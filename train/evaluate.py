@@ -52,8 +52,11 @@ from typing import Any
 import numpy as np
 
 from mas_rukf_env.core.rewards import REWARD_MODES
+from mas_rukf_env.simulate import runs_as_tuner
+from mas_rukf_env.tuners import tuner_names
 
 from . import selection
+from .args import Choices
 from .eval_figures import (
     _slug,
     fig_bars,
@@ -80,6 +83,11 @@ BASELINES = (
     "aukf",
     "sage-husa",
     "vb-akf",
+)
+# --baselines: the defaults, the registry's other tuners (listed) and any plugin's (accepted)
+BASELINE_CHOICES = Choices(
+    (*BASELINES, *(n for n in tuner_names(plugins=False) if n not in BASELINES and runs_as_tuner(n))),
+    accept=runs_as_tuner,
 )
 BASELINE_LABELS = {"rukf": "rukf (untrained, online)", "hindsight-best": "hindsight-best fixed (ceiling)"}
 CONDITIONS = ("train", "test")
@@ -112,7 +120,8 @@ class EvaluateArgs:
         metadata={"help": "train: held-out seeds, training ranges; test: the test split (see the table)"},
     )
     baselines: tuple[str, ...] = field(
-        default=BASELINES, metadata={"help": "baselines", "choices": BASELINES}
+        default=BASELINES,
+        metadata={"help": "baselines (a tuner of the registry, a plugin's too)", "choices": BASELINE_CHOICES},
     )
     tabular_modes: tuple[str, ...] = field(
         default=TABULAR_MODES,
@@ -383,7 +392,7 @@ def _episode_job(job: dict[str, Any]) -> dict[str, Any]:
             tuner.learn = bool(job["learn"])  # tabular Q: frozen or still learning online
         res = run_policy(cfg, tuner, job["seed"], reward_mode=run.args.reward_mode)
         policy = True
-    elif kind == "heuristic":
+    elif runs_as_tuner(kind):  # a tuner of the registry (heuristic, ..., a plugin's)
         from mas_rukf_env.agents import make_tuner
 
         tuner, mode = make_tuner(kind)
@@ -598,8 +607,8 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
 
     t_start = time.perf_counter()
     for b in args.baselines:
-        if b not in BASELINES:
-            raise ValueError(f"baselines: {b!r} is not one of {BASELINES}")
+        if b not in BASELINE_CHOICES:
+            raise ValueError(f"baselines: {b!r} is not one of {BASELINE_CHOICES} nor a registered tuner")
     for c in args.conditions:
         if c not in CONDITIONS:
             raise ValueError(f"conditions: {c!r} is not one of {CONDITIONS}")

@@ -28,6 +28,9 @@ from typing import Any
 
 import numpy as np
 
+from mas_rukf_env.simulate import runs_as_tuner
+from mas_rukf_env.tuners import tuner_names
+
 from . import stats
 from .args import Choices
 from .figures import (
@@ -62,6 +65,12 @@ ESTIMATORS = (
 )
 # old names still accepted (``mas-rukf reproduce --estimators rukf-safe``): rukf is simulate's name
 ESTIMATOR_ALIASES = {"rukf-safe": "rukf"}
+# --estimators: the table's rows, the registry's other tuners (listed) and any plugin's (accepted)
+ESTIMATOR_CHOICES = Choices(
+    (*ESTIMATORS, *(n for n in tuner_names(plugins=False) if n not in ESTIMATORS and runs_as_tuner(n))),
+    ESTIMATOR_ALIASES,
+    accept=runs_as_tuner,
+)
 MEASUREMENTS = ("position", "range-bearing")
 FIG_TITLES = {
     "uncertain-dynamics": "uncertain dynamics",
@@ -89,7 +98,7 @@ class ReproduceArgs:
         metadata={
             "help": "estimators to compare (rukf: the safe wiring, simulate's rukf on default/*; "
             "rukf-safe is an alias)",
-            "choices": Choices(ESTIMATORS, ESTIMATOR_ALIASES),
+            "choices": ESTIMATOR_CHOICES,
         },
     )
     out: str = field(default="results/reproduce", metadata={"help": "output folder for figures, CSV, JSON"})
@@ -133,13 +142,9 @@ def estimator_setup(name: str, cfg: Any, best_cell: tuple[int, int] | None) -> t
         return mre.get_scenario(
             cfg, tuning__mode="safe", tuning__reward="log-ratio", tuning__probe="random-move"
         ), "rukf"
-    if name == "heuristic":
-        from mas_rukf_env.agents import make_tuner
-
-        tuner, mode = make_tuner(name)
-        assert mode == "move", mode  # simulate(cfg, tuner) runs a tuner in "move" mode
-        return cfg, tuner
-    raise ValueError(f"estimator {name!r}: must be one of {ESTIMATORS}")
+    if runs_as_tuner(name):  # heuristic, ...: simulate runs the registry's tuner in its mode
+        return cfg, name
+    raise ValueError(f"estimator {name!r}: must be one of {ESTIMATORS} or a registered tuner")
 
 
 def summarise(res: Any, horizon: float) -> dict[str, float]:
@@ -470,8 +475,8 @@ def run_reproduce(args: ReproduceArgs) -> dict:
     t_start = time.perf_counter()
     check_figure_args(args.fig_format, args.dpi)
     for e in args.estimators:
-        if e not in ESTIMATORS:
-            raise ValueError(f"estimators: {e!r} is not one of {ESTIMATORS}")
+        if e not in ESTIMATOR_CHOICES:
+            raise ValueError(f"estimators: {e!r} is not one of {ESTIMATOR_CHOICES} nor a registered tuner")
     os.makedirs(args.out, exist_ok=True)
     for m in args.measurements:
         if m not in MEASUREMENTS:

@@ -103,7 +103,7 @@ def test_evaluate_and_reproduce_run_the_heuristic_as_before():
 
     base = mre.get_scenario(sc)
     cfg_e, est = estimator_setup("heuristic", base, None)
-    assert cfg_e is base and type(est) is NisBandTuner
+    assert cfg_e is base and est == "heuristic"  # simulate runs the registry's tuner by name
     rep = _job({"scenario": sc, "estimator": "heuristic", "seed": 4})
     ref2 = summarise(mre.simulate(base, NisBandTuner(), seed=4), base.plant.horizon)
     for k in ("rmse_0_50", "rmse_5_15", "aem_true_peak", "aem_50", "survived"):
