@@ -29,7 +29,9 @@ beside the reference's. A tuner is
 
 * a built-in name: ``rukf``, ``nominal``, ``oracle``, ``aukf``, ``sage-husa``, ``vb-akf``,
   ``fixed:i,j``, ``heuristic``, ``random``, ``nearest-oracle``, ``best-constant``,
-  ``hindsight-best``, ``event-oracle``;
+  ``hindsight-best``, ``event-oracle``, or any other tuner of the registry
+  (:mod:`mas_rukf_env.tuners`: ``mas_rukf_env.register_tuner``, an installed
+  ``mas_rukf_env.tuners`` entry point);
 * a trained run folder (``mas-rukf train``; evaluated on its own task; tabular Q frozen and
   online), or ``--runs-dir DIR`` for every finished run under DIR;
 * a Python factory ``module:callable``: a zero-argument callable returning a tuner
@@ -224,7 +226,8 @@ def _run_entries(d: str) -> list[Entry]:
 def resolve_tuners(specs: tuple[str, ...] | list[str], runs_dir: str | None = None) -> list[Entry]:
     """The :class:`Entry` list of tuner specs (names, run folders, ``module:callable``) and of
     every finished run under ``runs_dir``; an unknown spec is a ``ValueError`` naming it."""
-    from mas_rukf_env.simulate import fixed_cell
+    from mas_rukf_env.simulate import fixed_cell, runs_as_tuner
+    from mas_rukf_env.tuners import tuner_entry
 
     out: list[Entry] = []
     for spec in specs:
@@ -236,9 +239,8 @@ def resolve_tuners(specs: tuple[str, ...] | list[str], runs_dir: str | None = No
         elif spec.startswith("fixed:"):
             fixed_cell(spec, "tuner")
             out.append(Entry(spec, "baseline", "simulate", spec))
-        elif spec in _POLICIES:
-            fam = "baseline (privileged)" if spec == "nearest-oracle" else "baseline"
-            out.append(Entry(spec, fam, "policy", spec))
+        elif runs_as_tuner(spec):  # a tuner of the registry: heuristic, ..., a plugin's
+            out.append(Entry(spec, tuner_entry(spec).family, "policy", spec))
         elif spec == BEST:
             out.append(Entry(BEST, "baseline", "best", spec))
         elif spec == HINDSIGHT:
@@ -252,8 +254,8 @@ def resolve_tuners(specs: tuple[str, ...] | list[str], runs_dir: str | None = No
             out.append(Entry(spec, "user", "factory", spec))
         else:
             raise ValueError(
-                f"tuner {spec!r}: not a built-in name ({', '.join(BUILTIN)}), a run folder or a "
-                "module:callable factory"
+                f"tuner {spec!r}: not a built-in name ({', '.join(BUILTIN)}), a registered tuner, a run "
+                "folder or a module:callable factory"
             )
     if runs_dir is not None:
         if not os.path.isdir(runs_dir):
