@@ -28,7 +28,7 @@ from .train_base import CHECKPOINT_FORMAT, _number, _read_json
 if TYPE_CHECKING:
     from .run_folder import _Run
     from .sb3_loop import _EnvChain
-    from .train import TrainArgs
+    from .train_base import TrainArgs
 
 
 # ---------------------------------------------------------------------------------------------

@@ -42,7 +42,7 @@ from .train_base import (
 )
 
 if TYPE_CHECKING:
-    from .train import TrainArgs
+    from .train_base import TrainArgs
 
 
 def _new_run_dir(args: TrainArgs) -> tuple[str, FolderLock]:

@@ -32,7 +32,7 @@ from .train_base import ENV_ID, run_label, train_seed
 
 if TYPE_CHECKING:
     from .run_folder import _Run, _StopFlag
-    from .train import TrainArgs
+    from .train_base import TrainArgs
 
 
 # ---------------------------------------------------------------------------------------------

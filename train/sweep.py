@@ -19,7 +19,7 @@ are rejected by name (with the closest valid ones). The sweep's ``name`` and eve
 stay inside ``--out``. More than ``--max-jobs`` jobs (default 10,000) is refused before they are
 expanded.
 
-Every job runs as its own process group (``python -m mas_rukf_env.train.sweep --child ...`` running
+Every job runs as its own process group (``python -m mas_rukf_env.train.job ...`` running
 ``mas-rukf COMMAND ...``) and writes into its own folder ``<out>/<name>/<job name>/`` with its
 logs (``train`` gets ``--runs-dir``/``--run-name`` for exactly that folder, and ``--resume`` it
 once it holds a run: a retry or a re-run continues from the last checkpoint; ``simulate``
@@ -164,7 +164,7 @@ def _command_fields(cmd: str) -> dict[str, tuple[type, bool]]:
     from .args import _base_type
 
     if cmd == "train":
-        from .train import TrainArgs as cls
+        from .train_base import TrainArgs as cls
     elif cmd == "simulate":
         from .simulate_cmd import SimulateArgs as cls  # type: ignore[assignment]
     elif cmd == "reproduce":
@@ -427,7 +427,7 @@ def run_job(
             argv = job.argv(folder)
             with open(log, "w") as lf:
                 proc = subprocess.Popen(
-                    [sys.executable, "-m", "mas_rukf_env.train.sweep", "--child", str(os.getpid()), *argv],
+                    [sys.executable, "-m", "mas_rukf_env.train.job", str(os.getpid()), *argv],
                     stdout=lf,
                     stderr=subprocess.STDOUT,
                     start_new_session=True,  # its own process group: the sweep can stop all of it
@@ -454,27 +454,6 @@ def run_job(
         return _record(job, "failed", attempts)
     finally:
         lock.release()
-
-
-def _child_main(argv: list[str]) -> int:
-    """A job process: runs ``mas-rukf ARGV``; when its sweep (``argv[0]``, a pid) is gone it
-    stops its own process group (SIGTERM: ``train`` writes a checkpoint; SIGKILL a minute later)."""
-    parent = int(argv[0])
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        print(f"the sweep (pid {parent}) is gone: stopping this job", file=sys.stderr, flush=True)
-        os.killpg(os.getpgrp(), signal.SIGTERM)
-        time.sleep(60)
-        os.killpg(os.getpgrp(), signal.SIGKILL)
-
-    if os.getppid() != parent:
-        return 1
-    threading.Thread(target=watch, daemon=True).start()
-    from .cli import main
-
-    return main(argv[1:])
 
 
 def _job_state(job: Job, folder: str) -> str:
@@ -615,7 +594,9 @@ def run_sweep(args: SweepArgs) -> dict[str, Any]:
     return summary
 
 
-if __name__ == "__main__":  # a job process: python -m mas_rukf_env.train.sweep --child SWEEP_PID COMMAND ...
+if __name__ == "__main__":  # the job entry point of earlier versions (a sweep started before an upgrade)
     if len(sys.argv) < 3 or sys.argv[1] != "--child":
-        sys.exit("usage: python -m mas_rukf_env.train.sweep --child SWEEP_PID COMMAND [ARGS ...]")
-    sys.exit(_child_main(sys.argv[2:]))
+        sys.exit("usage: python -m mas_rukf_env.train.job SWEEP_PID COMMAND [ARGS ...]")
+    from mas_rukf_env.train.job import child_main
+
+    sys.exit(child_main(sys.argv[2:]))

@@ -73,12 +73,11 @@ in ``docs/evaluation.md``.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import signal
 import sys
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from mas_rukf_env.atomic import (
@@ -93,7 +92,6 @@ from mas_rukf_env.atomic import (
 
 from .checkpoints import find_checkpoint, latest_checkpoint, load_vecnormalize
 from .checkpoints import state_classes as state_classes
-from .hyperparams import check_hyperparams
 from .run_folder import _has_tensorboard as _has_tensorboard
 from .run_folder import _new_run_dir, _Run, _StopFlag, config_digest
 from .sb3_loop import _EnvChain, _make_model, _train_sb3, load_sb3_model, make_base_env
@@ -102,11 +100,8 @@ from .train_base import (
     ALGOS,
     CHECKPOINT_FORMAT,
     EVAL_SEED_OFFSET,
-    MAX_SEED,
-    SHARINGS,
     TRAIN_SEED_BASE,
     _read_json,
-    _safe_name,
     as_json,
     check_field_types,
     effective_overrides,
@@ -114,6 +109,10 @@ from .train_base import (
     run_label,
 )
 from .train_base import ENV_ID as ENV_ID
+from .train_base import RECURRENT_BATCH_SIZE as RECURRENT_BATCH_SIZE
+from .train_base import SESSION_FIELDS as SESSION_FIELDS
+from .train_base import TrainArgs as TrainArgs
+from .train_base import check_args as check_args
 from .train_base import train_seed as train_seed
 
 __all__ = [
@@ -133,213 +132,6 @@ __all__ = [
     "parse_overrides",
     "run_train",
 ]
-
-
-@dataclass(frozen=True)
-class TrainArgs:
-    algo: str = field(
-        default="ppo",
-        metadata={
-            "help": "ppo | a2c | dqn | sac | recurrent-ppo (sb3-contrib RecurrentPPO, LSTM) | tabular-q"
-        },
-    )
-    scenario: str = field(default="default/uncertain-dynamics", metadata={"help": "scenario preset"})
-    action_mode: str | None = field(
-        default=None,
-        metadata={
-            "help": "move | cell | continuous | joint-cell (centralised only); "
-            "None: move (continuous for sac, joint-cell for centralised dqn)"
-        },
-    )
-    sharing: str = field(
-        default="shared",
-        metadata={
-            "help": "shared: one policy over every (scenario, agent) pair (make_sb3_env); centralised: "
-            "one policy sets every agent's covariances (Gymnasium env in a DummyVecEnv); tabular-q: "
-            "shared (one table for all agents) or per-agent"
-        },
-    )
-    reward_mode: str = field(
-        default="energy", metadata={"help": "energy (default) | nll | innovation | nis | error (privileged)"}
-    )
-    wiring: str = field(
-        default="safe",
-        metadata={
-            "help": "safe: the safe RUKF wiring (tuning mode safe, log-ratio reward, random-move probe; "
-            "what default/* presets use) for every learner; scenario: the preset's own wiring"
-        },
-    )
-    total_timesteps: int = field(
-        default=300_000,
-        metadata={
-            "help": "training budget in SB3 timesteps: agent-decisions with shared/per-agent, "
-            "whole-system decisions with centralised"
-        },
-    )
-    seed: int = field(
-        default=0, metadata={"help": "seed of the model, the learner and the training episodes (0..2**32-1)"}
-    )
-    num_envs: int = field(
-        default=4, metadata={"help": "scenario copies stepped together (shared: num_envs * A sub-envs)"}
-    )
-    overrides: tuple[str, ...] = field(
-        default=(),
-        metadata={
-            "help": "scenario overrides key=value (get_scenario keys, JSON values): plant__horizon=2.0"
-        },
-    )
-    obs_history: int | None = field(
-        default=None,
-        metadata={
-            "help": "decision periods per observation: the last K periods' 14 features, oldest first "
-            "(SB3 algorithms; None: 4 on scenarios with noise events, where it made energy-PPO "
-            "reliable, 1 otherwise and for tabular-q)"
-        },
-    )
-    normalize: bool = field(default=True, metadata={"help": "VecNormalize the observations"})
-    norm_reward: bool = field(default=False, metadata={"help": "VecNormalize the rewards too"})
-    learning_rate: float | None = field(default=None, metadata={"help": "None: the algorithm's default"})
-    gamma: float = field(default=0.9, metadata={"help": "discount factor (the tabular learner's is 0.9)"})
-    n_steps: int | None = field(
-        default=None, metadata={"help": "ppo/a2c rollout steps per sub-env (None: 256 ppo, 8 a2c)"}
-    )
-    batch_size: int | None = field(
-        default=None, metadata={"help": "minibatch size (None: 512 ppo, 256 dqn/sac)"}
-    )
-    n_epochs: int | None = field(default=None, metadata={"help": "ppo epochs per update (None: 10)"})
-    ent_coef: float | None = field(default=None, metadata={"help": "ppo/a2c entropy bonus (None: 0.0)"})
-    net_arch: tuple[int, ...] = field(default=(64, 64), metadata={"help": "hidden layer sizes"})
-    buffer_size: int = field(default=100_000, metadata={"help": "dqn/sac replay buffer size"})
-    learning_starts: int | None = field(
-        default=None, metadata={"help": "dqn/sac random steps before learning (None: 2000)"}
-    )
-    hyperparams: str = field(
-        default="",
-        metadata={"help": "extra SB3 constructor keyword arguments as a JSON object (checked by name)"},
-    )
-    eval_freq: int = field(
-        default=100_000, metadata={"help": "held-out evaluation every this many timesteps"}
-    )
-    eval_episodes: int = field(default=3, metadata={"help": "test-split episodes per evaluation (0: none)"})
-    checkpoint_freq: int = field(default=100_000, metadata={"help": "checkpoint every this many timesteps"})
-    keep_checkpoints: int = field(
-        default=2, metadata={"help": "complete checkpoints kept on disk (>= 1; 2 leaves one to fall back to)"}
-    )
-    runs_dir: str = field(default="runs", metadata={"help": "parent folder of the run folders"})
-    run_name: str | None = field(
-        default=None,
-        metadata={
-            "help": "run folder name (None: scenario__algo__seed__time); an existing folder that "
-            "holds a run is refused (continue it with --resume)"
-        },
-    )
-    resume: str | None = field(
-        default=None,
-        metadata={
-            "help": "continue this run folder from its last verified checkpoint; its config.json fixes "
-            "every option except --progress-bar, --torch-threads, --verbose, --max-env-memory-gb, "
-            "--restart (others given are reported as ignored)"
-        },
-    )
-    restart: bool = field(
-        default=False,
-        metadata={"help": "with --resume: start the run over in its folder, deleting its checkpoints"},
-    )
-    max_env_memory_gb: float | None = field(
-        default=None,
-        metadata={
-            "help": "refuse settings whose environments and buffers need more memory than this (GiB; "
-            "None: $MAS_RUKF_MAX_ENV_MEMORY_GB, else min(4, half the RAM))"
-        },
-    )
-    tensorboard: bool = field(default=True, metadata={"help": "write TensorBoard logs"})
-    progress_bar: bool = field(default=True, metadata={"help": "show a tqdm progress bar"})
-    torch_threads: int = field(
-        default=1, metadata={"help": "torch.set_num_threads (1 is fastest on 2 cores)"}
-    )
-    device: str = field(default="cpu", metadata={"help": "torch device"})
-    verbose: int = field(default=0, metadata={"help": "SB3 verbosity (0, 1, 2)"})
-
-
-# recurrent-ppo's default minibatch: larger than any rollout, i.e. the whole rollout
-RECURRENT_BATCH_SIZE = 1 << 20
-
-# options a resumed run takes from the command line; every other one comes from config.json
-SESSION_FIELDS = ("resume", "restart", "progress_bar", "torch_threads", "verbose", "max_env_memory_gb")
-
-
-def check_args(args: TrainArgs, where: str = "") -> None:
-    """Every argument's type and range, before anything is built or written (``where`` prefixes
-    the message, e.g. the config.json it came from). Raises ``ValueError`` naming the argument."""
-    check_field_types(args, where)
-    if args.algo not in ALGOS:
-        raise ValueError(f"{where}algo={args.algo!r}: must be one of {list(ALGOS)}")
-    if args.sharing not in SHARINGS:
-        raise ValueError(f"{where}sharing={args.sharing!r}: must be one of {list(SHARINGS)}")
-    from mas_rukf_env.envs.base import REWARD_MODES
-
-    if args.reward_mode not in REWARD_MODES:
-        raise ValueError(f"{where}reward_mode={args.reward_mode!r}: must be one of {list(REWARD_MODES)}")
-    if args.wiring not in ("safe", "scenario"):
-        raise ValueError(f"{where}wiring={args.wiring!r}: must be 'safe' or 'scenario'")
-    if args.obs_history is not None and args.obs_history < 1:
-        raise ValueError(f"{where}obs_history={args.obs_history!r}: must be >= 1 (or None for the default)")
-    for name in (
-        "total_timesteps",
-        "num_envs",
-        "eval_freq",
-        "checkpoint_freq",
-        "keep_checkpoints",
-        "buffer_size",
-    ):
-        if getattr(args, name) < 1:
-            raise ValueError(f"{where}{name}={getattr(args, name)!r}: must be >= 1")
-    for name in ("n_steps", "batch_size", "n_epochs"):
-        v = getattr(args, name)
-        if v is not None and v < 1:
-            raise ValueError(f"{where}{name}={v!r}: must be >= 1 (or None for the default)")
-    if args.learning_starts is not None and args.learning_starts < 0:
-        raise ValueError(f"{where}learning_starts={args.learning_starts!r}: must be >= 0 (or None)")
-    if args.eval_episodes < 0:
-        raise ValueError(f"{where}eval_episodes={args.eval_episodes!r}: must be >= 0")
-    if not 0 <= args.seed <= MAX_SEED:
-        raise ValueError(f"{where}seed={args.seed!r}: must lie in [0, 2**32 - 1]")
-    if not 0.0 <= args.gamma <= 1.0:
-        raise ValueError(f"{where}gamma={args.gamma!r}: must lie in [0, 1]")
-    if args.learning_rate is not None and not args.learning_rate > 0:
-        raise ValueError(f"{where}learning_rate={args.learning_rate!r}: must be > 0 (or None)")
-    if args.ent_coef is not None and args.ent_coef < 0:
-        raise ValueError(f"{where}ent_coef={args.ent_coef!r}: must be >= 0 (or None)")
-    if any(n < 1 for n in args.net_arch):
-        raise ValueError(f"{where}net_arch={list(args.net_arch)!r}: every layer needs >= 1 unit")
-    if not 1 <= args.torch_threads <= 4096:
-        raise ValueError(f"{where}torch_threads={args.torch_threads!r}: must lie in [1, 4096]")
-    if args.verbose not in (0, 1, 2):
-        raise ValueError(f"{where}verbose={args.verbose!r}: must be 0, 1 or 2")
-    if args.max_env_memory_gb is not None and not args.max_env_memory_gb > 0:
-        raise ValueError(f"{where}max_env_memory_gb={args.max_env_memory_gb!r}: must be > 0 (or None)")
-    if not args.runs_dir:
-        raise ValueError(f"{where}runs_dir={args.runs_dir!r}: must not be empty")
-    if args.run_name is not None:
-        _safe_name(args.run_name, f"{where}run_name")
-    try:
-        import torch
-
-        torch.device(args.device)
-    except (RuntimeError, ValueError) as e:
-        raise ValueError(f"{where}device={args.device!r}: not a torch device ({e})") from None
-    parse_overrides(args.overrides)
-    if args.hyperparams:
-        try:
-            hp = json.loads(args.hyperparams)
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{where}hyperparams={args.hyperparams!r}: not JSON ({e})") from None
-        if not isinstance(hp, dict):
-            raise ValueError(f"{where}hyperparams={args.hyperparams!r}: must be a JSON object")
-        if args.algo == "tabular-q" and hp:
-            raise ValueError(f"{where}hyperparams: tabular-q takes no SB3 hyperparameters")
-        if args.algo != "tabular-q":
-            check_hyperparams(args.algo, hp, where)
 
 
 EVENT_OBS_HISTORY = 4  # the decision periods an SB3 learner sees on a scenario with noise events
