@@ -18,10 +18,12 @@ what it does for a built-in mode: NaN becomes ``+REWARD_CLIP``, the rewards are 
 ``+-REWARD_CLIP`` and every agent of a scenario that diverged in the period gets the divergence
 penalty. Observation feature 9 stays the compiled ``energy`` reward.
 
-A Python mode costs one Python call per environment step on top of the compiled pass (which
-still runs, for the probe advantage and feature 9): a few microseconds for a numpy one-liner, so
-a few per cent of a batch-of-one step, less on a vector env; it is not compiled into
-``simulate()``'s episode loop (``simulate`` has no reward modes).
+A Python mode costs one Python call per environment step besides the compiled pass (which
+still runs, for the probe advantage and feature 9): measured on a busy 2-vCPU machine, 20-40 us
+per step for a numpy one-liner (:func:`python_rewards`, its clipping included; the compiled
+pass of a built-in mode: 8 us), a few per cent of a batch-of-one env step (about 1 ms), less per
+scenario on a vector env. ``simulate()`` has no reward modes, so its compiled episode is
+unaffected.
 
 Two ways in, looked up after the built-in modes:
 
