@@ -203,7 +203,11 @@ class TrainArgs:
         },
     )
     reward_mode: str = field(
-        default="energy", metadata={"help": "energy (default) | nll | innovation | nis | error (privileged)"}
+        default="energy",
+        metadata={
+            "help": "energy (default) | nll | innovation | nis | error (privileged), or a registered "
+            "reward mode (mas_rukf_env.register_reward_mode, entry points mas_rukf_env.reward_modes)"
+        },
     )
     wiring: str = field(
         default="safe",
@@ -319,10 +323,9 @@ def check_args(args: TrainArgs, where: str = "") -> None:
         raise ValueError(f"{where}algo={args.algo!r}: must be one of {list(ALGOS)}")
     if args.sharing not in SHARINGS:
         raise ValueError(f"{where}sharing={args.sharing!r}: must be one of {list(SHARINGS)}")
-    from mas_rukf_env.envs.base import REWARD_MODES
+    from mas_rukf_env.reward_modes import reward_mode
 
-    if args.reward_mode not in REWARD_MODES:
-        raise ValueError(f"{where}reward_mode={args.reward_mode!r}: must be one of {list(REWARD_MODES)}")
+    reward_mode(args.reward_mode, f"{where}reward_mode")  # built-in, registered or a plugin's
     if args.wiring not in ("safe", "scenario"):
         raise ValueError(f"{where}wiring={args.wiring!r}: must be 'safe' or 'scenario'")
     if args.obs_history is not None and args.obs_history < 1:
