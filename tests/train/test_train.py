@@ -306,9 +306,9 @@ def test_obs_history_default_follows_overrides_that_switch_events_off():
 def test_a_registered_reward_mode_is_a_valid_training_reward():
     """check_args takes the reward modes of the registry (built-in, registered, entry points)."""
     import numpy as np
+    from mas_rukf_env.train.train import TrainArgs, check_args
 
     from mas_rukf_env.reward_modes import _REGISTERED, register_reward_mode
-    from mas_rukf_env.train.train import TrainArgs, check_args
 
     with pytest.raises(ValueError, match=r"reward_mode='mine': must be one of \[.*'energy'"):
         check_args(TrainArgs(reward_mode="mine"))
