@@ -241,10 +241,10 @@ def test_missing_extra_is_a_clear_error(cmd, extra, monkeypatch, capsys):
 def test_training_without_tensorboard_logs_the_rest(monkeypatch, capsys):
     import sys
 
-    from mas_rukf_env.train.train import _has_tensorboard
+    from mas_rukf_env.train.run_folder import has_tensorboard
 
     monkeypatch.setitem(sys.modules, "tensorboard", None)  # [rl] without [tensorboard]
-    assert _has_tensorboard() is False
+    assert has_tensorboard() is False
     assert "pip install 'mas-rukf-env[tensorboard]'" in capsys.readouterr().out
 
 

@@ -136,10 +136,10 @@ SCRIPT = textwrap.dedent(
     from mas_rukf_env.train.cli import main
     assert main(["simulate", "--estimator", "r-step", "--seed", "1"]) in (0, None)
 
-    from mas_rukf_env.train.benchmark import _episode, resolve_tuners
+    from mas_rukf_env.train.benchmark import benchmark_episode, resolve_tuners
     (e,) = resolve_tuners(["r-step"])
     assert (e.label, e.family, e.kind) == ("r-step", "user", "policy"), e
-    row = _episode(e, cfg, 20000, None)
+    row = benchmark_episode(e, cfg, 20000, None)
     assert 0 < row["rmse_pen"] <= 10.0, row
 
     env = mre.parallel_env(reward_mode="nis-log", plant__horizon=1.0)

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from .evaluate import _pmap
+from .evaluate import pmap_with_threads
 from .selection import cell_scores
 
 __all__ = ["AlignmentArgs", "run_alignment", "spearman"]
@@ -119,7 +119,7 @@ def held_periods(
         yield t, core.last_output, adv, core
 
 
-def _episode(job: dict[str, Any]) -> dict[str, Any]:
+def alignment_episode(job: dict[str, Any]) -> dict[str, Any]:
     """One episode of one held cell: mean reward per decision of every mode, true RMSE."""
     from mas_rukf_env.envs.base import REWARD_MODES, period_reward
 
@@ -255,7 +255,7 @@ def run_alignment(args: AlignmentArgs) -> dict[str, Any]:
                                 "penalty": args.penalty_rmse,
                             }
                         )
-    rows = _pmap(_episode, jobs, args.workers, 1, "held cells", args.progress_bar)
+    rows = pmap_with_threads(alignment_episode, jobs, args.workers, 1, "held cells", args.progress_bar)
     summary = []
     for sc in args.scenarios:
         for st in args.settings:

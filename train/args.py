@@ -71,12 +71,12 @@ def _show(value: Any) -> str:
     return str(value)
 
 
-def _base_type(tp: Any) -> tuple[Any, bool]:
+def base_type(tp: Any) -> tuple[Any, bool]:
     """(element type, is_sequence) of an annotation such as ``int | None`` or ``tuple[str, ...]``."""
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return _base_type(args[0])
+        return base_type(args[0])
     if origin in (tuple, list):
         return typing.get_args(tp)[0], True
     return tp, False
@@ -107,7 +107,7 @@ def add_dataclass_args(parser: argparse.ArgumentParser, cls: type) -> None:
     already says what the default is, nor for ``None`` or an empty value)."""
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
-        tp, seq = _base_type(hints[f.name])
+        tp, seq = base_type(hints[f.name])
         if "min" in f.metadata:
             tp = at_least(int(f.metadata["min"]))
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc,operator]

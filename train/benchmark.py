@@ -328,7 +328,7 @@ def _cell_rows(cfg: Any, seed: int) -> list[dict[str, Any]]:
 _RUNS: dict[str, Any] = {}
 
 
-def _episode(entry: Entry, cfg: Any, seed: int, best: tuple[int, int] | None) -> dict[str, float]:
+def benchmark_episode(entry: Entry, cfg: Any, seed: int, best: tuple[int, int] | None) -> dict[str, float]:
     import mas_rukf_env as mre
     from mas_rukf_env.policy_runner import run_policy
 
@@ -454,7 +454,7 @@ def _job(job: dict[str, Any]) -> list[dict[str, Any]]:
                 "tuner": entry.label,
                 "family": entry.family,
                 "train_seed": entry.train_seed,
-                **(batched[k] if batched is not None else _episode(entry, cfg, s, best)),  # type: ignore[arg-type]
+                **(batched[k] if batched is not None else benchmark_episode(entry, cfg, s, best)),  # type: ignore[arg-type]
             }
         )
     return rows
@@ -664,7 +664,7 @@ def scores(
     return {"tasks": per_task, "tuners": board}
 
 
-def _ceiling_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def ceiling_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The ``ceiling`` tuner's rows: per episode the better of hindsight-best and event-oracle."""
     idx = {(r["tuner"], r["task"], r["condition"], r["seed"]): r for r in rows}
     out = []
@@ -963,7 +963,7 @@ def run_benchmark(args: BenchmarkArgs) -> dict[str, Any]:
     else:
         shown = shown + [r for r in new]
     allrows = [r for r in shown if r["tuner"] != CEILING]
-    allrows += _ceiling_rows(allrows)
+    allrows += ceiling_rows(allrows)
     board = by_condition(allrows, args.tasks, args.n_boot)
     os.makedirs(args.out, exist_ok=True)
     md = markdown(board, args.tasks, tuple(sorted(new_labels)))

@@ -23,22 +23,22 @@ import numpy as np
 
 from mas_rukf_env.atomic import load_state, save_state, sha256_file
 
-from .train_base import CHECKPOINT_FORMAT, _number, _read_json
+from .train_base import CHECKPOINT_FORMAT, is_number, read_json
 
 if TYPE_CHECKING:
-    from .run_folder import _Run
-    from .sb3_loop import _EnvChain
+    from .run_folder import Run
+    from .sb3_loop import EnvChain
     from .train_base import TrainArgs
 
 
 # ---------------------------------------------------------------------------------------------
 # checkpoints: manifests with checksums, verification, fallback
 
-_CKPT_FILE = re.compile(r"^[a-z_]+_(\d+)\.(zip|pkl|npz)$")
-_MANIFEST = re.compile(r"^manifest_(\d+)\.json$")
+CKPT_FILE_RE = re.compile(r"^[a-z_]+_(\d+)\.(zip|pkl|npz)$")
+MANIFEST_FILE_RE = re.compile(r"^manifest_(\d+)\.json$")
 
 
-def _manifest(
+def make_manifest(
     timesteps: int, folder: str, files: dict[str, str], config_sha256: str | None = None
 ) -> dict[str, Any]:
     """The manifest of ``files`` (names in ``folder``): sha256 and size of each, and the sha256
@@ -69,7 +69,7 @@ def _verify(folder: str, m: Any, src: str) -> str | None:
     if not isinstance(t, int) or isinstance(t, bool) or t < 0 or not isinstance(files, dict) or not files:
         return f"{src}: bad 'timesteps' or 'files'"
     for fname in files.values():
-        if not isinstance(fname, str) or not _CKPT_FILE.match(fname) or fname.endswith(".pkl"):
+        if not isinstance(fname, str) or not CKPT_FILE_RE.match(fname) or fname.endswith(".pkl"):
             return f"{src}: bad file name {fname!r}"
         p = os.path.join(folder, fname)
         if not os.path.isfile(p):
@@ -92,12 +92,12 @@ def find_checkpoint(run_dir: str) -> tuple[dict[str, Any] | None, list[str]]:
     notes: list[str] = []
     legacy: list[str] = []
     latest = os.path.join(d, "latest.json")
-    for f in ["latest.json", *sorted(f for f in names if _MANIFEST.match(f))]:
+    for f in ["latest.json", *sorted(f for f in names if MANIFEST_FILE_RE.match(f))]:
         p = os.path.join(d, f)
         if not os.path.exists(p):
             continue
         try:
-            m = _read_json(p)
+            m = read_json(p)
         except (OSError, ValueError) as e:
             notes.append(f"{p} is damaged ({type(e).__name__}: {e})")
             continue
@@ -109,7 +109,7 @@ def find_checkpoint(run_dir: str) -> tuple[dict[str, Any] | None, list[str]]:
             cands[t] = (m, p)
         elif not isinstance(t, int):
             notes.append(f"{p}: no valid 'timesteps'")
-    data_files = [f for f in names if _CKPT_FILE.match(f)]
+    data_files = [f for f in names if CKPT_FILE_RE.match(f)]
     if not cands:
         if legacy or any(f.endswith(".pkl") for f in data_files):
             raise ValueError(
@@ -117,7 +117,7 @@ def find_checkpoint(run_dir: str) -> tuple[dict[str, Any] | None, list[str]]:
                 "state, no checksums). It is not loaded, because unpickling a file can run code; "
                 "start the run over with --restart (deletes its checkpoints)"
             )
-        steps = {int(m.group(1)) for f in data_files if (m := _CKPT_FILE.match(f))}
+        steps = {int(m.group(1)) for f in data_files if (m := CKPT_FILE_RE.match(f))}
         no_state = not any(f.startswith("state_") for f in data_files)
         if not notes and len(steps) == 1 and no_state and not os.path.exists(latest):
             # state_<t> is written last, the manifest after it: files of one timestep without a
@@ -163,7 +163,9 @@ def _checkpoint_files(run_dir: str) -> list[str]:
     d = os.path.join(run_dir, "checkpoints")
     if not os.path.isdir(d):
         return []
-    return [f for f in os.listdir(d) if _CKPT_FILE.match(f) or _MANIFEST.match(f) or f == "latest.json"]
+    return [
+        f for f in os.listdir(d) if CKPT_FILE_RE.match(f) or MANIFEST_FILE_RE.match(f) or f == "latest.json"
+    ]
 
 
 def state_classes() -> list[type]:
@@ -234,7 +236,7 @@ def load_vecnormalize(path: str) -> Any:
     if not isinstance(st, dict) or any(not isinstance(st.get(k), c) for k, c in need.items()):
         raise ValueError(f"{path}: not VecNormalize statistics (needs obs_rms and ret_rms)")
     for k in ("clip_obs", "clip_reward", "gamma", "epsilon"):
-        if not _number(st.get(k)):
+        if not is_number(st.get(k)):
             raise ValueError(f"{path}: VecNormalize {k}={st.get(k)!r} must be a finite number")
     for k in ("norm_obs", "norm_reward", "training"):
         if not isinstance(st.get(k), bool):
@@ -275,7 +277,7 @@ def _sb3_extra(model: Any) -> dict[str, Any]:
     return out
 
 
-def _restore_sb3_extra(model: Any, extra: dict[str, Any]) -> None:
+def restore_sb3_extra(model: Any, extra: dict[str, Any]) -> None:
     from collections import deque
 
     for k in _SB3_EXTRA:
@@ -350,7 +352,7 @@ def _rng_state(model: Any) -> dict[str, Any]:
     }
 
 
-def _restore_rng(model: Any, st: dict[str, Any]) -> None:
+def restore_rng(model: Any, st: dict[str, Any]) -> None:
     import torch
 
     np.random.set_state(st["numpy"])  # noqa: NPY002
@@ -359,7 +361,7 @@ def _restore_rng(model: Any, st: dict[str, Any]) -> None:
     model.action_space.np_random.bit_generator.state = st["action_space"]
 
 
-def save_sb3_checkpoint(run: _Run, model: Any, chain: _EnvChain) -> None:
+def save_sb3_checkpoint(run: Run, model: Any, chain: EnvChain) -> None:
     t = int(model.num_timesteps)
     state = {
         "timesteps": t,
@@ -380,7 +382,7 @@ def save_sb3_checkpoint(run: _Run, model: Any, chain: _EnvChain) -> None:
     run.save_checkpoint(t, writers)
 
 
-def _load_sb3_state(path: str, args: TrainArgs, cfg: Any) -> dict[str, Any]:
+def load_sb3_state(path: str, args: TrainArgs, cfg: Any) -> dict[str, Any]:
     """A checkpoint's state file, checked against the run (its env is the run's scenario)."""
     st = load_state(path, state_classes(), "sb3-checkpoint")
     keys = {"timesteps", "rng", "eval", "timer", "sb3", "env", "monitor", "norm_returns"}

@@ -33,7 +33,7 @@ def _plt() -> Any:
     return plt
 
 
-def _slug(s: str) -> str:
+def filename_slug(s: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in s).strip("_")
 
 

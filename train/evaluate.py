@@ -58,13 +58,13 @@ from mas_rukf_env.tuners import tuner_names
 from . import selection
 from .args import Choices
 from .eval_figures import (
-    _slug,
     fig_bars,
     fig_cells,
     fig_learning_curves,
     fig_profiles,
     fig_return_vs_rmse,
     fig_scan,
+    filename_slug,
 )
 from .eval_tables import PRIMARY, aggregate, comparisons, improvement, markdown_table
 from .figures import DEFAULT_DPI, FIG_FORMATS, check_figure_args, figure_path
@@ -209,7 +209,7 @@ def discover_runs(args: EvaluateArgs) -> list[str]:
     a sweep job that was retried in a second folder) are skipped and reported on stderr."""
     import sys
 
-    from .train import _args_from_config, run_status
+    from .train import args_from_config, run_status
 
     if args.runs:
         dirs = list(args.runs)
@@ -226,7 +226,7 @@ def discover_runs(args: EvaluateArgs) -> list[str]:
         if status != "complete":
             skipped.append(f"{d} ({status}: {why})")
             continue
-        targs = dataclasses.asdict(_args_from_config(d))
+        targs = dataclasses.asdict(args_from_config(d))
         key = json.dumps({k: v for k, v in targs.items() if k not in _SESSION_ARGS}, sort_keys=True)
         if key in seen:
             skipped.append(f"{d} (duplicate of {seen[key]}: the same training arguments)")
@@ -372,7 +372,7 @@ def hindsight_best(cfg: Any, seed: int, penalty: float) -> tuple[Any, tuple[int,
     return results[cell], cell
 
 
-def _episode_job(job: dict[str, Any]) -> dict[str, Any]:
+def episode_job(job: dict[str, Any]) -> dict[str, Any]:
     """One episode of one tuner: ``job`` names the scenario, condition, tuner and seed."""
     import mas_rukf_env as mre
     from mas_rukf_env.policy_runner import run_policy
@@ -426,7 +426,9 @@ def _episode_job(job: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-def _pmap(fn: Any, jobs: list[dict[str, Any]], workers: int, threads: int, desc: str, bar: bool) -> list[Any]:
+def pmap_with_threads(
+    fn: Any, jobs: list[dict[str, Any]], workers: int, threads: int, desc: str, bar: bool
+) -> list[Any]:
     """:func:`mas_rukf_env.train.parallel.pmap` with torch's thread count set in every worker."""
     return pmap(fn, jobs, workers, desc, unit="ep", bar=bar, initializer=_init_worker, initargs=(threads,))
 
@@ -680,7 +682,7 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
                 overrides=info["overrides"],
                 penalty=args.penalty_rmse,
             )
-        scan = _pmap(
+        scan = pmap_with_threads(
             _scan_job, scan_jobs, args.workers, args.torch_threads, "fixed-cell scan", args.progress_bar
         )
         for g, info in groups.items():
@@ -716,7 +718,9 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
                             **spec,
                         }
                     )
-    rows = _pmap(_episode_job, jobs, args.workers, args.torch_threads, "evaluation", args.progress_bar)
+    rows = pmap_with_threads(
+        episode_job, jobs, args.workers, args.torch_threads, "evaluation", args.progress_bar
+    )
 
     # 4. aggregates and paired comparisons on the penalised RMSE 0-50 s
     aggs = aggregate(rows, args.n_boot, tuple(args.conditions))
@@ -739,7 +743,7 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
         return is_deep_rl(t) or t.startswith("tabular")
 
     for g in groups:
-        slug = _slug(g)
+        slug = filename_slug(g)
         win, fmt, dpi = windows[g]["all"], args.fig_format, args.dpi
         p = figure_path(args.out, f"bars_{slug}", fmt)
         fig_bars(aggs, g, tuple(args.conditions), args.penalty_rmse, p, win, dpi)

@@ -7,8 +7,8 @@ from __future__ import annotations
 import inspect
 from typing import Any
 
-from .sb3_loop import _algo_cls
-from .train_base import _number
+from .sb3_loop import algo_cls
+from .train_base import is_number
 
 __all__ = ["check_hyperparams"]
 
@@ -56,7 +56,7 @@ def check_hyperparams(algo: str, hp: dict[str, Any], where: str) -> None:
     """Every key an argument of the algorithm's constructor, with a value of the right kind."""
     import difflib
 
-    cls = _algo_cls(algo)
+    cls = algo_cls(algo)
     params = set(inspect.signature(cls.__init__).parameters) - {"self", "args", "kwargs"}
     for k, v in hp.items():
         if k in _RESERVED_HP:
@@ -72,20 +72,20 @@ def check_hyperparams(algo: str, hp: dict[str, Any], where: str) -> None:
             if k == "gradient_steps" and v == 0:
                 bad = True
         elif kind == "unit":
-            bad = not (_number(v) and 0.0 <= v <= 1.0)
+            bad = not (is_number(v) and 0.0 <= v <= 1.0)
         elif kind == "pos":
-            bad = not (_number(v) and v > 0)
+            bad = not (is_number(v) and v > 0)
         elif kind == "nonneg":
-            bad = not (_number(v) and v >= 0)
+            bad = not (is_number(v) and v >= 0)
         elif kind == "pos-or-none":
-            bad = v is not None and not (_number(v) and v > 0)
+            bad = v is not None and not (is_number(v) and v > 0)
         elif kind == "bool":
             bad = not isinstance(v, bool)
         elif kind == "dict":
             bad = not isinstance(v, dict)
         elif k == "ent_coef":
             bad = not (
-                (_number(v) and v >= 0) or (algo == "sac" and isinstance(v, str) and v.startswith("auto"))
+                (is_number(v) and v >= 0) or (algo == "sac" and isinstance(v, str) and v.startswith("auto"))
             )
         elif k == "train_freq":
             ok_int = isinstance(v, int) and not isinstance(v, bool) and v >= 1

@@ -175,7 +175,7 @@ def summarise(res: Any, horizon: float) -> dict[str, float]:
     }
 
 
-def _job(job: dict) -> dict:
+def reproduce_episode(job: dict) -> dict:
     """One episode (runs in a worker)."""
     import mas_rukf_env as mre
 
@@ -542,7 +542,7 @@ def run_reproduce(args: ReproduceArgs) -> dict:
                         "q_table": tables.get(sc) if est == "tabular-q" else None,
                     }
                 )
-    rows = pmap(_job, jobs, args.workers, "evaluation")
+    rows = pmap(reproduce_episode, jobs, args.workers, "evaluation")
     aggs = aggregate(rows)
     timing = {}
     if "aukf" in args.estimators:

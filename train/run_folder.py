@@ -1,7 +1,7 @@
 """The run folder of ``mas-rukf train`` while a run writes it.
 
-Creating and locking ``runs/{scenario}__{algo}__{seed}__{YYYYmmdd-HHMMSS}`` (:func:`_new_run_dir`),
-:class:`_Run` (``config.json``, the evaluation history, checkpoints through the manifests of
+Creating and locking ``runs/{scenario}__{algo}__{seed}__{YYYYmmdd-HHMMSS}`` (:func:`new_run_dir`),
+:class:`Run` (``config.json``, the evaluation history, checkpoints through the manifests of
 :mod:`mas_rukf_env.train.checkpoints`, ``final.json`` and ``timing.json``), the monitor CSV writers, the
 progress bar and the Ctrl-C / SIGTERM stop flag shared by the SB3 and the tabular training loops.
 """
@@ -29,29 +29,29 @@ from mas_rukf_env.atomic import (
     sha256_file,
 )
 
-from .checkpoints import _CKPT_FILE, _MANIFEST, _manifest
+from .checkpoints import CKPT_FILE_RE, MANIFEST_FILE_RE, make_manifest
 from .train_base import (
     EVAL_SEED_OFFSET,
     PENALTY_RMSE,
-    _number,
-    _read_json,
-    _safe_name,
-    _write_json,
     effective_overrides,
+    is_number,
+    read_json,
     run_label,
+    safe_name,
+    write_json,
 )
 
 if TYPE_CHECKING:
     from .train_base import TrainArgs
 
 
-def _new_run_dir(args: TrainArgs) -> tuple[str, FolderLock]:
+def new_run_dir(args: TrainArgs) -> tuple[str, FolderLock]:
     """Create and lock the run folder. ``--run-name``: exactly that folder (an empty one, or one
     that holds only a sweep's logs, is used; one that holds a run is refused). Otherwise
     ``scenario__algo__seed__time`` with ``-2``, ``-3``, ... when taken."""
     os.makedirs(args.runs_dir, exist_ok=True)
     if args.run_name:
-        path = os.path.join(args.runs_dir, _safe_name(args.run_name, "run_name"))
+        path = os.path.join(args.runs_dir, safe_name(args.run_name, "run_name"))
         if os.path.islink(path):
             raise ValueError(
                 f"run_name={args.run_name!r}: {path} is a symbolic link (to {os.readlink(path)}); a run "
@@ -72,7 +72,7 @@ def _new_run_dir(args: TrainArgs) -> tuple[str, FolderLock]:
             )
         return path, lock
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    name = _safe_name(f"{args.scenario.replace('/', '_')}__{args.algo}__{args.seed}__{stamp}", "run name")
+    name = safe_name(f"{args.scenario.replace('/', '_')}__{args.algo}__{args.seed}__{stamp}", "run name")
     k = 1
     while True:
         path = os.path.join(args.runs_dir, name if k == 1 else f"{name}-{k}")
@@ -95,7 +95,7 @@ def config_digest(run_dir: str) -> str | None:
 # the run: folder, evaluation history, checkpoints, timing
 
 
-def _has_tensorboard() -> bool:
+def has_tensorboard() -> bool:
     """TensorBoard logs need the [tensorboard] extra; without it a run logs the rest and says so."""
     from mas_rukf_env._extras import missing
 
@@ -105,7 +105,7 @@ def _has_tensorboard() -> bool:
     return True
 
 
-class _Run:
+class Run:
     """Everything a training session writes into its (locked) run folder."""
 
     def __init__(self, run_dir: str, args: TrainArgs, cfg_train: Any, cfg_eval: Any) -> None:
@@ -116,7 +116,7 @@ class _Run:
         self.cfg_eval = cfg_eval
         self.ckpt_dir = os.path.join(run_dir, "checkpoints")
         self.monitor_path = os.path.join(run_dir, "monitor", "train.monitor.csv")
-        self.tb_dir = os.path.join(run_dir, "tb") if args.tensorboard and _has_tensorboard() else None
+        self.tb_dir = os.path.join(run_dir, "tb") if args.tensorboard and has_tensorboard() else None
         self.evals: dict[str, list] = {
             k: [] for k in ("timesteps", "results", "ep_lengths", "rmse", "survived")
         }
@@ -135,7 +135,7 @@ class _Run:
     def write_config(self) -> None:
         import mas_rukf_env
 
-        _write_json(
+        write_json(
             os.path.join(self.dir, "config.json"),
             {
                 "args": dataclasses.asdict(self.args),
@@ -214,9 +214,9 @@ class _Run:
         for name, (fname, saver) in writers.items():
             atomic_save(os.path.join(self.ckpt_dir, fname), saver)
             files[name] = fname
-        m = _manifest(timesteps, self.ckpt_dir, files, self.config_sha256)
-        _write_json(os.path.join(self.ckpt_dir, f"manifest_{int(timesteps)}.json"), m)
-        _write_json(os.path.join(self.ckpt_dir, "latest.json"), m)
+        m = make_manifest(timesteps, self.ckpt_dir, files, self.config_sha256)
+        write_json(os.path.join(self.ckpt_dir, f"manifest_{int(timesteps)}.json"), m)
+        write_json(os.path.join(self.ckpt_dir, "latest.json"), m)
         self.last_ckpt = timesteps
         self._prune()
         self.ckpt_s += time.perf_counter() - t0
@@ -226,16 +226,16 @@ class _Run:
         files of checkpoints that never completed. Only this process's temporary files go."""
         d = self.ckpt_dir
         names = os.listdir(d)
-        complete = sorted(int(m.group(1)) for f in names if (m := _MANIFEST.match(f)))
+        complete = sorted(int(m.group(1)) for f in names if (m := MANIFEST_FILE_RE.match(f)))
         keep = set(complete[-self.args.keep_checkpoints :])
         keep_files: set[str] = set()
         for t in keep:
             try:
-                keep_files |= set(_read_json(os.path.join(d, f"manifest_{t}.json"))["files"].values())
+                keep_files |= set(read_json(os.path.join(d, f"manifest_{t}.json"))["files"].values())
             except (OSError, ValueError, KeyError, TypeError, AttributeError):
                 pass
         for f in names:
-            m1, m2 = _MANIFEST.match(f), _CKPT_FILE.match(f)
+            m1, m2 = MANIFEST_FILE_RE.match(f), CKPT_FILE_RE.match(f)
             if m1 and int(m1.group(1)) not in keep:
                 os.unlink(os.path.join(d, f))
             elif m2 and f not in keep_files and int(m2.group(1)) <= max(keep, default=-1):
@@ -256,12 +256,12 @@ class _Run:
         sessions = []
         if os.path.exists(p):
             try:
-                sessions = _read_json(p).get("sessions", [])
+                sessions = read_json(p).get("sessions", [])
                 sessions = [
                     s
                     for s in sessions
                     if isinstance(s, dict)
-                    and all(_number(s.get(k)) for k in ("wall_s", "learn_s", "env_s", "eval_s", "ckpt_s"))
+                    and all(is_number(s.get(k)) for k in ("wall_s", "learn_s", "env_s", "eval_s", "ckpt_s"))
                 ]
             except (OSError, ValueError, AttributeError):
                 print(f"warning: {p} is damaged; its earlier sessions are dropped", file=sys.stderr)
@@ -278,14 +278,15 @@ class _Run:
             "env_share_of_training": tot["env_s"] / train_s if train_s > 0 else float("nan"),
             "timesteps": session["timesteps"],
         }
-        _write_json(p, summary)
+        write_json(p, summary)
         return summary
 
     def write_final(self, timesteps: int, files: dict[str, str]) -> None:
         """``final.json``: the final files with their sha256 (written after them: the run is
         complete once it exists)."""
-        _write_json(
-            os.path.join(self.dir, "final.json"), _manifest(timesteps, self.dir, files, self.config_sha256)
+        write_json(
+            os.path.join(self.dir, "final.json"),
+            make_manifest(timesteps, self.dir, files, self.config_sha256),
         )
 
 
@@ -310,7 +311,7 @@ def _truncate(path: str, size: int) -> None:
             f.truncate(size)
 
 
-def _results_writer(path: str, append_at: int | None, env_id: str) -> Any:
+def open_results_writer(path: str, append_at: int | None, env_id: str) -> Any:
     """SB3's monitor CSV writer: fresh (with header) or appending after ``append_at`` bytes
     (what a resumed run keeps of the file: the rows up to its checkpoint)."""
     from stable_baselines3.common.monitor import ResultsWriter
@@ -321,12 +322,12 @@ def _results_writer(path: str, append_at: int | None, env_id: str) -> Any:
     return ResultsWriter(path, override_existing=False)
 
 
-def _writer_offset(writer: Any) -> int:
+def writer_offset(writer: Any) -> int:
     writer.file_handler.flush()
     return int(os.fstat(writer.file_handler.fileno()).st_size)
 
 
-def _progress(total: int, initial: int, desc: str, enabled: bool) -> Any:
+def make_progress_bar(total: int, initial: int, desc: str, enabled: bool) -> Any:
     from tqdm import tqdm
 
     return tqdm(
@@ -346,11 +347,11 @@ def _progress(total: int, initial: int, desc: str, enabled: bool) -> Any:
 # 4. learning: Ctrl-C / SIGTERM, callbacks
 
 
-class _Stop(Exception):
+class StopRun(Exception):
     """Raised at a checkpoint boundary after a stop was asked for (Ctrl-C or SIGTERM)."""
 
 
-class _StopFlag:
+class StopFlag:
     """SIGINT/SIGTERM handlers: the first signal asks the run to stop at the next checkpoint
     boundary (a checkpoint is written there); a second Ctrl-C stops at once."""
 

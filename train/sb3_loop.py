@@ -1,9 +1,9 @@
 """The SB3 training loop of ``mas-rukf train`` (PPO, A2C, DQN, SAC, sb3-contrib's RecurrentPPO).
 
-The training env chain (base env, timer, ``VecMonitor``, optional ``VecNormalize``: :class:`_EnvChain`),
-the model and its hyperparameters (:func:`_make_model`), loading an SB3 model zip without unpickling
+The training env chain (base env, timer, ``VecMonitor``, optional ``VecNormalize``: :class:`EnvChain`),
+the model and its hyperparameters (:func:`make_model`), loading an SB3 model zip without unpickling
 (:func:`load_sb3_model`), the callbacks (progress bar, checkpoints, held-out evaluation, stop) and
-:func:`_train_sb3`, which creates or restores the model and learns for the remaining timesteps.
+:func:`train_sb3`, which creates or restores the model and learns for the remaining timesteps.
 """
 
 from __future__ import annotations
@@ -19,19 +19,19 @@ import numpy as np
 from mas_rukf_env.atomic import atomic_save
 
 from .checkpoints import (
-    _load_sb3_state,
-    _restore_rng,
-    _restore_sb3_extra,
     load_replay_buffer,
+    load_sb3_state,
     load_vecnormalize,
+    restore_rng,
+    restore_sb3_extra,
     save_sb3_checkpoint,
     save_vecnormalize,
 )
-from .run_folder import _progress, _results_writer, _Stop, _writer_offset
+from .run_folder import StopRun, make_progress_bar, open_results_writer, writer_offset
 from .train_base import ENV_ID, run_label, train_seed
 
 if TYPE_CHECKING:
-    from .run_folder import _Run, _StopFlag
+    from .run_folder import Run, StopFlag
     from .train_base import TrainArgs
 
 
@@ -102,12 +102,12 @@ def make_base_env(args: TrainArgs, cfg: Any) -> Any:
         action_mode=mode,
         reward_mode=args.reward_mode,
         max_memory_gb=1e9,
-        monitor=False,  # _EnvChain adds its own VecMonitor
+        monitor=False,  # EnvChain adds its own VecMonitor
         obs_history=args.obs_history,
     )
 
 
-class _EnvChain:
+class EnvChain:
     """base VecEnv -> EnvTimer -> VecMonitor -> (VecNormalize): built fresh or from a checkpoint.
     Writes nothing until :meth:`open_monitor`."""
 
@@ -137,7 +137,7 @@ class _EnvChain:
         self.top = self.norm if self.norm is not None else self.monitor
 
     def open_monitor(self, path: str, append_at: int | None, label: str) -> None:
-        self.monitor.results_writer = _results_writer(path, append_at, label)
+        self.monitor.results_writer = open_results_writer(path, append_at, label)
 
     def state(self) -> dict[str, Any]:
         mon = self.monitor
@@ -148,7 +148,7 @@ class _EnvChain:
                 "lengths": mon.episode_lengths.copy(),
                 "count": mon.episode_count,
                 "t_start": mon.t_start,
-                "offset": _writer_offset(mon.results_writer),
+                "offset": writer_offset(mon.results_writer),
             },
             "norm_returns": None if self.norm is None else np.array(self.norm.returns, copy=True),
         }
@@ -158,7 +158,7 @@ class _EnvChain:
 # 3. models
 
 
-def _algo_cls(algo: str) -> Any:
+def algo_cls(algo: str) -> Any:
     if algo == "recurrent-ppo":
         try:
             from sb3_contrib import RecurrentPPO
@@ -219,11 +219,11 @@ def _model_kwargs(args: TrainArgs, n: int) -> dict[str, Any]:
     return kw
 
 
-def _make_model(args: TrainArgs, env: Any, tb_dir: str | None) -> Any:
+def make_model(args: TrainArgs, env: Any, tb_dir: str | None) -> Any:
     """The SB3 model; an error of SB3 about the arguments becomes a ``ValueError`` naming them."""
     kw = _model_kwargs(args, env.num_envs)
     try:
-        return _algo_cls(args.algo)(policy=_policy_name(args.algo), env=env, tensorboard_log=tb_dir, **kw)
+        return algo_cls(args.algo)(policy=_policy_name(args.algo), env=env, tensorboard_log=tb_dir, **kw)
     except (AssertionError, TypeError, ValueError, RuntimeError) as e:
         msg = str(e) or type(e).__name__
         raise ValueError(
@@ -266,7 +266,7 @@ def load_sb3_model(path: str, args: TrainArgs, env: Any, device: str = "cpu") ->
     algorithm does not have, refuses the file."""
     import zipfile
 
-    cls = _algo_cls(args.algo)
+    cls = algo_cls(args.algo)
     try:
         with zipfile.ZipFile(path) as z:
             data = json.loads(z.read("data"))
@@ -299,7 +299,7 @@ def load_sb3_model(path: str, args: TrainArgs, env: Any, device: str = "cpu") ->
     return model
 
 
-def _callbacks(run: _Run, chain: _EnvChain, total: int, stop: _StopFlag) -> Any:
+def _callbacks(run: Run, chain: EnvChain, total: int, stop: StopFlag) -> Any:
     from mas_rukf_env.agents.sb3_policy import SB3PolicyTuner
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
@@ -309,7 +309,7 @@ def _callbacks(run: _Run, chain: _EnvChain, total: int, stop: _StopFlag) -> Any:
         """tqdm over timesteps (SB3's own bar needs ``rich``)."""
 
         def _on_training_start(self) -> None:
-            self.bar = _progress(total, self.model.num_timesteps, run_label(args), args.progress_bar)
+            self.bar = make_progress_bar(total, self.model.num_timesteps, run_label(args), args.progress_bar)
 
         def _on_step(self) -> bool:
             self.bar.update(self.model.num_timesteps - self.bar.n)
@@ -328,7 +328,7 @@ def _callbacks(run: _Run, chain: _EnvChain, total: int, stop: _StopFlag) -> Any:
             if run.ckpt_due(t) or (stop.asked and t > run.last_ckpt):
                 save_sb3_checkpoint(run, self.model, chain)
             if stop.asked:
-                raise _Stop
+                raise StopRun
 
         def _on_step(self) -> bool:
             return True
@@ -364,7 +364,7 @@ def _callbacks(run: _Run, chain: _EnvChain, total: int, stop: _StopFlag) -> Any:
     return CallbackList([ProgressBar(), Checkpoint(), HeldOutEval()])
 
 
-def _train_sb3(run: _Run, ckpt: dict[str, Any] | None, prepared: Any, stop: _StopFlag) -> dict[str, Any]:
+def train_sb3(run: Run, ckpt: dict[str, Any] | None, prepared: Any, stop: StopFlag) -> dict[str, Any]:
     args = run.args
     if ckpt is None:
         chain, model = prepared
@@ -374,13 +374,13 @@ def _train_sb3(run: _Run, ckpt: dict[str, Any] | None, prepared: Any, stop: _Sto
         chain.top.seed(train_seed(args.seed))
     else:
         files = ckpt["files"]
-        state = _load_sb3_state(os.path.join(run.ckpt_dir, files["state"]), args, run.cfg_train)
+        state = load_sb3_state(os.path.join(run.ckpt_dir, files["state"]), args, run.cfg_train)
         norm = None
         if "vecnormalize" in files:
             norm = load_vecnormalize(os.path.join(run.ckpt_dir, files["vecnormalize"]))
         # the model loads onto a fresh env of the same spaces; load() re-seeds the env and every
         # generator, so the checkpoint's env and generator states are put in afterwards
-        chain = _EnvChain(args, make_base_env(args, run.cfg_train), state, norm)
+        chain = EnvChain(args, make_base_env(args, run.cfg_train), state, norm)
         model = load_sb3_model(os.path.join(run.ckpt_dir, files["model"]), args, chain.top, args.device)
         if model.num_timesteps != state["timesteps"]:
             raise ValueError(
@@ -394,8 +394,8 @@ def _train_sb3(run: _Run, ckpt: dict[str, Any] | None, prepared: Any, stop: _Sto
         chain.timer.venv = chain.base
         chain.timer.env_s = state["timer"]["env_s"]
         chain.timer.calls = state["timer"]["calls"]
-        _restore_sb3_extra(model, state["sb3"])
-        _restore_rng(model, state["rng"])
+        restore_sb3_extra(model, state["sb3"])
+        restore_rng(model, state["rng"])
         chain.open_monitor(run.monitor_path, state["monitor"]["offset"], run_label(args))
         run.restore_eval_state(state["eval"])
         run.last_ckpt = state["timesteps"]
@@ -412,7 +412,7 @@ def _train_sb3(run: _Run, ckpt: dict[str, Any] | None, prepared: Any, stop: _Sto
                 tb_log_name=args.algo,
                 progress_bar=False,
             )
-        except _Stop:
+        except StopRun:
             stopped = True
     learn_s = time.perf_counter() - t0
     if not stopped:

@@ -161,7 +161,7 @@ def _command_fields(cmd: str) -> dict[str, tuple[type, bool]]:
     """Option name -> (element type, is a list) of a sweep command's argument dataclass."""
     import typing
 
-    from .args import _base_type
+    from .args import base_type
 
     if cmd == "train":
         from .train_base import TrainArgs as cls
@@ -172,7 +172,7 @@ def _command_fields(cmd: str) -> dict[str, tuple[type, bool]]:
     else:
         from .bench import BenchArgs as cls  # type: ignore[assignment]
     hints = typing.get_type_hints(cls)
-    return {f.name: _base_type(hints[f.name]) for f in dataclasses.fields(cls)}
+    return {f.name: base_type(hints[f.name]) for f in dataclasses.fields(cls)}
 
 
 def _scalar_ok(v: Any, tp: type) -> bool:

@@ -1,6 +1,6 @@
 """The tabular-Q training loop of ``mas-rukf train --algo tabular-q``.
 
-:func:`_train_tabular` runs :class:`mas_rukf_env.agents.tabular_q.TabularQTuner` over whole training
+:func:`train_tabular` runs :class:`mas_rukf_env.agents.tabular_q.TabularQTuner` over whole training
 episodes (its tables carry across episodes) through the same run-folder machinery as the SB3 loop
 (:mod:`mas_rukf_env.train.run_folder`): checkpoints, held-out evaluation, the monitor CSV and the stop flag.
 """
@@ -17,18 +17,18 @@ import numpy as np
 
 from mas_rukf_env.atomic import load_state, save_state
 
-from .run_folder import _progress, _results_writer, _writer_offset
+from .run_folder import make_progress_bar, open_results_writer, writer_offset
 from .train_base import run_label, train_seed
 
 if TYPE_CHECKING:
-    from .run_folder import _Run, _StopFlag
+    from .run_folder import Run, StopFlag
 
 
 # ---------------------------------------------------------------------------------------------
 # tabular Q over training episodes
 
 
-def _train_tabular(run: _Run, ckpt: dict[str, Any] | None, stop: _StopFlag) -> dict[str, Any]:
+def train_tabular(run: Run, ckpt: dict[str, Any] | None, stop: StopFlag) -> dict[str, Any]:
     from mas_rukf_env.agents.tabular_q import TabularQTuner, load_q_tables, save_q_tables
     from stable_baselines3.common.logger import configure
 
@@ -57,7 +57,7 @@ def _train_tabular(run: _Run, ckpt: dict[str, Any] | None, stop: _StopFlag) -> d
         episode, timesteps, env_s = state["episode"], state["timesteps"], state["env_s"]
         run.restore_eval_state(state["eval"])
         run.last_ckpt = timesteps
-    writer = _results_writer(
+    writer = open_results_writer(
         run.monitor_path, None if state is None else state["monitor_offset"], "tabular-q"
     )
     logger = configure(run.tb_dir, ["tensorboard"]) if run.tb_dir else None
@@ -76,7 +76,7 @@ def _train_tabular(run: _Run, ckpt: dict[str, Any] | None, stop: _StopFlag) -> d
             "env_s": env_s,
             "rng": copy.deepcopy(tuner.rng.bit_generator.state),
             "eval": run.eval_state(),
-            "monitor_offset": _writer_offset(writer),
+            "monitor_offset": writer_offset(writer),
         }
         run.save_checkpoint(
             timesteps,
@@ -86,7 +86,7 @@ def _train_tabular(run: _Run, ckpt: dict[str, Any] | None, stop: _StopFlag) -> d
             },
         )
 
-    bar = _progress(args.total_timesteps, timesteps, run_label(args), args.progress_bar)
+    bar = make_progress_bar(args.total_timesteps, timesteps, run_label(args), args.progress_bar)
     t_start = time.perf_counter()
     t_mon = time.time()
     stopped = False

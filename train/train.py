@@ -92,20 +92,19 @@ from mas_rukf_env.atomic import (
 
 from .checkpoints import find_checkpoint, latest_checkpoint, load_vecnormalize
 from .checkpoints import state_classes as state_classes
-from .run_folder import _has_tensorboard as _has_tensorboard
-from .run_folder import _new_run_dir, _Run, _StopFlag, config_digest
-from .sb3_loop import _EnvChain, _make_model, _train_sb3, load_sb3_model, make_base_env
-from .tabular_loop import _train_tabular
+from .run_folder import Run, StopFlag, config_digest, new_run_dir
+from .sb3_loop import EnvChain, load_sb3_model, make_base_env, make_model, train_sb3
+from .tabular_loop import train_tabular
 from .train_base import (
     ALGOS,
     CHECKPOINT_FORMAT,
     EVAL_SEED_OFFSET,
     TRAIN_SEED_BASE,
-    _read_json,
     as_json,
     check_field_types,
     effective_overrides,
     parse_overrides,
+    read_json,
     run_label,
 )
 from .train_base import ENV_ID as ENV_ID
@@ -158,7 +157,7 @@ def resolve_args(args: TrainArgs, where: str = "") -> TrainArgs:
     """Validate ``args`` and fill the per-algorithm defaults (a new, frozen ``TrainArgs``)."""
     check_args(args, where)
     if args.obs_history is None:
-        cfg_train, _ = _scenario_configs(args, where)
+        cfg_train, _ = scenario_configs(args, where)
         args = dataclasses.replace(args, obs_history=default_obs_history(args.algo, cfg_train))
     central = args.sharing == "centralised"
     mode = args.action_mode
@@ -222,7 +221,7 @@ def resolve_args(args: TrainArgs, where: str = "") -> TrainArgs:
     return dataclasses.replace(args, action_mode=mode, resume=None, restart=False, **fill)
 
 
-def _scenario_configs(args: TrainArgs, where: str = "") -> tuple[Any, Any]:
+def scenario_configs(args: TrainArgs, where: str = "") -> tuple[Any, Any]:
     """The training and held-out configs; ``ValueError`` naming the scenario or override."""
     from mas_rukf_env.envs.base import make_config
 
@@ -298,7 +297,7 @@ def _check_run_memory(args: TrainArgs, cfg: Any, where: str = "") -> None:
 # entry point
 
 
-def _args_from_config(run_dir: str) -> TrainArgs:
+def args_from_config(run_dir: str) -> TrainArgs:
     """The run's arguments from its ``config.json``, checked like command-line arguments (a
     ``ValueError`` names the file and the argument)."""
     p = os.path.join(run_dir, "config.json")
@@ -307,7 +306,7 @@ def _args_from_config(run_dir: str) -> TrainArgs:
     if not os.path.exists(p):
         raise ValueError(f"{run_dir}: not a run folder (no config.json)")
     try:
-        doc = _read_json(p)
+        doc = read_json(p)
     except (OSError, ValueError) as e:
         raise ValueError(f"{p}: not valid JSON ({type(e).__name__}: {e})") from None
     saved = doc.get("args") if isinstance(doc, dict) else None
@@ -340,7 +339,7 @@ def _check_scenario_config(p: str, doc: dict[str, Any], args: TrainArgs) -> None
     stored = doc.get("scenario_config")
     if not isinstance(stored, dict):
         raise ValueError(f"{p}: needs an object 'scenario_config' (the config the run trained on)")
-    cfg_train, _ = _scenario_configs(args, f"{p}: args.")
+    cfg_train, _ = scenario_configs(args, f"{p}: args.")
     built = as_json(dataclasses.asdict(cfg_train))
     if stored.get("name") != built["name"]:
         raise ValueError(
@@ -392,7 +391,7 @@ def _prepare_new(args: TrainArgs) -> tuple[TrainArgs, Any, Any, Any]:
     configs, the memory estimate, the env and the model (SB3 validates its hyperparameters)."""
     args = resolve_args(args)
     check_writable_folder(args.runs_dir, "--runs-dir")  # before the minutes of compiling
-    cfg_train, cfg_eval = _scenario_configs(args)
+    cfg_train, cfg_eval = scenario_configs(args)
     _check_run_memory(args, cfg_train)
     import torch
 
@@ -400,8 +399,8 @@ def _prepare_new(args: TrainArgs) -> tuple[TrainArgs, Any, Any, Any]:
     _warm_up(cfg_train)
     prepared = None
     if args.algo != "tabular-q":
-        chain = _EnvChain(args, make_base_env(args, cfg_train), None)
-        prepared = (chain, _make_model(args, chain.top, None))
+        chain = EnvChain(args, make_base_env(args, cfg_train), None)
+        prepared = (chain, make_model(args, chain.top, None))
     return args, cfg_train, cfg_eval, prepared
 
 
@@ -440,9 +439,9 @@ def run_train(args: TrainArgs) -> dict[str, Any]:
 
     if not isinstance(args, TrainArgs):
         raise ValueError(f"args: expected TrainArgs, got {type(args).__name__}")
-    stop = _StopFlag()
+    stop = StopFlag()
     lock: FolderLock | None = None
-    run: _Run | None = None
+    run: Run | None = None
     resume_dir = args.resume
     try:
         if args.resume:
@@ -454,7 +453,7 @@ def run_train(args: TrainArgs) -> dict[str, Any]:
                 raise ValueError(f"resume={run_dir!r}: not a run folder (no config.json)")
             refuse_links(run_dir, "run folder")
             lock = FolderLock(run_dir, ".lock", "run folder").acquire()
-            saved = _args_from_config(run_dir)
+            saved = args_from_config(run_dir)
             ignored = _ignored_options(args, saved)
             if ignored:
                 print(
@@ -470,7 +469,7 @@ def run_train(args: TrainArgs) -> dict[str, Any]:
                 max_env_memory_gb=args.max_env_memory_gb,
             )
             check_args(new, "")
-            cfg_train, cfg_eval = _scenario_configs(new, f"{run_dir}/config.json: ")
+            cfg_train, cfg_eval = scenario_configs(new, f"{run_dir}/config.json: ")
             _check_run_memory(new, cfg_train)
             removed = remove_temp_files(run_dir, own_only=False) + remove_temp_files(
                 os.path.join(run_dir, "checkpoints"), own_only=False
@@ -505,9 +504,9 @@ def run_train(args: TrainArgs) -> dict[str, Any]:
             _warm_up(cfg_train)
             prepared = None
             if ckpt is None and args.algo != "tabular-q":
-                chain = _EnvChain(args, make_base_env(args, cfg_train), None)
-                prepared = (chain, _make_model(args, chain.top, None))
-            run = _Run(run_dir, args, cfg_train, cfg_eval)
+                chain = EnvChain(args, make_base_env(args, cfg_train), None)
+                prepared = (chain, make_model(args, chain.top, None))
+            run = Run(run_dir, args, cfg_train, cfg_eval)
             run.open()
             if ckpt is None and os.path.exists(run.monitor_path):
                 os.unlink(run.monitor_path)  # a resumed run without a checkpoint starts over
@@ -516,16 +515,16 @@ def run_train(args: TrainArgs) -> dict[str, Any]:
                 raise ValueError("restart=True: only with --resume RUN_DIR")
             args, cfg_train, cfg_eval, prepared = _prepare_new(args)
             ckpt = None
-            run_dir, lock = _new_run_dir(args)
-            run = _Run(run_dir, args, cfg_train, cfg_eval)
+            run_dir, lock = new_run_dir(args)
+            run = Run(run_dir, args, cfg_train, cfg_eval)
             run.open()
             run.write_config()
         stop.install()
         try:
             if args.algo == "tabular-q":
-                out = _train_tabular(run, ckpt, stop)
+                out = train_tabular(run, ckpt, stop)
             else:
-                out = _train_sb3(run, ckpt, prepared, stop)
+                out = train_sb3(run, ckpt, prepared, stop)
         except KeyboardInterrupt:
             last = find_checkpoint(run.dir)[0] if os.path.isdir(run.ckpt_dir) else None
             print(
@@ -605,7 +604,7 @@ class TrainedRun:
         from mas_rukf_env.agents.sb3_policy import SB3PolicyTuner
 
         if self._model is None:
-            cfg, _ = _scenario_configs(self.args, f"{self.run_dir}: ")
+            cfg, _ = scenario_configs(self.args, f"{self.run_dir}: ")
             spaces = make_base_env(dataclasses.replace(self.args, num_envs=1), cfg)
             self._model = load_sb3_model(self.model_path, self.args, spaces, "cpu")
             self._model.env = None  # the model only predicts
@@ -623,14 +622,14 @@ def run_status(run_dir: str) -> tuple[str, str]:
     (``final.json`` and the checksums of the final files; older runs: the final model exists)."""
     fin = os.path.join(run_dir, "final.json")
     try:
-        args = _args_from_config(run_dir)
+        args = args_from_config(run_dir)
     except ValueError as e:
         return "damaged", str(e)
     tab = args.algo == "tabular-q"
     model = os.path.join(run_dir, "final_q_tables.npz" if tab else "final_model.zip")
     if os.path.exists(fin):
         try:
-            m = _read_json(fin)
+            m = read_json(fin)
         except (OSError, ValueError) as e:
             return "damaged", f"{fin} is damaged ({type(e).__name__}: {e})"
         files = m.get("files") if isinstance(m, dict) else None
@@ -665,7 +664,7 @@ def run_status(run_dir: str) -> tuple[str, str]:
 
 def load_run(run_dir: str) -> TrainedRun:
     """The final model of a run folder (or, for an unfinished run, its last verified checkpoint)."""
-    args = _args_from_config(run_dir)
+    args = args_from_config(run_dir)
     tab = args.algo == "tabular-q"
     final = os.path.join(run_dir, "final_q_tables.npz" if tab else "final_model.zip")
     norm = os.path.join(run_dir, "final_vecnormalize.npz")

@@ -70,11 +70,11 @@ def effective_overrides(args: TrainArgs) -> dict[str, Any]:
     return ov
 
 
-def _number(v: Any) -> bool:
+def is_number(v: Any) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def _safe_name(name: str, what: str) -> str:
+def safe_name(name: str, what: str) -> str:
     """A run-folder name: one path component, sanitised the way folder names are."""
     clean = re.sub(r"[^A-Za-z0-9_.+=-]", "_", name)
     if not clean or clean in (".", "..") or clean.startswith(".") or len(clean) > 200:
@@ -110,7 +110,7 @@ def train_seed(seed: int) -> int:
 # files
 
 
-def _write_json(path: str, obj: Any) -> None:
+def write_json(path: str, obj: Any) -> None:
     data = strict_json(obj, default=_json_default).encode()
 
     def write(f: BinaryIO) -> None:
@@ -128,12 +128,12 @@ def _json_default(o: Any) -> Any:
 
 
 def as_json(obj: Any) -> Any:
-    """``obj`` as :func:`_write_json` writes it and ``json.load`` reads it back (tuples as lists,
+    """``obj`` as :func:`write_json` writes it and ``json.load`` reads it back (tuples as lists,
     numpy values as Python ones, NaN as None): what a JSON file of the run holds for it."""
     return json.loads(strict_json(obj, default=_json_default))
 
 
-def _read_json(path: str) -> Any:
+def read_json(path: str) -> Any:
     with open(path, encoding="utf-8") as f:
         return json.load(f)
 
@@ -367,7 +367,7 @@ def check_args(args: TrainArgs, where: str = "") -> None:
     if not args.runs_dir:
         raise ValueError(f"{where}runs_dir={args.runs_dir!r}: must not be empty")
     if args.run_name is not None:
-        _safe_name(args.run_name, f"{where}run_name")
+        safe_name(args.run_name, f"{where}run_name")
     try:
         import torch
 

@@ -304,9 +304,9 @@ def test_a_crafted_sb3_zip_runs_no_code(ref: Path, tmp_path: Path) -> None:
     # the same on resume: the checkpoint's model zip
     args = load_run(str(ref)).args
     with pytest.raises(ValueError, match="gift"):
-        from mas_rukf_env.train.train import _scenario_configs, make_base_env
+        from mas_rukf_env.train.train import make_base_env, scenario_configs
 
-        load_sb3_model(str(run / "final_model.zip"), args, make_base_env(args, _scenario_configs(args)[0]))
+        load_sb3_model(str(run / "final_model.zip"), args, make_base_env(args, scenario_configs(args)[0]))
     assert not marker.exists()
 
 

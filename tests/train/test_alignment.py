@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from mas_rukf_env.train.alignment import AlignmentArgs, _episode, run_alignment, spearman
+from mas_rukf_env.train.alignment import AlignmentArgs, alignment_episode, run_alignment, spearman
 
 
 def test_spearman_known_values_and_ties() -> None:
@@ -30,7 +30,7 @@ def test_episode_rewards_are_the_envs(mode: str) -> None:
         "t_end": 2.0,
         "penalty": 10.0,
     }
-    row = _episode(job)
+    row = alignment_episode(job)
     cfg = mre.get_scenario("default/uncertain-dynamics", plant__horizon=2.0)
     env = mre.parallel_env(scenario=cfg, action_mode="cell", reward_mode=mode)
     env.reset(seed=3)

@@ -48,7 +48,7 @@ def _reference(E: int = 8) -> list[dict]:
     base = rng.uniform(0.1, 0.2, (1, E))
     rows = _rows(B.BEST, base) + _rows(B.HINDSIGHT, base - 0.02) + _rows(B.EVENT_ORACLE, base - 0.05)
     rows += _rows(B.RUKF, base + 0.01)
-    return rows + B._ceiling_rows(rows)
+    return rows + B.ceiling_rows(rows)
 
 
 def test_scores_are_0_at_the_best_constant_and_1_at_the_ceiling() -> None:
@@ -179,7 +179,7 @@ def test_the_shipped_reference_covers_the_suite() -> None:
         for t in B.REFERENCE_BASELINES:
             n = sum(1 for r in rows if r["tuner"] == t and r["task"] == task)
             assert n == meta["seeds"] * len(B.CONDITIONS), (t, task)
-    board = B.scores(rows + B._ceiling_rows(rows), n_boot=50)
+    board = B.scores(rows + B.ceiling_rows(rows), n_boot=50)
     assert set(board["tasks"]) == set(B.TASKS)
 
 
@@ -250,7 +250,7 @@ def test_the_docs_own_tuner_example_runs_and_holds_its_cell(tmp_path, monkeypatc
     (entry,) = B.resolve_tuners(["my_hold_cell:make_tuner"])
     assert entry.kind == "factory"
     cfg = make_config(TASK, True, "train", plant__horizon=3.0)
-    got = B._episode(entry, cfg, 20000, None)
+    got = B.benchmark_episode(entry, cfg, 20000, None)
     want = B.episode_row(mre.simulate(cfg, "fixed:1,1", seed=20000, record=True), cfg)
     assert got == pytest.approx(want, rel=1e-9, nan_ok=True)
 

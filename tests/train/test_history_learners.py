@@ -77,16 +77,16 @@ def test_recurrent_ppo_trains_checkpoints_resumes_and_loads(tmp_path: Path) -> N
 
 
 def test_resume_refuses_a_recurrent_checkpoint_without_lstm_states(tmp_path: Path) -> None:
-    from mas_rukf_env.train.checkpoints import _restore_sb3_extra
+    from mas_rukf_env.train.checkpoints import restore_sb3_extra
 
     run = _train(tmp_path, "--algo", "recurrent-ppo", "--total-timesteps", "192", "--n-steps", "32")
     r = load_run(str(run))
     r.make_tuner()
     with pytest.raises(ValueError, match="LSTM"):
-        _restore_sb3_extra(r._model, {})
+        restore_sb3_extra(r._model, {})
     bad = {"lstm": {"pi": [np.zeros((1, 2, 64))] * 2, "vf": [np.zeros((1, 2, 64))] * 2}}
     with pytest.raises(ValueError, match="shape"):
-        _restore_sb3_extra(r._model, bad)
+        restore_sb3_extra(r._model, bad)
 
 
 class _CountingModel:

@@ -86,14 +86,14 @@ def test_the_registry_tuners_equal_the_ones_built_by_hand():
 def test_evaluate_and_reproduce_run_the_heuristic_as_before():
     """The heuristic of ``mas-rukf evaluate`` and ``mas-rukf reproduce`` is the NIS-band tuner
     with its defaults in "move" mode, as it was when both built it by hand."""
-    from mas_rukf_env.train.evaluate import _episode_job, episode_metrics
-    from mas_rukf_env.train.reproduce import _job, estimator_setup, summarise
+    from mas_rukf_env.train.evaluate import episode_job, episode_metrics
+    from mas_rukf_env.train.reproduce import estimator_setup, reproduce_episode, summarise
 
     sc = "default/uncertain-dynamics"
     overrides = {"plant__horizon": 6.0}
     job = {"group": sc, "scenario": sc, "overrides": overrides, "condition": "test", "tuner": "heuristic",
            "family": "baseline", "seed": 3, "penalty": 10.0, "kind": "heuristic"}  # fmt: skip
-    row = _episode_job(job)
+    row = episode_job(job)
     from mas_rukf_env.train.evaluate import condition_config
 
     cfg = condition_config(sc, overrides, "test")
@@ -104,7 +104,7 @@ def test_evaluate_and_reproduce_run_the_heuristic_as_before():
     base = mre.get_scenario(sc)
     cfg_e, est = estimator_setup("heuristic", base, None)
     assert cfg_e is base and est == "heuristic"  # simulate runs the registry's tuner by name
-    rep = _job({"scenario": sc, "estimator": "heuristic", "seed": 4})
+    rep = reproduce_episode({"scenario": sc, "estimator": "heuristic", "seed": 4})
     ref2 = summarise(mre.simulate(base, NisBandTuner(), seed=4), base.plant.horizon)
     for k in ("rmse_0_50", "rmse_5_15", "aem_true_peak", "aem_50", "survived"):
         np.testing.assert_array_equal(rep[k], ref2[k], err_msg=k)
