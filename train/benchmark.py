@@ -813,10 +813,8 @@ def figure(board: dict[str, Any], path: str, highlight: tuple[str, ...] = ()) ->
 
     boards = _boards(board)
     names = sorted({n for b in boards.values() for n, r in b["tuners"].items() if "aggregate" in r})
-    key = {
-        n: max(b["tuners"].get(n, {}).get("aggregate", {}).get("iqm", (-1e9,))[0] for b in boards.values())
-        for n in names
-    }
+    first = next(iter(boards.values()))  # ordered by the first panel's IQM (the train condition)
+    key = {n: first["tuners"].get(n, {}).get("aggregate", {}).get("iqm", (-1e9,))[0] for n in names}
     names.sort(key=lambda n: key[n])
     lo_x = -3.0
     fig, axes = plt.subplots(
