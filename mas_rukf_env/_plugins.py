@@ -77,6 +77,18 @@ def load_entry_point(group: str, name: str) -> tuple[Any, str] | None:
     return obj, dist
 
 
+def load_callable(group: str, name: str, expected: str) -> tuple[Any, str] | None:
+    """:func:`load_entry_point`, and a :class:`PluginError` naming the distribution when the
+    object is not callable (``expected`` says what it must be)."""
+    found = load_entry_point(group, name)
+    if found is not None and not callable(found[0]):
+        raise PluginError(
+            f"entry point {name!r} of group {group!r}, declared by the distribution {found[1]}: "
+            f"{found[0]!r} is not callable (it must be {expected})"
+        )
+    return found
+
+
 def refresh() -> None:
     """Forget the entry points read so far (after installing a distribution in this process)."""
     _CACHE.clear()

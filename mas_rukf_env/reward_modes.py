@@ -122,15 +122,10 @@ def _find(name: Any) -> RewardMode | None:
     entry = BUILTIN.get(name) or _REGISTERED.get(name)
     if entry is not None or not _plugins._NAME.match(name):
         return entry
-    found = _plugins.load_entry_point(GROUP, name)
+    found = _plugins.load_callable(GROUP, name, "a function fn(out, cfg, adv) -> (B, A) rewards")
     if found is None:
         return None
     fn, dist = found
-    if not callable(fn):
-        raise _plugins.PluginError(
-            f"entry point {name!r} of group {GROUP!r}, declared by the distribution {dist}: {fn!r} is "
-            "not callable (it must be a function fn(out, cfg, adv) -> (B, A) rewards)"
-        )
     entry = RewardMode(
         name, fn, bool(getattr(fn, "privileged", False)), fn.__doc__ or "", f"entry point of {dist}"
     )

@@ -207,15 +207,10 @@ def _find(name: str) -> TunerEntry | None:
     entry = BUILTIN.get(name) or _REGISTERED.get(name)
     if entry is not None or name in RESERVED or not _plugins._NAME.match(name):
         return entry
-    found = _plugins.load_entry_point(GROUP, name)
+    found = _plugins.load_callable(GROUP, name, "a zero-argument callable returning a tuner")
     if found is None:
         return None
     factory, dist = found
-    if not callable(factory):
-        raise _plugins.PluginError(
-            f"entry point {name!r} of group {GROUP!r}, declared by the distribution {dist}: "
-            f"{factory!r} is not callable (it must be a zero-argument callable returning a tuner)"
-        )
     entry = TunerEntry(
         name, factory, None, "user", getattr(factory, "__doc__", None) or "", f"entry point of {dist}"
     )
