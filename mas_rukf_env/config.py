@@ -63,6 +63,7 @@ from ._validate import (  # noqa: F401  (the validators; as_array and the limits
     as_array,
 )
 from .config_adaptive import Q_FORMS, AUKFConfig, SageHusaConfig, VBConfig  # noqa: F401  (re-exported)
+from .modes import FAULT_MODES, FILTER_MODELS, SENSORS
 
 # their public home, and the name that run folders store them under (mas_rukf_env.atomic)
 for _cls in (AUKFConfig, SageHusaConfig, VBConfig):
@@ -155,7 +156,7 @@ class PlantConfig:
         _set(
             self,
             "filter_model",
-            _choice(o, "filter_model", self.filter_model, ("nominal", "true", "kinematic")),
+            _choice(o, "filter_model", self.filter_model, FILTER_MODELS.names),
         )
         _set(
             self,
@@ -193,7 +194,7 @@ class MeasurementConfig:
 
     def __post_init__(self) -> None:
         o = "MeasurementConfig"
-        _set(self, "model", _choice(o, "model", self.model, ("position", "linear", "range-bearing")))
+        _set(self, "model", _choice(o, "model", self.model, SENSORS.names))
         try:
             Hm = np.asarray(self.H, dtype=np.float64)
         except (TypeError, ValueError):
@@ -410,7 +411,7 @@ class FaultConfig:
 
     def __post_init__(self) -> None:
         o = "FaultConfig"
-        _set(self, "mode", _choice(o, "mode", self.mode, ("none", "uncertainty", "delay", "phase")))
+        _set(self, "mode", _choice(o, "mode", self.mode, FAULT_MODES.names))
         for name in ("uncertainty", "delay"):
             rows = _table(o, name, getattr(self, name), 3, "(A, 3) matrix of (amp, freq, phase)")
             if min(row[0] for row in rows) < 0:

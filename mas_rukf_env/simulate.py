@@ -44,6 +44,7 @@ from .core.layout import ADAPT_NONE, Draws, EpisodeConst, EpisodeResults, Kernel
 from .core.rewards import REWARD_FORMS, probe_advantage, reference_filter
 from .core.rng import make_streams
 from .core.threads import num_threads
+from .modes import ESTIMATORS
 from .results import SimResult, _result
 from .scenarios import get_scenario
 from .tuners import is_tuner, make_tuner, tuner_names
@@ -59,7 +60,7 @@ __all__ = [
 ]
 
 # the estimators simulate() runs as one compiled call per episode (every other name is a tuner)
-COMPILED_ESTIMATORS = ("nominal", "oracle", "fixed:i,j", *sim.ADAPT_MODES, "rukf")
+COMPILED_ESTIMATORS = ESTIMATORS.names
 
 
 def fixed_cell(name: str, arg: str = "estimator") -> tuple[int, int] | None:

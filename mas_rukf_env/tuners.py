@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from . import _plugins
+from .modes import ESTIMATORS
 
 __all__ = [
     "BUILTIN",
@@ -53,11 +54,7 @@ GROUP = "mas_rukf_env.tuners"  # the entry-point group of plugin tuners
 PATTERNS = ("fixed:i,j",)
 # names the commands give to estimators that are not tuners: a registered tuner cannot take them
 RESERVED = (
-    "nominal",
-    "oracle",
-    "aukf",
-    "sage-husa",
-    "vb-akf",
+    *(n for n in ESTIMATORS.names if ":" not in n and n != "rukf"),  # rukf is also a tuner
     "best-fixed",
     "best-constant",
     "hindsight-best",

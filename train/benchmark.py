@@ -58,6 +58,8 @@ from typing import Any
 
 import numpy as np
 
+from mas_rukf_env.modes import ADAPTIVE_FILTERS
+
 from . import selection, stats
 
 __all__ = [
@@ -95,10 +97,10 @@ HINDSIGHT = "hindsight-best"
 EVENT_ORACLE = "event-oracle"
 CEILING = "ceiling"  # per episode, the better of HINDSIGHT and EVENT_ORACLE (computed, not run)
 RUKF = "rukf"
-_SIMULATE = ("rukf", "nominal", "oracle", "aukf", "sage-husa", "vb-akf")
+_SIMULATE = ("rukf", "nominal", "oracle", *ADAPTIVE_FILTERS.names)
 _POLICIES = ("heuristic", "random", "nearest-oracle")
 BUILTIN = (*_SIMULATE, *_POLICIES, BEST, HINDSIGHT, EVENT_ORACLE, "fixed:i,j")
-REFERENCE_BASELINES = (BEST, HINDSIGHT, EVENT_ORACLE, RUKF, "heuristic", "sage-husa", "vb-akf", "aukf")
+REFERENCE_BASELINES = (BEST, HINDSIGHT, EVENT_ORACLE, RUKF, "heuristic", *ADAPTIVE_FILTERS.names)
 REFERENCE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "data", "benchmark")
 if not os.path.isdir(REFERENCE):  # a source checkout: train/ beside mas_rukf_env/
     REFERENCE = os.path.join(

@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from mas_rukf_env.core.rewards import REWARD_MODES
+from mas_rukf_env.modes import ADAPTIVE_FILTERS
 from mas_rukf_env.simulate import runs_as_tuner
 from mas_rukf_env.tuners import tuner_names
 
@@ -80,9 +81,7 @@ BASELINES = (
     "heuristic",
     "nominal",
     "oracle",
-    "aukf",
-    "sage-husa",
-    "vb-akf",
+    *ADAPTIVE_FILTERS.names,
 )
 # --baselines: the defaults, the registry's other tuners (listed) and any plugin's (accepted)
 BASELINE_CHOICES = Choices(

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from mas_rukf_env.modes import ADAPTIVE_FILTERS, SENSORS
 from mas_rukf_env.simulate import runs_as_tuner
 from mas_rukf_env.tuners import tuner_names
 
@@ -55,9 +56,7 @@ ESTIMATORS = (
     "nominal",
     "oracle",
     "best-fixed",
-    "aukf",
-    "sage-husa",
-    "vb-akf",
+    *ADAPTIVE_FILTERS.names,
     "rukf-literal",
     "rukf",
     "heuristic",
@@ -71,7 +70,7 @@ ESTIMATOR_CHOICES = Choices(
     ESTIMATOR_ALIASES,
     accept=runs_as_tuner,
 )
-MEASUREMENTS = ("position", "range-bearing")
+MEASUREMENTS = tuple(m for m in SENSORS.names if m != "linear")  # linear needs an H: not a preset
 FIG_TITLES = {
     "uncertain-dynamics": "uncertain dynamics",
     "comm-uncertainty": "communication uncertainty",
@@ -125,9 +124,8 @@ class ReproduceArgs:
 def estimator_setup(name: str, cfg: Any, best_cell: tuple[int, int] | None) -> tuple[Any, Any]:
     """Config variant and ``simulate`` estimator for a table row name."""
     import mas_rukf_env as mre
-    from mas_rukf_env.core.sim import ADAPT_MODES
 
-    if name in ("nominal", "oracle") or name in ADAPT_MODES:
+    if name in ("nominal", "oracle") or name in ADAPTIVE_FILTERS:
         return cfg, name
     if name == "best-fixed":
         if best_cell is None:
@@ -667,7 +665,7 @@ def compute_ratio(
 
 
 # the adaptive output filters of the results' adaptive section, and what they are compared with
-ADAPTIVE = ("aukf", "sage-husa", "vb-akf")
+ADAPTIVE = ADAPTIVE_FILTERS.names
 ADAPTIVE_REFERENCES = ("rukf", "best-fixed")
 
 

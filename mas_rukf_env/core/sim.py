@@ -24,6 +24,7 @@ from functools import lru_cache
 import numpy as np
 
 from ..config import ScenarioConfig, as_array
+from ..modes import ADAPTIVE_FILTERS, FAULT_MODES, FILTER_MODELS, SENSORS
 from . import kernel as K
 from ._jit import DirectCall, c64
 from .layout import (
@@ -63,17 +64,12 @@ __all__ = [
 # False switches to libm, which makes the kernel bit-identical to a loop over the scalar helpers.
 FAST_TRIG = True
 
-_MEAS = {"position": K.POSITION, "range-bearing": K.RANGE_BEARING, "linear": K.LINEAR}
-_FMODEL = {"nominal": K.FM_NOMINAL, "true": K.FM_TRUE, "kinematic": K.FM_KINEMATIC}
+_MEAS = SENSORS.codes()
+_FMODEL = FILTER_MODELS.codes()
 _QFORM = {"full": Q_FORM_FULL, "gain": Q_FORM_GAIN, "none": Q_FORM_NONE}
 # the output filter's adaptive modes by estimator name (simulate's built-in adaptive estimators)
-ADAPT_MODES = {"aukf": ADAPT_AUKF, "sage-husa": ADAPT_SAGE_HUSA, "vb-akf": ADAPT_VB}
-_FAULT = {
-    "none": K.FAULT_NONE,
-    "uncertainty": K.FAULT_UNCERTAINTY,
-    "delay": K.FAULT_DELAY,
-    "phase": K.FAULT_PHASE,
-}
+ADAPT_MODES = ADAPTIVE_FILTERS.codes()
+_FAULT = FAULT_MODES.codes()
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,245 @@
+"""The mode registries: one table per axis of variation of the simulated system.
+
+Besides the tuners (:mod:`mas_rukf_env.tuners`) and the reward modes
+(:mod:`mas_rukf_env.reward_modes`), five axes are picked by name in a config or on the command
+line. Each entry (:class:`Mode`) holds the name, the integer code the compiled kernel reads (the
+``layout`` constants; ``None`` where the kernel needs none), the config class that holds its
+parameters, the function or section that implements it, and a description:
+
+* :data:`SENSORS`: ``MeasurementConfig.model``, the measurement model;
+* :data:`FILTER_MODELS`: ``PlantConfig.filter_model``, the dynamics the filters assume;
+* :data:`FAULT_MODES`: ``FaultConfig.mode``, the communication fault;
+* :data:`ADAPTIVE_FILTERS`: the adaptive output filters (``simulate(cfg, "sage-husa")``), the
+  kernel's ``EpisodeConst.adapt``;
+* :data:`ESTIMATORS`: the estimators ``simulate()`` runs as one compiled call per episode
+  (every other estimator name is a tuner of :mod:`mas_rukf_env.tuners`).
+
+Every name list of the package is derived from these tables: the configs' validation, the
+kernel codes of :mod:`mas_rukf_env.core.sim`, ``simulate``'s compiled estimators, the reserved
+tuner names, the default rows of ``mas-rukf evaluate``, ``reproduce`` and ``benchmark``, and
+their ``--help``. :func:`markdown` renders them for the docs (``docs/architecture.md`` carries
+the table; a test holds it equal).
+
+These axes are closed: a new entry needs its compiled implementation in the kernel, so it is
+added here, not from a plugin (``docs/architecture.md`` lists the files to touch).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+from .core import layout as L
+
+__all__ = [
+    "ADAPTIVE_FILTERS",
+    "AXES",
+    "ESTIMATORS",
+    "FAULT_MODES",
+    "FILTER_MODELS",
+    "SENSORS",
+    "Axis",
+    "Mode",
+    "markdown",
+]
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One entry of an axis: ``code`` is the kernel's integer (``None``: not a kernel code),
+    ``config`` the config section (``"ScenarioConfig.field"``) its parameters live in,
+    ``implementation`` where it is computed."""
+
+    name: str
+    code: int | None
+    config: str
+    implementation: str
+    description: str
+
+
+@dataclass(frozen=True)
+class Axis:
+    """The entries of one axis, in their documented order; ``field`` is what selects them."""
+
+    name: str
+    field: str
+    entries: tuple[Mode, ...]
+
+    def __post_init__(self) -> None:
+        names = [m.name for m in self.entries]
+        if len(set(names)) != len(names):
+            raise ValueError(f"axis {self.name}: duplicate names in {names}")
+
+    def __iter__(self) -> Iterator[Mode]:
+        return iter(self.entries)
+
+    def __contains__(self, name: object) -> bool:
+        return any(m.name == name for m in self.entries)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(m.name for m in self.entries)
+
+    def __getitem__(self, name: str) -> Mode:
+        for m in self.entries:
+            if m.name == name:
+                return m
+        raise KeyError(f"{self.field}={name!r}: must be one of {', '.join(self.names)}")
+
+    def code(self, name: str) -> int:
+        """The kernel code of ``name`` (``KeyError`` with the valid names if it has none)."""
+        code = self[name].code
+        if code is None:
+            raise KeyError(f"{self.field}={name!r} has no kernel code")
+        return code
+
+    def codes(self) -> dict[str, int]:
+        """``{name: code}`` for the entries with a kernel code."""
+        return {m.name: m.code for m in self.entries if m.code is not None}
+
+
+SENSORS = Axis(
+    "sensors",
+    "measurement.model",
+    (
+        Mode(
+            "position",
+            L.POSITION,
+            "measurement",
+            "core.ukf.measure_h, core.lanes (vectorised)",
+            "y = (p_x, p_y)",
+        ),
+        Mode(
+            "linear",
+            L.LINEAR,
+            "measurement",
+            "core.ukf.measure_h, core.lanes",
+            "y = H [x; v] with measurement.H",
+        ),
+        Mode(
+            "range-bearing",
+            L.RANGE_BEARING,
+            "measurement",
+            "core.ukf.measure_h (scalar lanes)",
+            "range and bearing from the origin; residuals wrapped, means circular",
+        ),
+    ),
+)
+
+FILTER_MODELS = Axis(
+    "filter models",
+    "plant.filter_model",
+    (
+        Mode(
+            "nominal",
+            L.FM_NOMINAL,
+            "plant",
+            "core.plant.stage_inputs",
+            "the nominal plant (Table 1, row 1) at every step",
+        ),
+        Mode(
+            "true",
+            L.FM_TRUE,
+            "plant",
+            "core.plant.stage_inputs",
+            "the true, switching plant (Table 1's rows)",
+        ),
+        Mode(
+            "kinematic",
+            L.FM_KINEMATIC,
+            "plant",
+            "core.plant.stage_inputs",
+            "a double integrator (no plant model)",
+        ),
+    ),
+)
+
+FAULT_MODES = Axis(
+    "fault modes",
+    "fault.mode",
+    (
+        Mode("none", L.FAULT_NONE, "fault", "-", "perfect communication"),
+        Mode(
+            "uncertainty",
+            L.FAULT_UNCERTAINTY,
+            "fault",
+            "core.faults.fault_value",
+            "multiplicative uncertainty of neighbour data (fault.uncertainty)",
+        ),
+        Mode(
+            "delay",
+            L.FAULT_DELAY,
+            "fault",
+            "core.faults.delayed_read",
+            "a real time-varying delay of neighbour data (fault.delay)",
+        ),
+        Mode(
+            "phase",
+            L.FAULT_PHASE,
+            "fault",
+            "core.faults.fault_value",
+            "fault.delay read as a phase-shifted multiplicative uncertainty",
+        ),
+    ),
+)
+
+ADAPTIVE_FILTERS = Axis(
+    "adaptive filters",
+    "estimator",
+    (
+        Mode(
+            "aukf",
+            L.ADAPT_AUKF,
+            "aukf",
+            "core.kernel.run_scenarios (AUKF section)",
+            "innovation-window covariance matching of the output filter",
+        ),
+        Mode(
+            "sage-husa",
+            L.ADAPT_SAGE_HUSA,
+            "sage_husa",
+            "core.adaptive.r_match, q_match",
+            "Sage-Husa fading-memory noise estimates",
+        ),
+        Mode(
+            "vb-akf",
+            L.ADAPT_VB,
+            "vb",
+            "core.adaptive.vb_iterate",
+            "variational-Bayes (inverse-Gamma) measurement noise",
+        ),
+    ),
+)
+
+ESTIMATORS = Axis(
+    "compiled estimators",
+    "estimator",
+    (
+        Mode("nominal", None, "filter", "core.episode.run_episode", "the UKF on the nominal (Q, R)"),
+        Mode("oracle", None, "filter", "core.episode.run_episode", "the UKF on the true (Q, R) (privileged)"),
+        Mode("fixed:i,j", None, "grid", "core.episode.run_episode", "the UKF on grid cell (i, j)"),
+        *(
+            Mode(m.name, None, m.config, m.implementation, f"adaptive output filter: {m.description}")
+            for m in ADAPTIVE_FILTERS
+        ),
+        Mode("rukf", None, "tuning", "core.episode.run_episode", "the paper's RUKF, online tabular Q"),
+    ),
+)
+
+AXES = (SENSORS, FILTER_MODELS, FAULT_MODES, ADAPTIVE_FILTERS, ESTIMATORS)
+
+
+def markdown() -> str:
+    """The registries as one markdown table (``docs/architecture.md``)."""
+    rows = [
+        "| axis | selected by | name | kernel code | config | implementation |",
+        "|---|---|---|---|---|---|",
+    ]
+    for axis in AXES:
+        for m in axis:
+            code = "-" if m.code is None else str(m.code)
+            rows.append(
+                f"| {axis.name} | `{axis.field}` | `{m.name}` | {code} | `{m.config}` | {m.implementation} "
+                f"| {m.description} |"
+            )
+    return "\n".join(rows) + "\n"
