@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from .config import ScenarioConfig
-from .core.kernel import OUT
+from .core.layout import OUT
 from .envs.base import DEFAULT_REWARD_MODE
 from .results import _result
 

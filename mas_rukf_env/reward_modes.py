@@ -9,7 +9,7 @@ function of the period's outputs::
         ...
 
 with ``out`` the period's :class:`~mas_rukf_env.core.sim.PeriodOutput` (``(B, A, 3)`` arrays
-over the three filters, indexed by :data:`mas_rukf_env.core.kernel.NOM`, ``OUT`` (the output
+over the three filters, indexed by :data:`mas_rukf_env.core.layout.NOM`, ``OUT`` (the output
 filter) and ``PROBE``: ``energy``, ``nis``, ``nll``, ``logdet``; ``(B, A)``: ``n_meas``,
 ``rmse`` (privileged: the true error); ``(B,)``: ``diverged``, ``steps``), ``cfg`` the
 :class:`~mas_rukf_env.config.ScenarioConfig` and ``adv`` the ``(B, A)`` probe advantage of

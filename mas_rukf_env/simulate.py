@@ -39,8 +39,7 @@ from .core import episode as EP
 from .core import grid as G
 from .core import qlearning as QL
 from .core import sim, wiring
-from .core.kernel import OUT
-from .core.layout import ADAPT_NONE, Draws, EpisodeConst, EpisodeResults, KernelOptions, LearnerArgs
+from .core.layout import ADAPT_NONE, OUT, Draws, EpisodeConst, EpisodeResults, KernelOptions, LearnerArgs
 from .core.rewards import REWARD_FORMS, probe_advantage, reference_filter
 from .core.rng import make_streams
 from .core.threads import num_threads

@@ -38,7 +38,7 @@ def test_round_trip_schema_and_contents(tmp_path):
 def _env_loop(cfg, tuner, mode, seed):
     """The reference: the episode as a plain ParallelEnv loop, read off the env's core each period
     (the dataset runs it through ``run_policy``)."""
-    from mas_rukf_env.core.kernel import OUT
+    from mas_rukf_env.core.layout import OUT
 
     env = mre.parallel_env(scenario=cfg, action_mode=mode)
     env.core.record = True

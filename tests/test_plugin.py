@@ -15,7 +15,7 @@ import pytest
 
 import mas_rukf_env as mre
 from mas_rukf_env import reward_modes, tuners
-from mas_rukf_env.core.kernel import OUT
+from mas_rukf_env.core.layout import OUT
 
 PLUGIN = Path(__file__).parent.parent / "examples" / "plugin"
 SHORT = {"plant__horizon": 0.5}  # five decision periods

@@ -157,9 +157,8 @@ def _runs_for(args: HeadroomArgs) -> list[str]:
 def _scenario(
     args: HeadroomArgs, scenario: str, runs: list[Any], overrides: dict[str, Any]
 ) -> dict[str, Any]:
-    from mas_rukf_env.agents import NisBandTuner
-
     import mas_rukf_env as mre
+    from mas_rukf_env.modes import ADAPTIVE_FILTERS
     from mas_rukf_env.policy_runner import run_policy
 
     from .evaluate import condition_config
@@ -195,12 +194,12 @@ def _scenario(
         best_label: grid_rows[best],
         "hindsight-best constant (ceiling of constants)": hind_rows,
     }
-    for adaptive in ("aukf", "sage-husa", "vb-akf"):  # the classical adaptive UKFs
+    for adaptive in ADAPTIVE_FILTERS.names:  # the classical adaptive UKFs
         per_tuner[adaptive] = [
             episode_row(mre.simulate(cfg, adaptive, seed=s), cfg, args.penalty) for s in seeds
         ]
     per_tuner["heuristic (NIS band)"] = [
-        episode_row(mre.simulate(cfg, NisBandTuner(), seed=s), cfg, args.penalty) for s in seeds
+        episode_row(mre.simulate(cfg, "heuristic", seed=s), cfg, args.penalty) for s in seeds
     ]
     per_tuner["rukf (untrained, safe)"] = [
         episode_row(mre.simulate(cfg, "rukf", seed=s), cfg, args.penalty) for s in seeds

@@ -17,7 +17,7 @@ __all__ = ["RStepTuner", "nis_log_reward"]
 
 # the moves of action_mode="move" (mas_rukf_env.core.grid.MOVES): +q, -q, -r, +r, stay
 R_DOWN, R_UP, STAY = 2, 3, 4
-OUT = 2  # the output filter's index in a PeriodOutput's (B, A, 3) arrays (mas_rukf_env.core.kernel.OUT)
+OUT = 2  # the output filter's index in a PeriodOutput's (B, A, 3) arrays (mas_rukf_env.core.layout.OUT)
 
 
 class RStepTuner:

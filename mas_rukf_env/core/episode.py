@@ -22,6 +22,10 @@ import numpy as np
 from . import kernel as K
 from ._jit import njit
 from .layout import (
+    NOM,
+    OUT,
+    PROBE,
+    ST_OK,
     Draws,
     EpisodeConst,
     EpisodeResults,
@@ -219,7 +223,7 @@ def run_episode(
                 probe[i, 0], probe[i, 1] = apply_move(s_out[i, 0], s_out[i, 1], moves[i], C, D)
                 out_cell[i, 0] = s_out[i, 0]
                 out_cell[i, 1] = s_out[i, 1]
-            _copy_filter(xf, Pf, K.PROBE, K.OUT)
+            _copy_filter(xf, Pf, PROBE, OUT)
         elif mode == MODE_LITERAL:
             # Algorithm 1 lines 7-8: explore, move; grid UKF and output filter both use s'
             for i in range(A):
@@ -253,12 +257,12 @@ def run_episode(
             one - 1,
             one,
         )  # fmt: skip
-        div = status[0] != K.ST_OK
+        div = status[0] != ST_OK
         n = steps_p[0]
         steps[p] = n
         for i in range(A):
-            nis[p, i] = nis_p[0, i, K.OUT]
-            nll[p, i] = nis_p[0, i, K.OUT] + logdet_p[0, i, K.OUT]
+            nis[p, i] = nis_p[0, i, OUT]
+            nll[p, i] = nis_p[0, i, OUT] + logdet_p[0, i, OUT]
             nees[p, i] = nees_p[0, i]
         # ---- the learner's update ------------------------------------------------------------
         if mode != MODE_FIXED:
@@ -269,11 +273,11 @@ def run_episode(
                     if reward_form == FORM_NLL:
                         r = nll_advantage(
                             nis_p[0, i, ref_filter] + logdet_p[0, i, ref_filter],
-                            nis_p[0, i, K.PROBE] + logdet_p[0, i, K.PROBE],
+                            nis_p[0, i, PROBE] + logdet_p[0, i, PROBE],
                         )
                     else:
                         ref = energy[0, i, ref_filter]
-                        gv = energy[0, i, K.PROBE]
+                        gv = energy[0, i, PROBE]
                         if reward_form == FORM_LOG_RATIO:
                             r = log_ratio(ref, gv)
                         else:
@@ -289,7 +293,7 @@ def run_episode(
                 for i in range(A):
                     s_out[i, 0] = probe[i, 0]
                     s_out[i, 1] = probe[i, 1]
-                _copy_filter(xf, Pf, K.PROBE, K.NOM)  # line 20
+                _copy_filter(xf, Pf, PROBE, NOM)  # line 20
             else:
                 for i in range(A):
                     a = greedy_stay(table[i, s_out[i, 0], s_out[i, 1]])

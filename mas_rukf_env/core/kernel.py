@@ -3,7 +3,8 @@
 :func:`run_period` runs once per decision period for a whole batch of scenarios, compiled by
 numba, so that a period costs one Python call. Its inputs are the typed records of
 :mod:`mas_rukf_env.core.layout` (the kernel contract). The helpers it calls live in one module
-per stage, all re-exported here (``kernel as K`` reaches every name):
+per stage; import them from there (this module exports only its three entry points,
+:func:`run_period`, :func:`run_period_parallel` and :func:`run_scenarios`):
 
 * :mod:`~mas_rukf_env.core.linalg`: Cholesky with the jitter fallback, the 4x4 unrolled Cholesky;
 * :mod:`~mas_rukf_env.core.fasttrig`: branch-free sin/cos;
@@ -46,48 +47,16 @@ import numpy as np
 from numba import prange
 
 from ._jit import njit
-from .adaptive import (
-    ig_to_r,
-    q_match,
-    r_match,
-    sage_husa_weight,
-    vb_forget,
-    vb_iterate,
-    vb_prior_r,
-)
-from .controller import (  # noqa: F401  (re-exported)
-    _beta,
-    beta_patch,
-    cheb_basis,
-    project,
-    spow,
-)
-from .fasttrig import (  # noqa: F401  (re-exported)
-    FAST_TRIG_LIMIT,
-    _amax,
-    _cos,
-    _sin,
-    fast_cos,
-    fast_sin,
-    fma,
-)
-from .faults import (  # noqa: F401  (re-exported)
-    delayed_read,
-    fault_value,
-)
-from .lanes import (  # noqa: F401  (re-exported)
-    LI_FADE,
-    LI_HH,
+from .adaptive import ig_to_r, q_match, r_match, sage_husa_weight, vb_forget, vb_iterate, vb_prior_r
+from .controller import _beta, cheb_basis, project, spow
+from .fasttrig import FAST_TRIG_LIMIT
+from .faults import fault_value
+from .lanes import (
     LI_P,
-    LI_Q,
-    LI_R,
     LI_U,
     LI_X,
     LI_Y,
-    LO_AC,
-    LO_BIG,
     LO_DX,
-    LO_L,
     LO_NIS,
     LO_NU,
     LO_OKA,
@@ -99,33 +68,23 @@ from .lanes import (  # noqa: F401  (re-exported)
     LO_S,
     LO_XM,
     LO_XP,
-    N_LI,
-    N_LO,
     NB,
     NPT,
-    _chol_lanes,
     _filter_qr,
     _lane_qr,
     _pofs,
     _predict_block,
-    _rk4_points,
-    _sigma_lanes,
     _update_block,
     lane_blocks,
 )
-from .layout import (  # noqa: F401  (re-exported: the kernel contract)
+from .layout import (
     ADAPT_AUKF,
     ADAPT_NONE,
-    ADAPT_SAGE_HUSA,
     ADAPT_VB,
     FAULT_DELAY,
-    FAULT_NONE,
     FAULT_PHASE,
     FAULT_UNCERTAINTY,
-    FM_KINEMATIC,
-    FM_NOMINAL,
     FM_TRUE,
-    LINEAR,
     NOM,
     NSIG,
     NX,
@@ -147,40 +106,13 @@ from .layout import (  # noqa: F401  (re-exported: the kernel contract)
     PeriodBuffers,
     UKFWork,
     Unscented,
-    ukf_work,
 )
-from .linalg import (  # noqa: F401  (re-exported)
-    _TRI_A,
-    _TRI_B,
-    _chol4,
-    cholesky,
-    cholesky_jitter,
-    wrap_angle,
-)
-from .outputs import _clean, _finish_scenario  # noqa: F401  (re-exported)
-from .plant import (  # noqa: F401  (re-exported)
-    _rk4_point,
-    _rk4_point_libm,
-    _rk4_x3,
-    interval,
-    plant_f,
-    rk4,
-    rk4_soa,
-    rk4_staged,
-    stage_inputs,
-)
-from .ukf import (  # noqa: F401  (re-exported)
-    _H_POS,
-    hph_trace,
-    measure,
-    measure_h,
-    sigma_points,
-    ukf_predict,
-    ukf_predict_staged,
-    ukf_update,
-    ukf_update_h,
-    ut_weights,
-)
+from .linalg import _TRI_A, _TRI_B, _chol4, wrap_angle
+from .outputs import _finish_scenario
+from .plant import rk4_soa, rk4_staged, stage_inputs
+from .ukf import hph_trace, measure_h, ukf_predict_staged, ukf_update_h
+
+__all__ = ["run_period", "run_period_parallel", "run_scenarios"]
 
 
 @njit(cache=True, error_model="numpy")

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..config import ScenarioConfig
 from ._jit import DirectCall, c64, njit
-from .kernel import NOM, OUT, PROBE
+from .layout import NOM, OUT, PROBE
 from .sim import PeriodOutput
 
 __all__ = [

@@ -35,6 +35,7 @@ from .layout import (
     Q_FORM_FULL,
     Q_FORM_GAIN,
     Q_FORM_NONE,
+    ST_OK,
     ST_PAUSED,
     AdaptParams,
     Draws,
@@ -47,6 +48,7 @@ from .layout import (
 )
 from .rng import NoiseStreams
 from .threads import num_threads
+from .ukf import ut_weights
 
 __all__ = [
     "ADAPT_MODES",
@@ -121,7 +123,7 @@ def _core_params(cfg: ScenarioConfig) -> CoreParams:
         prof = np.zeros((cfg.n_agents, 3))
     prof = prof.copy()
     prof[:, 0] *= f.scale
-    Wm, Wc, csig = K.ut_weights(4, cfg.filter.alpha, cfg.filter.beta, cfg.filter.kappa)
+    Wm, Wc, csig = ut_weights(4, cfg.filter.alpha, cfg.filter.beta, cfg.filter.kappa)
     # history long enough for the largest delay any fault scale of the randomisation may give
     fs_hi = max(cfg.randomization.fault_scale_train[1], cfg.randomization.fault_scale_test[1], 1.0)
     max_delay = f.max_delay * (fs_hi if cfg.randomization.enabled else 1.0)
@@ -273,7 +275,7 @@ class SimState:
 
     @property
     def diverged(self) -> np.ndarray:
-        return self.status != K.ST_OK
+        return self.status != ST_OK
 
     def copy(self) -> SimState:
         return SimState(**{f.name: getattr(self, f.name).copy() for f in dataclasses.fields(self)})
@@ -678,7 +680,7 @@ def step(
             )
     T = cfg.tuning.period
     cp = core_params(cfg)
-    was = state.status != K.ST_OK
+    was = state.status != ST_OK
     s = state if inplace else state.evolve()
     paused = None
     if active is not None:
@@ -723,7 +725,7 @@ def step(
         RUN_PERIOD(*args, 0, B)
     if paused is not None:
         s.status[paused] = held
-    div = s.status != K.ST_OK
+    div = s.status != ST_OK
     ev = _period_events(state, T) if record else {}
     out = PeriodOutput(
         energy=energy,

@@ -40,7 +40,7 @@ from ..core import metrics as M
 from ..core import observe, sim, wiring
 from ..core.cells import PROBE_KINDS, cell_tables, period_cells
 from ..core.drawahead import DrawAhead
-from ..core.kernel import NOM, OUT, PROBE
+from ..core.layout import NOM, OUT, PROBE
 from ..core.rewards import (
     DEFAULT_REWARD_MODE,
     PRIVILEGED_REWARD_MODES,

@@ -23,7 +23,7 @@ import numpy as np
 from ..config import as_array
 from ..core import grid as G
 from ..core import metrics as M
-from ..core.kernel import OUT
+from ..core.layout import OUT
 
 if TYPE_CHECKING:
     from .base import TuningCore

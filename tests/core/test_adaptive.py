@@ -20,12 +20,12 @@ import pytest
 import mas_rukf_env as mre
 from mas_rukf_env.core import adaptive as AD
 from mas_rukf_env.core import sim
-from mas_rukf_env.core.kernel import OUT
 from mas_rukf_env.core.layout import (
     ADAPT_AUKF,
     ADAPT_NONE,
     ADAPT_SAGE_HUSA,
     ADAPT_VB,
+    OUT,
     Q_FORM_FULL,
     Q_FORM_GAIN,
 )

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from numpy.polynomial import chebyshev as C
 
 from mas_rukf_env import get_scenario, simulate
-from mas_rukf_env.core import kernel as K
+from mas_rukf_env.core.controller import beta_patch, cheb_basis, project, spow
 
 # --------------------------------------------------------------------------------------------
 # (a) the controller alone tracks the leader
@@ -39,7 +39,7 @@ MU, NU = 0.01, 0.6
 
 
 def _beta(a: float) -> float:
-    return K.beta_patch(a, NU, MU)
+    return beta_patch(a, NU, MU)
 
 
 @pytest.mark.parametrize("side", [1.0, -1.0])
@@ -74,7 +74,7 @@ def test_beta_patch_finite_slope_at_zero_and_odd() -> None:
 @settings(max_examples=100, deadline=None)
 @given(a=st.floats(MU * (1 + 1e-9), 1e3), sgn=st.sampled_from([1.0, -1.0]))
 def test_beta_patch_is_signed_power_outside(a: float, sgn: float) -> None:
-    assert K.beta_patch(sgn * a, NU, MU) == pytest.approx(sgn * a**NU, rel=1e-12)
+    assert beta_patch(sgn * a, NU, MU) == pytest.approx(sgn * a**NU, rel=1e-12)
 
 
 def test_beta_patch_monotone() -> None:
@@ -91,8 +91,8 @@ def test_beta_patch_monotone() -> None:
 @settings(max_examples=100, deadline=None)
 @given(s=st.floats(1e-300, 1e300), nu=st.floats(0.05, 0.95))
 def test_spow_odd_and_real(s: float, nu: float) -> None:
-    neg = K.spow(-s, nu)
-    pos = K.spow(s, nu)
+    neg = spow(-s, nu)
+    pos = spow(s, nu)
     assert math.isfinite(neg) and math.isfinite(pos)
     assert neg == -pos
     assert pos == pytest.approx(s**nu, rel=1e-12)
@@ -100,8 +100,8 @@ def test_spow_odd_and_real(s: float, nu: float) -> None:
 
 
 def test_spow_zero() -> None:
-    assert K.spow(0.0, 0.6) == 0.0
-    assert K.spow(-0.0, 0.6) == 0.0
+    assert spow(0.0, 0.6) == 0.0
+    assert spow(-0.0, 0.6) == 0.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -123,7 +123,7 @@ def test_cheb_basis_matches_numpy(order: int) -> None:
     for _ in range(20):
         s = rng.uniform(-norm, norm, 4)
         xi = np.full(1 + 4 * order, np.nan)
-        K.cheb_basis(s[0], s[1], s[2], s[3], norm, order, True, xi)
+        cheb_basis(s[0], s[1], s[2], s[3], norm, order, True, xi)
         np.testing.assert_allclose(xi, _cheb_ref(s / norm, order), rtol=1e-12, atol=1e-14)
 
 
@@ -131,12 +131,12 @@ def test_cheb_basis_clip_and_no_clip() -> None:
     order, norm = 3, 2.0
     s = np.array([5.0, -7.0, 1.0, -0.5])  # the first two are outside [-norm, norm]
     xi = np.zeros(1 + 4 * order)
-    K.cheb_basis(*s, norm, order, True, xi)
+    cheb_basis(*s, norm, order, True, xi)
     np.testing.assert_allclose(xi, _cheb_ref(np.clip(s / norm, -1, 1), order), rtol=1e-12)
     # T_n(1) = 1, T_n(-1) = (-1)^n
     np.testing.assert_allclose(xi[1:4], 1.0)
     np.testing.assert_allclose(xi[4:7], [-1.0, 1.0, -1.0])
-    K.cheb_basis(*s, norm, order, False, xi)
+    cheb_basis(*s, norm, order, False, xi)
     np.testing.assert_allclose(xi, _cheb_ref(s / norm, order), rtol=1e-12)
     assert xi[3] == pytest.approx(4 * 2.5**3 - 3 * 2.5)  # T_3(2.5), unclipped
 
@@ -151,13 +151,13 @@ WMIN, WMAX, EPSW = -3.0, 2.0, 0.5
 @settings(max_examples=100, deadline=None)
 @given(w=st.floats(WMIN, WMAX))
 def test_project_identity_inside(w: float) -> None:
-    assert K.project(w, WMIN, WMAX, EPSW) == w
+    assert project(w, WMIN, WMAX, EPSW) == w
 
 
 @settings(max_examples=100, deadline=None)
 @given(w=st.floats(-1e12, 1e12))
 def test_project_bounded(w: float) -> None:
-    p = K.project(w, WMIN, WMAX, EPSW)
+    p = project(w, WMIN, WMAX, EPSW)
     assert WMIN - EPSW <= p <= WMAX + EPSW
     if w > WMAX:
         assert WMAX <= p <= w
@@ -167,11 +167,11 @@ def test_project_bounded(w: float) -> None:
 
 def test_project_nondecreasing_and_continuous() -> None:
     w = np.linspace(WMIN - 5, WMAX + 5, 20001)
-    p = np.array([K.project(v, WMIN, WMAX, EPSW) for v in w])
+    p = np.array([project(v, WMIN, WMAX, EPSW) for v in w])
     assert np.all(np.diff(p) >= 0)
     # strictly increasing near the bounds, saturating far out
     assert np.max(np.abs(np.diff(p))) <= (w[1] - w[0]) * (1 + 1e-9)
-    assert K.project(WMAX + 1e-9, WMIN, WMAX, EPSW) == pytest.approx(WMAX, abs=1e-8)
-    assert K.project(WMIN - 1e-9, WMIN, WMAX, EPSW) == pytest.approx(WMIN, abs=1e-8)
-    assert K.project(1e6, WMIN, WMAX, EPSW) == pytest.approx(WMAX + EPSW)
-    assert K.project(-1e6, WMIN, WMAX, EPSW) == pytest.approx(WMIN - EPSW)
+    assert project(WMAX + 1e-9, WMIN, WMAX, EPSW) == pytest.approx(WMAX, abs=1e-8)
+    assert project(WMIN - 1e-9, WMIN, WMAX, EPSW) == pytest.approx(WMIN, abs=1e-8)
+    assert project(1e6, WMIN, WMAX, EPSW) == pytest.approx(WMAX + EPSW)
+    assert project(-1e6, WMIN, WMAX, EPSW) == pytest.approx(WMIN - EPSW)

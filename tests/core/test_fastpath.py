@@ -19,10 +19,14 @@ import pytest
 from mas_rukf_env import get_scenario, simulate
 from mas_rukf_env.core import episode as EP
 from mas_rukf_env.core import grid as G
-from mas_rukf_env.core import kernel as K
 from mas_rukf_env.core import qlearning as QL
 from mas_rukf_env.core import sim
+from mas_rukf_env.core.fasttrig import FAST_TRIG_LIMIT, fast_cos, fast_sin
+from mas_rukf_env.core.layout import FM_NOMINAL, NOM, OUT, POSITION, PROBE, UKFWork, Unscented
+from mas_rukf_env.core.linalg import cholesky
+from mas_rukf_env.core.plant import _rk4_point, rk4_staged, stage_inputs
 from mas_rukf_env.core.rng import make_streams
+from mas_rukf_env.core.ukf import ukf_predict_staged, ukf_update
 from mas_rukf_env.simulate import _simulate_stepwise
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -44,13 +48,13 @@ def _ulps(a: np.ndarray, ref: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("scale", [1e-8, 1.0, 4.0, 100.0, K.FAST_TRIG_LIMIT])
+@pytest.mark.parametrize("scale", [1e-8, 1.0, 4.0, 100.0, FAST_TRIG_LIMIT])
 def test_fast_trig_within_an_ulp_or_two_of_libm(scale: float) -> None:
     rng = np.random.default_rng(int(math.log10(scale) + 10))
     x = rng.uniform(-scale, scale, 20000)
     x[:50] = np.arange(-25, 25) * (np.pi / 2)  # next to the zeros and extrema
-    s = np.array([K.fast_sin(v) for v in x])
-    c = np.array([K.fast_cos(v) for v in x])
+    s = np.array([fast_sin(v) for v in x])
+    c = np.array([fast_cos(v) for v in x])
     ls = np.array([math.sin(v) for v in x])
     lc = np.array([math.cos(v) for v in x])
     # libm is within an ulp of the truth, so two ulps of libm bound an ulp of the truth
@@ -63,15 +67,15 @@ def test_fast_trig_against_mpmath() -> None:
     mpmath = pytest.importorskip("mpmath")
     mpmath.mp.prec = 120
     x = np.random.default_rng(1).uniform(-20.0, 20.0, 3000)
-    for fast, exact in ((K.fast_sin, mpmath.sin), (K.fast_cos, mpmath.cos)):
+    for fast, exact in ((fast_sin, mpmath.sin), (fast_cos, mpmath.cos)):
         ref = np.array([float(exact(mpmath.mpf(float(v)))) for v in x])
         assert _ulps(np.array([fast(v) for v in x]), ref).max() <= 1.0
 
 
 def test_fast_trig_special_values() -> None:
     for v in (math.nan, math.inf, -math.inf):
-        assert math.isnan(K.fast_sin(v)) and math.isnan(K.fast_cos(v))
-    assert K.fast_sin(0.0) == 0.0 and K.fast_cos(0.0) == 1.0
+        assert math.isnan(fast_sin(v)) and math.isnan(fast_cos(v))
+    assert fast_sin(0.0) == 0.0 and fast_cos(0.0) == 1.0
 
 
 def test_rk4_point_matches_rk4_staged() -> None:
@@ -84,9 +88,9 @@ def test_rk4_point_matches_rk4_staged() -> None:
         X = rng.standard_normal(4)
         u1, u2, h1, h2 = rng.standard_normal(4)
         ref = np.empty(4)
-        K.rk4_staged(X, ref, 0.01, u1, u2, h1, h2, G_, D_)
-        libm = K._rk4_point(X[0], X[1], X[2], X[3], u1, u2, 0.5 * h1, 0.5 * h2, Gt, Dt, 0.01, False)
-        fast = K._rk4_point(X[0], X[1], X[2], X[3], u1, u2, 0.5 * h1, 0.5 * h2, Gt, Dt, 0.01, True)
+        rk4_staged(X, ref, 0.01, u1, u2, h1, h2, G_, D_)
+        libm = _rk4_point(X[0], X[1], X[2], X[3], u1, u2, 0.5 * h1, 0.5 * h2, Gt, Dt, 0.01, False)
+        fast = _rk4_point(X[0], X[1], X[2], X[3], u1, u2, 0.5 * h1, 0.5 * h2, Gt, Dt, 0.01, True)
         np.testing.assert_array_equal(libm[:4], ref)
         np.testing.assert_allclose(fast[:4], ref, rtol=1e-14, atol=1e-15)
 
@@ -112,7 +116,7 @@ def test_lane_blocks_equal_scalar_helpers(n_agents: int, fast: bool, monkeypatch
     for _ in range(30):  # away from the initial transient
         state, _ = sim.step(state, sim.FilterChoice(Qo, Ro, Qp, Rp), streams, cfg)
     # one filter whose P is slightly indefinite: the kernel must take the jitter fallback
-    P = state.Pf[0, 1, K.PROBE]
+    P = state.Pf[0, 1, PROBE]
     w, V = np.linalg.eigh(P)
     P -= (w[0] + 1e-7 * P.diagonal().mean()) * np.outer(V[:, 0], V[:, 0])
     draw = make_streams(0)
@@ -126,7 +130,7 @@ def test_lane_blocks_equal_scalar_helpers(n_agents: int, fast: bool, monkeypatch
     t = k * cfg.plant.dt
     Gf = np.empty((3, 2))
     Df = np.empty((3, 2))
-    K.stage_inputs(t, cfg.plant.dt, cp.gains, cp.switch, K.FM_NOMINAL, 0.0, 0.0, Gf, Df)
+    stage_inputs(t, cfg.plant.dt, cp.gains, cp.switch, FM_NOMINAL, 0.0, 0.0, Gf, Df)
     u = out.u[0, 0]
     xn = out.x[0, 0]
     Wm, Wc, c = cp.Wm, cp.Wc, cp.csig
@@ -142,23 +146,23 @@ def test_lane_blocks_equal_scalar_helpers(n_agents: int, fast: bool, monkeypatch
         y[0] += before.LR[0, 0, 0] * vz[0, i, 0]
         y[1] += before.LR[0, 1, 0] * vz[0, i, 0] + before.LR[0, 1, 1] * vz[0, i, 1]
         for f, Q, R in (
-            (K.NOM, cp.Qnom, cp.Rnom),
-            (K.PROBE, Qp[0, i], Rp[0, i]),
-            (K.OUT, Qo[0, i], Ro[0, i]),
+            (NOM, cp.Qnom, cp.Rnom),
+            (PROBE, Qp[0, i], Rp[0, i]),
+            (OUT, Qo[0, i], Ro[0, i]),
         ):
             x = before.xf[0, i, f].copy()
             P = before.Pf[0, i, f].copy()
             L0 = np.empty((4, 4))
-            n_fallback += not K.cholesky(0.5 * (P + P.T), L0)
-            ut = K.Unscented(Wm, Wc, c, cfg.filter.jitter)
-            wk = K.UKFWork(L, X, Xf, Z, Kg, nu, S, Pzz, dx, post)
-            assert K.ukf_predict_staged(
+            n_fallback += not cholesky(0.5 * (P + P.T), L0)
+            ut = Unscented(Wm, Wc, c, cfg.filter.jitter)
+            wk = UKFWork(L, X, Xf, Z, Kg, nu, S, Pzz, dx, post)
+            assert ukf_predict_staged(
                 x, P, np.ascontiguousarray(Q), 1.0, cfg.plant.dt, u[i, 0], u[i, 1], cp.h1[i], cp.h2[i],
                 Gf, Df, ut, wk,
             )  # fmt: skip
-            ok, _ = K.ukf_update(x, P, np.ascontiguousarray(R), y, K.POSITION, ut, True, X, wk)
+            ok, _ = ukf_update(x, P, np.ascontiguousarray(R), y, POSITION, ut, True, X, wk)
             assert ok
-            if fast and not (i == 1 and f == K.PROBE):  # the fallback lane uses libm
+            if fast and not (i == 1 and f == PROBE):  # the fallback lane uses libm
                 np.testing.assert_allclose(after.xf[0, i, f], x, rtol=1e-12, atol=1e-14)
                 np.testing.assert_allclose(after.Pf[0, i, f], P, rtol=1e-10, atol=1e-16)
             else:

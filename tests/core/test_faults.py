@@ -9,8 +9,8 @@ import pytest
 
 from mas_rukf_env import get_scenario, simulate
 from mas_rukf_env.core import grid as G
-from mas_rukf_env.core import kernel as K
 from mas_rukf_env.core import sim
+from mas_rukf_env.core.faults import delayed_read
 from mas_rukf_env.core.rng import make_streams
 
 # --------------------------------------------------------------------------------------------
@@ -40,7 +40,7 @@ def _buffer(k: int) -> np.ndarray:
 
 def _read(hist: np.ndarray, k: int, lag: float, j: int) -> np.ndarray:
     out = np.full(4, np.nan)
-    K.delayed_read(hist, k, lag, j, out)
+    delayed_read(hist, k, lag, j, out)
     return out
 
 

@@ -16,10 +16,10 @@ import pytest
 
 import mas_rukf_env as mre
 from mas_rukf_env.core import grid as G
-from mas_rukf_env.core import kernel as K
 from mas_rukf_env.core import sim
-from mas_rukf_env.core.kernel import NOM, OUT, PROBE
+from mas_rukf_env.core.layout import NOM, OUT, POSITION, PROBE, Unscented, ukf_work
 from mas_rukf_env.core.rng import make_streams
+from mas_rukf_env.core.ukf import ukf_update, ut_weights
 
 from .linear_model import kinematic
 
@@ -112,7 +112,7 @@ def test_ukf_update_s_gives_filterpy_log_likelihood() -> None:
 
     assert filterpy.__version__.startswith("2.")
     rng = np.random.default_rng(0)
-    Wm, Wc, c = K.ut_weights(4, 1.0, 2.0, 1.0)
+    Wm, Wc, c = ut_weights(4, 1.0, 2.0, 1.0)
     pts = MerweScaledSigmaPoints(4, alpha=1.0, beta=2.0, kappa=1.0)
     ukf = UnscentedKalmanFilter(4, 2, 0.01, hx=lambda x: x[:2], fx=lambda x, dt: x, points=pts)
     for _ in range(20):
@@ -125,9 +125,9 @@ def test_ukf_update_s_gives_filterpy_log_likelihood() -> None:
         ukf.sigmas_f = pts.sigma_points(ukf.x, ukf.P)
         ukf.update(y)
         xk, Pk = x.copy(), P.copy()
-        wk = K.ukf_work()
+        wk = ukf_work()
         S = wk.S
-        ok, nis = K.ukf_update(xk, Pk, R, y, K.POSITION, K.Unscented(Wm, Wc, c, 1e-9), True, wk.X, wk)
+        ok, nis = ukf_update(xk, Pk, R, y, POSITION, Unscented(Wm, Wc, c, 1e-9), True, wk.X, wk)
         assert ok
         ld = math.log(S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0])
         np.testing.assert_allclose(

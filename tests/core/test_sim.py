@@ -11,7 +11,7 @@ import pytest
 from mas_rukf_env import get_scenario, simulate
 from mas_rukf_env.core import grid as G
 from mas_rukf_env.core import sim
-from mas_rukf_env.core.kernel import NOM, OUT, PROBE, ST_BOUND, ST_NONFINITE
+from mas_rukf_env.core.layout import NOM, OUT, PROBE, ST_BOUND, ST_NONFINITE
 from mas_rukf_env.core.rng import make_streams
 
 STATE_FIELDS = [f.name for f in dataclasses.fields(sim.SimState)]

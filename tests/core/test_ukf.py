@@ -15,7 +15,20 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from mas_rukf_env.config import PAPER_F_GAINS, PAPER_H1, PAPER_H2
-from mas_rukf_env.core import kernel as K
+from mas_rukf_env.core.layout import (
+    FM_KINEMATIC,
+    FM_NOMINAL,
+    FM_TRUE,
+    LINEAR,
+    POSITION,
+    RANGE_BEARING,
+    UKFWork,
+    Unscented,
+    ukf_work,
+)
+from mas_rukf_env.core.linalg import cholesky, cholesky_jitter, wrap_angle
+from mas_rukf_env.core.plant import rk4
+from mas_rukf_env.core.ukf import measure, measure_h, sigma_points, ukf_predict, ukf_update, ut_weights
 
 NX, NZ, NSIG = 4, 2, 9
 GAINS = np.array(PAPER_F_GAINS, dtype=np.float64)
@@ -24,13 +37,13 @@ DT = 0.01
 
 
 def _weights(alpha: float = 1.0, beta: float = 2.0, kappa: float = 1.0):
-    Wm, Wc, c = K.ut_weights(NX, alpha, beta, kappa)
+    Wm, Wc, c = ut_weights(NX, alpha, beta, kappa)
     return np.ascontiguousarray(Wm), np.ascontiguousarray(Wc), float(c)
 
 
-def Scratch() -> K.UKFWork:
+def Scratch() -> UKFWork:
     """The work arrays ukf_predict/ukf_update write into, zeroed."""
-    return K.UKFWork(*(np.zeros_like(w) for w in K.ukf_work()))
+    return UKFWork(*(np.zeros_like(w) for w in ukf_work()))
 
 
 def predict(
@@ -45,21 +58,21 @@ def predict(
     t=0.0,
     u=(0.0, 0.0),
     h=(0.0, 0.0),
-    fmode=K.FM_KINEMATIC,
+    fmode=FM_KINEMATIC,
     damp=0.0,
     dfreq=0.5,
     fade=1.0,
     jitter=1e-9,
 ) -> bool:
-    return K.ukf_predict(
+    return ukf_predict(
         x, P, Q, fade, t, DT, np.array(u, dtype=float), np.array(h, dtype=float), GAINS, SWITCH,
-        fmode, damp, dfreq, K.Unscented(Wm, Wc, c, jitter), sc,
+        fmode, damp, dfreq, Unscented(Wm, Wc, c, jitter), sc,
     )  # fmt: skip
 
 
 def update(x, P, R, y, mtype, sc, Wm, Wc, c, *, redraw=True, jitter=1e-9):
     Xin = sc.X if redraw else sc.Xf
-    return K.ukf_update(x, P, R, y, mtype, K.Unscented(Wm, Wc, c, jitter), redraw, Xin, sc)
+    return ukf_update(x, P, R, y, mtype, Unscented(Wm, Wc, c, jitter), redraw, Xin, sc)
 
 
 def _random_spd(rng: np.random.Generator, n: int, scale: float = 1.0, floor: float = 0.1) -> np.ndarray:
@@ -96,7 +109,7 @@ def test_ukf_equals_linear_kalman_filter(redraw: bool, zero_q: bool) -> None:
         np.testing.assert_allclose(x, xk, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(P, Pk, rtol=1e-10, atol=1e-12)
         y = H @ xk + rng.standard_normal(2) * 0.1
-        ok, nis = update(x, P, R, y, K.POSITION, sc, Wm, Wc, c, redraw=redraw)
+        ok, nis = update(x, P, R, y, POSITION, sc, Wm, Wc, c, redraw=redraw)
         assert ok
         S = H @ Pk @ H.T + R
         Kg = Pk @ H.T @ np.linalg.inv(S)
@@ -169,17 +182,17 @@ def test_unscented_transform_exact_for_linear_maps(n, m, alpha, beta, kappa, see
     x = shift[:n].copy()
     M = rng.standard_normal((n, n))
     P = M @ M.T + 1e-2 * np.eye(n)
-    Wm, Wc, c = K.ut_weights(n, alpha, beta, kappa)
+    Wm, Wc, c = ut_weights(n, alpha, beta, kappa)
     # the weights are those of the scaled unscented transform
     lam = alpha**2 * (n + kappa) - n
     assert c == pytest.approx(math.sqrt(n + lam))
     assert Wm.sum() == pytest.approx(1.0)
     assert Wc[0] == pytest.approx(Wm[0] + 1 - alpha**2 + beta)
     L = np.zeros((n, n))
-    assert K.cholesky(P.copy(), L)
+    assert cholesky(P.copy(), L)
     np.testing.assert_allclose(L, np.linalg.cholesky(P), rtol=1e-8, atol=1e-10 * np.abs(L).max())
     X = np.zeros((2 * n + 1, n))
-    K.sigma_points(x, L, c, X)
+    sigma_points(x, L, c, X)
     Y = X @ A.T + b
     mean = Wm @ Y
     d = Y - mean
@@ -203,7 +216,7 @@ def _hx_range_bearing(x: np.ndarray) -> np.ndarray:
     return np.array([math.hypot(x[0], x[1]), math.atan2(x[1], x[0])])
 
 
-@pytest.mark.parametrize("mtype", [K.POSITION, K.RANGE_BEARING])
+@pytest.mark.parametrize("mtype", [POSITION, RANGE_BEARING])
 def test_parity_with_filterpy(mtype: int) -> None:
     filterpy = pytest.importorskip("filterpy")
     from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
@@ -215,7 +228,7 @@ def test_parity_with_filterpy(mtype: int) -> None:
 
     def fx(x, dt, t):
         out = np.empty(4)
-        K.rk4(
+        rk4(
             np.ascontiguousarray(x, dtype=np.float64),
             out,
             t,
@@ -226,13 +239,13 @@ def test_parity_with_filterpy(mtype: int) -> None:
             h[1],
             GAINS,
             SWITCH,
-            K.FM_NOMINAL,
+            FM_NOMINAL,
             damp,
             dfreq,
         )
         return out
 
-    if mtype == K.POSITION:
+    if mtype == POSITION:
 
         def hx(x):
             return np.array([x[0], x[1]])
@@ -278,11 +291,11 @@ def test_parity_with_filterpy(mtype: int) -> None:
         t = k * DT
         xt = fx(xt, DT, t) + rng.standard_normal(4) * np.sqrt(np.diag(Q))
         y = hx(xt) + LR @ rng.standard_normal(2)
-        if mtype == K.RANGE_BEARING:
+        if mtype == RANGE_BEARING:
             y[1] = _wrap(y[1])
             bearings.append(y[1])
         ukf.predict(t=t)
-        assert predict(x, P, Q, sc, Wm, Wc, c, t=t, u=u, h=h, fmode=K.FM_NOMINAL, damp=damp, dfreq=dfreq)
+        assert predict(x, P, Q, sc, Wm, Wc, c, t=t, u=u, h=h, fmode=FM_NOMINAL, damp=damp, dfreq=dfreq)
         np.testing.assert_allclose(x, ukf.x, rtol=1e-8, atol=1e-10)
         np.testing.assert_allclose(P, ukf.P, rtol=1e-8, atol=1e-8 * np.abs(ukf.P).max())
         ukf.update(y)
@@ -293,7 +306,7 @@ def test_parity_with_filterpy(mtype: int) -> None:
         np.testing.assert_allclose(x, ukf.x, rtol=1e-8, atol=1e-10)
         np.testing.assert_allclose(P, ukf.P, rtol=1e-8, atol=1e-8 * np.abs(ukf.P).max())
         assert nis == pytest.approx(ukf.mahalanobis**2, rel=1e-7)
-    if mtype == K.RANGE_BEARING:
+    if mtype == RANGE_BEARING:
         b = np.array(bearings)
         # the run really crossed the +-pi cut (a naive mean/residual would be off by 2 pi)
         assert (b > 2.5).any() and (b < -2.5).any()
@@ -308,12 +321,12 @@ def test_cholesky_matches_numpy_and_rejects_non_spd() -> None:
     rng = np.random.default_rng(4)
     P = _random_spd(rng, 4)
     L = np.full((4, 4), np.nan)
-    assert K.cholesky(P, L)
+    assert cholesky(P, L)
     np.testing.assert_allclose(L, np.linalg.cholesky(P), rtol=1e-12)
     assert np.all(np.triu(L, 1) == 0.0)
-    assert not K.cholesky(np.diag([1.0, 1.0, 0.0, 1.0]), np.zeros((4, 4)))
-    assert not K.cholesky(np.diag([1.0, -1.0, 1.0, 1.0]), np.zeros((4, 4)))
-    assert not K.cholesky(np.diag([1.0, np.nan, 1.0, 1.0]), np.zeros((4, 4)))
+    assert not cholesky(np.diag([1.0, 1.0, 0.0, 1.0]), np.zeros((4, 4)))
+    assert not cholesky(np.diag([1.0, -1.0, 1.0, 1.0]), np.zeros((4, 4)))
+    assert not cholesky(np.diag([1.0, np.nan, 1.0, 1.0]), np.zeros((4, 4)))
 
 
 def test_cholesky_jitter_spd_untouched() -> None:
@@ -321,7 +334,7 @@ def test_cholesky_jitter_spd_untouched() -> None:
     P = _random_spd(rng, 4)
     P0 = P.copy()
     L = np.zeros((4, 4))
-    assert K.cholesky_jitter(P, L, 1e-9)
+    assert cholesky_jitter(P, L, 1e-9)
     np.testing.assert_array_equal(P, P0)
     np.testing.assert_allclose(L @ L.T, P0, rtol=1e-12)
 
@@ -333,7 +346,7 @@ def test_cholesky_jitter_symmetrises() -> None:
     A[0, 1] += 1e-3
     A[1, 0] -= 1e-3
     L = np.zeros((4, 4))
-    assert K.cholesky_jitter(A, L, 1e-9)
+    assert cholesky_jitter(A, L, 1e-9)
     np.testing.assert_allclose(A, P, rtol=0, atol=1e-15)
     np.testing.assert_allclose(L @ L.T, P, rtol=1e-12)
 
@@ -344,10 +357,10 @@ def test_cholesky_jitter_recovers_slightly_indefinite() -> None:
     eig = np.array([1.0, 0.5, 0.1, -1e-9])
     P = V @ np.diag(eig) @ V.T
     P = 0.5 * (P + P.T)
-    assert not K.cholesky(P.copy(), np.zeros((4, 4)))  # plain Cholesky fails
+    assert not cholesky(P.copy(), np.zeros((4, 4)))  # plain Cholesky fails
     A = P.copy()
     L = np.zeros((4, 4))
-    assert K.cholesky_jitter(A, L, 1e-9)
+    assert cholesky_jitter(A, L, 1e-9)
     # the returned factor is that of the (in place) jittered matrix, which differs from P only
     # by a small multiple of the identity
     np.testing.assert_allclose(L @ L.T, A, rtol=1e-10, atol=1e-14)
@@ -361,12 +374,12 @@ def test_cholesky_jitter_recovers_slightly_indefinite() -> None:
 def test_cholesky_jitter_gives_up_on_strongly_negative() -> None:
     P = np.diag([1.0, 1.0, 1.0, -1.0])
     L = np.zeros((4, 4))
-    assert not K.cholesky_jitter(P, L, 1e-9)
+    assert not cholesky_jitter(P, L, 1e-9)
     P = -np.eye(4)
-    assert not K.cholesky_jitter(P, L, 1e-9)
+    assert not cholesky_jitter(P, L, 1e-9)
 
 
-@pytest.mark.parametrize("mtype", [K.POSITION, K.RANGE_BEARING])
+@pytest.mark.parametrize("mtype", [POSITION, RANGE_BEARING])
 def test_update_nis_and_outputs_match_numpy(mtype: int) -> None:
     """NIS = nu' S^-1 nu, with nu, S, Pzz, K nu and the post-fit residual recomputed by numpy."""
     rng = np.random.default_rng(8 + mtype)
@@ -376,7 +389,7 @@ def test_update_nis_and_outputs_match_numpy(mtype: int) -> None:
         x = np.array([2.0, 1.0, 0.0, 0.0]) + 0.5 * rng.standard_normal(4)
         P = _random_spd(rng, 4, 0.05, 0.2)
         R = _random_spd(rng, 2, 0.01, 0.5)
-        if mtype == K.POSITION:
+        if mtype == POSITION:
 
             def h(v):
                 return v[:2].copy()
@@ -388,22 +401,22 @@ def test_update_nis_and_outputs_match_numpy(mtype: int) -> None:
         X = np.vstack([x, x + c * Ls.T, x - c * Ls.T])
         Z = np.array([h(s) for s in X])
         zh = Wm @ Z
-        if mtype == K.RANGE_BEARING:
+        if mtype == RANGE_BEARING:
             zh[1] = math.atan2(Wm @ np.sin(Z[:, 1]), Wm @ np.cos(Z[:, 1]))
         dZ = Z - zh
-        if mtype == K.RANGE_BEARING:
+        if mtype == RANGE_BEARING:
             dZ[:, 1] = (dZ[:, 1] + np.pi) % (2 * np.pi) - np.pi
         Pzz = (Wc[:, None] * dZ).T @ dZ
         S = Pzz + R
         Pxz = (Wc[:, None] * (X - x)).T @ dZ
         Kg = Pxz @ np.linalg.inv(S)
         nu = y - zh
-        if mtype == K.RANGE_BEARING:
+        if mtype == RANGE_BEARING:
             nu[1] = (nu[1] + np.pi) % (2 * np.pi) - np.pi
         xp = x + Kg @ nu
         Pp = P - Kg @ S @ Kg.T
         post = y - h(xp)
-        if mtype == K.RANGE_BEARING:
+        if mtype == RANGE_BEARING:
             post[1] = (post[1] + np.pi) % (2 * np.pi) - np.pi
 
         xk, Pk = x.copy(), P.copy()
@@ -426,7 +439,7 @@ def test_update_fails_cleanly_on_bad_innovation_covariance() -> None:
     x = np.zeros(4)
     P = 1e-3 * np.eye(4)
     R = -np.eye(2)  # S = Pzz + R is negative definite
-    ok, nis = update(x, P, R, np.array([0.1, 0.2]), K.POSITION, sc, Wm, Wc, c)
+    ok, nis = update(x, P, R, np.array([0.1, 0.2]), POSITION, sc, Wm, Wc, c)
     assert not ok
     assert nis == 0.0
     np.testing.assert_array_equal(x, np.zeros(4))  # nothing was applied
@@ -434,15 +447,15 @@ def test_update_fails_cleanly_on_bad_innovation_covariance() -> None:
 
 def test_measure_models() -> None:
     z = np.zeros(2)
-    K.measure(np.array([3.0, -4.0, 1.0, 2.0]), K.POSITION, z)
+    measure(np.array([3.0, -4.0, 1.0, 2.0]), POSITION, z)
     np.testing.assert_array_equal(z, [3.0, -4.0])
-    K.measure(np.array([3.0, -4.0, 1.0, 2.0]), K.RANGE_BEARING, z)
+    measure(np.array([3.0, -4.0, 1.0, 2.0]), RANGE_BEARING, z)
     np.testing.assert_allclose(z, [5.0, math.atan2(-4.0, 3.0)])
 
 
 @pytest.mark.parametrize("a", [0.0, 0.5, 3.0, -3.0, 7.0, -7.0, 100.0, -100.0, math.pi - 1e-9])
 def test_wrap_angle_range(a: float) -> None:
-    w = K.wrap_angle(a)
+    w = wrap_angle(a)
     assert -math.pi <= w <= math.pi
     assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-9)
     assert math.isclose(math.sin(w), math.sin(a), abs_tol=1e-9)
@@ -455,11 +468,11 @@ def test_wrap_angle_range(a: float) -> None:
 
 def _rhs(t, s, u, h, fmode, damp, dfreq):
     x1, x2, v1, v2 = s
-    if fmode == K.FM_KINEMATIC:
+    if fmode == FM_KINEMATIC:
         a1 = a2 = 0.0
     else:
         row = 0
-        if fmode == K.FM_TRUE:
+        if fmode == FM_TRUE:
             row = int(np.searchsorted(SWITCH, t, side="left"))  # t <= 5 -> 0, (5, 10] -> 1, ...
         a1, a2 = GAINS[row]
     f1 = a1 * x2 * math.sin(math.pi / 4 + h[0] * v1 / 2)
@@ -468,7 +481,7 @@ def _rhs(t, s, u, h, fmode, damp, dfreq):
     return np.array([v1, v2, f1 + u[0] + d[0], f2 + u[1] + d[1]])
 
 
-@pytest.mark.parametrize("fmode", [K.FM_NOMINAL, K.FM_TRUE, K.FM_KINEMATIC])
+@pytest.mark.parametrize("fmode", [FM_NOMINAL, FM_TRUE, FM_KINEMATIC])
 @pytest.mark.parametrize("t", [0.0, 4.995, 7.0, 9.996, 14.995, 20.0])
 def test_rk4_matches_reference(fmode: int, t: float) -> None:
     rng = np.random.default_rng(int(t * 1000) + fmode)
@@ -482,7 +495,7 @@ def test_rk4_matches_reference(fmode: int, t: float) -> None:
     k4 = _rhs(t + DT, s + DT * k3, *args)
     ref = s + DT / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     out = np.empty(4)
-    K.rk4(s.copy(), out, t, DT, u[0], u[1], h[0], h[1], GAINS, SWITCH, fmode, 0.1, 0.5)
+    rk4(s.copy(), out, t, DT, u[0], u[1], h[0], h[1], GAINS, SWITCH, fmode, 0.1, 0.5)
     np.testing.assert_allclose(out, ref, rtol=1e-13, atol=1e-15)
 
 
@@ -491,10 +504,10 @@ def test_rk4_switches_rows_at_the_switch_times() -> None:
     outs = {}
     for t in (2.0, 7.0, 12.0, 30.0):
         out = np.empty(4)
-        K.rk4(s, out, t, DT, 0.0, 0.0, 0.6, 0.3, GAINS, SWITCH, K.FM_TRUE, 0.0, 0.5)
+        rk4(s, out, t, DT, 0.0, 0.0, 0.6, 0.3, GAINS, SWITCH, FM_TRUE, 0.0, 0.5)
         outs[t] = out
         nom = np.empty(4)
-        K.rk4(s, nom, t, DT, 0.0, 0.0, 0.6, 0.3, GAINS, SWITCH, K.FM_NOMINAL, 0.0, 0.5)
+        rk4(s, nom, t, DT, 0.0, 0.0, 0.6, 0.3, GAINS, SWITCH, FM_NOMINAL, 0.0, 0.5)
         # rows 0 and 3 of Table 1 are equal, so the nominal model is exact outside [5, 15]
         if t in (2.0, 30.0):
             np.testing.assert_array_equal(out, nom)
@@ -504,7 +517,7 @@ def test_rk4_switches_rows_at_the_switch_times() -> None:
 
 
 def test_wrap_angle_interval_as_documented() -> None:
-    assert K.wrap_angle(math.pi) == pytest.approx(math.pi)
+    assert wrap_angle(math.pi) == pytest.approx(math.pi)
 
 
 def test_linear_measurement_model():
@@ -513,7 +526,7 @@ def test_linear_measurement_model():
     H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.5, 0.5, 0.0]])
     X = np.array([0.3, -0.2, 1.5, 2.0])
     z = np.empty(2)
-    K.measure_h(X, K.LINEAR, H, z)
+    measure_h(X, LINEAR, H, z)
     np.testing.assert_allclose(z, H @ X, rtol=0, atol=1e-15)
     # the linear model with H = [I 0] is the position model (vectorised vs scalar path: ~1e-14)
     base = mre.get_scenario("default/uncertain-dynamics", plant__horizon=5.0)

@@ -12,7 +12,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import mas_rukf_env as mre
 from mas_rukf_env.core import grid as G
-from mas_rukf_env.core.kernel import OUT
+from mas_rukf_env.core.layout import OUT
 from mas_rukf_env.envs import OBS_DIM, CovarianceTuningEnv
 
 ENV_ID = "mas_rukf_env/CovarianceTuning-v0"

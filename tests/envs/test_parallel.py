@@ -13,7 +13,7 @@ import mas_rukf_env as mre
 from mas_rukf_env import mas_rukf_v0
 from mas_rukf_env.core import grid as G
 from mas_rukf_env.core import qlearning as QL
-from mas_rukf_env.core.kernel import NOM, OUT, PROBE
+from mas_rukf_env.core.layout import NOM, OUT, PROBE
 from mas_rukf_env.core.rng import make_streams
 from mas_rukf_env.envs import OBS_DIM, MasRukfParallelEnv
 

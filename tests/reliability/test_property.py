@@ -60,7 +60,7 @@ from mas_rukf_env.config import (
     ScenarioConfig,
     TuningConfig,
 )
-from mas_rukf_env.core.kernel import ST_BOUND, ST_NONFINITE
+from mas_rukf_env.core.layout import ST_BOUND, ST_NONFINITE
 from mas_rukf_env.envs import OBS_HIGH, OBS_LOW, CovarianceTuningEnv, CovarianceTuningVectorEnv, make_config
 from mas_rukf_env.envs import parallel_env as make_parallel
 from mas_rukf_env.envs.sb3 import SB3ParameterSharingVecEnv
