@@ -21,8 +21,11 @@ A period step runs these stages in order (the ``# ----`` sections of :func:`run_
 communication, controller, NEES, plant and filter time updates, process noise, consensus sums,
 measurements and measurement updates, the lane-by-lane commit with the adaptive output filter's
 noise update (AUKF, Sage-Husa or VB by ``EpisodeConst.adapt``, :mod:`~.adaptive`), history,
-records and divergence. The communication, controller and AUKF sections stay inline: as
-functions (even numba-inlined ones) they cost the AUKF episode 5-6 %.
+records and divergence. The controller and AUKF sections stay inline: as functions (even
+numba-inlined ones) they cost the AUKF episode 5-6 %. The communication stage's neighbour read
+is :func:`~.faults.delayed_read` itself, called with indices rather than views: measured against
+the inlined copy it replaced (6 alternating runs each, one thread), a RUKF episode 50.8 against
+51.5 ms (median), a comm-delay episode 51.5 against 51.6 ms, ``sim.step`` 170 against 168 us.
 
 Layout (batch first, agents next): true states ``x (B, A, 4)``, filters ``xf (B, A, 3, 4)`` and
 ``Pf (B, A, 3, 4, 4)`` with filter index ``NOM = 0`` (nominal UKF), ``PROBE = 1`` (grid UKF),
@@ -50,7 +53,7 @@ from ._jit import njit
 from .adaptive import ig_to_r, q_match, r_match, sage_husa_weight, vb_forget, vb_iterate, vb_prior_r
 from .controller import _beta, cheb_basis, project, spow
 from .fasttrig import FAST_TRIG_LIMIT
-from .faults import fault_value
+from .faults import delayed_read, fault_value
 from .lanes import (
     LI_P,
     LI_U,
@@ -321,22 +324,7 @@ def run_scenarios(
                         ii = i if j > i else j
                         if lu_drop[b, step, ii, jj] < p_link_drop:
                             continue
-                    # delayed_read(hist[b], kk, tau / dt, j, rv[i, j]) without the views
-                    kl = kk - tau / dt
-                    if kl < 0.0:
-                        kl = 0.0
-                    i0 = int(math.floor(kl))
-                    fr = kl - i0
-                    if i0 >= kk:
-                        i0 = kk
-                        fr = 0.0
-                    s0 = i0 % H
-                    s1 = (i0 + 1) % H
-                    for q in range(NX):
-                        if fr > 0.0:
-                            rv[i, j, q] = (1.0 - fr) * hist[b, s0, j, q] + fr * hist[b, s1, j, q]
-                        else:
-                            rv[i, j, q] = hist[b, s0, j, q]
+                    delayed_read(hist, b, kk, tau / dt, j, rv, i)
                     msgs[b, i] += 1.0
                 if fault_mode == FAULT_UNCERTAINTY or fault_mode == FAULT_PHASE:
                     delta_f[i] = fault_value(fprof[i, 0], fprof[i, 1], fprof[i, 2], t) * sc

@@ -39,9 +39,10 @@ def _buffer(k: int) -> np.ndarray:
 
 
 def _read(hist: np.ndarray, k: int, lag: float, j: int) -> np.ndarray:
-    out = np.full(4, np.nan)
-    delayed_read(hist, k, lag, j, out)
-    return out
+    out = np.full((A, A, 4), np.nan)
+    delayed_read(hist[None], 0, k, lag, j, out, 1)  # as the kernel reads it: scenario 0, agent 1
+    assert np.isnan(np.delete(out, j, axis=1)).all() and np.isnan(out[[0, 2]]).all()
+    return out[1, j]
 
 
 def _expected(kk: float, j: int) -> np.ndarray:
