@@ -68,17 +68,6 @@ def nll_advantage(nll_ref: float, nll_g: float) -> float:
     return min(max(nll_ref - nll_g, -LOG_CLIP), LOG_CLIP)
 
 
-@njit(cache=True)
-def _log_ratios(ref: np.ndarray, g: np.ndarray) -> np.ndarray:
-    out = np.empty(ref.shape)
-    r = ref.ravel()
-    gg = g.ravel()
-    o = out.ravel()
-    for i in range(r.shape[0]):
-        o[i] = log_ratio(r[i], gg[i])
-    return out
-
-
 def reference_filter(cfg: ScenarioConfig) -> int:
     """The filter the probe is compared with: the nominal UKF (literal) or the output filter (safe)."""
     return NOM if cfg.tuning.mode == "literal" else OUT
@@ -91,25 +80,10 @@ def probe_advantage(out: PeriodOutput, cfg: ScenarioConfig, form: str | None = N
     log(sum nu_ref' nu_ref / sum nu_g' nu_g), a paired comparison that stays informative when one
     filter's innovations grow without bound; ``"nll"``: NLL_ref - NLL_g, the difference of the
     mean innovation negative log-likelihoods (log det S + nu' S^-1 nu), clipped to +-LOG_CLIP.
-    Zero for an agent that got no measurement.
+    Zero for an agent that got no measurement. Computed by the compiled pass of
+    :func:`period_rewards` (one implementation of the rule).
     """
-    form = form or cfg.tuning.reward
-    ref_f = reference_filter(cfg)
-    if form == "nll":
-        nll = out.nll
-        d = np.clip(nll[..., ref_f] - nll[..., PROBE], -LOG_CLIP, LOG_CLIP)
-        return np.where(out.n_meas > 0, d, 0.0)
-    ref = out.energy[..., ref_f]
-    g = out.energy[..., PROBE]
-    if form == "paper":
-        r = ref - g
-    elif form == "log-ratio":
-        r = _log_ratios(
-            np.ascontiguousarray(ref, dtype=np.float64), np.ascontiguousarray(g, dtype=np.float64)
-        )
-    else:
-        raise ValueError(f"form={form!r}: must be one of {REWARD_FORMS}")
-    return np.where(out.n_meas > 0, r, 0.0)
+    return _period_pass("error", out, cfg, form=form)[0]
 
 
 def _finite(v: np.ndarray, big: float = 1e12) -> np.ndarray:
@@ -123,33 +97,22 @@ def period_reward(
     mode: str, out: PeriodOutput, cfg: ScenarioConfig, adv: np.ndarray, nis_target: float = 2.0
 ) -> np.ndarray:
     """The ``(B, A)`` rewards of reward mode ``mode`` for one period (before the divergence
-    penalty), clipped to +-REWARD_CLIP; ``adv`` is ``probe_advantage(out, cfg)``.
+    penalty), clipped to +-REWARD_CLIP; ``adv`` is ``probe_advantage(out, cfg)`` (what the
+    ``"innovation"`` mode returns, negated under the safe wiring).
 
-    0 for an agent that received no measurement (except ``"error"``).
+    0 for an agent that received no measurement (except ``"error"``). Computed by the compiled
+    pass of :func:`period_rewards` with the given ``adv`` and no divergence penalty.
     """
-    measured = out.n_meas > 0
-    if mode == "innovation":
-        r = adv if cfg.tuning.mode == "literal" else -adv
-    elif mode == "nll":
-        r = np.where(measured, -out.nll[..., OUT], 0.0)
-    elif mode == "energy":
-        nm = np.maximum(out.n_meas, 1.0)
-        with np.errstate(divide="ignore"):
-            r = np.where(measured, -np.log(out.energy[..., OUT] / nm + _ENERGY_TINY), 0.0)
-    elif mode == "nis":
-        r = np.where(measured, -np.abs(out.nis[..., OUT] - nis_target), 0.0)
-    elif mode == "error":
-        r = -out.rmse
-    else:
-        raise ValueError(f"reward_mode={mode!r}: must be one of {list(REWARD_MODES)}")
-    return np.minimum(np.maximum(_finite(r, REWARD_CLIP), -REWARD_CLIP), REWARD_CLIP)
+    return _period_pass(mode, out, cfg, nis_target, adv=np.asarray(adv, dtype=np.float64))[1]
 
 
-# ---- the env's rewards of a period in one compiled pass (TuningCore.step) -------------------
-# A twin of probe_advantage + period_reward + the divergence penalty, element by element, with
-# numpy's semantics (NaN through np.clip, -0.0 of a negated 0, _finite's +-REWARD_CLIP);
-# tests/core/test_rewards_compiled.py holds it to them bit for bit. The "energy" mode's log stays
-# numpy's (``neglog``): numpy's SIMD log differs from libm's in the last bit now and then.
+# ---- the rewards of a period in one compiled pass (TuningCore.step, probe_advantage, ...) ----
+# The one implementation of the advantage forms, the reward modes and the divergence penalty,
+# element by element, with numpy's semantics (NaN through a clip, -0.0 of a negated 0,
+# non-finite rewards to +-REWARD_CLIP); tests/core/test_rewards_compiled.py holds it bit for bit
+# to numpy oracles of the rules. The "energy" mode's log is numpy's (``neglog``, computed before
+# the pass): numpy's SIMD log differs from libm's in the last bit now and then, and the rewards
+# of the earlier releases were numpy's.
 
 
 @njit(cache=True)
@@ -177,13 +140,16 @@ def _rewards(
     penalty,
     adv,
     r,
+    adv_given,
 ):  # type: ignore[no-untyped-def]
     n, A = n_meas.shape
     for b in range(n):
         for a in range(A):
             measured = n_meas[b, a] > 0
-            # probe_advantage
-            if form == 2:  # nll
+            # probe_advantage (or the caller's, adv_given)
+            if adv_given:
+                d = adv[b, a]
+            elif form == 2:  # nll
                 d = _clip_nan(
                     (nis[b, a, ref_f] + logdet[b, a, ref_f]) - (nis[b, a, PROBE] + logdet[b, a, PROBE]),
                     -LOG_CLIP,
@@ -193,7 +159,7 @@ def _rewards(
                 d = energy[b, a, ref_f] - energy[b, a, PROBE]
             else:  # log-ratio
                 d = log_ratio(energy[b, a, ref_f], energy[b, a, PROBE])
-            g = d if measured else 0.0
+            g = d if (measured or adv_given) else 0.0
             adv[b, a] = g
             # period_reward
             if mode == 0:  # energy
@@ -222,10 +188,25 @@ def period_rewards(
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(adv, r)``, both ``(B, A)``: :func:`probe_advantage` (the form ``cfg.tuning.reward``) and
     :func:`period_reward` of ``mode``, with ``penalty`` for every agent of a scenario that diverged
-    in the period, in one compiled pass (the same bits as those rules)."""
+    in the period, in one compiled pass."""
+    return _period_pass(mode, out, cfg, nis_target, penalty, diverged=out.diverged)
+
+
+def _period_pass(
+    mode: str,
+    out: PeriodOutput,
+    cfg: ScenarioConfig,
+    nis_target: float = 2.0,
+    penalty: float = 0.0,
+    diverged: np.ndarray | None = None,
+    adv: np.ndarray | None = None,
+    form: str | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The compiled pass: ``adv`` given (``period_reward``) or computed in form ``form`` (default
+    ``cfg.tuning.reward``); ``diverged=None``: no divergence penalty."""
     if mode not in REWARD_MODES:
         raise ValueError(f"reward_mode={mode!r}: must be one of {list(REWARD_MODES)}")
-    form = cfg.tuning.reward
+    form = form or cfg.tuning.reward
     if form not in REWARD_FORMS:
         raise ValueError(f"form={form!r}: must be one of {REWARD_FORMS}")
     B, A = out.n_meas.shape
@@ -235,11 +216,12 @@ def period_rewards(
             neglog = -np.log(out.energy[..., OUT] / nm + _ENERGY_TINY)
     else:
         neglog = np.zeros((1, 1))
-    adv = np.empty((B, A))
+    adv_out = np.empty((B, A)) if adv is None else np.array(np.broadcast_to(adv, (B, A)), dtype=np.float64)
+    div = np.zeros(B, dtype=np.bool_) if diverged is None else np.ascontiguousarray(diverged, dtype=np.bool_)
     r = np.empty((B, A))
     _REWARDS(
         REWARD_MODES.index(mode), REWARD_FORMS.index(form), reference_filter(cfg), cfg.tuning.mode == "literal",
         c64(out.energy), c64(out.nis), c64(out.logdet), c64(out.n_meas), c64(out.rmse), c64(neglog),
-        float(nis_target), np.ascontiguousarray(out.diverged, dtype=np.bool_), float(penalty), adv, r,
+        float(nis_target), div, float(penalty), adv_out, r, adv is not None,
     )  # fmt: skip
-    return adv, r
+    return adv_out, r
