@@ -10,9 +10,9 @@ drawn in numpy before the call, stream by stream in the order the stepwise loop 
 (a generator's bulk draw equals its successive draws), so both give the same episode, bit for
 bit (the log-ratio reward is :func:`mas_rukf_env.core.rewards.log_ratio` in both).
 
-The learner helpers (:func:`apply_move`, :func:`greedy_stay`, :func:`greedy_noise`,
-:func:`q_update_row`) are the scalar twins of :mod:`mas_rukf_env.core.qlearning` and
-:mod:`mas_rukf_env.core.grid`, tested equal to them.
+The learner's rules are :mod:`mas_rukf_env.core.qlearning`'s compiled ones (:func:`~.qlearning.move_cell`,
+:func:`~.qlearning.greedy_stay`, :func:`~.qlearning.greedy_noise`, :func:`~.qlearning.q_update_row`),
+the same functions its array API runs for the stepwise loop.
 """
 
 from __future__ import annotations
@@ -36,77 +36,18 @@ from .layout import (
     LearnerArgs,
     PeriodBuffers,
 )
+from .qlearning import greedy_noise, greedy_stay, move_cell, q_update_row
 from .rewards import REWARD_FORMS, log_ratio, nll_advantage
 
 __all__ = [
     "MODE_FIXED",
     "MODE_LITERAL",
     "MODE_SAFE",
-    "apply_move",
-    "greedy_noise",
-    "greedy_stay",
     "run_episode",
 ]
 
 MODE_FIXED, MODE_SAFE, MODE_LITERAL = 0, 1, 2
 FORM_PAPER, FORM_LOG_RATIO, FORM_NLL = (REWARD_FORMS.index(f) for f in ("paper", "log-ratio", "nll"))
-_MOVES = ((1, 0), (-1, 0), (0, -1), (0, 1), (0, 0))  # grid.MOVES
-_STAY = 4
-
-
-@njit(cache=True)
-def apply_move(c0: int, c1: int, move: int, C: int, D: int) -> tuple[int, int]:
-    """:func:`mas_rukf_env.core.grid.apply_move` of one cell: a move off the grid stays put."""
-    d0, d1 = _MOVES[move]
-    return min(max(c0 + d0, 0), C - 1), min(max(c1 + d1, 0), D - 1)
-
-
-@njit(cache=True)
-def greedy_stay(row: np.ndarray) -> int:
-    """``qlearning.greedy`` without rng: argmax of ``row (5,)``, ties to "stay", then the first."""
-    best = row[0]
-    for a in range(1, row.shape[0]):
-        if row[a] > best:
-            best = row[a]
-    if row[_STAY] >= best:
-        return _STAY
-    for a in range(row.shape[0]):
-        if row[a] >= best:
-            return a
-    return 0
-
-
-@njit(cache=True)
-def greedy_noise(row: np.ndarray, noise: np.ndarray) -> int:
-    """``qlearning.greedy`` with rng: among the maxima of ``row``, the one with the largest noise."""
-    best = row[0]
-    for a in range(1, row.shape[0]):
-        if row[a] > best:
-            best = row[a]
-    pick = 0
-    top = -2.0
-    for a in range(row.shape[0]):
-        v = noise[a] if row[a] >= best else -1.0
-        if v > top:
-            top = v
-            pick = a
-    return pick
-
-
-@njit(cache=True)
-def q_update_row(
-    table: np.ndarray, c0: int, c1: int, move: int, reward: float, alpha: float, gamma: float
-) -> None:
-    """``qlearning.q_update`` of one learner's table ``(C, D, 5)`` in place."""
-    C = table.shape[0]
-    D = table.shape[1]
-    n0, n1 = apply_move(c0, c1, move, C, D)
-    v = table[n0, n1, 0]
-    for a in range(1, table.shape[2]):
-        if table[n0, n1, a] > v:
-            v = table[n0, n1, a]
-    q = table[c0, c1, move]
-    table[c0, c1, move] = q + alpha * (reward + gamma * v - q)
 
 
 @njit(cache=True)
@@ -220,7 +161,7 @@ def run_episode(
             # the probe tries s + a (a uniform), the output filter keeps s this period
             for i in range(A):
                 moves[i] = probe_moves[p, i]
-                probe[i, 0], probe[i, 1] = apply_move(s_out[i, 0], s_out[i, 1], moves[i], C, D)
+                probe[i, 0], probe[i, 1] = move_cell(s_out[i, 0], s_out[i, 1], moves[i], C, D)
                 out_cell[i, 0] = s_out[i, 0]
                 out_cell[i, 1] = s_out[i, 1]
             _copy_filter(xf, Pf, PROBE, OUT)
@@ -229,7 +170,7 @@ def run_episode(
             for i in range(A):
                 g = greedy_noise(table[i, s_out[i, 0], s_out[i, 1]], lit_noise[p, i])
                 moves[i] = lit_rand[p, i] if lit_u[p, i] < epsilon else g
-                probe[i, 0], probe[i, 1] = apply_move(s_out[i, 0], s_out[i, 1], moves[i], C, D)
+                probe[i, 0], probe[i, 1] = move_cell(s_out[i, 0], s_out[i, 1], moves[i], C, D)
                 out_cell[i, 0] = probe[i, 0]
                 out_cell[i, 1] = probe[i, 1]
         if mode != MODE_FIXED:
@@ -297,7 +238,7 @@ def run_episode(
             else:
                 for i in range(A):
                     a = greedy_stay(table[i, s_out[i, 0], s_out[i, 1]])
-                    s_out[i, 0], s_out[i, 1] = apply_move(s_out[i, 0], s_out[i, 1], a, C, D)
+                    s_out[i, 0], s_out[i, 1] = move_cell(s_out[i, 0], s_out[i, 1], a, C, D)
         if div:
             return p + 1
     return n_periods

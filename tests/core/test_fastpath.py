@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 from mas_rukf_env import get_scenario, simulate
-from mas_rukf_env.core import episode as EP
 from mas_rukf_env.core import grid as G
 from mas_rukf_env.core import qlearning as QL
 from mas_rukf_env.core import sim
@@ -329,28 +328,71 @@ def test_compiled_episode_stops_at_divergence(libm_trig) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# the learner's scalar twins
+# the learner's compiled rules against numpy oracles
 # --------------------------------------------------------------------------------------------
 
 
-def test_learner_twins_equal_numpy_learner() -> None:
+def _np_greedy_stay(row: np.ndarray) -> int:
+    is_best = row >= row.max()
+    return QL.STAY if is_best[QL.STAY] else int(np.argmax(is_best))
+
+
+def _np_q_update(
+    table: np.ndarray, c: np.ndarray, m: int, r: float, alpha: float, gamma: float
+) -> np.ndarray:
+    C, D = table.shape[:2]
+    n = G.apply_move(c, np.array(m), (C, D))
+    out = table.copy()
+    q = table[c[0], c[1], m]
+    out[c[0], c[1], m] = q + alpha * (r + gamma * table[n[0], n[1]].max() - q)
+    return out
+
+
+def test_learner_rules_equal_numpy_oracles() -> None:
     rng = np.random.default_rng(11)
     C, D = 4, 4
     for _ in range(300):
         table = rng.integers(-2, 3, size=(C, D, 5)).astype(float)  # many ties
         c = rng.integers(0, [C, D])
         row = table[c[0], c[1]]
-        assert EP.greedy_stay(row) == int(QL.greedy(table[None], c[None])[0])
+        assert QL.greedy_stay(row) == _np_greedy_stay(row)
         noise = rng.random(5)
         want = int(np.argmax(np.where(row >= row.max(), noise, -1.0)))
-        assert EP.greedy_noise(row, noise) == want
+        assert QL.greedy_noise(row, noise) == want
         m = int(rng.integers(0, 5))
-        assert EP.apply_move(int(c[0]), int(c[1]), m, C, D) == tuple(G.apply_move(c, np.array(m), (C, D)))
+        assert QL.move_cell(int(c[0]), int(c[1]), m, C, D) == tuple(G.apply_move(c, np.array(m), (C, D)))
         r = float(rng.standard_normal())
-        ref = QL.q_update(table[None], c[None], np.array([m]), np.array([r]), 0.2, 0.9)[0]
         got = table.copy()
-        EP.q_update_row(got, int(c[0]), int(c[1]), m, r, 0.2, 0.9)
-        np.testing.assert_array_equal(got, ref)
+        QL.q_update_row(got, int(c[0]), int(c[1]), m, r, 0.2, 0.9)
+        np.testing.assert_array_equal(got, _np_q_update(table, c, m, r, 0.2, 0.9))
+
+
+def test_learner_array_api_runs_the_rules_per_learner() -> None:
+    """greedy / q_update over (B, A) learners: each learner's result is the one-learner rule's,
+    and greedy with an rng draws one random((..., 5)) block, as Algorithm 2's numpy form did."""
+    rng = np.random.default_rng(5)
+    B, A, C, D = 3, 6, 4, 4
+    tables = rng.integers(-2, 3, size=(B, A, C, D, 5)).astype(float)
+    cells = rng.integers(0, [C, D], size=(B, A, 2))
+    moves = rng.integers(0, 5, size=(B, A))
+    reward = rng.standard_normal((B, A))
+    rows = tables[np.arange(B)[:, None], np.arange(A)[None], cells[..., 0], cells[..., 1]]
+    np.testing.assert_array_equal(
+        QL.greedy(tables, cells), np.vectorize(_np_greedy_stay, signature="(n)->()")(rows)
+    )
+    g1, g2 = np.random.default_rng(9), np.random.default_rng(9)
+    noise = g2.random(rows.shape)
+    want = np.argmax(np.where(rows >= rows.max(-1, keepdims=True), noise, -1.0), axis=-1)
+    np.testing.assert_array_equal(QL.greedy(tables, cells, g1), want)
+    assert g1.random() == g2.random()  # the same draws consumed
+    new = QL.q_update(tables, cells, moves, reward, 0.3, 0.8)
+    for b in range(B):
+        for a in range(A):
+            np.testing.assert_array_equal(
+                new[b, a],
+                _np_q_update(tables[b, a], cells[b, a], int(moves[b, a]), float(reward[b, a]), 0.3, 0.8),
+            )
+    assert not np.shares_memory(new, tables)
 
 
 def test_evolve_copies_every_evolving_field() -> None:
