@@ -55,6 +55,20 @@ def remaining(config: dict, rows: list[dict]) -> tuple[list[sweep.Job], dict]:
     return todo, dict(summary)
 
 
+def remaining_config(config: dict, todo: list[sweep.Job], source: str) -> dict:
+    """A sweep config of the jobs ``todo`` of ``config``: each as a one-point group, so that its
+    name (and run folder) is the one it has in ``config``."""
+    names = {j.name for j in todo}
+    groups = []
+    for g in config["groups"]:
+        keys = list(g.get("grid", {}))
+        for combo in itertools.product(*(g["grid"][k] for k in keys)):
+            one = {**g, "grid": {k: [v] for k, v in zip(keys, combo)}}
+            if sweep.expand({**config, "groups": [one]})[0].name in names:
+                groups.append(one)
+    return {**config, "description": f"the jobs of {source} not yet in the reference", "groups": groups}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--config", default=os.path.join(HERE, "suite-sweep.json"))
@@ -67,22 +81,11 @@ def main(argv: list[str] | None = None) -> int:
     for (label, task), s in summary.items():
         print(f"| {label} | {task} | {s['have'] or '-'} | {s['missing'] or '-'} |")
     print(f"\n{len(todo)} of {len(sweep.expand(config))} jobs to run")
-    if a.write:
-        names = {j.name for j in todo}
-        groups = []  # each missing job as a one-point group: its name (and run folder) as before
-        for g in config["groups"]:
-            keys = list(g.get("grid", {}))
-            for combo in itertools.product(*(g["grid"][k] for k in keys)):
-                one = {**g, "grid": {k: [v] for k, v in zip(keys, combo)}}
-                if sweep.expand({**config, "groups": [one]})[0].name in names:
-                    groups.append(one)
-        out = {
-            **config,
-            "description": f"the jobs of {os.path.basename(a.config)} not yet in the reference",
-            "groups": groups,
-        }
+    if a.write and not todo:
+        print(f"nothing to write: the reference holds every job of {a.config}")
+    elif a.write:
         with open(a.write, "w") as f:
-            json.dump(out, f, indent=1)
+            json.dump(remaining_config(config, todo, os.path.basename(a.config)), f, indent=1)
         print(f"wrote {a.write}")
     return 0
 

@@ -281,8 +281,10 @@ def test_the_sweep_resumes_from_what_the_reference_holds(tmp_path) -> None:
     assert len(todo) == 79
     assert summary[("ppo-shared-h4", "default/sensor-degradation")] == {"have": [3], "missing": [0, 1, 2, 4]}
     assert summary[("tabular-q (frozen)", "default/sensor-degradation")]["have"] == []
+    rest = sweep.expand(json.loads(json.dumps(R.remaining_config(config, todo, "suite-sweep.json"))))
+    by_name = {j.name: j for j in jobs}
+    assert len(rest) == 79 and all(by_name[j.name].args == j.args for j in rest)  # same names, options
+    # the shipped reference holds all 80 runs: nothing left to write
     out = tmp_path / "rest.json"
     assert R.main(["--write", str(out)]) == 0
-    rest = sweep.expand(json.loads(out.read_text()))
-    by_name = {j.name: j for j in jobs}
-    assert rest and all(by_name[j.name].args == j.args for j in rest)  # the same names and options
+    assert not out.exists()
