@@ -95,7 +95,6 @@ from .layout import (
     OUT,
     POSITION,
     PROBE,
-    RANGE_BEARING,
     ST_BOUND,
     ST_NONFINITE,
     ST_OK,
@@ -110,10 +109,10 @@ from .layout import (
     UKFWork,
     Unscented,
 )
-from .linalg import _TRI_A, _TRI_B, _chol4, wrap_angle
+from .linalg import _TRI_A, _TRI_B, _chol4
 from .outputs import _finish_scenario
 from .plant import rk4_soa, rk4_staged, stage_inputs
-from .ukf import hph_trace, measure_h, ukf_predict_staged, ukf_update_h
+from .ukf import hph_trace, measure_noisy, ukf_predict_staged, ukf_update_h
 
 __all__ = ["run_period", "run_period_parallel", "run_scenarios"]
 
@@ -298,6 +297,7 @@ def run_scenarios(
             )
             continue
         k0 = k[b]
+        r00, r10, r11 = LR[b, 0, 0], LR[b, 1, 0], LR[b, 1, 1]  # L_R of scenario b
         rv = recv[b] if keep_recv else rscratch
         for l in range(nl):
             bk = l // NB
@@ -474,12 +474,8 @@ def run_scenarios(
                                 csum[i, q] += rv[i, j, q]
             # ---- measurements, then the filters' measurement updates, vectorised --------------
             for i in range(A):
-                measure_h(x[b, i], mtype, Hm, y)
                 sv = vscale[b, kk, i] if ev_v else 1.0  # sensor degradation, outliers
-                y[0] += sv * (LR[b, 0, 0] * vz[b, step, i, 0])
-                y[1] += sv * (LR[b, 1, 0] * vz[b, step, i, 0] + LR[b, 1, 1] * vz[b, step, i, 1])
-                if mtype == RANGE_BEARING:
-                    y[1] = wrap_angle(y[1])
+                measure_noisy(x[b, i], mtype, Hm, r00, r10, r11, vz[b, step, i, 0], vz[b, step, i, 1], sv, y)
                 ya[i, 0] = y[0]
                 ya[i, 1] = y[1]
             if vec_update:

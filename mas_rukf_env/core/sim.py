@@ -26,7 +26,7 @@ import numpy as np
 from ..config import ScenarioConfig, as_array
 from ..modes import ADAPTIVE_FILTERS, FAULT_MODES, FILTER_MODELS, SENSORS
 from . import kernel as K
-from ._jit import DirectCall, c64
+from ._jit import DirectCall, c64, njit
 from .layout import (
     ADAPT_AUKF,
     ADAPT_NONE,
@@ -48,7 +48,7 @@ from .layout import (
 )
 from .rng import NoiseStreams
 from .threads import num_threads
-from .ukf import ut_weights
+from .ukf import measure_noisy, ut_weights
 
 __all__ = [
     "ADAPT_MODES",
@@ -770,20 +770,32 @@ def _measurements(
     cfg: ScenarioConfig, s: SimState, x: np.ndarray, vz: np.ndarray, mu: np.ndarray, vscale: np.ndarray
 ) -> dict:
     """The period's measurements y ``(B, T, A, 2)`` and their mask, from the recorded states and
-    the same noise draws the kernel used (y = h(x) + s_v L_R v; bearings wrapped)."""
-    if cfg.measurement.model == "position":
-        h = x[..., :2].copy()
-    elif cfg.measurement.model == "linear":
-        h = x @ as_array(cfg.measurement.H).T
-    else:
-        h = np.stack([np.hypot(x[..., 0], x[..., 1]), np.arctan2(x[..., 1], x[..., 0])], axis=-1)
-    L = s.LR[:, None, None]  # (B, 1, 1, 2, 2)
-    y = h + vscale[..., None] * np.einsum("btaij,btaj->btai", np.broadcast_to(L, (*vz.shape[:3], 2, 2)), vz)
-    if cfg.measurement.model == "range-bearing":
-        y[..., 1] = y[..., 1] + 2 * np.pi * np.floor((np.pi - y[..., 1]) / (2 * np.pi))
+    the same noise draws the kernel used: :func:`~.ukf.measure_noisy`, the kernel's own
+    measurement, step by step (the same bits)."""
+    B, T, A = x.shape[:3]
+    y = np.empty((B, T, A, 2))
+    _measure_all(
+        c64(x),
+        _MEAS[cfg.measurement.model],
+        c64(as_array(cfg.measurement.H)),
+        c64(s.LR),
+        c64(vz[:, :T]),
+        c64(np.broadcast_to(vscale, (B, T, A))),
+        y,
+    )
     p = cfg.measurement.dropout_prob
     mask = np.broadcast_to(~(mu < p), y.shape[:3]).copy() if p > 0 else np.ones(y.shape[:3], dtype=bool)
     return {"y": y, "y_mask": mask}
+
+
+@njit(cache=True)
+def _measure_all(x, mtype, H, LR, vz, vscale, y):  # type: ignore[no-untyped-def]
+    for b in range(x.shape[0]):
+        l00, l10, l11 = LR[b, 0, 0], LR[b, 1, 0], LR[b, 1, 1]
+        for t in range(x.shape[1]):
+            for i in range(x.shape[2]):
+                v0, v1 = vz[b, t, i, 0], vz[b, t, i, 1]
+                measure_noisy(x[b, t, i], mtype, H, l00, l10, l11, v0, v1, vscale[b, t, i], y[b, t, i])
 
 
 # SimState carries every KernelState field under the same name: the one field list is KernelState's

@@ -76,6 +76,31 @@ def measure_h(X: np.ndarray, mtype: int, H: np.ndarray, z: np.ndarray) -> None:
 
 
 @njit(cache=True)
+def measure_noisy(
+    X: np.ndarray,
+    mtype: int,
+    H: np.ndarray,
+    l00: float,
+    l10: float,
+    l11: float,
+    v0: float,
+    v1: float,
+    sv: float,
+    y: np.ndarray,
+) -> None:
+    """One agent's measurement y = h(x) + sv L_R v into ``y (2,)``, the bearing wrapped to
+    (-pi, pi]: ``l00, l10, l11`` the lower Cholesky factor L_R of R_true, ``(v0, v1)`` the
+    standard normal draw, ``sv`` the sensor event's standard-deviation factor. The kernel
+    measures with it, and ``sim.step`` rebuilds the recorded measurements with it (the same
+    bits). Scalars, not a view of L_R: a view per agent and step is not free in the kernel."""
+    measure_h(X, mtype, H, y)
+    y[0] += sv * (l00 * v0)
+    y[1] += sv * (l10 * v0 + l11 * v1)
+    if mtype == RANGE_BEARING:
+        y[1] = wrap_angle(y[1])
+
+
+@njit(cache=True)
 def measure(X: np.ndarray, mtype: int, z: np.ndarray) -> None:
     """h(x) of the built-in models (see :func:`measure_h`; the linear model uses H = [I 0])."""
     measure_h(X, mtype, _H_POS, z)

@@ -167,8 +167,8 @@ _PROBE = """
 import dataclasses, json, os, warnings
 warnings.simplefilter("always")
 import mas_rukf_env as mre
-from mas_rukf_env.core import _jit, kernel
-kernel.wrap_angle(4.0)
+from mas_rukf_env.core import _jit, linalg
+linalg.wrap_angle(4.0)
 print(json.dumps({**dataclasses.asdict(mre.cache_info()), **_jit.cache_stats()}))
 """
 
