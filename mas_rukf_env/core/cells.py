@@ -5,10 +5,10 @@ From the cells the output filter held ``prev (n, A, 2)``, the actions and the ra
 :func:`period_cells` gives the output filter's new cells, the probe (grid UKF) moves and cells,
 their log10 scales, their points on [-1, 1] for the observation, and the four covariance
 matrices the kernel reads. It replaces a dozen small numpy calls (about 0.1 ms of a 64-scenario
-step); the rules stay those of :mod:`mas_rukf_env.core.grid` and
-:mod:`mas_rukf_env.core.wiring` (``apply_move``, ``index_cell``, ``neighbour_moves``,
-``moves_from_draw``, the env's ``_infer_move``), and ``tests/core/test_cells.py`` holds this twin
-to them.
+step); the moves are :mod:`mas_rukf_env.core.grid`'s compiled rules (``move_cell``,
+``neighbour_move``), and ``tests/core/test_cells.py`` holds the pass to the array rules of
+:mod:`mas_rukf_env.core.grid` and :mod:`mas_rukf_env.core.wiring` (``index_cell``,
+``moves_from_draw``, the env's ``_infer_move``).
 """
 
 from typing import NamedTuple
@@ -17,7 +17,7 @@ import numpy as np
 
 from ..config import GridConfig, as_array
 from ._jit import DirectCall, c64, njit
-from .grid import MOVES, cell_matrices
+from .grid import MOVES, cell_matrices, move_cell, neighbour_move
 
 __all__ = ["PROBE_MOVE", "PROBE_NEIGHBOUR", "PROBE_NONE", "CellTables", "PeriodCells", "period_cells"]
 
@@ -68,27 +68,6 @@ class PeriodCells(NamedTuple):
 
 
 @njit(cache=True)
-def _neighbour(c0: int, c1: int, u: float, C: int, D: int) -> int:
-    """``grid.neighbour_moves`` of one cell: the ``k``-th on-grid move of up, down, left, right,
-    ``k = min(int(u * n_ok), n_ok - 1)``; 4 ("stay") when none stays on the grid."""
-    n_ok = 0
-    for m in range(4):
-        r, c = c0 + MOVES[m, 0], c1 + MOVES[m, 1]
-        if 0 <= r < C and 0 <= c < D:
-            n_ok += 1
-    if n_ok == 0:
-        return 4
-    k = min(int(u * n_ok), n_ok - 1)
-    for m in range(4):
-        r, c = c0 + MOVES[m, 0], c1 + MOVES[m, 1]
-        if 0 <= r < C and 0 <= c < D:
-            if k == 0:
-                return m
-            k -= 1
-    return 4  # not reached
-
-
-@njit(cache=True)
 def _run(prev, act, by_cell, literal, probe, raw, C, D, Qt, Rt, lt, scale, shift, res):  # type: ignore[no-untyped-def]
     out_cell, out_log, pm, probe_cell, probe_log, p_out, p_probe, Qo, Ro, Qp, Rp = res
     n, A = act.shape
@@ -98,8 +77,7 @@ def _run(prev, act, by_cell, literal, probe, raw, C, D, Qt, Rt, lt, scale, shift
             if by_cell:
                 o0, o1 = act[b, a] // D, act[b, a] % D
             else:
-                o0 = min(max(prev[b, a, 0] + MOVES[act[b, a], 0], 0), C - 1)
-                o1 = min(max(prev[b, a, 1] + MOVES[act[b, a], 1], 0), D - 1)
+                o0, o1 = move_cell(prev[b, a, 0], prev[b, a, 1], act[b, a], C, D)
             # the probe's move and cell (wiring: literal probes the output's cell; safe moves off it)
             if literal:
                 g0, g1 = o0, o1
@@ -115,11 +93,10 @@ def _run(prev, act, by_cell, literal, probe, raw, C, D, Qt, Rt, lt, scale, shift
                 if probe == PROBE_MOVE:
                     m = int(raw[b, a])
                 elif probe == PROBE_NEIGHBOUR:
-                    m = _neighbour(o0, o1, raw[b, a], C, D)
+                    m = neighbour_move(o0, o1, raw[b, a], C, D)
                 else:
                     m = 4
-                g0 = min(max(o0 + MOVES[m, 0], 0), C - 1)
-                g1 = min(max(o1 + MOVES[m, 1], 0), D - 1)
+                g0, g1 = move_cell(o0, o1, m, C, D)
             out_cell[b, a, 0], out_cell[b, a, 1] = o0, o1
             probe_cell[b, a, 0], probe_cell[b, a, 1] = g0, g1
             pm[b, a] = m

@@ -10,9 +10,10 @@ drawn in numpy before the call, stream by stream in the order the stepwise loop 
 (a generator's bulk draw equals its successive draws), so both give the same episode, bit for
 bit (the log-ratio reward is :func:`mas_rukf_env.core.rewards.log_ratio` in both).
 
-The learner's rules are :mod:`mas_rukf_env.core.qlearning`'s compiled ones (:func:`~.qlearning.move_cell`,
-:func:`~.qlearning.greedy_stay`, :func:`~.qlearning.greedy_noise`, :func:`~.qlearning.q_update_row`),
-the same functions its array API runs for the stepwise loop.
+The learner's rules are the compiled ones of :mod:`mas_rukf_env.core.grid`
+(:func:`~.grid.move_cell`) and :mod:`mas_rukf_env.core.qlearning` (:func:`~.qlearning.greedy_stay`,
+:func:`~.qlearning.greedy_noise`, :func:`~.qlearning.q_update_row`): the same functions their
+array APIs run for the stepwise loop.
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ from .layout import (
     LearnerArgs,
     PeriodBuffers,
 )
-from .qlearning import greedy_noise, greedy_stay, move_cell, q_update_row
+from .grid import move_cell
+from .qlearning import greedy_noise, greedy_stay, q_update_row
 from .rewards import REWARD_FORMS, log_ratio, nll_advantage
 
 __all__ = [

@@ -2,7 +2,7 @@
 
 A table has shape ``(..., C, D, 5)``: one value per grid cell (the learner's state s) and move
 (:data:`mas_rukf_env.core.grid.MOVES`). The rules are compiled functions of one learner
-(:func:`move_cell`, :func:`greedy_stay`, :func:`greedy_noise`, :func:`q_update_row`), which the
+(:func:`~.grid.move_cell`, :func:`greedy_stay`, :func:`greedy_noise`, :func:`q_update_row`), which the
 compiled episode (:mod:`mas_rukf_env.core.episode`) calls directly and the array API below
 (:func:`greedy`, :func:`epsilon_greedy`, :func:`q_update`) runs over many learners, for
 ``simulate``'s stepwise loop and the ``mas_rukf_env.agents.tabular_q`` policy that drives the
@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._jit import njit
-from .grid import MOVES
+from .grid import MOVES, move_cell
 
 __all__ = [
     "STAY",
@@ -22,7 +22,6 @@ __all__ = [
     "greedy",
     "greedy_noise",
     "greedy_stay",
-    "move_cell",
     "q_update",
     "q_update_row",
     "value",
@@ -30,14 +29,6 @@ __all__ = [
 
 STAY = 4
 N_MOVES = MOVES.shape[0]
-_MOVES = tuple((int(d0), int(d1)) for d0, d1 in MOVES)  # grid.MOVES, a constant of the compiled rules
-
-
-@njit(cache=True)
-def move_cell(c0: int, c1: int, move: int, C: int, D: int) -> tuple[int, int]:
-    """:func:`mas_rukf_env.core.grid.apply_move` of one cell: a move off the grid stays put."""
-    d0, d1 = _MOVES[move]
-    return min(max(c0 + d0, 0), C - 1), min(max(c1 + d1, 0), D - 1)
 
 
 @njit(cache=True)

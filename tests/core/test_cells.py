@@ -1,6 +1,8 @@
-"""The compiled cells of a period (``core.cells.period_cells``) against the rules it twins:
-``grid.apply_move``, ``grid.index_cell``, ``wiring.moves_from_draw`` (``grid.neighbour_moves``)
-and the env's move inference, the cell tables and the [-1, 1] map, bit for bit."""
+"""The compiled cells of a period (``core.cells.period_cells``) and the compiled move rules of
+``core.grid`` against numpy oracles: the moves (this file's ``_np_apply_move``,
+``_np_neighbour_moves``: the numpy forms of the earlier releases), ``grid.index_cell``,
+``wiring.moves_from_draw`` and the env's move inference, the cell tables and the [-1, 1] map,
+bit for bit."""
 
 from __future__ import annotations
 
@@ -33,16 +35,55 @@ def _tables(cfg) -> CellTables:  # type: ignore[no-untyped-def]
     return cell_tables(cfg.grid, scale, np.where(span > 0, -1.0, 0.0))
 
 
+def _np_apply_move(cells: np.ndarray, moves: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    new = cells + G.MOVES[np.asarray(moves, dtype=np.int64)]
+    return np.minimum(np.maximum(new, 0), np.array([shape[0] - 1, shape[1] - 1]))
+
+
+def _np_neighbour_moves(cells: np.ndarray, u: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    new = cells[..., None, :] + G.MOVES[None, :4]  # (..., 4, 2): up, down, left, right
+    ok = (new[..., 0] >= 0) & (new[..., 0] < shape[0]) & (new[..., 1] >= 0) & (new[..., 1] < shape[1])
+    n_ok = ok.sum(axis=-1)
+    k = np.minimum((np.asarray(u) * n_ok).astype(np.int64), np.maximum(n_ok - 1, 0))
+    rank = np.cumsum(ok, axis=-1) - 1
+    pick = np.argmax(ok & (rank == k[..., None]), axis=-1)
+    return np.where(n_ok > 0, pick, 4).astype(np.int64)
+
+
+@pytest.mark.parametrize("shape", [(4, 4), (1, 5), (3, 1), (1, 1)])
+def test_grid_move_rules_equal_numpy_oracles(shape) -> None:  # type: ignore[no-untyped-def]
+    C, D = shape
+    rng = np.random.default_rng(C * 7 + D)
+    cells = np.stack([rng.integers(0, C, (5, 6)), rng.integers(0, D, (5, 6))], -1)
+    moves = rng.integers(0, 5, (5, 6))
+    u = rng.random((5, 6))
+    u[0, :2] = [0.0, np.nextafter(1.0, 0.0)]
+    for c, m in (
+        (cells, moves),
+        (cells[0, 0], moves[0, 0]),
+        (cells[0], moves[0, 0]),
+        (cells[0, 0], moves[0]),
+    ):
+        np.testing.assert_array_equal(G.apply_move(c, m, shape), _np_apply_move(c, m, shape))
+    got = G.neighbour_moves(cells, u, shape)
+    assert got.dtype == np.int64
+    np.testing.assert_array_equal(got, _np_neighbour_moves(cells, u, shape))
+    assert G.move_cell(0, 0, 1, C, D) == (0, 0)  # "down" off the grid stays put
+
+
 def _numpy(prev, act, by_cell, literal, cfg, raw, t):  # type: ignore[no-untyped-def]
     """The numpy path the env took before the compiled pass."""
     shape = cfg.grid.shape
-    out = G.index_cell(act, shape) if by_cell else G.apply_move(prev, act, shape)
+    out = G.index_cell(act, shape) if by_cell else _np_apply_move(prev, act, shape)
     if literal:
         probe = out
         pm = TuningCore._infer_move(prev, out) if by_cell else act.copy()
     else:
-        pm = wiring.moves_from_draw(cfg, raw, out)
-        probe = G.apply_move(out, pm, shape)
+        if cfg.tuning.probe == "random-neighbour":
+            pm = _np_neighbour_moves(out, raw, shape)
+        else:
+            pm = wiring.moves_from_draw(cfg, raw, out)
+        probe = _np_apply_move(out, pm, shape)
     Qo, Ro = G.cell_matrices(cfg.grid, out)
     Qp, Rp = G.cell_matrices(cfg.grid, probe)
     lq, lr = np.log10(as_array(cfg.grid.q_values)), np.log10(as_array(cfg.grid.r_values))

@@ -360,7 +360,7 @@ def test_learner_rules_equal_numpy_oracles() -> None:
         want = int(np.argmax(np.where(row >= row.max(), noise, -1.0)))
         assert QL.greedy_noise(row, noise) == want
         m = int(rng.integers(0, 5))
-        assert QL.move_cell(int(c[0]), int(c[1]), m, C, D) == tuple(G.apply_move(c, np.array(m), (C, D)))
+        assert G.move_cell(int(c[0]), int(c[1]), m, C, D) == tuple(G.apply_move(c, np.array(m), (C, D)))
         r = float(rng.standard_normal())
         got = table.copy()
         QL.q_update_row(got, int(c[0]), int(c[1]), m, r, 0.2, 0.9)
