@@ -46,7 +46,7 @@ from .core.threads import num_threads
 from .modes import ESTIMATORS
 from .results import SimResult, _result
 from .scenarios import get_scenario
-from .tuners import is_tuner, make_tuner, tuner_names
+from .tuners import fixed_cell, is_tuner, make_tuner, tuner_names
 
 __all__ = [
     "COMPILED_ESTIMATORS",
@@ -60,21 +60,6 @@ __all__ = [
 
 # the estimators simulate() runs as one compiled call per episode (every other name is a tuner)
 COMPILED_ESTIMATORS = ESTIMATORS.names
-
-
-def fixed_cell(name: str, arg: str = "estimator") -> tuple[int, int] | None:
-    """The cell ``(i, j)`` of a ``"fixed:i,j"`` name, ``None`` for a name without the prefix.
-
-    The one reader of the syntax (``simulate`` and :func:`mas_rukf_env.agents.make_tuner`);
-    ``arg`` names the argument in the error of a malformed cell.
-    """
-    if not (isinstance(name, str) and name.startswith("fixed:")):
-        return None
-    try:
-        i, j = (int(v) for v in name[6:].split(","))
-    except ValueError:
-        raise ValueError(f"{arg}={name!r}: expected 'fixed:i,j' with integers") from None
-    return i, j
 
 
 def parse_estimator(estimator: str, cfg: ScenarioConfig) -> tuple[str, tuple[int, int] | None]:

@@ -43,6 +43,7 @@ __all__ = [
     "PATTERNS",
     "RESERVED",
     "TunerEntry",
+    "fixed_cell",
     "is_tuner",
     "make_tuner",
     "register_tuner",
@@ -99,6 +100,21 @@ class TunerEntry:
                 f"tuner {self.name!r}: action_mode={mode!r}: must be one of {list(ACTION_MODES)}"
             )
         return tuner, str(mode)
+
+
+def fixed_cell(name: str, arg: str = "estimator") -> tuple[int, int] | None:
+    """The cell ``(i, j)`` of a ``"fixed:i,j"`` name, ``None`` for a name without the prefix.
+
+    The one reader of the syntax (``simulate`` and :func:`mas_rukf_env.agents.make_tuner`);
+    ``arg`` names the argument in the error of a malformed cell.
+    """
+    if not (isinstance(name, str) and name.startswith("fixed:")):
+        return None
+    try:
+        i, j = (int(v) for v in name[6:].split(","))
+    except ValueError:
+        raise ValueError(f"{arg}={name!r}: expected 'fixed:i,j' with integers") from None
+    return i, j
 
 
 def _lazy(path: str) -> Callable[[], Any]:
@@ -245,7 +261,6 @@ def make_tuner(name: str, arg: str = "name") -> tuple[Any, str]:
     ``arg`` names the caller's argument in the ``ValueError`` of an unknown name, which lists
     the valid names. The cell of ``fixed:i,j`` is checked against the grid at ``reset(env)``.
     """
-    from .simulate import fixed_cell
 
     cell = fixed_cell(name, arg)
     if cell is not None:

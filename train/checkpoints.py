@@ -14,49 +14,31 @@ import copy
 import inspect
 import os
 import random
-import re
-import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from mas_rukf_env.atomic import load_state, save_state, sha256_file
 
+from .run_folder import CKPT_FILE_RE, MANIFEST_FILE_RE, Run
 from .train_base import CHECKPOINT_FORMAT, is_number, read_json
 
 if TYPE_CHECKING:
-    from .run_folder import Run
-    from .sb3_loop import EnvChain
     from .train_base import TrainArgs
+
+
+class EnvChainState(Protocol):
+    """What a checkpoint saves of the training's env chain (``sb3_loop.EnvChain``)."""
+
+    timer: Any
+    norm: Any
+
+    def state(self) -> dict[str, Any]: ...
 
 
 # ---------------------------------------------------------------------------------------------
 # checkpoints: manifests with checksums, verification, fallback
-
-CKPT_FILE_RE = re.compile(r"^[a-z_]+_(\d+)\.(zip|pkl|npz)$")
-MANIFEST_FILE_RE = re.compile(r"^manifest_(\d+)\.json$")
-
-
-def make_manifest(
-    timesteps: int, folder: str, files: dict[str, str], config_sha256: str | None = None
-) -> dict[str, Any]:
-    """The manifest of ``files`` (names in ``folder``): sha256 and size of each, and the sha256
-    of the run's ``config.json`` (``config_sha256``) that the files were trained under."""
-    sha, size = {}, {}
-    for fname in files.values():
-        p = os.path.join(folder, fname)
-        sha[fname] = sha256_file(p)
-        size[fname] = os.path.getsize(p)
-    return {
-        "format": CHECKPOINT_FORMAT,
-        "timesteps": int(timesteps),
-        "files": dict(files),
-        "sha256": sha,
-        "bytes": size,
-        "time": time.time(),
-        **({} if config_sha256 is None else {"config_sha256": config_sha256}),
-    }
 
 
 def _verify(folder: str, m: Any, src: str) -> str | None:
@@ -361,7 +343,7 @@ def restore_rng(model: Any, st: dict[str, Any]) -> None:
     model.action_space.np_random.bit_generator.state = st["action_space"]
 
 
-def save_sb3_checkpoint(run: Run, model: Any, chain: EnvChain) -> None:
+def save_sb3_checkpoint(run: Run, model: Any, chain: EnvChainState) -> None:
     t = int(model.num_timesteps)
     state = {
         "timesteps": t,

@@ -5,12 +5,26 @@ is built."""
 from __future__ import annotations
 
 import inspect
+import math
 from typing import Any
 
-from .sb3_loop import algo_cls
-from .train_base import is_number
+__all__ = ["algo_cls", "check_hyperparams", "is_number"]
 
-__all__ = ["check_hyperparams"]
+
+def is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def algo_cls(algo: str) -> Any:
+    if algo == "recurrent-ppo":
+        try:
+            from sb3_contrib import RecurrentPPO
+        except ImportError:  # pragma: no cover  (sb3-contrib is a dependency of the [rl] extra)
+            raise ValueError("algo='recurrent-ppo' needs sb3-contrib (pip install sb3-contrib)") from None
+        return RecurrentPPO
+    from stable_baselines3 import A2C, DQN, PPO, SAC
+
+    return {"ppo": PPO, "a2c": A2C, "dqn": DQN, "sac": SAC}[algo]
 
 
 # SB3 constructor arguments mas-rukf sets itself (refused in --hyperparams)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import os
+import re
 import signal
 import sys
 import threading
@@ -29,8 +30,8 @@ from mas_rukf_env.atomic import (
     sha256_file,
 )
 
-from .checkpoints import CKPT_FILE_RE, MANIFEST_FILE_RE, make_manifest
 from .train_base import (
+    CHECKPOINT_FORMAT,
     EVAL_SEED_OFFSET,
     PENALTY_RMSE,
     effective_overrides,
@@ -43,6 +44,32 @@ from .train_base import (
 
 if TYPE_CHECKING:
     from .train_base import TrainArgs
+
+
+# checkpoint files and their manifests (checkpoints.py verifies and loads them)
+CKPT_FILE_RE = re.compile(r"^[a-z_]+_(\d+)\.(zip|pkl|npz)$")
+MANIFEST_FILE_RE = re.compile(r"^manifest_(\d+)\.json$")
+
+
+def make_manifest(
+    timesteps: int, folder: str, files: dict[str, str], config_sha256: str | None = None
+) -> dict[str, Any]:
+    """The manifest of ``files`` (names in ``folder``): sha256 and size of each, and the sha256
+    of the run's ``config.json`` (``config_sha256``) that the files were trained under."""
+    sha, size = {}, {}
+    for fname in files.values():
+        p = os.path.join(folder, fname)
+        sha[fname] = sha256_file(p)
+        size[fname] = os.path.getsize(p)
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "timesteps": int(timesteps),
+        "files": dict(files),
+        "sha256": sha,
+        "bytes": size,
+        "time": time.time(),
+        **({} if config_sha256 is None else {"config_sha256": config_sha256}),
+    }
 
 
 def new_run_dir(args: TrainArgs) -> tuple[str, FolderLock]:

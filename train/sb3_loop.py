@@ -27,6 +27,7 @@ from .checkpoints import (
     save_sb3_checkpoint,
     save_vecnormalize,
 )
+from .hyperparams import algo_cls
 from .run_folder import StopRun, make_progress_bar, open_results_writer, writer_offset
 from .train_base import ENV_ID, run_label, train_seed
 
@@ -156,18 +157,6 @@ class EnvChain:
 
 # ---------------------------------------------------------------------------------------------
 # 3. models
-
-
-def algo_cls(algo: str) -> Any:
-    if algo == "recurrent-ppo":
-        try:
-            from sb3_contrib import RecurrentPPO
-        except ImportError:  # pragma: no cover  (sb3-contrib is a dependency of the [rl] extra)
-            raise ValueError("algo='recurrent-ppo' needs sb3-contrib (pip install sb3-contrib)") from None
-        return RecurrentPPO
-    from stable_baselines3 import A2C, DQN, PPO, SAC
-
-    return {"ppo": PPO, "a2c": A2C, "dqn": DQN, "sac": SAC}[algo]
 
 
 def _policy_name(algo: str) -> str:

@@ -21,6 +21,8 @@ import numpy as np
 
 from mas_rukf_env.atomic import atomic_write, strict_json
 
+from .hyperparams import check_hyperparams, is_number  # noqa: F401  (is_number: its home was here)
+
 # the SB3 algorithms (recurrent-ppo: sb3-contrib's RecurrentPPO with an LSTM policy) and tabular Q
 SB3_ALGOS = ("ppo", "a2c", "dqn", "sac", "recurrent-ppo")
 ALGOS = (*SB3_ALGOS, "tabular-q")
@@ -68,10 +70,6 @@ def effective_overrides(args: TrainArgs) -> dict[str, Any]:
             if k not in ov and getattr(tuning, k.split("__", 1)[1]) != v:
                 ov[k] = v
     return ov
-
-
-def is_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def safe_name(name: str, what: str) -> str:
@@ -385,6 +383,4 @@ def check_args(args: TrainArgs, where: str = "") -> None:
         if args.algo == "tabular-q" and hp:
             raise ValueError(f"{where}hyperparams: tabular-q takes no SB3 hyperparameters")
         if args.algo != "tabular-q":
-            from .hyperparams import check_hyperparams
-
             check_hyperparams(args.algo, hp, where)

@@ -22,6 +22,7 @@ import numpy as np
 
 from . import kernel as K
 from ._jit import njit
+from .grid import move_cell
 from .layout import (
     NOM,
     OUT,
@@ -37,7 +38,6 @@ from .layout import (
     LearnerArgs,
     PeriodBuffers,
 )
-from .grid import move_cell
 from .qlearning import greedy_noise, greedy_stay, q_update_row
 from .rewards import REWARD_FORMS, log_ratio, nll_advantage
 

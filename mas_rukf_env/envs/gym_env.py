@@ -21,6 +21,7 @@ from .base import (
     check_reset_options,
     check_seed,
 )
+from .memory import check_env_memory
 from .render import RENDER_MODES, Renderer, check_render_mode
 
 __all__ = ["CENTRAL_ACTION_MODES", "CovarianceTuningEnv", "central_spaces", "to_core_actions"]
@@ -160,7 +161,6 @@ class CovarianceTuningEnv(gym.Env):
         max_memory_gb: float | None = None,
         **overrides: Any,
     ) -> None:
-        from .vector import check_env_memory  # (vector imports this module)
 
         self.render_mode = check_render_mode(render_mode)
         self.action_mode = action_mode

@@ -23,6 +23,7 @@ from .base import (
     build_core,
     check_reset_options,
 )
+from .memory import check_env_memory
 from .render import RENDER_MODES, Renderer, check_render_mode
 
 __all__ = ["MasRukfParallelEnv", "env", "parallel_env", "raw_env"]
@@ -185,7 +186,6 @@ class MasRukfParallelEnv(ParallelEnv):
         max_memory_gb: float | None = None,
         **overrides: Any,
     ) -> None:
-        from .vector import check_env_memory  # (vector imports this module)
 
         self.render_mode = check_render_mode(render_mode)
         self.core = build_core(
