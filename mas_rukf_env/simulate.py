@@ -130,9 +130,6 @@ def simulate(
     if runs_as_tuner(estimator):
         return _run_tuner(cfg, estimator, seed, q_table)
     kind, cell = parse_estimator(estimator, cfg)
-    if kind == "rukf" and cfg.tuning.probe == "random-neighbour":
-        # the compiled episode draws its probe moves up front; this probe depends on the cell
-        return _simulate_stepwise(cfg, estimator, seed, record, q_table)
     return _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table)
 
 
@@ -246,10 +243,15 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
         st.link_dropout.random(out=lu)
     else:
         lu = np.ones((P, 1, 1, 1, 1))
+    # the safe probe's draws, all periods at once (a generator's bulk draw equals its successive
+    # draws): moves (random-move) or the uniforms the random-neighbour probe turns into moves
+    probe_u = np.zeros((1, A))
     if mode == EP.MODE_SAFE and tuning.probe == "random-move":
         probe_moves = st.probe.integers(0, 5, size=(P, A))
     else:
         probe_moves = np.full((P, A), 4, dtype=np.int64)
+        if mode == EP.MODE_SAFE and tuning.probe == "random-neighbour":
+            probe_u = st.probe.random((P, A))
     if mode == EP.MODE_LITERAL:
         # QL.epsilon_greedy per period: random(A), integers(0, 5, A), then greedy's random((A, 5))
         lit_u, lit_rand, lit_noise = np.empty((P, A)), np.empty((P, A), dtype=np.int64), np.empty((P, A, 5))
@@ -272,6 +274,8 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
         fixed_Q,
         fixed_R,
         probe_moves,
+        mode == EP.MODE_SAFE and tuning.probe == "random-neighbour",
+        probe_u,
         lit_u,
         lit_rand,
         lit_noise,
@@ -323,7 +327,9 @@ def _simulate_stepwise(
     """:func:`simulate` as a Python loop with one :func:`mas_rukf_env.core.sim.step` per period.
 
     The readable reference of the compiled episode (tests hold the two equal), and what any
-    front end does: the learner runs in numpy between periods.
+    front end does: the learner runs between periods. No path of :func:`simulate` runs it (the
+    ``random-neighbour`` probe, its last user, is compiled too); ``benchmarks/bench_episode.py``
+    times it.
     """
     if isinstance(cfg, str):
         cfg = get_scenario(cfg)

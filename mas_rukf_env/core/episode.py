@@ -22,7 +22,7 @@ import numpy as np
 
 from . import kernel as K
 from ._jit import njit
-from .grid import move_cell
+from .grid import move_cell, neighbour_move
 from .layout import (
     NOM,
     OUT,
@@ -92,7 +92,7 @@ def run_episode(
     ``lrn.mode``: :data:`MODE_FIXED` (the output filter keeps ``lrn.fixed_Q (A, 4, 4)``,
     ``lrn.fixed_R (A, 2, 2)``), :data:`MODE_SAFE` or :data:`MODE_LITERAL` (the RUKF learner of
     ``simulate``, with ``lrn.table (A, C, D, 5)`` and ``lrn.s_out (A, 2)`` updated in place).
-    Learner draws: ``probe_moves (P, A)`` (safe); ``lit_u (P, A)``, ``lit_rand (P, A)``,
+    Learner draws: ``probe_moves (P, A)`` or ``probe_u (P, A)`` (safe); ``lit_u (P, A)``, ``lit_rand (P, A)``,
     ``lit_noise (P, A, 5)`` (literal: the policy stream's random(A), integers(0, 5, A) and
     random((A, 5)) of each period). ``drw``: wz ``(P, 1, T, A, 4)``, vz ``(P, 1, T, A, 2)``,
     mu_drop, lu_drop ``(P, 1, ...)`` as ``sim.step`` would draw them. ``res``: cells,
@@ -111,6 +111,8 @@ def run_episode(
     fixed_Q = lrn.fixed_Q
     fixed_R = lrn.fixed_R
     probe_moves = lrn.probe_moves
+    probe_neighbour = lrn.probe_neighbour
+    probe_u = lrn.probe_u
     lit_u = lrn.lit_u
     lit_rand = lrn.lit_rand
     lit_noise = lrn.lit_noise
@@ -162,7 +164,10 @@ def run_episode(
         if mode == MODE_SAFE:
             # the probe tries s + a (a uniform), the output filter keeps s this period
             for i in range(A):
-                moves[i] = probe_moves[p, i]
+                if probe_neighbour:
+                    moves[i] = neighbour_move(s_out[i, 0], s_out[i, 1], probe_u[p, i], C, D)
+                else:
+                    moves[i] = probe_moves[p, i]
                 probe[i, 0], probe[i, 1] = move_cell(s_out[i, 0], s_out[i, 1], moves[i], C, D)
                 out_cell[i, 0] = s_out[i, 0]
                 out_cell[i, 1] = s_out[i, 1]

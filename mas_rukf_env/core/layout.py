@@ -337,8 +337,10 @@ class LearnerArgs(NamedTuple):
     grid): mode (``episode.MODE_*``); table (A, C, D, 5) and s_out (A, 2) int, updated in place;
     q_values (C,), r_values (D,), Q_shape (4, 4), R_shape (2, 2) the grid; fixed_Q (A, 4, 4),
     fixed_R (A, 2, 2) the output filter's covariances in the fixed mode; the draws probe_moves
-    (P, A) int (safe), lit_u (P, A), lit_rand (P, A) int, lit_noise (P, A, 5) (literal); epsilon,
-    alpha, gamma; reward_form (an index of ``rewards.REWARD_FORMS``); ref_filter (a filter slot).
+    (P, A) int (safe: the moves, or with probe_neighbour the uniforms probe_u (P, A) of the
+    ``random-neighbour`` probe, which picks a move from the cell it is drawn at), lit_u (P, A),
+    lit_rand (P, A) int, lit_noise (P, A, 5) (literal); epsilon, alpha, gamma; reward_form (an
+    index of ``rewards.REWARD_FORMS``); ref_filter (a filter slot).
     """
 
     mode: int
@@ -351,6 +353,8 @@ class LearnerArgs(NamedTuple):
     fixed_Q: np.ndarray
     fixed_R: np.ndarray
     probe_moves: np.ndarray
+    probe_neighbour: bool
+    probe_u: np.ndarray
     lit_u: np.ndarray
     lit_rand: np.ndarray
     lit_noise: np.ndarray

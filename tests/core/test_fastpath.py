@@ -264,6 +264,13 @@ EPISODE_ARRAYS = [
     [
         ("default/uncertain-dynamics", "rukf", {}),
         ("default/uncertain-dynamics", "rukf", {"tuning__probe": "same"}),
+        # the random-neighbour probe: its move depends on the cell, picked inside the episode
+        ("default/uncertain-dynamics", "rukf", {"tuning__probe": "random-neighbour"}),
+        (
+            "default/sensor-degradation",
+            "rukf",
+            {"tuning__probe": "random-neighbour", "grid__init_cell": (0, 0)},
+        ),
         ("paper/uncertain-dynamics", "rukf", {}),  # literal wiring, epsilon-greedy
         ("default/uncertain-dynamics", "fixed:2,1", {}),
         ("default/uncertain-dynamics", "aukf", {}),
