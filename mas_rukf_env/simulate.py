@@ -290,6 +290,7 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
         T,
         lrn,
         cp.kernel_args,
+        cp.adapt_args,
         EpisodeConst(
             state.LQ,
             state.LR,

@@ -28,6 +28,7 @@ from .layout import (
     OUT,
     PROBE,
     ST_OK,
+    AdaptParams,
     Draws,
     EpisodeConst,
     EpisodeResults,
@@ -81,6 +82,7 @@ def run_episode(
     T: int,
     lrn: LearnerArgs,
     prm: KernelParams,
+    adp: AdaptParams,
     ep: EpisodeConst,
     drw: Draws,
     kst: KernelState,
@@ -98,7 +100,7 @@ def run_episode(
     mu_drop, lu_drop ``(P, 1, ...)`` as ``sim.step`` would draw them. ``res``: cells,
     probe_cells ``(P, A, 2)`` (learner modes), rewards, nis, nll (mean innovation NLL), nees
     ``(P, A)`` of the output filter, steps ``(P,)``, records ``(P, 1, T, A, .)`` with
-    ``opt.record``. ``prm``, ``ep``, ``kst`` and ``opt`` are :func:`K.run_period`'s, for a
+    ``opt.record``. ``prm``, ``adp``, ``ep``, ``kst`` and ``opt`` are :func:`K.run_period`'s, for a
     ``SimState`` of batch 1 (``kst`` modified in place).
     """
     mode = lrn.mode
@@ -193,6 +195,7 @@ def run_episode(
         K.run_scenarios(
             T,
             prm,
+            adp,
             ep,
             cov,
             Draws(drw.wz[p], drw.vz[p], drw.mu_drop[p], drw.lu_drop[p]),

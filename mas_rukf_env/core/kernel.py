@@ -121,6 +121,7 @@ __all__ = ["run_period", "run_period_parallel", "run_scenarios"]
 def run_period(
     T: int,
     prm: KernelParams,
+    adp: AdaptParams,
     ep: EpisodeConst,
     cov: FilterCov,
     drw: Draws,
@@ -130,13 +131,14 @@ def run_period(
 ) -> None:
     """Advance every live scenario of the batch by T plant steps, on one thread
     (:func:`run_scenarios` over the whole batch)."""
-    run_scenarios(T, prm, ep, cov, drw, kst, buf, opt, 0, kst.x.shape[0])
+    run_scenarios(T, prm, adp, ep, cov, drw, kst, buf, opt, 0, kst.x.shape[0])
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
 def run_period_parallel(
     T: int,
     prm: KernelParams,
+    adp: AdaptParams,
     ep: EpisodeConst,
     cov: FilterCov,
     drw: Draws,
@@ -155,13 +157,14 @@ def run_period_parallel(
     B = kst.x.shape[0]
     n = max(1, min(n, B))
     for c in prange(n):
-        run_scenarios(T, prm, ep, cov, drw, kst, buf, opt, c * B // n, (c + 1) * B // n)
+        run_scenarios(T, prm, adp, ep, cov, drw, kst, buf, opt, c * B // n, (c + 1) * B // n)
 
 
 @njit(cache=True, error_model="numpy")
 def run_scenarios(
     T: int,
     prm: KernelParams,
+    adp: AdaptParams,
     ep: EpisodeConst,
     cov: FilterCov,
     drw: Draws,
@@ -173,7 +176,8 @@ def run_scenarios(
 ) -> None:
     """Advance the live scenarios ``b0 <= b < b1`` of the batch by T plant steps.
 
-    The records are those of :mod:`mas_rukf_env.core.layout`: ``prm`` what the config fixes,
+    The records are those of :mod:`mas_rukf_env.core.layout`: ``prm`` what the config fixes
+    (``adp`` its Sage-Husa and VB settings),
     ``ep`` the episode constants, ``cov`` the period's covariances of the grid UKF and the
     output filter, ``drw`` the period's draws, ``kst`` the state (advanced in place; ``k`` by
     the steps run), ``buf`` the outputs, ``opt`` what the call runs. The outputs are as
@@ -202,10 +206,6 @@ def run_scenarios(
     wmin, wmax, epsw, true_fb, Wm, Wc = prm.wmin, prm.wmax, prm.epsw, prm.true_fb, prm.Wm, prm.Wc
     csig, jitter, redraw, cgain, Qnom = prm.csig, prm.jitter, prm.redraw, prm.cgain, prm.Qnom
     Rnom, a_win, a_thr, a_fmax = prm.Rnom, prm.a_win, prm.a_thr, prm.a_fmax
-    adp = AdaptParams(
-        prm.sh_b, prm.sh_q_form, prm.sh_r_floor, prm.sh_q_floor, prm.vb_rho, prm.vb_iters,
-        prm.vb_q_form, prm.vb_q_weight, prm.vb_r_floor, prm.vb_q_floor,
-    )  # fmt: skip
     LQ, LR, fscale, dscale, adapt, vscale = ep.LQ, ep.LR, ep.fscale, ep.dscale, ep.adapt, ep.vscale
     wscale = ep.wscale
     ev_v = vscale.shape[1] > 1

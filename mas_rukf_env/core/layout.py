@@ -121,7 +121,9 @@ class AdaptParams(NamedTuple):
 
 
 class KernelParams(NamedTuple):
-    """Everything the config fixes (the old ``CoreParams.kernel_args``, plus the AUKF's settings).
+    """Everything the config fixes (the old ``CoreParams.kernel_args``, plus the AUKF's settings;
+    Sage-Husa's and VB's are :class:`AdaptParams`, the kernel's next argument: a record nested in
+    this one cannot go through the parallel kernel's ``prange``, whose gufunc wrapper rejects it).
 
     h1, h2 (A,); gains (4, 2); switch (3,); Hm (2, 4); adj (A, A); bl (A,); fprof (A, 3) fault
     profile (amp, freq, phase); K1, K2 (2,); Wm, Wc (9,) unscented weights; Qnom (4, 4),
@@ -182,18 +184,6 @@ class KernelParams(NamedTuple):
     a_win: int
     a_thr: float
     a_fmax: float
-    # Sage-Husa and VB: the fields of AdaptParams, flat (the kernel rebuilds the record; a record
-    # nested in KernelParams cannot go through sim's DirectCall entry point)
-    sh_b: float
-    sh_q_form: int
-    sh_r_floor: float
-    sh_q_floor: float
-    vb_rho: float
-    vb_iters: int
-    vb_q_form: int
-    vb_q_weight: float
-    vb_r_floor: float
-    vb_q_floor: float
 
 
 class EpisodeConst(NamedTuple):

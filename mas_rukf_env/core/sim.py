@@ -94,6 +94,7 @@ class CoreParams:
     Rnom: np.ndarray
     n_hist: int
     kernel_args: KernelParams | None = None
+    adapt_args: AdaptParams | None = None
     """run_period's :class:`~mas_rukf_env.core.layout.KernelParams`: everything the config fixes."""
 
 
@@ -198,20 +199,21 @@ def _core_params(cfg: ScenarioConfig) -> CoreParams:
         cfg.aukf.window,
         cfg.aukf.threshold,
         cfg.aukf.fading_max,
-        *AdaptParams(
-            cfg.sage_husa.b,
-            _QFORM[cfg.sage_husa.q_form],
-            cfg.sage_husa.r_floor,
-            cfg.sage_husa.q_floor,
-            cfg.vb.rho,
-            cfg.vb.iterations,
-            _QFORM[cfg.vb.q_form],
-            1.0 - cfg.vb.rho_q,
-            cfg.vb.r_floor,
-            cfg.vb.q_floor,
-        ),
+    )
+    adapt_args = AdaptParams(
+        cfg.sage_husa.b,
+        _QFORM[cfg.sage_husa.q_form],
+        cfg.sage_husa.r_floor,
+        cfg.sage_husa.q_floor,
+        cfg.vb.rho,
+        cfg.vb.iterations,
+        _QFORM[cfg.vb.q_form],
+        1.0 - cfg.vb.rho_q,
+        cfg.vb.r_floor,
+        cfg.vb.q_floor,
     )
     object.__setattr__(out, "kernel_args", kernel_args)
+    object.__setattr__(out, "adapt_args", adapt_args)
     return out
 
 
@@ -709,6 +711,7 @@ def step(
     args = (
         T,
         cp.kernel_args,
+        cp.adapt_args,
         EpisodeConst(s.LQ, s.LR, s.fault_scale, s.dynamics_scale, s.adapt, s.vscale, s.wscale),
         FilterCov(c64(choice.Q_probe), c64(choice.Q_out), c64(choice.R_probe), c64(choice.R_out)),
         Draws(wz, vz, mu, lu),
