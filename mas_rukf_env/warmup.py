@@ -1,7 +1,8 @@
 """Compile every kernel into the cache now: ``mas-rukf warmup``, for container images and setup scripts.
 
-A fresh cache costs the first process 30-60 s of compilation (the fused kernel and the
-compiled episode); after :func:`warmup` a new process loads them in well under a second. Where
+A fresh cache costs the first process 45-55 s of compilation on a quiet 2-vCPU machine (a first
+env step or a first ``simulate``; ``benchmarks/bench_startup.py``), and :func:`warmup` about 100 s
+for every signature; after it a new process loads them in well under a second. Where
 the cache is, and how to share one prebuilt cache between users, is in ``docs/install.md``.
 """
 
