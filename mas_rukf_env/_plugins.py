@@ -37,6 +37,19 @@ def check_name(kind: str, name: Any) -> str:
     return name
 
 
+def check_free(
+    kind: str, name: str, builtin: bool, what: str, registered: dict[str, Any], replace: bool
+) -> None:
+    """``ValueError`` when ``name`` is a built-in ``what`` (``builtin``) or already in
+    ``registered`` (a registry's own entries, each with a ``source``) and ``replace`` is false."""
+    if builtin:
+        raise ValueError(f"{kind} {name!r}: a built-in {what}; choose another")
+    if name in registered and not replace:
+        raise ValueError(
+            f"{kind} {name!r}: already registered ({registered[name].source}); pass replace=True"
+        )
+
+
 def _entry_points(group: str) -> dict[str, md.EntryPoint]:
     if group not in _CACHE:
         found: dict[str, md.EntryPoint] = {}

@@ -105,12 +105,7 @@ def register_reward_mode(
     name = _plugins.check_name("reward mode", name)
     if not callable(fn):
         raise ValueError(f"reward mode {name!r}: fn={fn!r} is not callable")
-    if name in BUILTIN:
-        raise ValueError(f"reward mode {name!r}: a built-in mode; choose another name")
-    if name in _REGISTERED and not replace:
-        raise ValueError(
-            f"reward mode {name!r}: already registered ({_REGISTERED[name].source}); pass replace=True"
-        )
+    _plugins.check_free("reward mode", name, name in BUILTIN, "mode", _REGISTERED, replace)
     entry = RewardMode(name, fn, bool(privileged), str(description), "register_reward_mode")
     _REGISTERED[name] = entry
     return entry

@@ -145,8 +145,8 @@ def simulate_many(
     the episodes spread over ``threads`` threads (default numba's thread count:
     ``NUMBA_NUM_THREADS``, ``numba.set_num_threads``). The compiled episode of a built-in
     estimator releases the GIL, so episodes run side by side; each result is the same bits as
-    ``simulate``'s alone (tested), in the order of ``seeds``. A policy object, and the stepwise
-    ``random-neighbour`` RUKF and a tuner name, run one after the other: they step in Python."""
+    ``simulate``'s alone (tested), in the order of ``seeds``. A policy object and a tuner name
+    run one after the other: they step in Python."""
 
     if isinstance(cfg, str):
         cfg = get_scenario(cfg)
@@ -154,9 +154,7 @@ def simulate_many(
     n = num_threads() if threads is None else int(threads)
     if n < 1:
         raise ValueError(f"threads={threads!r}: must be >= 1")
-    compiled = _is_compiled(estimator) and not (
-        parse_estimator(estimator, cfg)[0] == "rukf" and cfg.tuning.probe == "random-neighbour"
-    )
+    compiled = _is_compiled(estimator)
 
     def one(seed: int) -> SimResult:
         return simulate(cfg, estimator, seed=seed, record=record, q_table=q_table)
@@ -245,13 +243,12 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
         lu = np.ones((P, 1, 1, 1, 1))
     # the safe probe's draws, all periods at once (a generator's bulk draw equals its successive
     # draws): moves (random-move) or the uniforms the random-neighbour probe turns into moves
-    probe_u = np.zeros((1, A))
+    neighbour = mode == EP.MODE_SAFE and tuning.probe == "random-neighbour"
+    probe_u = st.probe.random((P, A)) if neighbour else np.zeros((1, A))
     if mode == EP.MODE_SAFE and tuning.probe == "random-move":
         probe_moves = st.probe.integers(0, 5, size=(P, A))
     else:
         probe_moves = np.full((P, A), 4, dtype=np.int64)
-        if mode == EP.MODE_SAFE and tuning.probe == "random-neighbour":
-            probe_u = st.probe.random((P, A))
     if mode == EP.MODE_LITERAL:
         # QL.epsilon_greedy per period: random(A), integers(0, 5, A), then greedy's random((A, 5))
         lit_u, lit_rand, lit_noise = np.empty((P, A)), np.empty((P, A), dtype=np.int64), np.empty((P, A, 5))
@@ -274,7 +271,7 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
         fixed_Q,
         fixed_R,
         probe_moves,
-        mode == EP.MODE_SAFE and tuning.probe == "random-neighbour",
+        neighbour,
         probe_u,
         lit_u,
         lit_rand,

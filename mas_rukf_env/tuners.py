@@ -203,12 +203,7 @@ def register_tuner(
 
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode={action_mode!r}: must be one of {list(ACTION_MODES)} or None")
-    if name in BUILTIN or name in RESERVED:
-        raise ValueError(f"tuner {name!r}: a built-in name; choose another")
-    if name in _REGISTERED and not replace:
-        raise ValueError(
-            f"tuner {name!r}: already registered ({_REGISTERED[name].source}); pass replace=True"
-        )
+    _plugins.check_free("tuner", name, name in BUILTIN or name in RESERVED, "name", _REGISTERED, replace)
     entry = TunerEntry(name, factory, action_mode, str(family), str(description), "register_tuner")
     _REGISTERED[name] = entry
     return entry

@@ -94,8 +94,9 @@ class CoreParams:
     Rnom: np.ndarray
     n_hist: int
     kernel_args: KernelParams | None = None
-    adapt_args: AdaptParams | None = None
     """run_period's :class:`~mas_rukf_env.core.layout.KernelParams`: everything the config fixes."""
+    adapt_args: AdaptParams | None = None
+    """run_period's :class:`~mas_rukf_env.core.layout.AdaptParams`: the Sage-Husa and VB settings."""
 
 
 _PARAMS: dict[int, tuple[ScenarioConfig, CoreParams]] = {}
