@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import mas_rukf_env as mre
 from benchmarks.common import machine, one_thread, table, write_json
-from mas_rukf_env.simulate import _simulate_stepwise
+from tests.core.stepwise import simulate_stepwise
 
 SCENARIOS = ("default/uncertain-dynamics", "paper/uncertain-dynamics")
 ESTIMATORS = ("rukf", "aukf", "nominal", "fixed:2,1")
@@ -31,7 +31,7 @@ ESTIMATORS = ("rukf", "aukf", "nominal", "fixed:2,1")
 def run(repeats: int = 7, stepwise_repeats: int = 3, scenarios=SCENARIOS, estimators=ESTIMATORS) -> dict:  # type: ignore[no-untyped-def]
     one_thread()
     mre.simulate("default/uncertain-dynamics", "rukf", seed=0, record=False)  # compile / load the cache
-    _simulate_stepwise("default/uncertain-dynamics", "rukf", seed=0, record=False)
+    simulate_stepwise("default/uncertain-dynamics", "rukf", seed=0, record=False)
     rows = []
     for name in scenarios:
         cfg = mre.get_scenario(name)
@@ -40,7 +40,7 @@ def run(repeats: int = 7, stepwise_repeats: int = 3, scenarios=SCENARIOS, estima
             n_filters = 3 if est == "rukf" else 1
             for path, fn, reps in (
                 ("simulate", mre.simulate, repeats),
-                ("stepwise", _simulate_stepwise, stepwise_repeats),
+                ("stepwise", simulate_stepwise, stepwise_repeats),
             ):
                 walls, cpus, steps, survived = [], [], [], 0
                 for r in range(reps):

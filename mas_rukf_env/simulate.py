@@ -18,8 +18,9 @@ Estimators:
                    ``reset(env)``), run through the PettingZoo environment.
 
 The built-in estimators run as one compiled call per episode (:mod:`mas_rukf_env.core.episode`),
-which is :func:`_simulate_stepwise` (one :func:`mas_rukf_env.core.sim.step` per decision period)
-without the Python between periods; tests hold the two equal bit for bit. A policy runs through
+which is a loop of one :func:`mas_rukf_env.core.sim.step` per decision period without the Python
+between periods; the tests keep that loop as an oracle (``tests/core/stepwise.py``) and hold the
+two equal bit for bit. A policy runs through
 the PettingZoo environment, one ``sim.step`` per period.
 
 :func:`simulate_many` runs the episodes of several seeds on numba's thread count: the compiled
@@ -38,9 +39,9 @@ from .config import ScenarioConfig, as_array
 from .core import episode as EP
 from .core import grid as G
 from .core import qlearning as QL
-from .core import sim, wiring
-from .core.layout import ADAPT_NONE, OUT, Draws, EpisodeConst, EpisodeResults, KernelOptions, LearnerArgs
-from .core.rewards import REWARD_FORMS, probe_advantage, reference_filter
+from .core import sim
+from .core.layout import ADAPT_NONE, Draws, EpisodeConst, EpisodeResults, KernelOptions, LearnerArgs
+from .core.rewards import REWARD_FORMS, reference_filter
 from .core.rng import make_streams
 from .core.threads import num_threads
 from .modes import ESTIMATORS
@@ -116,8 +117,8 @@ def simulate(
     registry's tuner and action mode (:func:`mas_rukf_env.tuners.make_tuner`).
 
     The built-in estimators run as one compiled call (:func:`mas_rukf_env.core.episode.run_episode`):
-    the loop of :func:`_simulate_stepwise` (one :func:`mas_rukf_env.core.sim.step` per period)
-    without its per-period Python work, with the same draws and the same result, bit for bit.
+    a loop of one :func:`mas_rukf_env.core.sim.step` per period (the tests' oracle) without its
+    per-period Python work, with the same draws and the same result, bit for bit.
     """
     if isinstance(seed, bool | np.bool_) or (isinstance(seed, int | np.integer) and seed < 0):
         raise ValueError(f"seed={seed!r}: must be a non-negative integer")
@@ -311,101 +312,5 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
         recs = tuple(r.reshape(P * T, A, -1)[:n_done] for r in (rec_x, rec_xh, rec_u))
     return _result(
         cfg, estimator, seed, state, table if learner else None, n_p, n_done, cells, probe_cells,
-        rewards, nis, nll, nees, recs, wall,
-    )  # fmt: skip
-
-
-def _simulate_stepwise(
-    cfg: ScenarioConfig | str,
-    estimator: str = "rukf",
-    seed: int = 0,
-    record: bool = True,
-    q_table: np.ndarray | None = None,
-) -> SimResult:
-    """:func:`simulate` as a Python loop with one :func:`mas_rukf_env.core.sim.step` per period.
-
-    The readable reference of the compiled episode (tests hold the two equal), and what any
-    front end does: the learner runs between periods. No path of :func:`simulate` runs it (the
-    ``random-neighbour`` probe, its last user, is compiled too); ``benchmarks/bench_episode.py``
-    times it.
-    """
-    if isinstance(cfg, str):
-        cfg = get_scenario(cfg)
-    kind, cell = parse_estimator(estimator, cfg)
-    A = cfg.n_agents
-    C, D = cfg.grid.shape
-    streams, state, table = _start(cfg, kind, seed, q_table)
-    n_periods = cfg.n_periods
-    cells = np.full((n_periods, A, 2), -1, dtype=np.int64)
-    probe_cells = np.full((n_periods, A, 2), -1, dtype=np.int64)
-    rewards = np.zeros((n_periods, A))
-    nis = np.zeros((n_periods, A))
-    nll = np.zeros((n_periods, A))
-    nees = np.zeros((n_periods, A))
-    recs_x, recs_xh, recs_u, recs_n = [], [], [], []
-
-    s_out = np.broadcast_to(np.array(cfg.grid.init_cell), (A, 2)).copy()
-    fixed_choice = None
-    if kind != "rukf":
-        Q, R = _fixed_matrices(cfg, state, kind, cell)
-        fixed_choice = sim.FilterChoice(Q, R, Q, R)
-    tuning = cfg.tuning
-    t0 = time.perf_counter()
-    n_done = 0
-    for p in range(n_periods):
-        if fixed_choice is not None:
-            state, out = sim.step(
-                state, fixed_choice, streams, cfg, run_nominal=False, run_probe=False, record=record
-            )
-            if cell is not None:
-                cells[p] = cell
-        else:
-            if tuning.mode == "literal":
-                # Algorithm 1 lines 7-8: explore, move; grid UKF and output filter both use s'
-                a = QL.epsilon_greedy(table, s_out, tuning.epsilon, streams[0].policy)
-                s_next = G.apply_move(s_out, a, (C, D))
-                probe = s_next
-                out_cell = s_next
-            else:
-                # safe: the probe tries s + a (a uniform), the output filter keeps s this period
-                a = wiring.probe_moves(cfg, streams, s_out[None])[0]
-                probe = G.apply_move(s_out, a, (C, D))
-                out_cell = s_out
-            state = wiring.before_period(cfg, state)
-            Qo, Ro = G.cell_matrices(cfg.grid, out_cell[None])
-            Qp, Rp = G.cell_matrices(cfg.grid, probe[None])
-            state, out = sim.step(state, sim.FilterChoice(Qo, Ro, Qp, Rp), streams, cfg, record=record)
-            r = probe_advantage(out, cfg)[0]
-            alive = not out.diverged[0] or out.steps[0] > 0
-            if alive:
-                table = QL.q_update(table, s_out, a, r, tuning.alpha, tuning.gamma)
-            cells[p] = out_cell
-            probe_cells[p] = probe
-            rewards[p] = r
-            state = wiring.after_period(cfg, state)
-            if tuning.mode == "literal":
-                s_out = s_next
-            else:
-                s_out = G.apply_move(s_out, QL.greedy(table, s_out), (C, D))
-        nis[p] = out.nis[0, :, OUT]
-        nll[p] = out.nll[0, :, OUT]
-        nees[p] = out.nees[0]
-        n = int(out.steps[0])
-        if record and n > 0:
-            assert out.x is not None and out.x_hat is not None and out.u is not None
-            recs_x.append(out.x[0, :n])
-            recs_xh.append(out.x_hat[0, :n])
-            recs_u.append(out.u[0, :n])
-            recs_n.append(n)
-        n_done += n
-        if out.diverged[0]:
-            break
-    wall = time.perf_counter() - t0
-    n_p = p + 1
-    recs = None
-    if record and recs_x:
-        recs = (np.concatenate(recs_x), np.concatenate(recs_xh), np.concatenate(recs_u))
-    return _result(
-        cfg, estimator, seed, state, table if kind == "rukf" else None, n_p, n_done, cells, probe_cells,
         rewards, nis, nll, nees, recs, wall,
     )  # fmt: skip

@@ -1,7 +1,7 @@
 """A whole episode of a built-in estimator in one compiled call (the fast path of ``simulate``).
 
-:func:`run_episode` is the period loop of :func:`mas_rukf_env.simulate._simulate_stepwise`
-(one :func:`mas_rukf_env.core.sim.step` per period, the learner in numpy between them) moved
+:func:`run_episode` is the period loop of the tests' stepwise episode (``tests/core/stepwise.py``:
+one :func:`mas_rukf_env.core.sim.step` per period, the learner in numpy between them), moved
 into numba: per period it sets the filters' covariances from the learner's cells, calls the same
 fused kernel (:func:`mas_rukf_env.core.kernel.run_period`) with the same arguments as
 ``sim.step``, derives the period outputs as ``sim.step`` does, and runs the learner

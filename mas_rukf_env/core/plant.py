@@ -20,12 +20,35 @@ from .fasttrig import (
 from .layout import FM_KINEMATIC, FM_NOMINAL
 
 
-@njit(cache=True)
-def plant_f(
-    x1: float, x2: float, v1: float, v2: float, a1: float, a2: float, h1: float, h2: float
-) -> tuple[float, float]:
-    """Table 1: f = [a1 x2 sin(pi/4 + h1 v1 / 2), a2 x1 cos(h2 v2 / 2)]."""
-    return (a1 * x2 * math.sin(0.25 * math.pi + 0.5 * h1 * v1), a2 * x1 * math.cos(0.5 * h2 * v2))
+@njit(cache=True, inline="always", error_model="numpy")
+def plant_rate(
+    y1: float,
+    y2: float,
+    w1: float,
+    w2: float,
+    g1: float,
+    g2: float,
+    d1: float,
+    d2: float,
+    u1: float,
+    u2: float,
+    hh1: float,
+    hh2: float,
+    fast: bool,
+) -> tuple[float, float, float]:
+    """The plant equation, the one place it is written: the velocity rate
+    v' = f(x, v) + u + d at one RK4 stage, Table 1's f = [g1 x2 sin(pi/4 + h1 v1 / 2),
+    g2 x1 cos(h2 v2 / 2)] with hh = h / 2, at the stage's position (y1, y2) and velocity
+    (w1, w2), gains (g1, g2) and disturbance (d1, d2).
+
+    Returns (v1', v2', the larger |sin/cos argument|, for the caller's fast-trig range check).
+    ``fast``: :func:`~.fasttrig.fast_sin`/:func:`~.fasttrig.fast_cos`, else libm. Every RK4 of
+    this module (:func:`rk4_staged`, :func:`_rk4_point`, :func:`_rk4_x3`) calls it; inlined by
+    numba, so each caller's operations are the same, in the same order.
+    """
+    s1 = 0.25 * math.pi + hh1 * w1
+    s2 = hh2 * w2
+    return g1 * y2 * _sin(s1, fast) + u1 + d1, g2 * y1 * _cos(s2, fast) + u2 + d2, _amax(abs(s1), abs(s2))
 
 
 @njit(cache=True)
@@ -86,48 +109,15 @@ def rk4_staged(
     G: np.ndarray,
     D: np.ndarray,
 ) -> None:
-    """RK4 of x' = v, v' = f(x, v) + u + d with the stage inputs of :func:`stage_inputs`."""
-    x1, x2, v1, v2 = X[0], X[1], X[2], X[3]
-    hh1 = 0.5 * h1
-    hh2 = 0.5 * h2
-    q = 0.25 * math.pi
-    # stage 1 (t)
-    a1 = v1
-    a2 = v2
-    b1 = G[0, 0] * x2 * math.sin(q + hh1 * v1) + u1 + D[0, 0]
-    b2 = G[0, 1] * x1 * math.cos(hh2 * v2) + u2 + D[0, 1]
-    # stage 2 (t + dt/2)
-    y1 = x1 + 0.5 * dt * a1
-    y2 = x2 + 0.5 * dt * a2
-    w1 = v1 + 0.5 * dt * b1
-    w2 = v2 + 0.5 * dt * b2
-    c1 = w1
-    c2 = w2
-    d1 = G[1, 0] * y2 * math.sin(q + hh1 * w1) + u1 + D[1, 0]
-    d2 = G[1, 1] * y1 * math.cos(hh2 * w2) + u2 + D[1, 1]
-    # stage 3 (t + dt/2)
-    y1 = x1 + 0.5 * dt * c1
-    y2 = x2 + 0.5 * dt * c2
-    w1 = v1 + 0.5 * dt * d1
-    w2 = v2 + 0.5 * dt * d2
-    e1 = w1
-    e2 = w2
-    f1 = G[1, 0] * y2 * math.sin(q + hh1 * w1) + u1 + D[1, 0]
-    f2 = G[1, 1] * y1 * math.cos(hh2 * w2) + u2 + D[1, 1]
-    # stage 4 (t + dt)
-    y1 = x1 + dt * e1
-    y2 = x2 + dt * e2
-    w1 = v1 + dt * f1
-    w2 = v2 + dt * f2
-    g1 = w1
-    g2 = w2
-    k1 = G[2, 0] * y2 * math.sin(q + hh1 * w1) + u1 + D[2, 0]
-    k2 = G[2, 1] * y1 * math.cos(hh2 * w2) + u2 + D[2, 1]
-    h6 = dt / 6.0
-    out[0] = x1 + h6 * (a1 + 2.0 * c1 + 2.0 * e1 + g1)
-    out[1] = x2 + h6 * (a2 + 2.0 * c2 + 2.0 * e2 + g2)
-    out[2] = v1 + h6 * (b1 + 2.0 * d1 + 2.0 * f1 + k1)
-    out[3] = v2 + h6 * (b2 + 2.0 * d2 + 2.0 * f2 + k2)
+    """RK4 of x' = v, v' = f(x, v) + u + d with the stage inputs of :func:`stage_inputs`, libm's
+    sin/cos (:func:`_rk4_point` on arrays)."""
+    Gt = (G[0, 0], G[0, 1], G[1, 0], G[1, 1], G[2, 0], G[2, 1])
+    Dt = (D[0, 0], D[0, 1], D[1, 0], D[1, 1], D[2, 0], D[2, 1])
+    o1, o2, o3, o4, _ = _rk4_point(X[0], X[1], X[2], X[3], u1, u2, 0.5 * h1, 0.5 * h2, Gt, Dt, dt, False)
+    out[0] = o1
+    out[1] = o2
+    out[2] = o3
+    out[3] = o4
 
 
 @njit(cache=True)
@@ -171,60 +161,36 @@ def _rk4_point(
     dt: float,
     fast: bool,
 ) -> tuple[float, float, float, float, float]:
-    """:func:`rk4_staged` on scalars (same operations in the same order), with hh = h / 2.
+    """One RK4 step of one point on scalars, with hh = h / 2: the stages of :func:`plant_rate`.
 
-    ``G``, ``D``: the stage inputs flattened row-major. Also returns the largest |sin/cos
-    argument| (compared with :data:`FAST_TRIG_LIMIT` by the caller).
+    ``G``, ``D``: the stage inputs of :func:`stage_inputs` flattened row-major. Also returns the
+    largest |sin/cos argument| (compared with :data:`FAST_TRIG_LIMIT` by the caller).
     """
-    q = 0.25 * math.pi
     # stage 1 (t)
-    a1 = v1
-    a2 = v2
-    s1 = q + hh1 * v1
-    s2 = hh2 * v2
-    b1 = G[0] * x2 * _sin(s1, fast) + u1 + D[0]
-    b2 = G[1] * x1 * _cos(s2, fast) + u2 + D[1]
-    big = _amax(abs(s1), abs(s2))
+    b1, b2, big = plant_rate(x1, x2, v1, v2, G[0], G[1], D[0], D[1], u1, u2, hh1, hh2, fast)
     # stage 2 (t + dt/2)
-    y1 = x1 + 0.5 * dt * a1
-    y2 = x2 + 0.5 * dt * a2
-    w1 = v1 + 0.5 * dt * b1
-    w2 = v2 + 0.5 * dt * b2
-    c1 = w1
-    c2 = w2
-    s1 = q + hh1 * w1
-    s2 = hh2 * w2
-    d1 = G[2] * y2 * _sin(s1, fast) + u1 + D[2]
-    d2 = G[3] * y1 * _cos(s2, fast) + u2 + D[3]
-    big = _amax(big, _amax(abs(s1), abs(s2)))
+    c1 = v1 + 0.5 * dt * b1
+    c2 = v2 + 0.5 * dt * b2
+    d1, d2, m = plant_rate(
+        x1 + 0.5 * dt * v1, x2 + 0.5 * dt * v2, c1, c2, G[2], G[3], D[2], D[3], u1, u2, hh1, hh2, fast
+    )
+    big = _amax(big, m)
     # stage 3 (t + dt/2)
-    y1 = x1 + 0.5 * dt * c1
-    y2 = x2 + 0.5 * dt * c2
-    w1 = v1 + 0.5 * dt * d1
-    w2 = v2 + 0.5 * dt * d2
-    e1 = w1
-    e2 = w2
-    s1 = q + hh1 * w1
-    s2 = hh2 * w2
-    f1 = G[2] * y2 * _sin(s1, fast) + u1 + D[2]
-    f2 = G[3] * y1 * _cos(s2, fast) + u2 + D[3]
-    big = _amax(big, _amax(abs(s1), abs(s2)))
+    e1 = v1 + 0.5 * dt * d1
+    e2 = v2 + 0.5 * dt * d2
+    f1, f2, m = plant_rate(
+        x1 + 0.5 * dt * c1, x2 + 0.5 * dt * c2, e1, e2, G[2], G[3], D[2], D[3], u1, u2, hh1, hh2, fast
+    )
+    big = _amax(big, m)
     # stage 4 (t + dt)
-    y1 = x1 + dt * e1
-    y2 = x2 + dt * e2
-    w1 = v1 + dt * f1
-    w2 = v2 + dt * f2
-    g1 = w1
-    g2 = w2
-    s1 = q + hh1 * w1
-    s2 = hh2 * w2
-    k1 = G[4] * y2 * _sin(s1, fast) + u1 + D[4]
-    k2 = G[5] * y1 * _cos(s2, fast) + u2 + D[5]
-    big = _amax(big, _amax(abs(s1), abs(s2)))
+    g1 = v1 + dt * f1
+    g2 = v2 + dt * f2
+    k1, k2, m = plant_rate(x1 + dt * e1, x2 + dt * e2, g1, g2, G[4], G[5], D[4], D[5], u1, u2, hh1, hh2, fast)
+    big = _amax(big, m)
     h6 = dt / 6.0
     return (
-        x1 + h6 * (a1 + 2.0 * c1 + 2.0 * e1 + g1),
-        x2 + h6 * (a2 + 2.0 * c2 + 2.0 * e2 + g2),
+        x1 + h6 * (v1 + 2.0 * c1 + 2.0 * e1 + g1),
+        x2 + h6 * (v2 + 2.0 * c2 + 2.0 * e2 + g2),
         v1 + h6 * (b1 + 2.0 * d1 + 2.0 * f1 + k1),
         v2 + h6 * (b2 + 2.0 * d2 + 2.0 * f2 + k2),
         big,
@@ -282,11 +248,13 @@ def rk4_soa(
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _rk4_x3(SX, SU, p, T3, npt, G, D, dt, fast):  # type: ignore[no-untyped-def]
-    """3 independent :func:`rk4_staged` steps, interleaved stage by stage for ILP.
+    """3 independent RK4 steps (:func:`_rk4_point`), interleaved stage by stage for ILP.
 
     The points are columns ``p``, ``p + T3`` and ``p + 2 T3`` of the structure-of-arrays blocks
     ``SX`` (x1, x2, v1, v2, each ``npt`` long) and ``SU`` (u1, u2, h1 / 2, h2 / 2); returns
-    (x1, x2, v1, v2, largest |sin/cos argument|) per point."""
+    (x1, x2, v1, v2, largest |sin/cos argument|) per point. One long RK4 is a chain of 8
+    dependent sin/cos; three chains side by side give the out-of-order core independent work.
+    """
     pb = p + T3
     pc = p + 2 * T3
     xa1, xa2, va1, va2 = SX[p], SX[npt + p], SX[2 * npt + p], SX[3 * npt + p]
@@ -295,127 +263,46 @@ def _rk4_x3(SX, SU, p, T3, npt, G, D, dt, fast):  # type: ignore[no-untyped-def]
     ub1, ub2, hb1, hb2 = SU[pb], SU[npt + pb], SU[2 * npt + pb], SU[3 * npt + pb]
     xc1, xc2, vc1, vc2 = SX[pc], SX[npt + pc], SX[2 * npt + pc], SX[3 * npt + pc]
     uc1, uc2, hc1, hc2 = SU[pc], SU[npt + pc], SU[2 * npt + pc], SU[3 * npt + pc]
-    q = 0.25 * math.pi
-    sa1 = q + ha1 * va1
-    sa2 = ha2 * va2
-    sb1 = q + hb1 * vb1
-    sb2 = hb2 * vb2
-    sc1 = q + hc1 * vc1
-    sc2 = hc2 * vc2
-    ta1 = _sin(sa1, fast)
-    ta2 = _cos(sa2, fast)
-    tb1 = _sin(sb1, fast)
-    tb2 = _cos(sb2, fast)
-    tc1 = _sin(sc1, fast)
-    tc2 = _cos(sc2, fast)
-    ma = _amax(abs(sa1), abs(sa2))
-    ba1 = G[0] * xa2 * ta1 + ua1 + D[0]
-    ba2 = G[1] * xa1 * ta2 + ua2 + D[1]
-    mb = _amax(abs(sb1), abs(sb2))
-    bb1 = G[0] * xb2 * tb1 + ub1 + D[0]
-    bb2 = G[1] * xb1 * tb2 + ub2 + D[1]
-    mc = _amax(abs(sc1), abs(sc2))
-    bc1 = G[0] * xc2 * tc1 + uc1 + D[0]
-    bc2 = G[1] * xc1 * tc2 + uc2 + D[1]
-    ya1 = xa1 + 0.5 * dt * va1
-    ya2 = xa2 + 0.5 * dt * va2
-    ca1 = va1 + 0.5 * dt * ba1
-    ca2 = va2 + 0.5 * dt * ba2
-    sa1 = q + ha1 * ca1
-    sa2 = ha2 * ca2
-    yb1 = xb1 + 0.5 * dt * vb1
-    yb2 = xb2 + 0.5 * dt * vb2
-    cb1 = vb1 + 0.5 * dt * bb1
-    cb2 = vb2 + 0.5 * dt * bb2
-    sb1 = q + hb1 * cb1
-    sb2 = hb2 * cb2
-    yc1 = xc1 + 0.5 * dt * vc1
-    yc2 = xc2 + 0.5 * dt * vc2
-    cc1 = vc1 + 0.5 * dt * bc1
-    cc2 = vc2 + 0.5 * dt * bc2
-    sc1 = q + hc1 * cc1
-    sc2 = hc2 * cc2
-    ta1 = _sin(sa1, fast)
-    ta2 = _cos(sa2, fast)
-    tb1 = _sin(sb1, fast)
-    tb2 = _cos(sb2, fast)
-    tc1 = _sin(sc1, fast)
-    tc2 = _cos(sc2, fast)
-    ma = _amax(ma, _amax(abs(sa1), abs(sa2)))
-    da1 = G[2] * ya2 * ta1 + ua1 + D[2]
-    da2 = G[3] * ya1 * ta2 + ua2 + D[3]
-    mb = _amax(mb, _amax(abs(sb1), abs(sb2)))
-    db1 = G[2] * yb2 * tb1 + ub1 + D[2]
-    db2 = G[3] * yb1 * tb2 + ub2 + D[3]
-    mc = _amax(mc, _amax(abs(sc1), abs(sc2)))
-    dc1 = G[2] * yc2 * tc1 + uc1 + D[2]
-    dc2 = G[3] * yc1 * tc2 + uc2 + D[3]
-    ya1 = xa1 + 0.5 * dt * ca1
-    ya2 = xa2 + 0.5 * dt * ca2
-    ea1 = va1 + 0.5 * dt * da1
-    ea2 = va2 + 0.5 * dt * da2
-    sa1 = q + ha1 * ea1
-    sa2 = ha2 * ea2
-    yb1 = xb1 + 0.5 * dt * cb1
-    yb2 = xb2 + 0.5 * dt * cb2
-    eb1 = vb1 + 0.5 * dt * db1
-    eb2 = vb2 + 0.5 * dt * db2
-    sb1 = q + hb1 * eb1
-    sb2 = hb2 * eb2
-    yc1 = xc1 + 0.5 * dt * cc1
-    yc2 = xc2 + 0.5 * dt * cc2
-    ec1 = vc1 + 0.5 * dt * dc1
-    ec2 = vc2 + 0.5 * dt * dc2
-    sc1 = q + hc1 * ec1
-    sc2 = hc2 * ec2
-    ta1 = _sin(sa1, fast)
-    ta2 = _cos(sa2, fast)
-    tb1 = _sin(sb1, fast)
-    tb2 = _cos(sb2, fast)
-    tc1 = _sin(sc1, fast)
-    tc2 = _cos(sc2, fast)
-    ma = _amax(ma, _amax(abs(sa1), abs(sa2)))
-    fa1 = G[2] * ya2 * ta1 + ua1 + D[2]
-    fa2 = G[3] * ya1 * ta2 + ua2 + D[3]
-    mb = _amax(mb, _amax(abs(sb1), abs(sb2)))
-    fb1 = G[2] * yb2 * tb1 + ub1 + D[2]
-    fb2 = G[3] * yb1 * tb2 + ub2 + D[3]
-    mc = _amax(mc, _amax(abs(sc1), abs(sc2)))
-    fc1 = G[2] * yc2 * tc1 + uc1 + D[2]
-    fc2 = G[3] * yc1 * tc2 + uc2 + D[3]
-    ya1 = xa1 + dt * ea1
-    ya2 = xa2 + dt * ea2
-    ga1 = va1 + dt * fa1
-    ga2 = va2 + dt * fa2
-    sa1 = q + ha1 * ga1
-    sa2 = ha2 * ga2
-    yb1 = xb1 + dt * eb1
-    yb2 = xb2 + dt * eb2
-    gb1 = vb1 + dt * fb1
-    gb2 = vb2 + dt * fb2
-    sb1 = q + hb1 * gb1
-    sb2 = hb2 * gb2
-    yc1 = xc1 + dt * ec1
-    yc2 = xc2 + dt * ec2
-    gc1 = vc1 + dt * fc1
-    gc2 = vc2 + dt * fc2
-    sc1 = q + hc1 * gc1
-    sc2 = hc2 * gc2
-    ta1 = _sin(sa1, fast)
-    ta2 = _cos(sa2, fast)
-    tb1 = _sin(sb1, fast)
-    tb2 = _cos(sb2, fast)
-    tc1 = _sin(sc1, fast)
-    tc2 = _cos(sc2, fast)
-    ma = _amax(ma, _amax(abs(sa1), abs(sa2)))
-    ka1 = G[4] * ya2 * ta1 + ua1 + D[4]
-    ka2 = G[5] * ya1 * ta2 + ua2 + D[5]
-    mb = _amax(mb, _amax(abs(sb1), abs(sb2)))
-    kb1 = G[4] * yb2 * tb1 + ub1 + D[4]
-    kb2 = G[5] * yb1 * tb2 + ub2 + D[5]
-    mc = _amax(mc, _amax(abs(sc1), abs(sc2)))
-    kc1 = G[4] * yc2 * tc1 + uc1 + D[4]
-    kc2 = G[5] * yc1 * tc2 + uc2 + D[5]
+    g0, g1, g2, g3, g4, g5 = G
+    d0, d1, d2, d3, d4, d5 = D
+    h = 0.5 * dt
+    # stage 1 (t)
+    ba1, ba2, ma = plant_rate(xa1, xa2, va1, va2, g0, g1, d0, d1, ua1, ua2, ha1, ha2, fast)
+    bb1, bb2, mb = plant_rate(xb1, xb2, vb1, vb2, g0, g1, d0, d1, ub1, ub2, hb1, hb2, fast)
+    bc1, bc2, mc = plant_rate(xc1, xc2, vc1, vc2, g0, g1, d0, d1, uc1, uc2, hc1, hc2, fast)
+    # stage 2 (t + dt/2)
+    ca1, ca2, cb1, cb2 = va1 + h * ba1, va2 + h * ba2, vb1 + h * bb1, vb2 + h * bb2
+    cc1, cc2 = vc1 + h * bc1, vc2 + h * bc2
+    da1, da2, m = plant_rate(xa1 + h * va1, xa2 + h * va2, ca1, ca2, g2, g3, d2, d3, ua1, ua2, ha1, ha2, fast)
+    ma = _amax(ma, m)
+    db1, db2, m = plant_rate(xb1 + h * vb1, xb2 + h * vb2, cb1, cb2, g2, g3, d2, d3, ub1, ub2, hb1, hb2, fast)
+    mb = _amax(mb, m)
+    dc1, dc2, m = plant_rate(xc1 + h * vc1, xc2 + h * vc2, cc1, cc2, g2, g3, d2, d3, uc1, uc2, hc1, hc2, fast)
+    mc = _amax(mc, m)
+    # stage 3 (t + dt/2)
+    ea1, ea2, eb1, eb2 = va1 + h * da1, va2 + h * da2, vb1 + h * db1, vb2 + h * db2
+    ec1, ec2 = vc1 + h * dc1, vc2 + h * dc2
+    fa1, fa2, m = plant_rate(xa1 + h * ca1, xa2 + h * ca2, ea1, ea2, g2, g3, d2, d3, ua1, ua2, ha1, ha2, fast)
+    ma = _amax(ma, m)
+    fb1, fb2, m = plant_rate(xb1 + h * cb1, xb2 + h * cb2, eb1, eb2, g2, g3, d2, d3, ub1, ub2, hb1, hb2, fast)
+    mb = _amax(mb, m)
+    fc1, fc2, m = plant_rate(xc1 + h * cc1, xc2 + h * cc2, ec1, ec2, g2, g3, d2, d3, uc1, uc2, hc1, hc2, fast)
+    mc = _amax(mc, m)
+    # stage 4 (t + dt)
+    ga1, ga2, gb1, gb2 = va1 + dt * fa1, va2 + dt * fa2, vb1 + dt * fb1, vb2 + dt * fb2
+    gc1, gc2 = vc1 + dt * fc1, vc2 + dt * fc2
+    ka1, ka2, m = plant_rate(
+        xa1 + dt * ea1, xa2 + dt * ea2, ga1, ga2, g4, g5, d4, d5, ua1, ua2, ha1, ha2, fast
+    )
+    ma = _amax(ma, m)
+    kb1, kb2, m = plant_rate(
+        xb1 + dt * eb1, xb2 + dt * eb2, gb1, gb2, g4, g5, d4, d5, ub1, ub2, hb1, hb2, fast
+    )
+    mb = _amax(mb, m)
+    kc1, kc2, m = plant_rate(
+        xc1 + dt * ec1, xc2 + dt * ec2, gc1, gc2, g4, g5, d4, d5, uc1, uc2, hc1, hc2, fast
+    )
+    mc = _amax(mc, m)
     h6 = dt / 6.0
     return (
         xa1 + h6 * (va1 + 2.0 * ca1 + 2.0 * ea1 + ga1),

@@ -24,6 +24,7 @@ __all__ = [
     "greedy_stay",
     "q_update",
     "q_update_row",
+    "row_max",
     "value",
 ]
 
@@ -32,13 +33,21 @@ N_MOVES = MOVES.shape[0]
 
 
 @njit(cache=True)
-def greedy_stay(row: np.ndarray) -> int:
-    """argmax of ``row (5,)`` with ties to "stay", then to the first (the safe output filter:
-    an untried grid never moves it)."""
+def row_max(row: np.ndarray) -> float:
+    """max_a Q(s, a) of one table row ``(5,)``: V(s) (Algorithm 1 line 18), the first maximum
+    in index order (NaN entries never win)."""
     best = row[0]
     for a in range(1, row.shape[0]):
         if row[a] > best:
             best = row[a]
+    return best
+
+
+@njit(cache=True)
+def greedy_stay(row: np.ndarray) -> int:
+    """argmax of ``row (5,)`` with ties to "stay", then to the first (the safe output filter:
+    an untried grid never moves it)."""
+    best = row_max(row)
     if row[STAY] >= best:
         return STAY
     for a in range(row.shape[0]):
@@ -51,10 +60,7 @@ def greedy_stay(row: np.ndarray) -> int:
 def greedy_noise(row: np.ndarray, noise: np.ndarray) -> int:
     """argmax of ``row (5,)`` with random ties (Algorithm 2): among the maxima, the move with the
     largest ``noise (5,)`` draw in [0, 1)."""
-    best = row[0]
-    for a in range(1, row.shape[0]):
-        if row[a] > best:
-            best = row[a]
+    best = row_max(row)
     pick = 0
     top = -2.0
     for a in range(row.shape[0]):
@@ -74,10 +80,7 @@ def q_update_row(
     C = table.shape[0]
     D = table.shape[1]
     n0, n1 = move_cell(c0, c1, move, C, D)
-    v = table[n0, n1, 0]
-    for a in range(1, table.shape[2]):
-        if table[n0, n1, a] > v:
-            v = table[n0, n1, a]
+    v = row_max(table[n0, n1])
     q = table[c0, c1, move]
     table[c0, c1, move] = q + alpha * (reward + gamma * v - q)
 

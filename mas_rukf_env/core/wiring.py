@@ -2,7 +2,7 @@
 the output filter use, and which filter is synchronised with which before and after the period.
 
 One place for the rules that the env (:meth:`mas_rukf_env.envs.base.TuningCore.step`) and the
-stepwise episode (``simulate._simulate_stepwise``) share; the compiled episode
+tests' stepwise episode (``tests/core/stepwise.py``) share; the compiled episode
 (:func:`mas_rukf_env.core.episode.run_episode`) is their twin, tested equal bit for bit.
 
 * ``literal`` (the paper as written): the grid UKF and the output filter both use the new cell

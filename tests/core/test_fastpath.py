@@ -26,7 +26,7 @@ from mas_rukf_env.core.linalg import cholesky
 from mas_rukf_env.core.plant import _rk4_point, rk4_staged, stage_inputs
 from mas_rukf_env.core.rng import make_streams
 from mas_rukf_env.core.ukf import ukf_predict_staged, ukf_update
-from mas_rukf_env.simulate import _simulate_stepwise
+from tests.core.stepwise import simulate_stepwise
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
@@ -314,7 +314,7 @@ def test_compiled_episode_equals_stepwise_loop(
 ) -> None:
     cfg = get_scenario(scenario, plant__horizon=4.0, **overrides)
     a = simulate(cfg, estimator, seed=7)
-    b = _simulate_stepwise(cfg, estimator, seed=7)
+    b = simulate_stepwise(cfg, estimator, seed=7)
     for name in EPISODE_ARRAYS:
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name, strict=True)
     if b.q_table is not None:
@@ -327,7 +327,7 @@ def test_compiled_episode_equals_stepwise_loop(
 def test_compiled_episode_stops_at_divergence(libm_trig) -> None:
     cfg = get_scenario("default/uncertain-dynamics")
     a = simulate(cfg, "nominal", seed=0)
-    b = _simulate_stepwise(cfg, "nominal", seed=0)
+    b = simulate_stepwise(cfg, "nominal", seed=0)
     assert a.diverged and b.diverged and a.t_div == b.t_div
     assert len(a.t) == len(b.t) == round(a.t_div / cfg.plant.dt)
     np.testing.assert_array_equal(a.x, b.x)
