@@ -22,7 +22,8 @@
   numpy generators and seed sequences, and instances of an explicit list of classes) as one
   ``.npz`` file: the arrays as ``.npy`` members, the rest as JSON. Loading never unpickles and never
   runs code from the file: it rebuilds only the classes the caller allows, by setting their
-  attributes (frozen dataclasses go through their constructor, so their validation runs).
+  attributes (frozen dataclasses and named tuples go through their constructor, so their
+  validation runs).
 
 Used by the Q-table files, datasets, sweep markers and training checkpoints.
 """
@@ -532,6 +533,9 @@ class _Encoder:
         n, ref = self._ref(obj)
         if ref:
             return ref
+        if isinstance(obj, tuple) and hasattr(cls, "_fields"):  # a NamedTuple (SimState)
+            fields = {name: self.enc(v, f"{where}.{name}") for name, v in zip(cls._fields, obj, strict=True)}
+            return {"$ntuple": path, "fields": fields, "id": n}
         if dataclasses.is_dataclass(obj) and cls.__dataclass_params__.frozen:  # type: ignore[attr-defined]
             fields = {
                 f.name: self.enc(getattr(obj, f.name), f"{where}.{f.name}") for f in dataclasses.fields(obj)
@@ -664,6 +668,17 @@ class _Decoder:
                 return cls(self.dec(node.get("value"), at))
             except ValueError:
                 raise self.fail(at, f"{node.get('value')!r} is not a {cls.__name__}") from None
+        if "$ntuple" in node:
+            cls = self.cls(node["$ntuple"], at)
+            fields = node.get("fields")
+            if not isinstance(fields, dict) or not (issubclass(cls, tuple) and hasattr(cls, "_fields")):
+                raise self.fail(at, "bad named-tuple node")
+            if set(fields) != set(cls._fields):
+                raise self.fail(
+                    at, f"{cls.__name__} fields {sorted(fields)} differ from {sorted(cls._fields)}"
+                )
+            record = cls(**{k: self.dec(v, f"{at}.{k}") for k, v in fields.items()})
+            return self.keep(node, record, at)
         if "$frozen" in node:
             cls = self.cls(node["$frozen"], at)
             fields = node.get("fields")

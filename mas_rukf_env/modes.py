@@ -10,7 +10,7 @@ parameters, the function or section that implements it, and a description:
 * :data:`FILTER_MODELS`: ``PlantConfig.filter_model``, the dynamics the filters assume;
 * :data:`FAULT_MODES`: ``FaultConfig.mode``, the communication fault;
 * :data:`ADAPTIVE_FILTERS`: the adaptive output filters (``simulate(cfg, "sage-husa")``), the
-  kernel's ``EpisodeConst.adapt``;
+  kernel's ``SimState.adapt``;
 * :data:`ESTIMATORS`: the estimators ``simulate()`` runs as one compiled call per episode
   (every other estimator name is a tuner of :mod:`mas_rukf_env.tuners`).
 

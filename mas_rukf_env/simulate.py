@@ -40,7 +40,7 @@ from .core import episode as EP
 from .core import grid as G
 from .core import qlearning as QL
 from .core import sim
-from .core.layout import ADAPT_NONE, Draws, EpisodeConst, EpisodeResults, KernelOptions, LearnerArgs
+from .core.layout import ADAPT_NONE, Draws, EpisodeResults, KernelOptions, LearnerArgs
 from .core.rewards import REWARD_FORMS, reference_filter
 from .core.rng import make_streams
 from .core.threads import num_threads
@@ -289,17 +289,8 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
         lrn,
         cp.kernel_args,
         cp.adapt_args,
-        EpisodeConst(
-            state.LQ,
-            state.LR,
-            state.fault_scale,
-            state.dynamics_scale,
-            state.adapt,
-            state.vscale,
-            state.wscale,
-        ),
         Draws(wz, vz, mu, lu),
-        sim._kernel_state(state),
+        state,
         EpisodeResults(cells, probe_cells, rewards, nis, nll, nees, steps, rec_x, rec_xh, rec_u),
         KernelOptions(learner, learner, record, sim.FAST_TRIG),
     )

@@ -30,14 +30,13 @@ from .layout import (
     ST_OK,
     AdaptParams,
     Draws,
-    EpisodeConst,
     EpisodeResults,
     FilterCov,
     KernelOptions,
     KernelParams,
-    KernelState,
     LearnerArgs,
     PeriodBuffers,
+    SimState,
 )
 from .qlearning import greedy_noise, greedy_stay, q_update_row
 from .rewards import REWARD_FORMS, log_ratio, nll_advantage
@@ -83,9 +82,8 @@ def run_episode(
     lrn: LearnerArgs,
     prm: KernelParams,
     adp: AdaptParams,
-    ep: EpisodeConst,
     drw: Draws,
-    kst: KernelState,
+    kst: SimState,
     res: EpisodeResults,
     opt: KernelOptions,
 ) -> int:
@@ -100,7 +98,7 @@ def run_episode(
     mu_drop, lu_drop ``(P, 1, ...)`` as ``sim.step`` would draw them. ``res``: cells,
     probe_cells ``(P, A, 2)`` (learner modes), rewards, nis, nll (mean innovation NLL), nees
     ``(P, A)`` of the output filter, steps ``(P,)``, records ``(P, 1, T, A, .)`` with
-    ``opt.record``. ``prm``, ``adp``, ``ep``, ``kst`` and ``opt`` are :func:`K.run_period`'s, for a
+    ``opt.record``. ``prm``, ``adp``, ``kst`` and ``opt`` are :func:`K.run_period`'s, for a
     ``SimState`` of batch 1 (``kst`` modified in place).
     """
     mode = lrn.mode
@@ -196,7 +194,6 @@ def run_episode(
             T,
             prm,
             adp,
-            ep,
             cov,
             Draws(drw.wz[p], drw.vz[p], drw.mu_drop[p], drw.lu_drop[p]),
             kst,

@@ -20,7 +20,7 @@ per stage; import them from there (this module exports only its three entry poin
 A period step runs these stages in order (the ``# ----`` sections of :func:`run_scenarios`):
 communication, controller, NEES, plant and filter time updates, process noise, consensus sums,
 measurements and measurement updates, the lane-by-lane commit with the adaptive output filter's
-noise update (AUKF, Sage-Husa or VB by ``EpisodeConst.adapt``, :mod:`~.adaptive`), history,
+noise update (AUKF, Sage-Husa or VB by ``SimState.adapt``, :mod:`~.adaptive`), history,
 records and divergence. The controller and AUKF sections stay inline: as functions (even
 numba-inlined ones) they cost the AUKF episode 5-6 %. The communication stage's neighbour read
 is :func:`~.faults.delayed_read` itself, called with indices rather than views: measured against
@@ -100,12 +100,11 @@ from .layout import (
     ST_OK,
     AdaptParams,
     Draws,
-    EpisodeConst,
     FilterCov,
     KernelOptions,
     KernelParams,
-    KernelState,
     PeriodBuffers,
+    SimState,
     UKFWork,
     Unscented,
 )
@@ -122,16 +121,15 @@ def run_period(
     T: int,
     prm: KernelParams,
     adp: AdaptParams,
-    ep: EpisodeConst,
     cov: FilterCov,
     drw: Draws,
-    kst: KernelState,
+    kst: SimState,
     buf: PeriodBuffers,
     opt: KernelOptions,
 ) -> None:
     """Advance every live scenario of the batch by T plant steps, on one thread
     (:func:`run_scenarios` over the whole batch)."""
-    run_scenarios(T, prm, adp, ep, cov, drw, kst, buf, opt, 0, kst.x.shape[0])
+    run_scenarios(T, prm, adp, cov, drw, kst, buf, opt, 0, kst.x.shape[0])
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
@@ -139,10 +137,9 @@ def run_period_parallel(
     T: int,
     prm: KernelParams,
     adp: AdaptParams,
-    ep: EpisodeConst,
     cov: FilterCov,
     drw: Draws,
-    kst: KernelState,
+    kst: SimState,
     buf: PeriodBuffers,
     opt: KernelOptions,
     n: int,
@@ -157,7 +154,7 @@ def run_period_parallel(
     B = kst.x.shape[0]
     n = max(1, min(n, B))
     for c in prange(n):
-        run_scenarios(T, prm, adp, ep, cov, drw, kst, buf, opt, c * B // n, (c + 1) * B // n)
+        run_scenarios(T, prm, adp, cov, drw, kst, buf, opt, c * B // n, (c + 1) * B // n)
 
 
 @njit(cache=True, error_model="numpy")
@@ -165,10 +162,9 @@ def run_scenarios(
     T: int,
     prm: KernelParams,
     adp: AdaptParams,
-    ep: EpisodeConst,
     cov: FilterCov,
     drw: Draws,
-    kst: KernelState,
+    kst: SimState,
     buf: PeriodBuffers,
     opt: KernelOptions,
     b0: int,
@@ -177,10 +173,9 @@ def run_scenarios(
     """Advance the live scenarios ``b0 <= b < b1`` of the batch by T plant steps.
 
     The records are those of :mod:`mas_rukf_env.core.layout`: ``prm`` what the config fixes
-    (``adp`` its Sage-Husa and VB settings),
-    ``ep`` the episode constants, ``cov`` the period's covariances of the grid UKF and the
-    output filter, ``drw`` the period's draws, ``kst`` the state (advanced in place; ``k`` by
-    the steps run), ``buf`` the outputs, ``opt`` what the call runs. The outputs are as
+    (``adp`` its Sage-Husa and VB settings), ``cov`` the period's covariances of the grid UKF
+    and the output filter, ``drw`` the period's draws, ``kst`` the state (its evolving arrays
+    advanced in place, ``k`` by the steps run; its per-episode constants read), ``buf`` the outputs, ``opt`` what the call runs. The outputs are as
     :class:`mas_rukf_env.core.sim.PeriodOutput` reports them (sums over the period divided by
     the measurements received or the steps run, non-finite values replaced by +-1e12):
     energy (B, A, 3) sum of nu'nu; nis (B, A, 3) mean NIS; logdet (B, A, 3) mean log det S (so
@@ -206,8 +201,8 @@ def run_scenarios(
     wmin, wmax, epsw, true_fb, Wm, Wc = prm.wmin, prm.wmax, prm.epsw, prm.true_fb, prm.Wm, prm.Wc
     csig, jitter, redraw, cgain, Qnom = prm.csig, prm.jitter, prm.redraw, prm.cgain, prm.Qnom
     Rnom, a_win, a_thr, a_fmax = prm.Rnom, prm.a_win, prm.a_thr, prm.a_fmax
-    LQ, LR, fscale, dscale, adapt, vscale = ep.LQ, ep.LR, ep.fscale, ep.dscale, ep.adapt, ep.vscale
-    wscale = ep.wscale
+    LQ, LR, fscale, dscale, adapt = kst.LQ, kst.LR, kst.fault_scale, kst.dynamics_scale, kst.adapt
+    vscale, wscale = kst.vscale, kst.wscale
     ev_v = vscale.shape[1] > 1
     ev_w = wscale.shape[1] > 1
     Q_probe, Q_out, R_probe, R_out = cov.Q_probe, cov.Q_out, cov.R_probe, cov.R_out

@@ -14,11 +14,11 @@ unless said otherwise, Python ``float``/``int``/``bool`` scalars.
   :func:`mas_rukf_env.core.sim.core_params`; its arrays are read-only but ``fprof``).
 * :class:`AdaptParams`: the settings of the adaptive output filters (Sage-Husa, VB), flat in
   :class:`KernelParams` and rebuilt as one record inside the kernel.
-* :class:`EpisodeConst`: the per-episode constants of a batch (true noise factors, scales, the
-  output filter's adaptive mode ``ADAPT_*``).
 * :class:`FilterCov`: the period's covariances of the grid UKF and the output filter.
 * :class:`Draws`: the period's random draws.
-* :class:`KernelState`: everything that evolves, modified in place.
+* :class:`SimState`: a batch's state, what evolves (modified in place by the kernel) and the
+  per-episode constants (true noise factors, scales, the output filter's adaptive mode
+  ``ADAPT_*``); also the Python side's state (``sim.step``).
 * :class:`PeriodBuffers`: the period's outputs, filled in place.
 * :class:`KernelOptions`: what a call runs (side filters, records, fast trig).
 * :class:`LearnerArgs`, :class:`EpisodeResults`: the learner and the per-period results of
@@ -27,6 +27,7 @@ unless said otherwise, Python ``float``/``int``/``bool`` scalars.
 Shapes: B scenarios, A agents, T steps, H history slots, Nb CNN basis, Nw AUKF window.
 """
 
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -36,6 +37,7 @@ __all__ = [
     "ADAPT_NONE",
     "ADAPT_SAGE_HUSA",
     "ADAPT_VB",
+    "EPISODE_CONSTANTS",
     "FAULT_DELAY",
     "FAULT_NONE",
     "FAULT_PHASE",
@@ -61,14 +63,13 @@ __all__ = [
     "ST_PAUSED",
     "AdaptParams",
     "Draws",
-    "EpisodeConst",
     "EpisodeResults",
     "FilterCov",
     "KernelOptions",
     "KernelParams",
-    "KernelState",
     "LearnerArgs",
     "PeriodBuffers",
+    "SimState",
     "UKFWork",
     "Unscented",
     "ukf_work",
@@ -89,7 +90,7 @@ FAULT_NONE, FAULT_UNCERTAINTY, FAULT_DELAY, FAULT_PHASE = 0, 1, 2, 3
 # status bits of a scenario (ST_PAUSED: set by sim.step around the kernel for the scenarios a
 # call does not step; the kernel skips any scenario whose status is not ST_OK)
 ST_OK, ST_NONFINITE, ST_BOUND, ST_PAUSED = 0, 1, 2, 4
-# adaptive modes of the output filter (EpisodeConst.adapt): none (the period's Q_out, R_out),
+# adaptive modes of the output filter (SimState.adapt): none (the period's Q_out, R_out),
 # the AUKF (windowed covariance matching + fading), Sage-Husa, variational Bayes
 ADAPT_NONE, ADAPT_AUKF, ADAPT_SAGE_HUSA, ADAPT_VB = 0, 1, 2, 3
 # the process-noise estimate of Sage-Husa / VB (core/adaptive.py:q_match): K nu nu' K' + P+ - P- + Q
@@ -186,24 +187,6 @@ class KernelParams(NamedTuple):
     a_fmax: float
 
 
-class EpisodeConst(NamedTuple):
-    """Per-episode constants: LQ (B, 4, 4), LR (B, 2, 2) Cholesky factors of the true noise;
-    fscale (B,) communication-fault scale; dscale (B,) dynamics scale (the true plant's Table-1
-    fault deviation from row 1 and its disturbance are multiplied by it); adapt (B,) int, the
-    output filter's adaptive mode (``ADAPT_NONE``, ``ADAPT_AUKF``, ``ADAPT_SAGE_HUSA``,
-    ``ADAPT_VB``); vscale, wscale (B, N, A) per-step (index ``k``), per-agent multipliers of the
-    measurement and process noise's standard deviation (the noise events), or (B, 1, 1) when the
-    config has none (the kernel then reads no multiplier)."""
-
-    LQ: np.ndarray
-    LR: np.ndarray
-    fscale: np.ndarray
-    dscale: np.ndarray
-    adapt: np.ndarray
-    vscale: np.ndarray
-    wscale: np.ndarray
-
-
 class FilterCov(NamedTuple):
     """The period's covariances: Q_probe, Q_out (B, A, 4, 4), R_probe, R_out (B, A, 2, 2) of the
     grid UKF and the output filter (the nominal UKF uses Qnom/Rnom)."""
@@ -224,17 +207,48 @@ class Draws(NamedTuple):
     lu_drop: np.ndarray
 
 
-class KernelState(NamedTuple):
-    """What evolves, modified in place: k (B,) int step index; x (B, A, 4); W (B, A, 2, Nb);
-    xf (B, A, 3, 4); Pf (B, A, 3, 4, 4); hist (B, H, A, 4) ring buffer of output estimates
-    indexed by step % H; recv (B, A, A, 4) last neighbour estimate received by agent i from j
-    ((B, 0, 0, 4) when links never drop: nothing to carry);
-    Qa (B, A, 4, 4), Ra (B, A, 2, 2) the adaptive output filter's estimates (AUKF, Sage-Husa,
-    VB); win (B, A, Nw, 8) AUKF window of (nu, post-fit residual, K nu); wcount (B, A) measured
-    steps of the adaptive filter (AUKF window count, Sage-Husa's k); fade (B, A) AUKF fading
-    factor (1 otherwise); ig (B, A, 2, 2) VB inverse-Gamma parameters, ig[..., 0, :] = alpha and
-    ig[..., 1, :] = beta per measurement component; status (B,) int; t_div (B,); resets
-    (B, A, 3) int.
+class SimState(NamedTuple):
+    """Everything a batch of B scenarios holds, batch first: the one record of the state, the
+    kernel's argument and :func:`mas_rukf_env.core.sim.step`'s state alike. Treat it as
+    immutable: ``sim.step`` returns a new one (the kernel advances a copy's arrays in place).
+
+    What evolves (A agents, H history slots, Nb CNN basis, Nw AUKF window):
+        k: ``(B,)`` int plant step index.
+        x: ``(B, A, 4)`` true states [x1, x2, v1, v2].
+        W: ``(B, A, 2, Nb)`` CNN weights (before projection).
+        xf, Pf: ``(B, A, 3, 4)``, ``(B, A, 3, 4, 4)`` the three filters (``NOM``, ``PROBE``,
+            ``OUT``).
+        hist: ``(B, H, A, 4)`` ring buffer of output estimates, indexed by step % H (the
+            communication delay).
+        recv: ``(B, A, A, 4)`` last neighbour estimate agent i received from j, carried from
+            step to step when links drop (``fault.link_dropout_prob > 0``); ``(B, 0, 0, 4)``
+            otherwise, as every step then reads every neighbour afresh.
+        Qa, Ra: ``(B, A, 4, 4)``, ``(B, A, 2, 2)`` the adaptive output filter's noise estimates
+            (AUKF, Sage-Husa, VB).
+        win: ``(B, A, Nw, 8)`` AUKF window of (nu, post-fit residual, K nu).
+        wcount: ``(B, A)`` measured steps of the adaptive filter (AUKF window count,
+            Sage-Husa's k).
+        fade: ``(B, A)`` AUKF fading factor (1 otherwise).
+        ig: ``(B, A, 2, 2)`` VB inverse-Gamma parameters, ``ig[..., 0, :]`` = alpha and
+            ``ig[..., 1, :]`` = beta per measurement component.
+        status: ``(B,)`` int, 0 = running, else divergence bits (``ST_NONFINITE``,
+            ``ST_BOUND``; ``ST_PAUSED`` only inside ``sim.step(..., active=...)``).
+        t_div: ``(B,)`` divergence time (s), ``nan`` while running.
+        resets: ``(B, A, 3)`` int, how often a side filter was restarted after breaking.
+
+    The per-episode constants (:data:`EPISODE_CONSTANTS`; shared, not copied, by
+    :meth:`evolve`):
+        adapt: ``(B,)`` int, the output filter's adaptive mode (``ADAPT_NONE``,
+            ``ADAPT_AUKF``, ``ADAPT_SAGE_HUSA``, ``ADAPT_VB``).
+        Q_true, R_true: ``(B, 4, 4)``, ``(B, 2, 2)`` this episode's true noise; LQ, LR their
+            Cholesky factors.
+        fault_scale: ``(B,)`` communication-fault scale.
+        dynamics_scale: ``(B,)`` scale of the true plant's Table-1 fault (its deviation from
+            row 1) and of its disturbance.
+        vscale, wscale: ``(B, N, A)`` per-step (index ``k``), per-agent multipliers of the
+            measurement and process noise's standard deviation (N = the horizon's steps; the
+            events of ``cfg.events``), ``(B, 1, 1)`` ones when the config has no such event
+            (the kernel then reads no multiplier).
     """
 
     k: np.ndarray
@@ -250,9 +264,56 @@ class KernelState(NamedTuple):
     wcount: np.ndarray
     fade: np.ndarray
     ig: np.ndarray
+    adapt: np.ndarray
     status: np.ndarray
     t_div: np.ndarray
     resets: np.ndarray
+    Q_true: np.ndarray
+    R_true: np.ndarray
+    LQ: np.ndarray
+    LR: np.ndarray
+    fault_scale: np.ndarray
+    dynamics_scale: np.ndarray
+    vscale: np.ndarray
+    wscale: np.ndarray
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.k.shape[0])
+
+    @property
+    def diverged(self) -> np.ndarray:
+        return self.status != ST_OK
+
+    def copy(self) -> "SimState":
+        return SimState(*(a.copy() for a in self))
+
+    def evolve(self) -> "SimState":
+        """A copy of the parts that a period changes; the per-episode constants are shared."""
+        return SimState(
+            *(a if name in EPISODE_CONSTANTS else a.copy() for name, a in zip(self._fields, self))
+        )
+
+    def take(self, index: "np.ndarray | Sequence[int]") -> "SimState":
+        """The sub-batch ``index``."""
+        idx = np.asarray(index)
+        return SimState(*(a[idx] for a in self))
+
+    def put(
+        self, index: "np.ndarray | Sequence[int]", other: "SimState", inplace: bool = False
+    ) -> "SimState":
+        """A copy with the sub-batch ``index`` replaced by ``other`` (``inplace``: ``self``)."""
+        idx = np.asarray(index)
+        out = self if inplace else self.copy()
+        for a, b in zip(out, other):
+            a[idx] = b
+        return out
+
+
+EPISODE_CONSTANTS = frozenset(
+    {"adapt", "Q_true", "R_true", "LQ", "LR", "fault_scale", "dynamics_scale", "vscale", "wscale"}
+)
+"""The fields of :class:`SimState` fixed for an episode (drawn by ``sim.init``)."""
 
 
 class PeriodBuffers(NamedTuple):

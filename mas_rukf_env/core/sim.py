@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -39,12 +38,11 @@ from .layout import (
     ST_PAUSED,
     AdaptParams,
     Draws,
-    EpisodeConst,
     FilterCov,
     KernelOptions,
     KernelParams,
-    KernelState,
     PeriodBuffers,
+    SimState,
 )
 from .rng import NoiseStreams
 from .threads import num_threads
@@ -216,120 +214,6 @@ def _core_params(cfg: ScenarioConfig) -> CoreParams:
     object.__setattr__(out, "kernel_args", kernel_args)
     object.__setattr__(out, "adapt_args", adapt_args)
     return out
-
-
-@dataclass(frozen=True)
-class SimState:
-    """Everything that evolves, batch first. Treat as immutable: ``step`` returns a new one.
-
-    Attributes (B scenarios, A agents, H history slots, Nb CNN basis, Nw AUKF window):
-        k: ``(B,)`` plant step index.
-        x: ``(B, A, 4)`` true states [x1, x2, v1, v2].
-        W: ``(B, A, 2, Nb)`` CNN weights (before projection).
-        xf, Pf: ``(B, A, 3, 4)``, ``(B, A, 3, 4, 4)`` the three filters.
-        hist: ``(B, H, A, 4)`` ring buffer of output estimates (communication delay).
-        recv: ``(B, A, A, 4)`` last neighbour estimate each agent received, carried from step to
-            step when links drop (``fault.link_dropout_prob > 0``); ``(B, 0, 0, 4)`` otherwise, as
-            every step then reads every neighbour afresh (no ``A^2`` copy per step).
-        Qa, Ra, win, wcount, fade, ig: the adaptive output filter's state (AUKF, Sage-Husa, VB;
-            :class:`~mas_rukf_env.core.layout.KernelState`).
-        adapt: ``(B,)`` the output filter's adaptive mode (``layout.ADAPT_*``; 0: none).
-        status: ``(B,)`` 0 = running, else divergence bits (1 non-finite, 2 bound; 4 = paused,
-            set only inside ``step(..., active=...)``).
-        t_div: ``(B,)`` divergence time (s), ``nan`` while running.
-        resets: ``(B, A, 3)`` how often a side filter was restarted after breaking.
-        Q_true, R_true: ``(B, 4, 4)``, ``(B, 2, 2)`` this episode's true noise.
-        LQ, LR: their Cholesky factors; fault_scale: ``(B,)`` communication-fault scale;
-        dynamics_scale: ``(B,)`` scale of the true plant's Table-1 fault and disturbance.
-        vscale, wscale: ``(B, N, A)`` this episode's per-step, per-agent multipliers of the
-        measurement and process noise's standard deviation (N = the horizon's steps; the events
-        of ``cfg.events``), ``(B, 1, 1)`` ones when the config has no such event.
-    """
-
-    k: np.ndarray
-    x: np.ndarray
-    W: np.ndarray
-    xf: np.ndarray
-    Pf: np.ndarray
-    hist: np.ndarray
-    recv: np.ndarray
-    Qa: np.ndarray
-    Ra: np.ndarray
-    win: np.ndarray
-    wcount: np.ndarray
-    fade: np.ndarray
-    ig: np.ndarray
-    adapt: np.ndarray
-    status: np.ndarray
-    t_div: np.ndarray
-    resets: np.ndarray
-    Q_true: np.ndarray
-    R_true: np.ndarray
-    LQ: np.ndarray
-    LR: np.ndarray
-    fault_scale: np.ndarray
-    dynamics_scale: np.ndarray
-    vscale: np.ndarray
-    wscale: np.ndarray
-
-    @property
-    def batch_size(self) -> int:
-        return int(self.k.shape[0])
-
-    @property
-    def diverged(self) -> np.ndarray:
-        return self.status != ST_OK
-
-    def copy(self) -> SimState:
-        return SimState(**{f.name: getattr(self, f.name).copy() for f in dataclasses.fields(self)})
-
-    def evolve(self) -> SimState:
-        """A copy of the parts that a period changes; the per-episode constants are shared."""
-        return SimState(
-            k=self.k.copy(),
-            x=self.x.copy(),
-            W=self.W.copy(),
-            xf=self.xf.copy(),
-            Pf=self.Pf.copy(),
-            hist=self.hist.copy(),
-            recv=self.recv.copy(),
-            Qa=self.Qa.copy(),
-            Ra=self.Ra.copy(),
-            win=self.win.copy(),
-            wcount=self.wcount.copy(),
-            fade=self.fade.copy(),
-            ig=self.ig.copy(),
-            adapt=self.adapt,
-            status=self.status.copy(),
-            t_div=self.t_div.copy(),
-            resets=self.resets.copy(),
-            Q_true=self.Q_true,
-            R_true=self.R_true,
-            LQ=self.LQ,
-            LR=self.LR,
-            fault_scale=self.fault_scale,
-            dynamics_scale=self.dynamics_scale,
-            vscale=self.vscale,
-            wscale=self.wscale,
-        )
-
-    def take(self, index: np.ndarray | Sequence[int]) -> SimState:
-        """The sub-batch ``index``."""
-        idx = np.asarray(index)
-        return SimState(**{f.name: getattr(self, f.name)[idx] for f in dataclasses.fields(self)})
-
-    def put(self, index: np.ndarray | Sequence[int], other: SimState, inplace: bool = False) -> SimState:
-        """A copy with the sub-batch ``index`` replaced by ``other`` (``inplace``: ``self``)."""
-        idx = np.asarray(index)
-        out = self if inplace else self.copy()
-        for f in dataclasses.fields(self):
-            getattr(out, f.name)[idx] = getattr(other, f.name)
-        return out
-
-
-_EPISODE_CONSTANTS = frozenset(
-    {"adapt", "Q_true", "R_true", "LQ", "LR", "fault_scale", "dynamics_scale", "vscale", "wscale"}
-)
 
 
 @dataclass(frozen=True)
@@ -713,10 +597,9 @@ def step(
         T,
         cp.kernel_args,
         cp.adapt_args,
-        EpisodeConst(s.LQ, s.LR, s.fault_scale, s.dynamics_scale, s.adapt, s.vscale, s.wscale),
         FilterCov(c64(choice.Q_probe), c64(choice.Q_out), c64(choice.R_probe), c64(choice.R_out)),
         Draws(wz, vz, mu, lu),
-        _kernel_state(s),
+        s,
         PeriodBuffers(
             energy, nis, logdet, n_meas, msgs, postfit, hph, rmse, nees, steps, rec_x, rec_xh, rec_u
         ),
@@ -802,15 +685,6 @@ def _measure_all(x, mtype, H, LR, vz, vscale, y):  # type: ignore[no-untyped-def
                 measure_noisy(x[b, t, i], mtype, H, l00, l10, l11, v0, v1, vscale[b, t, i], y[b, t, i])
 
 
-# SimState carries every KernelState field under the same name: the one field list is KernelState's
-_KERNEL_FIELDS = operator.attrgetter(*KernelState._fields)
-
-
-def _kernel_state(s: SimState) -> KernelState:
-    """The kernel's view of ``s`` (the same arrays, modified in place by the kernel)."""
-    return KernelState(*_KERNEL_FIELDS(s))
-
-
 RUN_PERIOD = DirectCall(K.run_scenarios)
 """``K.run_scenarios`` (called with the whole batch, ``b0, b1 = 0, B``) without numba's per-call
 type dispatch (see :class:`~._jit.DirectCall`). Not ``K.run_period``, its one-line wrapper: LLVM
@@ -838,7 +712,7 @@ def sync_filter(
     """A copy of ``state`` with filter ``dst``'s (x, P) set to filter ``src``'s (Algorithm 1
     line 20); ``inplace``: ``state`` itself, changed (for a caller that holds the only
     reference); ``rows``: only these scenarios."""
-    out = state if inplace else dataclasses.replace(state, xf=state.xf.copy(), Pf=state.Pf.copy())
+    out = state if inplace else state._replace(xf=state.xf.copy(), Pf=state.Pf.copy())
     sel = slice(None) if rows is None else rows
     out.xf[sel, :, dst] = state.xf[sel, :, src]
     out.Pf[sel, :, dst] = state.Pf[sel, :, src]

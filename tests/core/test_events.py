@@ -85,9 +85,9 @@ def test_kernel_multiplies_the_noise_std(which: str) -> None:
     c = 3.0
     s0 = sim.init(cfg, [make_streams(5)])
     N, A = cfg.plant.n_steps, cfg.n_agents
-    scaled = dataclasses.replace(s0, **{which: np.full((1, N, A), c)})
+    scaled = s0._replace(**{which: np.full((1, N, A), c)})
     fact = "LR" if which == "vscale" else "LQ"
-    direct = dataclasses.replace(s0, **{fact: c * getattr(s0, fact)})
+    direct = s0._replace(**{fact: c * getattr(s0, fact)})
     Q, R = G.cell_matrices(cfg.grid, np.ones((1, A, 2), dtype=np.int64))
     ch = sim.FilterChoice(Q, R, Q, R)
     sa, sb, s_ref = scaled, direct, s0

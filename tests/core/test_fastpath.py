@@ -8,7 +8,6 @@ period, the learner in numpy) for the compiled episode; the numpy learner for it
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -21,7 +20,16 @@ from mas_rukf_env.core import grid as G
 from mas_rukf_env.core import qlearning as QL
 from mas_rukf_env.core import sim
 from mas_rukf_env.core.fasttrig import FAST_TRIG_LIMIT, fast_cos, fast_sin
-from mas_rukf_env.core.layout import FM_NOMINAL, NOM, OUT, POSITION, PROBE, UKFWork, Unscented
+from mas_rukf_env.core.layout import (
+    EPISODE_CONSTANTS,
+    FM_NOMINAL,
+    NOM,
+    OUT,
+    POSITION,
+    PROBE,
+    UKFWork,
+    Unscented,
+)
 from mas_rukf_env.core.linalg import cholesky
 from mas_rukf_env.core.plant import _rk4_point, rk4_staged, stage_inputs
 from mas_rukf_env.core.rng import make_streams
@@ -406,7 +414,8 @@ def test_evolve_copies_every_evolving_field() -> None:
     cfg = get_scenario("default/uncertain-dynamics")
     s = sim.init(cfg, [make_streams(0)])
     e = s.evolve()
-    for f in dataclasses.fields(s):
-        a, b = getattr(s, f.name), getattr(e, f.name)
+    assert type(e) is sim.SimState and set(EPISODE_CONSTANTS) < set(s._fields)
+    for name in s._fields:
+        a, b = getattr(s, name), getattr(e, name)
         np.testing.assert_array_equal(a, b)
-        assert np.shares_memory(a, b) == (f.name in sim._EPISODE_CONSTANTS), f.name
+        assert np.shares_memory(a, b) == (name in EPISODE_CONSTANTS), name

@@ -15,7 +15,7 @@ from mas_rukf_env.core import sim
 from mas_rukf_env.core.layout import OUT
 from mas_rukf_env.core.rng import make_streams
 
-STATE_FIELDS = [f.name for f in dataclasses.fields(sim.SimState)]
+STATE_FIELDS = list(sim.SimState._fields)
 OUT_FIELDS = ["energy", "nis", "logdet", "n_meas", "msgs", "postfit", "hph", "rmse", "nees", "steps", "x"]
 MAX_THREADS = numba.config.NUMBA_NUM_THREADS
 

@@ -14,7 +14,7 @@ from mas_rukf_env.core import sim
 from mas_rukf_env.core.layout import NOM, OUT, PROBE, ST_BOUND, ST_NONFINITE
 from mas_rukf_env.core.rng import make_streams
 
-STATE_FIELDS = [f.name for f in dataclasses.fields(sim.SimState)]
+STATE_FIELDS = list(sim.SimState._fields)
 RECORDS = ("x", "x_hat", "u", "y", "y_mask", "vscale", "wscale")
 # every array PeriodOutput reports (taken from the dataclass, so new fields are covered too)
 OUT_ARRAYS = [f.name for f in dataclasses.fields(sim.PeriodOutput) if f.name not in RECORDS]
@@ -435,7 +435,7 @@ def test_received_estimates_are_carried_only_when_links_drop() -> None:
     assert sim.init(drop, [make_streams(s) for s in range(B)]).recv.shape == (B, A, A, 4)
     s0 = sim.init(cfg, [make_streams(s) for s in range(B)])
     assert s0.recv.shape == (B, 0, 0, 4)
-    full = dataclasses.replace(s0, recv=np.repeat(s0.xf[:, None, :, OUT], A, axis=1))
+    full = s0._replace(recv=np.repeat(s0.xf[:, None, :, OUT], A, axis=1))
     rng = np.random.default_rng(3)
     runs = []
     for state in (s0, full):

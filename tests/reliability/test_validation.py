@@ -418,8 +418,8 @@ def core_snapshot(core: Any) -> dict[str, Any]:
     """Everything a TuningCore holds that a step or reset could change, RNG states included."""
     snap: dict[str, Any] = {}
     if core._state is not None:
-        for f in dataclasses.fields(core._state):
-            snap["state." + f.name] = getattr(core._state, f.name).copy()
+        for name, value in zip(core._state._fields, core._state, strict=True):
+            snap["state." + name] = value.copy()
     for name in _CORE_ARRAYS:
         snap[name] = getattr(core, name).copy()
     for b, st in enumerate(core.streams):
