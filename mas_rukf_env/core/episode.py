@@ -40,6 +40,7 @@ from .layout import (
 )
 from .qlearning import greedy_noise, greedy_stay, q_update_row
 from .rewards import REWARD_FORMS, log_ratio, nll_advantage
+from .ukf import copy_filter
 
 __all__ = [
     "MODE_FIXED",
@@ -63,16 +64,6 @@ def _set_cell(Q, R, i, c0, c1, q_values, r_values, Q_shape, R_shape):  # type: i
     for a in range(2):
         for b in range(2):
             R[0, i, a, b] = r * R_shape[a, b]
-
-
-@njit(cache=True)
-def _copy_filter(xf, Pf, dst, src):  # type: ignore[no-untyped-def]
-    """``sim.sync_filter`` in place."""
-    for i in range(xf.shape[1]):
-        for q in range(4):
-            xf[0, i, dst, q] = xf[0, i, src, q]
-            for r in range(4):
-                Pf[0, i, dst, q, r] = Pf[0, i, src, q, r]
 
 
 @njit(cache=True, nogil=True)
@@ -159,6 +150,7 @@ def run_episode(
         R_probe[0] = fixed_R
         R_out[0] = fixed_R
     one = kst.x.shape[0]  # the one scenario (an int64, not the literal 1)
+    row0 = np.zeros(1, dtype=np.int64)  # its index, for copy_filter
     for p in range(n_periods):
         # ---- the learner's cells for this period (simulate's loop) ----------------------------
         if mode == MODE_SAFE:
@@ -171,7 +163,7 @@ def run_episode(
                 probe[i, 0], probe[i, 1] = move_cell(s_out[i, 0], s_out[i, 1], moves[i], C, D)
                 out_cell[i, 0] = s_out[i, 0]
                 out_cell[i, 1] = s_out[i, 1]
-            _copy_filter(xf, Pf, PROBE, OUT)
+            copy_filter(xf, Pf, row0, PROBE, OUT)
         elif mode == MODE_LITERAL:
             # Algorithm 1 lines 7-8: explore, move; grid UKF and output filter both use s'
             for i in range(A):
@@ -241,7 +233,7 @@ def run_episode(
                 for i in range(A):
                     s_out[i, 0] = probe[i, 0]
                     s_out[i, 1] = probe[i, 1]
-                _copy_filter(xf, Pf, PROBE, NOM)  # line 20
+                copy_filter(xf, Pf, row0, PROBE, NOM)  # line 20
             else:
                 for i in range(A):
                     a = greedy_stay(table[i, s_out[i, 0], s_out[i, 1]])

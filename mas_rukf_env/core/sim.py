@@ -46,7 +46,7 @@ from .layout import (
 )
 from .rng import NoiseStreams
 from .threads import num_threads
-from .ukf import measure_noisy, ut_weights
+from .ukf import copy_filter, measure_noisy, ut_weights
 
 __all__ = [
     "ADAPT_MODES",
@@ -711,9 +711,12 @@ def sync_filter(
 ) -> SimState:
     """A copy of ``state`` with filter ``dst``'s (x, P) set to filter ``src``'s (Algorithm 1
     line 20); ``inplace``: ``state`` itself, changed (for a caller that holds the only
-    reference); ``rows``: only these scenarios."""
+    reference); ``rows``: only these scenarios (indices or a boolean mask)."""
     out = state if inplace else state._replace(xf=state.xf.copy(), Pf=state.Pf.copy())
-    sel = slice(None) if rows is None else rows
-    out.xf[sel, :, dst] = state.xf[sel, :, src]
-    out.Pf[sel, :, dst] = state.Pf[sel, :, src]
+    if rows is None:
+        idx = np.arange(state.batch_size)
+    else:
+        sel = np.asarray(rows)
+        idx = np.flatnonzero(sel) if sel.dtype == bool else sel.astype(np.int64).reshape(-1)
+    copy_filter(out.xf, out.Pf, idx, dst, src)
     return out

@@ -331,3 +331,16 @@ def hph_trace(Pzz: np.ndarray, S: np.ndarray, R: np.ndarray) -> float:
     m10 = Pzz[1, 0] * si00 + Pzz[1, 1] * si01
     m11 = Pzz[1, 0] * si01 + Pzz[1, 1] * si11
     return m00 * R[0, 0] + m01 * R[1, 0] + m10 * R[0, 1] + m11 * R[1, 1]
+
+
+@njit(cache=True)
+def copy_filter(xf: np.ndarray, Pf: np.ndarray, rows: np.ndarray, dst: int, src: int) -> None:
+    """Filter ``dst``'s (x, P) set to filter ``src``'s in place, for every agent of the scenarios
+    ``rows`` (int indices) of ``xf (B, A, 3, 4)``, ``Pf (B, A, 3, 4, 4)``: Algorithm 1 line 20
+    and the safe wiring's start of the grid UKF (``sim.sync_filter``, the compiled episode)."""
+    for b in rows:
+        for i in range(xf.shape[1]):
+            for q in range(4):
+                xf[b, i, dst, q] = xf[b, i, src, q]
+                for r in range(4):
+                    Pf[b, i, dst, q, r] = Pf[b, i, src, q, r]

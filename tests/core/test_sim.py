@@ -323,6 +323,26 @@ def test_sync_filter_copies_the_right_filter(dst: int, src: int) -> None:
         np.testing.assert_array_equal(getattr(out, name), getattr(before, name))
 
 
+@pytest.mark.parametrize("rows", [np.array([2, 0]), np.array([True, False, True, False])])
+def test_sync_filter_rows_in_place(rows: np.ndarray) -> None:
+    """``rows`` (indices or a mask) copies only those scenarios; ``inplace`` changes the input."""
+    cfg = get_scenario("default/uncertain-dynamics")
+    state = sim.init(cfg, [make_streams(s) for s in range(4)])
+    rng = np.random.default_rng(1)
+    state.xf[:] = rng.standard_normal(state.xf.shape)
+    state.Pf[:] = rng.standard_normal(state.Pf.shape)
+    before = state.copy()
+    out = sim.sync_filter(state, PROBE, NOM, inplace=True, rows=rows)
+    assert out.xf is state.xf and out.Pf is state.Pf
+    picked = {0, 2}
+    for b in range(4):
+        src = NOM if b in picked else PROBE
+        np.testing.assert_array_equal(out.xf[b, :, PROBE], before.xf[b, :, src])
+        np.testing.assert_array_equal(out.Pf[b, :, PROBE], before.Pf[b, :, src])
+        for f in (NOM, OUT):
+            np.testing.assert_array_equal(out.xf[b, :, f], before.xf[b, :, f])
+
+
 def test_init_shapes_and_consistency() -> None:
     cfg = get_scenario("default/uncertain-dynamics")
     streams = [make_streams(s) for s in range(3)]
