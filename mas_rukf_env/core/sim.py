@@ -29,8 +29,6 @@ from ._jit import DirectCall, c64, njit
 from .layout import (
     ADAPT_AUKF,
     ADAPT_NONE,
-    ADAPT_SAGE_HUSA,
-    ADAPT_VB,
     Q_FORM_FULL,
     Q_FORM_GAIN,
     Q_FORM_NONE,
@@ -468,9 +466,12 @@ def init(
         mode = np.where(np.broadcast_to(np.asarray(aukf, dtype=bool), (B,)), ADAPT_AUKF, ADAPT_NONE)
     else:
         items = [adapt] if isinstance(adapt, str | int) else list(adapt)
+        unknown = [a for a in items if isinstance(a, str) and a not in ADAPT_MODES]
+        if unknown:
+            raise ValueError(f"adapt={unknown[0]!r}: not an adaptive filter; one of {sorted(ADAPT_MODES)}")
         codes = [ADAPT_MODES[a] if isinstance(a, str) else int(a) for a in items]
         mode = np.broadcast_to(np.asarray(codes, dtype=np.int64), (B,))
-        if not np.isin(mode, (ADAPT_NONE, ADAPT_AUKF, ADAPT_SAGE_HUSA, ADAPT_VB)).all():
+        if not np.isin(mode, (ADAPT_NONE, *ADAPT_MODES.values())).all():
             raise ValueError(f"adapt={adapt!r}: must be ADAPT_* codes or names of {sorted(ADAPT_MODES)}")
     adapt_arr = np.array(mode, dtype=np.int64)  # a writable copy: the kernel has one signature
     # VB's inverse-Gamma prior: alpha_0, beta_0 = alpha_0 diag(R_nominal)

@@ -470,3 +470,18 @@ def test_received_estimates_are_carried_only_when_links_drop() -> None:
             np.testing.assert_array_equal(getattr(runs[0][0], name), getattr(runs[1][0], name), err_msg=name)
     np.testing.assert_array_equal(runs[0][1].energy, runs[1][1].energy)
     assert runs[0][1].msgs.sum() > 0
+
+
+def test_init_adapt_takes_the_registry_codes_and_names() -> None:
+    """``adapt=`` accepts ADAPTIVE_FILTERS' names and codes (and ADAPT_NONE); others fail."""
+    cfg = get_scenario("default/uncertain-dynamics")
+    streams = [make_streams(0), make_streams(1)]
+    st = sim.init(cfg, streams, adapt=["vb-akf", 0])
+    assert st.adapt.tolist() == [sim.ADAPT_MODES["vb-akf"], 0]
+    assert (
+        sim.init(cfg, streams, adapt=sim.ADAPT_MODES["aukf"]).adapt.tolist() == [sim.ADAPT_MODES["aukf"]] * 2
+    )
+    with pytest.raises(ValueError, match="ADAPT_"):
+        sim.init(cfg, streams, adapt=[0, 9])
+    with pytest.raises(ValueError, match="not an adaptive filter; one of"):
+        sim.init(cfg, streams, adapt="kalman-magic")
