@@ -1,11 +1,19 @@
-"""Where the first compilation's time goes: per function and signature, inclusive and self.
+"""Where the first compilation's time goes: per function and signature, inclusive and self,
+with the part numba spent holding LLVM's lock (optimisation and machine code).
 
-Runs ``mas_rukf_env.warmup()`` against an empty, private compile cache and times every signature
-from its cache miss (numba starts compiling it) to its save into the cache (done). A function
-compiles its callees while it is typed, so a caller's inclusive time holds theirs; the self time
-subtracts the callees that ran inside it.
+Runs one first call against an empty, private compile cache and listens to numba's own events:
+``numba:compile`` (one per signature compiled, nested when a function compiles its callees
+while it is typed) and ``numba:llvm_lock`` (LLVM's work), each attributed to the innermost
+compilation open at the time. A signature's self time is its inclusive time less its callees';
+the rest of its self time is numba's Python front end (bytecode analysis, typing, lowering).
 
-    python benchmarks/compile_profile.py --json benchmarks/data/compile_profile.json
+    python benchmarks/compile_profile.py --first env --json benchmarks/data/compile_profile.json
+    python benchmarks/compile_profile.py --first simulate
+    python benchmarks/compile_profile.py --first warmup
+
+``env``: ``gym.make``, ``reset`` and one ``step`` (an RL user's first step); ``simulate``: one
+short RUKF episode (the compiled episode); ``warmup``: ``mas_rukf_env.warmup()`` (every
+signature).
 """
 
 from __future__ import annotations
@@ -13,70 +21,109 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
+import platform
 import tempfile
 import time
+from typing import Any
+
+
+def _first_call(what: str) -> dict[str, Any]:
+    if what == "env":
+        import gymnasium as gym
+
+        import mas_rukf_env
+
+        env = gym.make(mas_rukf_env.ENV_ID)
+        env.reset(seed=0)
+        env.step(env.action_space.sample())
+        return {}
+    if what == "simulate":
+        import mas_rukf_env as mre
+
+        mre.simulate(mre.get_scenario("default/uncertain-dynamics", plant__horizon=0.2), "rukf", seed=0)
+        return {}
+    from mas_rukf_env.warmup import warmup
+
+    out = warmup()
+    return {"stages": out["stages"], "compiled": out["compiled"]}
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--first", choices=("env", "simulate", "warmup"), default="env")
     p.add_argument("--json", help="also write the table here")
     p.add_argument("--top", type=int, default=25)
     a = p.parse_args(argv)
-    tmp = tempfile.mkdtemp(prefix="mas-rukf-compile-")
-    os.environ["MAS_RUKF_CACHE_DIR"] = tmp  # before the package is imported
-    from mas_rukf_env.core import _jit
+    os.environ["MAS_RUKF_CACHE_DIR"] = tempfile.mkdtemp(prefix="mas-rukf-compile-")  # before the import
+    from numba.core import event
 
-    events: list[tuple[str, str, float, float | None]] = []
-    open_: dict[tuple[str, str], int] = {}
+    stack: list[list[Any]] = []  # [function, signature, start, callees' time, llvm time]
+    rows: list[dict[str, Any]] = []
+    llvm_start: list[float] = []
 
-    def on_miss(name: str, sig: object) -> None:
-        key = (name, str(tuple(sig)))  # type: ignore[arg-type]
-        open_[key] = len(events)
-        events.append((name, key[1], time.perf_counter(), None))
+    class Compiles(event.Listener):
+        def on_start(self, ev: event.Event) -> None:
+            d = ev.data["dispatcher"]
+            stack.append([d.py_func.__qualname__, str(ev.data["args"]), time.perf_counter(), 0.0, 0.0])
 
-    save = _jit._FunctionCache.save_overload
+        def on_end(self, ev: event.Event) -> None:
+            name, sig, t0, inner, llvm = stack.pop()
+            incl = time.perf_counter() - t0
+            rows.append(
+                {
+                    "function": name,
+                    "signature": sig,
+                    "inclusive_s": incl,
+                    "self_s": incl - inner,
+                    "llvm_s": llvm,
+                }
+            )
+            if stack:
+                stack[-1][3] += incl
 
-    def timed_save(self: object, sig: object, data: object) -> None:
-        key = (self._py_func.__name__, str(tuple(sig)))  # type: ignore[attr-defined, arg-type]
-        if key in open_:
-            n, s, t0, _ = events[open_[key]]
-            events[open_.pop(key)] = (n, s, t0, time.perf_counter())
-        save(self, sig, data)  # type: ignore[arg-type]
+    class Llvm(event.Listener):
+        def on_start(self, ev: event.Event) -> None:
+            llvm_start.append(time.perf_counter())
 
-    _jit.COMPILE_LISTENERS.append(on_miss)
-    _jit._FunctionCache.save_overload = timed_save  # type: ignore[method-assign]
-    from mas_rukf_env.warmup import warmup
+        def on_end(self, ev: event.Event) -> None:
+            dt = time.perf_counter() - llvm_start.pop()
+            if stack:
+                stack[-1][4] += dt
 
+    event.register("numba:compile", Compiles())
+    event.register("numba:llvm_lock", Llvm())
     t0 = time.perf_counter()
-    out = warmup(progress=lambda line: print(line, file=sys.stderr, flush=True) if line[0] == "[" else None)
+    extra = _first_call(a.first)
     total = time.perf_counter() - t0
-    rows = []
-    for k, (name, sig, start, end) in enumerate(events):
-        if end is None:
-            continue
-        inner = [e for e in events[k + 1 :] if e[3] is not None and e[2] >= start and e[3] <= end]
-        # direct children only: those not inside another inner one
-        direct = [e for e in inner if not any(o is not e and o[2] <= e[2] and e[3] <= o[3] for o in inner)]  # type: ignore[operator]
-        incl = end - start
-        rows.append({"function": name, "signature": sig, "inclusive_s": incl,
-                     "self_s": incl - sum(e[3] - e[2] for e in direct)})  # type: ignore[operator]  # fmt: skip
     rows.sort(key=lambda r: -r["self_s"])
-    print(f"warmup: {out['compiled']} signatures compiled in {total:.1f} s ({len(rows)} timed)")
-    print("| function | self (s) | inclusive (s) | signature |\n|---|---|---|---|")
+    llvm = sum(r["llvm_s"] for r in rows)
+    print(
+        f"first {a.first}: {total:.1f} s, {len(rows)} signatures compiled (numba's own overloads "
+        f"included); LLVM {llvm:.1f} s, numba's front end {sum(r['self_s'] for r in rows) - llvm:.1f} s"
+    )
+    print("| function | self s | of it LLVM s | inclusive s | signature |\n|---|---:|---:|---:|---|")
     for r in rows[: a.top]:
-        sig = r["signature"] if len(r["signature"]) < 70 else r["signature"][:67] + "..."
-        print(f"| {r['function']} | {r['self_s']:.1f} | {r['inclusive_s']:.1f} | `{sig}` |")
+        sig = r["signature"] if len(r["signature"]) < 60 else r["signature"][:57] + "..."
+        print(
+            f"| {r['function']} | {r['self_s']:.2f} | {r['llvm_s']:.2f} | {r['inclusive_s']:.2f} | `{sig}` |"
+        )
     by_fn: dict[str, float] = {}
     for r in rows:
         by_fn[r["function"]] = by_fn.get(r["function"], 0.0) + r["self_s"]
-    print("\nself time per function (all signatures):")
+    print("\nself time per function (all its signatures):")
     for fn, s in sorted(by_fn.items(), key=lambda kv: -kv[1])[: a.top]:
-        print(f"  {fn}: {s:.1f} s")
+        print(f"  {fn}: {s:.2f} s")
     if a.json:
         with open(a.json, "w") as f:
             json.dump(
-                {"total_s": total, "compiled": out["compiled"], "stages": out["stages"], "rows": rows},
+                {
+                    "first": a.first,
+                    "total_s": total,
+                    "llvm_s": llvm,
+                    "machine": {"cpu": platform.processor() or platform.machine(), "load": os.getloadavg()},
+                    **extra,
+                    "rows": rows,
+                },
                 f,
                 indent=1,
             )
