@@ -113,7 +113,7 @@ from .layout import (
 from .linalg import _TRI_A, _TRI_B, _chol4
 from .outputs import _finish_scenario
 from .plant import rk4_soa, rk4_staged, stage_inputs
-from .ukf import hph_trace, measure_noisy, ukf_predict_staged, ukf_update_h
+from .ukf import hph_trace, measure_noisy, pzz_s_inv, ukf_predict_staged, ukf_update_h
 
 __all__ = ["run_period", "run_period_parallel", "run_scenarios"]
 
@@ -719,14 +719,7 @@ def run_scenarios(
                             ce0 /= nw
                             ce1 /= nw
                             # R = C_eps + Pzz S^-1 R (post-fit residual matching), diagonal
-                            det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
-                            si00 = S[1, 1] / det
-                            si11 = S[0, 0] / det
-                            si01 = -S[0, 1] / det
-                            m00 = Pzz[0, 0] * si00 + Pzz[0, 1] * si01
-                            m01 = Pzz[0, 0] * si01 + Pzz[0, 1] * si11
-                            m10 = Pzz[1, 0] * si00 + Pzz[1, 1] * si01
-                            m11 = Pzz[1, 0] * si01 + Pzz[1, 1] * si11
+                            m00, m01, m10, m11 = pzz_s_inv(Pzz, S)
                             r0 = ce0 + m00 * Rf[0, 0] + m01 * Rf[1, 0]
                             r1 = ce1 + m10 * Rf[0, 1] + m11 * Rf[1, 1]
                             Ra[b, i, 0, 0] = max(r0, 1e-8)

@@ -319,9 +319,10 @@ def ukf_update(
     return ukf_update_h(x, P, R, y, mtype, _H_POS, ut, redraw, X, wk)
 
 
-@njit(cache=True)
-def hph_trace(Pzz: np.ndarray, S: np.ndarray, R: np.ndarray) -> float:
-    """tr(Pzz S^-1 R): the measurement-space posterior covariance H P+ H' of a 2-D update."""
+@njit(cache=True, inline="always")
+def pzz_s_inv(Pzz: np.ndarray, S: np.ndarray) -> tuple[float, float, float, float]:
+    """M = Pzz S^-1 of a 2-D update (S symmetric), row-major: M R is the measurement-space
+    posterior covariance H P+ H' (:func:`hph_trace`; the AUKF's residual matching)."""
     det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
     si00 = S[1, 1] / det
     si11 = S[0, 0] / det
@@ -330,6 +331,13 @@ def hph_trace(Pzz: np.ndarray, S: np.ndarray, R: np.ndarray) -> float:
     m01 = Pzz[0, 0] * si01 + Pzz[0, 1] * si11
     m10 = Pzz[1, 0] * si00 + Pzz[1, 1] * si01
     m11 = Pzz[1, 0] * si01 + Pzz[1, 1] * si11
+    return m00, m01, m10, m11
+
+
+@njit(cache=True)
+def hph_trace(Pzz: np.ndarray, S: np.ndarray, R: np.ndarray) -> float:
+    """tr(Pzz S^-1 R): the measurement-space posterior covariance H P+ H' of a 2-D update."""
+    m00, m01, m10, m11 = pzz_s_inv(Pzz, S)
     return m00 * R[0, 0] + m01 * R[1, 0] + m10 * R[0, 1] + m11 * R[1, 1]
 
 
