@@ -43,24 +43,24 @@ from ._validate import (  # noqa: F401  (the validators; as_array and the limits
     NOISE_CHOL_EPS,
     Matrix,
     Vector,
-    _choice,
-    _cholesky_ok,
-    _covariance,
-    _factorisable,
-    _fail,
-    _finite_real,
-    _flag,
-    _integer,
-    _matrix,
-    _numeric,
-    _positive,
-    _probability,
-    _range,
-    _real,
-    _set,
-    _table,
-    _vector,
     as_array,
+    check_choice,
+    check_covariance,
+    check_factorisable,
+    check_finite_real,
+    check_flag,
+    check_integer,
+    check_matrix,
+    check_numeric,
+    check_positive,
+    check_probability,
+    check_range,
+    check_real,
+    check_table,
+    check_vector,
+    cholesky_ok,
+    fail,
+    set_field,
 )
 from .config_adaptive import Q_FORMS, AUKFConfig, SageHusaConfig, VBConfig  # noqa: F401  (re-exported)
 from .modes import FAULT_MODES, FILTER_MODELS, SENSORS
@@ -132,38 +132,40 @@ class PlantConfig:
 
     def __post_init__(self) -> None:
         o = "PlantConfig"
-        _set(self, "dt", _positive(o, "dt", self.dt))
-        _set(self, "horizon", _positive(o, "horizon", self.horizon))
+        set_field(self, "dt", check_positive(o, "dt", self.dt))
+        set_field(self, "horizon", check_positive(o, "horizon", self.horizon))
         steps = self.horizon / self.dt
         if abs(steps - round(steps)) > 1e-6:
-            _fail(o, "horizon", self.horizon, f"must be a whole number of dt={self.dt} steps")
-        _set(self, "x_init", _table(o, "x_init", self.x_init, 4, "(A, 4) matrix with A >= 1"))
+            fail(o, "horizon", self.horizon, f"must be a whole number of dt={self.dt} steps")
+        set_field(self, "x_init", check_table(o, "x_init", self.x_init, 4, "(A, 4) matrix with A >= 1"))
         n = len(self.x_init)
-        _set(self, "h1", _vector(o, "h1", self.h1, n))
-        _set(self, "h2", _vector(o, "h2", self.h2, n))
-        st = _vector(o, "switch_times", self.switch_times, 3)
+        set_field(self, "h1", check_vector(o, "h1", self.h1, n))
+        set_field(self, "h2", check_vector(o, "h2", self.h2, n))
+        st = check_vector(o, "switch_times", self.switch_times, 3)
         if not (0.0 <= st[0] <= st[1] <= st[2]):
-            _fail(o, "switch_times", self.switch_times, "must be sorted and non-negative")
-        _set(self, "switch_times", st)
-        g = _table(o, "f_gains", self.f_gains, 2, "(4, 2) matrix")
+            fail(o, "switch_times", self.switch_times, "must be sorted and non-negative")
+        set_field(self, "switch_times", st)
+        g = check_table(o, "f_gains", self.f_gains, 2, "(4, 2) matrix")
         if len(g) != 4:
-            _fail(o, "f_gains", self.f_gains, "must be a finite (4, 2) matrix")
-        _set(self, "f_gains", g)
-        _set(self, "disturbance_amp", _positive(o, "disturbance_amp", self.disturbance_amp, False))
-        _set(self, "disturbance_freq", _positive(o, "disturbance_freq", self.disturbance_freq, False))
-        Qt = _covariance(o, "Q_true", self.Q_true, 4, definite=False)
-        _set(self, "Q_true", _factorisable(o, "Q_true", self.Q_true, Qt))
-        _set(
+            fail(o, "f_gains", self.f_gains, "must be a finite (4, 2) matrix")
+        set_field(self, "f_gains", g)
+        set_field(self, "disturbance_amp", check_positive(o, "disturbance_amp", self.disturbance_amp, False))
+        set_field(
+            self, "disturbance_freq", check_positive(o, "disturbance_freq", self.disturbance_freq, False)
+        )
+        Qt = check_covariance(o, "Q_true", self.Q_true, 4, definite=False)
+        set_field(self, "Q_true", check_factorisable(o, "Q_true", self.Q_true, Qt))
+        set_field(
             self,
             "filter_model",
-            _choice(o, "filter_model", self.filter_model, FILTER_MODELS.names),
+            check_choice(o, "filter_model", self.filter_model, FILTER_MODELS.names),
         )
-        _set(
+        set_field(
             self,
             "filter_knows_disturbance",
-            _flag(o, "filter_knows_disturbance", self.filter_knows_disturbance),
+            check_flag(o, "filter_knows_disturbance", self.filter_knows_disturbance),
         )
-        _set(self, "divergence_bound", _positive(o, "divergence_bound", self.divergence_bound))
+        set_field(self, "divergence_bound", check_positive(o, "divergence_bound", self.divergence_bound))
 
     @property
     def n_agents(self) -> int:
@@ -194,36 +196,38 @@ class MeasurementConfig:
 
     def __post_init__(self) -> None:
         o = "MeasurementConfig"
-        _set(self, "model", _choice(o, "model", self.model, SENSORS.names))
+        set_field(self, "model", check_choice(o, "model", self.model, SENSORS.names))
         try:
             Hm = np.asarray(self.H, dtype=np.float64)
         except (TypeError, ValueError):
-            _fail(o, "H", self.H, "must be a (2, 4) matrix of numbers")
+            fail(o, "H", self.H, "must be a (2, 4) matrix of numbers")
         if Hm.shape != (2, 4) or not np.all(np.isfinite(Hm)):
-            _fail(o, "H", self.H, "must be a finite (2, 4) matrix")
+            fail(o, "H", self.H, "must be a finite (2, 4) matrix")
         if np.linalg.matrix_rank(Hm) < 2:
-            _fail(o, "H", self.H, "must have rank 2 (two independent readings)")
-        _set(self, "H", tuple(tuple(float(v) for v in row) for row in Hm))
-        _set(
-            self, "R_true", _factorisable(o, "R_true", self.R_true, _covariance(o, "R_true", self.R_true, 2))
+            fail(o, "H", self.H, "must have rank 2 (two independent readings)")
+        set_field(self, "H", tuple(tuple(float(v) for v in row) for row in Hm))
+        set_field(
+            self,
+            "R_true",
+            check_factorisable(o, "R_true", self.R_true, check_covariance(o, "R_true", self.R_true, 2)),
         )
-        _set(self, "dropout_prob", _probability(o, "dropout_prob", self.dropout_prob))
+        set_field(self, "dropout_prob", check_probability(o, "dropout_prob", self.dropout_prob))
 
 
 MAX_EVENT_WINDOWS = 100
 
 
 def _factor_range(owner: str, name: str, value: Any) -> tuple[float, float]:
-    lo, hi = _range(owner, name, value)
+    lo, hi = check_range(owner, name, value)
     if lo < 1.0:
-        _fail(owner, name, value, "must be a (low, high) variance factor with 1 <= low <= high")
+        fail(owner, name, value, "must be a (low, high) variance factor with 1 <= low <= high")
     return (lo, hi)
 
 
 def _duration_range(owner: str, name: str, value: Any) -> tuple[float, float]:
-    lo, hi = _range(owner, name, value)
+    lo, hi = check_range(owner, name, value)
     if lo <= 0.0:
-        _fail(owner, name, value, "must be a (low, high) duration in seconds with 0 < low <= high")
+        fail(owner, name, value, "must be a (low, high) duration in seconds with 0 < low <= high")
     return (lo, hi)
 
 
@@ -281,33 +285,45 @@ class EventsConfig:
     def __post_init__(self) -> None:
         o = "EventsConfig"
         for kind in ("degradation", "burst"):
-            _set(
+            set_field(
                 self,
                 f"{kind}_windows",
-                _integer(o, f"{kind}_windows", getattr(self, f"{kind}_windows"), 0, MAX_EVENT_WINDOWS),
+                check_integer(o, f"{kind}_windows", getattr(self, f"{kind}_windows"), 0, MAX_EVENT_WINDOWS),
             )
-            _set(self, f"{kind}_factor", _factor_range(o, f"{kind}_factor", getattr(self, f"{kind}_factor")))
-            _set(
+            set_field(
+                self, f"{kind}_factor", _factor_range(o, f"{kind}_factor", getattr(self, f"{kind}_factor"))
+            )
+            set_field(
                 self,
                 f"{kind}_duration",
                 _duration_range(o, f"{kind}_duration", getattr(self, f"{kind}_duration")),
             )
-            _set(self, f"{kind}_per_agent", _flag(o, f"{kind}_per_agent", getattr(self, f"{kind}_per_agent")))
-        _set(self, "outliers", _choice(o, "outliers", self.outliers, ("none", "contaminated", "student-t")))
-        _set(self, "outlier_prob", _probability(o, "outlier_prob", self.outlier_prob))
-        sig = _positive(o, "outlier_sigma", self.outlier_sigma)
+            set_field(
+                self,
+                f"{kind}_per_agent",
+                check_flag(o, f"{kind}_per_agent", getattr(self, f"{kind}_per_agent")),
+            )
+        set_field(
+            self,
+            "outliers",
+            check_choice(o, "outliers", self.outliers, ("none", "contaminated", "student-t")),
+        )
+        set_field(self, "outlier_prob", check_probability(o, "outlier_prob", self.outlier_prob))
+        sig = check_positive(o, "outlier_sigma", self.outlier_sigma)
         if sig < 1.0:
-            _fail(o, "outlier_sigma", self.outlier_sigma, "must be >= 1 (a k-sigma outlier)")
-        _set(self, "outlier_sigma", sig)
-        _set(self, "outlier_dof", _positive(o, "outlier_dof", self.outlier_dof))
-        _set(
+            fail(o, "outlier_sigma", self.outlier_sigma, "must be >= 1 (a k-sigma outlier)")
+        set_field(self, "outlier_sigma", sig)
+        set_field(self, "outlier_dof", check_positive(o, "outlier_dof", self.outlier_dof))
+        set_field(
             self,
             "outlier_windows",
-            _integer(o, "outlier_windows", self.outlier_windows, 0, MAX_EVENT_WINDOWS),
+            check_integer(o, "outlier_windows", self.outlier_windows, 0, MAX_EVENT_WINDOWS),
         )
-        _set(self, "outlier_duration", _duration_range(o, "outlier_duration", self.outlier_duration))
-        _set(self, "outlier_per_agent", _flag(o, "outlier_per_agent", self.outlier_per_agent))
-        _set(self, "event_earliest", _positive(o, "event_earliest", self.event_earliest, strict=False))
+        set_field(self, "outlier_duration", _duration_range(o, "outlier_duration", self.outlier_duration))
+        set_field(self, "outlier_per_agent", check_flag(o, "outlier_per_agent", self.outlier_per_agent))
+        set_field(
+            self, "event_earliest", check_positive(o, "event_earliest", self.event_earliest, strict=False)
+        )
 
     @property
     def measurement_events(self) -> bool:
@@ -351,17 +367,17 @@ class GraphConfig:
 
     def __post_init__(self) -> None:
         o = "GraphConfig"
-        mat = _matrix(o, "adjacency", self.adjacency)
+        mat = check_matrix(o, "adjacency", self.adjacency)
         adj = np.array(mat)
         if np.any(adj < 0) or np.any(np.diag(adj) != 0) or not np.allclose(adj, adj.T):
-            _fail(o, "adjacency", self.adjacency, "must be symmetric, non-negative, zero diagonal")
+            fail(o, "adjacency", self.adjacency, "must be symmetric, non-negative, zero diagonal")
         if not _connected(adj):
-            _fail(o, "adjacency", self.adjacency, "graph must be connected")
-        _set(self, "adjacency", mat)
-        b = _vector(o, "leader_gains", self.leader_gains, adj.shape[0])
+            fail(o, "adjacency", self.adjacency, "graph must be connected")
+        set_field(self, "adjacency", mat)
+        b = check_vector(o, "leader_gains", self.leader_gains, adj.shape[0])
         if min(b) < 0 or max(b) <= 0:
-            _fail(o, "leader_gains", self.leader_gains, "must be >= 0 with at least one leader link")
-        _set(self, "leader_gains", b)
+            fail(o, "leader_gains", self.leader_gains, "must be >= 0 with at least one leader link")
+        set_field(self, "leader_gains", b)
 
     @property
     def n_agents(self) -> int:
@@ -411,14 +427,16 @@ class FaultConfig:
 
     def __post_init__(self) -> None:
         o = "FaultConfig"
-        _set(self, "mode", _choice(o, "mode", self.mode, FAULT_MODES.names))
+        set_field(self, "mode", check_choice(o, "mode", self.mode, FAULT_MODES.names))
         for name in ("uncertainty", "delay"):
-            rows = _table(o, name, getattr(self, name), 3, "(A, 3) matrix of (amp, freq, phase)")
+            rows = check_table(o, name, getattr(self, name), 3, "(A, 3) matrix of (amp, freq, phase)")
             if min(row[0] for row in rows) < 0:
-                _fail(o, name, getattr(self, name), "amplitudes must be >= 0")
-            _set(self, name, rows)
-        _set(self, "scale", _positive(o, "scale", self.scale, strict=False))
-        _set(self, "link_dropout_prob", _probability(o, "link_dropout_prob", self.link_dropout_prob))
+                fail(o, name, getattr(self, name), "amplitudes must be >= 0")
+            set_field(self, name, rows)
+        set_field(self, "scale", check_positive(o, "scale", self.scale, strict=False))
+        set_field(
+            self, "link_dropout_prob", check_probability(o, "link_dropout_prob", self.link_dropout_prob)
+        )
 
     @property
     def max_delay(self) -> float:
@@ -468,24 +486,24 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         o = "ControllerConfig"
         for name in ("p", "q", "sigma1", "mu", "eps", "k_u", "cnn_norm", "eps_w"):
-            _set(self, name, _positive(o, name, getattr(self, name)))
+            set_field(self, name, check_positive(o, name, getattr(self, name)))
         for name in ("sigma2", "k_robust", "delta"):
-            _set(self, name, _positive(o, name, getattr(self, name), strict=False))
+            set_field(self, name, check_positive(o, name, getattr(self, name), strict=False))
         if not self.p < self.q:
-            _fail(o, "p", self.p, f"must be < q={self.q} (0 < nu = p/q < 1)")
-        _set(self, "K1", _vector(o, "K1", self.K1, 2))
-        _set(self, "K2", _vector(o, "K2", self.K2, 2))
+            fail(o, "p", self.p, f"must be < q={self.q} (0 < nu = p/q < 1)")
+        set_field(self, "K1", check_vector(o, "K1", self.K1, 2))
+        set_field(self, "K2", check_vector(o, "K2", self.K2, 2))
         if min(self.K1) <= 0:
-            _fail(o, "K1", self.K1, "must be > 0")
+            fail(o, "K1", self.K1, "must be > 0")
         if min(self.K2) < 0:
-            _fail(o, "K2", self.K2, "must be >= 0")
-        _set(self, "cnn_order", _integer(o, "cnn_order", self.cnn_order, 1, 8))
-        _set(self, "cnn_clip", _flag(o, "cnn_clip", self.cnn_clip))
-        _set(self, "W_min", _finite_real(o, "W_min", self.W_min))
-        _set(self, "W_max", _finite_real(o, "W_max", self.W_max))
+            fail(o, "K2", self.K2, "must be >= 0")
+        set_field(self, "cnn_order", check_integer(o, "cnn_order", self.cnn_order, 1, 8))
+        set_field(self, "cnn_clip", check_flag(o, "cnn_clip", self.cnn_clip))
+        set_field(self, "W_min", check_finite_real(o, "W_min", self.W_min))
+        set_field(self, "W_max", check_finite_real(o, "W_max", self.W_max))
         if not self.W_min < self.W_max:
-            _fail(o, "W_min", (self.W_min, self.W_max), "must be finite with W_min < W_max")
-        _set(self, "feedback", _choice(o, "feedback", self.feedback, ("estimate", "true")))
+            fail(o, "W_min", (self.W_min, self.W_max), "must be finite with W_min < W_max")
+        set_field(self, "feedback", check_choice(o, "feedback", self.feedback, ("estimate", "true")))
 
     @property
     def nu(self) -> float:
@@ -524,19 +542,21 @@ class FilterConfig:
 
     def __post_init__(self) -> None:
         o = "FilterConfig"
-        _set(self, "alpha", _positive(o, "alpha", self.alpha))
-        _set(self, "beta", _positive(o, "beta", self.beta, strict=False))
-        kappa = _real(o, "kappa", self.kappa)
+        set_field(self, "alpha", check_positive(o, "alpha", self.alpha))
+        set_field(self, "beta", check_positive(o, "beta", self.beta, strict=False))
+        kappa = check_real(o, "kappa", self.kappa)
         if not math.isfinite(kappa) or self.alpha**2 * (4 + kappa) <= 0:
-            _fail(o, "kappa", self.kappa, "alpha^2 (n + kappa) must be > 0")
-        _set(self, "kappa", kappa)
-        _set(self, "P0", _factorisable(o, "P0", self.P0, _covariance(o, "P0", self.P0, 4), 0.0))
-        _set(self, "init_error", _choice(o, "init_error", self.init_error, ("sampled", "zero")))
-        _set(self, "Q_nominal", _covariance(o, "Q_nominal", self.Q_nominal, 4))
-        _set(self, "R_nominal", _covariance(o, "R_nominal", self.R_nominal, 2))
-        _set(self, "consensus_gain", _positive(o, "consensus_gain", self.consensus_gain, False))
-        _set(self, "redraw_sigma", _flag(o, "redraw_sigma", self.redraw_sigma))
-        _set(self, "jitter", _positive(o, "jitter", self.jitter))
+            fail(o, "kappa", self.kappa, "alpha^2 (n + kappa) must be > 0")
+        set_field(self, "kappa", kappa)
+        set_field(
+            self, "P0", check_factorisable(o, "P0", self.P0, check_covariance(o, "P0", self.P0, 4), 0.0)
+        )
+        set_field(self, "init_error", check_choice(o, "init_error", self.init_error, ("sampled", "zero")))
+        set_field(self, "Q_nominal", check_covariance(o, "Q_nominal", self.Q_nominal, 4))
+        set_field(self, "R_nominal", check_covariance(o, "R_nominal", self.R_nominal, 2))
+        set_field(self, "consensus_gain", check_positive(o, "consensus_gain", self.consensus_gain, False))
+        set_field(self, "redraw_sigma", check_flag(o, "redraw_sigma", self.redraw_sigma))
+        set_field(self, "jitter", check_positive(o, "jitter", self.jitter))
 
 
 @dataclass(frozen=True)
@@ -559,12 +579,12 @@ class GridConfig:
     def __post_init__(self) -> None:
         o = "GridConfig"
         for name in ("q_values", "r_values"):
-            vals = _vector(o, name, getattr(self, name))
+            vals = check_vector(o, name, getattr(self, name))
             if len(vals) < 1 or min(vals) <= 0 or any(b <= a for a, b in zip(vals, vals[1:], strict=False)):
-                _fail(o, name, getattr(self, name), "must be positive and strictly increasing")
-            _set(self, name, vals)
-        _set(self, "Q_shape", _covariance(o, "Q_shape", self.Q_shape, 4))
-        _set(self, "R_shape", _covariance(o, "R_shape", self.R_shape, 2))
+                fail(o, name, getattr(self, name), "must be positive and strictly increasing")
+            set_field(self, name, vals)
+        set_field(self, "Q_shape", check_covariance(o, "Q_shape", self.Q_shape, 4))
+        set_field(self, "R_shape", check_covariance(o, "R_shape", self.R_shape, 2))
         try:
             cell = tuple(self.init_cell)
         except TypeError:
@@ -575,8 +595,8 @@ class GridConfig:
             or not ints
             or not (0 <= cell[0] < len(self.q_values) and 0 <= cell[1] < len(self.r_values))
         ):
-            _fail(o, "init_cell", self.init_cell, "must be two integers (i, j) inside the grid")
-        _set(self, "init_cell", (int(cell[0]), int(cell[1])))
+            fail(o, "init_cell", self.init_cell, "must be two integers (i, j) inside the grid")
+        set_field(self, "init_cell", (int(cell[0]), int(cell[1])))
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -615,13 +635,15 @@ class TuningConfig:
 
     def __post_init__(self) -> None:
         o = "TuningConfig"
-        _set(self, "mode", _choice(o, "mode", self.mode, ("safe", "literal")))
-        _set(self, "period", _integer(o, "period", self.period, 1))
-        _set(self, "reward", _choice(o, "reward", self.reward, ("log-ratio", "paper", "nll")))
-        _set(self, "probe", _choice(o, "probe", self.probe, ("random-move", "random-neighbour", "same")))
-        _set(self, "alpha", _probability(o, "alpha", self.alpha))
-        _set(self, "gamma", _probability(o, "gamma", self.gamma))
-        _set(self, "epsilon", _probability(o, "epsilon", self.epsilon))
+        set_field(self, "mode", check_choice(o, "mode", self.mode, ("safe", "literal")))
+        set_field(self, "period", check_integer(o, "period", self.period, 1))
+        set_field(self, "reward", check_choice(o, "reward", self.reward, ("log-ratio", "paper", "nll")))
+        set_field(
+            self, "probe", check_choice(o, "probe", self.probe, ("random-move", "random-neighbour", "same"))
+        )
+        set_field(self, "alpha", check_probability(o, "alpha", self.alpha))
+        set_field(self, "gamma", check_probability(o, "gamma", self.gamma))
+        set_field(self, "epsilon", check_probability(o, "epsilon", self.epsilon))
 
 
 @dataclass(frozen=True)
@@ -667,29 +689,29 @@ class RandomizationConfig:
 
     def __post_init__(self) -> None:
         o = "RandomizationConfig"
-        _set(self, "enabled", _flag(o, "enabled", self.enabled))
-        _set(self, "split", _choice(o, "split", self.split, ("train", "test")))
+        set_field(self, "enabled", check_flag(o, "enabled", self.enabled))
+        set_field(self, "split", check_choice(o, "split", self.split, ("train", "test")))
         lo, hi = LOG10_RANGE_BOUNDS
         for f in fields(self):
             if f.name.startswith(("log10_", "fault_", "dynamics_", "event_")):
-                _set(self, f.name, _range(o, f.name, getattr(self, f.name)))
+                set_field(self, f.name, check_range(o, f.name, getattr(self, f.name)))
             if f.name.startswith("log10_"):
                 r = getattr(self, f.name)
                 if r[0] < lo or r[1] > hi:
-                    _fail(o, f.name, r, f"must lie within [{lo:g}, {hi:g}] (log10 of a noise scale)")
+                    fail(o, f.name, r, f"must lie within [{lo:g}, {hi:g}] (log10 of a noise scale)")
         for name in ("fault_scale_train", "fault_scale_test", "dynamics_scale_train", "dynamics_scale_test"):
             if getattr(self, name)[0] < 0:
-                _fail(o, name, getattr(self, name), "must be >= 0")
+                fail(o, name, getattr(self, name), "must be >= 0")
         for sp in ("train", "test"):
             for name in (f"log10_degradation_{sp}", f"log10_burst_{sp}"):
                 if getattr(self, name)[0] < 0:
-                    _fail(o, name, getattr(self, name), "must be >= 0 (log10 of a variance factor >= 1)")
+                    fail(o, name, getattr(self, name), "must be >= 0 (log10 of a variance factor >= 1)")
             name = f"event_outlier_prob_{sp}"
             if not (0.0 <= getattr(self, name)[0] and getattr(self, name)[1] <= 1.0):
-                _fail(o, name, getattr(self, name), "must be (low, high) probabilities in [0, 1]")
+                fail(o, name, getattr(self, name), "must be (low, high) probabilities in [0, 1]")
             name = f"event_outlier_dof_{sp}"
             if getattr(self, name)[0] <= 0.0:
-                _fail(o, name, getattr(self, name), "must be (low, high) degrees of freedom > 0")
+                fail(o, name, getattr(self, name), "must be (low, high) degrees of freedom > 0")
 
     def ranges(self) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
         if self.split == "train":
@@ -735,7 +757,7 @@ class ScenarioConfig:
     def __post_init__(self) -> None:
         o = "ScenarioConfig"
         if not isinstance(self.name, str):
-            _fail(o, "name", self.name, "must be a str")
+            fail(o, "name", self.name, "must be a str")
         parts = {
             "plant": PlantConfig,
             "measurement": MeasurementConfig,
@@ -753,23 +775,23 @@ class ScenarioConfig:
         }
         for name, cls in parts.items():
             if not isinstance(getattr(self, name), cls):
-                _fail(o, name, getattr(self, name), f"must be a {cls.__name__}")
+                fail(o, name, getattr(self, name), f"must be a {cls.__name__}")
         n = self.plant.n_agents
         if self.graph.n_agents != n:
-            _fail(
+            fail(
                 o, "graph.adjacency", self.graph.n_agents, f"has {self.graph.n_agents} agents, plant has {n}"
             )
         for name in ("uncertainty", "delay"):
             rows = len(getattr(self.fault, name))
             if self.fault.mode != "none" and rows != n:
-                _fail(o, f"fault.{name}", rows, f"needs one row per agent ({n})")
+                fail(o, f"fault.{name}", rows, f"needs one row per agent ({n})")
         rc = self.randomization
         if rc.enabled:
             self._check_randomised_noise()
         fs_hi = max(rc.fault_scale_train[1], rc.fault_scale_test[1], 1.0) if rc.enabled else 1.0
         delay_steps = self.fault.max_delay * fs_hi / self.plant.dt
         if delay_steps > MAX_DELAY_STEPS:
-            _fail(
+            fail(
                 o,
                 "fault.delay",
                 self.fault.max_delay * fs_hi,
@@ -777,7 +799,7 @@ class ScenarioConfig:
                 f"{MAX_DELAY_STEPS} plant steps of dt={self.plant.dt}",
             )
         if self.plant.n_steps % self.tuning.period != 0:
-            _fail(
+            fail(
                 o,
                 "tuning.period",
                 self.tuning.period,
@@ -793,8 +815,8 @@ class ScenarioConfig:
         (r_lo, r_hi), (q_lo, q_hi), _ = self.randomization.ranges()
         R = as_array(self.measurement.R_true)
         for lr in (r_lo, r_hi):
-            if not _cholesky_ok(10.0**lr * R / R[0, 0], NOISE_CHOL_EPS):
-                _fail(
+            if not cholesky_ok(10.0**lr * R / R[0, 0], NOISE_CHOL_EPS):
+                fail(
                     o,
                     "measurement.R_true",
                     self.measurement.R_true,
@@ -804,8 +826,8 @@ class ScenarioConfig:
         for lq in (q_lo, q_hi):
             Qs = Q.copy()
             Qs[2:, 2:] = 10.0**lq * (Q[2:, 2:] / Q[2, 2] if Q[2, 2] > 0 else np.eye(2))
-            if not _cholesky_ok(Qs, NOISE_CHOL_EPS):
-                _fail(
+            if not cholesky_ok(Qs, NOISE_CHOL_EPS):
+                fail(
                     o,
                     "plant.Q_true",
                     self.plant.Q_true,

@@ -7,7 +7,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from ._validate import MAX_AUKF_WINDOW, _choice, _fail, _integer, _positive, _real, _set
+from ._validate import (
+    MAX_AUKF_WINDOW,
+    check_choice,
+    check_integer,
+    check_positive,
+    check_real,
+    fail,
+    set_field,
+)
 
 
 @dataclass(frozen=True)
@@ -28,21 +36,21 @@ class AUKFConfig:
 
     def __post_init__(self) -> None:
         o = "AUKFConfig"
-        _set(self, "window", _integer(o, "window", self.window, 2, MAX_AUKF_WINDOW))
-        _set(self, "threshold", _positive(o, "threshold", self.threshold))
-        fm = _positive(o, "fading_max", self.fading_max)
+        set_field(self, "window", check_integer(o, "window", self.window, 2, MAX_AUKF_WINDOW))
+        set_field(self, "threshold", check_positive(o, "threshold", self.threshold))
+        fm = check_positive(o, "fading_max", self.fading_max)
         if fm < 1:
-            _fail(o, "fading_max", self.fading_max, "must be >= 1")
-        _set(self, "fading_max", fm)
+            fail(o, "fading_max", self.fading_max, "must be >= 1")
+        set_field(self, "fading_max", fm)
 
 
 Q_FORMS = ("full", "gain", "none")
 
 
 def _open_unit(owner: str, name: str, value: Any) -> float:
-    v = _real(owner, name, value)
+    v = check_real(owner, name, value)
     if not (0.0 < v < 1.0):
-        _fail(owner, name, value, "must be in (0, 1)")
+        fail(owner, name, value, "must be in (0, 1)")
     return v
 
 
@@ -70,10 +78,10 @@ class SageHusaConfig:
 
     def __post_init__(self) -> None:
         o = "SageHusaConfig"
-        _set(self, "b", _open_unit(o, "b", self.b))
-        _set(self, "q_form", _choice(o, "q_form", self.q_form, Q_FORMS))
-        _set(self, "r_floor", _positive(o, "r_floor", self.r_floor))
-        _set(self, "q_floor", _positive(o, "q_floor", self.q_floor))
+        set_field(self, "b", _open_unit(o, "b", self.b))
+        set_field(self, "q_form", check_choice(o, "q_form", self.q_form, Q_FORMS))
+        set_field(self, "r_floor", check_positive(o, "r_floor", self.r_floor))
+        set_field(self, "q_floor", check_positive(o, "q_floor", self.q_floor))
 
 
 @dataclass(frozen=True)
@@ -106,13 +114,13 @@ class VBConfig:
 
     def __post_init__(self) -> None:
         o = "VBConfig"
-        rho = _positive(o, "rho", self.rho)
+        rho = check_positive(o, "rho", self.rho)
         if rho > 1.0:
-            _fail(o, "rho", self.rho, "must be in (0, 1]")
-        _set(self, "rho", rho)
-        _set(self, "iterations", _integer(o, "iterations", self.iterations, 1, 20))
-        _set(self, "alpha0", _positive(o, "alpha0", self.alpha0))
-        _set(self, "q_form", _choice(o, "q_form", self.q_form, Q_FORMS))
-        _set(self, "rho_q", _open_unit(o, "rho_q", self.rho_q))
-        _set(self, "r_floor", _positive(o, "r_floor", self.r_floor))
-        _set(self, "q_floor", _positive(o, "q_floor", self.q_floor))
+            fail(o, "rho", self.rho, "must be in (0, 1]")
+        set_field(self, "rho", rho)
+        set_field(self, "iterations", check_integer(o, "iterations", self.iterations, 1, 20))
+        set_field(self, "alpha0", check_positive(o, "alpha0", self.alpha0))
+        set_field(self, "q_form", check_choice(o, "q_form", self.q_form, Q_FORMS))
+        set_field(self, "rho_q", _open_unit(o, "rho_q", self.rho_q))
+        set_field(self, "r_floor", check_positive(o, "r_floor", self.r_floor))
+        set_field(self, "q_floor", check_positive(o, "q_floor", self.q_floor))

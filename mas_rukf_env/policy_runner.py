@@ -16,7 +16,7 @@ import numpy as np
 from .config import ScenarioConfig
 from .core.layout import OUT
 from .envs.base import DEFAULT_REWARD_MODE
-from .results import _result
+from .results import make_result
 
 __all__ = ["run_policy"]
 
@@ -86,7 +86,7 @@ def run_policy(
     wall = time.perf_counter() - t0
     recs = (np.concatenate(xs), np.concatenate(xhs), np.concatenate(us)) if xs else None
     n_done = 0 if recs is None else recs[0].shape[0]
-    res = _result(
+    res = make_result(
         cfg,
         type(policy).__name__,
         seed,

@@ -1,5 +1,5 @@
 """The result of one episode, :class:`SimResult`, and the one builder every runner uses
-(:func:`_result`: the compiled and the stepwise loops of :mod:`mas_rukf_env.simulate`, and
+(:func:`make_result`: the compiled and the stepwise loops of :mod:`mas_rukf_env.simulate`, and
 :func:`mas_rukf_env.policy_runner.run_policy`).
 
 A module of its own so that the runners import it without importing each other
@@ -98,7 +98,7 @@ class SimResult:
         return float(np.sqrt(np.mean(arr[m] ** 2)))
 
 
-def _result(
+def make_result(
     cfg, estimator, seed, state, q_table, n_p, n_done, cells, probe_cells, rewards, nis, nll, nees, recs, wall
 ):  # type: ignore[no-untyped-def]
     A = cfg.n_agents

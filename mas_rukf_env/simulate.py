@@ -45,7 +45,7 @@ from .core.rewards import REWARD_FORMS, reference_filter
 from .core.rng import make_streams
 from .core.threads import num_threads
 from .modes import ESTIMATORS
-from .results import SimResult, _result
+from .results import SimResult, make_result
 from .scenarios import get_scenario
 from .tuners import fixed_cell, is_tuner, make_tuner, tuner_names
 
@@ -301,7 +301,7 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
     recs = None
     if record and n_done > 0:
         recs = tuple(r.reshape(P * T, A, -1)[:n_done] for r in (rec_x, rec_xh, rec_u))
-    return _result(
+    return make_result(
         cfg, estimator, seed, state, table if learner else None, n_p, n_done, cells, probe_cells,
         rewards, nis, nll, nees, recs, wall,
     )  # fmt: skip

@@ -21,7 +21,7 @@ import numpy as np
 
 from ._jit import njit
 from .layout import NX, Q_FORM_FULL, Q_FORM_NONE
-from .linalg import _chol4
+from .linalg import chol4
 
 __all__ = [
     "ig_to_r",
@@ -134,7 +134,7 @@ def q_match(
     if full:
         ok = c[0] >= floor and c[2] >= floor and c[5] >= floor and c[9] >= floor
         if ok:
-            ok = _chol4(c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9])[0]
+            ok = chol4(c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9])[0]
         if not ok:
             # this step's evidence is dropped: Q stays as it is
             full = False

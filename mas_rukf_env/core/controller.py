@@ -73,7 +73,7 @@ def project(w: float, wmin: float, wmax: float, epsw: float) -> float:
 
 
 @njit(cache=True, error_model="numpy")
-def _beta(a: float, nu: float, mu: float, l1: float, l2: float) -> float:
+def beta_fast(a: float, nu: float, mu: float, l1: float, l2: float) -> float:
     """:func:`beta_patch` with its patch coefficients l1, l2 computed once per call."""
     if abs(a) > mu:
         return spow(a, nu)

@@ -109,15 +109,15 @@ def fast_cos(x: float) -> float:
 
 
 @njit(cache=True, error_model="numpy")
-def _sin(x: float, fast: bool) -> float:
+def trig_sin(x: float, fast: bool) -> float:
     return fast_sin(x) if fast else math.sin(x)
 
 
 @njit(cache=True, error_model="numpy")
-def _cos(x: float, fast: bool) -> float:
+def trig_cos(x: float, fast: bool) -> float:
     return fast_cos(x) if fast else math.cos(x)
 
 
 @njit(cache=True, error_model="numpy")
-def _amax(a: float, b: float) -> float:
+def max2(a: float, b: float) -> float:
     return a if a > b else b

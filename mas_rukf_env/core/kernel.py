@@ -36,7 +36,7 @@ Layout (batch first, agents next): true states ``x (B, A, 4)``, filters ``xf (B,
 Arrays passed in are modified in place; :mod:`~.sim` copies the state first (``step`` is pure).
 
 Inside :func:`run_period` the filters of one scenario step run as *lanes* (agent, filter) in
-structure-of-arrays blocks (:func:`_predict_block`, :func:`_update_block`) whose loops LLVM
+structure-of-arrays blocks (:func:`predict_block`, :func:`update_block`) whose loops LLVM
 vectorises; the RK4 of the sigma points uses the branch-free :func:`fast_sin` /
 :func:`fast_cos` (``fast_trig``), or libm, with which the kernel is bit-identical to a loop over
 the scalar helpers. A lane that needs the jitter fallback, a large sin/cos argument, the
@@ -53,7 +53,7 @@ from numba import prange
 
 from ._jit import njit
 from .adaptive import ig_to_r, q_match, r_match, sage_husa_weight, vb_forget, vb_iterate, vb_prior_r
-from .controller import _beta, cheb_basis, project, spow
+from .controller import beta_fast, cheb_basis, project, spow
 from .fasttrig import FAST_TRIG_LIMIT
 from .faults import delayed_read, fault_value
 from .lanes import (
@@ -75,12 +75,12 @@ from .lanes import (
     LO_XP,
     NB,
     NPT,
-    _filter_qr,
-    _lane_qr,
-    _pofs,
-    _predict_block,
-    _update_block,
+    filter_qr,
     lane_blocks,
+    lane_qr,
+    point_offset,
+    predict_block,
+    update_block,
 )
 from .layout import (
     ADAPT_AUKF,
@@ -110,8 +110,8 @@ from .layout import (
     UKFWork,
     Unscented,
 )
-from .linalg import _TRI_A, _TRI_B, _chol4
-from .outputs import _finish_scenario
+from .linalg import TRI_A, TRI_B, chol4
+from .outputs import finish_scenario
 from .plant import rk4_soa, rk4_staged, stage_inputs
 from .ukf import hph_trace, measure_noisy, pzz_s_inv, ukf_predict_staged, ukf_update_h
 
@@ -289,7 +289,7 @@ def run_scenarios(
                 logdet[b, a, f] = 0.0
         steps[b] = 0
         if status[b] != ST_OK:
-            _finish_scenario(
+            finish_scenario(
                 b, 0, energy, nis, logdet, n_meas, postfit, hph, rmse, nees, rec_x, rec_xh, rec_u, record
             )
             continue
@@ -298,7 +298,7 @@ def run_scenarios(
         rv = recv[b] if keep_recv else rscratch
         for l in range(nl):
             bk = l // NB
-            _lane_qr(
+            lane_qr(
                 LI, bk, l - bk * NB, lane_i[l], lane_f[l], b, lane_f[l] == OUT and adapt[b] != ADAPT_NONE,
                 Qnom, Rnom, Qa, Ra, fade, Q_probe, Q_out, R_probe, R_out,
             )  # fmt: skip
@@ -360,8 +360,8 @@ def run_scenarios(
                 av1 *= g
                 av2 *= g
                 # Eq. (C.20)-(C.21)
-                s1 = av1 + sigma1 * ax1 + sigma2 * _beta(ax1, nu_c, mu, bl1, bl2)
-                s2 = av2 + sigma1 * ax2 + sigma2 * _beta(ax2, nu_c, mu, bl1, bl2)
+                s1 = av1 + sigma1 * ax1 + sigma2 * beta_fast(ax1, nu_c, mu, bl1, bl2)
+                s2 = av2 + sigma1 * ax2 + sigma2 * beta_fast(ax2, nu_c, mu, bl1, bl2)
                 cheb_basis(xc[i, 0], xc[i, 1], xc[i, 2], xc[i, 3], cnorm, order, cclip, xi)
                 wx1 = 0.0
                 wx2 = 0.0
@@ -378,7 +378,7 @@ def run_scenarios(
                     W[b, i, 1, n] += dt * delta * s2 * xi[n]
             # ---- NEES of the output posterior at t_k ---------------------------------------
             for i in range(A):
-                ok, l00, l10, l11, l20, l21, l22, l30, l31, l32, l33 = _chol4(
+                ok, l00, l10, l11, l20, l21, l22, l30, l31, l32, l33 = chol4(
                     Pf[b, i, OUT, 0, 0],
                     Pf[b, i, OUT, 1, 0],
                     Pf[b, i, OUT, 1, 1],
@@ -426,20 +426,20 @@ def run_scenarios(
                     LI[bk, (LI_X + q) * NB + ll] = xf[b, i, f, q]
                 # cholesky_jitter symmetrises P first (in place; the result is overwritten)
                 for e in range(10):
-                    pa = _TRI_A[e]
-                    pb = _TRI_B[e]
+                    pa = TRI_A[e]
+                    pb = TRI_B[e]
                     if pa == pb:
                         LI[bk, (LI_P + e) * NB + ll] = Pf[b, i, f, pa, pa]
                     else:
                         LI[bk, (LI_P + e) * NB + ll] = 0.5 * (Pf[b, i, f, pa, pb] + Pf[b, i, f, pb, pa])
                 if f == OUT and adapt[b] != ADAPT_NONE:  # adaptive Q, R (and fading) change every step
-                    _lane_qr(
+                    lane_qr(
                         LI, bk, ll, i, f, b, True, Qnom, Rnom, Qa, Ra, fade, Q_probe, Q_out, R_probe, R_out
                     )
                 LI[bk, LI_U * NB + ll] = u[i, 0]
                 LI[bk, (LI_U + 1) * NB + ll] = u[i, 1]
             for bk in range(nblk):
-                _predict_block(
+                predict_block(
                     nlp[bk], LI[bk], LO[bk], SX, SY[bk], SU, SB, csig, Wm, Wc, dt, Gf, Df, fast_trig
                 )
             # ---- plant: process noise ---------------------------------------------------------
@@ -482,7 +482,7 @@ def run_scenarios(
                     LI[bk, LI_Y * NB + ll] = ya[lane_i[l], 0]
                     LI[bk, (LI_Y + 1) * NB + ll] = ya[lane_i[l], 1]
                 for bk in range(nblk):
-                    _update_block(nlp[bk], LI[bk], LO[bk], SX, csig, Wm, Wc)
+                    update_block(nlp[bk], LI[bk], LO[bk], SX, csig, Wm, Wc)
             # ---- commit lane by lane, in the scalar loop's order -------------------------------
             l = 0
             for i in range(A):
@@ -508,7 +508,7 @@ def run_scenarios(
                     ll = l - bk * NB
                     if LO[bk, LO_OKA * NB + ll] == 0.0:
                         # the scalar time update: jitter fallback, libm sin/cos
-                        _filter_qr(
+                        filter_qr(
                             Qf,
                             Rf,
                             True,
@@ -546,7 +546,7 @@ def run_scenarios(
                         scalar_update = use_vb or not vec_ok
                         vb_block = use_vb and vec_ok
                         if scalar_update or f == OUT:
-                            _filter_qr(
+                            filter_qr(
                                 Qf,
                                 Rf,
                                 False,
@@ -568,12 +568,12 @@ def run_scenarios(
                                 xf[b, i, f, q] = LO[bk, (LO_XM + q) * NB + ll]
                             for e in range(10):
                                 v = LO[bk, (LO_PM + e) * NB + ll]
-                                Pf[b, i, f, _TRI_A[e], _TRI_B[e]] = v
-                                Pf[b, i, f, _TRI_B[e], _TRI_A[e]] = v
+                                Pf[b, i, f, TRI_A[e], TRI_B[e]] = v
+                                Pf[b, i, f, TRI_B[e], TRI_A[e]] = v
                         if scalar_update and not redraw:
                             for s in range(NSIG):
                                 for q in range(NX):
-                                    Xf[s, q] = SY[bk, q * NPT + _pofs(s, nlp[bk]) + ll]
+                                    Xf[s, q] = SY[bk, q * NPT + point_offset(s, nlp[bk]) + ll]
                     if use_vb and ok:
                         vb_forget(ig[b, i], adp.vb_rho)
                     if ok and has_y:
@@ -587,8 +587,8 @@ def run_scenarios(
                                 xm[q] = LO[bk, (LO_XM + q) * NB + ll]
                             for e in range(10):
                                 v = LO[bk, (LO_PM + e) * NB + ll]
-                                Pm[_TRI_A[e], _TRI_B[e]] = v
-                                Pm[_TRI_B[e], _TRI_A[e]] = v
+                                Pm[TRI_A[e], TRI_B[e]] = v
+                                Pm[TRI_B[e], TRI_A[e]] = v
                         if use_vb:
                             vb_prior_r(ig[b, i], adp.vb_r_floor, Rf)
                         if vb_block:
@@ -633,8 +633,8 @@ def run_scenarios(
                                 dxv[q] = LO[bk, (LO_DX + q) * NB + ll]
                             for e in range(10):
                                 v = LO[bk, (LO_PP + e) * NB + ll]
-                                Pf[b, i, f, _TRI_A[e], _TRI_B[e]] = v
-                                Pf[b, i, f, _TRI_B[e], _TRI_A[e]] = v
+                                Pf[b, i, f, TRI_A[e], TRI_B[e]] = v
+                                Pf[b, i, f, TRI_B[e], TRI_A[e]] = v
                             nu[0] = LO[bk, LO_NU * NB + ll]
                             nu[1] = LO[bk, (LO_NU + 1) * NB + ll]
                             S[0, 0] = LO[bk, LO_S * NB + ll]
@@ -777,6 +777,6 @@ def run_scenarios(
         n = end - k0
         k[b] = k0 + n
         steps[b] = n
-        _finish_scenario(
+        finish_scenario(
             b, n, energy, nis, logdet, n_meas, postfit, hph, rmse, nees, rec_x, rec_xh, rec_u, record
         )

@@ -1,6 +1,6 @@
 """The filters of one scenario step as lanes in structure-of-arrays blocks that LLVM vectorises:
-Cholesky and sigma points of a block, the time update (:func:`_predict_block`) and the
-measurement update (:func:`_update_block`), the lanes' Q and R.
+Cholesky and sigma points of a block, the time update (:func:`predict_block`) and the
+measurement update (:func:`update_block`), the lanes' Q and R.
 
 Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`), which re-exports its names.
 """
@@ -23,20 +23,20 @@ from .layout import (
     PROBE,
 )
 from .linalg import (
-    _TRI_A,
-    _TRI_B,
-    _chol4,
+    TRI_A,
+    TRI_B,
+    chol4,
 )
 from .plant import (
-    _rk4_point_libm,
-    _rk4_x3,
+    rk4_point_libm,
+    rk4_x3,
 )
 
 # ---- lane blocks ------------------------------------------------------------------------------
 # The filters of a scenario step are lanes: (agent, filter) pairs, agent-major, filter order
 # NOM, PROBE, OUT, in blocks of at most NB lanes whose loops run over the block's lanes padded
 # to a multiple of 4 with benign lanes. Lane data live in 1-D arrays, field e of lane l at
-# e * NB + l; sigma point s of lane l is point p = _pofs(s, nlp) + l of 1-D point arrays,
+# e * NB + l; sigma point s of lane l is point p = point_offset(s, nlp) + l of 1-D point arrays,
 # coordinate k at k * NPT + p. NB and NPT are compile-time constants, so the accesses of one array in a loop
 # differ by constant offsets and LLVM's loop vectoriser can prove them independent (with 2-D
 # arrays, whose row stride is a run-time value, it gives up: "too many memory checks").
@@ -75,7 +75,7 @@ N_LO = 75
 def _chol_lanes(nlp: int, src: np.ndarray, o: int, LO: np.ndarray, ok_field: int) -> None:
     """:func:`cholesky` of the packed lower triangles ``src[o + e NB + l]`` of every lane."""
     for l in range(nlp):
-        Lt = _chol4(
+        Lt = chol4(
             src[o + l],
             src[o + NB + l],
             src[o + 2 * NB + l],
@@ -111,7 +111,7 @@ def _chol_lanes(nlp: int, src: np.ndarray, o: int, LO: np.ndarray, ok_field: int
 def _sigma_lanes(nlp: int, xs: np.ndarray, xo: int, LO: np.ndarray, c: float, SX: np.ndarray) -> None:
     """:func:`sigma_points` of every lane: x from ``xs[xo + k NB + l]``, factor from LO_L."""
     for s in range(NSIG):
-        o = _pofs(s, nlp)
+        o = point_offset(s, nlp)
         if s == 0:
             for l in range(nlp):
                 SX[o + l] = xs[xo + l]
@@ -131,7 +131,7 @@ def _sigma_lanes(nlp: int, xs: np.ndarray, xo: int, LO: np.ndarray, c: float, SX
 
 
 @njit(cache=True, error_model="numpy")
-def _pofs(s: int, nlp: int) -> int:
+def point_offset(s: int, nlp: int) -> int:
     """Offset of sigma point s in the point arrays: three chains of three points, NPT // 3 apart."""
     return (s // 3) * (3 * NB) + (s % 3) * nlp
 
@@ -142,14 +142,14 @@ def _rk4_points(
 ) -> None:  # type: ignore[no-untyped-def]
     """:func:`rk4_staged` of the 9 nlp sigma points of a block (``SU``: u1, u2, h1/2, h2/2).
 
-    Three independent points per iteration (chains NPT // 3 apart, see :func:`_pofs`) give
+    Three independent points per iteration (chains NPT // 3 apart, see :func:`point_offset`) give
     the out-of-order core independent work while one RK4's sin/cos chain is in flight.
     ``SB`` receives each point's largest |sin/cos argument|.
     """
     T3 = 3 * NB
     if fast:
         for p in range(3 * nlp):
-            r = _rk4_x3(SX, SU, p, T3, NPT, Gt, Dt, dt, True)
+            r = rk4_x3(SX, SU, p, T3, NPT, Gt, Dt, dt, True)
             for c in range(3):
                 o = c * T3 + p
                 SY[o] = r[5 * c]
@@ -160,8 +160,8 @@ def _rk4_points(
     else:
         for s in range(NSIG):
             for l in range(nlp):
-                o = _pofs(s, nlp) + l
-                y0, y1, y2, y3, big = _rk4_point_libm(
+                o = point_offset(s, nlp) + l
+                y0, y1, y2, y3, big = rk4_point_libm(
                     SX[o], SX[NPT + o], SX[2 * NPT + o], SX[3 * NPT + o],
                     SU[o], SU[NPT + o], SU[2 * NPT + o], SU[3 * NPT + o],
                     Gt, Dt, dt,
@@ -174,7 +174,7 @@ def _rk4_points(
 
 
 @njit(cache=True, error_model="numpy")
-def _predict_block(
+def predict_block(
     nlp: int,
     LI: np.ndarray,
     LO: np.ndarray,
@@ -201,7 +201,7 @@ def _predict_block(
     _chol_lanes(nlp, LI, LI_P * NB, LO, LO_OKA)
     _sigma_lanes(nlp, LI, LI_X * NB, LO, csig, SX)
     for s in range(NSIG):
-        o = _pofs(s, nlp)
+        o = point_offset(s, nlp)
         for l in range(nlp):
             SU[o + l] = LI[LI_U * NB + l]
             SU[NPT + o + l] = LI[(LI_U + 1) * NB + l]
@@ -220,7 +220,7 @@ def _predict_block(
         LO[LO_BIG * NB + l] = 0.0
     for s in range(NSIG):
         w = Wm[s]
-        o = _pofs(s, nlp)
+        o = point_offset(s, nlp)
         for l in range(nlp):
             LO[xo + l] += w * SY[o + l]
             LO[xo + NB + l] += w * SY[NPT + o + l]
@@ -244,7 +244,7 @@ def _predict_block(
         LO[po + 9 * NB + l] = 0.0
     for s in range(NSIG):
         w = Wc[s]
-        o = _pofs(s, nlp)
+        o = point_offset(s, nlp)
         for l in range(nlp):
             e0 = SY[o + l] - LO[xo + l]
             e1 = SY[NPT + o + l] - LO[xo + NB + l]
@@ -278,7 +278,7 @@ def _predict_block(
 
 
 @njit(cache=True, error_model="numpy")
-def _update_block(
+def update_block(
     nlp: int,
     LI: np.ndarray,
     LO: np.ndarray,
@@ -317,13 +317,13 @@ def _update_block(
             LO[ac + e * NB + l] = 0.0
     for s in range(NSIG):
         w = Wm[s]
-        o = _pofs(s, nlp)
+        o = point_offset(s, nlp)
         for l in range(nlp):
             LO[ac + l] += w * SX[o + l]
             LO[ac + NB + l] += w * SX[NPT + o + l]
     for s in range(NSIG):
         w = Wc[s]
-        o = _pofs(s, nlp)
+        o = point_offset(s, nlp)
         for l in range(nlp):
             z0 = SX[o + l] - LO[ac + l]
             z1 = SX[NPT + o + l] - LO[ac + NB + l]
@@ -429,11 +429,11 @@ def _update_block(
 
 
 @njit(cache=True, error_model="numpy")
-def _lane_qr(LI, bk, ll, i, f, b, use_aukf, Qnom, Rnom, Qa, Ra, fade, Q_probe, Q_out, R_probe, R_out):  # type: ignore[no-untyped-def]
+def lane_qr(LI, bk, ll, i, f, b, use_aukf, Qnom, Rnom, Qa, Ra, fade, Q_probe, Q_out, R_probe, R_out):  # type: ignore[no-untyped-def]
     """Lane (bk, ll)'s (Q + Q') / 2, R and fading factor: filter f of agent i in scenario b."""
     for e in range(10):
-        pa = _TRI_A[e]
-        pb = _TRI_B[e]
+        pa = TRI_A[e]
+        pb = TRI_B[e]
         if f == NOM:
             qv = 0.5 * (Qnom[pa, pb] + Qnom[pb, pa])
         elif use_aukf:
@@ -466,7 +466,7 @@ def _lane_qr(LI, bk, ll, i, f, b, use_aukf, Qnom, Rnom, Qa, Ra, fade, Q_probe, Q
 
 
 @njit(cache=True, error_model="numpy")
-def _filter_qr(Qf, Rf, want_q, i, f, b, use_aukf, Qnom, Rnom, Qa, Ra, Q_probe, Q_out, R_probe, R_out):  # type: ignore[no-untyped-def]
+def filter_qr(Qf, Rf, want_q, i, f, b, use_aukf, Qnom, Rnom, Qa, Ra, Q_probe, Q_out, R_probe, R_out):  # type: ignore[no-untyped-def]
     """Filter f of agent i's (Q, R) into the scratch ``Qf`` (only ``want_q``) and ``Rf``."""
     if want_q:
         for p in range(NX):

@@ -66,7 +66,7 @@ def cholesky_jitter(P: np.ndarray, L: np.ndarray, jitter: float) -> bool:
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _chol4(
+def chol4(
     p00: float,
     p10: float,
     p11: float,
@@ -105,5 +105,5 @@ def _chol4(
 
 
 # packed lower triangle of a 4x4: (a, b), b <= a  ->  a (a + 1) / 2 + b
-_TRI_A = (0, 1, 1, 2, 2, 2, 3, 3, 3, 3)
-_TRI_B = (0, 0, 1, 0, 1, 2, 0, 1, 2, 3)
+TRI_A = (0, 1, 1, 2, 2, 2, 3, 3, 3, 3)
+TRI_B = (0, 0, 1, 0, 1, 2, 0, 1, 2, 3)

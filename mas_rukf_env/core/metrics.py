@@ -115,7 +115,7 @@ _BIG = 1e12
 
 @njit(cache=True, error_model="numpy")
 def sanitise(v: float) -> float:
-    """``v`` with nan and inf replaced by +-1e12 (``rewards._finite``)."""
+    """``v`` with nan and inf replaced by +-1e12 (``rewards.clip_nonfinite``)."""
     if math.isnan(v):
         return _BIG
     if math.isinf(v):

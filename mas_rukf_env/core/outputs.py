@@ -27,7 +27,7 @@ def _clean(v: float) -> float:
 
 
 @njit(cache=True, error_model="numpy")
-def _finish_scenario(
+def finish_scenario(
     b: int,
     n: int,
     energy: np.ndarray,

@@ -13,9 +13,9 @@ import numpy as np
 
 from ._jit import njit
 from .fasttrig import (
-    _amax,
-    _cos,
-    _sin,
+    max2,
+    trig_cos,
+    trig_sin,
 )
 from .layout import FM_KINEMATIC, FM_NOMINAL
 
@@ -43,12 +43,16 @@ def plant_rate(
 
     Returns (v1', v2', the larger |sin/cos argument|, for the caller's fast-trig range check).
     ``fast``: :func:`~.fasttrig.fast_sin`/:func:`~.fasttrig.fast_cos`, else libm. Every RK4 of
-    this module (:func:`rk4_staged`, :func:`_rk4_point`, :func:`_rk4_x3`) calls it; inlined by
+    this module (:func:`rk4_staged`, :func:`rk4_point`, :func:`rk4_x3`) calls it; inlined by
     numba, so each caller's operations are the same, in the same order.
     """
     s1 = 0.25 * math.pi + hh1 * w1
     s2 = hh2 * w2
-    return g1 * y2 * _sin(s1, fast) + u1 + d1, g2 * y1 * _cos(s2, fast) + u2 + d2, _amax(abs(s1), abs(s2))
+    return (
+        g1 * y2 * trig_sin(s1, fast) + u1 + d1,
+        g2 * y1 * trig_cos(s2, fast) + u2 + d2,
+        max2(abs(s1), abs(s2)),
+    )
 
 
 @njit(cache=True)
@@ -110,10 +114,10 @@ def rk4_staged(
     D: np.ndarray,
 ) -> None:
     """RK4 of x' = v, v' = f(x, v) + u + d with the stage inputs of :func:`stage_inputs`, libm's
-    sin/cos (:func:`_rk4_point` on arrays)."""
+    sin/cos (:func:`rk4_point` on arrays)."""
     Gt = (G[0, 0], G[0, 1], G[1, 0], G[1, 1], G[2, 0], G[2, 1])
     Dt = (D[0, 0], D[0, 1], D[1, 0], D[1, 1], D[2, 0], D[2, 1])
-    o1, o2, o3, o4, _ = _rk4_point(X[0], X[1], X[2], X[3], u1, u2, 0.5 * h1, 0.5 * h2, Gt, Dt, dt, False)
+    o1, o2, o3, o4, _ = rk4_point(X[0], X[1], X[2], X[3], u1, u2, 0.5 * h1, 0.5 * h2, Gt, Dt, dt, False)
     out[0] = o1
     out[1] = o2
     out[2] = o3
@@ -147,7 +151,7 @@ def rk4(
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _rk4_point(
+def rk4_point(
     x1: float,
     x2: float,
     v1: float,
@@ -174,19 +178,19 @@ def _rk4_point(
     d1, d2, m = plant_rate(
         x1 + 0.5 * dt * v1, x2 + 0.5 * dt * v2, c1, c2, G[2], G[3], D[2], D[3], u1, u2, hh1, hh2, fast
     )
-    big = _amax(big, m)
+    big = max2(big, m)
     # stage 3 (t + dt/2)
     e1 = v1 + 0.5 * dt * d1
     e2 = v2 + 0.5 * dt * d2
     f1, f2, m = plant_rate(
         x1 + 0.5 * dt * c1, x2 + 0.5 * dt * c2, e1, e2, G[2], G[3], D[2], D[3], u1, u2, hh1, hh2, fast
     )
-    big = _amax(big, m)
+    big = max2(big, m)
     # stage 4 (t + dt)
     g1 = v1 + dt * f1
     g2 = v2 + dt * f2
     k1, k2, m = plant_rate(x1 + dt * e1, x2 + dt * e2, g1, g2, G[4], G[5], D[4], D[5], u1, u2, hh1, hh2, fast)
-    big = _amax(big, m)
+    big = max2(big, m)
     h6 = dt / 6.0
     return (
         x1 + h6 * (v1 + 2.0 * c1 + 2.0 * e1 + g1),
@@ -198,9 +202,9 @@ def _rk4_point(
 
 
 @njit(cache=True, error_model="numpy")
-def _rk4_point_libm(x1, x2, v1, v2, u1, u2, hh1, hh2, G, D, dt):  # type: ignore[no-untyped-def]
-    """:func:`_rk4_point` with libm sin/cos, not inlined (the exact mode needs no speed)."""
-    return _rk4_point(x1, x2, v1, v2, u1, u2, hh1, hh2, G, D, dt, False)
+def rk4_point_libm(x1, x2, v1, v2, u1, u2, hh1, hh2, G, D, dt):  # type: ignore[no-untyped-def]
+    """:func:`rk4_point` with libm sin/cos, not inlined (the exact mode needs no speed)."""
+    return rk4_point(x1, x2, v1, v2, u1, u2, hh1, hh2, G, D, dt, False)
 
 
 @njit(cache=True, error_model="numpy")
@@ -226,7 +230,7 @@ def rk4_soa(
     Dt = (D[0, 0], D[0, 1], D[1, 0], D[1, 1], D[2, 0], D[2, 1])
     if fast:
         for p in range(n):
-            o1, o2, o3, o4, bg = _rk4_point(
+            o1, o2, o3, o4, bg = rk4_point(
                 X[0, p], X[1, p], X[2, p], X[3, p], U[0, p], U[1, p], HH[0, p], HH[1, p], Gt, Dt, dt, True
             )
             Y[0, p] = o1
@@ -236,7 +240,7 @@ def rk4_soa(
             big[p] = bg
     else:
         for p in range(n):
-            o1, o2, o3, o4, bg = _rk4_point_libm(
+            o1, o2, o3, o4, bg = rk4_point_libm(
                 X[0, p], X[1, p], X[2, p], X[3, p], U[0, p], U[1, p], HH[0, p], HH[1, p], Gt, Dt, dt
             )
             Y[0, p] = o1
@@ -247,8 +251,8 @@ def rk4_soa(
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _rk4_x3(SX, SU, p, T3, npt, G, D, dt, fast):  # type: ignore[no-untyped-def]
-    """3 independent RK4 steps (:func:`_rk4_point`), interleaved stage by stage for ILP.
+def rk4_x3(SX, SU, p, T3, npt, G, D, dt, fast):  # type: ignore[no-untyped-def]
+    """3 independent RK4 steps (:func:`rk4_point`), interleaved stage by stage for ILP.
 
     The points are columns ``p``, ``p + T3`` and ``p + 2 T3`` of the structure-of-arrays blocks
     ``SX`` (x1, x2, v1, v2, each ``npt`` long) and ``SU`` (u1, u2, h1 / 2, h2 / 2); returns
@@ -274,35 +278,35 @@ def _rk4_x3(SX, SU, p, T3, npt, G, D, dt, fast):  # type: ignore[no-untyped-def]
     ca1, ca2, cb1, cb2 = va1 + h * ba1, va2 + h * ba2, vb1 + h * bb1, vb2 + h * bb2
     cc1, cc2 = vc1 + h * bc1, vc2 + h * bc2
     da1, da2, m = plant_rate(xa1 + h * va1, xa2 + h * va2, ca1, ca2, g2, g3, d2, d3, ua1, ua2, ha1, ha2, fast)
-    ma = _amax(ma, m)
+    ma = max2(ma, m)
     db1, db2, m = plant_rate(xb1 + h * vb1, xb2 + h * vb2, cb1, cb2, g2, g3, d2, d3, ub1, ub2, hb1, hb2, fast)
-    mb = _amax(mb, m)
+    mb = max2(mb, m)
     dc1, dc2, m = plant_rate(xc1 + h * vc1, xc2 + h * vc2, cc1, cc2, g2, g3, d2, d3, uc1, uc2, hc1, hc2, fast)
-    mc = _amax(mc, m)
+    mc = max2(mc, m)
     # stage 3 (t + dt/2)
     ea1, ea2, eb1, eb2 = va1 + h * da1, va2 + h * da2, vb1 + h * db1, vb2 + h * db2
     ec1, ec2 = vc1 + h * dc1, vc2 + h * dc2
     fa1, fa2, m = plant_rate(xa1 + h * ca1, xa2 + h * ca2, ea1, ea2, g2, g3, d2, d3, ua1, ua2, ha1, ha2, fast)
-    ma = _amax(ma, m)
+    ma = max2(ma, m)
     fb1, fb2, m = plant_rate(xb1 + h * cb1, xb2 + h * cb2, eb1, eb2, g2, g3, d2, d3, ub1, ub2, hb1, hb2, fast)
-    mb = _amax(mb, m)
+    mb = max2(mb, m)
     fc1, fc2, m = plant_rate(xc1 + h * cc1, xc2 + h * cc2, ec1, ec2, g2, g3, d2, d3, uc1, uc2, hc1, hc2, fast)
-    mc = _amax(mc, m)
+    mc = max2(mc, m)
     # stage 4 (t + dt)
     ga1, ga2, gb1, gb2 = va1 + dt * fa1, va2 + dt * fa2, vb1 + dt * fb1, vb2 + dt * fb2
     gc1, gc2 = vc1 + dt * fc1, vc2 + dt * fc2
     ka1, ka2, m = plant_rate(
         xa1 + dt * ea1, xa2 + dt * ea2, ga1, ga2, g4, g5, d4, d5, ua1, ua2, ha1, ha2, fast
     )
-    ma = _amax(ma, m)
+    ma = max2(ma, m)
     kb1, kb2, m = plant_rate(
         xb1 + dt * eb1, xb2 + dt * eb2, gb1, gb2, g4, g5, d4, d5, ub1, ub2, hb1, hb2, fast
     )
-    mb = _amax(mb, m)
+    mb = max2(mb, m)
     kc1, kc2, m = plant_rate(
         xc1 + dt * ec1, xc2 + dt * ec2, gc1, gc2, g4, g5, d4, d5, uc1, uc2, hc1, hc2, fast
     )
-    mc = _amax(mc, m)
+    mc = max2(mc, m)
     h6 = dt / 6.0
     return (
         xa1 + h6 * (va1 + 2.0 * ca1 + 2.0 * ea1 + ga1),

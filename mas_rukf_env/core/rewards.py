@@ -86,7 +86,7 @@ def probe_advantage(out: PeriodOutput, cfg: ScenarioConfig, form: str | None = N
     return _period_pass("error", out, cfg, form=form)[0]
 
 
-def _finite(v: np.ndarray, big: float = 1e12) -> np.ndarray:
+def clip_nonfinite(v: np.ndarray, big: float = 1e12) -> np.ndarray:
     """``v`` with non-finite values replaced by +-big (cheap when all are finite)."""
     if np.isfinite(v).all():
         return v

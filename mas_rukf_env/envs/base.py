@@ -46,7 +46,7 @@ from ..core.rewards import (
     PRIVILEGED_REWARD_MODES,
     REWARD_CLIP,  # noqa: F401  (re-exported)
     REWARD_MODES,
-    _finite,
+    clip_nonfinite,
     period_reward,
     period_rewards,
     probe_advantage,  # noqa: F401  (re-exported)
@@ -682,7 +682,7 @@ class TuningCore:
 
     @staticmethod
     def _clip_obs(obs: np.ndarray) -> np.ndarray:
-        obs = np.minimum(np.maximum(_finite(obs), _OBS_LOW64), _OBS_HIGH64)
+        obs = np.minimum(np.maximum(clip_nonfinite(obs), _OBS_LOW64), _OBS_HIGH64)
         return obs.astype(np.float32)
 
     def _infos(
@@ -705,7 +705,7 @@ class TuningCore:
         track, aem_est, rem_est = M.period_metrics(k, self.cfg.plant.dt, x, xf, OUT)
         if out is None:
             with np.errstate(invalid="ignore", over="ignore"):
-                rmse = _finite(np.sqrt(((x[..., :2] - xf[:, :, OUT, :2]) ** 2).sum(-1)))
+                rmse = clip_nonfinite(np.sqrt(((x[..., :2] - xf[:, :, OUT, :2]) ** 2).sum(-1)))
             nis = np.zeros_like(rmse)
             nll = np.zeros_like(rmse)
             logdet = np.zeros_like(rmse)

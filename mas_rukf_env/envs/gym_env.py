@@ -62,7 +62,7 @@ def to_core_actions(core: TuningCore, action_mode: str, actions: Any, n: int) ->
     return np.repeat(arr[:, None], core.n_agents, axis=1)
 
 
-def _check_mode(action_mode: str) -> str:
+def check_action_mode(action_mode: str) -> str:
     if not isinstance(action_mode, str) or action_mode not in CENTRAL_ACTION_MODES:
         raise ValueError(f"action_mode={action_mode!r}: must be one of {list(CENTRAL_ACTION_MODES)}")
     return "cell" if action_mode == "joint-cell" else action_mode
@@ -164,7 +164,7 @@ class CovarianceTuningEnv(gym.Env):
 
         self.render_mode = check_render_mode(render_mode)
         self.action_mode = action_mode
-        core_mode = _check_mode(action_mode)
+        core_mode = check_action_mode(action_mode)
         self.core = build_core(
             scenario, 1, core_mode, reward_mode, randomize, split, divergence_penalty, nis_target,
             max_cycles, obs_history, overrides,

@@ -22,7 +22,7 @@ from .base import (
     check_reset_options,
     check_seed,
 )
-from .gym_env import _check_mode, central_spaces, to_core_actions
+from .gym_env import central_spaces, check_action_mode, to_core_actions
 from .memory import (  # noqa: F401  (re-exported: their home before envs/memory.py)
     MEMORY_LIMIT_ENV,
     OBS_COPIES,
@@ -147,7 +147,7 @@ class CovarianceTuningVectorEnv(VectorEnv):
         self.action_mode = action_mode
         n = self.num_envs
         self.core = build_core(
-            scenario, n, _check_mode(action_mode), reward_mode, randomize, split, divergence_penalty,
+            scenario, n, check_action_mode(action_mode), reward_mode, randomize, split, divergence_penalty,
             nis_target, max_cycles, obs_history, overrides,
             # refuse a batch that would not fit before allocating it (estimate_memory)
             before=lambda cfg: check_env_memory(cfg, n, obs_history, max_memory_gb, "max_memory_gb"),

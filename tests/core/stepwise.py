@@ -21,7 +21,7 @@ from mas_rukf_env.core import qlearning as QL
 from mas_rukf_env.core import sim, wiring
 from mas_rukf_env.core.layout import OUT
 from mas_rukf_env.core.rewards import probe_advantage
-from mas_rukf_env.results import SimResult, _result
+from mas_rukf_env.results import SimResult, make_result
 from mas_rukf_env.scenarios import get_scenario
 from mas_rukf_env.simulate import _fixed_matrices, _start, parse_estimator
 
@@ -112,7 +112,7 @@ def simulate_stepwise(
     recs = None
     if record and recs_x:
         recs = (np.concatenate(recs_x), np.concatenate(recs_xh), np.concatenate(recs_u))
-    return _result(
+    return make_result(
         cfg, estimator, seed, state, table if kind == "rukf" else None, n_p, n_done, cells, probe_cells,
         rewards, nis, nll, nees, recs, wall,
     )  # fmt: skip

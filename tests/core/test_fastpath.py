@@ -31,7 +31,7 @@ from mas_rukf_env.core.layout import (
     Unscented,
 )
 from mas_rukf_env.core.linalg import cholesky
-from mas_rukf_env.core.plant import _rk4_point, rk4_staged, stage_inputs
+from mas_rukf_env.core.plant import rk4_point, rk4_staged, stage_inputs
 from mas_rukf_env.core.rng import make_streams
 from mas_rukf_env.core.ukf import ukf_predict_staged, ukf_update
 from tests.core.stepwise import simulate_stepwise
@@ -96,8 +96,8 @@ def test_rk4_point_matches_rk4_staged() -> None:
         u1, u2, h1, h2 = rng.standard_normal(4)
         ref = np.empty(4)
         rk4_staged(X, ref, 0.01, u1, u2, h1, h2, G_, D_)
-        libm = _rk4_point(X[0], X[1], X[2], X[3], u1, u2, 0.5 * h1, 0.5 * h2, Gt, Dt, 0.01, False)
-        fast = _rk4_point(X[0], X[1], X[2], X[3], u1, u2, 0.5 * h1, 0.5 * h2, Gt, Dt, 0.01, True)
+        libm = rk4_point(X[0], X[1], X[2], X[3], u1, u2, 0.5 * h1, 0.5 * h2, Gt, Dt, 0.01, False)
+        fast = rk4_point(X[0], X[1], X[2], X[3], u1, u2, 0.5 * h1, 0.5 * h2, Gt, Dt, 0.01, True)
         np.testing.assert_array_equal(libm[:4], ref)
         np.testing.assert_allclose(fast[:4], ref, rtol=1e-14, atol=1e-15)
 

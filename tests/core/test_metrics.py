@@ -46,7 +46,7 @@ def test_trajectory_metrics_closed_form() -> None:
 
 def test_period_metrics_are_the_numpy_forms() -> None:
     """The env's compiled per-period infos against leader/aem/rem/tracking (and sanitised)."""
-    from mas_rukf_env.core.rewards import _finite
+    from mas_rukf_env.core.rewards import clip_nonfinite
 
     rng = np.random.default_rng(3)
     B, A = 5, 6
@@ -60,8 +60,8 @@ def test_period_metrics_are_the_numpy_forms() -> None:
     x0, _ = M.leader(k * 0.01)
     with np.errstate(invalid="ignore", over="ignore"):
         np.testing.assert_allclose(
-            track, _finite(np.linalg.norm(x[..., :2] - x0[:, None], axis=-1)), rtol=1e-13
+            track, clip_nonfinite(np.linalg.norm(x[..., :2] - x0[:, None], axis=-1)), rtol=1e-13
         )
-        np.testing.assert_allclose(aem_est, _finite(M.aem(xf[:, :, 1, :2], x0)), rtol=1e-13)
-        np.testing.assert_allclose(rem_est, _finite(M.rem(xf[:, :, 1, :2])), rtol=1e-13)
+        np.testing.assert_allclose(aem_est, clip_nonfinite(M.aem(xf[:, :, 1, :2], x0)), rtol=1e-13)
+        np.testing.assert_allclose(rem_est, clip_nonfinite(M.rem(xf[:, :, 1, :2])), rtol=1e-13)
     assert track[1, 2] == 1e12 and aem_est[2] == 1e12 and rem_est[3] == 1e12

@@ -6,7 +6,7 @@ import numpy as np
 
 from mas_rukf_env.core import observe
 from mas_rukf_env.core.layout import NOM, OUT, PROBE
-from mas_rukf_env.core.rewards import _finite
+from mas_rukf_env.core.rewards import clip_nonfinite
 from mas_rukf_env.envs.base import OBS_HIGH, OBS_LOW
 
 
@@ -22,7 +22,7 @@ def _numpy_frame(p_out, p_probe, log_energy, nis, r, frac, n_meas, steps, logdet
     obs[..., 11] = np.where(steps[:, None] > 0, n_meas / np.maximum(steps, 1)[:, None], 1.0)
     obs[..., 12:14] = logdet[..., [OUT, PROBE]]
     lo, hi = OBS_LOW.astype(np.float64), OBS_HIGH.astype(np.float64)
-    return np.minimum(np.maximum(_finite(obs), lo), hi).astype(np.float32)
+    return np.minimum(np.maximum(clip_nonfinite(obs), lo), hi).astype(np.float32)
 
 
 def test_the_compiled_frame_is_the_numpy_form() -> None:

@@ -19,7 +19,7 @@ from mas_rukf_env.core.rewards import (
     REWARD_CLIP,
     REWARD_FORMS,
     REWARD_MODES,
-    _finite,
+    clip_nonfinite,
     period_reward,
     period_rewards,
     probe_advantage,
@@ -73,7 +73,7 @@ def _np_period_reward(mode, out, cfg, adv, nis_target=2.0):  # type: ignore[no-u
         r = np.where(measured, -np.abs(out.nis[..., OUT] - nis_target), 0.0)
     else:  # error
         r = -out.rmse
-    return np.minimum(np.maximum(_finite(r, REWARD_CLIP), -REWARD_CLIP), REWARD_CLIP)
+    return np.minimum(np.maximum(clip_nonfinite(r, REWARD_CLIP), -REWARD_CLIP), REWARD_CLIP)
 
 
 @dataclasses.dataclass
