@@ -2,80 +2,164 @@
 
 A fresh cache costs the first process 45-55 s of compilation on a quiet 2-vCPU machine (a first
 env step or a first ``simulate``; ``benchmarks/bench_startup.py``), and :func:`warmup` about 100 s
-for every signature; after it a new process loads them in well under a second. Where
-the cache is, and how to share one prebuilt cache between users, is in ``docs/install.md``.
+for every signature in one process; after it a new process loads them in well under a second.
+With ``jobs=2`` (``mas-rukf warmup``'s default on a machine with two or more cores) the stages
+compile side by side in two worker processes that fill the same cache, and a last pass in this
+process loads them (and compiles whatever a worker's save lost). Where the cache is, and how to
+share one prebuilt cache between users, is in ``docs/install.md``.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
 
 from .core._jit import COMPILE_LISTENERS, cache_info, cache_stats
 
-__all__ = ["warmup"]
+__all__ = ["STAGES", "warmup"]
 
 
-def warmup(progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run the compiled paths once (a built-in estimator's whole episode, a stepwise tuner, one
-    step of each environment kind) and report where they are cached.
+def _config() -> Any:
+    from .scenarios import get_scenario
 
-    ``progress``, when given, is called with one line per stage (with its signatures compiled
-    and seconds) and one per signature as its compilation starts.
+    return get_scenario("default/uncertain-dynamics", plant__horizon=0.2)
 
-    Returns ``path`` (the cache directory, ``None`` for no cache), ``source``, ``writable``,
-    ``key``, ``compiled`` and ``loaded`` (signatures compiled now and loaded from the cache),
-    ``seconds`` and ``stages`` (name, signatures compiled, seconds).
-    """
+
+def _episode() -> None:
+    """The compiled episode (every built-in estimator)."""
+    from .simulate import simulate
+
+    simulate(_config(), "rukf", seed=0, record=False)
+
+
+def _period_kernel() -> None:
+    """The per-period kernel behind ``sim.step`` and every env."""
+    from .envs.parallel import parallel_env
+
+    env = parallel_env(scenario=_config())
+    env.reset(seed=0)
+    env.step(dict.fromkeys(env.agents, 4))
+
+
+def _batch() -> None:
+    """A batch large enough for the parallel kernel (compiled with threads)."""
     import numpy as np
 
     from .core import sim
-    from .envs.parallel import parallel_env
     from .envs.vector import CovarianceTuningVectorEnv
-    from .scenarios import get_scenario
-    from .simulate import simulate
 
-    loc = cache_info()
-    before = cache_stats()
-    t0 = time.perf_counter()
-    say = progress or (lambda line: None)
-    cfg = get_scenario("default/uncertain-dynamics", plant__horizon=0.2)
+    cfg = _config()
+    n = max(2, sim.PARALLEL_MIN_BATCH)
+    venv = CovarianceTuningVectorEnv(num_envs=n, scenario=cfg, action_mode="continuous")
+    venv.reset(seed=0)
+    venv.step(np.zeros((n, cfg.n_agents, 2)))
 
-    def episode() -> None:  # the compiled episode (every built-in estimator)
-        simulate(cfg, "rukf", seed=0, record=False)
 
-    def period_kernel() -> None:  # the per-period kernel behind sim.step and every env
-        env = parallel_env(scenario=cfg)
-        env.reset(seed=0)
-        env.step(dict.fromkeys(env.agents, 4))
+STAGES: tuple[tuple[str, Callable[[], None]], ...] = (
+    ("the whole-episode kernel", _episode),
+    ("the per-period kernel", _period_kernel),
+    ("a batched step", _batch),
+)
+"""What :func:`warmup` runs, in order: (name, function)."""
 
-    def batch() -> None:  # a batch large enough for the parallel kernel (compiled with threads)
-        n = max(2, sim.PARALLEL_MIN_BATCH)
-        venv = CovarianceTuningVectorEnv(num_envs=n, scenario=cfg, action_mode="continuous")
-        venv.reset(seed=0)
-        venv.step(np.zeros((n, cfg.n_agents, 2)))
+# the stages each worker runs when jobs > 1: the compiled episode alone (the longest), the rest
+_WORKER_STAGES = ((0,), (1, 2))
 
+
+def _run_stages(
+    indices: tuple[int, ...], say: Callable[[str], None], t0: float
+) -> list[tuple[str, int, float]]:
     def on_compile(name: str, sig: Any) -> None:
         say(f"  compiling {name}{tuple(sig)} ({time.perf_counter() - t0:.0f} s)")
 
     stages: list[tuple[str, int, float]] = []
     COMPILE_LISTENERS.append(on_compile)
     try:
-        for k, (name, run) in enumerate(
-            [
-                ("the whole-episode kernel", episode),
-                ("the per-period kernel", period_kernel),
-                ("a batched step", batch),
-            ]
-        ):
-            say(f"[{k + 1}/3] {name}")
+        for k in indices:
+            name, run = STAGES[k]
+            say(f"[{k + 1}/{len(STAGES)}] {name}")
             s0, c0 = time.perf_counter(), cache_stats()["compiled"]
             run()
             stages.append((name, cache_stats()["compiled"] - c0, time.perf_counter() - s0))
-            say(f"[{k + 1}/3] {name}: {stages[-1][1]} signatures compiled in {stages[-1][2]:.1f} s")
+            say(
+                f"[{k + 1}/{len(STAGES)}] {name}: {stages[-1][1]} signatures compiled in {stages[-1][2]:.1f} s"
+            )
     finally:
         COMPILE_LISTENERS.remove(on_compile)
+    return stages
+
+
+def _workers(say: Callable[[str], None]) -> list[dict[str, Any]]:
+    """Run the stages in worker processes side by side (each fills the same cache: the child
+    inherits this process's environment, so it picks the same cache location); their progress
+    lines come through ``say`` with the worker's number. Returns each worker's summary."""
+    procs = []
+    for indices in _WORKER_STAGES:
+        cmd = [sys.executable, "-m", "mas_rukf_env.warmup", *map(str, indices)]
+        env = {**os.environ, "MAS_RUKF_OMP_SPIN": os.environ.get("MAS_RUKF_OMP_SPIN", "0")}
+        procs.append(
+            subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        )
+
+    def relay(w: int, stream: Any) -> None:
+        for line in stream:
+            say(f"  worker {w + 1}: {line.rstrip()}")
+
+    relays = [threading.Thread(target=relay, args=(w, p.stderr), daemon=True) for w, p in enumerate(procs)]
+    for t in relays:
+        t.start()
+    out = []
+    for w, p in enumerate(procs):
+        assert p.stdout is not None
+        stdout = p.stdout.read()  # the summary line only; stderr goes through relay()
+        p.stdout.close()
+        p.wait()
+        relays[w].join()
+        if p.stderr is not None:
+            p.stderr.close()
+        if p.returncode != 0:
+            raise RuntimeError(
+                f"warmup worker {w + 1} (stages {_WORKER_STAGES[w]}) failed: exit status {p.returncode}"
+            )
+        out.append(json.loads(stdout.strip().splitlines()[-1]))
+    return out
+
+
+def warmup(progress: Callable[[str], None] | None = None, jobs: int = 1) -> dict[str, Any]:
+    """Run the compiled paths once (a built-in estimator's whole episode, one step of each
+    environment kind) and report where they are cached.
+
+    ``progress``, when given, is called with one line per stage (with its signatures compiled
+    and seconds) and one per signature as its compilation starts. ``jobs=2`` first runs the
+    stages in two worker processes side by side (only with a writable cache, without which
+    their work would be lost, and where the cache's save lock exists: not on Windows), then
+    every stage here, which then loads from the cache.
+
+    Returns ``path`` (the cache directory, ``None`` for no cache), ``source``, ``writable``,
+    ``key``, ``compiled`` and ``loaded`` (signatures compiled now and loaded from the cache, by
+    this process and its workers), ``seconds``, ``stages`` (name, signatures compiled, seconds,
+    of this process) and ``workers`` (each worker's ``compiled``, ``seconds`` and ``stages``).
+    """
+    loc = cache_info()
+    before = cache_stats()
+    t0 = time.perf_counter()
+    say = progress or (lambda line: None)
+    workers: list[dict[str, Any]] = []
+    try:
+        import fcntl  # noqa: F401  (the cache's save lock, core._jit._save_lock)
+    except ImportError:
+        jobs = 1  # without the lock two workers' saves could mix up their files
+    if jobs > 1 and loc.path is not None and loc.writable:
+        say(f"compiling in {len(_WORKER_STAGES)} worker processes side by side")
+        workers = _workers(say)
+        say(f"workers done in {time.perf_counter() - t0:.1f} s; loading every stage here")
+    stages = _run_stages(tuple(range(len(STAGES))), say, t0)
     after = cache_stats()
     return {
         "path": loc.path,
@@ -83,8 +167,29 @@ def warmup(progress: Callable[[str], None] | None = None) -> dict[str, Any]:
         "writable": loc.writable,
         "key": loc.key,
         "tried": [list(t) for t in loc.tried],
-        "compiled": after["compiled"] - before["compiled"],
+        "compiled": after["compiled"] - before["compiled"] + sum(w["compiled"] for w in workers),
         "loaded": after["loaded"] - before["loaded"],
         "seconds": time.perf_counter() - t0,
         "stages": stages,
+        "workers": workers,
     }
+
+
+def _worker_main(argv: list[str]) -> int:
+    """``python -m mas_rukf_env.warmup 0 2``: run those stages, progress on stderr, a JSON
+    summary as the last line of stdout (what :func:`warmup`'s workers run)."""
+    indices = tuple(int(a) for a in argv)
+    t0 = time.perf_counter()
+    before = cache_stats()["compiled"]
+    stages = _run_stages(indices, lambda line: print(line, file=sys.stderr, flush=True), t0)
+    summary = {
+        "compiled": cache_stats()["compiled"] - before,
+        "seconds": time.perf_counter() - t0,
+        "stages": stages,
+    }
+    print(json.dumps(summary), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_worker_main(sys.argv[1:]))

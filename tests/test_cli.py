@@ -96,6 +96,36 @@ def test_warmup_reports_the_cache(capsys):
     assert kernel.run_period_parallel.signatures or numba.get_num_threads() == 1
 
 
+def test_warmup_jobs_runs_the_stages_in_two_workers(capsys):
+    """--jobs 2: two worker processes run the stages (filling the same cache), then every stage
+    runs here and loads; their progress comes through with the worker's number."""
+    from mas_rukf_env.warmup import STAGES, warmup
+
+    lines: list[str] = []
+    out = warmup(progress=lines.append, jobs=2)
+    if out["path"] is None or not out["writable"]:
+        assert out["workers"] == []  # no cache to fill: everything runs here
+        return
+    assert [len(w["stages"]) for w in out["workers"]] == [1, 2]
+    assert [st[0] for w in out["workers"] for st in w["stages"]] == [name for name, _ in STAGES]
+    assert any(line.startswith("  worker 1: [1/3]") for line in lines)
+    assert any(line.startswith("  worker 2: [3/3]") for line in lines)
+    assert [st[0] for st in out["stages"]] == [name for name, _ in STAGES]
+    assert out["compiled"] >= sum(w["compiled"] for w in out["workers"])
+    assert main(["warmup", "--jobs", "0"]) == 2
+    assert "--jobs 0: must be at least 1" in capsys.readouterr().err
+
+
+def test_warmup_without_a_cache_runs_no_workers(monkeypatch):
+    """jobs=2 with no cache (or a read-only one): the workers' work would be lost, so none run."""
+    from mas_rukf_env import warmup as W
+    from mas_rukf_env.core import _jit
+
+    monkeypatch.setattr(W, "cache_info", lambda: _jit.CacheLocation(None, "off", "k", False))
+    monkeypatch.setattr(W, "_workers", lambda say: pytest.fail("workers started without a cache"))
+    assert W.warmup(jobs=2)["workers"] == []
+
+
 @pytest.mark.slow
 def test_warmup_fills_an_empty_cache_for_the_next_process(tmp_path):
     import os

@@ -12,6 +12,14 @@ class WarmupArgs:
     info: bool = field(
         default=False, metadata={"help": "only print where the compiled kernels are cached; compile nothing"}
     )
+    jobs: int | None = field(
+        default=None,
+        metadata={
+            "help": "compile in worker processes side by side (1: all in this process; 2 or more: two "
+            "workers, the stages split between them); "
+            "default 2 where the machine has two or more cores, else 1"
+        },
+    )
     cache_dir: str | None = field(
         default=None,
         metadata={
@@ -43,7 +51,7 @@ def _in_cache_dir(args: WarmupArgs) -> dict:
     os.makedirs(folder, mode=0o755, exist_ok=True)
     code = (
         "import json, sys; from mas_rukf_env.train.warmup_cmd import WarmupArgs, run_warmup; "
-        f"out = run_warmup(WarmupArgs(info={bool(args.info)!r})); "
+        f"out = run_warmup(WarmupArgs(info={bool(args.info)!r}, jobs={args.jobs!r})); "
         "print('\\n' + json.dumps({k: out[k] for k in ('path', 'source', 'writable')}))"
     )
     env = {**os.environ, "MAS_RUKF_CACHE_DIR": folder}
@@ -72,13 +80,17 @@ def run_warmup(args: WarmupArgs) -> dict:
         for source, path, why in loc["tried"]:
             print(f"  skipped {source} {path}: {why}")
         return loc
+    import os
     import sys
 
     from mas_rukf_env.warmup import warmup
 
+    jobs = args.jobs if args.jobs is not None else (2 if (os.cpu_count() or 1) >= 2 else 1)
+    if jobs < 1:
+        raise ValueError(f"--jobs {jobs}: must be at least 1")
     loc = dataclasses.asdict(cache_info())
     print(f"numba cache: {_describe(loc)}", flush=True)
-    out = warmup(progress=lambda line: print(line, file=sys.stderr, flush=True))
+    out = warmup(progress=lambda line: print(line, file=sys.stderr, flush=True), jobs=jobs)
     for source, path, why in out["tried"]:
         print(f"  skipped {source} {path}: {why}")
     print(

@@ -340,10 +340,40 @@ class _Impl(_ImplBase):
     _locator_classes = [_Locator]  # noqa: RUF012  (numba's class attribute)
 
 
+LOCK_NAME = "save.lock"
+
+
+@contextlib.contextmanager
+def _save_lock(folder: str) -> Iterator[None]:
+    """Hold an exclusive lock on ``folder/save.lock`` (``flock``; a no-op where there is none).
+
+    numba's save reads the index, picks the first free data-file number and writes both: two
+    processes saving different signatures of one function at once could both pick ``.1.nbc``,
+    and the index of one would then name the other's machine code. Under the lock the
+    read-pick-write is one step per cache folder for every process that shares it (warmup's
+    workers, two trainings started on an empty cache, a cluster's workers)."""
+    try:
+        import fcntl
+    except ImportError:  # Windows: no lock (mas-rukf warmup compiles in one process there)
+        yield
+        return
+    flags = os.O_WRONLY | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0)
+    fd = os.open(os.path.join(folder, LOCK_NAME), flags, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
 class _CacheFile(caching.IndexDataCacheFile):
     """numba's index and data files, created mode 0644 (less the umask) instead of 0666: with a
     umask of 002 numba's files would be group-writable, and refused by :func:`trust_problem`
-    at the next start."""
+    at the next start. A save holds the folder's lock (:func:`_save_lock`)."""
+
+    def save(self, key: Any, data: Any) -> None:
+        with _save_lock(self._cache_path):
+            super().save(key, data)
 
     @contextlib.contextmanager
     def _open_for_write(self, filepath: str) -> Iterator[BinaryIO]:

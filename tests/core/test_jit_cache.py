@@ -408,3 +408,38 @@ def test_the_compile_line_can_be_silenced(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(tmp_path), "MAS_RUKF_CACHE_DIR": "off"}
     out = subprocess.run([sys.executable, "-c", code], env=env, cwd=tmp_path, capture_output=True, text=True)
     assert out.returncode == 0 and "compiling" not in out.stderr, out.stderr
+
+
+def test_concurrent_saves_of_one_function_keep_each_signature_apart(tmp_path, monkeypatch):
+    """Two saves of different signatures at once (warmup's workers, two trainings on an empty
+    cache): each gets its own data file and the index names the right one. numba's save reads
+    the index and picks the first free number; slowed down here so that both read the empty
+    index before either writes, which without the folder's lock gave both ``.1.nbc``."""
+    import threading
+    import time as _time
+
+    from mas_rukf_env.core import _jit
+
+    slow = _jit._CacheFile._load_index
+
+    def load_index_slowly(self):  # type: ignore[no-untyped-def]
+        out = slow(self)
+        _time.sleep(0.2)
+        return out
+
+    monkeypatch.setattr(_jit._CacheFile, "_load_index", load_index_slowly)
+
+    def save(key: str) -> None:
+        cf = _jit._CacheFile(cache_path=str(tmp_path), filename_base="f-1.py311", source_stamp="stamp")
+        cf.save(key, f"machine code of {key}")
+
+    threads = [threading.Thread(target=save, args=(k,)) for k in ("sig-a", "sig-b")]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    reader = _jit._CacheFile(cache_path=str(tmp_path), filename_base="f-1.py311", source_stamp="stamp")
+    assert reader.load("sig-a") == "machine code of sig-a"
+    assert reader.load("sig-b") == "machine code of sig-b"
+    assert sorted(p.name for p in tmp_path.glob("*.nbc")) == ["f-1.py311.1.nbc", "f-1.py311.2.nbc"]
+    assert _jit.trust_problem(str(tmp_path)) is None  # the lock file passes the trust rule
