@@ -1,8 +1,8 @@
 """Compile every kernel into the cache now: ``mas-rukf warmup``, for container images and setup scripts.
 
 A fresh cache costs the first process 45-55 s of compilation on a quiet 2-vCPU machine (a first
-env step or a first ``simulate``; ``benchmarks/bench_startup.py``), and :func:`warmup` about 100 s
-for every signature in one process; after it a new process loads them in well under a second.
+env step or a first ``simulate``; ``benchmarks/bench_startup.py``), and :func:`warmup` about 71 s
+for every signature in one process, 63 s in two (2026-12-24); after it a new process loads them in well under a second.
 With ``jobs=2`` (``mas-rukf warmup``'s default on a machine with two or more cores) the stages
 compile side by side in two worker processes that fill the same cache, and a last pass in this
 process loads them (and compiles whatever a worker's save lost). Where the cache is, and how to

@@ -88,12 +88,12 @@ def test_warmup_reports_the_cache(capsys):
     # progress on stderr: each stage as it starts and ends, with its count and time
     for k, stage in enumerate(["the whole-episode kernel", "the per-period kernel", "a batched step"]):
         assert f"[{k + 1}/3] {stage}\n" in err and f"[{k + 1}/3] {stage}: " in err
-    # what warmup promises: the compiled episode and the per-period kernel (serial, and the
-    # parallel one of a vector env when numba has threads) are ready
-    assert episode.run_episode.signatures and kernel.run_scenarios.signatures
-    import numba
+    # what warmup promises: the compiled episode, the per-period kernel and the draws' refill
+    # are ready
+    from mas_rukf_env.core import drawahead
 
-    assert kernel.run_period_parallel.signatures or numba.get_num_threads() == 1
+    assert episode.run_episode.signatures and kernel.run_scenarios.signatures
+    assert drawahead.fill_blocks.signatures
 
 
 def test_warmup_jobs_runs_the_stages_in_two_workers(capsys):

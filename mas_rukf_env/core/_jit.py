@@ -516,6 +516,12 @@ class DirectCall:
         self._sig: tuple[Any, ...] | None = None
         self._check = False
 
+    @property
+    def ready(self) -> bool:
+        """Whether the first call has picked the machine code (later calls may come from
+        several threads at once)."""
+        return self._entry is not None
+
     def _signature(self, args: tuple[Any, ...]) -> tuple[Any, ...]:
         return tuple(self.dispatcher.typeof_pyval(a) for a in args)
 

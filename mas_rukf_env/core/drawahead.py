@@ -18,10 +18,10 @@ is topped up: its unused periods move to the front of its block and the generato
 after them. So the blocks of a batch stay in step (one refill every ``K`` periods or at a
 restart), and a period of the whole batch is one contiguous slab that the kernel reads without a
 copy. The refill, :func:`fill_blocks`, runs numba's generators (numpy's algorithms on the
-scenarios' own bit generators) over numba's threads, each scenario on one thread: the numbers do
-not depend on the thread count, and one thread draws a normal in 3.4 ns against numpy's 10 ns.
-Batches that the kernel keeps on one thread (``sim.PARALLEL_MIN_BATCH``) refill on one thread
-too (:data:`fill_blocks_serial`).
+scenarios' own bit generators), for a batch that the kernel spreads over threads
+(``sim.PARALLEL_MIN_BATCH``) as chunks of scenarios on the same threads
+(:func:`~.threads.run_chunks`), each scenario on one thread: the numbers do not depend on the
+thread count, and one thread draws a normal in 3.4 ns against numpy's 10 ns.
 
 The generators run up to ``K`` periods ahead of the episode, so a checkpoint of a
 :class:`DrawAhead` holds its blocks (at most :data:`BLOCK_BYTES` per scenario) and cursors.
@@ -29,12 +29,10 @@ The generators run up to ``K`` periods ahead of the episode, so a checkpoint of 
 
 from __future__ import annotations
 
-import types
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from numba import prange
 from numba.typed import List
 
 from ..config import ScenarioConfig
@@ -42,8 +40,9 @@ from . import sim
 from ._jit import njit
 from .layout import Draws
 from .rng import NoiseStreams
+from .threads import run_chunks
 
-__all__ = ["BLOCK_BYTES", "MAX_PERIODS", "DrawAhead", "block_periods", "fill_blocks", "fill_blocks_serial"]
+__all__ = ["BLOCK_BYTES", "MAX_PERIODS", "DrawAhead", "block_periods", "fill_blocks"]
 
 MAX_PERIODS = 16
 """The most periods drawn ahead per scenario (1 draws period by period, as ``sim.step`` does)."""
@@ -78,14 +77,14 @@ def _draw(g, arr, b, k0, normal):  # type: ignore[no-untyped-def]
 
 
 def _fill_blocks(todo, used, gp, gm, gd, gl, gq, wz, vz, mu, lu, pint, pflt, mu_on, lu_on, probe):  # type: ignore[no-untyped-def]
-    """Top up the blocks of scenarios ``todo`` over numba's threads: scenario ``b = todo[j]``
+    """Top up the blocks of scenarios ``todo``: scenario ``b = todo[j]``
     has used the first ``c = used[j]`` periods of its ``(K, B, ...)`` block column ``b``; the
     other ``K - c`` move to the front and the last ``c`` are drawn from the generators ``gp[b]``
     (process), ``gm[b]`` (measurement), ``gd[b]``, ``gl[b]`` (dropouts) and ``gq[b]`` (probe).
     numba's generators run numpy's algorithms on the same bit generators: the numbers, and the
     generators' states after, are those of numpy's bulk draws (tested equal)."""
     K, A = wz.shape[0], wz.shape[3]
-    for j in prange(todo.size):
+    for j in range(todo.size):
         b = todo[j]
         c = used[j]
         _shift(wz, b, c)
@@ -109,20 +108,9 @@ def _fill_blocks(todo, used, gp, gm, gd, gl, gq, wz, vz, mu, lu, pint, pflt, mu_
             _draw(gq[b], pflt, b, K - c, False)
 
 
-def _twin(func: Any, name: str) -> Any:
-    """``func`` under another name: numba's cache tells its entries apart by the function's
-    name and signature, not by its options, so a serial and a parallel compilation of one
-    function would load each other's machine code."""
-    twin = types.FunctionType(func.__code__, func.__globals__, name, func.__defaults__, func.__closure__)
-    twin.__qualname__ = name
-    twin.__doc__ = func.__doc__
-    return twin
-
-
-fill_blocks = njit(cache=True, parallel=True)(_fill_blocks)
-fill_blocks_serial = njit(cache=True)(_twin(_fill_blocks, "_fill_blocks_serial"))
-"""``fill_blocks`` on the calling thread: for batches under ``sim.PARALLEL_MIN_BATCH`` or with
-one numba thread, as the kernel (no thread pool is started: a process that forks stays safe)."""
+fill_blocks = njit(cache=True, nogil=True)(_fill_blocks)
+"""Top up the blocks (:func:`_fill_blocks`); releases the GIL, so that :meth:`DrawAhead._refill`
+runs chunks of ``todo`` on several threads (:func:`~.threads.run_chunks`, as the kernel)."""
 
 
 def block_periods(cfg: ScenarioConfig) -> int:
@@ -193,13 +181,20 @@ class DrawAhead:
         gens = self._sync(todo, streams)
         p3, p4 = _DUMMY
         pr = self.pr if self.pr is not None else p3
-        (fill_blocks if sim.thread_count(self.batch_size) > 1 else fill_blocks_serial)(
-            np.asarray(todo, dtype=np.int64), self.cursor[todo], *gens, self.wz, self.vz,
+        rows = np.asarray(todo, dtype=np.int64)
+        used = self.cursor[todo]
+        rest = (
+            *gens, self.wz, self.vz,
             self.mu if self.mu is not None else p4, self.lu if self.lu is not None else _DUMMY5,
             pr if pr.dtype == np.int64 else _DUMMY_INT, pr if pr.dtype == np.float64 else p3,
             self.mu is not None, self.lu is not None,
             _PROBE_NONE if self.pr is None else _PROBE_INT if pr.dtype == np.int64 else _PROBE_UNIFORM,
         )  # fmt: skip
+        threads = sim.thread_count(self.batch_size)
+        if threads > 1 and fill_blocks.signatures:  # (the first call compiles on this thread)
+            run_chunks(lambda j0, j1: fill_blocks(rows[j0:j1], used[j0:j1], *rest), rows.size, threads, 1)
+        else:
+            fill_blocks(rows, used, *rest)
         self.cursor[todo] = 0
 
     def restart(self, idx: np.ndarray) -> None:

@@ -3,8 +3,9 @@
 :func:`run_period` runs once per decision period for a whole batch of scenarios, compiled by
 numba, so that a period costs one Python call. Its inputs are the typed records of
 :mod:`mas_rukf_env.core.layout` (the kernel contract). The helpers it calls live in one module
-per stage; import them from there (this module exports only its three entry points,
-:func:`run_period`, :func:`run_period_parallel` and :func:`run_scenarios`):
+per stage; import them from there (this module exports only its two entry points,
+:func:`run_period` and :func:`run_scenarios`, which releases the GIL: ``sim.step`` runs a large
+batch as chunks of scenarios on several threads, :func:`~.threads.run_chunks`):
 
 * :mod:`~mas_rukf_env.core.linalg`: Cholesky with the jitter fallback, the 4x4 unrolled Cholesky;
 * :mod:`~mas_rukf_env.core.fasttrig`: branch-free sin/cos;
@@ -49,7 +50,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import prange
 
 from ._jit import njit
 from .adaptive import ig_to_r, q_match, r_match, sage_husa_weight, vb_forget, vb_iterate, vb_prior_r
@@ -115,7 +115,7 @@ from .outputs import finish_scenario
 from .plant import rk4_soa, rk4_staged, stage_inputs
 from .ukf import hph_trace, measure_noisy, pzz_s_inv, ukf_predict_staged, ukf_update_h
 
-__all__ = ["run_period", "run_period_parallel", "run_scenarios"]
+__all__ = ["run_period", "run_scenarios"]
 
 
 @njit(cache=True, error_model="numpy")
@@ -134,32 +134,7 @@ def run_period(
     run_scenarios(T, prm, adp, cov, drw, kst, buf, opt, 0, kst.x.shape[0])
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
-def run_period_parallel(
-    T: int,
-    prm: KernelParams,
-    adp: AdaptParams,
-    cov: FilterCov,
-    drw: Draws,
-    kst: SimState,
-    buf: PeriodBuffers,
-    opt: KernelOptions,
-    n: int,
-) -> None:
-    """:func:`run_period` with the batch split into ``n`` chunks run on numba's threads
-    (``prange``; the thread count is numba's: ``NUMBA_NUM_THREADS``, ``numba.set_num_threads``).
-
-    Bit-identical to :func:`run_period` for any thread count and any ``n``: a scenario's
-    arithmetic does not depend on the other scenarios, nor on which chunk or thread runs it
-    (tested). :func:`mas_rukf_env.core.sim.step` uses up to 4 chunks per thread, which evens
-    out scenarios that diverge early."""
-    B = kst.x.shape[0]
-    n = max(1, min(n, B))
-    for c in prange(n):
-        run_scenarios(T, prm, adp, cov, drw, kst, buf, opt, c * B // n, (c + 1) * B // n)
-
-
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def run_scenarios(
     T: int,
     prm: KernelParams,

@@ -124,7 +124,7 @@ class AdaptParams(NamedTuple):
 class KernelParams(NamedTuple):
     """Everything the config fixes (the old ``CoreParams.kernel_args``, plus the AUKF's settings;
     Sage-Husa's and VB's are :class:`AdaptParams`, the kernel's next argument: a record nested in
-    this one cannot go through the parallel kernel's ``prange``, whose gufunc wrapper rejects it).
+    this one could not go through numba's ``prange`` gufunc wrapper, which a parallel kernel used).
 
     h1, h2 (A,); gains (4, 2); switch (3,); Hm (2, 4); adj (A, A); bl (A,); fprof (A, 3) fault
     profile (amp, freq, phase); K1, K2 (2,); Wm, Wc (9,) unscented weights; Qnom (4, 4),

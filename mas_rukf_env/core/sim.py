@@ -43,7 +43,7 @@ from .layout import (
     SimState,
 )
 from .rng import NoiseStreams
-from .threads import num_threads
+from .threads import num_threads, run_chunks
 from .ukf import copy_filter, measure_noisy, ut_weights
 
 __all__ = [
@@ -607,9 +607,9 @@ def step(
         KernelOptions(run_nominal, run_probe, record, FAST_TRIG),
     )
     threads = thread_count(B)
-    if threads > 1:  # scenarios over numba's threads, up to 4 chunks each (same bits)
-        RUN_PERIOD_PARALLEL(*args, min(B, 4 * threads))
-    else:
+    if threads > 1 and RUN_PERIOD.ready:  # chunks of scenarios on threads (the same bits)
+        run_chunks(lambda b0, b1: RUN_PERIOD(*args, b0, b1), B, threads, CHUNKS_PER_THREAD)
+    else:  # (the first call compiles or loads the kernel on this thread)
         RUN_PERIOD(*args, 0, B)
     if paused is not None:
         s.status[paused] = held
@@ -687,13 +687,16 @@ def _measure_all(x, mtype, H, LR, vz, vscale, y):  # type: ignore[no-untyped-def
 
 
 RUN_PERIOD = DirectCall(K.run_scenarios)
-"""``K.run_scenarios`` (called with the whole batch, ``b0, b1 = 0, B``) without numba's per-call
+"""``K.run_scenarios`` (called with the whole batch, ``b0, b1 = 0, B``, or, for a batch of
+:data:`PARALLEL_MIN_BATCH` scenarios or more with several threads, with chunks of it on
+:func:`~.threads.run_chunks`' threads: the kernel releases the GIL) without numba's per-call
 type dispatch (see :class:`~._jit.DirectCall`). Not ``K.run_period``, its one-line wrapper: LLVM
 inlines the kernel into each caller, so a wrapper compiles it once more (15 s at a cold start)."""
-RUN_PERIOD_PARALLEL = DirectCall(K.run_period_parallel)
-"""``K.run_period_parallel``, which :func:`step` calls for a batch of at least
-:data:`PARALLEL_MIN_BATCH` scenarios when numba has more than one thread (``NUMBA_NUM_THREADS``,
-``numba.set_num_threads``)."""
+CHUNKS_PER_THREAD = 1
+"""Chunks of a threaded batch per thread (:func:`~.threads.run_chunks`): each chunk is a kernel
+call whose ~90 arguments are unboxed with the GIL held (~9 us), so one chunk per thread keeps
+the 2-thread step within 1-5 % of the former ``prange`` kernel (B = 16, 64, 256; 4 chunks per
+thread cost B = 16 another 10 %); scenarios that diverge early can leave one thread idle."""
 PARALLEL_MIN_BATCH = 16
 """The smallest batch that :func:`step` spreads over threads. Smaller batches gain little (16
 scenarios: 1.2x on 2 threads) and, in a PPO training of 4 scenarios, the thread pool next to

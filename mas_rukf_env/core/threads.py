@@ -32,12 +32,15 @@ moment; the thread count and threading layer are numba's settings at the import
 
 from __future__ import annotations
 
+import concurrent.futures
+import itertools
 import os
 import threading
+from collections.abc import Callable
 
 import numba
 
-__all__ = ["SPIN_COUNT", "SPIN_VAR", "launch", "num_threads"]
+__all__ = ["SPIN_COUNT", "SPIN_VAR", "launch", "num_threads", "run_chunks"]
 
 SPIN_VAR = "MAS_RUKF_OMP_SPIN"
 SPIN_COUNT = 30_000_000
@@ -90,6 +93,42 @@ def num_threads() -> int:
     started by :func:`launch` first."""
     launch()
     return numba.get_num_threads()
+
+
+_POOLS: dict[int, concurrent.futures.ThreadPoolExecutor] = {}
+
+
+def run_chunks(fn: Callable[[int, int], None], n: int, threads: int, per_thread: int = 4) -> None:
+    """``fn(lo, hi)`` over up to ``per_thread * threads`` contiguous chunks of ``range(n)``, on
+    ``threads`` threads: this one and ``threads - 1`` of a process-wide pool, each taking the
+    next chunk until none is left (chunks of scenarios that diverge early cost less).
+
+    ``fn`` must release the GIL for the work to overlap: the kernel and the draws' refill are
+    compiled ``nogil``. A chunk's arithmetic does not depend on which thread runs it, so the
+    result is the same for any ``threads``. ``threads <= 1`` calls ``fn(0, n)`` here."""
+    if threads <= 1 or n <= 1:
+        fn(0, n)
+        return
+    pool = _POOLS.get(threads - 1)
+    if pool is None:
+        with _LOCK:
+            pool = _POOLS.get(threads - 1)
+            if pool is None:
+                pool = concurrent.futures.ThreadPoolExecutor(threads - 1, thread_name_prefix="mas-rukf")
+                _POOLS[threads - 1] = pool
+    k = min(n, per_thread * threads)
+    nxt = itertools.count()  # next() of a count is atomic under the GIL
+
+    def work() -> None:
+        while (c := next(nxt)) < k:
+            fn(c * n // k, (c + 1) * n // k)
+
+    futures = [pool.submit(work) for _ in range(threads - 1)]
+    try:
+        work()
+    finally:
+        for f in futures:
+            f.result()
 
 
 # numba's pool starts now (~1 ms), with these settings, which then leave the environment again

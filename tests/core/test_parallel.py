@@ -1,5 +1,5 @@
-"""Scenarios over threads: the parallel kernel gives the serial kernel's bits for any thread
-count and any chunking."""
+"""Scenarios over threads: a batch run as chunks of scenarios on several threads
+(``threads.run_chunks``) gives the one-call kernel's bits for any thread count and any chunking."""
 
 from __future__ import annotations
 
@@ -64,30 +64,73 @@ POISONED = [2, 7]
 AUKF = [s % 5 == 3 for s in SEEDS]
 
 
-def test_parallel_kernel_equals_serial_for_every_chunking(threads, monkeypatch) -> None:
+def test_chunked_kernel_equals_one_call_for_every_chunking(threads, monkeypatch) -> None:
     cfg = get_scenario("default/comm-delay", **CFG)
     threads(1)
     serial = _episode(cfg, SEEDS, AUKF, 6)
+    run = sim.RUN_PERIOD
     for n in (1, 3, len(SEEDS), 64):  # chunks per call (more chunks than scenarios is capped)
-        monkeypatch.setattr(sim, "RUN_PERIOD", lambda *args, n=n: sim.RUN_PERIOD_PARALLEL(*args[:-2], n))
+
+        def chunked(*args, n=n):  # type: ignore[no-untyped-def]
+            B = args[-1]
+            k = min(n, B)
+            for c in range(k):
+                run(*args[:-2], c * B // k, (c + 1) * B // k)
+
+        monkeypatch.setattr(sim, "RUN_PERIOD", chunked)
         _assert_same(serial, _episode(cfg, SEEDS, AUKF, 6))
+
+
+def test_run_chunks_covers_the_range_once_on_the_threads() -> None:
+    """Every index in exactly one chunk, on up to ``threads`` threads, ``per_thread`` chunks
+    each (capped by the range); one thread or one item: one call on this thread."""
+    import threading
+
+    from mas_rukf_env.core.threads import run_chunks
+
+    for n, threads_, per in ((11, 2, 4), (3, 4, 4), (64, 3, 2), (1, 2, 4), (10, 1, 4)):
+        seen: list[tuple[int, int, int]] = []
+        lock = threading.Lock()
+
+        def fn(lo: int, hi: int, seen=seen, lock=lock) -> None:  # type: ignore[no-untyped-def]
+            with lock:
+                seen.append((lo, hi, threading.get_ident()))
+
+        run_chunks(fn, n, threads_, per)
+        covered = sorted(i for lo, hi, _ in seen for i in range(lo, hi))
+        assert covered == list(range(n)), (n, threads_, per)
+        assert len(seen) == (1 if threads_ <= 1 or n <= 1 else min(n, per * threads_))
+        assert len({t for *_, t in seen}) <= max(1, threads_)
+
+
+def test_run_chunks_passes_an_error_on() -> None:
+    from mas_rukf_env.core.threads import run_chunks
+
+    def fn(lo: int, hi: int) -> None:
+        if lo > 0:
+            raise RuntimeError(f"chunk {lo}")
+
+    with pytest.raises(RuntimeError, match="chunk"):
+        run_chunks(fn, 8, 2)
 
 
 @pytest.mark.skipif(MAX_THREADS < 2, reason="numba was started with one thread (NUMBA_NUM_THREADS=1)")
 def test_any_thread_count_gives_the_same_bits(threads, monkeypatch) -> None:
     monkeypatch.setattr(sim, "PARALLEL_MIN_BATCH", 2)  # thread this batch of 11
-    calls = []
-    par = sim.RUN_PERIOD_PARALLEL
-    monkeypatch.setattr(sim, "RUN_PERIOD_PARALLEL", lambda *a: calls.append(a[-1]) or par(*a))
+    calls: list[int] = []
+    import mas_rukf_env.core.threads as TH
+
+    real = TH.run_chunks
+    monkeypatch.setattr(sim, "run_chunks", lambda fn, n, t, *a: calls.append(t) or real(fn, n, t, *a))
     cfg = get_scenario("default/uncertain-dynamics", **CFG)
     threads(1)
     one = _episode(cfg, SEEDS, AUKF, 8)
     assert np.flatnonzero(one[0].status).tolist() == POISONED  # the others ran every period
-    assert not calls  # one thread: the serial kernel
+    assert not calls  # one thread: one kernel call
     for n in sorted({2, MAX_THREADS}):
         threads(n)
         _assert_same(one, _episode(cfg, SEEDS, AUKF, 8))
-    assert calls and all(c == min(len(SEEDS), 4 * n) for c in calls[-8:])  # the parallel kernel ran
+        assert calls and calls[-1] == n  # the chunks ran on n threads
 
 
 def test_paused_scenarios_are_untouched_and_the_others_step_as_alone(threads) -> None:
