@@ -96,6 +96,8 @@ def num_threads() -> int:
 
 
 _POOLS: dict[int, concurrent.futures.ThreadPoolExecutor] = {}
+if hasattr(os, "register_at_fork"):  # a forked child has none of the parent's pool threads
+    os.register_at_fork(after_in_child=_POOLS.clear)
 
 
 def run_chunks(fn: Callable[[int, int], None], n: int, threads: int, per_thread: int = 4) -> None:

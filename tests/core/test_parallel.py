@@ -103,6 +103,34 @@ def test_run_chunks_covers_the_range_once_on_the_threads() -> None:
         assert len({t for *_, t in seen}) <= max(1, threads_)
 
 
+def _chunks_in_child(q) -> None:  # type: ignore[no-untyped-def]
+    from mas_rukf_env.core.threads import run_chunks
+
+    seen: list[int] = []
+    run_chunks(lambda lo, hi: seen.extend(range(lo, hi)), 8, 2)
+    q.put(sorted(seen))
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="no fork on this platform")
+def test_run_chunks_works_in_a_forked_child() -> None:
+    """A child forked after the pool started gets a pool of its own (the parent's threads do
+    not exist there: submitting to the parent's pool would wait for ever)."""
+    import multiprocessing as mp
+
+    from mas_rukf_env.core.threads import run_chunks
+
+    run_chunks(lambda lo, hi: None, 8, 2)  # the parent's pool exists now
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    p = ctx.Process(target=_chunks_in_child, args=(q,))
+    p.start()
+    p.join(60)
+    if p.is_alive():
+        p.kill()
+    assert p.exitcode == 0, "the forked child hung or failed"
+    assert q.get(timeout=5) == list(range(8))
+
+
 def test_run_chunks_passes_an_error_on() -> None:
     from mas_rukf_env.core.threads import run_chunks
 
