@@ -1,8 +1,15 @@
-"""numba's thread pool: how many threads a batch runs on, and how the pool's idle workers wait.
+"""Threads: how many a batch runs on (:func:`num_threads`), the pool that runs its chunks
+(:func:`run_chunks`), and numba's own OpenMP pool.
 
-A batched step is one short parallel region (the kernel, ~2.5 ms for 64 scenarios on two
+Since 2026-12-24 a batched step runs as chunks of scenarios on Python threads over the
+``nogil`` kernel (:func:`run_chunks`; ``docs/performance.md``, "Threads"): a numba ``prange``
+over the kernel compiled the whole kernel a second time (23-28 s at the first batched step).
+The package runs nothing on numba's OpenMP pool any more; it is still started at import with
+the settings below, which were measured with the ``prange`` kernel and are kept as they were.
+
+A batched step was one short parallel region (the kernel, ~2.5 ms for 64 scenarios on two
 threads) after another, with ~0.4 ms of Python in between. How numba's OpenMP workers wait
-between regions decides what the threads are worth. Measured on the 2-vCPU development VM
+between regions decided what the threads were worth. Measured on the 2-vCPU development VM
 (``benchmarks/bench_threads.py``, 64 scenarios, paired 1/2-thread blocks, six processes per
 setting taking turns; docs/performance.md, "Threads"):
 
