@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from .core._jit import COMPILE_LISTENERS, cache_info, cache_stats
+from .core._jit import COMPILE_LISTENERS, SAVE_LOCK, cache_info, cache_stats
 
 __all__ = ["STAGES", "warmup"]
 
@@ -151,11 +151,8 @@ def warmup(progress: Callable[[str], None] | None = None, jobs: int = 1) -> dict
     t0 = time.perf_counter()
     say = progress or (lambda line: None)
     workers: list[dict[str, Any]] = []
-    try:
-        import fcntl  # noqa: F401  (the cache's save lock, core._jit._save_lock)
-    except ImportError:
-        jobs = 1  # without the lock two workers' saves could mix up their files
-    if jobs > 1 and loc.path is not None and loc.writable:
+    # without the save lock two workers' saves could mix up their files
+    if jobs > 1 and SAVE_LOCK and loc.path is not None and loc.writable:
         say(f"compiling in {len(_WORKER_STAGES)} worker processes side by side")
         workers = _workers(say)
         say(f"workers done in {time.perf_counter() - t0:.1f} s; loading every stage here")

@@ -342,6 +342,13 @@ class _Impl(_ImplBase):
 
 LOCK_NAME = "save.lock"
 
+try:
+    import fcntl as _fcntl
+except ImportError:  # Windows
+    _fcntl = None  # type: ignore[assignment]
+SAVE_LOCK = _fcntl is not None
+"""Whether saves into a cache folder hold its lock (:func:`_save_lock`): ``flock`` exists here."""
+
 
 @contextlib.contextmanager
 def _save_lock(folder: str) -> Iterator[None]:
@@ -352,15 +359,13 @@ def _save_lock(folder: str) -> Iterator[None]:
     and the index of one would then name the other's machine code. Under the lock the
     read-pick-write is one step per cache folder for every process that shares it (warmup's
     workers, two trainings started on an empty cache, a cluster's workers)."""
-    try:
-        import fcntl
-    except ImportError:  # Windows: no lock (mas-rukf warmup compiles in one process there)
+    if _fcntl is None:  # Windows: no lock (mas-rukf warmup compiles in one process there)
         yield
         return
     flags = os.O_WRONLY | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0)
     fd = os.open(os.path.join(folder, LOCK_NAME), flags, 0o644)
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
+        _fcntl.flock(fd, _fcntl.LOCK_EX)
         yield
     finally:
         os.close(fd)  # releases the lock

@@ -192,7 +192,12 @@ class DrawAhead:
         )  # fmt: skip
         threads = sim.thread_count(self.batch_size)
         if threads > 1 and fill_blocks.signatures:  # (the first call compiles on this thread)
-            run_chunks(lambda j0, j1: fill_blocks(rows[j0:j1], used[j0:j1], *rest), rows.size, threads, 1)
+            run_chunks(
+                lambda j0, j1: fill_blocks(rows[j0:j1], used[j0:j1], *rest),
+                rows.size,
+                threads,
+                sim.CHUNKS_PER_THREAD,
+            )
         else:
             fill_blocks(rows, used, *rest)
         self.cursor[todo] = 0

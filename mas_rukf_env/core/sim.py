@@ -693,8 +693,9 @@ RUN_PERIOD = DirectCall(K.run_scenarios)
 type dispatch (see :class:`~._jit.DirectCall`). Not ``K.run_period``, its one-line wrapper: LLVM
 inlines the kernel into each caller, so a wrapper compiles it once more (15 s at a cold start)."""
 CHUNKS_PER_THREAD = 1
-"""Chunks of a threaded batch per thread (:func:`~.threads.run_chunks`): each chunk is a kernel
-call whose ~90 arguments are unboxed with the GIL held (~9 us), so one chunk per thread keeps
+"""Chunks of a threaded batch per thread (:func:`~.threads.run_chunks`; the draws' refill
+too): each chunk is a kernel call whose ~90 arguments are unboxed with the GIL held (~9 us), so
+one chunk per thread keeps
 the 2-thread step within 1-5 % of the former ``prange`` kernel (B = 16, 64, 256; 4 chunks per
 thread cost B = 16 another 10 %); scenarios that diverge early can leave one thread idle."""
 PARALLEL_MIN_BATCH = 16

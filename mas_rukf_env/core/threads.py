@@ -107,7 +107,7 @@ if hasattr(os, "register_at_fork"):  # a forked child has none of the parent's p
     os.register_at_fork(after_in_child=_POOLS.clear)
 
 
-def run_chunks(fn: Callable[[int, int], None], n: int, threads: int, per_thread: int = 4) -> None:
+def run_chunks(fn: Callable[[int, int], None], n: int, threads: int, per_thread: int = 1) -> None:
     """``fn(lo, hi)`` over up to ``per_thread * threads`` contiguous chunks of ``range(n)``, on
     ``threads`` threads: this one and ``threads - 1`` of a process-wide pool, each taking the
     next chunk until none is left (chunks of scenarios that diverge early cost less).
