@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from .core._interp import forced
 from .core._jit import COMPILE_LISTENERS, SAVE_LOCK, cache_info, cache_stats
 
 __all__ = ["STAGES", "warmup"]
@@ -81,15 +82,15 @@ def _run_stages(
     stages: list[tuple[str, int, float]] = []
     COMPILE_LISTENERS.append(on_compile)
     try:
-        for k in indices:
-            name, run = STAGES[k]
-            say(f"[{k + 1}/{len(STAGES)}] {name}")
-            s0, c0 = time.perf_counter(), cache_stats()["compiled"]
-            run()
-            stages.append((name, cache_stats()["compiled"] - c0, time.perf_counter() - s0))
-            say(
-                f"[{k + 1}/{len(STAGES)}] {name}: {stages[-1][1]} signatures compiled in {stages[-1][2]:.1f} s"
-            )
+        with forced("off"):  # warmup is there to fill the cache: no plain-Python twins
+            for k in indices:
+                name, run = STAGES[k]
+                say(f"[{k + 1}/{len(STAGES)}] {name}")
+                s0, c0 = time.perf_counter(), cache_stats()["compiled"]
+                run()
+                done = cache_stats()["compiled"] - c0
+                stages.append((name, done, time.perf_counter() - s0))
+                say(f"[{k + 1}/{len(STAGES)}] {name}: {done} signatures compiled in {stages[-1][2]:.1f} s")
     finally:
         COMPILE_LISTENERS.remove(on_compile)
     return stages

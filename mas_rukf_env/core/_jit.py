@@ -77,6 +77,7 @@ import numpy as np
 from numba.core import caching
 
 from .._version import __version__
+from . import _interp
 
 __all__ = [
     "ENV_VAR",
@@ -460,6 +461,8 @@ def _announce_misses(disp: Any) -> None:
     def load_overload(sig: Any, target_context: Any) -> Any:
         data = load(sig, target_context)
         if data is None:
+            if _interp.probing(disp):
+                _interp.raise_miss()  # the caller runs the twin; a background thread compiles
             _announce_compile(disp.py_func.__name__)
             for listener in list(COMPILE_LISTENERS):
                 listener(disp.py_func.__name__, sig)
@@ -468,15 +471,20 @@ def _announce_misses(disp: Any) -> None:
     cache.load_overload = load_overload
 
 
-def njit(*args: Any, cache: bool = False, **options: Any) -> Any:
+def njit(*args: Any, cache: bool = False, interpret: bool = True, **options: Any) -> Any:
     """``numba.njit`` whose ``cache=True`` caches in :func:`cache_info`'s directory (no cache
-    when there is none) instead of numba's locations. Used as ``@njit`` or ``@njit(**options)``."""
+    when there is none) instead of numba's locations. Used as ``@njit`` or ``@njit(**options)``.
+
+    A call from Python that finds no machine code runs the function's plain-Python twin while a
+    background thread compiles it (:mod:`._interp`); ``interpret=False`` (a function whose one
+    call runs a whole episode) compiles in the calling thread instead."""
 
     def decorate(func: Callable[..., Any]) -> Any:
         disp = numba.njit(**options)(func)
         if cache and cache_info().path is not None:
             disp._cache = _FunctionCache(disp.py_func)
         _announce_misses(disp)
+        disp._compile_for_args = _interp.route(disp, disp._compile_for_args, interpret)
         _DISPATCHERS.append(disp)
         return disp
 
@@ -535,7 +543,10 @@ class DirectCall:
         if entry is None:
             out = self.dispatcher(*args)
             sig = self._signature(args)
-            self._entry = self.dispatcher.overloads[sig].entry_point
+            compiled = self.dispatcher.overloads.get(sig)
+            if compiled is None:
+                return out  # the twin ran (:mod:`._interp`): the machine code is not ready
+            self._entry = compiled.entry_point
             self._sig = sig
             self._check = os.environ.get(CHECK_VAR, "").lower() not in ("", *_OFF)
             return out

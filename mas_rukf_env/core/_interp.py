@@ -1,0 +1,498 @@
+"""A first run that does not wait for the compiler: the core's functions run as plain Python
+(their *twins*) while a background thread compiles them.
+
+A process whose cache lacks a signature used to stop at its first env step for the whole
+compilation (45-90 s on a 2-core machine). With this module, a call from Python of a core
+function that has neither machine code in memory nor in the cache runs its twin instead: the
+function's own Python source (``py_func``), with every compiled function it calls replaced by
+that function's twin and numba-only pieces (the ``fma`` intrinsic) by exact Python equivalents
+(:func:`register_python`). The twin gives the same bits as the machine code: the sources are
+written so that both round alike (``tests/core/test_interpreted.py`` holds env steps, episodes
+and batches equal bit for bit). Meanwhile one background thread compiles the signature (and saves
+it to the cache); every call after that runs the machine code.
+
+How a call is routed (:func:`route`, installed as each dispatcher's ``_compile_for_args``, the
+hook numba's dispatcher calls when no compiled overload matches the argument types):
+
+* ``$MAS_RUKF_INTERPRET=off`` (or ``0``/``no``/``false``): compile in the calling thread, as
+  numba does (the first call waits for the compiler);
+* ``auto`` (the default): while the background thread is busy, run the twin and queue the
+  signature; otherwise load the signature from the cache, and when the cache does not hold it
+  (a compilation would start) queue it and run the twin;
+* ``only``: always run the twin and never compile (for tests and debugging: everything is
+  Python, and slow).
+
+Functions whose one call runs a whole episode or batch (``interpret=False`` in
+:func:`~._jit.njit`) are always compiled in the calling thread: their twin would take far longer
+than the compiler. A twin that raises (an exception the machine code would not raise, say a
+``ZeroDivisionError`` of a Python float where numba gives ``inf``) does not reach the caller: its
+array arguments are restored from a copy taken before the call, the call waits for the
+compilation and runs the machine code.
+
+At exit the process waits for a background compilation to finish (one log line says so), so
+that the next process loads the cache instead of compiling again. A ``fork`` waits for it too
+(numba's compiler lock must not be inherited held).
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import copy
+import logging
+import math
+import os
+import pickle
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import types as pytypes
+from collections import deque
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+from numba.core.dispatcher import Dispatcher
+
+__all__ = [
+    "INTERPRET_VAR",
+    "background",
+    "forced",
+    "interpret_mode",
+    "py_fma",
+    "register_python",
+    "route",
+    "twin",
+    "wait_compiled",
+]
+
+INTERPRET_VAR = "MAS_RUKF_INTERPRET"
+_MODES = ("auto", "off", "only")
+_OFF = ("off", "none", "no", "false", "0")
+LOG = logging.getLogger("mas_rukf_env.compile")
+
+
+_forced: list[str] = []
+
+
+def interpret_mode() -> str:
+    """``$MAS_RUKF_INTERPRET`` as one of ``auto`` (the default), ``off``, ``only`` (or the mode
+    of an enclosing :func:`forced`)."""
+    if _forced:
+        return _forced[-1]
+    raw = os.environ.get(INTERPRET_VAR, "auto").strip().lower()
+    if raw in _OFF:
+        return "off"
+    if raw in ("", "1", "yes", "on", "true"):
+        return "auto"
+    if raw not in _MODES:
+        raise ValueError(f"${INTERPRET_VAR}={raw!r}: expected one of {', '.join(_MODES)} (or off)")
+    return raw
+
+
+@contextlib.contextmanager
+def forced(mode: str) -> Iterator[None]:
+    """Route every call of this process by ``mode`` inside the block (``mas-rukf warmup``
+    compiles with ``off``: it is there to fill the cache)."""
+    if mode not in _MODES:
+        raise ValueError(f"mode={mode!r}: expected one of {', '.join(_MODES)}")
+    _forced.append(mode)
+    try:
+        yield
+    finally:
+        _forced.pop()
+
+
+# ---------------------------------------------------------------------------------------------
+# Twins
+# ---------------------------------------------------------------------------------------------
+
+
+def py_fma(a: float, b: float, c: float) -> float:
+    """``a * b + c`` rounded once, as ``llvm.fma`` (exact rational arithmetic: Python's ``int /
+    int`` is correctly rounded)."""
+    a, b, c = float(a), float(b), float(c)
+    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
+        return a * b + c
+    na, da = a.as_integer_ratio()
+    nb, db = b.as_integer_ratio()
+    nc, dc = c.as_integer_ratio()
+    dp = da * db
+    if dp >= dc:
+        n, d = na * nb + nc * (dp // dc), dp
+    else:
+        n, d = na * nb * (dc // dp) + nc, dc
+    if n == 0:
+        # an exact zero: +0 unless both the product and c are zeros of negative sign
+        prod_neg = math.copysign(1.0, a) * math.copysign(1.0, b) < 0
+        if a == 0.0 or b == 0.0:
+            return -0.0 if prod_neg and math.copysign(1.0, c) < 0 else 0.0
+        return 0.0
+    try:
+        return n / d
+    except OverflowError:
+        return math.inf if n > 0 else -math.inf
+
+
+_PYTHON: dict[int, Any] = {}
+_TWINS: dict[int, Callable[..., Any]] = {}
+_MODULES: dict[str, Any] = {}
+_CORE = __name__.rsplit(".", 1)[0]
+
+
+def register_python(obj: Any, py: Any) -> None:
+    """Use ``py`` for ``obj`` (a numba-only object: an intrinsic) in every twin."""
+    _PYTHON[id(obj)] = py
+
+
+class _ModuleTwin:
+    """A core module as twins see it: its attributes converted (:func:`_convert`) on access."""
+
+    def __init__(self, module: pytypes.ModuleType) -> None:
+        self._module = module
+
+    def __getattr__(self, name: str) -> Any:
+        value = _convert(getattr(self._module, name))
+        setattr(self, name, value)
+        return value
+
+
+def _convert(value: Any) -> Any:
+    if id(value) in _PYTHON:
+        return _PYTHON[id(value)]
+    if isinstance(value, Dispatcher):
+        return twin(value)
+    if isinstance(value, pytypes.ModuleType) and value.__name__.startswith(_CORE):
+        tw = _MODULES.get(value.__name__)
+        if tw is None:
+            tw = _MODULES[value.__name__] = _ModuleTwin(value)
+        return tw
+    return value
+
+
+def twin(disp: Any) -> Callable[..., Any]:
+    """The plain-Python twin of dispatcher ``disp`` (built once)."""
+    tw = _TWINS.get(id(disp))
+    if tw is not None:
+        return tw
+    f = disp.py_func
+    g: dict[str, Any] = {}
+    closure = None
+    if f.__closure__ is not None:
+        closure = tuple(pytypes.CellType(_convert(c.cell_contents)) for c in f.__closure__)
+    tw = pytypes.FunctionType(f.__code__, g, f.__name__, f.__defaults__, closure)
+    tw.__kwdefaults__ = f.__kwdefaults__
+    tw.__qualname__ = f.__qualname__
+    tw.__module__ = f.__module__
+    tw.__doc__ = f.__doc__
+    _TWINS[id(disp)] = tw  # before the globals: functions that call each other
+    for k, v in f.__globals__.items():
+        g[k] = _convert(v)
+    return tw
+
+
+# ---------------------------------------------------------------------------------------------
+# The background compiler
+# ---------------------------------------------------------------------------------------------
+
+
+class _Background:
+    """Compiles queued ``(dispatcher, signature)`` pairs away from the caller.
+
+    One daemon thread takes what is queued, in batches. With a writable cache it compiles a
+    batch in a child process (``python -m mas_rukf_env.core._compile_worker``, on a core of its
+    own: numba's front end is Python, and a compiling thread would share the GIL with the
+    interpreted twins, which made a first compilation 4x slower in a test) and then loads the
+    batch from the cache; without one, or when the child fails, it compiles in the thread.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._queue: deque[tuple[Any, tuple[Any, ...]]] = deque()
+        self._pending: set[tuple[int, tuple[Any, ...]]] = set()
+        self._failed: dict[int, BaseException] = {}
+        self._idle = threading.Event()
+        self._idle.set()
+        self._thread: threading.Thread | None = None
+        self._started = 0.0
+        self.in_thread = False  # compiling in this process (a fork must wait for it)
+        self.compiled = 0
+        self.child: subprocess.Popen[bytes] | None = None
+
+    @property
+    def busy(self) -> bool:
+        return not self._idle.is_set()
+
+    def in_worker(self) -> bool:
+        return threading.current_thread() is self._thread
+
+    def failed(self, disp: Any) -> bool:
+        return id(disp) in self._failed
+
+    def submit(self, disp: Any, sig: tuple[Any, ...]) -> None:
+        with self._lock:
+            key = (id(disp), sig)
+            if key in self._pending or disp.overloads.get(sig) is not None:
+                return
+            self._pending.add(key)
+            self._queue.append((disp, sig))
+            if self._idle.is_set():
+                self._idle.clear()
+                self._started = time.perf_counter()
+                LOG.warning(
+                    "mas_rukf_env: running %s as plain Python (slow, the same results) while "
+                    "it compiles in the background; the machine code takes over when it is "
+                    "ready ($%s=off waits for the compiler instead)",
+                    disp.py_func.__name__,
+                    INTERPRET_VAR,
+                )
+            if self._thread is None or not self._thread.is_alive():
+                self._thread = threading.Thread(target=self._run, name="mas-rukf-compile", daemon=True)
+                self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            with self._lock:
+                if not self._queue:
+                    self._idle.set()
+                    if self.compiled:
+                        LOG.warning(
+                            "mas_rukf_env: background compilation done in %.1f s; the kernels "
+                            "run as machine code from now on",
+                            time.perf_counter() - self._started,
+                        )
+                    return
+                batch = list(self._queue)
+                self._queue.clear()
+            self._out_of_process(batch)
+            for disp, sig in batch:
+                self.in_thread = True
+                try:
+                    disp.compile(sig)  # a load from the cache when the child compiled it
+                    self.compiled += 1
+                except BaseException as exc:
+                    self._failed[id(disp)] = exc
+                finally:
+                    self.in_thread = False
+                    with self._lock:
+                        self._pending.discard((id(disp), sig))
+
+    def _out_of_process(self, batch: list[tuple[Any, tuple[Any, ...]]]) -> bool:
+        """Compile ``batch`` into the cache in a child process; ``False`` when it cannot."""
+        from ._jit import cache_info
+
+        where = cache_info()
+        jobs = [_job(disp, sig) for disp, sig in batch]
+        if where.path is None or not where.writable or any(j is None for j in jobs):
+            return False  # a child's machine code would not reach this process
+        fd, path = tempfile.mkstemp(prefix="mas-rukf-jobs-", suffix=".pkl")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                pickle.dump(jobs, f)
+            env = dict(os.environ)
+            env[INTERPRET_VAR] = "off"
+            env["MAS_RUKF_CACHE_DIR"] = os.path.dirname(where.path)
+            parent = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+            if parent not in _site_dirs():
+                env["PYTHONPATH"] = os.pathsep.join(p for p in (parent, env.get("PYTHONPATH")) if p)
+            cmd = [sys.executable, "-m", f"{_CORE}._compile_worker", path]
+            with tempfile.TemporaryFile() as err:
+                self.child = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=err, stderr=err)
+                rc = self.child.wait()
+                if rc != 0:
+                    err.seek(0)
+                    tail = err.read().decode(errors="replace").strip().splitlines()[-3:]
+                    LOG.warning(
+                        "mas_rukf_env: the background compiler process failed (exit %d: %s); "
+                        "compiling in this process",
+                        rc,
+                        " | ".join(tail),
+                    )
+                    return False
+            return True
+        except OSError as exc:
+            LOG.warning("mas_rukf_env: no background compiler process (%s); compiling here", exc)
+            return False
+        finally:
+            self.child = None
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until the queue is compiled; ``False`` on a timeout."""
+        return self._idle.wait(timeout)
+
+
+def _site_dirs() -> set[str]:
+    import site
+
+    dirs = set(site.getsitepackages()) if hasattr(site, "getsitepackages") else set()
+    with contextlib.suppress(Exception):
+        dirs.add(site.getusersitepackages())
+    return {os.path.abspath(d) for d in dirs}
+
+
+def _job(disp: Any, sig: tuple[Any, ...]) -> tuple[str, str, tuple[Any, ...]] | None:
+    """``(module, global name, signature)`` by which a child process finds ``disp`` (``None``
+    for a function it could not find, or whose machine code is not cached)."""
+    from ._jit import _FunctionCache
+
+    mod = sys.modules.get(disp.py_func.__module__)
+    if mod is None or not isinstance(getattr(disp, "_cache", None), _FunctionCache):
+        return None
+    for name, value in vars(mod).items():
+        if value is disp:
+            return (mod.__name__, name, sig)
+    return None
+
+
+background = _Background()
+
+
+def wait_compiled(timeout: float | None = None) -> bool:
+    """Wait until the background thread has compiled what it was given (``True``), or for at
+    most ``timeout`` seconds (``False`` if it is still busy)."""
+    return background.wait(timeout)
+
+
+def _at_exit() -> None:
+    if background.busy and background.child is not None:
+        LOG.warning(
+            "mas_rukf_env: the background compiler (process %d) goes on after this exit and "
+            "saves the machine code to the cache for the next process",
+            background.child.pid,
+        )
+        return
+    if background.busy:
+        LOG.warning(
+            "mas_rukf_env: finishing the background compilation before exit, so that the next "
+            "process loads it from the cache (Ctrl-C skips it)"
+        )
+        with contextlib.suppress(KeyboardInterrupt):
+            background.wait()
+
+
+def _before_fork() -> None:
+    # numba's compiler lock must not be inherited held: wait for a compilation in this process
+    while background.in_thread:
+        time.sleep(0.01)
+
+
+def _in_child() -> None:
+    # the child has none of the parent's threads: it starts with an idle background compiler
+    global background
+    background = _Background()
+
+
+atexit.register(_at_exit)
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(before=_before_fork, after_in_child=_in_child)
+
+
+# ---------------------------------------------------------------------------------------------
+# Routing a call without machine code
+# ---------------------------------------------------------------------------------------------
+
+
+class _Miss(Exception):
+    """Raised from a cache lookup that found nothing, to run the twin instead of compiling."""
+
+
+_probe = threading.local()
+
+
+def probing(disp: Any) -> bool:
+    """Whether a cache miss of ``disp`` should raise :class:`_Miss` (its lookup was started by
+    :func:`route` in this thread)."""
+    return getattr(_probe, "disp", None) is disp
+
+
+@contextlib.contextmanager
+def _probe_for(disp: Any) -> Iterator[None]:
+    before = getattr(_probe, "disp", None)
+    _probe.disp = disp
+    try:
+        yield
+    finally:
+        _probe.disp = before
+
+
+def raise_miss() -> None:
+    """Called by the cache lookup of a probed dispatcher when the cache lacks the signature."""
+    _probe.disp = None  # the callees' lookups inside a compilation are never probed
+    raise _Miss
+
+
+def _snapshot(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.copy()
+    if isinstance(value, tuple):
+        return tuple(_snapshot(v) for v in value)
+    if isinstance(value, np.random.Generator):
+        return copy.deepcopy(value.bit_generator.state)
+    return None
+
+
+def _restore(value: Any, saved: Any) -> None:
+    if isinstance(value, np.ndarray):
+        if value.flags.writeable:
+            value[...] = saved
+    elif isinstance(value, tuple):
+        for v, s in zip(value, saved):
+            _restore(v, s)
+    elif isinstance(value, np.random.Generator):
+        value.bit_generator.state = saved
+
+
+def _guarded(disp: Any, orig: Callable[..., Any], sig: tuple[Any, ...]) -> Callable[..., Any]:
+    tw = twin(disp)
+
+    def run(*args: Any) -> Any:
+        saved = [_snapshot(a) for a in args]
+        try:
+            with np.errstate(all="ignore"):  # numba's error_model="numpy" warns of nothing
+                return tw(*args)
+        except Exception:
+            for a, s in zip(args, saved):
+                _restore(a, s)
+            background.submit(disp, sig)
+            background.wait()
+            if disp.overloads.get(sig) is None:
+                return orig(*args)(*args)
+            return disp.overloads[sig].entry_point(*args)
+
+    return run
+
+
+def route(disp: Any, orig: Callable[..., Any], interpret: bool) -> Callable[..., Any]:
+    """``disp``'s ``_compile_for_args``: what numba calls when no machine code matches the
+    arguments. It returns the callable numba then calls with them: the machine code (loaded
+    or compiled) or the twin (see the module docstring)."""
+
+    def compile_for_args(*args: Any, **kws: Any) -> Any:
+        mode = interpret_mode()
+        if (
+            not interpret
+            or mode == "off"
+            or kws
+            or background.in_worker()
+            or background.failed(disp)
+            or getattr(_probe, "disp", None) is not None
+        ):
+            return orig(*args, **kws)
+        sig = tuple(disp.typeof_pyval(a) for a in args)
+        if mode == "only":
+            return _guarded(disp, orig, sig)
+        if background.busy:
+            background.submit(disp, sig)
+            return _guarded(disp, orig, sig)
+        try:
+            with _probe_for(disp):
+                return orig(*args)
+        except _Miss:
+            background.submit(disp, sig)
+            return _guarded(disp, orig, sig)
+
+    return compile_for_args
