@@ -53,6 +53,9 @@ The first compilation of a process (a signature the cache does not hold) logs on
 through the ``mas_rukf_env.compile`` logger (level WARNING; silence it with
 ``logging.getLogger("mas_rukf_env.compile").setLevel(logging.ERROR)``): what is compiled, about
 how long it takes, and where it is cached, so that a first run does not look like a hang.
+By default that caller does not wait: it runs the functions' plain-Python twins (the same
+bits) while a child process compiles them into the cache (:mod:`._interp`,
+``$MAS_RUKF_INTERPRET``).
 """
 
 from __future__ import annotations
