@@ -18,7 +18,10 @@ hook numba's dispatcher calls when no compiled overload matches the argument typ
   numba does (the first call waits for the compiler);
 * ``auto`` (the default): while the background thread is busy, run the twin and queue the
   signature; otherwise load the signature from the cache, and when the cache does not hold it
-  (a compilation would start) queue it and run the twin;
+  (a compilation would start) queue it and run the twin. Only with a writable cache (and its
+  save lock): without one a child's machine code could not reach this process, and a compiling
+  thread shares the GIL with the twins (a first compilation took 223 s instead of 53 s), so the
+  call compiles in the caller, as with ``off``;
 * ``only``: always run the twin and never compile (for tests and debugging: everything is
   Python, and slow).
 
@@ -29,9 +32,10 @@ than the compiler. A twin that raises (an exception the machine code would not r
 array arguments are restored from a copy taken before the call, the call waits for the
 compilation and runs the machine code.
 
-At exit the process waits for a background compilation to finish (one log line says so), so
-that the next process loads the cache instead of compiling again. A ``fork`` waits for it too
-(numba's compiler lock must not be inherited held).
+At exit a child compiler goes on and saves its machine code to the cache for the next process
+(one log line says so); a compilation on the thread is finished first when it can be saved. A
+``fork`` waits for a compilation on the thread (numba's compiler lock must not be inherited
+held); the forked child starts with an idle background compiler.
 """
 
 from __future__ import annotations
@@ -201,11 +205,11 @@ def twin(disp: Any) -> Callable[..., Any]:
 class _Background:
     """Compiles queued ``(dispatcher, signature)`` pairs away from the caller.
 
-    One daemon thread takes what is queued, in batches. With a writable cache it compiles a
-    batch in a child process (``python -m mas_rukf_env.core._compile_worker``, on a core of its
-    own: numba's front end is Python, and a compiling thread would share the GIL with the
-    interpreted twins, which made a first compilation 4x slower in a test) and then loads the
-    batch from the cache; without one, or when the child fails, it compiles in the thread.
+    One daemon thread takes what is queued, in batches. It compiles a batch in a child process
+    (``python -m mas_rukf_env.core._compile_worker``, on a core of its own: numba's front end is
+    Python, and a compiling thread would share the GIL with the twins, which made a first
+    compilation 4x slower in a test) and then loads the batch from the cache; when the child
+    fails (or for ``only``'s fallback without a cache) it compiles in the thread.
     """
 
     def __init__(self) -> None:
@@ -281,11 +285,9 @@ class _Background:
 
     def _out_of_process(self, batch: list[tuple[Any, tuple[Any, ...]]]) -> bool:
         """Compile ``batch`` into the cache in a child process; ``False`` when it cannot."""
-        from ._jit import cache_info
-
-        where = cache_info()
+        where = _child_cache()
         jobs = [_job(disp, sig) for disp, sig in batch]
-        if where.path is None or not where.writable or any(j is None for j in jobs):
+        if where is None or any(j is None for j in jobs):
             return False  # a child's machine code would not reach this process
         fd, path = tempfile.mkstemp(prefix="mas-rukf-jobs-", suffix=".pkl")
         try:
@@ -293,7 +295,7 @@ class _Background:
                 pickle.dump(jobs, f)
             env = dict(os.environ)
             env[INTERPRET_VAR] = "off"
-            env["MAS_RUKF_CACHE_DIR"] = os.path.dirname(where.path)
+            env["MAS_RUKF_CACHE_DIR"] = os.path.dirname(where)
             parent = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
             if parent not in _site_dirs():
                 env["PYTHONPATH"] = os.pathsep.join(p for p in (parent, env.get("PYTHONPATH")) if p)
@@ -323,6 +325,15 @@ class _Background:
     def wait(self, timeout: float | None = None) -> bool:
         """Block until the queue is compiled; ``False`` on a timeout."""
         return self._idle.wait(timeout)
+
+
+def _child_cache() -> str | None:
+    """The cache folder a child compiler can fill for this process: writable, and with the
+    save lock (without it, Windows, the child's saves could mix with this process's)."""
+    from ._jit import SAVE_LOCK, cache_info
+
+    where = cache_info()
+    return where.path if where.path is not None and where.writable and SAVE_LOCK else None
 
 
 def _site_dirs() -> set[str]:
@@ -365,7 +376,7 @@ def _at_exit() -> None:
             background.child.pid,
         )
         return
-    if background.busy:
+    if background.busy and _child_cache() is not None:
         LOG.warning(
             "mas_rukf_env: finishing the background compilation before exit, so that the next "
             "process loads it from the cache (Ctrl-C skips it)"
@@ -485,6 +496,10 @@ def route(disp: Any, orig: Callable[..., Any], interpret: bool) -> Callable[...,
         sig = tuple(disp.typeof_pyval(a) for a in args)
         if mode == "only":
             return _guarded(disp, orig, sig)
+        if _child_cache() is None:
+            # no child can compile for this process, and a compiling thread would share the
+            # GIL with the twins (4x slower in a test: 223 s against 53 s): wait for it here
+            return orig(*args)
         if background.busy:
             background.submit(disp, sig)
             return _guarded(disp, orig, sig)

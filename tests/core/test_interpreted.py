@@ -254,14 +254,20 @@ def test_an_empty_cache_runs_the_twin_and_compiles_in_the_background(tmp_path):
     assert "as plain Python" not in proc.stderr
 
 
-def test_off_compiles_in_the_caller(tmp_path):
+@pytest.mark.parametrize("mode, cache", [("off", "dir"), ("auto", "off")])
+def test_off_or_no_writable_cache_compiles_in_the_caller(tmp_path, mode, cache):
+    """``off``; and ``auto`` without a cache, where no child's machine code could reach the
+    process (and a compiling thread would share the GIL with the twins)."""
     probe = (
         "from mas_rukf_env.core import _interp, ukf\n"
         "ukf.ut_weights(4, 1.0, 2.0, 0.0)\n"
         "print(_interp.background.busy, len(ukf.ut_weights.signatures))\n"
     )
     env = dict(
-        os.environ, MAS_RUKF_INTERPRET="off", MAS_RUKF_CACHE_DIR=str(tmp_path / "c"), PYTHONPATH=str(ROOT)
+        os.environ,
+        MAS_RUKF_INTERPRET=mode,
+        MAS_RUKF_CACHE_DIR=str(tmp_path / "c") if cache == "dir" else "off",
+        PYTHONPATH=str(ROOT),
     )
     proc = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
