@@ -114,9 +114,51 @@ def forced(mode: str) -> Iterator[None]:
 # ---------------------------------------------------------------------------------------------
 
 
+_SPLIT = 134217729.0  # 2^27 + 1: Veltkamp's split of a double into two 26-bit halves
+
+
 def py_fma(a: float, b: float, c: float) -> float:
-    """``a * b + c`` rounded once, as ``llvm.fma`` (exact rational arithmetic: Python's ``int /
-    int`` is correctly rounded)."""
+    """``a * b + c`` rounded once, as ``llvm.fma``.
+
+    Error-free transformations (Dekker's product, Knuth's sum) give the exact value as
+    ``r + w + err``; ``r`` is the answer unless the remainder lies near a rounding boundary of
+    ``r`` (a tie, a power of two) or a range the transformations do not cover (huge, tiny,
+    zero, not finite): those go to :func:`_fma_exact`. 3x faster than that alone (0.8 against
+    2.5 us); the twins of the fast sine and cosine call it ~200 000 times per env step.
+    """
+    a, b, c = float(a), float(b), float(c)  # (numpy scalars' arithmetic is 3x slower)
+    p = a * b
+    ap = abs(p)
+    if not (1e-280 < ap < 1e280 and abs(a) < 1e290 and abs(b) < 1e290 and abs(c) < 1e290):
+        return _fma_exact(a, b, c)
+    t = _SPLIT * a
+    ah = t - (t - a)
+    al = a - ah
+    t = _SPLIT * b
+    bh = t - (t - b)
+    bl = b - bh
+    e = ((ah * bh - p) + ah * bl + al * bh) + al * bl  # a * b = p + e exactly
+    s = p + c
+    z = s - p
+    t = (p - (s - z)) + (c - z)  # p + c = s + t exactly
+    u = t + e
+    z = u - t
+    err = (t - (u - z)) + (e - z)  # t + e = u + err exactly
+    r = s + u
+    if err == 0.0:
+        return r  # a * b + c = s + u exactly, and r is s + u rounded once
+    z = r - s
+    w = (s - (r - z)) + (u - z)  # s + u = r + w exactly: a * b + c = r + w + err
+    # r + w is s + u, err moves it a little further: r is still the nearest double unless that
+    # crosses a rounding boundary (at half an ulp from r; a quarter below a power of two)
+    if abs(w) + abs(err) < 0.5 * math.ulp(r) and math.frexp(r)[0] not in (0.5, -0.5):
+        return r
+    return _fma_exact(a, b, c)
+
+
+def _fma_exact(a: float, b: float, c: float) -> float:
+    """``a * b + c`` rounded once, in exact rational arithmetic (Python's ``int / int`` is
+    correctly rounded)."""
     a, b, c = float(a), float(b), float(c)
     if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
         return a * b + c

@@ -162,6 +162,17 @@ def test_py_fma_rounds_once_as_llvm_fma():
         assert np.float64(want).tobytes() == np.float64(got).tobytes() or (
             math.isnan(want) and math.isnan(got)
         ), (a, b, c, want, got)
+    # ties and near-ties of the final rounding: a * b is half an ulp of c, or a little more
+    m = 1.0 + rng.integers(0, 2**52, 3000) * 2.0**-52
+    for sign in (1.0, -1.0):
+        for extra in (0.0, 2.0**-60, -(2.0**-60)):
+            for c in m[:1000]:
+                a, b = sign * (2.0**-27 + extra), 2.0**-26
+                assert f(a, b, c) == _interp.py_fma(a, b, c) == _interp._fma_exact(a, b, c), (a, b, c)
+    # numpy scalars (what a twin reads from arrays) round the same
+    for a, b, c in triples[:2000]:
+        got = _interp.py_fma(np.float64(a), np.float64(b), np.float64(c))
+        assert np.float64(got).tobytes() == np.float64(f(a, b, c)).tobytes() or math.isnan(got)
     # the cases a * b + c gets wrong: exactly the error of the product, and signed zeros
     assert _interp.py_fma(0.1, 10.0, -1.0) == f(0.1, 10.0, -1.0) != 0.1 * 10.0 - 1.0
     assert math.copysign(1.0, _interp.py_fma(-0.0, 1.0, -0.0)) == -1.0
