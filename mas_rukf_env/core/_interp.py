@@ -128,8 +128,14 @@ def py_fma(a: float, b: float, c: float) -> float:
     """
     a, b, c = float(a), float(b), float(c)  # (numpy scalars' arithmetic is 3x slower)
     p = a * b
-    ap = abs(p)
-    if not (1e-280 < ap < 1e280 and abs(a) < 1e290 and abs(b) < 1e290 and abs(c) < 1e290):
+    if not (
+        (1e-280 < p < 1e280 or -1e280 < p < -1e-280)
+        and -1e290 < a < 1e290
+        and -1e290 < b < 1e290
+        and -1e290 < c < 1e290
+    ):
+        if p == 0.0 and (a == 0.0 or b == 0.0) and c != 0.0:
+            return c  # 0 * b + c (the fast sine's reduction of a small argument: q = 0)
         return _fma_exact(a, b, c)
     t = _SPLIT * a
     ah = t - (t - a)
@@ -160,8 +166,10 @@ def _fma_exact(a: float, b: float, c: float) -> float:
     """``a * b + c`` rounded once, in exact rational arithmetic (Python's ``int / int`` is
     correctly rounded)."""
     a, b, c = float(a), float(b), float(c)
-    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
+    if not (math.isfinite(a) and math.isfinite(b)):
         return a * b + c
+    if not math.isfinite(c):
+        return c  # a finite product, however large, does not change an infinite (or nan) c
     na, da = a.as_integer_ratio()
     nb, db = b.as_integer_ratio()
     nc, dc = c.as_integer_ratio()

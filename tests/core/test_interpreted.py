@@ -151,6 +151,7 @@ def test_py_fma_rounds_once_as_llvm_fma():
     vals = np.concatenate([
         rng.standard_normal(3000) * 10.0 ** rng.integers(-300, 300, 3000),
         [0.0, -0.0, 1.0, -1.0, 5e-324, -5e-324, 1.7976931348623157e308, 2.2250738585072014e-308],
+        [math.inf, -math.inf, math.nan] * 30, [0.0, -0.0] * 300,
     ])  # fmt: skip
     triples = rng.choice(vals, size=(20000, 3))
     # products that nearly cancel c: where rounding twice would differ
