@@ -1,5 +1,5 @@
 """A first run that does not wait for the compiler: the core's functions run as plain Python
-(their *twins*) while a background thread compiles them.
+(their *twins*) while a child process compiles them.
 
 A process whose cache lacks a signature used to stop at its first env step for the whole
 compilation (45-90 s on a 2-core machine). With this module, a call from Python of a core
@@ -7,9 +7,11 @@ function that has neither machine code in memory nor in the cache runs its twin 
 function's own Python source (``py_func``), with every compiled function it calls replaced by
 that function's twin and numba-only pieces (the ``fma`` intrinsic) by exact Python equivalents
 (:func:`register_python`). The twin gives the same bits as the machine code: the sources are
-written so that both round alike (``tests/core/test_interpreted.py`` holds env steps, episodes
-and batches equal bit for bit). Meanwhile one background thread compiles the signature (and saves
-it to the cache); every call after that runs the machine code.
+written so that both round alike (``tests/core/test_interpreted.py`` holds env steps, a vector
+env and ``sim.step`` with each adaptive filter equal bit for bit). A twin reads the module
+globals when it is built, as numba reads them when it compiles. Meanwhile a background thread
+has the signature compiled into the cache by a child process (:class:`_Background`) and loads
+it; every call after that runs the machine code.
 
 How a call is routed (:func:`route`, installed as each dispatcher's ``_compile_for_args``, the
 hook numba's dispatcher calls when no compiled overload matches the argument types):
