@@ -36,8 +36,9 @@ compilation and runs the machine code.
 
 At exit a child compiler goes on and saves its machine code to the cache for the next process
 (one log line says so); a compilation on the thread is finished first when it can be saved. A
-``fork`` waits for a compilation on the thread (numba's compiler lock must not be inherited
-held); the forked child starts with an idle background compiler.
+``fork`` takes numba's compiler lock while the background thread lives (the lock must not be
+inherited held: it waits for a load or a compilation on the thread); the forked child starts
+with an idle background compiler and compiles what it needs itself.
 """
 
 from __future__ import annotations
@@ -273,7 +274,6 @@ class _Background:
         self._idle.set()
         self._thread: threading.Thread | None = None
         self._started = 0.0
-        self.in_thread = False  # compiling in this process (a fork must wait for it)
         self.compiled = 0
         self.child: subprocess.Popen[bytes] | None = None
 
@@ -324,14 +324,12 @@ class _Background:
                 self._queue.clear()
             self._out_of_process(batch)
             for disp, sig in batch:
-                self.in_thread = True
                 try:
                     disp.compile(sig)  # a load from the cache when the child compiled it
                     self.compiled += 1
                 except BaseException as exc:
                     self._failed[id(disp)] = exc
                 finally:
-                    self.in_thread = False
                     with self._lock:
                         self._pending.discard((id(disp), sig))
 
@@ -437,21 +435,36 @@ def _at_exit() -> None:
             background.wait()
 
 
+_held_for_fork: list[Any] = []
+
+
 def _before_fork() -> None:
-    # numba's compiler lock must not be inherited held: wait for a compilation in this process
-    while background.in_thread:
-        time.sleep(0.01)
+    # numba's compiler lock must not be inherited held by the background thread (a load from
+    # the cache, or a compilation after a child failed): take it for the fork
+    thread = background._thread
+    if thread is not None and thread.is_alive():
+        from numba.core.compiler_lock import global_compiler_lock
+
+        lock = global_compiler_lock._lock
+        lock.acquire()
+        _held_for_fork.append(lock)
+
+
+def _after_fork_in_parent() -> None:
+    while _held_for_fork:
+        _held_for_fork.pop().release()
 
 
 def _in_child() -> None:
     # the child has none of the parent's threads: it starts with an idle background compiler
     global background
     background = _Background()
+    _after_fork_in_parent()  # (the forking thread took the lock: this thread owns its copy)
 
 
 atexit.register(_at_exit)
 if hasattr(os, "register_at_fork"):
-    os.register_at_fork(before=_before_fork, after_in_child=_in_child)
+    os.register_at_fork(before=_before_fork, after_in_parent=_after_fork_in_parent, after_in_child=_in_child)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -285,3 +285,34 @@ def test_off_or_no_writable_cache_compiles_in_the_caller(tmp_path, mode, cache):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.split() == ["False", "1"]
     assert "as plain Python" not in proc.stderr
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
+def test_a_fork_while_compiling_starts_an_idle_compiler(tmp_path):
+    """A fork while the background compiler works: no deadlock on numba's compiler lock, the
+    child starts idle and gets its machine code, the parent too."""
+    probe = textwrap.dedent(
+        """
+        import json, os
+        from mas_rukf_env.core import _interp, ukf
+        ukf.ut_weights(4, 1.0, 2.0, 0.0)
+        busy = _interp.background.busy
+        pid = os.fork()
+        if pid == 0:
+            idle = not _interp.background.busy
+            w = ukf.ut_weights(4, 1.0, 2.0, 0.0)
+            _interp.wait_compiled(300)
+            w2 = ukf.ut_weights(4, 1.0, 2.0, 0.0)
+            os._exit(0 if idle and len(w) == 3 and len(ukf.ut_weights.signatures) == 1 else 3)
+        _, status = os.waitpid(pid, 0)
+        _interp.wait_compiled(300)
+        print(json.dumps({"busy": busy, "child": os.waitstatus_to_exitcode(status),
+                          "sigs": len(ukf.ut_weights.signatures)}))
+        """
+    )
+    env = dict(
+        os.environ, MAS_RUKF_INTERPRET="auto", MAS_RUKF_CACHE_DIR=str(tmp_path / "c"), PYTHONPATH=str(ROOT)
+    )
+    proc = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert json.loads(proc.stdout.strip().splitlines()[-1]) == {"busy": True, "child": 0, "sigs": 1}
