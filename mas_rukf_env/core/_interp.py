@@ -298,9 +298,12 @@ class _Background:
                 self._idle.clear()
                 self._started = time.perf_counter()
                 LOG.warning(
-                    "mas_rukf_env: running %s as plain Python (slow, the same results) while "
-                    "it compiles in the background; the machine code takes over when it is "
-                    "ready ($%s=off waits for the compiler instead)",
+                    "mas_rukf_env: the cache (%s) has no machine code for %s: running the "
+                    "kernels as plain Python (slow, the same results) while a child process "
+                    "compiles them, about 1 min on a 2-core machine; the machine code takes "
+                    "over when it is ready ('mas-rukf warmup' compiles everything ahead of time; "
+                    "$%s=off waits for the compiler instead)",
+                    _child_cache() or "none writable",
                     disp.py_func.__name__,
                     INTERPRET_VAR,
                 )

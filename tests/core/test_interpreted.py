@@ -258,6 +258,7 @@ def test_an_empty_cache_runs_the_twin_and_compiles_in_the_background(tmp_path):
     res = json.loads(proc.stdout.strip().splitlines()[-1])
     assert res["busy"] and res["sigs_before"] == 0 and res["sigs_after"] == 1 and res["equal"], res
     assert "as plain Python" in proc.stderr and "background compilation done" in proc.stderr
+    assert str(tmp_path / "cache") in proc.stderr  # the line names the cache folder
     # the child process saved it: a second process loads it without running a twin
     proc = subprocess.run([sys.executable, "-c", probe.replace("assert _interp.wait", "_interp.wait")],
                           env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
