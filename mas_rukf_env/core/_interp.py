@@ -62,6 +62,7 @@ from typing import Any
 
 import numpy as np
 from numba.core.dispatcher import Dispatcher
+from numba.typed import List as TypedList
 
 __all__ = [
     "INTERPRET_VAR",
@@ -505,10 +506,12 @@ def raise_miss() -> None:
 
 
 def _snapshot(value: Any) -> Any:
+    """What a twin may change of an argument: arrays, generators' states, inside tuples and
+    lists (numba's typed lists of generators: the refill's streams)."""
     if isinstance(value, np.ndarray):
         return value.copy()
-    if isinstance(value, tuple):
-        return tuple(_snapshot(v) for v in value)
+    if isinstance(value, tuple | list | TypedList):
+        return [_snapshot(v) for v in value]
     if isinstance(value, np.random.Generator):
         return copy.deepcopy(value.bit_generator.state)
     return None
@@ -518,7 +521,7 @@ def _restore(value: Any, saved: Any) -> None:
     if isinstance(value, np.ndarray):
         if value.flags.writeable:
             value[...] = saved
-    elif isinstance(value, tuple):
+    elif isinstance(value, tuple | list | TypedList):
         for v, s in zip(value, saved):
             _restore(v, s)
     elif isinstance(value, np.random.Generator):

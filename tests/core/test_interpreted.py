@@ -317,3 +317,21 @@ def test_a_fork_while_compiling_starts_an_idle_compiler(tmp_path):
     proc = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert json.loads(proc.stdout.strip().splitlines()[-1]) == {"busy": True, "child": 0, "sigs": 1}
+
+
+def test_the_fallback_restores_generators_in_typed_lists():
+    """A twin that draws and then raises: the generators (in numba's typed lists, as the
+    refill passes them) are put back, so the machine code draws the same numbers."""
+    from numba.typed import List
+
+    gens = List([np.random.default_rng(3), np.random.default_rng(4)])
+    arr = np.arange(3.0)
+    saved = [_interp._snapshot(a) for a in (gens, (arr,))]
+    gens[0].standard_normal(5)
+    gens[1].integers(0, 9, 4)
+    arr[:] = -1.0
+    for a, s in zip((gens, (arr,)), saved):
+        _interp._restore(a, s)
+    assert gens[0].standard_normal() == np.random.default_rng(3).standard_normal()
+    assert gens[1].integers(0, 9) == np.random.default_rng(4).integers(0, 9)
+    assert arr.tolist() == [0.0, 1.0, 2.0]
