@@ -1,11 +1,16 @@
 """Compile every kernel into the cache now: ``mas-rukf warmup``, for container images and setup scripts.
 
-A fresh cache costs the first process 45-55 s of compilation on a quiet 2-vCPU machine (a first
-env step or a first ``simulate``; ``benchmarks/bench_startup.py``), and :func:`warmup` about 71 s
-for every signature in one process, 63 s in two (2026-12-24); after it a new process loads them in well under a second.
-With ``jobs=2`` (``mas-rukf warmup``'s default on a machine with two or more cores) the stages
-compile side by side in two worker processes that fill the same cache, and a last pass in this
-process loads them (and compiles whatever a worker's save lost). Where the cache is, and how to
+A fresh cache costs the first process 55-65 s of compilation on a 2-vCPU machine (a first
+``simulate``; a first env step runs at once, as plain Python, while it compiles:
+``benchmarks/bench_startup.py``), and :func:`warmup` about 71 s for every signature in one
+process, 55-57 s in two (2026-12-24); after it a new process loads them in well under a second.
+With ``jobs=2`` (``mas-rukf warmup``'s default on a machine with two or more cores) two worker
+processes fill the same cache side by side: one compiles the whole episode, whose chain of
+compilations (the helpers, then the per-period kernel, then the episode) is the critical path;
+the other compiles the helpers from the far end of that chain first (their signatures recorded
+in :data:`HELPERS_FILE`), so that the first loads them from the cache when it gets there, then
+the per-period stages. A last pass in this process loads every stage (and compiles whatever a
+worker's save lost). Where the cache is, and how to
 share one prebuilt cache between users, is in ``docs/install.md``.
 """
 
@@ -18,6 +23,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from .core._interp import forced
@@ -62,15 +68,89 @@ def _batch() -> None:
     venv.step(np.zeros((n, cfg.n_agents, 2)))
 
 
+HELPERS_FILE = Path(__file__).resolve().parent / "data" / "warmup_helpers.pkl"
+"""The kernels' helpers and their signatures, as a cold whole-episode compilation asked for
+them, in reverse: ``python -m mas_rukf_env.warmup --record-helpers`` writes it."""
+
+
+def _helpers() -> None:
+    """The kernels' helpers, the last-compiled first (:data:`HELPERS_FILE`): a second worker
+    compiles them from the far end while the first compiles the whole episode, which then loads
+    them from the cache instead of compiling them after the others (its chain is the warmup's
+    critical path). A signature the sources no longer have compiles for nothing, or fails and is
+    skipped; the cache's contents are the same either way."""
+    import importlib
+    import pickle
+
+    from numba.core.dispatcher import Dispatcher
+
+    try:
+        with open(HELPERS_FILE, "rb") as f:
+            jobs = pickle.load(f)["jobs"]
+    except Exception as exc:
+        print(f"  no recorded helpers ({type(exc).__name__}: {exc})", file=sys.stderr, flush=True)
+        return
+    for module, name, sig in jobs:
+        disp = getattr(importlib.import_module(module), name, None)
+        if not isinstance(disp, Dispatcher) or disp.overloads.get(tuple(sig)) is not None:
+            continue
+        try:
+            disp.compile(sig)
+        except Exception:
+            continue
+
+
 STAGES: tuple[tuple[str, Callable[[], None]], ...] = (
     ("the whole-episode kernel", _episode),
     ("the per-period kernel", _period_kernel),
     ("a batched step", _batch),
+    ("the kernels' helpers, last first", _helpers),
 )
-"""What :func:`warmup` runs, in order: (name, function)."""
+"""What :func:`warmup` can run: (name, function); this process runs the first three."""
 
-# the stages each worker runs when jobs > 1: the compiled episode alone (the longest), the rest
-_WORKER_STAGES = ((0,), (1, 2))
+_MAIN_STAGES = (0, 1, 2)
+# the stages each worker runs when jobs > 1: the compiled episode alone (the longest chain);
+# the helpers from the far end (so the episode loads them), then the rest
+_WORKER_STAGES = ((0,), (3, 1, 2))
+
+
+def record_helpers(path: Path = HELPERS_FILE) -> int:
+    """Compile the whole episode in this process (its cache must be empty) and write
+    :data:`HELPERS_FILE`: every helper signature it compiled, in the reverse of the order the
+    compilation asked for them. Returns how many."""
+    import pickle
+
+    import numba
+
+    from .core._interp import _job
+    from .core._jit import _DISPATCHERS
+
+    order: list[tuple[str, str]] = []
+    COMPILE_LISTENERS.append(lambda name, sig: order.append((name, str(tuple(sig)))))
+    try:
+        with forced("off"):
+            _episode()
+    finally:
+        COMPILE_LISTENERS.pop()
+    if cache_stats()["loaded"]:
+        raise RuntimeError("record_helpers needs an empty cache: set MAS_RUKF_CACHE_DIR to a new folder")
+    top = {"run_episode", "run_scenarios"}
+    rank = {key: i for i, key in reversed(list(enumerate(order)))}
+    jobs = []
+    for disp in _DISPATCHERS:
+        if disp.py_func.__name__ in top:
+            continue
+        for sig in disp.signatures:
+            job = _job(disp, tuple(sig))
+            key = (disp.py_func.__name__, str(tuple(sig)))
+            if job is not None and key in rank:
+                jobs.append((rank[key], job))
+    jobs.sort(key=lambda j: -j[0])
+    payload = {"numba": numba.__version__, "python": sys.version.split()[0], "jobs": [j for _, j in jobs]}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as f:
+        pickle.dump(payload, f, protocol=4)
+    return len(jobs)
 
 
 def _run_stages(
@@ -83,14 +163,14 @@ def _run_stages(
     COMPILE_LISTENERS.append(on_compile)
     try:
         with forced("off"):  # warmup is there to fill the cache: no plain-Python twins
-            for k in indices:
+            for pos, k in enumerate(indices, 1):
                 name, run = STAGES[k]
-                say(f"[{k + 1}/{len(STAGES)}] {name}")
+                say(f"[{pos}/{len(indices)}] {name}")
                 s0, c0 = time.perf_counter(), cache_stats()["compiled"]
                 run()
                 done = cache_stats()["compiled"] - c0
                 stages.append((name, done, time.perf_counter() - s0))
-                say(f"[{k + 1}/{len(STAGES)}] {name}: {done} signatures compiled in {stages[-1][2]:.1f} s")
+                say(f"[{pos}/{len(indices)}] {name}: {done} signatures compiled in {stages[-1][2]:.1f} s")
     finally:
         COMPILE_LISTENERS.remove(on_compile)
     return stages
@@ -157,7 +237,7 @@ def warmup(progress: Callable[[str], None] | None = None, jobs: int = 1) -> dict
         say(f"compiling in {len(_WORKER_STAGES)} worker processes side by side")
         workers = _workers(say)
         say(f"workers done in {time.perf_counter() - t0:.1f} s; loading every stage here")
-    stages = _run_stages(tuple(range(len(STAGES))), say, t0)
+    stages = _run_stages(_MAIN_STAGES, say, t0)
     after = cache_stats()
     return {
         "path": loc.path,
@@ -175,7 +255,12 @@ def warmup(progress: Callable[[str], None] | None = None, jobs: int = 1) -> dict
 
 def _worker_main(argv: list[str]) -> int:
     """``python -m mas_rukf_env.warmup 0 2``: run those stages, progress on stderr, a JSON
-    summary as the last line of stdout (what :func:`warmup`'s workers run)."""
+    summary as the last line of stdout (what :func:`warmup`'s workers run).
+    ``--record-helpers``: :func:`record_helpers` (for a developer, after a change of the
+    kernels' helper signatures; with ``MAS_RUKF_CACHE_DIR`` at an empty folder)."""
+    if argv == ["--record-helpers"]:
+        print(f"{record_helpers()} helper signatures -> {HELPERS_FILE}")
+        return 0
     indices = tuple(int(a) for a in argv)
     t0 = time.perf_counter()
     before = cache_stats()["compiled"]
