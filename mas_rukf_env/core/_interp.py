@@ -29,10 +29,14 @@ hook numba's dispatcher calls when no compiled overload matches the argument typ
 
 Functions whose one call runs a whole episode or batch (``interpret=False`` in
 :func:`~._jit.njit`) are always compiled in the calling thread: their twin would take far longer
-than the compiler. A twin that raises (an exception the machine code would not raise, say a
-``ZeroDivisionError`` of a Python float where numba gives ``inf``) does not reach the caller: its
-array arguments are restored from a copy taken before the call, the call waits for the
-compilation and runs the machine code.
+than the compiler. When one is not in the cache, ``auto`` first starts a child that compiles the
+helpers ``mas-rukf warmup`` records, the last-asked first (:func:`_start_helpers`), so that the
+compilation here loads them from the cache when it gets there.
+
+A twin that raises (an exception the machine code would not raise, say a ``ZeroDivisionError``
+of a Python float where numba gives ``inf``) does not reach the caller: its array arguments
+are restored from a copy taken before the call, the call waits for the compilation and runs
+the machine code.
 
 At exit a child compiler goes on and saves its machine code to the cache for the next process
 (one log line says so); a compilation on the thread is finished first when it can be saved. A
@@ -347,12 +351,7 @@ class _Background:
         try:
             with os.fdopen(fd, "wb") as f:
                 pickle.dump(jobs, f)
-            env = dict(os.environ)
-            env[INTERPRET_VAR] = "off"
-            env["MAS_RUKF_CACHE_DIR"] = os.path.dirname(where)
-            parent = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-            if parent not in _site_dirs():
-                env["PYTHONPATH"] = os.pathsep.join(p for p in (parent, env.get("PYTHONPATH")) if p)
+            env = _child_env(where)
             cmd = [sys.executable, "-m", f"{_CORE}._compile_worker", path]
             with tempfile.TemporaryFile() as err:
                 self.child = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=err, stderr=err)
@@ -388,6 +387,42 @@ def _child_cache() -> str | None:
 
     where = cache_info()
     return where.path if where.path is not None and where.writable and SAVE_LOCK else None
+
+
+def _child_env(cache: str) -> dict[str, str]:
+    """A child compiler's environment: this process's, compiling in the caller, into ``cache``
+    (the keyed folder), importing this copy of the package."""
+    env = dict(os.environ)
+    env[INTERPRET_VAR] = "off"
+    env["MAS_RUKF_CACHE_DIR"] = os.path.dirname(cache)
+    parent = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    if parent not in _site_dirs():
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (parent, env.get("PYTHONPATH")) if p)
+    return env
+
+
+_helpers_child: list[subprocess.Popen[bytes]] = []
+
+
+def _start_helpers() -> None:
+    """Once per process, when a whole-episode function is about to compile here: a child
+    compiles the helpers ``mas-rukf warmup`` records (:data:`~mas_rukf_env.warmup.HELPERS_FILE`),
+    the last-asked first, so that this compilation loads them from the cache when it gets there
+    (the warmup's trick for its critical path)."""
+    where = _child_cache()
+    if _helpers_child or where is None:
+        return
+    cmd = [sys.executable, "-m", f"{_CORE}._compile_worker", "--helpers"]
+    with contextlib.suppress(OSError):
+        _helpers_child.append(
+            subprocess.Popen(
+                cmd,
+                env=_child_env(where),
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
 
 
 def _site_dirs() -> set[str]:
@@ -548,6 +583,10 @@ def _guarded(disp: Any, orig: Callable[..., Any], sig: tuple[Any, ...]) -> Calla
     return run
 
 
+def _probe_free() -> bool:
+    return getattr(_probe, "disp", None) is None and not background.in_worker()
+
+
 def route(disp: Any, orig: Callable[..., Any], interpret: bool) -> Callable[..., Any]:
     """``disp``'s ``_compile_for_args``: what numba calls when no machine code matches the
     arguments. It returns the callable numba then calls with them: the machine code (loaded
@@ -555,6 +594,13 @@ def route(disp: Any, orig: Callable[..., Any], interpret: bool) -> Callable[...,
 
     def compile_for_args(*args: Any, **kws: Any) -> Any:
         mode = interpret_mode()
+        if not interpret and mode == "auto" and not kws and _probe_free() and _child_cache():
+            try:  # a whole episode: compile here, with a child on the helpers if it must
+                with _probe_for(disp):
+                    return orig(*args)
+            except _Miss:
+                _start_helpers()
+                return orig(*args)
         if (
             not interpret
             or mode == "off"

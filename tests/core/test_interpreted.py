@@ -335,3 +335,32 @@ def test_the_fallback_restores_generators_in_typed_lists():
     assert gens[0].standard_normal() == np.random.default_rng(3).standard_normal()
     assert gens[1].integers(0, 9) == np.random.default_rng(4).integers(0, 9)
     assert arr.tolist() == [0.0, 1.0, 2.0]
+
+
+def test_a_whole_episode_miss_starts_the_helpers_child(monkeypatch):
+    """An ``interpret=False`` function (the compiled episode) that the cache lacks compiles in
+    the caller, after starting the child on the recorded helpers; a cache hit starts nothing."""
+    started: list[bool] = []
+    monkeypatch.setenv(_interp.INTERPRET_VAR, "auto")
+    monkeypatch.setattr(_interp, "_child_cache", lambda: "/cache/0.1.0-key")
+    monkeypatch.setattr(_interp, "_start_helpers", lambda: started.append(True))
+
+    class Fake:
+        py_func = _divide_into.py_func
+
+    fake = Fake()
+    cached = [False]
+
+    def orig(*args):
+        if _interp.probing(fake) and not cached[0]:
+            _interp.raise_miss()
+        return ("machine code", args)
+
+    call = _interp.route(fake, orig, interpret=False)
+    assert call(1.0) == ("machine code", (1.0,)) and started == [True]
+    cached[0] = True
+    started.clear()
+    assert call(2.0) == ("machine code", (2.0,)) and started == []
+    monkeypatch.setenv(_interp.INTERPRET_VAR, "off")
+    cached[0] = False
+    assert call(3.0) == ("machine code", (3.0,)) and started == []
