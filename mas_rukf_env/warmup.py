@@ -29,7 +29,7 @@ from typing import Any
 from .core._interp import forced
 from .core._jit import COMPILE_LISTENERS, SAVE_LOCK, cache_info, cache_stats
 
-__all__ = ["STAGES", "warmup"]
+__all__ = ["HELPERS_FILE", "STAGES", "compile_helpers", "record_helpers", "warmup"]
 
 
 def _config() -> Any:
@@ -73,16 +73,15 @@ HELPERS_FILE = Path(__file__).resolve().parent / "data" / "warmup_helpers.pkl"
 them, in reverse: ``python -m mas_rukf_env.warmup --record-helpers`` writes it."""
 
 
-def _helpers() -> None:
+def compile_helpers() -> None:
     """The kernels' helpers, the last-compiled first (:data:`HELPERS_FILE`): a second worker
     compiles them from the far end while the first compiles the whole episode, which then loads
     them from the cache instead of compiling them after the others (its chain is the warmup's
     critical path). A signature the sources no longer have compiles for nothing, or fails and is
     skipped; the cache's contents are the same either way."""
-    import importlib
     import pickle
 
-    from numba.core.dispatcher import Dispatcher
+    from .core._compile_worker import compile_jobs
 
     try:
         with open(HELPERS_FILE, "rb") as f:
@@ -90,21 +89,14 @@ def _helpers() -> None:
     except Exception as exc:
         print(f"  no recorded helpers ({type(exc).__name__}: {exc})", file=sys.stderr, flush=True)
         return
-    for module, name, sig in jobs:
-        disp = getattr(importlib.import_module(module), name, None)
-        if not isinstance(disp, Dispatcher) or disp.overloads.get(tuple(sig)) is not None:
-            continue
-        try:
-            disp.compile(sig)
-        except Exception:
-            continue
+    compile_jobs(jobs, skip_stale=True)
 
 
 STAGES: tuple[tuple[str, Callable[[], None]], ...] = (
     ("the whole-episode kernel", _episode),
     ("the per-period kernel", _period_kernel),
     ("a batched step", _batch),
-    ("the kernels' helpers, last first", _helpers),
+    ("the kernels' helpers, last first", compile_helpers),
 )
 """What :func:`warmup` can run: (name, function); this process runs the first three."""
 
@@ -122,8 +114,8 @@ def record_helpers(path: Path = HELPERS_FILE) -> int:
 
     import numba
 
-    from .core._interp import _job
-    from .core._jit import _DISPATCHERS
+    from .core._interp import job_for
+    from .core._jit import dispatchers
 
     order: list[tuple[str, str]] = []
     COMPILE_LISTENERS.append(lambda name, sig: order.append((name, str(tuple(sig)))))
@@ -137,11 +129,11 @@ def record_helpers(path: Path = HELPERS_FILE) -> int:
     top = {"run_episode", "run_scenarios"}
     rank = {key: i for i, key in reversed(list(enumerate(order)))}
     jobs = []
-    for disp in _DISPATCHERS:
+    for disp in dispatchers():
         if disp.py_func.__name__ in top:
             continue
         for sig in disp.signatures:
-            job = _job(disp, tuple(sig))
+            job = job_for(disp, tuple(sig))
             key = (disp.py_func.__name__, str(tuple(sig)))
             if job is not None and key in rank:
                 jobs.append((rank[key], job))

@@ -70,9 +70,12 @@ from numba.typed import List as TypedList
 
 __all__ = [
     "INTERPRET_VAR",
+    "LOG",
+    "OFF",
     "background",
     "forced",
     "interpret_mode",
+    "job_for",
     "py_fma",
     "register_python",
     "route",
@@ -82,8 +85,10 @@ __all__ = [
 
 INTERPRET_VAR = "MAS_RUKF_INTERPRET"
 _MODES = ("auto", "off", "only")
-_OFF = ("off", "none", "no", "false", "0")
+OFF = ("off", "none", "no", "false", "0")
+"""The values that turn an ``$MAS_RUKF_...`` switch off (this module's and :mod:`._jit`'s)."""
 LOG = logging.getLogger("mas_rukf_env.compile")
+"""The compile logger: one line when a process starts compiling (:mod:`._jit`) or running twins."""
 
 
 _forced: list[str] = []
@@ -95,7 +100,7 @@ def interpret_mode() -> str:
     if _forced:
         return _forced[-1]
     raw = os.environ.get(INTERPRET_VAR, "auto").strip().lower()
-    if raw in _OFF:
+    if raw in OFF:
         return "off"
     if raw in ("", "1", "yes", "on", "true"):
         return "auto"
@@ -344,7 +349,7 @@ class _Background:
     def _out_of_process(self, batch: list[tuple[Any, tuple[Any, ...]]]) -> bool:
         """Compile ``batch`` into the cache in a child process; ``False`` when it cannot."""
         where = _child_cache()
-        jobs = [_job(disp, sig) for disp, sig in batch]
+        jobs = [job_for(disp, sig) for disp, sig in batch]
         if where is None or any(j is None for j in jobs):
             return False  # a child's machine code would not reach this process
         fd, path = tempfile.mkstemp(prefix="mas-rukf-jobs-", suffix=".pkl")
@@ -434,13 +439,13 @@ def _site_dirs() -> set[str]:
     return {os.path.abspath(d) for d in dirs}
 
 
-def _job(disp: Any, sig: tuple[Any, ...]) -> tuple[str, str, tuple[Any, ...]] | None:
+def job_for(disp: Any, sig: tuple[Any, ...]) -> tuple[str, str, tuple[Any, ...]] | None:
     """``(module, global name, signature)`` by which a child process finds ``disp`` (``None``
     for a function it could not find, or whose machine code is not cached)."""
-    from ._jit import _FunctionCache
+    from ._jit import is_cached
 
     mod = sys.modules.get(disp.py_func.__module__)
-    if mod is None or not isinstance(getattr(disp, "_cache", None), _FunctionCache):
+    if mod is None or not is_cached(disp):
         return None
     for name, value in vars(mod).items():
         if value is disp:
@@ -583,8 +588,14 @@ def _guarded(disp: Any, orig: Callable[..., Any], sig: tuple[Any, ...]) -> Calla
     return run
 
 
-def _probe_free() -> bool:
-    return getattr(_probe, "disp", None) is None and not background.in_worker()
+def _loaded(disp: Any, orig: Callable[..., Any], args: tuple[Any, ...]) -> Any:
+    """``orig(*args)``'s machine code when the cache holds it, ``None`` when a compilation
+    would start (the lookup raises :class:`_Miss` instead)."""
+    try:
+        with _probe_for(disp):
+            return orig(*args)
+    except _Miss:
+        return None
 
 
 def route(disp: Any, orig: Callable[..., Any], interpret: bool) -> Callable[..., Any]:
@@ -594,22 +605,21 @@ def route(disp: Any, orig: Callable[..., Any], interpret: bool) -> Callable[...,
 
     def compile_for_args(*args: Any, **kws: Any) -> Any:
         mode = interpret_mode()
-        if not interpret and mode == "auto" and not kws and _probe_free() and _child_cache():
-            try:  # a whole episode: compile here, with a child on the helpers if it must
-                with _probe_for(disp):
-                    return orig(*args)
-            except _Miss:
-                _start_helpers()
-                return orig(*args)
         if (
-            not interpret
-            or mode == "off"
+            mode == "off"
             or kws
             or background.in_worker()
             or background.failed(disp)
             or getattr(_probe, "disp", None) is not None
         ):
             return orig(*args, **kws)
+        if not interpret:  # a whole episode: compile here, with a child on the helpers
+            if mode == "auto" and _child_cache() is not None:
+                entry = _loaded(disp, orig, args)
+                if entry is not None:
+                    return entry
+                _start_helpers()
+            return orig(*args)
         sig = tuple(disp.typeof_pyval(a) for a in args)
         if mode == "only":
             return _guarded(disp, orig, sig)
@@ -617,14 +627,10 @@ def route(disp: Any, orig: Callable[..., Any], interpret: bool) -> Callable[...,
             # no child can compile for this process, and a compiling thread would share the
             # GIL with the twins (4x slower in a test: 223 s against 53 s): wait for it here
             return orig(*args)
-        if background.busy:
-            background.submit(disp, sig)
-            return _guarded(disp, orig, sig)
-        try:
-            with _probe_for(disp):
-                return orig(*args)
-        except _Miss:
-            background.submit(disp, sig)
-            return _guarded(disp, orig, sig)
+        entry = None if background.busy else _loaded(disp, orig, args)
+        if entry is not None:
+            return entry
+        background.submit(disp, sig)
+        return _guarded(disp, orig, sig)
 
     return compile_for_args

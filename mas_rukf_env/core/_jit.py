@@ -63,7 +63,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
-import logging
 import os
 import stat
 import sys
@@ -92,6 +91,8 @@ __all__ = [
     "candidates",
     "choose",
     "core_sources",
+    "dispatchers",
+    "is_cached",
     "njit",
     "source_key",
     "trust_problem",
@@ -100,7 +101,7 @@ __all__ = [
 ENV_VAR = "MAS_RUKF_CACHE_DIR"
 CHECK_VAR = "MAS_RUKF_CHECK_SIGNATURES"
 
-_OFF = ("off", "none", "no", "false", "0")
+_OFF = _interp.OFF
 CORE_DIR = Path(__file__).resolve().parent
 
 
@@ -430,7 +431,7 @@ class _FunctionCache(caching.FunctionCache):
 
 
 _DISPATCHERS: list[Any] = []
-COMPILE_LOG = logging.getLogger("mas_rukf_env.compile")
+COMPILE_LOG = _interp.LOG
 _announced = threading.Event()
 # called with (function name, signature) at every cache miss, just before numba compiles it
 COMPILE_LISTENERS: list[Callable[[str, Any], None]] = []
@@ -496,6 +497,16 @@ def njit(*args: Any, cache: bool = False, interpret: bool = True, **options: Any
             return decorate(args[0])
         raise TypeError(f"njit: only keyword options are supported here, got positional {args!r}")
     return decorate
+
+
+def dispatchers() -> list[Any]:
+    """Every dispatcher :func:`njit` made so far, in the order they were made."""
+    return list(_DISPATCHERS)
+
+
+def is_cached(disp: Any) -> bool:
+    """Whether ``disp`` saves its machine code to this package's cache."""
+    return isinstance(getattr(disp, "_cache", None), _FunctionCache)
 
 
 def cache_stats() -> dict[str, int]:
