@@ -59,21 +59,7 @@ print(json.dumps({"import_s": t1 - t0, "first_episode_s": t2 - t1, "first_step_s
 
 # an RL user's first process: an env step before any simulate (the per-period kernel and the
 # env's helpers compile; the compiled episode does not)
-ENV_SNIPPET = r"""
-import json, time
-t0 = time.perf_counter()
-import mas_rukf_env as mre
-t1 = time.perf_counter()
-env = mre.parallel_env()
-env.reset(seed=0)
-env.step({a: 4 for a in env.agents})
-t2 = time.perf_counter()
-print(json.dumps({"import_s": t1 - t0, "first_env_step_s": t2 - t1}))
-"""
-
-
-# the default start: an env step first, the steps run while the kernels compile in a child
-AUTO_SNIPPET = r"""
+_ENV_FIRST = r"""
 import json, time
 t0 = time.perf_counter()
 import mas_rukf_env as mre
@@ -83,6 +69,19 @@ env = mre.parallel_env()
 env.reset(seed=0)
 env.step({a: 4 for a in env.agents})
 t2 = time.perf_counter()
+"""
+ENV_SNIPPET = (
+    _ENV_FIRST
+    + r"""
+print(json.dumps({"import_s": t1 - t0, "first_env_step_s": t2 - t1}))
+"""
+)
+
+
+# the default start: an env step first, the steps run while the kernels compile in a child
+AUTO_SNIPPET = (
+    _ENV_FIRST
+    + r"""
 n = 1
 while _interp.background.busy:
     obs, rew, term, trunc, info = env.step({a: 4 for a in env.agents})
@@ -98,6 +97,7 @@ t4 = time.perf_counter()
 print(json.dumps({"import_s": t1 - t0, "first_env_step_s": t2 - t1, "compiled_after_s": t3 - t0,
                   "steps_while_compiling": n, "then_100_steps_s": t4 - t3}))
 """
+)
 
 VECTOR_SNIPPET = r"""
 import json, time
