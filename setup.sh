@@ -5,6 +5,7 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 PY=${PYTHON:-python3}
+rm -f .venv/.setup-stamp  # see the end
 if [ ! -x .venv/bin/python ]; then
     "$PY" -m venv .venv
 fi
@@ -17,7 +18,10 @@ if ! .venv/bin/python -c "import torch" >/dev/null 2>&1; then
 fi
 # torch pinned on this line too: a requirement that wanted another torch fails here instead of
 # pulling a multi-GB CUDA build
-.venv/bin/python -m pip install -q "${TORCH_INDEX[@]}" -e ".[dev,tensorboard]" "torch==$TORCH_VERSION"
+# (PYTHONWARNINGS: setuptools' "Editable installation" notice, printed on every editable install
+# that maps folders, is information only; its real warnings still print)
+PYTHONWARNINGS="ignore:Editable installation" \
+    .venv/bin/python -m pip install -q "${TORCH_INDEX[@]}" -e ".[dev,tensorboard]" "torch==$TORCH_VERSION"
 if .venv/bin/python -c "import sys, torch; sys.exit(torch.version.cuda is None)" 2>/dev/null; then
     echo "setup.sh: warning: .venv has a CUDA build of torch (uninstall it and rerun for the CPU build)" >&2
 fi
@@ -25,3 +29,7 @@ echo "environment ready: .venv ($(.venv/bin/python -c 'import torch, numba, gymn
 # Compile the closed-loop kernels once now (~30-60 s on a fresh machine) into the user's numba cache
 # (docs/install.md), so that the first episode of every later process starts in well under a second.
 .venv/bin/mas-rukf warmup
+# The stamp the Makefile's targets depend on (written last, so a failed setup leaves none): what
+# this run installed, so that `make test` in a set-up clone goes straight to the tests.
+.venv/bin/python -m pip freeze >.venv/.setup-stamp.tmp
+mv .venv/.setup-stamp.tmp .venv/.setup-stamp
