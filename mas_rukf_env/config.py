@@ -666,6 +666,15 @@ class RandomizationConfig:
     filters' model does not know) and its disturbance. Training keeps the dynamics as the preset
     has them (1, 1); the test split shifts them to 0.5-1.5x, so that a held-out episode differs
     from training in its dynamics and not only in its noise levels.
+
+    ``random_times`` (both splits) draws, per episode, the times of the true plant's Table-1
+    switches and a time shift of the time-periodic inputs, from their own stream (``timing``),
+    so that no schedule keyed to the clock can know when the dynamics fault comes: the first
+    switch uniform in ``switch_first`` (s), each later one ``switch_gap`` (s) after the one before
+    (the preset's ``plant.switch_times`` are replaced), and the disturbance d_i(t) and the
+    communication-fault profiles Delta_i(t), tau_i(t) read at ``t + shift`` with the shift uniform
+    in ``time_shift`` (s). The leader's trajectory is not shifted. The benchmark's tasks
+    (``bench/*``) switch it on; the paper's and the default presets keep their fixed times.
     """
 
     enabled: bool = False
@@ -686,10 +695,20 @@ class RandomizationConfig:
     event_outlier_dof_test: tuple[float, float] = (1.5, 2.5)
     log10_burst_train: tuple[float, float] = (3.25, 3.75)
     log10_burst_test: tuple[float, float] = (3.75, 4.25)
+    random_times: bool = False
+    switch_first: tuple[float, float] = (2.0, 20.0)
+    switch_gap: tuple[float, float] = (3.0, 7.0)
+    time_shift: tuple[float, float] = (0.0, 20.0)
 
     def __post_init__(self) -> None:
         o = "RandomizationConfig"
         set_field(self, "enabled", check_flag(o, "enabled", self.enabled))
+        set_field(self, "random_times", check_flag(o, "random_times", self.random_times))
+        for name in ("switch_first", "switch_gap", "time_shift"):
+            r = check_range(o, name, getattr(self, name))
+            if r[0] < 0:
+                fail(o, name, getattr(self, name), "must be (low, high) seconds >= 0")
+            set_field(self, name, r)
         set_field(self, "split", check_choice(o, "split", self.split, ("train", "test")))
         lo, hi = LOG10_RANGE_BOUNDS
         for f in fields(self):

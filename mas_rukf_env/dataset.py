@@ -70,8 +70,11 @@ SCHEMA: dict[str, tuple[str, str, str]] = {
 }
 
 
-def fault_signals(cfg: ScenarioConfig, t: np.ndarray, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """Delta_i(t) and tau_i(t), each ``(N, A)``, as the kernel evaluates them."""
+def fault_signals(
+    cfg: ScenarioConfig, t: np.ndarray, scale: float = 1.0, shift: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Delta_i(t) and tau_i(t), each ``(N, A)``, as the kernel evaluates them (at ``t + shift``:
+    the episode's ``time_shift`` under ``randomization.random_times``)."""
     f = cfg.fault
     A = cfg.n_agents
     delta = np.zeros((t.size, A))
@@ -79,7 +82,7 @@ def fault_signals(cfg: ScenarioConfig, t: np.ndarray, scale: float = 1.0) -> tup
     if f.mode == "none":
         return delta, tau
     prof = as_array(f.uncertainty if f.mode == "uncertainty" else f.delay)
-    val = prof[:, 0] * f.scale * scale * np.sin(prof[:, 1] * t[:, None] + prof[:, 2])
+    val = prof[:, 0] * f.scale * scale * np.sin(prof[:, 1] * (t[:, None] + shift) + prof[:, 2])
     if f.mode == "delay":
         tau = np.abs(val)
     else:
@@ -113,6 +116,7 @@ def _episode(cfg: ScenarioConfig, estimator: str, seed: int) -> dict[str, np.nda
         "R_true": ex["R_true"],
         "fault_scale": np.array(ex["fault_scale"]),
         "dynamics_scale": np.array(ex["dynamics_scale"]),
+        "time_shift": float(ex.get("time_shift", 0.0)),
         # the noise events' multipliers per step (1 where none is on)
         **{
             k: np.broadcast_to(ex[name], (cfg.plant.n_steps, cfg.n_agents))[: res.x.shape[0]].copy()
@@ -171,7 +175,7 @@ def export_dataset(
         for e, ep in enumerate(eps):
             n = ep["y_mask"].shape[0]
             mask[e, :n] = ep["y_mask"]
-            d, tau = fault_signals(cfg, t, float(ep["fault_scale"]))
+            d, tau = fault_signals(cfg, t, float(ep["fault_scale"]), float(ep["time_shift"]))
             data["delta"][e], data["tau"][e] = d, tau
             data["P_hat"][e, : ep["P_hat"].shape[0]] = ep["P_hat"]
             data["cells"][e, : ep["cells"].shape[0]] = ep["cells"]

@@ -138,6 +138,8 @@ def make_result(
             "R_true": state.R_true[0].copy(),
             "fault_scale": float(state.fault_scale[0]),
             "dynamics_scale": float(state.dynamics_scale[0]),
+            "switch_times": state.switch[0].copy(),
+            "time_shift": float(state.time_shift[0]),
             # the episode's noise events, (N_total, A) std multipliers ((1, 1) without events)
             "vscale": state.vscale[0],
             "wscale": state.wscale[0],

@@ -141,6 +141,26 @@ for _ename, _events in _EVENTS.items():
 for _name in [n for n in _PRESETS if n.startswith("default/") and "+" not in n]:
     _PRESETS[_name + "+fine-ratio"] = fine_ratio(_PRESETS[_name])
 
+# The benchmark's tasks (docs/benchmark.md, v2): the default presets with nothing to memorise.
+# With domain randomisation on, each episode draws its Table-1 switch times and a time shift of
+# the disturbance and the communication faults (RandomizationConfig.random_times), and the
+# events may start from 5 s on instead of after the fixed 15 s fault, so that neither the clock
+# nor a count of decisions tells a tuner when the dynamics fault or an event comes.
+BENCH_TASKS = ("sensor-degradation", "measurement-outliers", "process-bursts", "uncertain-dynamics")
+BENCH_EVENT_EARLIEST = 5.0
+
+
+def _bench(cfg: ScenarioConfig, name: str) -> ScenarioConfig:
+    ev = cfg.events
+    if ev.enabled or ev.process_events:
+        ev = dataclasses.replace(ev, event_earliest=BENCH_EVENT_EARLIEST)
+    rnd = dataclasses.replace(cfg.randomization, random_times=True)
+    return dataclasses.replace(cfg, name=name, events=ev, randomization=rnd)
+
+
+for _task in BENCH_TASKS:
+    _PRESETS[f"bench/{_task}"] = _bench(_PRESETS[f"default/{_task}"], f"bench/{_task}")
+
 
 def register_scenario(cfg: ScenarioConfig, name: str | None = None) -> None:
     """Add a preset under ``name`` (default ``cfg.name``) so that every front end can use it."""

@@ -169,7 +169,7 @@ def run_scenarios(
     lane so that a side filter that broke restarts from the output filter's previous posterior.
     """
     # the records' fields as locals (the body reads them as plain variables)
-    dt, n_total, h1, h2, gains, switch = prm.dt, prm.n_total, prm.h1, prm.h2, prm.gains, prm.switch
+    dt, n_total, h1, h2, gains = prm.dt, prm.n_total, prm.h1, prm.h2, prm.gains
     damp, dfreq, fmode, fdist, bound = prm.damp, prm.dfreq, prm.fmode, prm.fdist, prm.bound
     mtype, Hm, p_meas_drop, adj, bl = prm.mtype, prm.Hm, prm.p_meas_drop, prm.adj, prm.bl
     fault_mode, fprof, p_link_drop, nu_c = prm.fault_mode, prm.fprof, prm.p_link_drop, prm.nu_c
@@ -179,7 +179,7 @@ def run_scenarios(
     csig, jitter, redraw, cgain, Qnom = prm.csig, prm.jitter, prm.redraw, prm.cgain, prm.Qnom
     Rnom, a_win, a_thr, a_fmax = prm.Rnom, prm.a_win, prm.a_thr, prm.a_fmax
     LQ, LR, fscale, dscale, adapt = kst.LQ, kst.LR, kst.fault_scale, kst.dynamics_scale, kst.adapt
-    vscale, wscale = kst.vscale, kst.wscale
+    vscale, wscale, ep_switch, ep_shift = kst.vscale, kst.wscale, kst.switch, kst.time_shift
     ev_v = vscale.shape[1] > 1
     ev_w = wscale.shape[1] > 1
     Q_probe, Q_out, R_probe, R_out = cov.Q_probe, cov.Q_out, cov.R_probe, cov.R_out
@@ -195,6 +195,7 @@ def run_scenarios(
     H = hist.shape[1]
     Nb = W.shape[3]
     L = np.empty((NX, NX))
+    swt = np.empty(3)
     Xs = np.empty((NSIG, NX))
     Xf = np.empty((NSIG, NX))
     Z = np.empty((NSIG, NZ))
@@ -282,12 +283,18 @@ def run_scenarios(
             if kk >= n_total:
                 break
             t = kk * dt
+            # the time-periodic inputs (disturbance, communication faults) are read at t + shift;
+            # the switches are the episode's, shifted alike (both 0 / the config's without
+            # randomization.random_times: then ts == t and swt holds plant.switch_times)
+            ts = t + ep_shift[b]
+            for c_ in range(3):
+                swt[c_] = ep_switch[b, c_] + ep_shift[b]
             sc = fscale[b]
             # ---- communication: delayed, possibly dropped neighbour data -------------------
             for i in range(A):
                 tau = 0.0
                 if fault_mode == FAULT_DELAY:
-                    tau = abs(fault_value(fprof[i, 0], fprof[i, 1], fprof[i, 2], t)) * sc
+                    tau = abs(fault_value(fprof[i, 0], fprof[i, 1], fprof[i, 2], ts)) * sc
                 for j in range(A):
                     if adj[i, j] <= 0.0:
                         continue
@@ -299,7 +306,7 @@ def run_scenarios(
                     delayed_read(hist, b, kk, tau / dt, j, rv, i)
                     msgs[b, i] += 1.0
                 if fault_mode == FAULT_UNCERTAINTY or fault_mode == FAULT_PHASE:
-                    delta_f[i] = fault_value(fprof[i, 0], fprof[i, 1], fprof[i, 2], t) * sc
+                    delta_f[i] = fault_value(fprof[i, 0], fprof[i, 1], fprof[i, 2], ts) * sc
                 else:
                     delta_f[i] = 0.0
             # ---- controller, Eq. (7), on estimates (or true states) ---------------------------
@@ -376,7 +383,7 @@ def run_scenarios(
                     z3 = (e3 - l30 * z0 - l31 * z1 - l32 * z2) / l33
                     nees[b, i] += z0 * z0 + z1 * z1 + z2 * z2 + z3 * z3
             # ---- plant and filter time updates, vectorised ----------------------------------
-            stage_inputs(t, dt, gains, switch, FM_TRUE, damp, dfreq, Gp, Dp)
+            stage_inputs(ts, dt, gains, swt, FM_TRUE, damp, dfreq, Gp, Dp)
             ds = dscale[b]
             if ds != 1.0:
                 # the episode's dynamics scale: the Table-1 fault (the switching rows' deviation
@@ -385,7 +392,7 @@ def run_scenarios(
                     for c_ in range(2):
                         Gp[st_, c_] = gains[0, c_] + ds * (Gp[st_, c_] - gains[0, c_])
                         Dp[st_, c_] *= ds
-            stage_inputs(t, dt, gains, switch, fmode, damp if fdist else 0.0, dfreq, Gf, Df)
+            stage_inputs(ts, dt, gains, swt, fmode, damp if fdist else 0.0, dfreq, Gf, Df)
             for i in range(A):
                 for q in range(NX):
                     PX[q, i] = x[b, i, q]

@@ -249,6 +249,10 @@ class SimState(NamedTuple):
             measurement and process noise's standard deviation (N = the horizon's steps; the
             events of ``cfg.events``), ``(B, 1, 1)`` ones when the config has no such event
             (the kernel then reads no multiplier).
+        switch: ``(B, 3)`` the true plant's Table-1 switch times (s) of this episode (the
+            config's ``plant.switch_times``, or drawn with ``randomization.random_times``).
+        time_shift: ``(B,)`` seconds added to t where the disturbance and the communication
+            faults are read (0 without ``randomization.random_times``).
     """
 
     k: np.ndarray
@@ -276,6 +280,8 @@ class SimState(NamedTuple):
     dynamics_scale: np.ndarray
     vscale: np.ndarray
     wscale: np.ndarray
+    switch: np.ndarray
+    time_shift: np.ndarray
 
     @property
     def batch_size(self) -> int:
@@ -311,7 +317,19 @@ class SimState(NamedTuple):
 
 
 EPISODE_CONSTANTS = frozenset(
-    {"adapt", "Q_true", "R_true", "LQ", "LR", "fault_scale", "dynamics_scale", "vscale", "wscale"}
+    {
+        "adapt",
+        "Q_true",
+        "R_true",
+        "LQ",
+        "LR",
+        "fault_scale",
+        "dynamics_scale",
+        "vscale",
+        "wscale",
+        "switch",
+        "time_shift",
+    }
 )
 """The fields of :class:`SimState` fixed for an episode (drawn by ``sim.init``)."""
 

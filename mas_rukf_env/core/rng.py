@@ -27,6 +27,7 @@ SOURCES = (
     "probe",
     "policy",
     "events",
+    "timing",
 )
 # the sources spawned from the root seed, in this order (``events`` is a grandchild: see above)
 _ROOT_SOURCES = SOURCES[:8]
@@ -45,11 +46,13 @@ class NoiseStreams:
     probe: np.random.Generator
     policy: np.random.Generator
     events: np.random.Generator
+    timing: np.random.Generator
 
 
 def make_streams(seed: int | np.random.SeedSequence | None) -> NoiseStreams:
     """Spawn one child generator per source from ``seed`` (``None`` draws fresh entropy)."""
     ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
     children = ss.spawn(len(_ROOT_SOURCES))
-    events = children[_ROOT_SOURCES.index("domain")].spawn(1)[0]
-    return NoiseStreams(*(np.random.Generator(np.random.PCG64(c)) for c in (*children, events)))
+    # both grandchildren of ``domain``: spawning a second leaves the first (``events``) as it was
+    events, timing = children[_ROOT_SOURCES.index("domain")].spawn(2)
+    return NoiseStreams(*(np.random.Generator(np.random.PCG64(c)) for c in (*children, events, timing)))

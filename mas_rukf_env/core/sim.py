@@ -366,6 +366,18 @@ def _windows(
             np.maximum(out[k0:k1, cols], math.sqrt(f), out=out[k0:k1, cols])
 
 
+def episode_times(cfg: ScenarioConfig, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """This episode's ``(switch (3,), time_shift)`` under ``randomization.random_times``: the
+    first Table-1 switch uniform in ``switch_first``, each later one ``switch_gap`` after the one
+    before, and the shift of the time-periodic inputs uniform in ``time_shift`` (all seconds),
+    drawn from the ``timing`` stream only."""
+    rc = cfg.randomization
+    t1 = rng.uniform(*rc.switch_first)
+    t2 = t1 + rng.uniform(*rc.switch_gap)
+    t3 = t2 + rng.uniform(*rc.switch_gap)
+    return np.array([t1, t2, t3]), float(rng.uniform(*rc.time_shift))
+
+
 def _episode_events(cfg: ScenarioConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """This episode's ``(vscale, wscale)``: ``(N, A)`` multipliers of the measurement and process
     noise's standard deviation (``(1, 1)`` ones for a config without such events), drawn from the
@@ -447,8 +459,12 @@ def init(
     ev_v, ev_w = cfg.events.measurement_events, cfg.events.process_events
     vs = np.ones((B, cfg.plant.n_steps, A) if ev_v else (B, 1, 1))
     ws = np.ones((B, cfg.plant.n_steps, A) if ev_w else (B, 1, 1))
+    sw = np.broadcast_to(as_array(cfg.plant.switch_times), (B, 3)).copy()
+    tsh = np.zeros(B)
     for b, st in enumerate(streams):
         Qt[b], Rt[b], fs[b], ds[b] = _episode_noise(cfg, st.domain)
+        if cfg.randomization.enabled and cfg.randomization.random_times:
+            sw[b], tsh[b] = episode_times(cfg, st.timing)
         if ev_v or ev_w:
             vs[b], ws[b] = _episode_events(cfg, st.events)
         if cfg.filter.init_error == "sampled":
@@ -507,6 +523,8 @@ def init(
         dynamics_scale=ds,
         vscale=vs,
         wscale=ws,
+        switch=sw,
+        time_shift=tsh,
     )
 
 

@@ -37,7 +37,8 @@ def test_existing_presets_have_no_events_and_new_ones_both_measurement_models() 
     names = list_scenarios()
     for name in names:
         cfg = mre.get_scenario(name)
-        assert cfg.events.enabled == any(name.startswith(p) for p in EVENT_PRESETS), name
+        bench = tuple(p.replace("default/", "bench/") for p in EVENT_PRESETS)
+        assert cfg.events.enabled == any(name.startswith(p) for p in (*EVENT_PRESETS, *bench)), name
         if not cfg.events.enabled:
             st = sim.init(cfg, [make_streams(0)])
             assert st.vscale.shape == st.wscale.shape == (1, 1, 1)
