@@ -817,6 +817,11 @@ class ScenarioConfig:
                 f"the largest delay (amplitude x scale x randomised fault scale) must be at most "
                 f"{MAX_DELAY_STEPS} plant steps of dt={self.plant.dt}",
             )
+        C, D = len(self.grid.q_values), len(self.grid.r_values)
+        for name in ("aukf", "sage_husa", "vb"):
+            sc = getattr(self, name).start_cell
+            if sc is not None and not (sc[0] < C and sc[1] < D):
+                fail(o, f"{name}.start_cell", sc, f"must be a cell of the {C}x{D} grid")
         if self.plant.n_steps % self.tuning.period != 0:
             fail(
                 o,

@@ -1,11 +1,18 @@
 """The adaptive output filters' settings (AUKF, Sage-Husa, VB), parts of
 :class:`mas_rukf_env.config.ScenarioConfig` (and re-exported there); validated like every
-config dataclass. The equations they parameterise are in ``docs/adaptive.md``."""
+config dataclass. The equations they parameterise are in ``docs/adaptive.md``.
+
+Each filter starts either from the nominal covariances (``start_cell=None``, what the paper
+compares) or from a grid cell's Q and R (``start_cell=(i, j)``, how a practitioner sets one up;
+``simulate(cfg, "sage-husa@i,j")`` sets it for one run). The cell is checked against the grid by
+:class:`mas_rukf_env.config.ScenarioConfig`."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 from ._validate import (
     MAX_AUKF_WINDOW,
@@ -28,11 +35,14 @@ class AUKFConfig:
             their predicted covariance: ``m * sum(mean nu_k^2) / tr(S) > threshold * m`` (a
             trace-ratio form of the mean-NIS test; the paper's "adaptive threshold factor", 3).
         fading_max: upper bound of the fading factor (our reading of the paper's 6000).
+        start_cell: ``None`` (start from the nominal Q and R) or the grid cell ``(i, j)`` whose
+            Q and R the filter starts from (and keeps until its window is full).
     """
 
     window: int = 50
     threshold: float = 3.0
     fading_max: float = 6000.0
+    start_cell: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         o = "AUKFConfig"
@@ -42,9 +52,24 @@ class AUKFConfig:
         if fm < 1:
             fail(o, "fading_max", self.fading_max, "must be >= 1")
         set_field(self, "fading_max", fm)
+        set_field(self, "start_cell", check_start_cell(o, self.start_cell))
 
 
 Q_FORMS = ("full", "gain", "none")
+
+
+def check_start_cell(owner: str, value: Any) -> tuple[int, int] | None:
+    """``None`` (start from the nominal covariances) or a pair of non-negative integers."""
+    if value is None:
+        return None
+    try:
+        cell = tuple(value)
+    except TypeError:
+        cell = ()
+    ints = all(isinstance(c, int | np.integer) and not isinstance(c, bool | np.bool_) for c in cell)
+    if len(cell) != 2 or not ints or min(cell) < 0:
+        fail(owner, "start_cell", value, "must be None or two non-negative integers (i, j)")
+    return int(cell[0]), int(cell[1])
 
 
 def _open_unit(owner: str, name: str, value: Any) -> float:
@@ -69,12 +94,15 @@ class SageHusaConfig:
             biased upwards) or ``"none"`` (Q stays at the nominal).
         r_floor, q_floor: floors of the diagonals of the estimates (the safeguards that keep
             R and Q positive definite).
+        start_cell: ``None`` (R_0, Q_0 are the nominal covariances) or the grid cell ``(i, j)``
+            whose Q and R are R_0, Q_0.
     """
 
     b: float = 0.98
     q_form: str = "full"
     r_floor: float = 1e-8
     q_floor: float = 1e-12
+    start_cell: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         o = "SageHusaConfig"
@@ -82,6 +110,7 @@ class SageHusaConfig:
         set_field(self, "q_form", check_choice(o, "q_form", self.q_form, Q_FORMS))
         set_field(self, "r_floor", check_positive(o, "r_floor", self.r_floor))
         set_field(self, "q_floor", check_positive(o, "q_floor", self.q_floor))
+        set_field(self, "start_cell", check_start_cell(o, self.start_cell))
 
 
 @dataclass(frozen=True)
@@ -98,10 +127,12 @@ class VBConfig:
         rho: forgetting factor of (alpha, beta) in (0, 1]; 1 keeps R constant in time.
         iterations: fixed-point iterations N per measurement (1 to 20).
         alpha0: prior shape alpha_0 > 0 (the prior is worth ~2 alpha_0 measurements); the prior
-            scale is beta_0 = alpha_0 diag(R_nominal).
+            scale is beta_0 = alpha_0 diag(R_0), R_0 the starting R (``start_cell``).
         q_form: ``"full"``, ``"gain"`` or ``"none"`` (see :class:`SageHusaConfig`).
         rho_q: forgetting of the Q estimate in (0, 1): a step's evidence has weight 1 - rho_q.
         r_floor, q_floor: floors of the diagonals of R and Q.
+        start_cell: ``None`` (Q_0 and R_0 are the nominal covariances) or the grid cell
+            ``(i, j)`` whose Q and R are Q_0, R_0.
     """
 
     rho: float = 0.98
@@ -111,6 +142,7 @@ class VBConfig:
     rho_q: float = 0.98
     r_floor: float = 1e-8
     q_floor: float = 1e-12
+    start_cell: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         o = "VBConfig"
@@ -124,3 +156,4 @@ class VBConfig:
         set_field(self, "rho_q", _open_unit(o, "rho_q", self.rho_q))
         set_field(self, "r_floor", check_positive(o, "r_floor", self.r_floor))
         set_field(self, "q_floor", check_positive(o, "q_floor", self.q_floor))
+        set_field(self, "start_cell", check_start_cell(o, self.start_cell))

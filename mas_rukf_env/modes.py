@@ -222,6 +222,16 @@ ESTIMATORS = Axis(
             Mode(m.name, None, m.config, m.implementation, f"adaptive output filter: {m.description}")
             for m in ADAPTIVE_FILTERS
         ),
+        *(
+            Mode(
+                f"{m.name}@i,j",
+                None,
+                f"{m.config}.start_cell",
+                m.implementation,
+                f"{m.name} started from grid cell (i, j)'s Q and R",
+            )
+            for m in ADAPTIVE_FILTERS
+        ),
         Mode("rukf", None, "tuning", "core.episode.run_episode", "the paper's RUKF, online tabular Q"),
     ),
 )

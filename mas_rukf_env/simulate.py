@@ -7,6 +7,10 @@ Estimators:
     ``"aukf"``     the output filter is the adaptive UKF (starting from the nominal Q and R).
     ``"sage-husa"`` the output filter is the Sage-Husa adaptive UKF (``cfg.sage_husa``).
     ``"vb-akf"``   the output filter is the variational-Bayes adaptive UKF (``cfg.vb``).
+    ``"sage-husa@i,j"``, ``"vb-akf@i,j"``, ``"aukf@i,j"``: the adaptive filter started from grid
+                   cell (i, j)'s Q and R (its config's ``start_cell``) instead of the nominal
+                   ones; :func:`mas_rukf_env.agents.adaptive_setup.tune_adaptive` picks the cell
+                   and the forgetting factor on training seeds.
     ``"rukf"``     Algorithm 1 online: nominal UKF, grid UKF and output filter with a tabular
                    Q-learner per agent, wired as ``cfg.tuning.mode`` says (``literal``/``safe``).
     a tuner name   a tuner of the registry (:mod:`mas_rukf_env.tuners`: ``"heuristic"``,
@@ -31,6 +35,7 @@ episode releases the GIL, so the episodes run side by side in threads, each the 
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -44,7 +49,7 @@ from .core.layout import ADAPT_NONE, Draws, EpisodeResults, KernelOptions, Learn
 from .core.rewards import REWARD_FORMS, reference_filter
 from .core.rng import make_streams
 from .core.threads import num_threads
-from .modes import ESTIMATORS
+from .modes import ADAPTIVE_FILTERS, ESTIMATORS
 from .results import SimResult, make_result
 from .scenarios import get_scenario
 from .tuners import fixed_cell, is_tuner, make_tuner, tuner_names
@@ -63,17 +68,34 @@ __all__ = [
 COMPILED_ESTIMATORS = ESTIMATORS.names
 
 
-def parse_estimator(estimator: str, cfg: ScenarioConfig) -> tuple[str, tuple[int, int] | None]:
-    """Validate a compiled estimator's name; ``"fixed:i,j"`` -> ("fixed", (i, j))."""
-    if estimator in COMPILED_ESTIMATORS:
-        return estimator, None
+def _cell_name(estimator: str) -> tuple[str, tuple[int, int]] | None:
+    """``"fixed:i,j"`` -> ("fixed", (i, j)), ``"sage-husa@i,j"`` -> ("sage-husa", (i, j)) for an
+    adaptive filter's name; ``None`` for a name of neither form."""
     cell = fixed_cell(estimator)
     if cell is not None:
-        i, j = cell
+        return "fixed", cell
+    base, sep, rest = estimator.partition("@")
+    if not sep or base not in ADAPTIVE_FILTERS:
+        return None
+    try:
+        i, j = (int(v) for v in rest.split(","))
+    except ValueError:
+        raise ValueError(f"estimator={estimator!r}: expected '{base}@i,j' with integers") from None
+    return base, (i, j)
+
+
+def parse_estimator(estimator: str, cfg: ScenarioConfig) -> tuple[str, tuple[int, int] | None]:
+    """Validate a compiled estimator's name; ``"fixed:i,j"`` -> ("fixed", (i, j)),
+    ``"sage-husa@i,j"`` -> ("sage-husa", (i, j)) (the start cell of an adaptive filter)."""
+    if estimator in COMPILED_ESTIMATORS:
+        return estimator, None
+    parsed = _cell_name(estimator)
+    if parsed is not None:
+        kind, (i, j) = parsed
         C, D = cfg.grid.shape
         if not (0 <= i < C and 0 <= j < D):
             raise ValueError(f"estimator={estimator!r}: cell outside the {C}x{D} grid")
-        return "fixed", (i, j)
+        return kind, (i, j)
     tuners = [n for n in tuner_names() if n not in COMPILED_ESTIMATORS]
     raise ValueError(
         f"estimator={estimator!r}: must be one of {', '.join(COMPILED_ESTIMATORS)}, a tuner name "
@@ -82,7 +104,13 @@ def parse_estimator(estimator: str, cfg: ScenarioConfig) -> tuple[str, tuple[int
 
 
 def _is_compiled(estimator: Any) -> bool:
-    return isinstance(estimator, str) and (estimator in COMPILED_ESTIMATORS or estimator.startswith("fixed:"))
+    if not isinstance(estimator, str):
+        return False
+    return (
+        estimator in COMPILED_ESTIMATORS
+        or estimator.startswith("fixed:")
+        or _cell_name(estimator) is not None
+    )
 
 
 def runs_as_tuner(estimator: Any) -> bool:
@@ -131,6 +159,9 @@ def simulate(
     if runs_as_tuner(estimator):
         return _run_tuner(cfg, estimator, seed, q_table)
     kind, cell = parse_estimator(estimator, cfg)
+    if kind in ADAPTIVE_FILTERS and cell is not None:
+        section = ADAPTIVE_FILTERS[kind].config
+        cfg = replace(cfg, **{section: replace(getattr(cfg, section), start_cell=cell)})
     return _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table)
 
 

@@ -78,7 +78,10 @@ def test_every_compiled_estimator_parses():
     for name in modes.ESTIMATORS.names:
         concrete = name.replace("i,j", "1,1")
         kind, cell = simulate_mod.parse_estimator(concrete, cfg)
-        assert (kind, cell) == (("fixed", (1, 1)) if name.startswith("fixed") else (name, None))
+        if "i,j" in name:  # fixed:i,j, sage-husa@i,j, ...: the name's base and the cell
+            assert (kind, cell) == (name.split(":")[0].split("@")[0], (1, 1))
+        else:
+            assert (kind, cell) == (name, None)
 
 
 def test_docs_table_is_the_generated_one():

@@ -26,6 +26,7 @@ from ..config import ScenarioConfig, as_array
 from ..modes import ADAPTIVE_FILTERS, FAULT_MODES, FILTER_MODELS, SENSORS
 from . import kernel as K
 from ._jit import DirectCall, c64, njit
+from .grid import cell_matrices
 from .layout import (
     ADAPT_AUKF,
     ADAPT_NONE,
@@ -52,6 +53,7 @@ __all__ = [
     "FilterChoice",
     "PeriodOutput",
     "SimState",
+    "adaptive_start",
     "core_params",
     "init",
     "step",
@@ -430,6 +432,24 @@ def _episode_events(cfg: ScenarioConfig, rng: np.random.Generator) -> tuple[np.n
     return vscale, wscale
 
 
+def adaptive_start(cfg: ScenarioConfig, adapt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The adaptive output filters' starting ``Qa (B, A, 4, 4)``, ``Ra (B, A, 2, 2)`` for the
+    modes ``adapt (B,)``: the nominal covariances, or the grid cell ``start_cell`` of the mode's
+    config section (:data:`~mas_rukf_env.modes.ADAPTIVE_FILTERS`' ``config``)."""
+    cp = core_params(cfg)
+    B, A = len(adapt), cfg.n_agents
+    Qa = np.broadcast_to(cp.Qnom, (B, A, 4, 4)).copy()
+    Ra = np.broadcast_to(cp.Rnom, (B, A, 2, 2)).copy()
+    for m in ADAPTIVE_FILTERS:
+        cell = getattr(cfg, m.config).start_cell
+        rows = adapt == m.code
+        if cell is not None and rows.any():
+            Qc, Rc = cell_matrices(cfg.grid, np.array(cell))
+            Qa[rows] = Qc
+            Ra[rows] = Rc
+    return Qa, Ra
+
+
 def init(
     cfg: ScenarioConfig,
     streams: Sequence[NoiseStreams],
@@ -490,13 +510,12 @@ def init(
         if not np.isin(mode, (ADAPT_NONE, *ADAPT_MODES.values())).all():
             raise ValueError(f"adapt={adapt!r}: must be ADAPT_* codes or names of {sorted(ADAPT_MODES)}")
     adapt_arr = np.array(mode, dtype=np.int64)  # a writable copy: the kernel has one signature
-    # VB's inverse-Gamma prior: alpha_0, beta_0 = alpha_0 diag(R_nominal)
+    Qa, Ra = adaptive_start(cfg, adapt_arr)
+    # VB's inverse-Gamma prior: alpha_0, beta_0 = alpha_0 diag(R_0)
     vb = cfg.vb
     ig = np.empty((B, A, 2, 2))
     ig[:, :, 0, :] = vb.alpha0
-    ig[:, :, 1, :] = vb.alpha0 * np.diagonal(cp.Rnom)
-    Qa = np.broadcast_to(cp.Qnom, (B, A, 4, 4)).copy()
-    Ra = np.broadcast_to(cp.Rnom, (B, A, 2, 2)).copy()
+    ig[:, :, 1, :] = vb.alpha0 * np.diagonal(Ra, axis1=2, axis2=3)
     return SimState(
         k=np.zeros(B, dtype=np.int64),
         x=x0,
