@@ -85,12 +85,12 @@ def behaviour(run_dir: str, seeds: list[int]) -> dict:
             out[f"{name}_event_r"] = float(a[ev, 1].mean())
             out[f"{name}_event_log_qr"] = float(ratio[ev].mean())
     ref = [
-        r["rmse_pen"]
+        r["rmse"]
         for r in B.load_reference()[0]
         if r["tuner"] == run.label and r["task"] == run.args.scenario and r["train_seed"] == run.args.seed
         and r["condition"] == "train" and r["seed"] in seeds
     ]  # fmt: skip
-    out["rmse_pen"] = float(np.mean(ref)) if len(ref) == len(seeds) else None
+    out["rmse"] = float(np.nanmean(ref)) if len(ref) == len(seeds) else None
     return out
 
 

@@ -1,6 +1,6 @@
 """The jobs of the benchmark's sweep whose results are not in the shipped reference yet.
 
-The trained run folders of ``benchmarks/suite-sweep.json`` need not outlive the machine that
+The trained run folders of ``benchmarks/suite-v2-sweep.json`` need not outlive the machine that
 trained them: once ``mas-rukf benchmark --runs-dir DIR --update-reference`` has written a run's
 episodes into ``mas_rukf_env/data/benchmark/rows.csv.gz``, the run is done for the benchmark. This
 script lists, per (learner, task), the training seeds the reference has and lacks, and writes a
@@ -71,7 +71,7 @@ def remaining_config(config: dict, todo: list[sweep.Job], source: str) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--config", default=os.path.join(HERE, "suite-sweep.json"))
+    p.add_argument("--config", default=os.path.join(HERE, "suite-v2-sweep.json"))
     p.add_argument("--write", help="write a sweep config of the missing jobs here")
     a = p.parse_args(argv)
     config = sweep.load_config(a.config)

@@ -28,6 +28,7 @@ def run_policy(
     action_mode: str | None = None,
     reward_mode: str = DEFAULT_REWARD_MODE,
     filter_records: bool = False,
+    view: bool = False,
 ) -> Any:
     """Run ``policy`` for one episode of ``cfg`` with ``seed``; returns a :class:`SimResult`.
 
@@ -38,6 +39,9 @@ def run_policy(
     their mask ``y_mask`` ``(N, A)`` (False where one dropped out), its covariance at the end of
     each period ``P_hat`` ``(P, A, 4, 4)`` and its mean log det S per period ``logdet``
     ``(P, A)`` (the trajectory dataset's arrays, :mod:`mas_rukf_env.dataset`).
+    ``view`` hands the policy only what a deployed tuner could know: a
+    :class:`~mas_rukf_env.envs.view.TunerView` for ``reset`` and the infos less the true error
+    (:mod:`mas_rukf_env.envs.view`; what ``mas-rukf benchmark`` runs).
     """
     from .envs.parallel import MasRukfParallelEnv
 
@@ -51,15 +55,20 @@ def run_policy(
         obs_history=int(getattr(policy, "obs_history", 1)),
     )
     env.core.record = True
+    from .envs.view import TunerView, deployable_infos
+
+    def seen(i: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+        return deployable_infos(i) if view else i
+
     obs, infos = env.reset(seed=seed)
-    policy.reset(env)
+    policy.reset(TunerView(env) if view else env)
     A = cfg.n_agents
     xs, xhs, us = [], [], []
     cells, probes, rewards, nis, nll, nees = [], [], [], [], [], []
     ys, y_masks, P_hat, logdet = [], [], [], []
     t0 = time.perf_counter()
     while env.agents:
-        actions = policy.act(obs, infos)
+        actions = policy.act(obs, seen(infos))
         obs, rew, _, _, infos = env.step(actions)
         out = env.core.last_output
         n = int(out.steps[0])
@@ -82,7 +91,7 @@ def run_policy(
             P_hat.append(env.core.state.Pf[0, :, OUT].copy())
             logdet.append(out.logdet[0, :, OUT].copy())
     if hasattr(policy, "finish"):
-        policy.finish(infos)  # the last period's infos arrive after the last act
+        policy.finish(seen(infos))  # the last period's infos arrive after the last act
     wall = time.perf_counter() - t0
     recs = (np.concatenate(xs), np.concatenate(xhs), np.concatenate(us)) if xs else None
     n_done = 0 if recs is None else recs[0].shape[0]

@@ -1,8 +1,10 @@
-"""The benchmark: normalised scores against closed-form cases, the tuner specs, the event oracle,
-the shipped reference, and (slow) one whole run of a built-in tuner."""
+"""The benchmark v2: the score against closed-form cases, the tuner specs and the tuner view,
+open-loop schedules, the reference's safety, and the shipped reference itself."""
 
 from __future__ import annotations
 
+import hashlib
+import math
 import os
 import subprocess
 import sys
@@ -15,108 +17,307 @@ from mas_rukf_env.train import benchmark as B
 
 from mas_rukf_env.envs.base import make_config
 from mas_rukf_env.envs.parallel import MasRukfParallelEnv
+from mas_rukf_env.envs.view import PeekError
 
 TASK = B.TASKS[0]
+CELL = (1, 1)
 
 
-def _rows(tuner: str, values: np.ndarray, family: str = "baseline", task: str = TASK) -> list[dict]:
-    """Rows of ``values`` ``(S, E)``: S training seeds, E episodes (half train, half test)."""
-    S, E = values.shape
+def _rows(tuner, rmse, survived=None, family="baseline", task=TASK, condition="train", train_seed=-1):
+    """Rows of one run: episode e has RMSE ``rmse[e]`` (nan: lost)."""
+    rmse = np.asarray(rmse, dtype=float)
+    surv = np.isfinite(rmse) if survived is None else np.asarray(survived, dtype=bool)
+    return [
+        {
+            "task": task,
+            "condition": condition,
+            "seed": 50000 + e,
+            "tuner": tuner,
+            "family": family,
+            "train_seed": train_seed,
+            "rmse": float(v) if s else float("nan"),
+            "rmse_event": float("nan"),
+            "survived": float(s),
+            "t_div": float("inf") if s else 10.0 + e,
+        }
+        for e, (v, s) in enumerate(zip(rmse, surv, strict=True))
+    ]
+
+
+def _cells(base: np.ndarray, condition: str = "train") -> list[dict]:
+    """Every cell of the 4x4 grid: (1, 1) is ``base``, the others 10-40 % worse; (0, 0) is
+    better on the first episode only (the hindsight-best cell differs per episode)."""
     out = []
-    for s in range(S):
-        for e in range(E):
-            v = float(values[s, e])
-            out.append(
-                {
-                    "task": task,
-                    "condition": "train" if e < E // 2 else "test",
-                    "seed": 20000 + e,
-                    "tuner": tuner,
-                    "family": family,
-                    "train_seed": s if S > 1 else -1,
-                    "rmse_pen": v,
-                    "rmse": v,
-                    "rmse_event": v,
-                    "survived": float(v < B.PENALTY),
-                }
-            )
+    for i in range(4):
+        for j in range(4):
+            v = base * (1.0 + 0.1 * (abs(i - 1) + abs(j - 1)))
+            if (i, j) == (0, 0):
+                v = v.copy()
+                v[0] = base[0] * 0.8
+            out += _rows(f"fixed:{i},{j}", v, family="constant", condition=condition)
     return out
 
 
-def _reference(E: int = 8) -> list[dict]:
+def _world(E: int = 12) -> list[dict]:
     rng = np.random.default_rng(0)
-    base = rng.uniform(0.1, 0.2, (1, E))
-    rows = _rows(B.BEST, base) + _rows(B.HINDSIGHT, base - 0.02) + _rows(B.EVENT_ORACLE, base - 0.05)
-    rows += _rows(B.RUKF, base + 0.01)
-    return rows + B.ceiling_rows(rows)
+    base = rng.uniform(0.1, 0.2, E)
+    return (
+        _cells(base)
+        + _rows(B.EVENT_ORACLE, base * 0.7, family="ceiling (privileged)")
+        + _rows(B.RUKF, base * 1.05)
+    )
 
 
-def test_scores_are_0_at_the_best_constant_and_1_at_the_ceiling() -> None:
-    rows = _reference()
-    board = B.scores(rows, (TASK,), n_boot=200)
+def test_gain_is_0_at_the_best_constant_and_the_geometric_mean_ratio_elsewhere() -> None:
+    rows = _world()
+    board = B.scores(rows, {TASK: CELL}, (TASK,), ("train",), n_boot=200)
     t = board["tuners"]
-    assert t[B.BEST]["tasks"][TASK]["score"][0] == pytest.approx(0.0, abs=1e-12)
-    assert t[B.CEILING]["tasks"][TASK]["score"][0] == pytest.approx(1.0)
-    # the event oracle is 0.05 below everywhere: it is the ceiling of every episode
-    assert t[B.EVENT_ORACLE]["tasks"][TASK]["score"][0] == pytest.approx(1.0)
-    assert t[B.HINDSIGHT]["tasks"][TASK]["score"][0] == pytest.approx(0.4)
-    assert t[B.RUKF]["tasks"][TASK]["score"][0] == pytest.approx(-0.2)
-    assert board["tasks"][TASK]["headroom"] > 0
+    g = lambda n: t[n]["conditions"]["train"]["tasks"][TASK]["gain"]  # noqa: E731
+    assert g(B.BEST)[0] == pytest.approx(0.0, abs=1e-12)
+    assert g(B.RUKF)[0] == pytest.approx(-5.0)  # every episode 5 % above: the CI is the point
+    assert g(B.RUKF)[1] == pytest.approx(-5.0) and g(B.RUKF)[2] == pytest.approx(-5.0)
+    assert g(B.EVENT_ORACLE)[0] == pytest.approx(30.0)
+    assert g(B.CEILING)[0] == pytest.approx(30.0)  # the event oracle is better on every episode
+    assert board["tasks"][TASK]["train"]["ceiling_gain"] == pytest.approx(30.0)
+    hs = g(B.HINDSIGHT)[0]  # (0, 0) on episode 0 only: 20 % there, 0 elsewhere
+    assert hs == pytest.approx(100 * (1 - math.exp(math.log(0.8) / 12)))
+    rk = t[B.RUKF]["conditions"]["train"]["tasks"][TASK]
+    assert rk["share_of_ceiling"] == pytest.approx(math.log(1.05) / math.log(0.7))
+    assert rk["vs"][B.BEST]["win_share"] == 0.0
+    assert t[B.RUKF]["conditions"]["train"]["aggregate"]["vs"][B.BEST]["p_improve"][0] == 0.0
 
 
-def test_a_learner_s_score_per_seed_interval_and_paired_difference() -> None:
-    rows = _reference()
-    bc = np.array([[r["rmse_pen"] for r in rows if r["tuner"] == B.BEST]])
-    # seed 0 reaches half the headroom, seed 1 is 0.01 worse than the best constant everywhere
-    learner = np.vstack([bc - 0.025, bc + 0.01])
-    rows += _rows("ppo", learner, family="learner")
-    res = B.scores(rows, (TASK,), n_boot=500)["tuners"]["ppo"]
-    v = res["tasks"][TASK]
-    assert v["per_seed_score"] == pytest.approx([0.5, -0.2])
-    assert v["score"][0] == pytest.approx(0.15)
-    assert v["score"][1] <= 0.15 <= v["score"][2]
-    assert v["seeds_beating_best_constant"] == 1 and v["train_seeds"] == 2
-    assert v["diff_vs_best"][0] == pytest.approx(-0.0075)
-    assert v["diff_vs_rukf"][0] == pytest.approx(-0.0175)
-    assert res["aggregate"]["tasks"] == 1
-    assert res["aggregate"]["mean"][0] == pytest.approx(0.15)
-    # P(better than the best constant): seed 0 wins every episode, seed 1 none
-    assert res["aggregate"]["poi_vs_best_constant"] == pytest.approx(0.5)
+def test_a_lost_episode_counts_in_survival_not_in_accuracy() -> None:
+    """A tuner 10 % better where it keeps the plant, lost on 3 of 12: gain 10 %, survival 9/12
+    with its Wilson interval; v1's penalised score is dominated by the losses instead."""
+    rows = _world()
+    base = np.array([r["rmse"] for r in rows if r["tuner"] == "fixed:1,1"])
+    v = base * 0.9
+    v[:3] = np.nan
+    rows += _rows("lossy", v)
+    board = B.scores(rows, {TASK: CELL}, (TASK,), ("train",), n_boot=200)
+    e = board["tuners"]["lossy"]["conditions"]["train"]["tasks"][TASK]
+    assert e["gain"][0] == pytest.approx(10.0)
+    assert e["survival"][:2] == (9, 12) and e["joint_episodes"] == 9
+    lo, hi = B.wilson(9, 12)
+    assert e["survival"][2:] == (lo, hi) and lo == pytest.approx(0.4677, abs=1e-3)
+    assert B.wilson(0, 10)[1] == pytest.approx(0.2775, abs=1e-3)
+    v1 = B.penalised(rows, {TASK: CELL}, 10.0, (TASK,), ("train",))
+    assert v1["lossy"]["train"] < -50  # three 10 m episodes against a 0.3 mm-scale headroom
+    warn = B.board.warnings_of(board, threshold=0.2)
+    assert any(w.startswith("lossy lost 3 of 12") for w in warn)
 
 
-def test_a_tuner_missing_episodes_gets_no_score() -> None:
-    rows = _reference()
-    bc = np.array([[r["rmse_pen"] for r in rows if r["tuner"] == B.BEST]])
-    rows += [r for r in _rows("partial", bc) if r["condition"] == "train"]
-    assert "aggregate" not in B.scores(rows, (TASK,), n_boot=50)["tuners"]["partial"]
+def test_run_level_probability_of_improvement_is_rliable_s() -> None:
+    """Five runs, three 10 % better and two 10 % worse than the best constant on every episode:
+    P(X > best constant) = 3/5; against runs that are all worse, 1."""
+    rows = _world()
+    base = np.array([r["rmse"] for r in rows if r["tuner"] == "fixed:1,1"])
+    for s, f in enumerate((0.9, 0.9, 0.9, 1.1, 1.1)):
+        rows += _rows("learner", base * f, family="learner", train_seed=s)
+    board = B.scores(rows, {TASK: CELL}, (TASK,), ("train",), n_boot=300)
+    ag = board["tuners"]["learner"]["conditions"]["train"]["aggregate"]
+    assert ag["vs"][B.BEST]["p_improve"][0] == pytest.approx(0.6)
+    assert ag["vs"][B.RUKF]["p_improve"][0] == pytest.approx(0.6)
+    e = board["tuners"]["learner"]["conditions"]["train"]["tasks"][TASK]
+    assert e["train_seeds"] == 5 and len(e["per_seed_gain"]) == 5
+    lo, hi = ag["vs"][B.BEST]["p_improve"][1:]
+    assert 0.0 <= lo <= 0.6 <= hi <= 1.0 and hi - lo > 0.2  # an interval over the runs
 
 
-def test_markdown_and_figure(tmp_path) -> None:
-    rows = _reference()
-    board = B.by_condition(rows, (TASK,), n_boot=50)
-    assert set(board["conditions"]) == set(B.CONDITIONS)
-    for c in B.CONDITIONS:  # each condition alone: its own episodes only
-        assert board["conditions"][c]["tasks"][TASK]["episodes"] == sum(
-            1 for r in rows if r["tuner"] == B.BEST and r["condition"] == c
-        )
-    md = B.markdown(board, (TASK,), highlight=(B.RUKF,))
-    assert "**rukf**" in md and "sensor-degradation" in md
-    assert "Per task, train condition" in md and "Per task, test condition" in md
-    path = B.figure(board, str(tmp_path / "s.png"))
-    assert os.path.getsize(path) > 1000
+def test_aggregate_weighs_tasks_equally_whatever_their_scale() -> None:
+    """A task of mm-scale errors and one of dm-scale: the same 10 % gain on both is 10 %."""
+    other = B.TASKS[3]
+    rows = []
+    for task, scale in ((TASK, 0.3), (other, 0.003)):
+        base = np.full(6, scale)
+        rows += [dict(r, task=task) for r in _cells(base)]
+        rows += _rows("x", base * 0.9, task=task)
+    board = B.scores(rows, {TASK: CELL, other: CELL}, (TASK, other), ("train",), n_boot=100)
+    ag = board["tuners"]["x"]["conditions"]["train"]["aggregate"]
+    assert ag["tasks"] == 2 and ag["gain"][0] == pytest.approx(10.0)
+    assert ag["iqm_gain"][0] == pytest.approx(10.0)
 
 
-def test_rows_round_trip_byte_stable(tmp_path) -> None:
-    rows = _reference()
-    p1, p2 = tmp_path / "a.csv.gz", tmp_path / "b.csv.gz"
-    B.write_rows(str(p1), rows)
-    B.write_rows(str(p2), rows)
-    assert p1.read_bytes() == p2.read_bytes()
-    os.makedirs(tmp_path / "ref")
-    B.write_rows(str(tmp_path / "ref" / "rows.csv.gz"), rows)
-    back, meta = B.load_reference(str(tmp_path / "ref"))
-    assert meta == {} and len(back) == len(rows)
-    assert back[0]["rmse_pen"] == pytest.approx(rows[0]["rmse_pen"], rel=1e-5)
+def test_stability_and_best_cell_of_a_scan() -> None:
+    """A scan where (1, 1) is best on 70 % of the episodes and (2, 2) on the rest."""
+    rng = np.random.default_rng(1)
+    scan = []
+    for s in range(60):
+        good = (1, 1) if rng.random() < 0.7 else (2, 2)
+        for i in range(4):
+            for j in range(4):
+                r = 0.2 if (i, j) == good else (0.21 if (i, j) in ((1, 1), (2, 2)) else 0.5)
+                scan.append({"seed": s, "cell": (i, j), "rmse": r, "survived": 1.0, "t_div": float("inf")})
+    assert B.best_cell(scan, (4, 4), 50.0) == (1, 1)
+    st = B.stability(scan, (4, 4), 50.0, n=100)
+    assert st["cell"] == [1, 1] and 0.8 < st["share"] <= 1.0
+    # survival first: a cell that loses an episode is never the best constant
+    scan += [{"seed": 99, "cell": (i, j), "rmse": 0.1, "survived": float((i, j) != (1, 1)), "t_div": 5.0}
+             for i in range(4) for j in range(4)]  # fmt: skip
+    assert B.best_cell(scan, (4, 4), 50.0) == (2, 2)
+
+
+def test_fit_clock_takes_the_best_cell_per_window_and_skips_cells_that_lose() -> None:
+    rows = []
+    for s in range(3):
+        for c, wins in (((1, 1), [0.1, 0.3]), ((2, 1), [0.2, 0.2]), ((0, 0), [0.05, 0.05])):
+            rows.append(
+                {"seed": s, "cell": c, "survived": float(c != (0, 0)), "win_0": wins[0], "win_1": wins[1]}
+            )
+    assert B.fit_clock(rows, 10.0, 5.0) == ((0.0, (1, 1)), (5.0, (2, 1)))
+
+
+def test_schedule_tuner_counts_its_own_decisions() -> None:
+    t = B.ScheduleTuner(B.V1_SCHEDULE)
+    assert [t.cell_at(x) for x in (0.0, 4.9, 5.0, 9.99, 10.0, 40.0)] == [(1, 1)] * 2 + [(2, 1)] * 2 + [
+        (1, 1)
+    ] * 2
+    with pytest.raises(ValueError, match="first at 0"):
+        B.ScheduleTuner([(1.0, (1, 1))])
+
+
+def test_batched_schedule_episodes_equal_run_policy_one_by_one() -> None:
+    from mas_rukf_env.train.benchmark.episodes import batched_schedule_rows
+
+    from mas_rukf_env.policy_runner import run_policy
+
+    cfg = make_config(TASK, True, "train", plant__horizon=6.0)
+    tuner = B.ScheduleTuner([(0.0, (1, 1)), (2.0, (3, 0)), (4.0, (0, 2))])
+    seeds = [50001, 50002]
+    got = batched_schedule_rows(tuner, cfg, seeds)
+    for s, row in zip(seeds, got, strict=True):
+        np.testing.assert_equal(row, B.episode_row(run_policy(cfg, tuner, s, view=True), cfg))
+
+
+PEEKERS = """
+class ReadsTheState:
+    action_mode = "cell"
+
+    def reset(self, env):
+        self.v = env.core.state.vscale  # the true noise factors
+
+    def act(self, observations, infos):
+        return {a: 5 for a in observations}
+
+
+class ReadsTheError(ReadsTheState):
+    def reset(self, env):
+        pass
+
+    def act(self, observations, infos):
+        return {a: (5 if infos[a]["rmse"] < 1 else 6) for a in observations}
+
+
+class Declared(ReadsTheState):
+    privileged = True
+
+
+class SlowDecision(ReadsTheError):
+    def act(self, observations, infos):
+        import time
+        time.sleep(0.2)
+        return {a: 5 for a in observations}
+
+
+class Broken:
+    def __init__(self):
+        raise RuntimeError("no such weights file")
+"""
+
+
+@pytest.fixture
+def peekers(tmp_path, monkeypatch):
+    (tmp_path / "peekers.py").write_text(PEEKERS)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield "peekers"
+    sys.modules.pop("peekers", None)
+
+
+def test_a_peeking_tuner_is_refused_and_a_declared_one_ranks_with_the_ceilings(peekers) -> None:
+    cfg = make_config(TASK, True, "train", plant__horizon=2.0)
+    (state,) = B.resolve_tuners([f"{peekers}:ReadsTheState"])
+    with pytest.raises(PeekError, match=r"core.state: not deployable"):
+        B.benchmark_episode(state, cfg, 50000, CELL)
+    (err,) = B.resolve_tuners([f"{peekers}:ReadsTheError"])
+    with pytest.raises(KeyError, match="rmse"):
+        B.benchmark_episode(err, cfg, 50000, CELL)
+    (dec,) = B.resolve_tuners([f"{peekers}:Declared"])
+    assert dec.privileged and dec.family == "user (privileged)"
+    assert B.benchmark_episode(dec, cfg, 50000, CELL)["survived"] == 1.0
+
+
+def test_a_slow_decision_and_a_failing_factory_are_one_line_errors(peekers) -> None:
+    from mas_rukf_env.train.benchmark.episodes import DecisionTimeout
+
+    cfg = make_config(TASK, True, "train", plant__horizon=1.0)
+    (slow,) = B.resolve_tuners([f"{peekers}:SlowDecision"])
+    with pytest.raises(DecisionTimeout, match=r"SlowDecision'.*act\(\) took .* over the per-decision limit"):
+        B.benchmark_episode(slow, cfg, 50000, CELL, decision_limit=0.05)
+    with pytest.raises(
+        ValueError, match=r"^tuner 'peekers:Broken': its factory raised RuntimeError: no such weights file$"
+    ):
+        B.resolve_tuners([f"{peekers}:Broken"])
+
+
+def _digest(folder: str) -> dict[str, str]:
+    return {
+        n: hashlib.sha256(open(os.path.join(folder, n), "rb").read()).hexdigest()
+        for n in sorted(os.listdir(folder))
+        if os.path.isfile(os.path.join(folder, n))
+    }
+
+
+def test_update_reference_writes_a_user_folder_never_the_installed_package(tmp_path, monkeypatch) -> None:
+    before = _digest(B.REFERENCE)
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "data"))
+    monkeypatch.delenv("MAS_RUKF_REFERENCE", raising=False)
+    with pytest.raises(ValueError, match="shipped inside the package"):
+        B.run_benchmark(B.BenchmarkArgs(tuners=("fixed:2,2",), reference=B.REFERENCE, update_reference=True,
+                                        out=str(tmp_path / "o"), progress_bar=False))  # fmt: skip
+    board = B.run_benchmark(
+        B.BenchmarkArgs(tuners=("fixed:2,2",), tasks=(B.TASKS[3],), conditions=("train",), seeds=2,
+                        update_reference=True, out=str(tmp_path / "o"), progress_bar=False, n_boot=20, workers=1)
+    )  # fmt: skip
+    user = B.user_reference()
+    assert user.startswith(str(tmp_path / "data"))
+    rows, meta = B.load_reference(user)
+    assert any(r["tuner"] == "fixed:2,2" for r in rows) and meta["version"] == 2
+    assert "fixed:2,2" in board["tuners"]
+    assert _digest(B.REFERENCE) == before
+
+
+def test_a_reference_whose_files_do_not_belong_together_is_refused(tmp_path) -> None:
+    rows = _world(4)
+    B.write_reference(str(tmp_path), rows, [], {"best_cells": {TASK: [1, 1]}})
+    back, meta = B.load_reference(str(tmp_path))
+    assert len(back) == len(rows) and meta["best_cells"] == {TASK: [1, 1]}
+    B.write_reference(str(tmp_path / "b"), rows[:-1], [], {})
+    os.replace(tmp_path / "b" / "rows.csv.gz", tmp_path / "rows.csv.gz")
+    with pytest.raises(ValueError, match="SHA-256 differs"):
+        B.load_reference(str(tmp_path))
+
+
+def test_tuner_specs_resolve() -> None:
+    got = B.resolve_tuners(
+        ["rukf", "fixed:1,2", "heuristic", "event-oracle", "v1-schedule", "clock-schedule"]
+    )
+    assert [e.kind for e in got] == ["simulate", "simulate", "policy", "event", "schedule", "schedule"]
+    assert got[3].privileged and got[3].family.startswith("ceiling")
+    assert not got[2].privileged
+    (oracle,) = B.resolve_tuners(["nearest-oracle"])
+    assert oracle.privileged
+    with pytest.raises(ValueError, match="computed from the reference"):
+        B.resolve_tuners([B.BEST])
+
+
+def test_bad_arguments_are_refused() -> None:
+    with pytest.raises(ValueError, match="tasks"):
+        B.BenchmarkArgs(tasks=("default/comm-delay",))
+    with pytest.raises(ValueError, match="seeds"):
+        B.BenchmarkArgs(seeds=1)
+    with pytest.raises(ValueError, match="decision_limit"):
+        B.BenchmarkArgs(decision_limit=-1)
 
 
 @pytest.mark.parametrize(
@@ -131,21 +332,6 @@ def test_rows_round_trip_byte_stable(tmp_path) -> None:
 def test_bad_tuner_specs_are_named(spec: str, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         B.resolve_tuners([spec])
-
-
-def test_tuner_specs_resolve() -> None:
-    got = B.resolve_tuners(
-        ["rukf", "fixed:1,2", "heuristic", "event-oracle", "os.path:curdir".replace("curdir", "join")]
-    )
-    assert [e.kind for e in got] == ["simulate", "simulate", "policy", "event", "factory"]
-    assert got[3].family.startswith("ceiling")
-
-
-def test_bad_arguments_are_refused() -> None:
-    with pytest.raises(ValueError, match="tasks"):
-        B.BenchmarkArgs(tasks=("default/comm-delay",))
-    with pytest.raises(ValueError, match="seeds"):
-        B.BenchmarkArgs(seeds=1)
 
 
 def test_event_oracle_holds_its_base_cell_without_events_and_scales_r_in_one() -> None:
@@ -171,18 +357,6 @@ def test_event_oracle_holds_its_base_cell_without_events_and_scales_r_in_one() -
     assert seen_event
 
 
-def test_the_shipped_reference_covers_the_suite() -> None:
-    rows, meta = B.load_reference()
-    assert meta["tasks"] == list(B.TASKS)
-    assert set(meta["best_cells"]) == set(B.TASKS)
-    for task in B.TASKS:
-        for t in B.REFERENCE_BASELINES:
-            n = sum(1 for r in rows if r["tuner"] == t and r["task"] == task)
-            assert n == meta["seeds"] * len(B.CONDITIONS), (t, task)
-    board = B.scores(rows + B.ceiling_rows(rows), n_boot=50)
-    assert set(board["tasks"]) == set(B.TASKS)
-
-
 def test_cli_help() -> None:
     out = subprocess.run(
         [sys.executable, "-c", "from mas_rukf_env.train.cli import main; main(['benchmark', '--help'])"],
@@ -191,15 +365,6 @@ def test_cli_help() -> None:
         check=True,
     ).stdout
     assert "module:callable" in out and "--runs-dir" in out
-
-
-@pytest.mark.slow
-def test_a_run_of_rukf_on_the_whole_suite_prints_scores(tmp_path) -> None:
-    board = B.run_benchmark(
-        B.BenchmarkArgs(tuners=("rukf",), out=str(tmp_path), workers=2, progress_bar=False)
-    )
-    assert board["tuners"]["rukf"]["aggregate"]["tasks"] == len(B.TASKS)
-    assert (tmp_path / "leaderboard.md").exists() and (tmp_path / "scores.png").exists()
 
 
 @pytest.mark.parametrize("obs_history", [1, 3])
@@ -219,7 +384,7 @@ def test_batched_policy_episodes_equal_run_policy_one_by_one(obs_history: int) -
     got = B.batched_policy_rows(tuner, cfg, seeds)
     for s, row in zip(seeds, got, strict=True):
         want = B.episode_row(run_policy(cfg, tuner, s), cfg)
-        np.testing.assert_equal(row, want)  # bit for bit (nan t_div of a surviving episode)
+        np.testing.assert_equal(row, want)  # bit for bit
     assert any(np.isfinite(r["rmse_event"]) for r in got)
 
 
@@ -250,12 +415,12 @@ def test_the_docs_own_tuner_example_runs_and_holds_its_cell(tmp_path, monkeypatc
     (entry,) = B.resolve_tuners(["my_hold_cell:make_tuner"])
     assert entry.kind == "factory"
     cfg = make_config(TASK, True, "train", plant__horizon=3.0)
-    got = B.benchmark_episode(entry, cfg, 20000, None)
-    want = B.episode_row(mre.simulate(cfg, "fixed:1,1", seed=20000, record=True), cfg)
+    got = B.benchmark_episode(entry, cfg, 50000, None)
+    want = B.episode_row(mre.simulate(cfg, "fixed:1,1", seed=50000, record=True), cfg)
     assert got == pytest.approx(want, rel=1e-9, nan_ok=True)
 
 
-def test_the_sweep_resumes_from_what_the_reference_holds(tmp_path) -> None:
+def test_the_sweep_resumes_from_what_the_reference_holds() -> None:
     """benchmarks/suite_remaining.py: a job is done when the reference has its label, task, seed."""
     import importlib.util
     import json
@@ -268,23 +433,19 @@ def test_the_sweep_resumes_from_what_the_reference_holds(tmp_path) -> None:
     R = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(R)
 
-    config = sweep.load_config(os.path.join(R.HERE, "suite-sweep.json"))
+    config = sweep.load_config(os.path.join(R.HERE, "suite-v2-sweep.json"))
     jobs = sweep.expand(config)
-    assert len(jobs) == 80
-    row = {"task": "default/sensor-degradation", "train_seed": 3}
+    assert len(jobs) == 40
+    row = {"task": "bench/sensor-degradation", "train_seed": 3}
     rows = [
         {**row, "tuner": "ppo-shared-h4"},
         {**row, "tuner": "tabular-q (frozen)"},  # tabular Q is done with both of its labels only
         {**row, "tuner": "ppo-shared-h4", "task": "default/comm-delay"},
     ]
     todo, summary = R.remaining(config, rows)
-    assert len(todo) == 79
-    assert summary[("ppo-shared-h4", "default/sensor-degradation")] == {"have": [3], "missing": [0, 1, 2, 4]}
-    assert summary[("tabular-q (frozen)", "default/sensor-degradation")]["have"] == []
-    rest = sweep.expand(json.loads(json.dumps(R.remaining_config(config, todo, "suite-sweep.json"))))
+    assert len(todo) == 39
+    assert summary[("ppo-shared-h4", "bench/sensor-degradation")] == {"have": [3], "missing": [0, 1, 2, 4]}
+    assert summary[("tabular-q (frozen)", "bench/sensor-degradation")]["have"] == []
+    rest = sweep.expand(json.loads(json.dumps(R.remaining_config(config, todo, "suite-v2-sweep.json"))))
     by_name = {j.name: j for j in jobs}
-    assert len(rest) == 79 and all(by_name[j.name].args == j.args for j in rest)  # same names, options
-    # the shipped reference holds all 80 runs: nothing left to write
-    out = tmp_path / "rest.json"
-    assert R.main(["--write", str(out)]) == 0
-    assert not out.exists()
+    assert len(rest) == 39 and all(by_name[j.name].args == j.args for j in rest)  # same names, options
