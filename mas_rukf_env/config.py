@@ -29,6 +29,7 @@ __all__ = [
     "MeasurementConfig",
     "PlantConfig",
     "RandomizationConfig",
+    "RobustConfig",
     "SageHusaConfig",
     "ScenarioConfig",
     "TuningConfig",
@@ -62,11 +63,18 @@ from ._validate import (  # noqa: F401  (the validators; as_array and the limits
     fail,
     set_field,
 )
-from .config_adaptive import Q_FORMS, AUKFConfig, SageHusaConfig, VBConfig  # noqa: F401  (re-exported)
+from .config_adaptive import (  # noqa: F401  (re-exported)
+    Q_FORMS,
+    ROBUST_UPDATES,
+    AUKFConfig,
+    RobustConfig,
+    SageHusaConfig,
+    VBConfig,
+)
 from .modes import FAULT_MODES, FILTER_MODELS, SENSORS
 
 # their public home, and the name that run folders store them under (mas_rukf_env.atomic)
-for _cls in (AUKFConfig, SageHusaConfig, VBConfig):
+for _cls in (AUKFConfig, SageHusaConfig, VBConfig, RobustConfig):
     _cls.__module__ = __name__
 
 # Table 2 of the paper: nominal initial states [x1, x2, v1, v2].
@@ -770,6 +778,7 @@ class ScenarioConfig:
     aukf: AUKFConfig = field(default_factory=AUKFConfig)
     sage_husa: SageHusaConfig = field(default_factory=SageHusaConfig)
     vb: VBConfig = field(default_factory=VBConfig)
+    robust: RobustConfig = field(default_factory=RobustConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     events: EventsConfig = field(default_factory=EventsConfig)
 
@@ -789,6 +798,7 @@ class ScenarioConfig:
             "aukf": AUKFConfig,
             "sage_husa": SageHusaConfig,
             "vb": VBConfig,
+            "robust": RobustConfig,
             "randomization": RandomizationConfig,
             "events": EventsConfig,
         }

@@ -1,4 +1,4 @@
-"""The adaptive output filters' settings (AUKF, Sage-Husa, VB), parts of
+"""The adaptive and robust output filters' settings (AUKF, Sage-Husa, VB, Huber), parts of
 :class:`mas_rukf_env.config.ScenarioConfig` (and re-exported there); validated like every
 config dataclass. The equations they parameterise are in ``docs/adaptive.md``.
 
@@ -157,3 +157,35 @@ class VBConfig:
         set_field(self, "r_floor", check_positive(o, "r_floor", self.r_floor))
         set_field(self, "q_floor", check_positive(o, "q_floor", self.q_floor))
         set_field(self, "start_cell", check_start_cell(o, self.start_cell))
+
+
+ROBUST_UPDATES = ("gaussian", "huber")
+
+
+@dataclass(frozen=True)
+class RobustConfig:
+    """The output filter's measurement update (``docs/adaptive.md``, "Huber UKF").
+
+    ``update="huber"`` makes the output filter's update a Huber M-estimate (Karlgaard & Schaub
+    2007): measurement residuals beyond ``threshold`` standard deviations are down-weighted by
+    inflating R for that step. It applies to every estimator whose output filter is not
+    adaptive: ``fixed:i,j``, ``nominal``, ``oracle``, the RUKF and every tuner (the cells they
+    pick are the R that gets re-weighted); ``simulate(cfg, "huber:i,j")`` is ``fixed:i,j`` with
+    it. The adaptive filters ignore it.
+
+    Attributes:
+        update: ``"gaussian"`` (the UKF's update) or ``"huber"``.
+        threshold: Huber's c > 0 on the normalised residual (1.345: 95 % efficiency at the
+            Gaussian, Karlgaard & Schaub's and Huber's choice).
+        iterations: IRLS iterations per measurement (1 to 50; they stop once the weights settle).
+    """
+
+    update: str = "gaussian"
+    threshold: float = 1.345
+    iterations: int = 10
+
+    def __post_init__(self) -> None:
+        o = "RobustConfig"
+        set_field(self, "update", check_choice(o, "update", self.update, ROBUST_UPDATES))
+        set_field(self, "threshold", check_positive(o, "threshold", self.threshold))
+        set_field(self, "iterations", check_integer(o, "iterations", self.iterations, 1, 50))

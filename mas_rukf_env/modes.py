@@ -218,6 +218,13 @@ ESTIMATORS = Axis(
         Mode("nominal", None, "filter", "core.episode.run_episode", "the UKF on the nominal (Q, R)"),
         Mode("oracle", None, "filter", "core.episode.run_episode", "the UKF on the true (Q, R) (privileged)"),
         Mode("fixed:i,j", None, "grid", "core.episode.run_episode", "the UKF on grid cell (i, j)"),
+        Mode(
+            "huber:i,j",
+            None,
+            "robust",
+            "core.robust.huber_r",
+            "Huber M-estimation UKF (Karlgaard & Schaub 2007) on grid cell (i, j)",
+        ),
         *(
             Mode(m.name, None, m.config, m.implementation, f"adaptive output filter: {m.description}")
             for m in ADAPTIVE_FILTERS

@@ -11,6 +11,9 @@ Estimators:
                    cell (i, j)'s Q and R (its config's ``start_cell``) instead of the nominal
                    ones; :func:`mas_rukf_env.agents.adaptive_setup.tune_adaptive` picks the cell
                    and the forgetting factor on training seeds.
+    ``"huber:i,j"`` the Huber M-estimation UKF (Karlgaard & Schaub 2007) on grid cell (i, j):
+                   ``"fixed:i,j"`` with ``cfg.robust.update = "huber"``; that option makes the
+                   output filter of every non-adaptive estimator (the RUKF, the tuners) robust.
     ``"rukf"``     Algorithm 1 online: nominal UKF, grid UKF and output filter with a tabular
                    Q-learner per agent, wired as ``cfg.tuning.mode`` says (``literal``/``safe``).
     a tuner name   a tuner of the registry (:mod:`mas_rukf_env.tuners`: ``"heuristic"``,
@@ -69,11 +72,16 @@ COMPILED_ESTIMATORS = ESTIMATORS.names
 
 
 def _cell_name(estimator: str) -> tuple[str, tuple[int, int]] | None:
-    """``"fixed:i,j"`` -> ("fixed", (i, j)), ``"sage-husa@i,j"`` -> ("sage-husa", (i, j)) for an
-    adaptive filter's name; ``None`` for a name of neither form."""
+    """``"fixed:i,j"`` -> ("fixed", (i, j)), ``"huber:i,j"`` -> ("huber", (i, j)),
+    ``"sage-husa@i,j"`` -> ("sage-husa", (i, j)) for an adaptive filter's name; ``None`` for a
+    name of none of these forms."""
     cell = fixed_cell(estimator)
     if cell is not None:
         return "fixed", cell
+    if estimator.startswith("huber:"):
+        cell = fixed_cell("fixed:" + estimator[6:])
+        assert cell is not None
+        return "huber", cell
     base, sep, rest = estimator.partition("@")
     if not sep or base not in ADAPTIVE_FILTERS:
         return None
@@ -86,7 +94,8 @@ def _cell_name(estimator: str) -> tuple[str, tuple[int, int]] | None:
 
 def parse_estimator(estimator: str, cfg: ScenarioConfig) -> tuple[str, tuple[int, int] | None]:
     """Validate a compiled estimator's name; ``"fixed:i,j"`` -> ("fixed", (i, j)),
-    ``"sage-husa@i,j"`` -> ("sage-husa", (i, j)) (the start cell of an adaptive filter)."""
+    ``"huber:i,j"`` -> ("huber", (i, j)), ``"sage-husa@i,j"`` -> ("sage-husa", (i, j)) (the
+    start cell of an adaptive filter)."""
     if estimator in COMPILED_ESTIMATORS:
         return estimator, None
     parsed = _cell_name(estimator)
@@ -162,6 +171,9 @@ def simulate(
     if kind in ADAPTIVE_FILTERS and cell is not None:
         section = ADAPTIVE_FILTERS[kind].config
         cfg = replace(cfg, **{section: replace(getattr(cfg, section), start_cell=cell)})
+    elif kind == "huber":
+        cfg = replace(cfg, robust=replace(cfg.robust, update="huber"))
+        kind = "fixed"
     return _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table)
 
 

@@ -113,6 +113,7 @@ from .layout import (
 from .linalg import TRI_A, TRI_B, chol4
 from .outputs import finish_scenario
 from .plant import rk4_soa, rk4_staged, stage_inputs
+from .robust import huber_r
 from .ukf import hph_trace, measure_noisy, pzz_s_inv, ukf_predict_staged, ukf_update_h
 
 __all__ = ["run_period", "run_scenarios"]
@@ -221,6 +222,7 @@ def run_scenarios(
     ncount = np.empty(A)
     Qf = np.empty((NX, NX))
     Rf = np.empty((NZ, NZ))
+    Rh = np.empty((NZ, NZ))  # the robust update's re-weighted R
     wk = UKFWork(L, Xs, Xf, Z, Kg, nu, S, Pzz, dxv, post)
     ut = Unscented(Wm, Wc, csig, jitter)
     Gp = np.empty((3, 2))
@@ -482,6 +484,8 @@ def run_scenarios(
                     # update, with its own R
                     use_new = use_adapt and not use_aukf
                     use_vb = use_new and adapt[b] == ADAPT_VB
+                    # the Huber update of a non-adaptive output filter (core/robust.py)
+                    use_huber = f == OUT and adp.rb_c > 0.0 and adapt[b] == ADAPT_NONE
                     fd = fade[b, i] if use_aukf else 1.0
                     vb_block = False  # VB's nu and Pzz from the lane block
                     ok = True
@@ -559,7 +563,7 @@ def run_scenarios(
                     if use_vb and ok:
                         vb_forget(ig[b, i], adp.vb_rho)
                     if ok and has_y:
-                        if use_new and scalar_update:  # xf, Pf hold the prior
+                        if (use_new or use_huber) and scalar_update:  # xf, Pf hold the prior
                             for p in range(NX):
                                 xm[p] = xf[b, i, f, p]
                                 for q in range(NX):
@@ -630,6 +634,35 @@ def run_scenarios(
                             post[0] = LO[bk, LO_POST * NB + ll]
                             post[1] = LO[bk, (LO_POST + 1) * NB + ll]
                             nis_v = LO[bk, LO_NIS * NB + ll]
+                        if ok and use_huber and huber_r(nu, Pzz, Rf, adp.rb_c, adp.rb_iters, Rh) > 0:
+                            # an outlier: the update again from the prior with the re-weighted R
+                            for p in range(NX):
+                                if scalar_update:
+                                    xf[b, i, f, p] = xm[p]
+                                    for q in range(NX):
+                                        Pf[b, i, f, p, q] = Pm[p, q]
+                                else:
+                                    xf[b, i, f, p] = LO[bk, (LO_XM + p) * NB + ll]
+                            if not scalar_update:
+                                for e in range(10):
+                                    v = LO[bk, (LO_PM + e) * NB + ll]
+                                    Pf[b, i, f, TRI_A[e], TRI_B[e]] = v
+                                    Pf[b, i, f, TRI_B[e], TRI_A[e]] = v
+                            ok, nis_v = ukf_update_h(
+                                xf[b, i, f],
+                                Pf[b, i, f],
+                                Rh,
+                                y,
+                                mtype,
+                                Hm,
+                                ut,
+                                redraw,
+                                Xf if not redraw else Xs,
+                                wk,
+                            )
+                            for p in range(NZ):
+                                for q in range(NZ):
+                                    Rf[p, q] = Rh[p, q]
                     l += 1
                     if ok and cgain > 0.0:
                         # Algorithm 1 line 11: + C_k sum_j (x_j(k-1) - x^-), x^- = x+ - K nu

@@ -107,6 +107,8 @@ class AdaptParams(NamedTuple):
     VB: vb_rho forgetting of the inverse-Gamma parameters; vb_iters fixed-point iterations per
     measurement; vb_q_form (``Q_FORM_*``); vb_q_weight the weight 1 - rho_q of a step's Q
     evidence; vb_r_floor, vb_q_floor floors.
+    Robust output filter (``RobustConfig``, :mod:`~mas_rukf_env.core.robust`): rb_c Huber's
+    threshold c (0: the Gaussian update), rb_iters its IRLS iterations.
     """
 
     sh_b: float
@@ -119,6 +121,8 @@ class AdaptParams(NamedTuple):
     vb_q_weight: float
     vb_r_floor: float
     vb_q_floor: float
+    rb_c: float
+    rb_iters: int
 
 
 class KernelParams(NamedTuple):

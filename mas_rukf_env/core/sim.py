@@ -210,6 +210,8 @@ def _core_params(cfg: ScenarioConfig) -> CoreParams:
         1.0 - cfg.vb.rho_q,
         cfg.vb.r_floor,
         cfg.vb.q_floor,
+        cfg.robust.threshold if cfg.robust.update == "huber" else 0.0,
+        cfg.robust.iterations,
     )
     object.__setattr__(out, "kernel_args", kernel_args)
     object.__setattr__(out, "adapt_args", adapt_args)
