@@ -26,6 +26,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from . import _child
+from .core._compile_worker import HELPERS_FILE, compile_helpers
 from .core._interp import forced
 from .core._jit import COMPILE_LISTENERS, SAVE_LOCK, cache_info, cache_stats
 
@@ -68,31 +70,7 @@ def _batch() -> None:
     venv.step(np.zeros((n, cfg.n_agents, 2)))
 
 
-HELPERS_FILE = Path(__file__).resolve().parent / "data" / "warmup_helpers.pkl"
-"""The kernels' helpers and their signatures, as a cold whole-episode compilation asked for
-them, in reverse: ``python -m mas_rukf_env.warmup --record-helpers`` writes it."""
-
-
-def compile_helpers() -> None:
-    """The kernels' helpers, the last-compiled first (:data:`HELPERS_FILE`): a second worker
-    compiles them from the far end while the first compiles the whole episode, which then loads
-    them from the cache instead of compiling them after the others (its chain is the warmup's
-    critical path). A signature the sources no longer have compiles for nothing, or fails and is
-    skipped; the cache's contents are the same either way."""
-    import pickle
-
-    from .core._compile_worker import compile_jobs
-
-    try:
-        with open(HELPERS_FILE, "rb") as f:
-            jobs = pickle.load(f)["jobs"]
-    except Exception as exc:
-        print(f"  no recorded helpers ({type(exc).__name__}: {exc})", file=sys.stderr, flush=True)
-        return
-    compile_jobs(jobs, skip_stale=True)
-
-
-STAGES: tuple[tuple[str, Callable[[], None]], ...] = (
+STAGES: tuple[tuple[str, Callable[[], object]], ...] = (
     ("the whole-episode kernel", _episode),
     ("the per-period kernel", _period_kernel),
     ("a batched step", _batch),
@@ -168,16 +146,29 @@ def _run_stages(
     return stages
 
 
-def _workers(say: Callable[[str], None]) -> list[dict[str, Any]]:
-    """Run the stages in worker processes side by side (each fills the same cache: the child
-    inherits this process's environment, so it picks the same cache location); their progress
-    lines come through ``say`` with the worker's number. Returns each worker's summary."""
+def _workers(cache: str, say: Callable[[str], None]) -> list[dict[str, Any]]:
+    """Run the stages in worker processes side by side, each filling the keyed folder ``cache``
+    (given to them as ``MAS_RUKF_CACHE_DIR``, an absolute path), isolated from the current folder
+    (:mod:`._child`); their progress lines come through ``say`` with the worker's number.
+    Returns each worker's summary."""
     procs = []
     for indices in _WORKER_STAGES:
-        cmd = [sys.executable, "-m", "mas_rukf_env.warmup", *map(str, indices)]
-        env = {**os.environ, "MAS_RUKF_OMP_SPIN": os.environ.get("MAS_RUKF_OMP_SPIN", "0")}
+        cmd = _child.command("mas_rukf_env.warmup", *map(str, indices))
+        env = {
+            **os.environ,
+            "MAS_RUKF_OMP_SPIN": os.environ.get("MAS_RUKF_OMP_SPIN", "0"),
+            "MAS_RUKF_CACHE_DIR": os.path.dirname(os.path.abspath(cache)),
+        }
         procs.append(
-            subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+            subprocess.Popen(
+                cmd,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                env=env,
+                cwd=_child.child_cwd(),
+            )
         )
 
     def relay(w: int, stream: Any) -> None:
@@ -227,7 +218,7 @@ def warmup(progress: Callable[[str], None] | None = None, jobs: int = 1) -> dict
     # without the save lock two workers' saves could mix up their files
     if jobs > 1 and SAVE_LOCK and loc.path is not None and loc.writable:
         say(f"compiling in {len(_WORKER_STAGES)} worker processes side by side")
-        workers = _workers(say)
+        workers = _workers(loc.path, say)
         say(f"workers done in {time.perf_counter() - t0:.1f} s; loading every stage here")
     stages = _run_stages(_MAIN_STAGES, say, t0)
     after = cache_stats()

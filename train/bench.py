@@ -12,7 +12,6 @@ import json
 import os
 import platform
 import subprocess
-import sys
 import tempfile
 from dataclasses import dataclass, field
 
@@ -51,8 +50,15 @@ def _startup(cache_dir: str | None) -> tuple[float, float]:
     env = dict(os.environ)
     if cache_dir is not None:
         env["MAS_RUKF_CACHE_DIR"] = env["NUMBA_CACHE_DIR"] = cache_dir
-    out = subprocess.run(
-        [sys.executable, "-c", _STARTUP_SNIPPET], capture_output=True, text=True, env=env, check=True
+    from mas_rukf_env import _child
+
+    out = subprocess.run(  # isolated from the current folder, as every child of the package
+        _child.code_command(_STARTUP_SNIPPET),
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
+        cwd=_child.child_cwd(),
     )
     imp, first = (float(v) for v in out.stdout.split())
     return imp, first

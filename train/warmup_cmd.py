@@ -37,33 +37,76 @@ def _describe(loc: dict) -> str:
     return f"{loc['path']} (from {loc['source']}, {mode})"
 
 
+def _cache_dir_problem(folder: str, info: bool) -> str | None:
+    """Why ``folder`` must not be filled (or, with ``info``, shown) as a cache, or None; creates
+    it (mode 0755) when it and its parents pass."""
+    import os
+
+    from mas_rukf_env.core._jit import ENV_VAR, chain_problem, choose, core_sources, source_key
+
+    existing = folder
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    # the folder, or its first existing parent, and every parent: another user able to write one
+    # could swap the cache for theirs (its pickles run as whoever loads it)
+    why = chain_problem(existing)
+    if why is not None:
+        return f"refused: {why}; its pickles could run another user's code (chmod go-w, or another folder)"
+    loc = choose([(ENV_VAR, folder)], source_key(core_sources()))
+    if loc.path is None:
+        return f"not usable as a cache: {loc.tried[-1][2] if loc.tried else loc.source}"
+    if not loc.writable and not info:
+        return "read-only: warmup could save nothing there (a prebuilt cache is used as it is)"
+    return None
+
+
 def _in_cache_dir(args: WarmupArgs) -> dict:
     """Run ``mas-rukf warmup`` in a child process whose ``MAS_RUKF_CACHE_DIR`` is ``args.cache_dir``
-    (the cache location is fixed when the package's compiled functions are defined, at import)."""
+    (the cache location is fixed when the package's compiled functions are defined, at import),
+    isolated from the current folder (:mod:`mas_rukf_env._child`). A folder another user owns or
+    can write, or one that cannot hold a cache, is refused before anything runs."""
     import json
     import os
     import subprocess
-    import sys
+
+    from mas_rukf_env import _child
 
     folder = os.path.abspath(os.path.expanduser(str(args.cache_dir)))
     if os.path.exists(folder) and not os.path.isdir(folder):
         raise ValueError(f"--cache-dir {args.cache_dir}: is a file, not a folder")
-    os.makedirs(folder, mode=0o755, exist_ok=True)
-    code = (
-        "import json, sys; from mas_rukf_env.train.warmup_cmd import WarmupArgs, run_warmup; "
-        f"out = run_warmup(WarmupArgs(info={bool(args.info)!r}, jobs={args.jobs!r})); "
-        "print('\\n' + json.dumps({k: out[k] for k in ('path', 'source', 'writable')}))"
-    )
+    why = _cache_dir_problem(folder, bool(args.info))
+    if why is not None:
+        raise ValueError(f"--cache-dir {args.cache_dir}: {why}")
+    request = json.dumps({"info": bool(args.info), "jobs": args.jobs})
     env = {**os.environ, "MAS_RUKF_CACHE_DIR": folder}
-    proc = subprocess.run([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True)
+    proc = subprocess.run(
+        _child.command("mas_rukf_env.train.warmup_cmd", request),
+        env=env,
+        cwd=_child.child_cwd(),
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     lines = proc.stdout.rstrip("\n").splitlines()
     print("\n".join(lines[:-2]), flush=True)
     if proc.returncode != 0:
         raise ValueError(f"--cache-dir {args.cache_dir}: warmup failed (exit status {proc.returncode})")
     out: dict = json.loads(lines[-1])
-    if out["path"] is None or not str(out["path"]).startswith(folder):
+    # (the child's path is the real one: symbolic links in ``folder`` resolved)
+    if out["path"] is None or not str(out["path"]).startswith(os.path.realpath(folder)):
         raise ValueError(f"--cache-dir {args.cache_dir}: not usable as a cache (see the warning above)")
     return out
+
+
+def _child_main(request: str) -> int:
+    """The child of ``--cache-dir``: ``run_warmup`` of the JSON ``request``, then a blank line
+    and a JSON line with the location it used."""
+    import json
+
+    req = json.loads(request)
+    out = run_warmup(WarmupArgs(info=bool(req["info"]), jobs=req["jobs"]))
+    print("\n" + json.dumps({k: out[k] for k in ("path", "source", "writable")}), flush=True)
+    return 0
 
 
 def run_warmup(args: WarmupArgs) -> dict:
@@ -98,3 +141,9 @@ def run_warmup(args: WarmupArgs) -> dict:
         f"{out['loaded']} loaded from the cache"
     )
     return out
+
+
+if __name__ == "__main__":
+    import sys
+
+    raise SystemExit(_child_main(sys.argv[1]))

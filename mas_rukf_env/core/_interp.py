@@ -38,8 +38,8 @@ of a Python float where numba gives ``inf``) does not reach the caller: its arra
 are restored from a copy taken before the call, the call waits for the compilation and runs
 the machine code.
 
-At exit a child compiler goes on and saves its machine code to the cache for the next process
-(one log line says so); a compilation on the thread is finished first when it can be saved. A
+At exit the child compiler is sent the rest of the queue and its stream ends: it compiles every
+signature asked so far into the cache for the next process, then exits (one log line says so); a compilation on the thread is finished first when it can be saved. A
 ``fork`` takes numba's compiler lock while the background thread lives (the lock must not be
 inherited held: it waits for a load or a compilation on the thread); the forked child starts
 with an idle background compiler and compiles what it needs itself.
@@ -67,6 +67,8 @@ from typing import Any
 import numpy as np
 from numba.core.dispatcher import Dispatcher
 from numba.typed import List as TypedList
+
+from .. import _child
 
 __all__ = [
     "INTERPRET_VAR",
@@ -269,7 +271,7 @@ class _Background:
     """Compiles queued ``(dispatcher, signature)`` pairs away from the caller.
 
     One daemon thread takes what is queued, in batches. It compiles a batch in a child process
-    (``python -m mas_rukf_env.core._compile_worker``, on a core of its own: numba's front end is
+    (:mod:`._compile_worker`, started isolated, on a core of its own: numba's front end is
     Python, and a compiling thread would share the GIL with the twins, which made a first
     compilation 4x slower in a test) and then loads the batch from the cache; when the child
     fails (or for ``only``'s fallback without a cache) it compiles in the thread.
@@ -286,6 +288,10 @@ class _Background:
         self._started = 0.0
         self.compiled = 0
         self.child: subprocess.Popen[bytes] | None = None
+        self._err: Any = None
+        self._pipe = threading.Lock()  # the child's stdin, and _closing
+        self._closing = False  # at exit: the child's stream has ended
+        self._in_flight = 0
 
     @property
     def busy(self) -> bool:
@@ -325,6 +331,7 @@ class _Background:
         while True:
             with self._lock:
                 if not self._queue:
+                    self._end_child()  # it has answered every batch: it exits at once
                     self._idle.set()
                     if self.compiled:
                         LOG.warning(
@@ -335,7 +342,9 @@ class _Background:
                     return
                 batch = list(self._queue)
                 self._queue.clear()
+                self._in_flight = len(batch)
             self._out_of_process(batch)
+            self._in_flight = 0
             for disp, sig in batch:
                 try:
                     disp.compile(sig)  # a load from the cache when the child compiled it
@@ -347,38 +356,98 @@ class _Background:
                         self._pending.discard((id(disp), sig))
 
     def _out_of_process(self, batch: list[tuple[Any, tuple[Any, ...]]]) -> bool:
-        """Compile ``batch`` into the cache in a child process; ``False`` when it cannot."""
+        """Compile ``batch`` into the cache in the child process; ``False`` when it cannot.
+
+        One child serves the process's batches: each goes to it pickled over its stdin, never
+        through a file, and it answers one line per batch (:mod:`._compile_worker`)."""
         where = _child_cache()
         jobs = [job_for(disp, sig) for disp, sig in batch]
         if where is None or any(j is None for j in jobs):
             return False  # a child's machine code would not reach this process
-        fd, path = tempfile.mkstemp(prefix="mas-rukf-jobs-", suffix=".pkl")
         try:
-            with os.fdopen(fd, "wb") as f:
-                pickle.dump(jobs, f)
-            env = _child_env(where)
-            cmd = [sys.executable, "-m", f"{_CORE}._compile_worker", path]
-            with tempfile.TemporaryFile() as err:
-                self.child = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=err, stderr=err)
-                rc = self.child.wait()
-                if rc != 0:
-                    err.seek(0)
-                    tail = err.read().decode(errors="replace").strip().splitlines()[-3:]
-                    LOG.warning(
-                        "mas_rukf_env: the background compiler process failed (exit %d: %s); "
-                        "compiling in this process",
-                        rc,
-                        " | ".join(tail),
-                    )
+            with self._pipe:
+                if self._closing:
                     return False
-            return True
-        except OSError as exc:
+                child = self._child_for(where)
+                assert child.stdin is not None and child.stdout is not None
+                pickle.dump(jobs, child.stdin)
+                child.stdin.flush()
+            answer = child.stdout.readline().decode(errors="replace").strip()
+        except (OSError, ValueError, pickle.PicklingError) as exc:
             LOG.warning("mas_rukf_env: no background compiler process (%s); compiling here", exc)
+            self._stop_child()
             return False
-        finally:
-            self.child = None
+        if answer == "ok":
+            return True
+        if not answer:  # the child died: its exit status and the end of its stderr
+            rc = child.wait()
+            answer = f"exit {rc}: {self._child_err_tail()}"
+            self._stop_child()
+        LOG.warning(
+            "mas_rukf_env: the background compiler process failed (%s); compiling in this process",
+            answer,
+        )
+        return False
+
+    def _child_for(self, where: str) -> subprocess.Popen[bytes]:
+        """The running child compiler, started when there is none (under ``self._pipe``)."""
+        if self.child is not None and self.child.poll() is None:
+            return self.child
+        self._err = tempfile.TemporaryFile()  # (unlinked at once: nothing left in the temp folder)
+        self.child = subprocess.Popen(
+            _child.command(f"{_CORE}._compile_worker"),
+            env=_child_env(where),
+            cwd=_child.child_cwd(),
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self._err,
+        )
+        return self.child
+
+    def _child_err_tail(self) -> str:
+        if self._err is None:
+            return ""
+        self._err.seek(0)
+        return " | ".join(self._err.read().decode(errors="replace").strip().splitlines()[-3:])
+
+    def _end_child(self) -> None:
+        """End the idle child's stream (it exits after its last answer)."""
+        with self._pipe:
+            child, self.child = self.child, None
+            if child is not None and child.stdin is not None:
+                with contextlib.suppress(OSError, ValueError):
+                    child.stdin.close()
+
+    def _stop_child(self) -> None:
+        child, self.child = self.child, None
+        if child is not None:
+            with contextlib.suppress(OSError, ValueError):
+                if child.stdin is not None:
+                    child.stdin.close()
             with contextlib.suppress(OSError):
-                os.unlink(path)
+                child.kill()
+            child.wait()
+
+    def hand_over(self) -> tuple[int, int] | None:
+        """At exit: send the child the rest of the queue and end its stream, so that it finishes
+        every signature asked so far after this process is gone. ``(pid, signatures)``, or
+        ``None`` when no child runs (nothing is then compiled after the exit)."""
+        with self._lock, self._pipe:  # (in this order everywhere)
+            self._closing = True
+            child = self.child
+            if child is None or child.poll() is not None or child.stdin is None:
+                return None
+            rest = list(self._queue)
+            self._queue.clear()
+            jobs = [j for j in (job_for(d, s) for d, s in rest) if j is not None]
+            count = len(jobs) + self._in_flight
+            try:
+                if jobs:
+                    pickle.dump(jobs, child.stdin)
+                child.stdin.close()
+            except (OSError, ValueError, pickle.PicklingError):
+                return None
+            return child.pid, count
 
     def wait(self, timeout: float | None = None) -> bool:
         """Block until the queue is compiled; ``False`` on a timeout."""
@@ -388,21 +457,21 @@ class _Background:
 def _child_cache() -> str | None:
     """The cache folder a child compiler can fill for this process: writable, and with the
     save lock (without it, Windows, the child's saves could mix with this process's)."""
-    from ._jit import SAVE_LOCK, cache_info
+    from ._jit import SAVE_LOCK, cache_info, may_use
 
     where = cache_info()
-    return where.path if where.path is not None and where.writable and SAVE_LOCK else None
+    if where.path is None or not where.writable or not SAVE_LOCK:
+        return None
+    return where.path if may_use(where.path) else None  # (checked again now: the child loads too)
 
 
 def _child_env(cache: str) -> dict[str, str]:
     """A child compiler's environment: this process's, compiling in the caller, into ``cache``
-    (the keyed folder), importing this copy of the package."""
+    (the keyed folder, an absolute real path). Its import path is not taken from here: the
+    child runs isolated (``python -I``) with this process's own (:mod:`mas_rukf_env._child`)."""
     env = dict(os.environ)
     env[INTERPRET_VAR] = "off"
-    env["MAS_RUKF_CACHE_DIR"] = os.path.dirname(cache)
-    parent = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    if parent not in _site_dirs():
-        env["PYTHONPATH"] = os.pathsep.join(p for p in (parent, env.get("PYTHONPATH")) if p)
+    env["MAS_RUKF_CACHE_DIR"] = os.path.dirname(os.path.abspath(cache))
     return env
 
 
@@ -417,26 +486,18 @@ def _start_helpers() -> None:
     where = _child_cache()
     if _helpers_child or where is None:
         return
-    cmd = [sys.executable, "-m", f"{_CORE}._compile_worker", "--helpers"]
+    cmd = _child.command(f"{_CORE}._compile_worker", "--helpers")
     with contextlib.suppress(OSError):
         _helpers_child.append(
             subprocess.Popen(
                 cmd,
                 env=_child_env(where),
+                cwd=_child.child_cwd(),
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,
             )
         )
-
-
-def _site_dirs() -> set[str]:
-    import site
-
-    dirs = set(site.getsitepackages()) if hasattr(site, "getsitepackages") else set()
-    with contextlib.suppress(Exception):
-        dirs.add(site.getusersitepackages())
-    return {os.path.abspath(d) for d in dirs}
 
 
 def job_for(disp: Any, sig: tuple[Any, ...]) -> tuple[str, str, tuple[Any, ...]] | None:
@@ -463,13 +524,17 @@ def wait_compiled(timeout: float | None = None) -> bool:
 
 
 def _at_exit() -> None:
-    if background.busy and background.child is not None:
-        LOG.warning(
-            "mas_rukf_env: the background compiler (process %d) goes on after this exit and "
-            "saves the machine code to the cache for the next process",
-            background.child.pid,
-        )
-        return
+    if background.busy:
+        handed = background.hand_over()
+        if handed is not None:
+            pid, count = handed
+            LOG.warning(
+                "mas_rukf_env: the background compiler (process %d) goes on after this exit: it "
+                "compiles the %d signatures asked so far into the cache for the next process",
+                pid,
+                count,
+            )
+            return
     if background.busy and _child_cache() is not None:
         LOG.warning(
             "mas_rukf_env: finishing the background compilation before exit, so that the next "
@@ -502,7 +567,11 @@ def _after_fork_in_parent() -> None:
 def _in_child() -> None:
     # the child has none of the parent's threads: it starts with an idle background compiler
     global background
-    background = _Background()
+    old, background = background, _Background()
+    if old.child is not None and old.child.stdin is not None:
+        # the parent's pipe to its child compiler: this copy must not keep its stream open
+        with contextlib.suppress(OSError, ValueError):
+            old.child.stdin.close()
     _after_fork_in_parent()  # (the forking thread took the lock: this thread owns its copy)
 
 

@@ -89,10 +89,12 @@ __all__ = [
     "cache_info",
     "cache_stats",
     "candidates",
+    "chain_problem",
     "choose",
     "core_sources",
     "dispatchers",
     "is_cached",
+    "may_use",
     "njit",
     "source_key",
     "trust_problem",
@@ -199,17 +201,72 @@ def _entry_problem(path: str, st: os.stat_result, want_dir: bool) -> str | None:
     return None
 
 
+def _private_group(gid: int) -> bool:
+    """Whether group ``gid`` is this user's own (a user private group: named as the user, no
+    other member), so that a folder of ours writable by it is writable by us alone."""
+    try:
+        import grp
+        import pwd
+
+        group = grp.getgrgid(gid)
+        user = pwd.getpwuid(os.getuid()).pw_name
+    except (ImportError, KeyError, OSError):
+        return False
+    return gid == os.getgid() and group.gr_name == user and set(group.gr_mem) <= {user}
+
+
+def _parent_problem(path: str, st: os.stat_result) -> str | None:
+    """Why another user could rename or replace an entry of folder ``path`` (``st`` from
+    ``os.lstat``), or None: it must be a real folder owned by this user or root, and writable by
+    nobody else unless it has the sticky bit (``/tmp``: others cannot rename our entries)."""
+    if not stat.S_ISDIR(st.st_mode):
+        return f"{path} is not a directory (or is a symbolic link)"
+    if st.st_uid not in (os.getuid(), 0):
+        return f"{path} is owned by uid {st.st_uid}, not by this user or root"
+    if st.st_mode & stat.S_ISVTX:
+        return None
+    if st.st_mode & 0o002:
+        return f"{path} is writable by others (mode {st.st_mode & 0o777:o}, no sticky bit)"
+    if st.st_mode & 0o020 and not (st.st_uid == os.getuid() and _private_group(st.st_gid)):
+        return f"{path} is writable by group {st.st_gid} (mode {st.st_mode & 0o777:o}, no sticky bit)"
+    return None
+
+
+def chain_problem(folder: str) -> str | None:
+    """Why another user could swap ``folder`` or one of its parents, up to ``/``, or None.
+
+    ``folder`` is resolved first (symbolic links followed); then every component of the real
+    path must pass :func:`_parent_problem`. A cache folder whose parent another user can write
+    could be replaced by theirs after it was checked: its pickles would then run as this user.
+    """
+    if os.name == "nt":  # no POSIX owner or mode bits to check
+        return None
+    try:
+        p = os.path.realpath(folder)
+        while True:
+            problem = _parent_problem(p, os.lstat(p))
+            if problem is not None:
+                return problem
+            up = os.path.dirname(p)
+            if up == p:
+                return None
+            p = up
+    except OSError as e:
+        return f"{folder}: {type(e).__name__}: {e.strerror or e}"
+
+
 def trust_problem(folder: str) -> str | None:
     """Why the compiled code cached in ``folder`` must not be loaded, or None when it may be.
 
     The one rule for every cache location. numba's ``*.nbi`` index files are pickles, read at
-    the first call of a cached function, so whoever can write the folder, or one of its files,
-    runs code as this user. ``folder`` must be a directory, not a symbolic link, owned by this
-    user or root and not writable by group or others; every entry in it must be a regular file
-    (no symbolic link) with the same owner and mode rule. On Windows only the kinds are checked.
+    the first call of a cached function, so whoever can write the folder, one of its files or
+    one of its parents runs code as this user. ``folder`` must be a directory, not a symbolic
+    link, owned by this user or root and not writable by group or others; every entry in it
+    must be a regular file (no symbolic link) with the same owner and mode rule; its parents,
+    after resolving symbolic links, must pass :func:`chain_problem`. On Windows only the kinds
+    are checked.
 
-    Only ``folder`` and its entries are checked, once, when the location is chosen; a parent
-    writable by another user (without the sticky bit) could still swap the folder afterwards.
+    Checked when the location is chosen and again before every load from it (:func:`may_use`).
     """
     try:
         problem = _entry_problem(folder, os.lstat(folder), want_dir=True)
@@ -222,7 +279,7 @@ def trust_problem(folder: str) -> str | None:
                     return problem
     except OSError as e:
         return f"{folder}: {type(e).__name__}: {e.strerror or e}"
-    return None
+    return chain_problem(os.path.dirname(os.path.abspath(folder)))
 
 
 def _private(d: str) -> str | None:
@@ -237,8 +294,17 @@ def _private(d: str) -> str | None:
 def _writable(path: str) -> str | None:
     """Create ``path`` and write a file into it; a reason why that failed, or None."""
     try:
-        # 0755 whatever the umask (002 is common): the folder must pass trust_problem
-        os.makedirs(path, mode=0o755, exist_ok=True)
+        # 0755 whatever the umask (002 is common), for every folder created here: the folder
+        # and its parents must pass trust_problem
+        missing = []
+        p = os.path.abspath(path)
+        while not os.path.isdir(p) and os.path.dirname(p) != p:
+            missing.append(p)
+            p = os.path.dirname(p)
+        for d in reversed(missing):
+            with contextlib.suppress(FileExistsError):
+                os.mkdir(d, 0o755)
+                os.chmod(d, 0o755)
         tempfile.TemporaryFile(dir=path).close()
     except OSError as e:
         return f"{type(e).__name__}: {e.strerror or e}"
@@ -264,7 +330,9 @@ def choose(roots: Iterable[tuple[str, str]], key: str, version: str = __version_
     for source, root in roots:
         if source == ENV_VAR and root.strip().lower() in _OFF:
             return CacheLocation(None, "off", key, False, tuple(tried))
-        path = os.path.join(root, f"{version}-{key}")
+        # the real folder (symbolic links resolved once, here): a link re-pointed later is not
+        # followed again, and the real path's parents are what trust_problem checks
+        path = os.path.join(os.path.realpath(root), f"{version}-{key}")
         private = _private(os.path.dirname(root)) if source == "temp" else None
         unwritable = private or _writable(path)
         if unwritable is not None and not (private is None and _populated(path)):
@@ -280,6 +348,8 @@ def choose(roots: Iterable[tuple[str, str]], key: str, version: str = __version_
 
 _lock = threading.Lock()
 _location: CacheLocation | None = None
+_ASKED = (ENV_VAR, "NUMBA_CACHE_DIR")  # candidates a user set: skipping one says so
+_refused: set[str] = set()
 _warned: set[str] = set()
 
 
@@ -310,7 +380,35 @@ def cache_info() -> CacheLocation:
                     f"({tried}); every process compiles them again (30-60 s). Set {ENV_VAR} to a "
                     "writable directory (or to 'off' to silence this).",
                 )
+            elif _location.source != "off" and _location.tried and _location.tried[0][0] in _ASKED:
+                source, path, why = _location.tried[0]
+                where = _location.path or "memory, without a cache"
+                _warn_once(
+                    "asked",
+                    f"mas_rukf_env: the compiled-code cache of ${source} ({path}) is not usable "
+                    f"({why}); caching in {where} instead",
+                )
         return _location
+
+
+def may_use(folder: str) -> bool:
+    """Whether machine code may be loaded from (and saved to) ``folder`` now: it passes
+    :func:`trust_problem` at this moment, not only when it was chosen (a parent that became
+    writable by others, a swapped folder, a planted file). A folder that fails is refused for
+    the rest of the process, with one ``RuntimeWarning`` naming the reason; its functions are
+    compiled in memory."""
+    if folder in _refused:
+        return False
+    why = trust_problem(folder)
+    if why is None:
+        return True
+    _refused.add(folder)
+    _warn_once(
+        "refused-now",
+        f"mas_rukf_env: refusing the compiled-code cache {folder} now ({why}; its pickles could "
+        "run another user's code); compiling in memory from here on",
+    )
+    return False
 
 
 class _Locator(caching._CacheLocator):
@@ -419,7 +517,14 @@ class _FunctionCache(caching.FunctionCache):
             source_stamp=self._impl.locator.get_source_stamp(),
         )
 
+    def load_overload(self, sig: Any, target_context: Any) -> Any:
+        if not may_use(self._cache_path):
+            return None  # compiled in memory: the folder could hold another user's pickles
+        return super().load_overload(sig, target_context)
+
     def save_overload(self, sig: Any, data: Any) -> None:
+        if not may_use(self._cache_path):
+            return
         try:
             super().save_overload(sig, data)
         except OSError as e:

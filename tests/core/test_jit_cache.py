@@ -153,6 +153,7 @@ def test_failed_save_warns_and_keeps_going(monkeypatch):
 
     monkeypatch.setattr(_jit.caching.FunctionCache, "save_overload", boom)
     monkeypatch.setattr(_jit, "_warned", set())
+    monkeypatch.setattr(_jit, "may_use", lambda folder: True)  # (the folder does not exist)
     cache = _jit._FunctionCache.__new__(_jit._FunctionCache)
     cache._cache_path = "/read-only/cache"
     with warnings.catch_warnings(record=True) as w:
