@@ -272,7 +272,10 @@ def run_benchmark(args: BenchmarkArgs) -> dict[str, Any]:
     ``rows.csv`` and the figures into ``args.out``; print a short summary. Returns the board."""
     t0 = time.perf_counter()
     notes: list[str] = []
-    entries = resolve_tuners(args.tuners, args.runs_dir, notes)
+    from .agents import shipped_agents
+
+    specs = tuple(args.tuners) + (tuple(shipped_agents()) if args.shipped_agents else ())
+    entries = resolve_tuners(specs, args.runs_dir, notes)
     read_from = args.reference or REFERENCE
     write_to = None
     if args.build_reference or args.update_reference:

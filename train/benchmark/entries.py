@@ -95,11 +95,15 @@ def make_factory_tuner(spec: str) -> Any:
 
 def _run_entries(d: str, notes: list[str]) -> list[Entry]:
     from ..train import load_run, run_status
+    from .agents import is_agent, load_agent
 
-    status, why = run_status(d)
-    if status != "complete":
-        raise ValueError(f"{d}: not a finished run ({status}: {why})")
-    run = load_run(d)
+    if is_agent(d):
+        run: Any = load_agent(d)
+    else:
+        status, why = run_status(d)
+        if status != "complete":
+            raise ValueError(f"{d}: not a finished run ({status}: {why})")
+        run = load_run(d)
     if run.overrides or run.args.scenario not in TASKS:
         what = f"overrides {run.overrides}" if run.overrides else f"scenario {run.args.scenario!r}"
         notes.append(f"skipped {d}: trained with {what}, not a task of the suite as it is")
@@ -166,10 +170,13 @@ def resolve_tuners(
         if not os.path.isdir(runs_dir):
             raise ValueError(f"runs_dir={runs_dir!r}: not a folder")
         from ..train import run_status
+        from .agents import is_agent
 
         for name in sorted(os.listdir(runs_dir)):
             d = os.path.join(runs_dir, name)
-            if os.path.exists(os.path.join(d, "config.json")) and run_status(d)[0] == "complete":
+            if is_agent(d) or (
+                os.path.exists(os.path.join(d, "config.json")) and run_status(d)[0] == "complete"
+            ):
                 out.extend(_run_entries(d, notes))
     labels = [(e.label, e.train_seed, e.task) for e in out]
     dup = {x for x in labels if labels.count(x) > 1}

@@ -71,9 +71,10 @@ class _Timed:
 
 def _load(d: str) -> Any:
     from ..train import load_run
+    from .agents import is_agent, load_agent
 
     if d not in _RUNS:
-        _RUNS[d] = load_run(d)
+        _RUNS[d] = load_agent(d) if is_agent(d) else load_run(d)
     return _RUNS[d]
 
 
