@@ -7,10 +7,10 @@
   files of this process, or those of processes that are gone.
 * :func:`strict_json`: JSON with ``null`` for NaN and infinities (``json.dumps`` would write a bare
   ``NaN``, which is not JSON).
-* :class:`FolderLock`: an exclusive lock on a folder (``flock`` on a lock file that names the
-  holder's pid, host, start time and command; an ``O_EXCL`` lock file with stale-lock detection
-  where ``flock`` is not supported). A second writer gets :class:`LockedError`, which says who holds
-  the lock.
+* :class:`FolderLock`: an exclusive lock on a folder (``filelock``: ``flock`` on a lock file,
+  or its soft lock with stale-lock detection where ``flock`` is not supported), whose lock file
+  names the holder's pid, host, start time and command. A second writer gets
+  :class:`LockedError`, which says who holds the lock.
 * :func:`sha256_file`: the checksum that checkpoint manifests list.
 * :func:`check_writable_folder`: a folder to write into (or to create) is checked before any
   work starts, so that a read-only mount or a file in its place fails at once, with its reason;
@@ -293,20 +293,24 @@ def _describe(info: dict[str, Any] | None, path: str) -> str:
 class FolderLock:
     """An exclusive lock on ``folder`` through the file ``folder/name``.
 
-    ``flock`` where the filesystem supports it (released by the kernel when the holder dies, so a
-    lock is never stale; a child that inherits the descriptor keeps it held); otherwise an
-    ``O_EXCL`` lock file, taken over when it names a process of this host that is gone. The lock
-    file holds ``{"pid", "host", "started", "command", "what"}``. ``acquire`` raises
-    :class:`LockedError` naming the holder; ``wait`` seconds > 0 retries until then.
+    The locking is :class:`filelock.FileLock` (``flock``: released by the kernel when the
+    holder dies, so a lock is never stale; a child process given the descriptor :attr:`fd`
+    keeps it held) or, where the filesystem has no ``flock``, :class:`filelock.SoftFileLock`
+    on ``folder/name.excl`` (an ``O_EXCL`` marker, which filelock takes over when it names a
+    process of this host that is gone). What this class adds is the holder's details: the lock
+    file holds ``{"pid", "host", "started", "command", "what"}`` (and what :meth:`update`
+    adds), and ``acquire`` raises :class:`LockedError` quoting them. ``wait`` seconds > 0
+    retries until then.
     """
 
     def __init__(self, folder: str, name: str = ".lock", what: str = "folder") -> None:
         self.folder = folder
         self.path = os.path.join(folder, name)
         self.what = what
-        self.fd: int | None = None
-        self._excl = False
+        self.fd: int | None = None  # the lock file's descriptor while the lock is held
         self.info: dict[str, Any] = {}
+        self._soft = False  # no flock on this filesystem: filelock's soft lock on name.excl
+        self._lock: Any = None  # the held filelock lock
 
     def _read(self) -> dict[str, Any] | None:
         try:
@@ -338,85 +342,82 @@ class FolderLock:
         os.pwrite(self.fd, data, 0)
         os.fsync(self.fd)
 
+    def _on_acquired(self, fd: int) -> None:
+        # filelock lends the locked descriptor here, once per acquisition: the holder's details go in
+        self.fd = fd
+        self._write_info()
+
     def update(self, **extra: Any) -> None:
         """Add fields to the lock file (e.g. ``child_pid``)."""
         self._write_info(**extra)
 
-    def _try(self) -> bool:
-        import fcntl
+    def _link_error(self) -> ValueError:
+        return ValueError(f"{self.path} is a symbolic link; refusing to lock {self.what} through it")
 
-        os.makedirs(self.folder, exist_ok=True)
-        if not self._excl:
+    def _acquire(self, wait: float) -> None:
+        import filelock
+
+        if not self._soft:
+            native = filelock.FileLock(
+                self.path,
+                timeout=wait,
+                thread_local=False,
+                fallback_to_soft=False,  # this class falls back itself, keeping the holder's details
+                on_acquired=self._on_acquired,
+            )
             try:
-                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | _NOFOLLOW, 0o666)
-            except OSError as e:
-                if e.errno != errno.ELOOP:
-                    raise
-                raise ValueError(
-                    f"{self.path} is a symbolic link; refusing to lock {self.what} through it"
-                ) from None
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                os.close(fd)
-                return False
-            except OSError as e:
-                os.close(fd)
+                native.acquire(poll_interval=0.2)
+            except OSError as e:  # filelock.Timeout is no OSError
+                if e.errno == errno.ELOOP:
+                    raise self._link_error() from None
                 if e.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
                     raise
-                self._excl = True  # no flock here: fall back to an O_EXCL lock file
+                self._soft = True  # no flock here
             else:
-                self.fd = fd
-                return True
+                self._lock = native
+                return
+        # at least two tries: filelock before 4 breaks a dead holder's marker on one try and takes
+        # the lock on the next
+        soft = filelock.SoftFileLock(self.path + ".excl", timeout=max(wait, 0.3), thread_local=False)
+        soft.acquire(poll_interval=0.2)
         try:
-            fd = os.open(self.path + ".excl", os.O_RDWR | os.O_CREAT | os.O_EXCL | _NOFOLLOW, 0o666)
-        except FileExistsError:
-            info = self._read_excl()
-            if info and info.get("host") == socket.gethostname() and not _pid_alive(int(info.get("pid", 0))):
-                try:  # a stale lock: its process is gone
-                    os.unlink(self.path + ".excl")
-                except FileNotFoundError:
-                    pass
-                return self._try()
-            return False
-        self.fd = fd
-        return True
-
-    def _read_excl(self) -> dict[str, Any] | None:
-        try:
-            with open(self.path + ".excl", encoding="utf-8") as f:
-                info = json.loads(f.read() or "null")
-        except (OSError, ValueError):
-            return None
-        return info if isinstance(info, dict) else None
+            self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT | _NOFOLLOW, 0o666)
+            self._write_info()
+        except BaseException as e:
+            if self.fd is not None:
+                os.close(self.fd)
+                self.fd = None
+            soft.release()
+            if isinstance(e, OSError) and e.errno == errno.ELOOP:
+                raise self._link_error() from None
+            raise
+        self._lock = soft
 
     def acquire(self, wait: float = 0.0) -> FolderLock:
-        deadline = time.monotonic() + max(0.0, wait)
-        while not self._try():
-            if time.monotonic() >= deadline:
-                if self._excl:
-                    raise LockedError(
-                        f"{self.what} {self.folder} is locked by "
-                        f"{_describe(self._read_excl(), self.path + '.excl')}. "
-                        "Another process is writing it: wait for it to end or stop it"
-                    )
-                raise LockedError(self._message())
-            time.sleep(0.2)
-        self._write_info()
+        import filelock
+
+        os.makedirs(self.folder, exist_ok=True)
+        if os.path.islink(self.path):
+            raise self._link_error()
+        try:
+            self._acquire(max(0.0, wait))
+        except filelock.Timeout:
+            raise LockedError(self._message()) from None
         return self
 
     def release(self) -> None:
-        if self.fd is None:
+        if self._lock is None:
             return
-        try:
-            if self._excl:
-                os.unlink(self.path + ".excl")
-            else:
-                os.ftruncate(self.fd, 0)
-        except OSError:  # pragma: no cover
-            pass
-        os.close(self.fd)
-        self.fd = None
+        if self.fd is not None:
+            try:
+                os.ftruncate(self.fd, 0)  # a free lock names no holder
+            except OSError:  # pragma: no cover
+                pass
+            if self._soft:
+                os.close(self.fd)  # (the native descriptor is filelock's: it closes it)
+            self.fd = None
+        lock, self._lock = self._lock, None
+        lock.release()
 
     def __enter__(self) -> FolderLock:
         return self.acquire()

@@ -211,29 +211,35 @@ def test_a_second_sweep_on_the_same_folder_is_refused(tmp_path, capsys):
 
 
 def test_a_job_held_by_a_surviving_process_is_not_started_beside_it(tmp_path):
+    import signal
     import subprocess
+    import sys
 
     from mas_rukf_env.train.sweep import Job, run_job
 
-    from mas_rukf_env.atomic import FolderLock
-
     folder = tmp_path / "job"
-    lock = FolderLock(str(folder), ".job.lock", "sweep job folder").acquire()
     # the job process of a sweep that was killed -9: it inherited the lock and still runs
-    orphan = subprocess.Popen(["sleep", "60"], pass_fds=(lock.fd,))
-    os.close(lock.fd)
-    lock.fd = None
+    sweep = subprocess.run(
+        [sys.executable, "-c", "import os, subprocess, sys; from mas_rukf_env.atomic import FolderLock; "
+         "lock = FolderLock(sys.argv[1], '.job.lock', 'sweep job folder').acquire(); "
+         "job = subprocess.Popen(['sleep', '60'], pass_fds=(lock.fd,), "
+         "stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL); "
+         "lock.update(child_pid=job.pid); "
+         "print(job.pid, flush=True); os._exit(0)", str(folder)],
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    orphan_pid = int(sweep.stdout)
     job = Job(
         "simulate__x", "simulate", ("--estimator", "fixed:2,1", "--scenario", "default/uncertain-dynamics")
     )
     try:
         rec = run_job(job, str(folder), retries=0, lock_wait=0.0)
-        assert rec["status"] == "locked" and "is locked by pid" in rec["error"]
+        assert rec["status"] == "locked" and f"its child pid {orphan_pid}" in rec["error"]
         assert not (folder / "log.0.txt").exists()
     finally:
-        orphan.kill()
-        orphan.wait()
-    assert run_job(job, str(folder), retries=0, lock_wait=0.0)["status"] == "done"
+        os.kill(orphan_pid, signal.SIGKILL)
+    # its death releases the lock (a moment after the signal)
+    assert run_job(job, str(folder), retries=0, lock_wait=10.0)["status"] == "done"
 
 
 def test_a_crashed_train_job_resumes_in_its_own_folder(tmp_path, capsys):

@@ -108,29 +108,37 @@ def test_a_second_writer_is_refused_with_the_holder(copy: Path, capsys: pytest.C
     assert main(["train", "--resume", str(copy), "--no-progress-bar"]) == 0
 
 
-def test_a_lock_of_a_dead_process_is_not_stale(tmp_path: Path) -> None:
-    # flock: a holder that dies releases the lock; the O_EXCL fallback takes over a dead pid's lock
+def _lock_holder(folder: Path, soft: bool) -> subprocess.Popen[str]:
+    """A process that holds ``FolderLock(folder)`` (``soft``: as where there is no flock)."""
     child = subprocess.Popen(
         [sys.executable, "-c", "import sys, time; from mas_rukf_env.atomic import FolderLock; "
-         f"FolderLock({str(tmp_path)!r}).acquire(); print('held', flush=True); time.sleep(60)"],
+         f"lock = FolderLock({str(folder)!r}); lock._soft = {soft}; lock.acquire(); "
+         "print('held', flush=True); time.sleep(60)"],
         cwd=ROOT, stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
     assert child.stdout is not None and child.stdout.readline().strip() == "held"
-    with pytest.raises(LockedError, match=f"pid {child.pid}"):
-        FolderLock(str(tmp_path)).acquire()
-    child.kill()
+    return child
+
+
+@pytest.mark.parametrize("soft", [False, True], ids=["flock", "soft"])
+def test_a_lock_of_a_dead_process_is_not_stale(tmp_path: Path, soft: bool) -> None:
+    # flock: a holder that dies releases the lock; filelock's soft lock (no flock on the
+    # filesystem) takes over the marker of a pid of this host that is gone
+    child = _lock_holder(tmp_path, soft)
+    lock = FolderLock(str(tmp_path))
+    lock._soft = soft
+    with pytest.raises(LockedError, match=f"pid {child.pid} on {socket.gethostname()}"):
+        lock.acquire()
+    child.kill()  # SIGKILL: it releases nothing
     child.wait()
-    FolderLock(str(tmp_path)).acquire().release()
-    lock = FolderLock(str(tmp_path / "x"), ".lock")
-    lock._excl = True  # no flock on this filesystem
-    (tmp_path / "x").mkdir()
-    (tmp_path / "x" / ".lock.excl").write_text(json.dumps({"pid": _dead_pid(), "host": socket.gethostname()}))
     lock.acquire()
-    other = FolderLock(str(tmp_path / "x"), ".lock")
-    other._excl = True
+    assert json.loads((tmp_path / ".lock").read_text())["pid"] == os.getpid()
+    other = FolderLock(str(tmp_path))
+    other._soft = soft
     with pytest.raises(LockedError, match=f"pid {os.getpid()}"):
-        other.acquire()
+        other.acquire()  # a second lock of the same process is refused too
     lock.release()
+    assert (tmp_path / ".lock").read_text() == ""  # a free lock names no holder
     other.acquire().release()
 
 
