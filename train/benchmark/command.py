@@ -20,7 +20,7 @@ from mas_rukf_env.atomic import check_writable_folder
 from .. import selection
 from . import board as BD
 from . import episodes as EP
-from .entries import CLOCK, EVENT_ORACLE, RUKF, V1, resolve_tuners
+from .entries import CLOCK, EVENT_ORACLE, RUKF, V1, resolve_tuners, tuned_entries
 from .reference import (
     REFERENCE,
     is_installed_reference,
@@ -276,6 +276,10 @@ def run_benchmark(args: BenchmarkArgs) -> dict[str, Any]:
 
     specs = tuple(args.tuners) + (tuple(shipped_agents()) if args.shipped_agents else ())
     entries = resolve_tuners(specs, args.runs_dir, notes)
+    if args.tuned:
+        with open(args.tuned) as f:
+            data = json.load(f)
+        entries += tuned_entries(data.get("picks", data))
     read_from = args.reference or REFERENCE
     write_to = None
     if args.build_reference or args.update_reference:

@@ -15,7 +15,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-from .tasks import TASKS
+from .tasks import TASKS, task_config
 
 __all__ = [
     "BEST",
@@ -30,6 +30,7 @@ __all__ = [
     "compiled_estimators",
     "load_factory",
     "resolve_tuners",
+    "tuned_entries",
 ]
 
 BEST = "best-constant"
@@ -60,6 +61,7 @@ class Entry:
     task: str | None = None  # a run folder is evaluated on its own task only
     learn: bool | None = None
     privileged: bool = False
+    overrides: tuple[tuple[str, Any], ...] = ()  # a tuned baseline's setting (get_scenario keys)
 
 
 def compiled_estimators() -> tuple[str, ...]:
@@ -67,6 +69,41 @@ def compiled_estimators() -> tuple[str, ...]:
     from mas_rukf_env.modes import ADAPTIVE_FILTERS
 
     return ("rukf", "nominal", "oracle", *ADAPTIVE_FILTERS.names)
+
+
+def _is_cell_estimator(spec: str) -> bool:
+    """Whether ``spec`` is a compiled estimator on a grid cell (``huber:i,j``, ``vb-akf@i,j``)."""
+    from mas_rukf_env.simulate import parse_estimator
+
+    if ":" not in spec and "@" not in spec:
+        return False
+    try:
+        parse_estimator(spec, task_config(TASKS[0], "train"))
+    except ValueError:
+        return False
+    return True
+
+
+def tuned_entries(
+    picks: dict[str, dict[str, str]], family: str = "baseline (tuned on the scan)"
+) -> list[Entry]:
+    """Entries of baselines whose setting was chosen per task on training episodes: ``picks``
+    maps a label to ``{task: compiled estimator}`` (``"huber (tuned)": {"bench/...": "huber:2,2"}``)
+    or to ``{task: {"estimator": ..., "overrides": {key: value}}}`` (``get_scenario`` keys such
+    as ``sage_husa__b``); each runs on its task only."""
+    out = []
+    for label, per_task in picks.items():
+        for task, pick in per_task.items():
+            spec = pick if isinstance(pick, str) else pick["estimator"]
+            ov = {} if isinstance(pick, str) else dict(pick.get("overrides", {}))
+            ov = {k: tuple(v) if isinstance(v, list) else v for k, v in ov.items()}
+            if task not in TASKS:
+                raise ValueError(f"tuned baseline {label!r}: {task!r} is not a task of the suite")
+            if not _is_cell_estimator(spec) and spec not in compiled_estimators():
+                raise ValueError(f"tuned baseline {label!r}: {spec!r} is not a compiled estimator")
+            task_config(task, "train", tuple(ov.items()))  # a bad override fails now
+            out.append(Entry(label, family, "simulate", spec, task=task, overrides=tuple(sorted(ov.items()))))
+    return out
 
 
 def load_factory(spec: str) -> Any:
@@ -135,7 +172,7 @@ def resolve_tuners(
     for spec in specs:
         if not isinstance(spec, str) or not spec:
             raise ValueError(f"tuner {spec!r}: must be a non-empty string")
-        if spec in simulate:
+        if spec in simulate or _is_cell_estimator(spec):
             priv = spec in _PRIVILEGED_SIMULATE
             out.append(
                 Entry(spec, "ceiling (privileged)" if priv else "baseline", "simulate", spec, privileged=priv)

@@ -242,7 +242,7 @@ def _row(job: dict[str, Any], entry: Entry, seed: int, m: dict[str, float]) -> d
 def job(job: dict[str, Any]) -> list[dict[str, Any]]:
     """All seeds of one (tuner, task, condition)."""
     entry: Entry = job["entry"]
-    cfg = task_config(job["task"], job["condition"])
+    cfg = task_config(job["task"], job["condition"], entry.overrides)
     best = tuple(job["best"]) if job.get("best") else None
     rows = None
     if entry.kind == "schedule":

@@ -69,11 +69,12 @@ ROW_FIELDS = (
 )
 
 
-def task_config(task: str, condition: str) -> Any:
-    """The task's scenario under ``condition`` (randomised, train or test split)."""
+def task_config(task: str, condition: str, overrides: tuple[tuple[str, Any], ...] = ()) -> Any:
+    """The task's scenario under ``condition`` (randomised, train or test split), with a tuned
+    baseline's ``overrides`` (``get_scenario`` keys such as ``sage_husa__b``) applied."""
     from mas_rukf_env.envs.base import make_config
 
-    return make_config(task, True, condition)
+    return make_config(task, True, condition, **dict(overrides))
 
 
 def episode_row(res: Any, cfg: Any) -> dict[str, float]:
