@@ -46,6 +46,10 @@ if TYPE_CHECKING:
     from .train_base import TrainArgs
 
 
+# evaluations.csv: one row per held-out evaluation, means over its episodes (RMSE in m; a
+# diverged episode counts PENALTY_RMSE; survival: the share of episodes that did not diverge)
+EVAL_CSV_HEADER = "timesteps,episodes,rmse_m,survival,return"
+
 # checkpoint files and their manifests (checkpoints.py verifies and loads them)
 CKPT_FILE_RE = re.compile(r"^[a-z_]+_(\d+)\.(zip|pkl|npz)$")
 MANIFEST_FILE_RE = re.compile(r"^manifest_(\d+)\.json$")
@@ -214,12 +218,25 @@ class Run:
         }
 
     def write_evaluations(self) -> None:
+        """``evaluations.npz`` (every episode of every evaluation) and ``evaluations.csv`` (one
+        row per evaluation: the means that TensorBoard gets as ``eval/*``)."""
         arrays = {k: np.asarray(v) for k, v in self.evals.items()}
 
         def write(f: BinaryIO) -> None:
             np.savez(f, **arrays)  # type: ignore[arg-type]
 
         atomic_write(os.path.join(self.dir, "evaluations.npz"), write)
+        rows = [EVAL_CSV_HEADER]
+        for t, rets, rmses, surv in zip(
+            self.evals["timesteps"], self.evals["results"], self.evals["rmse"], self.evals["survived"]
+        ):
+            rows.append(f"{int(t)},{len(rmses)},{np.mean(rmses):.6g},{np.mean(surv):.6g},{np.mean(rets):.6g}")
+        data = ("\n".join(rows) + "\n").encode()
+
+        def write_csv(f: BinaryIO) -> None:
+            f.write(data)
+
+        atomic_write(os.path.join(self.dir, "evaluations.csv"), write_csv)
 
     def eval_due(self, timesteps: int) -> bool:
         return self.args.eval_episodes > 0 and timesteps >= self.next_eval

@@ -8,9 +8,11 @@ the model and its hyperparameters (:func:`make_model`), loading an SB3 model zip
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
+import sys
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -288,24 +290,103 @@ def load_sb3_model(path: str, args: TrainArgs, env: Any, device: str = "cpu") ->
     return model
 
 
+def planned_timesteps(model: Any, total: int) -> tuple[int, int | None]:
+    """The timestep at which SB3's ``learn`` ends when asked for ``total`` (from the model's
+    ``num_timesteps``), and the chunk it learns in (None where it cannot be known in advance).
+
+    SB3 stops only between chunks: on-policy algorithms (PPO, A2C, RecurrentPPO) collect whole
+    rollouts of ``n_steps * n_envs`` timesteps, off-policy ones (DQN, SAC) ``train_freq`` steps of
+    every sub-env. Every count is in the same unit as ``--total-timesteps``: sub-env steps
+    (agent-decisions with parameter sharing, whole-system decisions with ``centralised``)."""
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+    from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
+
+    start = int(model.num_timesteps)
+    freq = getattr(model, "train_freq", None)  # a TrainFreq once the model is set up
+    if isinstance(model, OnPolicyAlgorithm):
+        chunk = int(model.n_steps) * int(model.n_envs)
+    elif (
+        isinstance(model, OffPolicyAlgorithm)
+        and isinstance(freq, TrainFreq)
+        and freq.unit == TrainFrequencyUnit.STEP
+    ):
+        chunk = int(freq.frequency) * int(model.n_envs)
+    else:  # train_freq in episodes: the chunk depends on the episode ends
+        return total, None
+    if total <= start:
+        return start, chunk
+    return start + -(-(total - start) // chunk) * chunk, chunk
+
+
+def chunk_note(args: TrainArgs, model: Any, planned: int, chunk: int | None) -> str | None:
+    """The line that says why a run ends past ``--total-timesteps`` (None where it does not)."""
+    if chunk is None or planned <= args.total_timesteps:
+        return None
+    how = (
+        f"whole rollouts of {chunk} timesteps (n_steps {model.n_steps} x {model.n_envs} sub-envs)"
+        if hasattr(model, "n_steps")
+        else f"steps of all {model.n_envs} sub-envs ({chunk} timesteps each)"
+    )
+    return (
+        f"{run_label(args)}: {args.total_timesteps} timesteps asked; {args.algo.upper()} learns in "
+        f"{how}, so the run ends at timestep {planned}"
+    )
+
+
+# the TensorBoard HParams metrics: the held-out evaluation's means (logged under these tags)
+EVAL_METRICS = {"eval/rmse": 0.0, "eval/survival": 0.0, "eval/return": 0.0}
+
+
+def hparams_of(args: TrainArgs, model: Any) -> dict[str, float | int | str | bool]:
+    """The run's hyperparameters for TensorBoard's HParams tab: the learning options of ``args``,
+    with the model's resolved value where the argument was None (the algorithm's default)."""
+    session = {
+        "runs_dir", "run_name", "resume", "restart", "progress_bar", "torch_threads", "device",
+        "verbose", "max_env_memory_gb", "tensorboard", "eval_freq", "eval_episodes",
+        "checkpoint_freq", "keep_checkpoints",
+    }  # fmt: skip
+    out: dict[str, float | int | str | bool] = {}
+    for f in dataclasses.fields(args):
+        if f.name in session:
+            continue
+        v = getattr(args, f.name)
+        if v is None:
+            v = getattr(model, f.name, None)
+        if f.name == "learning_rate" and not isinstance(v, int | float):
+            v = model.lr_schedule(1.0)  # a schedule: its starting value
+        if v is None:  # not an option of this algorithm (learning_starts of PPO, say)
+            continue
+        out[f.name] = v if isinstance(v, bool | int | float | str) else str(v)
+    return out
+
+
 def _callbacks(run: Run, chain: EnvChain, total: int, stop: StopFlag) -> Any:
     from mas_rukf_env.agents.sb3_policy import SB3PolicyTuner
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+    from stable_baselines3.common.logger import HParam
 
     args = run.args
 
     class ProgressBar(BaseCallback):
-        """tqdm over timesteps (SB3's own bar needs ``rich``)."""
+        """tqdm over timesteps (SB3's own bar needs ``rich``), to the timestep the run ends at
+        (:func:`planned_timesteps`), so that it ends at 100% with an ETA on the way."""
 
         def _on_training_start(self) -> None:
             self.bar = make_progress_bar(total, self.model.num_timesteps, run_label(args), args.progress_bar)
 
+        def _advance(self) -> None:
+            t = int(self.model.num_timesteps)
+            if t > self.bar.total:  # a chunk that could not be known in advance
+                self.bar.total = t
+            self.bar.update(t - self.bar.n)
+
         def _on_step(self) -> bool:
-            self.bar.update(self.model.num_timesteps - self.bar.n)
+            self._advance()
             return True
 
         def _on_training_end(self) -> None:
-            self.bar.update(self.model.num_timesteps - self.bar.n)
+            self._advance()
             self.bar.close()
 
     class Checkpoint(BaseCallback):
@@ -323,7 +404,10 @@ def _callbacks(run: Run, chain: EnvChain, total: int, stop: StopFlag) -> Any:
             return True
 
     class HeldOutEval(BaseCallback):
-        """Deterministic episodes of the test split every ``eval_freq`` timesteps."""
+        """Deterministic episodes of the test split every ``eval_freq`` timesteps and at the
+        end; their means go to TensorBoard (``eval/rmse`` in m, ``eval/survival``,
+        ``eval/return``) beside ``evaluations.npz`` and ``evaluations.csv``, and the run's
+        hyperparameters to TensorBoard's HParams tab with those three as its metrics."""
 
         def make_tuner(self) -> Any:
             return SB3PolicyTuner(
@@ -335,20 +419,29 @@ def _callbacks(run: Run, chain: EnvChain, total: int, stop: StopFlag) -> Any:
                 args.obs_history,
             )
 
+        def _record(self, r: dict[str, float]) -> None:
+            self.logger.record("eval/rmse", r["rmse"])
+            self.logger.record("eval/return", r["return"])
+            self.logger.record("eval/survival", r["survival"])
+
+        def _on_training_start(self) -> None:
+            hp = HParam(hparams_of(args, self.model), dict(EVAL_METRICS))
+            self.logger.record("hparams", hp, exclude=("stdout", "log", "json", "csv"))
+
         def _on_step(self) -> bool:
             t = self.model.num_timesteps
             if run.eval_due(t):
                 r = run.evaluate(self.make_tuner, t)
                 run.advance_eval(t)
-                self.logger.record("eval/rmse", r["rmse"])
-                self.logger.record("eval/return", r["return"])
-                self.logger.record("eval/survival", r["survival"])
+                self._record(r)
+                self.logger.dump(t)  # at its own timestep (SB3 dumps only between rollouts)
             return True
 
         def _on_training_end(self) -> None:
             t = self.model.num_timesteps
             if args.eval_episodes > 0 and (not run.evals["timesteps"] or run.evals["timesteps"][-1] < t):
-                run.evaluate(self.make_tuner, t)
+                self._record(run.evaluate(self.make_tuner, t))
+            self.logger.dump(t)  # SB3 dumps before its last update: the final scalars go out here
 
     return CallbackList([ProgressBar(), Checkpoint(), HeldOutEval()])
 
@@ -393,10 +486,14 @@ def train_sb3(run: Run, ckpt: dict[str, Any] | None, prepared: Any, stop: StopFl
     t0 = time.perf_counter()
     stopped = False
     if remaining > 0:
+        planned, chunk = planned_timesteps(model, args.total_timesteps)
+        note = chunk_note(args, model, planned, chunk)
+        if note:
+            print(note, file=sys.stderr)
         try:
             model.learn(
                 total_timesteps=remaining,
-                callback=_callbacks(run, chain, args.total_timesteps, stop),
+                callback=_callbacks(run, chain, planned, stop),
                 reset_num_timesteps=ckpt is None,
                 tb_log_name=args.algo,
                 progress_bar=False,

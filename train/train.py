@@ -42,13 +42,15 @@ without unpickling its pickled entries, see :func:`load_sb3_model`)::
 
     .lock                     held (flock) by the process writing the folder; names its pid/host
     config.json               arguments + dataclasses.asdict(training scenario)
-    tb/                       TensorBoard logs
+    tb/                       TensorBoard logs: SB3's scalars, eval/rmse (m), eval/survival,
+                              eval/return, and the run's hyperparameters (HParams tab)
     monitor/*.monitor.csv     episode returns and lengths (one row per agent with sharing)
     checkpoints/manifest_<t>.json   one per complete checkpoint: its files with sha256 and size
     checkpoints/latest.json   the manifest of the last complete checkpoint (written last)
     checkpoints/model_<t>.zip, vecnormalize_<t>.npz, replay_buffer_<t>.npz, state_<t>.npz
                               (tabular-q: q_tables_<t>.npz, state_<t>.npz)
     evaluations.npz           timesteps, results (returns), ep_lengths, rmse, survived
+    evaluations.csv           one row per evaluation: timesteps, episodes, rmse_m, survival, return
     final_model.zip, final_vecnormalize.npz (tabular-q: final_q_tables.npz), final.json
     timing.json               wall time, time inside the env, evaluation and checkpoint time
 
@@ -412,6 +414,7 @@ def _clear_run(run_dir: str) -> None:
         shutil.rmtree(os.path.join(run_dir, sub), ignore_errors=True)
     for f in (
         "evaluations.npz",
+        "evaluations.csv",
         "timing.json",
         "final.json",
         "final_model.zip",

@@ -218,7 +218,8 @@ class TrainArgs:
         default=300_000,
         metadata={
             "help": "training budget in SB3 timesteps: agent-decisions with shared/per-agent, "
-            "whole-system decisions with centralised"
+            "whole-system decisions with centralised; rounded up to whole PPO/A2C rollouts "
+            "(n_steps x sub-envs; the run says so when it does), to whole episodes for tabular-q"
         },
     )
     seed: int = field(

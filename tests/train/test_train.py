@@ -317,3 +317,71 @@ def test_a_registered_reward_mode_is_a_valid_training_reward():
         check_args(TrainArgs(reward_mode="mine"))
     finally:
         _REGISTERED.pop("mine", None)
+
+
+def test_progress_bar_ends_at_the_timestep_the_run_ends_at(tmp_path: Path, capsys) -> None:
+    """500 asked, PPO learns in whole rollouts of 192 (32 steps x 6 sub-envs): the run says it
+    ends at 576, and the bar ends there at 100%."""
+    run = _train(
+        tmp_path, "--algo", "ppo", "--total-timesteps", "500", "--n-steps", "32",
+        "--eval-freq", "192", "--progress-bar",
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    assert (
+        "500 timesteps asked; PPO learns in whole rollouts of 192 timesteps (n_steps 32 x 6 sub-envs)" in err
+    )
+    assert "the run ends at timestep 576" in err
+    last = [x for x in re.split(r"[\r\n]", err) if x.startswith("ppo-shared:") and "|" in x][-1]
+    assert re.search(r"100%\|.*\| 576/576 ", last), last
+    assert json.loads((run / "timing.json").read_text())["timesteps"] == 576
+
+
+def test_planned_timesteps_counts_whole_chunks() -> None:
+    from mas_rukf_env.train.sb3_loop import planned_timesteps
+    from stable_baselines3 import DQN, PPO
+
+    from mas_rukf_env.envs.sb3 import make_sb3_env
+
+    env = make_sb3_env(mre.get_scenario("default/uncertain-dynamics", plant__horizon=2.0), num_envs=1)
+    ppo = PPO("MlpPolicy", env, n_steps=32, batch_size=64, device="cpu")
+    assert planned_timesteps(ppo, 500) == (576, 192) and planned_timesteps(ppo, 384) == (384, 192)
+    ppo.num_timesteps = 192  # resumed: whole rollouts from there
+    assert planned_timesteps(ppo, 500) == (576, 192)
+    dqn = DQN("MlpPolicy", env, train_freq=4, device="cpu")
+    assert planned_timesteps(dqn, 50) == (72, 24)  # 4 steps of each of the 6 sub-envs
+    dqn = DQN("MlpPolicy", env, train_freq=(1, "episode"), device="cpu")
+    assert planned_timesteps(dqn, 50) == (50, None)  # not known in advance: the bar grows if needed
+    env.close()
+
+
+def test_held_out_evaluation_reaches_tensorboard_and_the_csv(tmp_path: Path) -> None:
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    run = _train(
+        tmp_path, "--algo", "ppo", "--total-timesteps", "576", "--n-steps", "32", "--eval-freq", "100"
+    )
+    with np.load(run / "evaluations.npz") as z:
+        steps, rmse, surv, ret = z["timesteps"], z["rmse"], z["survived"], z["results"]
+    assert steps.tolist() == [102, 204, 300, 402, 504, 576]  # mid-rollout evaluations and the final one
+    rows = (run / "evaluations.csv").read_text().splitlines()
+    assert rows[0] == "timesteps,episodes,rmse_m,survival,return" and len(rows) == 1 + len(steps)
+    for row, t, r, s, g in zip(rows[1:], steps, rmse, surv, ret):
+        vals = row.split(",")
+        assert int(vals[0]) == t and int(vals[1]) == 1
+        np.testing.assert_allclose([float(v) for v in vals[2:]], [r.mean(), s.mean(), g.mean()], rtol=1e-5)
+    (events,) = (run / "tb" / "ppo_1").glob("events.out.tfevents.*")
+    acc = EventAccumulator(str(events))
+    acc.Reload()
+    for tag, want in (("eval/rmse", rmse), ("eval/survival", surv), ("eval/return", ret)):
+        got = acc.Scalars(tag)
+        assert [e.step for e in got] == steps.tolist(), tag  # each at its own timestep
+        np.testing.assert_allclose([e.value for e in got], want.mean(axis=1), rtol=1e-5)
+    content = acc.PluginTagToContent("hparams")
+    start = plugin_data_pb2.HParamsPluginData.FromString(content["_hparams_/session_start_info"])
+    hp = start.session_start_info.hparams
+    assert hp["algo"].string_value == "ppo" and hp["n_steps"].number_value == 32
+    assert hp["batch_size"].number_value == 512 and hp["learning_rate"].number_value == pytest.approx(3e-4)
+    exp = plugin_data_pb2.HParamsPluginData.FromString(content["_hparams_/experiment"]).experiment
+    assert {m.name.tag for m in exp.metric_infos} == {"eval/rmse", "eval/survival", "eval/return"}
