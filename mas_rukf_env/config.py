@@ -27,6 +27,7 @@ __all__ = [
     "GraphConfig",
     "GridConfig",
     "MeasurementConfig",
+    "MultipleModelConfig",
     "PlantConfig",
     "RandomizationConfig",
     "RobustConfig",
@@ -67,6 +68,7 @@ from .config_adaptive import (  # noqa: F401  (re-exported)
     Q_FORMS,
     ROBUST_UPDATES,
     AUKFConfig,
+    MultipleModelConfig,
     RobustConfig,
     SageHusaConfig,
     VBConfig,
@@ -74,7 +76,7 @@ from .config_adaptive import (  # noqa: F401  (re-exported)
 from .modes import FAULT_MODES, FILTER_MODELS, SENSORS
 
 # their public home, and the name that run folders store them under (mas_rukf_env.atomic)
-for _cls in (AUKFConfig, SageHusaConfig, VBConfig, RobustConfig):
+for _cls in (AUKFConfig, SageHusaConfig, VBConfig, RobustConfig, MultipleModelConfig):
     _cls.__module__ = __name__
 
 # Table 2 of the paper: nominal initial states [x1, x2, v1, v2].
@@ -779,6 +781,7 @@ class ScenarioConfig:
     sage_husa: SageHusaConfig = field(default_factory=SageHusaConfig)
     vb: VBConfig = field(default_factory=VBConfig)
     robust: RobustConfig = field(default_factory=RobustConfig)
+    bank: MultipleModelConfig = field(default_factory=MultipleModelConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     events: EventsConfig = field(default_factory=EventsConfig)
 
@@ -799,6 +802,7 @@ class ScenarioConfig:
             "sage_husa": SageHusaConfig,
             "vb": VBConfig,
             "robust": RobustConfig,
+            "bank": MultipleModelConfig,
             "randomization": RandomizationConfig,
             "events": EventsConfig,
         }
@@ -832,6 +836,14 @@ class ScenarioConfig:
             sc = getattr(self, name).start_cell
             if sc is not None and not (sc[0] < C and sc[1] < D):
                 fail(o, f"{name}.start_cell", sc, f"must be a cell of the {C}x{D} grid")
+        bank = self.bank
+        if bank.cells is not None and any(not (i < C and j < D) for i, j in bank.cells):
+            fail(o, "bank.cells", bank.cells, f"must be cells of the {C}x{D} grid")
+        M = C * D if bank.cells is None else len(bank.cells)
+        if bank.transition is not None and len(bank.transition) != M:
+            fail(
+                o, "bank.transition", len(bank.transition), f"must be {M}x{M}, one row per model of the bank"
+            )
         if self.plant.n_steps % self.tuning.period != 0:
             fail(
                 o,

@@ -189,3 +189,65 @@ class RobustConfig:
         set_field(self, "update", check_choice(o, "update", self.update, ROBUST_UPDATES))
         set_field(self, "threshold", check_positive(o, "threshold", self.threshold))
         set_field(self, "iterations", check_integer(o, "iterations", self.iterations, 1, 50))
+
+
+@dataclass(frozen=True)
+class MultipleModelConfig:
+    """The multiple-model output filters (``simulate(cfg, "imm")``, ``"mmae"``; ``docs/adaptive.md``).
+
+    A bank of UKFs, one per grid cell of ``cells``, weighted by their innovation likelihoods;
+    the controller acts on the combined estimate (:mod:`mas_rukf_env.core.bank`).
+
+    Attributes:
+        cells: the bank's models as grid cells ``(i, j)``; ``None``: every cell of the grid.
+            Cells with one q/r ratio give one estimate but different likelihoods (log det S),
+            so the whole grid also weighs the noise scale.
+        stay: the IMM's probability that the model stays from one plant step to the next (the
+            diagonal of the switching matrix; the rest is spread evenly over the other models).
+        transition: the IMM's whole switching matrix ``(M, M)`` (row i: from model i), rows
+            summing to 1; overrides ``stay``.
+        prob_floor: floor of the model probabilities after each step, then renormalised
+            (0: none; the textbook MMAE then locks onto one model for good).
+    """
+
+    cells: tuple[tuple[int, int], ...] | None = None
+    stay: float = 0.98
+    transition: tuple[tuple[float, ...], ...] | None = None
+    prob_floor: float = 1e-3
+
+    def __post_init__(self) -> None:
+        o = "MultipleModelConfig"
+        if self.cells is not None:
+            try:
+                cells = [tuple(c) for c in self.cells]
+            except TypeError:
+                cells = [()]
+            ok = len(cells) > 0 and all(
+                len(c) == 2
+                and all(
+                    isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_) and v >= 0
+                    for v in c
+                )
+                for c in cells
+            )
+            if not ok or len(set(cells)) != len(cells):
+                fail(o, "cells", self.cells, "must be None or distinct pairs of non-negative integers (i, j)")
+            set_field(self, "cells", tuple((int(c[0]), int(c[1])) for c in cells))
+        stay = check_real(o, "stay", self.stay)
+        if not (0.0 < stay <= 1.0):
+            fail(o, "stay", self.stay, "must be in (0, 1]")
+        set_field(self, "stay", stay)
+        if self.transition is not None:
+            try:
+                T = np.asarray(self.transition, dtype=np.float64)
+            except (TypeError, ValueError):
+                T = np.zeros((0, 1))
+            if T.ndim != 2 or T.shape[0] != T.shape[1] or not np.all(np.isfinite(T)) or np.any(T < 0):
+                fail(o, "transition", self.transition, "must be a square matrix of non-negative numbers")
+            if not np.allclose(T.sum(axis=1), 1.0, rtol=0.0, atol=1e-9):
+                fail(o, "transition", self.transition, "its rows must sum to 1")
+            set_field(self, "transition", tuple(tuple(float(v) for v in r) for r in T))
+        fl = check_positive(o, "prob_floor", self.prob_floor, strict=False)
+        if fl >= 0.5:
+            fail(o, "prob_floor", self.prob_floor, "must be in [0, 0.5)")
+        set_field(self, "prob_floor", fl)

@@ -11,6 +11,8 @@ parameters, the function or section that implements it, and a description:
 * :data:`FAULT_MODES`: ``FaultConfig.mode``, the communication fault;
 * :data:`ADAPTIVE_FILTERS`: the adaptive output filters (``simulate(cfg, "sage-husa")``), the
   kernel's ``SimState.adapt``;
+* :data:`MULTIPLE_MODEL`: the multiple-model output filters (``simulate(cfg, "imm")``), the
+  kernel's ``SimState.bank_*``;
 * :data:`ESTIMATORS`: the estimators ``simulate()`` runs as one compiled call per episode
   (every other estimator name is a tuner of :mod:`mas_rukf_env.tuners`).
 
@@ -37,6 +39,7 @@ __all__ = [
     "ESTIMATORS",
     "FAULT_MODES",
     "FILTER_MODELS",
+    "MULTIPLE_MODEL",
     "SENSORS",
     "Axis",
     "Mode",
@@ -211,6 +214,27 @@ ADAPTIVE_FILTERS = Axis(
     ),
 )
 
+MULTIPLE_MODEL = Axis(
+    "multiple-model filters",
+    "estimator",
+    (
+        Mode(
+            "imm",
+            L.ADAPT_IMM,
+            "bank",
+            "core.bank.bank_step",
+            "IMM (Blom & Bar-Shalom 1988) over a bank of grid-cell UKFs, Markov switching",
+        ),
+        Mode(
+            "mmae",
+            L.ADAPT_MMAE,
+            "bank",
+            "core.bank.bank_step",
+            "MMAE: the bank weighted by innovation likelihoods, no switching",
+        ),
+    ),
+)
+
 ESTIMATORS = Axis(
     "compiled estimators",
     "estimator",
@@ -239,11 +263,12 @@ ESTIMATORS = Axis(
             )
             for m in ADAPTIVE_FILTERS
         ),
+        *(Mode(m.name, None, m.config, m.implementation, m.description) for m in MULTIPLE_MODEL),
         Mode("rukf", None, "tuning", "core.episode.run_episode", "the paper's RUKF, online tabular Q"),
     ),
 )
 
-AXES = (SENSORS, FILTER_MODELS, FAULT_MODES, ADAPTIVE_FILTERS, ESTIMATORS)
+AXES = (SENSORS, FILTER_MODELS, FAULT_MODES, ADAPTIVE_FILTERS, MULTIPLE_MODEL, ESTIMATORS)
 
 
 def markdown() -> str:

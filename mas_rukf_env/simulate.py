@@ -14,6 +14,10 @@ Estimators:
     ``"huber:i,j"`` the Huber M-estimation UKF (Karlgaard & Schaub 2007) on grid cell (i, j):
                    ``"fixed:i,j"`` with ``cfg.robust.update = "huber"``; that option makes the
                    output filter of every non-adaptive estimator (the RUKF, the tuners) robust.
+    ``"imm"``, ``"mmae"``: the output filter is a bank of UKFs, one per grid cell of
+                   ``cfg.bank.cells``, combined by innovation likelihoods with (IMM) or without
+                   (MMAE) Markov switching; ``extra["model_prob"] (P, A, M)`` holds the model
+                   probabilities at the end of each period, ``extra["bank_cells"]`` the cells.
     ``"rukf"``     Algorithm 1 online: nominal UKF, grid UKF and output filter with a tabular
                    Q-learner per agent, wired as ``cfg.tuning.mode`` says (``literal``/``safe``).
     a tuner name   a tuner of the registry (:mod:`mas_rukf_env.tuners`: ``"heuristic"``,
@@ -48,6 +52,7 @@ from .core import episode as EP
 from .core import grid as G
 from .core import qlearning as QL
 from .core import sim
+from .core.bank import bank_models
 from .core.layout import ADAPT_NONE, Draws, EpisodeResults, KernelOptions, LearnerArgs
 from .core.rewards import REWARD_FORMS, reference_filter
 from .core.rng import make_streams
@@ -267,6 +272,7 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
     rshape = (P, 1, T, A) if record else (P, 1, 1, 1)
     # the kernel writes every step it runs; the records are cut to those steps
     rec_x, rec_xh, rec_u = np.empty(rshape + (4,)), np.empty(rshape + (4,)), np.empty(rshape + (2,))
+    model_prob = np.zeros((P, A, state.bank_mu.shape[2]))
 
     t0 = time.perf_counter()
     # every draw of the stepwise loop, stream by stream in its order (a bulk draw of a generator
@@ -334,7 +340,7 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
         cp.adapt_args,
         Draws(wz, vz, mu, lu),
         state,
-        EpisodeResults(cells, probe_cells, rewards, nis, nll, nees, steps, rec_x, rec_xh, rec_u),
+        EpisodeResults(cells, probe_cells, rewards, nis, nll, nees, steps, rec_x, rec_xh, rec_u, model_prob),
         KernelOptions(learner, learner, record, sim.FAST_TRIG),
     )
     wall = time.perf_counter() - t0
@@ -344,7 +350,11 @@ def _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table) -> Sim
     recs = None
     if record and n_done > 0:
         recs = tuple(r.reshape(P * T, A, -1)[:n_done] for r in (rec_x, rec_xh, rec_u))
-    return make_result(
+    res = make_result(
         cfg, estimator, seed, state, table if learner else None, n_p, n_done, cells, probe_cells,
         rewards, nis, nll, nees, recs, wall,
     )  # fmt: skip
+    if model_prob.shape[2] > 0:
+        res.extra["model_prob"] = model_prob[:n_p]
+        res.extra["bank_cells"] = bank_models(cfg)[0]
+    return res

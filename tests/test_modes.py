@@ -28,7 +28,7 @@ def test_kernel_codes_are_distinct_per_axis_and_match_the_layout():
     assert modes.ADAPTIVE_FILTERS.code("vb-akf") == L.ADAPT_VB
     assert modes.FILTER_MODELS.code("kinematic") == L.FM_KINEMATIC
     # the kernel codes the simulator sends are the registry's
-    assert sim.ADAPT_MODES == modes.ADAPTIVE_FILTERS.codes()
+    assert sim.ADAPT_MODES == {**modes.ADAPTIVE_FILTERS.codes(), **modes.MULTIPLE_MODEL.codes()}
     assert sim._FAULT == modes.FAULT_MODES.codes()
     assert sim._MEAS == modes.SENSORS.codes()
     assert sim._FMODEL == modes.FILTER_MODELS.codes()

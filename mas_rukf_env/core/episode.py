@@ -199,6 +199,9 @@ def run_episode(
         )  # fmt: skip
         div = status[0] != ST_OK
         n = steps_p[0]
+        for i in range(A):
+            for m in range(res.model_prob.shape[2]):
+                res.model_prob[p, i, m] = kst.bank_mu[0, i, m]
         steps[p] = n
         for i in range(A):
             nis[p, i] = nis_p[0, i, OUT]

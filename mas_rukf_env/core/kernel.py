@@ -53,6 +53,7 @@ import numpy as np
 
 from ._jit import njit
 from .adaptive import ig_to_r, q_match, r_match, sage_husa_weight, vb_forget, vb_iterate, vb_prior_r
+from .bank import bank_step
 from .controller import beta_fast, cheb_basis, project, spow
 from .fasttrig import FAST_TRIG_LIMIT
 from .faults import delayed_read, fault_value
@@ -84,6 +85,8 @@ from .lanes import (
 )
 from .layout import (
     ADAPT_AUKF,
+    ADAPT_IMM,
+    ADAPT_MMAE,
     ADAPT_NONE,
     ADAPT_VB,
     FAULT_DELAY,
@@ -188,6 +191,7 @@ def run_scenarios(
     k, x, W, xf, Pf, hist, recv, Qa = kst.k, kst.x, kst.W, kst.xf, kst.Pf, kst.hist, kst.recv, kst.Qa
     Ra, win, wcount, fade, ig, status = kst.Ra, kst.win, kst.wcount, kst.fade, kst.ig, kst.status
     t_div, resets = kst.t_div, kst.resets
+    bank_x, bank_P, bank_mu = kst.bank_x, kst.bank_P, kst.bank_mu
     energy, nis, logdet, n_meas, msgs = buf.energy, buf.nis, buf.logdet, buf.n_meas, buf.msgs
     postfit, hph, rmse, nees, steps, rec_x = buf.postfit, buf.hph, buf.rmse, buf.nees, buf.steps, buf.rec_x
     rec_xh, rec_u = buf.rec_xh, buf.rec_u
@@ -223,6 +227,14 @@ def run_scenarios(
     Qf = np.empty((NX, NX))
     Rf = np.empty((NZ, NZ))
     Rh = np.empty((NZ, NZ))  # the robust update's re-weighted R
+    # the multiple-model filter's scratch (core/bank.py)
+    Mb = bank_x.shape[2]
+    mm_x = np.empty((Mb, NX))
+    mm_P = np.empty((Mb, NX, NX))
+    mm_c = np.empty(Mb)
+    mm_ll = np.empty(Mb)
+    mm_nu = np.empty((Mb, 4))
+    mm_S = np.empty((Mb, 3))
     wk = UKFWork(L, Xs, Xf, Z, Kg, nu, S, Pzz, dxv, post)
     ut = Unscented(Wm, Wc, csig, jitter)
     Gp = np.empty((3, 2))
@@ -486,6 +498,10 @@ def run_scenarios(
                     use_vb = use_new and adapt[b] == ADAPT_VB
                     # the Huber update of a non-adaptive output filter (core/robust.py)
                     use_huber = f == OUT and adp.rb_c > 0.0 and adapt[b] == ADAPT_NONE
+                    # the bank of an IMM / MMAE output filter (core/bank.py) replaces its update
+                    use_bank = f == OUT and (adapt[b] == ADAPT_IMM or adapt[b] == ADAPT_MMAE)
+                    use_new = use_new and not use_bank
+                    use_vb = use_vb and not use_bank
                     fd = fade[b, i] if use_aukf else 1.0
                     vb_block = False  # VB's nu and Pzz from the lane block
                     ok = True
@@ -663,8 +679,15 @@ def run_scenarios(
                             for p in range(NZ):
                                 for q in range(NZ):
                                     Rf[p, q] = Rh[p, q]
+                    if use_bank:
+                        ok, nis_v = bank_step(
+                            bank_x[b, i], bank_P[b, i], bank_mu[b, i], adp.mm_Q, adp.mm_R, adp.mm_pi,
+                            adp.mm_floor, adapt[b] == ADAPT_IMM, has_y, y, u[i, 0], u[i, 1], h1[i], h2[i],
+                            dt, Gf, Df, mtype, Hm, ut, redraw, wk, cgain, csum[i], ncount[i],
+                            xf[b, i, f], Pf[b, i, f], Rf, mm_x, mm_P, mm_c, mm_ll, mm_nu, mm_S,
+                        )  # fmt: skip
                     l += 1
-                    if ok and cgain > 0.0:
+                    if ok and cgain > 0.0 and not use_bank:  # the bank applies it model by model
                         # Algorithm 1 line 11: + C_k sum_j (x_j(k-1) - x^-), x^- = x+ - K nu
                         for q in range(NX):
                             xprior = xf[b, i, f, q] - dxv[q] if has_y else xf[b, i, f, q]

@@ -34,6 +34,8 @@ import numpy as np
 
 __all__ = [
     "ADAPT_AUKF",
+    "ADAPT_IMM",
+    "ADAPT_MMAE",
     "ADAPT_NONE",
     "ADAPT_SAGE_HUSA",
     "ADAPT_VB",
@@ -93,6 +95,8 @@ ST_OK, ST_NONFINITE, ST_BOUND, ST_PAUSED = 0, 1, 2, 4
 # adaptive modes of the output filter (SimState.adapt): none (the period's Q_out, R_out),
 # the AUKF (windowed covariance matching + fading), Sage-Husa, variational Bayes
 ADAPT_NONE, ADAPT_AUKF, ADAPT_SAGE_HUSA, ADAPT_VB = 0, 1, 2, 3
+# the multiple-model output filters (a bank of UKFs over grid cells, core/bank.py)
+ADAPT_IMM, ADAPT_MMAE = 4, 5
 # the process-noise estimate of Sage-Husa / VB (core/adaptive.py:q_match): K nu nu' K' + P+ - P- + Q
 # ("full"), K nu nu' K' ("gain"), Q kept at the nominal ("none")
 Q_FORM_FULL, Q_FORM_GAIN, Q_FORM_NONE = 0, 1, 2
@@ -109,6 +113,9 @@ class AdaptParams(NamedTuple):
     evidence; vb_r_floor, vb_q_floor floors.
     Robust output filter (``RobustConfig``, :mod:`~mas_rukf_env.core.robust`): rb_c Huber's
     threshold c (0: the Gaussian update), rb_iters its IRLS iterations.
+    Multiple-model output filter (``MultipleModelConfig``, :mod:`~mas_rukf_env.core.bank`):
+    mm_Q (M, 4, 4), mm_R (M, 2, 2) the bank's models, mm_pi (M, M) the IMM's switching matrix,
+    mm_floor the floor of the model probabilities.
     """
 
     sh_b: float
@@ -123,6 +130,10 @@ class AdaptParams(NamedTuple):
     vb_q_floor: float
     rb_c: float
     rb_iters: int
+    mm_Q: np.ndarray
+    mm_R: np.ndarray
+    mm_pi: np.ndarray
+    mm_floor: float
 
 
 class KernelParams(NamedTuple):
@@ -239,6 +250,9 @@ class SimState(NamedTuple):
             ``ST_BOUND``; ``ST_PAUSED`` only inside ``sim.step(..., active=...)``).
         t_div: ``(B,)`` divergence time (s), ``nan`` while running.
         resets: ``(B, A, 3)`` int, how often a side filter was restarted after breaking.
+        bank_x, bank_P, bank_mu: ``(B, A, M, 4)``, ``(B, A, M, 4, 4)``, ``(B, A, M)`` the
+            multiple-model output filter's models (IMM, MMAE): their posteriors and
+            probabilities; M = 0 in a batch without such a filter.
 
     The per-episode constants (:data:`EPISODE_CONSTANTS`; shared, not copied, by
     :meth:`evolve`):
@@ -276,6 +290,9 @@ class SimState(NamedTuple):
     status: np.ndarray
     t_div: np.ndarray
     resets: np.ndarray
+    bank_x: np.ndarray
+    bank_P: np.ndarray
+    bank_mu: np.ndarray
     Q_true: np.ndarray
     R_true: np.ndarray
     LQ: np.ndarray
@@ -442,7 +459,8 @@ class EpisodeResults(NamedTuple):
     """Per-period results of :func:`mas_rukf_env.core.episode.run_episode`, filled in place:
     cells, probe_cells (P, A, 2) int (learner modes); rewards, nis, nll (mean innovation NLL),
     nees (P, A) of the output filter; steps (P,) int; rec_x, rec_xh (P, 1, T, A, 4), rec_u
-    (P, 1, T, A, 2) (filled with ``record``)."""
+    (P, 1, T, A, 2) (filled with ``record``); model_prob (P, A, M) the multiple-model output
+    filter's model probabilities at the end of each period (M = 0 without one)."""
 
     cells: np.ndarray
     probe_cells: np.ndarray
@@ -454,3 +472,4 @@ class EpisodeResults(NamedTuple):
     rec_x: np.ndarray
     rec_xh: np.ndarray
     rec_u: np.ndarray
+    model_prob: np.ndarray

@@ -23,9 +23,10 @@ from functools import lru_cache
 import numpy as np
 
 from ..config import ScenarioConfig, as_array
-from ..modes import ADAPTIVE_FILTERS, FAULT_MODES, FILTER_MODELS, SENSORS
+from ..modes import ADAPTIVE_FILTERS, FAULT_MODES, FILTER_MODELS, MULTIPLE_MODEL, SENSORS
 from . import kernel as K
 from ._jit import DirectCall, c64, njit
+from .bank import bank_models
 from .grid import cell_matrices
 from .layout import (
     ADAPT_AUKF,
@@ -68,7 +69,7 @@ _MEAS = SENSORS.codes()
 _FMODEL = FILTER_MODELS.codes()
 _QFORM = {"full": Q_FORM_FULL, "gain": Q_FORM_GAIN, "none": Q_FORM_NONE}
 # the output filter's adaptive modes by estimator name (simulate's built-in adaptive estimators)
-ADAPT_MODES = ADAPTIVE_FILTERS.codes()
+ADAPT_MODES = {**ADAPTIVE_FILTERS.codes(), **MULTIPLE_MODEL.codes()}
 _FAULT = FAULT_MODES.codes()
 
 
@@ -212,6 +213,8 @@ def _core_params(cfg: ScenarioConfig) -> CoreParams:
         cfg.vb.q_floor,
         cfg.robust.threshold if cfg.robust.update == "huber" else 0.0,
         cfg.robust.iterations,
+        *bank_models(cfg)[1:],
+        cfg.bank.prob_floor,
     )
     object.__setattr__(out, "kernel_args", kernel_args)
     object.__setattr__(out, "adapt_args", adapt_args)
@@ -513,6 +516,8 @@ def init(
             raise ValueError(f"adapt={adapt!r}: must be ADAPT_* codes or names of {sorted(ADAPT_MODES)}")
     adapt_arr = np.array(mode, dtype=np.int64)  # a writable copy: the kernel has one signature
     Qa, Ra = adaptive_start(cfg, adapt_arr)
+    # the multiple-model filter's bank (none in a batch without IMM / MMAE): uniform prior
+    M = len(bank_models(cfg)[0]) if np.isin(adapt_arr, tuple(MULTIPLE_MODEL.codes().values())).any() else 0
     # VB's inverse-Gamma prior: alpha_0, beta_0 = alpha_0 diag(R_0)
     vb = cfg.vb
     ig = np.empty((B, A, 2, 2))
@@ -536,6 +541,9 @@ def init(
         status=np.zeros(B, dtype=np.int64),
         t_div=np.full(B, np.nan),
         resets=np.zeros((B, A, 3), dtype=np.int64),
+        bank_x=np.repeat(xh[:, :, None, :], M, axis=2),
+        bank_P=np.broadcast_to(P0, (B, A, M, 4, 4)).copy(),
+        bank_mu=np.full((B, A, M), 1.0 / max(M, 1)),
         Q_true=Qt,
         R_true=Rt,
         LQ=_chol(Qt),
