@@ -8,7 +8,8 @@ memory on data. :func:`tune_adaptive` does that on *training* episodes only: eve
 are ranked by the rule that picks the best constant cell
 (:func:`mas_rukf_env.train.selection.cell_scores`: survival, then the survivors' whole-episode
 RMSE, then the time lost, then the index), so the tuned filter and the best constant are chosen
-alike.
+alike. The multiple-model banks (IMM, MMAE) start from every cell at once; for them the
+scan picks the switching probability ``stay`` (IMM) or the probability floor (MMAE).
 
 >>> setup = tune_adaptive(cfg, "vb-akf")        # doctest: +SKIP
 >>> mre.simulate(setup.config, "vb-akf", seed=s)  # the tuned filter  # doctest: +SKIP
@@ -24,10 +25,10 @@ import numpy as np
 from mas_rukf_env.train.selection import CellScore, cell_scores
 
 from mas_rukf_env.config import ScenarioConfig
-from mas_rukf_env.modes import ADAPTIVE_FILTERS
+from mas_rukf_env.modes import ADAPTIVE_FILTERS, MULTIPLE_MODEL
 from mas_rukf_env.simulate import simulate_many
 
-__all__ = ["FACTORS", "TRAIN_SEEDS", "AdaptiveSetup", "tune_adaptive"]
+__all__ = ["BANK_FACTORS", "FACTORS", "TRAIN_SEEDS", "AdaptiveSetup", "tune_adaptive"]
 
 # the training seeds of every scan (the best-constant scan's 30000 + k); evaluation seeds
 # (20000 + k, 50000 + k) are refused
@@ -39,6 +40,13 @@ FACTORS: dict[str, tuple[str, tuple[float, ...]]] = {
     "sage-husa": ("b", (0.95, 0.98, 0.99, 0.995)),
     "vb-akf": ("rho", (0.95, 0.98, 0.99, 0.995)),
     "aukf": ("window", (20, 50, 100, 200)),
+}
+
+# the multiple-model banks start from every cell at once: only their switching / floor is
+# scanned (a separate table: FACTORS' filters are the ones with a start cell, ``name@i,j``)
+BANK_FACTORS: dict[str, tuple[str, tuple[float, ...]]] = {
+    "imm": ("stay", (0.9, 0.98, 0.995, 0.999)),
+    "mmae": ("prob_floor", (1e-4, 1e-3, 1e-2, 5e-2)),
 }
 
 
@@ -66,8 +74,11 @@ class AdaptiveSetup:
 def _with(
     cfg: ScenarioConfig, name: str, field: str, factor: float, cell: tuple[int, int] | None
 ) -> ScenarioConfig:
-    section = ADAPTIVE_FILTERS[name].config
     value: Any = int(factor) if field == "window" else float(factor)
+    if name in MULTIPLE_MODEL:
+        section = MULTIPLE_MODEL[name].config
+        return replace(cfg, **{section: replace(getattr(cfg, section), **{field: value})})
+    section = ADAPTIVE_FILTERS[name].config
     return replace(cfg, **{section: replace(getattr(cfg, section), **{field: value, "start_cell": cell})})
 
 
@@ -84,17 +95,21 @@ def tune_adaptive(
     Parameters
     ----------
     cfg : the scenario in its training condition (e.g. ``make_config(task, True, "train")``).
-    name : ``"sage-husa"``, ``"vb-akf"`` or ``"aukf"``.
+    name : ``"sage-husa"``, ``"vb-akf"``, ``"aukf"``, or a bank, ``"imm"`` / ``"mmae"`` (its
+        switching ``stay`` / its ``prob_floor`` is scanned; it has no start cell, and
+        :attr:`AdaptiveSetup.cell` is then ``(0, 0)``, a placeholder).
     seeds : training seeds, all in :data:`TRAIN_SEEDS` (default 30000-30009, the best-constant
         scan's); an evaluation seed raises ``ValueError``.
-    factors : candidates of the filter's memory parameter (default :data:`FACTORS`).
+    factors : candidates of the filter's memory parameter (default :data:`FACTORS`,
+        :data:`BANK_FACTORS`).
     cells : candidate start cells (default every cell of the grid).
     threads : episodes run side by side (:func:`mas_rukf_env.simulate.simulate_many`).
 
     Ties in the ranking go to the earlier factor of ``factors``, then the lower cell index.
     """
-    if name not in FACTORS:
-        raise ValueError(f"name={name!r}: must be one of {', '.join(FACTORS)}")
+    table = {**FACTORS, **BANK_FACTORS}
+    if name not in table:
+        raise ValueError(f"name={name!r}: must be one of {', '.join(table)}")
     seeds = tuple(int(s) for s in seeds)
     if not seeds:
         raise ValueError("seeds: at least one training seed is needed")
@@ -104,17 +119,23 @@ def tune_adaptive(
             f"seeds: {bad[0]} is not a training seed ({TRAIN_SEEDS.start}-{TRAIN_SEEDS.stop - 1}); "
             "scanning evaluation seeds would tune the baseline on its test"
         )
-    field, default = FACTORS[name]
+    field, default = table[name]
     factors = tuple(default if factors is None else factors)
-    C, D = cfg.grid.shape
-    cells = [(i, j) for i in range(C) for j in range(D)] if cells is None else [tuple(c) for c in cells]
+    bank = name in MULTIPLE_MODEL
+    C, D = (1, 1) if bank else cfg.grid.shape
+    if bank:
+        cells = [(0, 0)]
+    elif cells is None:
+        cells = [(i, j) for i in range(C) for j in range(D)]
+    else:
+        cells = [tuple(c) for c in cells]
     horizon = cfg.plant.horizon
     scores: dict[float, list[CellScore]] = {}
     best: tuple[Any, ...] | None = None
     for fi, f in enumerate(factors):
         rows = []
         for cell in cells:
-            variant = _with(cfg, name, field, f, cell)
+            variant = _with(cfg, name, field, f, None if bank else cell)
             for s, res in zip(
                 seeds, simulate_many(variant, name, seeds, record=True, threads=threads), strict=True
             ):
@@ -136,7 +157,9 @@ def tune_adaptive(
                 best = (key, f, s.cell)
     assert best is not None
     _, f, cell = best
-    return AdaptiveSetup(name, field, f, cell, _with(cfg, name, field, f, cell), seeds, scores)
+    return AdaptiveSetup(
+        name, field, f, cell, _with(cfg, name, field, f, None if bank else cell), seeds, scores
+    )
 
 
 def _scores(
