@@ -220,3 +220,67 @@ def test_evaluate_figures_say_when_a_panel_is_empty_without_warnings(captured, t
     assert ret.axes[0].get_legend() is None and curves.axes[1].get_legend() is None
     assert "no episodes in condition 'test'" in _panel_texts(bars.axes[1])
     assert "no episodes in condition 'all'" in _panel_texts(bars.axes[2])
+
+
+def test_cell_text_reads_on_its_colour():
+    import matplotlib
+    from mas_rukf_env.train.figures import text_color
+
+    viridis = matplotlib.colormaps["viridis"]
+    assert text_color(viridis(1.0)) == "k" and text_color(viridis(0.0)) == "w"  # yellow, purple
+    assert text_color((1, 1, 1, 1)) == "k" and text_color((0, 0, 0, 1)) == "w"
+
+
+def test_a_crowded_panel_draws_six_lines_and_a_band(monkeypatch):
+    from mas_rukf_env.train import eval_figures
+    from mas_rukf_env.train.figures import MAX_LINES, split_lines
+
+    assert split_lines(["c", "a", "b"], {"a": 0, "b": 1, "c": 2}.get) == (["c", "a", "b"], [])
+    many = [f"t{k}" for k in range(9)]
+    assert split_lines(many, lambda n: -int(n[1:])) == (many[3:], many[:3])  # lowest rank drawn, order kept
+    figs = []
+    monkeypatch.setattr(eval_figures, "save_figure", lambda fig, path, dpi=0: figs.append(fig))
+    tuners = ["ppo-shared", "tabular-q (frozen)", "best-fixed 1,2", "hindsight-best fixed (ceiling)", "nominal",
+              "oracle", "heuristic", "aukf", "sage-husa", "vb-akf"]  # fmt: skip
+    rng = np.random.default_rng(0)
+    rows = [
+        {"scenario": "g", "tuner": t, "rmse_0_50_pen": float(v)}
+        for t in tuners
+        for v in rng.uniform(0.02, 0.2, 6)
+    ]
+    eval_figures.fig_profiles(rows, "g", 10.0, "unused.png")
+    (fig,) = figs
+    ax = fig.axes[0]
+    assert [ln.get_label() for ln in ax.get_lines()] == tuners[:MAX_LINES]
+    (band,) = ax.collections  # the other 4 baselines as one range
+    assert band.get_label().replace("\n", " ").startswith("4 other baselines (range): heuristic, aukf")
+    fig.canvas.draw()
+    assert ax.get_legend().get_window_extent().x0 >= ax.get_window_extent().x1  # right of the data
+
+
+def test_scan_numbers_are_black_on_light_cells(monkeypatch):
+    from types import SimpleNamespace
+
+    from mas_rukf_env.train import eval_figures
+    from mas_rukf_env.train.figures import text_color
+
+    figs = []
+    monkeypatch.setattr(eval_figures, "save_figure", lambda fig, path, dpi=0: figs.append(fig))
+    data = np.linspace(0.0, 1.0, 16).reshape(4, 4)
+    scan = {"reward": data, "rmse_0_50": data, "survival": np.ones((4, 4))}
+    cfg = SimpleNamespace(
+        grid=SimpleNamespace(q_values=[1e-4, 1e-3, 1e-2, 1e-1], r_values=[1e-3, 3e-3, 1e-2, 3e-2]),
+        plant=SimpleNamespace(horizon=2.0),
+    )
+    eval_figures.fig_scan(scan, cfg, (1, 2), {"ppo-shared": "1,3"}, "t", "unused.png")
+    (fig,) = figs
+    heatmaps, bars = fig.axes[:2], fig.axes[2:]
+    assert [b.get_ylabel() for b in bars] == ["reward per decision (no unit)", "RMSE (m)"]  # labelled
+    for ax in heatmaps:
+        im = ax.images[0]
+        texts = [t for t in ax.texts if t.get_text()]
+        assert len(texts) == 16
+        for t in texts:
+            j, i = (round(c) for c in t.get_position())
+            assert t.get_color() == text_color(im.cmap(im.norm(data[i, j])))
+        assert {t.get_color() for t in texts} == {"k", "w"}

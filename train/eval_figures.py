@@ -17,7 +17,19 @@ from typing import Any
 import numpy as np
 
 from . import selection
-from .figures import DEFAULT_DPI, GRID_Q_LABEL, GRID_R_LABEL, empty_panel, legend_if_any, save_figure
+from .figures import (
+    DEFAULT_DPI,
+    GRID_Q_LABEL,
+    GRID_R_LABEL,
+    MAX_LINES,
+    empty_panel,
+    legend_if_any,
+    legend_outside,
+    save_figure,
+    split_lines,
+    text_color,
+    wrap,
+)
 from .train_base import is_deep_rl
 
 # ---------------------------------------------------------------------------------------------
@@ -35,6 +47,17 @@ def _plt() -> Any:
 
 def filename_slug(s: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in s).strip("_")
+
+
+def _line_rank(tuner: str) -> int:
+    """Which tuners a crowded panel draws first (:func:`split_lines`): the learners, then the
+    references a reader compares them with, then the other baselines."""
+    if is_deep_rl(tuner) or tuner.startswith("tabular"):
+        return 0
+    for k, prefix in enumerate(("best-fixed", "hindsight-best", "nominal", "oracle"), start=1):
+        if tuner.startswith(prefix):
+            return k
+    return 5
 
 
 def _color(tuner: str) -> str:
@@ -82,9 +105,10 @@ def fig_bars(
                 color="0.3",
             )
         for k, a in enumerate(sel):
-            ax.text(
-                0.99 * xmax, k - 0.3, f"survival {a['survival']:.2f}", ha="right", va="center", fontsize=7
-            )
+            if a["survival"] < 1:  # (the title says: 1.00 where nothing is written)
+                ax.text(
+                    0.99 * xmax, k - 0.3, f"survival {a['survival']:.2f}", ha="right", va="center", fontsize=7
+                )
         if not sel:
             empty_panel(ax, f"no episodes in condition {c!r}")
         ax.set_yticks(y, [a["tuner"] for a in sel], fontsize=8)
@@ -96,8 +120,11 @@ def fig_bars(
     axes[0].set_ylabel("tuner")
     legend_if_any(axes[0], fontsize=7, loc="lower right")
     fig.suptitle(
-        f"{group}: IQM (bar) with 95% bootstrap CI (over training seeds, then episodes), mean (dot); diverged episodes count "
-        f"{penalty:g} m",
+        wrap(
+            f"{group}: IQM (bar) with 95% bootstrap CI (over training seeds, then episodes), mean (dot); "
+            f"diverged episodes count {penalty:g} m; survival 1.00 where none is written",
+            60 * len(conds),
+        ),
         fontsize=10,
     )
     fig.tight_layout()
@@ -127,13 +154,20 @@ def fig_profiles(
     lo = max(float(vals.min()) * 0.8, 1e-4)
     top = float(alive.max()) * 1.3 if alive.size else penalty * 1.2
     taus = np.logspace(np.log10(lo), np.log10(max(top, lo * 2)), 300)
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for tu in dict.fromkeys(r["tuner"] for r in sel):
+    fig, ax = plt.subplots(figsize=(9.5, 4.5))
+
+    def profile(tu: str) -> np.ndarray:
         v = np.array([r["rmse_0_50_pen"] for r in sel if r["tuner"] == tu])
-        style = "-" if is_deep_rl(tu) or tu.startswith("tabular") else "--"
-        ax.plot(
-            taus, (v[None, :] <= taus[:, None]).mean(axis=1), style, label=tu, lw=1.6 if style == "-" else 1.0
-        )
+        return (v[None, :] <= taus[:, None]).mean(axis=1)
+
+    drawn, banded = split_lines(list(dict.fromkeys(r["tuner"] for r in sel)), _line_rank)
+    for tu in drawn:
+        learner = is_deep_rl(tu) or tu.startswith("tabular")
+        ax.plot(taus, profile(tu), "-" if learner else "--", label=tu, lw=1.6 if learner else 1.1)
+    if banded:
+        curves = np.array([profile(tu) for tu in banded])
+        ax.fill_between(taus, curves.min(axis=0), curves.max(axis=0), color="0.6", alpha=0.3, lw=0,
+                        label=wrap(f"{len(banded)} other baselines (range): {', '.join(banded)}", 34))  # fmt: skip
     ax.set_xscale("log")
     ticks = [
         v for v in (0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.3, 0.5, 1, 2, 3, 5, 10) if taus[0] <= v <= taus[-1]
@@ -142,9 +176,9 @@ def fig_profiles(
     ax.minorticks_off()
     ax.set_xlabel(rf"$\tau$: true position RMSE {window} (m); a diverged episode never counts")
     ax.set_ylabel(r"fraction of episodes with RMSE $\leq \tau$ (0-1)")
-    ax.set_title(f"{group}: performance profiles (train and test conditions pooled)", fontsize=10)
+    ax.set_title(wrap(f"{group}: performance profiles (train and test conditions pooled)", 80), fontsize=10)
     ax.grid(alpha=0.3)
-    legend_if_any(ax, fontsize=8)
+    legend_outside(ax, fontsize=8)
     fig.tight_layout()
     save_figure(fig, path, dpi)
 
@@ -156,24 +190,28 @@ def fig_return_vs_rmse(
     run through the env: is a higher return a lower error?"""
     plt = _plt()
     sel = [r for r in rows if r["scenario"] == group and np.isfinite(r["return"]) and r["survived"] > 0]
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plt.subplots(figsize=(9.5, 4.5))
     markers = {"train": "o", "test": "^"}
-    for tu in dict.fromkeys(r["tuner"] for r in sel):
+    drawn, banded = split_lines(list(dict.fromkeys(r["tuner"] for r in sel)), _line_rank)
+    for k, tu in enumerate(drawn):
         for c, mk in markers.items():
             pts = [(r["return"], r["rmse_0_50"]) for r in sel if r["tuner"] == tu and r["condition"] == c]
             if pts:
                 a = np.array(pts)
-                ax.scatter(a[:, 0], a[:, 1], marker=mk, s=22, alpha=0.75, color=_color(tu) if _color(tu) != "0.6" else None,
-                           label=f"{tu} ({c})")  # fmt: skip
+                ax.scatter(a[:, 0], a[:, 1], marker=mk, s=22, alpha=0.75, color=f"C{k}", label=f"{tu} ({c})")
+    pts = [(r["return"], r["rmse_0_50"]) for r in sel if r["tuner"] in banded]
+    if pts:
+        a = np.array(pts)
+        ax.scatter(a[:, 0], a[:, 1], marker=".", s=12, color="0.6", label=f"{len(banded)} other tuners")
     if sel:
         ax.set_yscale("log")
     else:
         empty_panel(ax, "no surviving episode with an env return (only tuners run through the env have one)")
     ax.set_xlabel("return: sum over decisions of the env reward, mean over agents (no unit)")
     ax.set_ylabel(f"true position RMSE {window} (m)")
-    ax.set_title(f"{group}: return against true error, one point per episode", fontsize=10)
+    ax.set_title(wrap(f"{group}: return against true error, one point per episode", 80), fontsize=10)
     ax.grid(alpha=0.3)
-    legend_if_any(ax, fontsize=7)
+    legend_outside(ax, fontsize=7)
     fig.tight_layout()
     save_figure(fig, path, dpi)
 
@@ -192,9 +230,6 @@ def fig_scan(
     we want low), with
     the best fixed cell and the learners' modal cells marked."""
     plt = _plt()
-    from matplotlib import patheffects
-
-    stroke = [patheffects.withStroke(linewidth=1.2, foreground="k")]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
     q, r = cfg.grid.q_values, cfg.grid.r_values
     panels = (
@@ -221,7 +256,9 @@ def fig_scan(
                 txt = "—" if not np.isfinite(v) else f"{v:.3f}"
                 if scan["survival"][i, j] < 1:
                     txt += f"\nsurv {scan['survival'][i, j]:.2f}"
-                ax.text(j, i, txt, ha="center", va="center", color="w", fontsize=8, path_effects=stroke)
+                # black on light cells, white on dark ones
+                ink = text_color(im.cmap(im.norm(v))) if np.isfinite(v) else "k"
+                ax.text(j, i, txt, ha="center", va="center", color=ink, fontsize=8)
         ax.add_patch(plt.Rectangle((best[1] - 0.5, best[0] - 0.5), 1, 1, fill=False, ec="r", lw=2.5))
         for k, (name, cell) in enumerate(marks.items()):
             ci, cj = (int(v) for v in cell.split(","))
@@ -244,8 +281,8 @@ def fig_scan(
     if marks:
         fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=len(marks) + 1, fontsize=8,
                    title="markers: the learners' modal cells", title_fontsize=8)  # fmt: skip
-    fig.suptitle(title + "; red square: best fixed cell", fontsize=10)
-    fig.tight_layout(rect=(0, 0.08 if marks else 0, 1, 1))
+    fig.suptitle(wrap(title + "; red square: best fixed cell", 120), fontsize=10)
+    fig.tight_layout(rect=(0, 0.13 if marks else 0, 1, 1))
     save_figure(fig, path, dpi)
 
 
@@ -266,7 +303,7 @@ def fig_learning_curves(run_dirs: list[str], labels: list[str], path: str, dpi: 
     """Per tuner (runs whose labels differ only in ``@seed``): the mean over training seeds of the
     binned training reward and of the held-out evaluations, with a min-max band over seeds."""
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    fig, axes = plt.subplots(1, 2, figsize=(13.5, 4.4))
     groups: dict[str, list[str]] = {}
     for d, lab in zip(run_dirs, labels):
         groups.setdefault(lab.split("@")[0], []).append(d)
@@ -300,7 +337,8 @@ def fig_learning_curves(run_dirs: list[str], labels: list[str], path: str, dpi: 
             axes[1].fill_between(ts, ys.min(axis=0), ys.max(axis=0), color=color, alpha=0.2)
             drawn_evals = True
     axes[0].set_title(
-        "training episodes: mean reward per decision (binned; band: min-max over seeds)", fontsize=10
+        wrap("training episodes: mean reward per decision (binned; band: min-max over seeds)", 60),
+        fontsize=10,
     )
     axes[0].set_xlabel("timesteps (agent-decisions)")
     axes[0].set_ylabel("training reward per decision (no unit)")
@@ -318,7 +356,8 @@ def fig_learning_curves(run_dirs: list[str], labels: list[str], path: str, dpi: 
         )
     for ax in axes:
         ax.grid(alpha=0.3)
-        legend_if_any(ax, fontsize=8)
+    # one legend for both panels (the same tuners, the same colours), off the data
+    legend_outside(axes[1] if drawn_evals else axes[0], fontsize=8)
     fig.tight_layout()
     save_figure(fig, path, dpi)
 
@@ -335,8 +374,10 @@ def fig_cells(
     ``trajs``, against the best fixed cell and the cell nearest the episode's true noise."""
     plt = _plt()
     tc = tuple(int(v) for v in true_cell.split(","))
-    fig, axes = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True)
-    for name, tr in trajs.items():
+    fig, axes = plt.subplots(2, 1, figsize=(11.5, 5.8), sharex=True)
+    shown = sorted(trajs, key=_line_rank)[: MAX_LINES - 2]  # beside the two reference lines
+    for name in shown:
+        tr = trajs[name]
         t = np.array(tr["t"])
         cells = np.array(tr["cells"], dtype=np.float64)  # (P, A, 2)
         rl = is_deep_rl(name)
@@ -364,8 +405,11 @@ def fig_cells(
                 ha="center",
                 color="0.35",
             )
-    legend_if_any(axes[0], fontsize=7, ncol=3)
+    legend_outside(axes[0], fontsize=7)
     axes[1].set_xlabel("t (s)")
-    fig.suptitle(title, fontsize=10)
+    left_out = [n for n in trajs if n not in shown]
+    if left_out:
+        title += f"; not drawn: {', '.join(left_out)}"
+    fig.suptitle(wrap(title, 110), fontsize=10)
     fig.tight_layout()
     save_figure(fig, path, dpi)

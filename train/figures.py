@@ -4,6 +4,8 @@ figure a command writes (``mas-rukf reproduce``, ``mas-rukf evaluate``)."""
 from __future__ import annotations
 
 import os
+import textwrap
+from collections.abc import Callable, Sequence
 from typing import Any
 
 __all__ = [
@@ -11,11 +13,16 @@ __all__ = [
     "FIG_FORMATS",
     "GRID_Q_LABEL",
     "GRID_R_LABEL",
+    "MAX_LINES",
     "check_figure_args",
     "empty_panel",
     "figure_path",
     "legend_if_any",
+    "legend_outside",
     "save_figure",
+    "split_lines",
+    "text_color",
+    "wrap",
 ]
 
 FIG_FORMATS = ("png", "pdf", "svg")
@@ -69,3 +76,36 @@ def legend_if_any(ax: Any, **kwargs: Any) -> None:
     """``ax.legend(**kwargs)`` if anything in ``ax`` has a label (matplotlib warns otherwise)."""
     if ax.get_legend_handles_labels()[0]:
         ax.legend(**kwargs)
+
+
+# the most lines a panel draws one by one; the rest go into one band (:func:`split_lines`)
+MAX_LINES = 6
+
+
+def split_lines(names: Sequence[str], rank: Callable[[str], int]) -> tuple[list[str], list[str]]:
+    """(drawn, banded): the ``MAX_LINES`` names of lowest ``rank`` (ties in the given order),
+    drawn as lines, and the rest, drawn as one band."""
+    order = sorted(range(len(names)), key=lambda k: (rank(names[k]), k))
+    keep = set(order[:MAX_LINES])
+    return [n for k, n in enumerate(names) if k in keep], [n for k, n in enumerate(names) if k not in keep]
+
+
+def legend_outside(ax: Any, **kwargs: Any) -> None:
+    """The legend to the right of ``ax``, off the data (only if anything has a label)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, **kwargs)
+
+
+def wrap(text: str, width: int = 90) -> str:
+    """A title broken into lines of at most ``width`` characters (no title runs off the figure)."""
+    return textwrap.fill(text, width, break_on_hyphens=False)
+
+
+def text_color(rgba: Sequence[float]) -> str:
+    """Black or white, whichever reads on a cell of colour ``rgba`` (its WCAG relative luminance)."""
+
+    def lin(c: float) -> float:
+        return c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4
+
+    r, g, b = (lin(float(c)) for c in rgba[:3])
+    return "k" if 0.2126 * r + 0.7152 * g + 0.0722 * b > 0.179 else "w"
