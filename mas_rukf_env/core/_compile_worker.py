@@ -33,14 +33,14 @@ def compile_jobs(jobs: Iterable[tuple[str, str, tuple[Any, ...]]], skip_stale: b
     from the cache when it holds it); returns how many were new. ``skip_stale``: pass over a
     job whose function is gone or whose signature no longer types (a recorded list from older
     sources) instead of raising."""
-    from numba.core.dispatcher import Dispatcher
+    from numba.extending import is_jitted
 
     done = 0
     for module, name, sig in jobs:
         if not module.startswith(_CORE + "."):
             raise LookupError(f"{module}.{name}: not a module of the core")
         disp = getattr(importlib.import_module(module), name, None)
-        if not isinstance(disp, Dispatcher):
+        if disp is None or not is_jitted(disp):
             if skip_stale:
                 continue
             raise LookupError(f"{module}.{name}: not a compiled function")

@@ -65,10 +65,11 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
-from numba.core.dispatcher import Dispatcher
+from numba.extending import is_jitted
 from numba.typed import List as TypedList
 
 from .. import _child
+from . import _numba_compat as compat
 
 __all__ = [
     "INTERPRET_VAR",
@@ -231,7 +232,7 @@ class _ModuleTwin:
 def _convert(value: Any) -> Any:
     if id(value) in _PYTHON:
         return _PYTHON[id(value)]
-    if isinstance(value, Dispatcher):
+    if is_jitted(value):
         return twin(value)
     if isinstance(value, pytypes.ModuleType) and value.__name__.startswith(_CORE):
         tw = _MODULES.get(value.__name__)
@@ -551,10 +552,8 @@ def _before_fork() -> None:
     # numba's compiler lock must not be inherited held by the background thread (a load from
     # the cache, or a compilation after a child failed): take it for the fork
     thread = background._thread
-    if thread is not None and thread.is_alive():
-        from numba.core.compiler_lock import global_compiler_lock
-
-        lock = global_compiler_lock._lock
+    lock = compat.compiler_lock()
+    if thread is not None and thread.is_alive() and lock is not None:
         lock.acquire()
         _held_for_fork.append(lock)
 

@@ -68,18 +68,17 @@ import stat
 import sys
 import tempfile
 import threading
-import uuid
 import warnings
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import numba
 import numpy as np
-from numba.core import caching
 
 from .._version import __version__
 from . import _interp
+from . import _numba_compat as compat
 
 __all__ = [
     "ENV_VAR",
@@ -115,8 +114,9 @@ class CacheLocation:
         path: the keyed cache directory; ``None`` when nothing is cached (compiled in memory).
         source: which candidate gave it: ``"MAS_RUKF_CACHE_DIR"``, ``"NUMBA_CACHE_DIR"``,
             ``"user"``, ``"temp"``; ``"off"`` (``MAS_RUKF_CACHE_DIR=off``), ``"untrusted"`` (the
-            first existing keyed directory failed :func:`trust_problem`, see ``tried``) or ``"none"`` (no
-            candidate was usable).
+            first existing keyed directory failed :func:`trust_problem`, see ``tried``), ``"none"`` (no
+            candidate was usable) or ``"plain-numba"`` (a numba outside the tested range:
+            :mod:`._numba_compat`).
         key: the cache key (:func:`source_key`).
         writable: whether new compilations are saved (``False`` for a read-only prebuilt cache).
         tried: the candidates skipped before it, as ``(source, directory, reason)``.
@@ -155,17 +155,12 @@ def _uid() -> str:
 
 
 def _user_cache_dir() -> str | None:
-    find: Callable[..., Any]
     try:
-        import platformdirs
-
-        find = platformdirs.user_cache_dir
-    except ImportError:  # platformdirs is a dependency; numba bundles the same logic (appdirs)
-        from numba.misc import appdirs
-
-        find = appdirs.user_cache_dir
+        import platformdirs  # a dependency
+    except ImportError:
+        return None
     try:
-        return str(find("mas-rukf-env", appauthor=False))
+        return str(platformdirs.user_cache_dir("mas-rukf-env", appauthor=False))
     except Exception:  # no home directory to expand, say
         return None
 
@@ -363,6 +358,9 @@ def cache_info() -> CacheLocation:
     """Where this process caches the compiled core (chosen once, at the first compiled function)."""
     global _location
     with _lock:
+        if _location is None and not compat.ENABLED:
+            # (plain numba.njit: nothing is cached; the compat module's warning said why)
+            _location = CacheLocation(None, "plain-numba", source_key(core_sources()), False)
         if _location is None:
             _location = choose(candidates(), source_key(core_sources()))
             if _location.source == "untrusted":
@@ -411,38 +409,6 @@ def may_use(folder: str) -> bool:
     return False
 
 
-class _Locator(caching._CacheLocator):
-    """numba cache locator: the keyed directory of :func:`cache_info`, stamped with the key."""
-
-    def __init__(self, py_func: Callable[..., Any], path: str, key: str) -> None:
-        self._lineno = py_func.__code__.co_firstlineno
-        self._py_file = py_func.__code__.co_filename  # numba's "cannot cache" warning names it
-        self._path = path
-        self._key = key
-
-    def get_cache_path(self) -> str:
-        return self._path
-
-    def get_source_stamp(self) -> str:
-        # the key covers every core source, so the key alone stamps the index
-        return self._key
-
-    def get_disambiguator(self) -> str:
-        return str(self._lineno)
-
-    @classmethod
-    def from_function(cls, py_func: Callable[..., Any], py_file: str) -> _Locator | None:
-        loc = cache_info()
-        return None if loc.path is None else cls(py_func, loc.path, loc.key)
-
-
-_ImplBase: Any = caching.FunctionCache._impl_class  # numba's CompileResultCacheImpl (renamed across versions)
-
-
-class _Impl(_ImplBase):
-    _locator_classes = [_Locator]  # noqa: RUF012  (numba's class attribute)
-
-
 LOCK_NAME = "save.lock"
 
 try:
@@ -474,65 +440,34 @@ def _save_lock(folder: str) -> Iterator[None]:
         os.close(fd)  # releases the lock
 
 
-class _CacheFile(caching.IndexDataCacheFile):
-    """numba's index and data files, created mode 0644 (less the umask) instead of 0666: with a
-    umask of 002 numba's files would be group-writable, and refused by :func:`trust_problem`
-    at the next start. A save holds the folder's lock (:func:`_save_lock`)."""
-
-    def save(self, key: Any, data: Any) -> None:
-        with _save_lock(self._cache_path):
-            super().save(key, data)
-
-    @contextlib.contextmanager
-    def _open_for_write(self, filepath: str) -> Iterator[BinaryIO]:
-        tmpname = f"{filepath}.tmp.{uuid.uuid4().hex[:16]}"
-        try:
-            flags = (
-                os.O_WRONLY
-                | os.O_CREAT
-                | os.O_EXCL
-                | getattr(os, "O_NOFOLLOW", 0)
-                | getattr(os, "O_BINARY", 0)
-            )
-            with os.fdopen(os.open(tmpname, flags, 0o644), "wb") as f:
-                yield f
-            os.replace(tmpname, filepath)
-        except Exception:
-            with contextlib.suppress(OSError):
-                os.unlink(tmpname)
-            raise
+def _locate(py_func: Callable[..., Any]) -> tuple[str, str] | None:
+    """The keyed folder and the key (the index's stamp) that ``py_func`` caches under."""
+    loc = cache_info()
+    return None if loc.path is None else (loc.path, loc.key)
 
 
-class _FunctionCache(caching.FunctionCache):
-    """numba's per-function cache in the keyed directory; a failed save (a read-only prebuilt
-    cache) warns once and keeps the compiled function in memory."""
+def _save_failed(folder: str, e: OSError) -> None:
+    _warn_once(
+        "save",
+        f"mas_rukf_env: cannot save compiled code to {folder} ({e}); it is kept in memory for this process",
+    )
 
-    _impl_class = _Impl
 
-    def __init__(self, py_func: Callable[..., Any]) -> None:
-        super().__init__(py_func)
-        self._cache_file = _CacheFile(
-            cache_path=self._cache_path,
-            filename_base=self._impl.filename_base,
-            source_stamp=self._impl.locator.get_source_stamp(),
-        )
-
-    def load_overload(self, sig: Any, target_context: Any) -> Any:
-        if not may_use(self._cache_path):
-            return None  # compiled in memory: the folder could hold another user's pickles
-        return super().load_overload(sig, target_context)
-
-    def save_overload(self, sig: Any, data: Any) -> None:
-        if not may_use(self._cache_path):
-            return
-        try:
-            super().save_overload(sig, data)
-        except OSError as e:
-            _warn_once(
-                "save",
-                f"mas_rukf_env: cannot save compiled code to {self.cache_path} ({e}); it is kept in "
-                "memory for this process",
-            )
+# numba's per-function cache in the keyed folder (:func:`_numba_compat.function_cache_class`):
+# files mode 0644 less the umask (numba's 0666 would be group-writable under a umask of 002,
+# and refused by trust_problem at the next start), saves under the folder's lock, loads and
+# saves only while :func:`may_use`, a failed save (a read-only prebuilt cache) warns once and
+# keeps the machine code in memory. None with a numba the compat module does not know.
+_FunctionCache: type | None = (
+    compat.function_cache_class(
+        locate=_locate,
+        save_lock=lambda folder: _save_lock(folder),
+        may_use=lambda folder: may_use(folder),
+        save_failed=_save_failed,
+    )
+    if compat.ENABLED
+    else None
+)
 
 
 _DISPATCHERS: list[Any] = []
@@ -564,20 +499,21 @@ def _announce_compile(name: str) -> None:
 
 def _announce_misses(disp: Any) -> None:
     """Make ``disp``'s cache lookups announce the first miss (a compilation follows it)."""
-    cache = disp._cache
-    load = cache.load_overload
 
-    def load_overload(sig: Any, target_context: Any) -> Any:
-        data = load(sig, target_context)
-        if data is None:
-            if _interp.probing(disp):
-                _interp.raise_miss()  # the caller runs the twin; a background thread compiles
-            _announce_compile(disp.py_func.__name__)
-            for listener in list(COMPILE_LISTENERS):
-                listener(disp.py_func.__name__, sig)
-        return data
+    def wrap(load: Callable[..., Any]) -> Callable[..., Any]:
+        def load_overload(sig: Any, target_context: Any) -> Any:
+            data = load(sig, target_context)
+            if data is None:
+                if _interp.probing(disp):
+                    _interp.raise_miss()  # the caller runs the twin; a background thread compiles
+                _announce_compile(disp.py_func.__name__)
+                for listener in list(COMPILE_LISTENERS):
+                    listener(disp.py_func.__name__, sig)
+            return data
 
-    cache.load_overload = load_overload
+        return load_overload
+
+    compat.wrap_load_overload(disp, wrap)
 
 
 def njit(*args: Any, cache: bool = False, interpret: bool = True, **options: Any) -> Any:
@@ -586,15 +522,20 @@ def njit(*args: Any, cache: bool = False, interpret: bool = True, **options: Any
 
     A call from Python that finds no machine code runs the function's plain-Python twin while a
     background thread compiles it (:mod:`._interp`); ``interpret=False`` (a function whose one
-    call runs a whole episode) compiles in the calling thread instead."""
+    call runs a whole episode) compiles in the calling thread instead.
+
+    With a numba :mod:`._numba_compat` does not know (``compat.ENABLED`` false) this is plain
+    ``numba.njit(**options)``: no cache, no twins (one warning at import said so)."""
 
     def decorate(func: Callable[..., Any]) -> Any:
         disp = numba.njit(**options)(func)
-        if cache and cache_info().path is not None:
-            disp._cache = _FunctionCache(disp.py_func)
-        _announce_misses(disp)
-        disp._compile_for_args = _interp.route(disp, disp._compile_for_args, interpret)
         _DISPATCHERS.append(disp)
+        if _FunctionCache is None:
+            return disp
+        if cache and cache_info().path is not None:
+            compat.set_cache(disp, _FunctionCache(disp.py_func))
+        _announce_misses(disp)
+        compat.wrap_compile_for_args(disp, lambda orig: _interp.route(disp, orig, interpret))
         return disp
 
     if args:
@@ -611,7 +552,7 @@ def dispatchers() -> list[Any]:
 
 def is_cached(disp: Any) -> bool:
     """Whether ``disp`` saves its machine code to this package's cache."""
-    return isinstance(getattr(disp, "_cache", None), _FunctionCache)
+    return _FunctionCache is not None and compat.has_cache(disp, _FunctionCache)
 
 
 def cache_stats() -> dict[str, int]:

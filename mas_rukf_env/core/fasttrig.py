@@ -13,7 +13,7 @@ from typing import cast
 import numpy as np
 from llvmlite import ir
 from numba import types
-from numba.core.extending import intrinsic
+from numba.extending import intrinsic
 
 from ._interp import py_fma, register_python
 from ._jit import njit

@@ -47,6 +47,8 @@ from collections.abc import Callable
 
 import numba
 
+from . import _numba_compat as compat
+
 __all__ = ["SPIN_COUNT", "SPIN_VAR", "launch", "num_threads", "run_chunks"]
 
 SPIN_VAR = "MAS_RUKF_OMP_SPIN"
@@ -71,12 +73,6 @@ def _pool_settings() -> dict[str, str]:
     return {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": str(spin)}
 
 
-def _pool_started() -> bool:
-    from numba.np.ufunc import parallel
-
-    return bool(getattr(parallel, "_is_initialized", False))
-
-
 def launch() -> None:
     """Start numba's thread pool (once; the import does) and take the variables the import set
     out of the environment again (module docstring). A no-op after the first call."""
@@ -86,9 +82,7 @@ def launch() -> None:
     with _LOCK:
         if _LAUNCHED:
             return
-        from numba.np.ufunc import parallel
-
-        parallel._launch_threads()
+        compat.launch_threads()
         for k, v in _ADDED.items():
             if os.environ.get(k) == v:
                 del os.environ[k]
@@ -142,7 +136,7 @@ def run_chunks(fn: Callable[[int, int], None], n: int, threads: int, per_thread:
 
 # numba's pool starts now (~1 ms), with these settings, which then leave the environment again
 # (module docstring)
-_ADDED = {} if _pool_started() else _pool_settings()
+_ADDED = {} if compat.pool_started() else _pool_settings()
 os.environ.update(_ADDED)
 try:
     launch()

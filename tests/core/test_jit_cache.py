@@ -151,7 +151,9 @@ def test_failed_save_warns_and_keeps_going(monkeypatch):
     def boom(self, sig, data):
         raise PermissionError(13, "Permission denied")
 
-    monkeypatch.setattr(_jit.caching.FunctionCache, "save_overload", boom)
+    from numba.core import caching  # (the test reaches numba's class; the package does not)
+
+    monkeypatch.setattr(caching.FunctionCache, "save_overload", boom)
     monkeypatch.setattr(_jit, "_warned", set())
     monkeypatch.setattr(_jit, "may_use", lambda folder: True)  # (the folder does not exist)
     cache = _jit._FunctionCache.__new__(_jit._FunctionCache)
@@ -421,17 +423,18 @@ def test_concurrent_saves_of_one_function_keep_each_signature_apart(tmp_path, mo
 
     from mas_rukf_env.core import _jit
 
-    slow = _jit._CacheFile._load_index
+    CacheFile = _jit._FunctionCache.cache_file_class  # (the package's, built by _numba_compat)
+    slow = CacheFile._load_index
 
     def load_index_slowly(self):  # type: ignore[no-untyped-def]
         out = slow(self)
         _time.sleep(0.2)
         return out
 
-    monkeypatch.setattr(_jit._CacheFile, "_load_index", load_index_slowly)
+    monkeypatch.setattr(CacheFile, "_load_index", load_index_slowly)
 
     def save(key: str) -> None:
-        cf = _jit._CacheFile(cache_path=str(tmp_path), filename_base="f-1.py311", source_stamp="stamp")
+        cf = CacheFile(cache_path=str(tmp_path), filename_base="f-1.py311", source_stamp="stamp")
         cf.save(key, f"machine code of {key}")
 
     threads = [threading.Thread(target=save, args=(k,)) for k in ("sig-a", "sig-b")]
@@ -439,7 +442,7 @@ def test_concurrent_saves_of_one_function_keep_each_signature_apart(tmp_path, mo
         t.start()
     for t in threads:
         t.join()
-    reader = _jit._CacheFile(cache_path=str(tmp_path), filename_base="f-1.py311", source_stamp="stamp")
+    reader = CacheFile(cache_path=str(tmp_path), filename_base="f-1.py311", source_stamp="stamp")
     assert reader.load("sig-a") == "machine code of sig-a"
     assert reader.load("sig-b") == "machine code of sig-b"
     assert sorted(p.name for p in tmp_path.glob("*.nbc")) == ["f-1.py311.1.nbc", "f-1.py311.2.nbc"]
