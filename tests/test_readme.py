@@ -83,3 +83,16 @@ def test_readme_first_screen_cites_installs_and_steps_the_env():
     assert headings[guide + 1] == "## Benchmark"
     assert README.index("## Install") < README.index("mre.parallel_env(")
     assert README[: README.index("mre.parallel_env(")].count("\n") < 80  # the first example: line < 80
+
+
+def test_the_package_is_citable_from_the_readme_and_citation_cff():
+    """CITATION.cff has a release date; the README carries a BibTeX entry for the package too (cffconvert
+    2.0 drops preferred-citation, so the paper's entry alone would not say which software was used)."""
+    cff = (ROOT / "CITATION.cff").read_text()
+    assert re.search(r"^date-released: \d{4}-\d{2}-\d{2}$", cff, flags=re.M)
+    version = re.search(r"^version: (\S+)$", cff, flags=re.M)
+    title = re.search(r'^title: "(.+)"$', cff, flags=re.M)
+    assert version and title
+    entry = README[README.index("@software{") :]
+    entry = entry[: entry.index("\n}")]
+    assert f"version = {{{version.group(1)}}}" in entry and f"title = {{{title.group(1)}}}" in entry
