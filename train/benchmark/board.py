@@ -112,6 +112,26 @@ def markdown(
                 f"| {_short(t)} | {c} | {p['episodes']} | {tuple(p['best_cell'])} | {k}/{n} | "
                 f"{p['best_constant_gm']:.4f} | {_f(p['ceiling_gain'])} % |"
             )
+    if board.get("stability"):
+        lines += [
+            "",
+            "The zero point: the best constant cell of the 100 scan episodes per task, how often 200 "
+            "bootstrap resamples of those episodes pick it (and what else they pick), and the clock "
+            "schedule fitted on the same episodes (start s: cell):",
+            "",
+            "| task | best cell | picked by resamples | other picks | clock schedule |",
+            "|---|---|---|---|---|",
+        ]
+        for t in present:
+            st = board["stability"].get(t)
+            if not st:
+                continue
+            others = ", ".join(f"({c}) {100 * v:.0f} %" for c, v in st["others"].items()) or "none"
+            clock = ", ".join(f"{s:g}: ({c[0]},{c[1]})" for s, c in board.get("clock", {}).get(t, []))
+            lines.append(
+                f"| {_short(t)} | {tuple(st['cell'])} | {100 * st['share']:.0f} % of {st['resamples']} | "
+                f"{others} | {clock} |"
+            )
     vs = [y for y in board["compare"]]
     for c in conds:
         lines += [

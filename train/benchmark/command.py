@@ -39,7 +39,7 @@ __all__ = ["REFERENCE_BASELINES", "BenchmarkArgs", "best_cell", "run_benchmark",
 REFERENCE_BASELINES = (RUKF, "heuristic", EVENT_ORACLE, V1, CLOCK, "aukf", "sage-husa", "vb-akf")
 """What ``--build-reference`` runs besides every fixed cell (the best constant, the hindsight-best
 cell and the ceiling are computed from those)."""
-COMPARE = (RUKF,)
+COMPARE = (RUKF, "huber (tuned)", "imm")
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,15 @@ class BenchmarkArgs:
     )
     runs_dir: str | None = field(
         default=None, metadata={"help": "also every finished run folder under this folder"}
+    )
+    tuned: str | None = field(
+        default=None,
+        metadata={
+            "help": "JSON file {label: {task: estimator}}: baselines whose setting was chosen per task on the scan"
+        },
+    )
+    shipped_agents: bool = field(
+        default=False, metadata={"help": "also every learner shipped with the reference (rescores its rows)"}
     )
     tasks: tuple[str, ...] = field(default=TASKS, metadata={"help": "tasks of the suite to run"})
     conditions: tuple[str, ...] = field(default=CONDITIONS, metadata={"help": "evaluation conditions"})
