@@ -1,7 +1,8 @@
 """Faults and communication: the fault signal of an agent, the delayed read of a neighbour's
 estimate from the history ring buffer.
 
-Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`), which re-exports its names.
+Stages of the fused kernel (:mod:`mas_rukf_env.core.kernel` calls both in its communication
+and fault steps; it exports only ``run_period`` and ``run_scenarios``): import them from here.
 """
 
 from __future__ import annotations
