@@ -1,75 +1,16 @@
 """``mas-rukf train``: deep-RL (SB3 PPO, A2C, DQN, SAC; sb3-contrib RecurrentPPO) and tabular-Q
 covariance tuners.
 
-Reads top to bottom:
+:func:`run_train` reads top to bottom: validate every argument and build the training env and
+the model (nothing is written before all of it passed), create and lock the run folder
+``runs/{scenario}__{algo}__{seed}__{YYYYmmdd-HHMMSS}`` and write ``config.json``, create the
+model or restore it from the last verified checkpoint (``--resume``), learn with checkpoints and
+held-out evaluations, save the final model. :func:`load_run` rebuilds a run's tuner from its
+folder (``obs_history`` from its ``config.json``).
 
-1. validate every argument (types, ranges, the scenario and its overrides, the SB3
-   hyperparameters, the memory the environments need) and build the training environment and
-   the model: **nothing is written before all of this passed**. Then create and lock the run
-   folder ``runs/{scenario}__{algo}__{seed}__{YYYYmmdd-HHMMSS}`` (or ``--run-name``) and write
-   ``config.json`` (the arguments and the resolved training scenario);
-2. the training environment is the randomised *training* distribution
-   (``randomize=True, split="train"``): parameter sharing (``--sharing shared``,
-   :func:`mas_rukf_env.envs.sb3.make_sb3_env`, every (scenario, agent) pair a sub-env) or the
-   centralised Gymnasium view (``--sharing centralised``, SB3's ``DummyVecEnv``), wrapped in a
-   timer (the env's share of the wall time), ``VecMonitor`` (``monitor/*.monitor.csv``) and
-   optionally ``VecNormalize``;
-3. create the model, or restore model, env, normaliser, replay buffer and every RNG from the
-   last verified checkpoint (``--resume RUN_DIR``);
-4. learn with callbacks: a tqdm progress bar, atomic checkpoints, held-out evaluation on the
-   *test* split (``evaluations.npz``); Ctrl-C (or SIGTERM) writes a checkpoint at the next
-   rollout start and ends with a ``resume with: ...`` line;
-5. save the final model, ``final.json`` (its checksums) and ``timing.json``.
-
-``--algo recurrent-ppo`` trains sb3-contrib's ``RecurrentPPO`` (``MlpLstmPolicy``: an LSTM of
-:data:`~mas_rukf_env.train.sb3_loop.LSTM_HIDDEN_SIZE` units before the MLP) with PPO's defaults;
-its checkpoints also hold the LSTM states of the last step. ``--obs-history K`` (any SB3
-algorithm) trains on observations of the last K decision periods (the env's ``obs_history``);
-it is stored in ``config.json``, so loading and evaluating the run rebuild the same env. Its
-default, :func:`default_obs_history`, is :data:`EVENT_OBS_HISTORY` (4) on scenarios with noise
-events (sensor degradation, outliers, process bursts), where history made PPO on the ``energy``
-reward beat the best constant cell on every training seed (``docs/benchmark.md``), and 1
-elsewhere and for tabular Q.
-
-``--algo tabular-q`` runs :class:`mas_rukf_env.agents.tabular_q.TabularQTuner` over whole training episodes
-(its tables carry across episodes) through the same run-folder machinery. ``--wiring safe`` (the
-default) trains every learner under the safe RUKF wiring (:data:`SAFE_WIRING`, what the
-``default/*`` presets use; for ``paper/*`` it becomes part of the run's scenario overrides).
-
-Run folder (no pickles: state is ``.npz`` + JSON, read by :func:`mas_rukf_env.atomic.load_state`,
-which rebuilds only an explicit list of classes; SB3's model zip is SB3's own format, loaded
-without unpickling its pickled entries, see :func:`load_sb3_model`)::
-
-    .lock                     held (flock) by the process writing the folder; names its pid/host
-    config.json               arguments + dataclasses.asdict(training scenario)
-    tb/                       TensorBoard logs: SB3's scalars, eval/rmse (m), eval/survival,
-                              eval/return, and the run's hyperparameters (HParams tab)
-    monitor/*.monitor.csv     episode returns and lengths (one row per agent with sharing)
-    checkpoints/manifest_<t>.json   one per complete checkpoint: its files with sha256 and size
-    checkpoints/latest.json   the manifest of the last complete checkpoint (written last)
-    checkpoints/model_<t>.zip, vecnormalize_<t>.npz, replay_buffer_<t>.npz, state_<t>.npz
-                              (tabular-q: q_tables_<t>.npz, state_<t>.npz)
-    evaluations.npz           timesteps, results (returns), ep_lengths, rmse, survived
-    evaluations.csv           one row per evaluation: timesteps, episodes, rmse_m, survival, return
-    final_model.zip, final_vecnormalize.npz (tabular-q: final_q_tables.npz), final.json
-    timing.json               wall time, time inside the env, evaluation and checkpoint time
-
-Seeds: training episodes use seeds ``TRAIN_SEED_BASE + 100000 * seed + k`` (the SB3 env's
-scenario k, continued by each scenario's own seed sequence; tabular-q episode k); the held-out
-evaluation during training uses ``EVAL_SEED_OFFSET + k``; ``mas-rukf evaluate`` uses its own
-offset (20000). ``torch``, ``numpy`` and ``random`` are seeded by SB3 from ``--seed``.
-
-Resuming (``--resume RUN_DIR``) continues from the newest checkpoint whose files match their
-sha256 (a damaged one is skipped with a warning naming the file; a missing ``latest.json`` is
-replaced by the newest manifest) with ``reset_num_timesteps=False`` and the remaining
-timesteps. It never starts over while checkpoint files exist, unless ``--restart`` is given. A
-checkpoint is taken at the start of a rollout (after the previous update) and holds the model
-(with optimiser state), SB3's last observation and episode buffers, the whole training env
-(every scenario's state and noise generators), the ``VecNormalize`` statistics, the replay
-buffer, the ``VecMonitor`` episode accumulators, the evaluation history and the states of the
-``numpy``, ``random``, ``torch`` and action-space generators. A resumed run therefore computes
-the same parameters as an uninterrupted one (tested for every algorithm); what differs is listed
-in ``docs/evaluation.md``.
+``docs/evaluation.md``, "Training", is the manual: the algorithms and action modes, the history
+learners and their defaults, the run folder's files, the seeds, and what a resumed run repeats
+bit for bit and what it does not.
 """
 
 from __future__ import annotations
