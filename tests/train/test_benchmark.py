@@ -8,6 +8,7 @@ import math
 import os
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -449,3 +450,118 @@ def test_the_sweep_resumes_from_what_the_reference_holds() -> None:
     rest = sweep.expand(json.loads(json.dumps(R.remaining_config(config, todo, "suite-v2-sweep.json"))))
     by_name = {j.name: j for j in jobs}
     assert len(rest) == 39 and all(by_name[j.name].args == j.args for j in rest)  # same names, options
+
+
+def _shipped_rows(label: str, task: str, train_seed: int, condition: str, seeds: list[int]) -> list[dict]:
+    rows, _ = B.load_reference()
+    got = {
+        r["seed"]: r
+        for r in rows
+        if r["tuner"] == label
+        and r["task"] == task
+        and r["train_seed"] == train_seed
+        and r["condition"] == condition
+    }
+    return [got[s] for s in seeds]
+
+
+def test_every_learner_of_the_reference_ships_as_an_agent() -> None:
+    from mas_rukf_env.train.benchmark.agents import load_agent, shipped_agents
+
+    rows, _ = B.load_reference()
+    learners = {(r["tuner"], r["task"], r["train_seed"]) for r in rows if r["family"].startswith("learner")}
+    have = set()
+    for d in shipped_agents():
+        a = load_agent(d)
+        labels = [f"{a.label} (frozen)", f"{a.label} (online)"] if a.args.algo == "tabular-q" else [a.label]
+        have |= {(lab, a.args.scenario, a.args.seed) for lab in labels}
+    assert learners and learners <= have
+
+
+@pytest.mark.parametrize("which", [0, -1])
+def test_shipped_agents_rescore_to_their_rows(which: int) -> None:
+    """Two shipped learners, three episodes per condition, on today's code: the same rows as
+    the reference (6 significant digits), so a change that moves them is caught here."""
+    from mas_rukf_env.train.benchmark import episodes as EP
+    from mas_rukf_env.train.benchmark.agents import shipped_agents
+
+    agents = shipped_agents()
+    assert agents, "no shipped agents"
+    folder = agents[which]
+    _, meta = B.load_reference()
+    seeds = [B.EVAL_SEED0 + k for k in range(3)]
+    for entry in B.resolve_tuners([folder]):
+        for cond in B.CONDITIONS:
+            got = EP.job({"entry": entry, "task": entry.task, "condition": cond, "seeds": seeds,
+                          "best": meta["best_cells"][entry.task]})  # fmt: skip
+            want = _shipped_rows(entry.label, entry.task, entry.train_seed, cond, seeds)
+            for g, w in zip(got, want, strict=True):
+                assert g["survived"] == w["survived"], (entry.label, cond, g["seed"])
+                np.testing.assert_allclose(g["rmse"], w["rmse"], rtol=5e-6, equal_nan=True)
+
+
+def test_a_tampered_agent_is_refused(tmp_path) -> None:
+    import shutil
+
+    from mas_rukf_env.train.benchmark.agents import load_agent, shipped_agents
+
+    src = shipped_agents()[0]
+    dst = tmp_path / "agent"
+    shutil.copytree(src, dst)
+    load_agent(str(dst))
+    target = "policy.npz" if (dst / "policy.npz").exists() else "q_tables.npz"
+    data = bytearray((dst / target).read_bytes())
+    data[-10] ^= 0xFF
+    (dst / target).write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="SHA-256 differs"):
+        load_agent(str(dst))
+
+
+def test_open_loop_schedules_score_near_zero_on_every_task_and_condition() -> None:
+    """The shipped reference: neither v1's schedule nor the best clock schedule fitted on the
+    scan beats the best constant by more than 2 % on any task and condition, and neither's
+    run-level P(X > best constant) is above 0.5 in the aggregate."""
+    rows, meta = B.load_reference()
+    board = B.scores(rows, meta["best_cells"], n_boot=200)
+    for name in (B.V1, B.CLOCK):
+        for cond in B.CONDITIONS:
+            c = board["tuners"][name]["conditions"][cond]
+            assert len(c["tasks"]) == len(B.TASKS)
+            for task, e in c["tasks"].items():
+                assert e["gain"][0] < 2.0, (name, cond, task, e["gain"])
+            assert c["aggregate"]["vs"][B.BEST]["p_improve"][0] <= 0.5, (name, cond)
+
+
+def test_the_shipped_reference_covers_the_suite() -> None:
+    rows, meta = B.load_reference()
+    assert meta["version"] == 2 and meta["tasks"] == list(B.TASKS)
+    assert set(meta["best_cells"]) == set(B.TASKS)
+    assert meta["scan_seeds"] >= 100 and meta["seeds"] >= 100
+    for task in B.TASKS:
+        assert 0 < meta["stability"][task]["share"] <= 1
+        for t in (*B.REFERENCE_BASELINES, "fixed:0,0", "fixed:3,3"):
+            n = sum(1 for r in rows if r["tuner"] == t and r["task"] == task)
+            assert n == meta["seeds"] * len(B.CONDITIONS), (t, task)
+    learners = [r for r in rows if r["family"] == "learner"]
+    for (tuner, task), k in Counter((r["tuner"], r["task"]) for r in learners).items():
+        seeds = {r["train_seed"] for r in learners if r["tuner"] == tuner and r["task"] == task}
+        assert len(seeds) >= 5 and k >= 50 * len(B.CONDITIONS) * len(seeds), (tuner, task)
+
+
+def test_a_learner_on_a_subset_of_the_episodes_is_scored_on_those_paired(monkeypatch) -> None:
+    """A tuner run on the first 8 of 12 episodes is scored there (against the best constant's
+    same 8); below MIN_EPISODES it gets no score."""
+    from mas_rukf_env.train.benchmark import score
+
+    rows = _world()
+    base = np.array([r["rmse"] for r in rows if r["tuner"] == "fixed:1,1"])
+    v = base * 0.9
+    v[8:] *= 10  # (dropped below: the score must not see these)
+    rows += [r for r in _rows("part", v) if r["seed"] < 50008]
+    board = B.scores(rows, {TASK: CELL}, (TASK,), ("train",), n_boot=100)
+    assert "train" not in board["tuners"]["part"]["conditions"]  # 8 < min(50, 12)
+    monkeypatch.setattr(score, "MIN_EPISODES", 8)
+    board = B.scores(rows, {TASK: CELL}, (TASK,), ("train",), n_boot=100)
+    e = board["tuners"]["part"]["conditions"]["train"]["tasks"][TASK]
+    assert e["gain"][0] == pytest.approx(10.0) and e["survival"][:2] == (8, 8)
+    assert e["vs"][B.RUKF]["paired_gain"][0] == pytest.approx(100 * (1 - 0.9 / 1.05))

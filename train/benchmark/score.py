@@ -39,6 +39,7 @@ from .entries import BEST, CEILING, EVENT_ORACLE, HINDSIGHT, RUKF
 from .tasks import CONDITIONS, TASKS
 
 __all__ = [
+    "MIN_EPISODES",
     "MIN_HEADROOM",
     "derived_rows",
     "gain",
@@ -256,6 +257,9 @@ def scores(
                 rf = ref.get((task, cond))
                 if rf is None or (t, task, cond) not in idx:
                     continue
+                rf = _subset(rf, idx[(t, task, cond)], n_boot, rng)
+                if rf is None:
+                    continue
                 m = _matrix(idx[(t, task, cond)], rf["eps"])
                 if m is None:
                     continue
@@ -336,6 +340,36 @@ def scores(
             res["conditions"][cond] = {"tasks": per, "aggregate": ag}
         board["tuners"][t] = res
     return board
+
+
+MIN_EPISODES = 50
+"""A tuner with fewer of a task's evaluation episodes (on every training seed) is not scored there."""
+
+
+def _subset(
+    rf: dict[str, Any], by_seed: dict[int, dict[int, dict[str, Any]]], n_boot: int, rng: np.random.Generator
+) -> dict[str, Any] | None:
+    """The references ``rf`` restricted to the episodes every training seed of the tuner has
+    (a learner evaluated on the first 50 of the 100 episodes is scored on those 50, paired);
+    None when fewer than :data:`MIN_EPISODES` (or all of them, if fewer exist)."""
+    have = set(rf["eps"])
+    for d in by_seed.values():
+        have &= set(d)
+    if len(have) == len(rf["eps"]):
+        return rf
+    if len(have) < min(MIN_EPISODES, len(rf["eps"])):
+        return None
+    keep = np.array([e in have for e in rf["eps"]])
+    E = int(keep.sum())
+    runs = {y: ((m[0][:, keep], m[1][:, keep]), L[:, keep]) for y, (m, L) in rf["runs"].items()}
+    return {
+        "eps": [e for e in rf["eps"] if e in have],
+        "b": rf["b"][keep],
+        "bv": rf["bv"][keep],
+        "cL": rf["cL"][keep],
+        "ei": rng.integers(0, E, (n_boot, E)),
+        "runs": runs,
+    }
 
 
 def _iqm_boot(seed_L: dict[str, np.ndarray], n_boot: int, rng: np.random.Generator) -> np.ndarray:
