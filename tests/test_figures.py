@@ -146,38 +146,70 @@ def _series(n: int, rng, stop: int | None = None) -> dict:
     }
 
 
-def test_reproduce_figures_label_every_axis_and_draw_a_mean_not_ten_lines(captured):
+def _drawn_lines(ax) -> list[str]:
+    return [ln.get_label() for ln in ax.get_lines() if len(ln.get_xdata()) > 1]
+
+
+def test_reproduce_figures_label_every_axis_and_draw_at_most_six_lines(captured):
     import warnings
 
     from mas_rukf_env.train import reproduce
+    from mas_rukf_env.train.figures import MAX_LINES
 
     rng = np.random.default_rng(0)
     names = list(reproduce.ESTIMATORS)
     kept = {"rukf", "best-fixed", "heuristic"}
+    many = {"nominal", "oracle", "best-fixed", "sage-husa", "vb-akf", "rukf", "heuristic", "tabular-q"}
     series = {e: _series(200, rng, None if e in kept else 150) for e in names}
+    crowded = {e: _series(200, rng, None if e in many else 150) for e in names}
     cfg = __import__("mas_rukf_env").get_scenario("default/uncertain-dynamics")
     scan = {"rmse": rng.random(cfg.grid.shape) + 0.01, "survival": rng.random(cfg.grid.shape)}
+    scan["rmse"][0, 0] = np.nan  # a cell where no seed survived
+    highlight = ("aukf", "rukf", "best-fixed")
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         reproduce.fig_errors(series["rukf"], "fig4", "x.png")
-        reproduce.fig_metrics(series, "fig5", "x.png", highlight=("aukf", "rukf", "best-fixed"))
+        reproduce.fig_metrics(series, "fig5", "x.png", highlight=highlight)
         reproduce.fig_scan(scan, cfg, "scan", "x.png")
         reproduce.fig_metrics({}, "fig5, nothing recorded", "x.png")
-    fig4, fig5, fig_scan, empty = captured
-    for f in (fig4, fig5, fig_scan):
+        reproduce.fig_metrics(crowded, "fig5, eight kept the plant", "x.png", highlight=highlight)
+        reproduce.fig_errors({**series["rukf"], "e_est": rng.normal(size=(200, 9, 2)).tolist()}, "9", "x.png")
+    fig4, fig5, fig_scan, empty, fig5_crowded, fig4_nine = captured
+    for f in (fig4, fig5, fig_scan, fig5_crowded):
         _assert_labelled(f)
     assert [ax.get_ylabel() for ax in fig5.axes] == ["AEM_est (m)", "REM_est (m)", "AEM_true (m)", "RMSE (m)"]
-    assert all(ax.get_ylabel().endswith("(m)") for ax in fig4.axes)
+    # the position's x and y, in metres, not "component 1/2"
+    assert [ax.get_ylabel()[-7:] for ax in fig4.axes[:2]] == [", x (m)", ", y (m)"]
+    assert all(ax.get_ylabel().endswith("(m)") and "component" not in ax.get_title() for ax in fig4.axes)
     assert [ax.get_ylabel() for ax in fig_scan.axes[2:]] == [
         "log10(RMSE / 1 m)",
         "fraction of the scan's seeds (0-1)",
     ]
     for ax in fig5.axes:
-        # the mean of those that kept the plant plus the three highlighted: 4 lines, not 10
-        lines = [ln for ln in ax.get_lines() if len(ln.get_xdata()) > 1]
-        assert len(lines) == 4, [ln.get_label() for ln in lines]
-        assert "mean of the 3 that kept the plant" in [ln.get_label() for ln in lines]
+        # the three highlighted and the one other that kept the plant; the rest only as crosses
+        assert _drawn_lines(ax) == ["aukf", "rukf", "best-fixed", "heuristic"]
+        assert not ax.collections  # no band: nothing left over
+    for ax in fig5_crowded.axes:
+        # 3 highlighted + 3 of the other 6 that kept the plant as lines, the other 3 as one band
+        assert _drawn_lines(ax) == ["aukf", "rukf", "best-fixed", "nominal", "oracle", "sage-husa"]
+        assert len(ax.collections) == 1
+    (legend,) = fig5_crowded.legends  # one legend, below the panels, none on the data
+    labels = [t.get_text() for t in legend.get_texts()]
+    assert "min-max of vb-akf, heuristic, tabular-q (kept the plant)" in labels
+    assert all(ax.get_legend() is None for f in (fig4, fig5, fig5_crowded) for ax in f.axes)
+    assert len(fig4.legends) == 1
+    # 9 agents: 6 lines and one band for agents 7-9
+    assert len(_drawn_lines(fig4_nine.axes[0])) == MAX_LINES and len(fig4_nine.axes[0].collections) == 1
     assert all("no estimator recorded a series" in _panel_texts(ax) for ax in empty.axes)
+    # the scan's numbers read on their cells: dark text on viridis' yellow end, light on its purple
+    ax = fig_scan.axes[1]
+    im = ax.images[0]
+    for text in ax.texts:
+        x, y = text.get_position()
+        value = im.get_array()[round(y), round(x)]
+        want = "k" if value > 0.7 else "w" if value < 0.3 else text.get_color()
+        assert text.get_color() == want, (value, text.get_color())
+    assert "—" in _panel_texts(fig_scan.axes[0])
 
 
 def test_evaluate_figures_say_when_a_panel_is_empty_without_warnings(captured, tmp_path):

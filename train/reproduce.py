@@ -39,11 +39,13 @@ from .figures import (
     FIG_FORMATS,
     GRID_Q_LABEL,
     GRID_R_LABEL,
+    MAX_LINES,
     check_figure_args,
     empty_panel,
     figure_path,
-    legend_if_any,
     save_figure,
+    split_lines,
+    text_color,
 )
 from .parallel import pmap
 from .selection import best_fixed_cell, fault_window, scan_jobs, scan_table
@@ -330,34 +332,51 @@ def _plt():
     return plt
 
 
+# the state's first two entries are the position in the plane, x and y (m)
+POSITION_AXES = ("x", "y")
+
+
+def _band(ax: Any, t: np.ndarray, v: np.ndarray, label: str) -> None:
+    """One grey min-max band for the rows of ``v`` that are not drawn as lines."""
+    with np.errstate(invalid="ignore"):
+        ax.fill_between(t, np.nanmin(v, axis=0), np.nanmax(v, axis=0), color="0.75", lw=0, label=label)
+
+
 def fig_errors(series: dict, title: str, path: str, dpi: int = DEFAULT_DPI) -> None:
-    """Figures 3/4: e_x_hat = x_hat - x0 per agent (the paper's panels) plus the true errors."""
+    """Figures 3/4: e_x_hat = x_hat - x0 per agent (the paper's panels) plus the true errors, for
+    the x and y position (m); at most ``MAX_LINES`` agents as lines, the others as one band; the
+    legend below the panels."""
     plt = _plt()
     t = np.array(series["t"])
-    fig, axes = plt.subplots(3, 2, figsize=(11, 9), sharex=True)
+    fig, axes = plt.subplots(3, 2, figsize=(11, 9.5), sharex=True, layout="constrained")
     for row, (key, label, short) in enumerate(
         (
-            ("e_est", r"$\hat x_i - x_0$ (paper, on estimates)", r"$\hat x_i - x_0$ (m)"),
-            ("e_true", r"$\hat x_i - x_i$ (true estimation error)", r"$\hat x_i - x_i$ (m)"),
-            ("e_track", r"$x_i - x_0$ (true tracking error)", r"$x_i - x_0$ (m)"),
+            ("e_est", r"$\hat x_i - x_0$ (paper, on estimates)", r"$\hat x_i - x_0$"),
+            ("e_true", r"$\hat x_i - x_i$ (true estimation error)", r"$\hat x_i - x_i$"),
+            ("e_track", r"$x_i - x_0$ (true tracking error)", r"$x_i - x_0$"),
         )
     ):
         e = np.array(series[key])
-        for comp in range(2):
+        for comp, axis in enumerate(POSITION_AXES):
             ax = axes[row, comp]
             if e.size:
-                for a in range(e.shape[1]):
-                    ax.plot(t, e[:, a, comp], lw=0.8, label=f"agent {a + 1}")
+                n_agents = e.shape[1]
+                for a in range(min(n_agents, MAX_LINES)):
+                    ax.plot(t, e[:, a, comp], lw=0.8, color=f"C{a}", label=f"agent {a + 1}")
+                if n_agents > MAX_LINES:
+                    rest = f"agents {MAX_LINES + 1}-{n_agents} (min-max)"
+                    _band(ax, t, e[:, MAX_LINES:, comp].T, rest)
             else:
                 empty_panel(ax, "no samples recorded")
-            ax.set_title(f"{label}, component {comp + 1}", fontsize=9)
-            ax.set_ylabel(short)
+            ax.set_title(f"{label}, {axis} position", fontsize=9)
+            ax.set_ylabel(f"{short}, {axis} (m)")
             ax.grid(alpha=0.3)
-    legend_if_any(axes[0, 0], fontsize=7, ncol=3)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 7), fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
     fig.suptitle(title)
-    fig.tight_layout()
     save_figure(fig, path, dpi)
 
 
@@ -379,16 +398,20 @@ def fig_metrics(
 ) -> None:
     """Figures 5-7: AEM_est and REM_est, plus true AEM, REM and RMSE, for seed 0.
 
-    Ten raw lines on top of each other show nothing, so each panel draws the mean (and the
-    min-max band) of the estimators that kept the plant to the end, the ``highlight``
-    estimators as lines (the paper's comparison, AUKF against RUKF, and the best fixed cell),
-    and for every other estimator that lost the plant only a cross where it lost it."""
+    Ten raw lines on top of each other show nothing, so each panel draws at most ``MAX_LINES``
+    lines: the ``highlight`` estimators (the paper's comparison, AUKF against RUKF, and the best
+    fixed cell), then those that kept the plant to the end; the others that kept it form one
+    grey min-max band, and of each other estimator that lost the plant only a cross marks where
+    it lost it. Colours follow the drawing order, so a highlighted estimator has the same colour
+    in Figures 5-7; the legend sits below the panels."""
     plt = _plt()
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True, layout="constrained")
     runs = {est: s for est, s in series_by_est.items() if len(s["t"])}
     n_end = max((len(s["t"]) for s in runs.values()), default=0)
     kept = [est for est, s in runs.items() if len(s["t"]) == n_end]
-    lines = [est for est in highlight if est in runs]
+    marked = [est for est in highlight if est in runs]
+    candidates = marked + [est for est in kept if est not in marked]
+    lines, band = split_lines(candidates, lambda est: 0 if est in marked else 1)
     lost = [est for est in runs if est not in kept and est not in lines]
     for ax, (key, label, ylabel) in zip(axes.flat, METRIC_PANELS):
         ax.set_title(label, fontsize=9)
@@ -397,46 +420,45 @@ def fig_metrics(
         if not runs:
             empty_panel(ax, "no estimator recorded a series")
             continue
-        if kept:
-            t = np.array(runs[kept[0]]["t"])
-            v = np.array([runs[e][key] for e in kept], dtype=np.float64)
-            ax.fill_between(t, v.min(axis=0), v.max(axis=0), color="0.8", lw=0,
-                            label=f"min-max of the {len(kept)} that kept the plant")  # fmt: skip
-            ax.plot(
-                t,
-                v.mean(axis=0),
-                color="k",
-                lw=1.3,
-                zorder=3,
-                label=f"mean of the {len(kept)} that kept the plant",
-            )
+        if band:
+            t = np.array(runs[band[0]]["t"])
+            v = np.array([runs[e][key] for e in band], dtype=np.float64)
+            _band(ax, t, v, "min-max of " + ", ".join(band) + " (kept the plant)")
         for k, est in enumerate(lines):
             t, v = np.array(runs[est]["t"]), np.array(runs[est][key], dtype=np.float64)
-            (ln,) = ax.plot(t, v, lw=0.8, alpha=0.85, color=f"C{k}", label=est)
+            ax.plot(t, v, lw=0.9, alpha=0.9, color=f"C{k}", label=est)
             if est not in kept:
-                ax.plot(t[-1:], v[-1:], "x", color=ln.get_color(), ms=7, mew=1.8)
+                ax.plot(t[-1:], v[-1:], "x", color=f"C{k}", ms=7, mew=1.8)
         for est in lost:
             t, v = np.array(runs[est]["t"]), np.array(runs[est][key], dtype=np.float64)
             ax.plot(t[-1:], v[-1:], "x", color="0.35", ms=6, mew=1.2)
         if lost:  # one legend entry for the crosses
             ax.plot([], [], "x", color="0.35", ls="none", label="lost the plant here: " + ", ".join(lost))
         ax.set_yscale("log")
-    legend_if_any(axes[0, 0], fontsize=7)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 4), fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
     fig.suptitle(title + " (seed 0; a line that ends in x lost the plant)")
-    fig.tight_layout()
     save_figure(fig, path, dpi)
 
 
 def fig_scan(scan: dict[str, np.ndarray], cfg: Any, title: str, path: str, dpi: int = DEFAULT_DPI) -> None:
+    """The fixed-cell scan: log10 RMSE of the survivors and the survival fraction per (q, r)
+    cell, each number in black or white as its cell's colour calls for ("—": no survivor)."""
     plt = _plt()
     rmse, surv = scan["rmse"], scan["survival"]
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     q = cfg.grid.q_values
     r = cfg.grid.r_values
     for ax, data, label, unit in (
-        (axes[0], np.log10(rmse), "log10 RMSE 0-50 s (survivors; the selection metric)", "log10(RMSE / 1 m)"),
+        (
+            axes[0],
+            np.log10(rmse),
+            "log10 RMSE 0-50 s of the survivors (the selection metric; —: none survived)",
+            "log10(RMSE / 1 m)",
+        ),
         (axes[1], surv, "survival fraction", "fraction of the scan's seeds (0-1)"),
     ):
         im = ax.imshow(data, origin="lower", cmap="viridis")
@@ -448,13 +470,14 @@ def fig_scan(scan: dict[str, np.ndarray], cfg: Any, title: str, path: str, dpi: 
         for i in range(data.shape[0]):
             for j in range(data.shape[1]):
                 val = data[i, j]
+                finite = bool(np.isfinite(val))
                 ax.text(
                     j,
                     i,
-                    "—" if not np.isfinite(val) else f"{val:.2f}",
+                    f"{val:.2f}" if finite else "—",
                     ha="center",
                     va="center",
-                    color="w",
+                    color=text_color(im.cmap(im.norm(val))) if finite else "0.3",
                     fontsize=8,
                 )
         fig.colorbar(im, ax=ax, label=unit)
@@ -509,7 +532,7 @@ def run_reproduce(args: ReproduceArgs) -> dict:
         fig_scan(
             scans[sc],
             mre.get_scenario(sc),
-            f"{sc}: fixed-cell scan ({args.scan_seeds} seeds)",
+            f"{sc}: fixed-cell scan ({args.scan_seeds} seed{'s' if args.scan_seeds != 1 else ''})",
             figure_path(args.out, f"scan_{sc.replace('/', '_').replace('+', '_')}", args.fig_format),
             args.dpi,
         )
