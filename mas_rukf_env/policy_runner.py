@@ -29,11 +29,14 @@ def run_policy(
     reward_mode: str = DEFAULT_REWARD_MODE,
     filter_records: bool = False,
     view: bool = False,
+    obs_history: int | None = None,
 ) -> Any:
     """Run ``policy`` for one episode of ``cfg`` with ``seed``; returns a :class:`SimResult`.
 
-    ``action_mode`` defaults to the policy's ``action_mode`` attribute, else ``"move"``; the env's
-    ``obs_history`` is the policy's ``obs_history`` attribute, else 1.
+    ``action_mode`` defaults to the policy's ``action_mode`` attribute, else ``"move"``.
+    ``obs_history`` (periods per observation) defaults to the policy's ``obs_history``
+    attribute, else 1; a trained run's comes from its ``config.json`` (``mas-rukf evaluate``
+    passes it). The env checks it (:func:`~mas_rukf_env.envs.base.check_obs_history`).
     ``filter_records`` also keeps, in the result's ``extra``, what the output filter saw and
     believed (N plant steps run, P periods, A agents): the measurements ``y`` ``(N, A, 2)`` and
     their mask ``y_mask`` ``(N, A)`` (False where one dropped out), its covariance at the end of
@@ -52,7 +55,7 @@ def run_policy(
         scenario=cfg,
         action_mode=mode,
         reward_mode=reward_mode,
-        obs_history=int(getattr(policy, "obs_history", 1)),
+        obs_history=getattr(policy, "obs_history", 1) if obs_history is None else obs_history,
     )
     env.core.record = True
     from .envs.view import TunerView, deployable_infos

@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from mas_rukf_env.core.rewards import REWARD_MODES
+from mas_rukf_env.envs.base import check_obs_history
 from mas_rukf_env.modes import ADAPTIVE_FILTERS
 from mas_rukf_env.simulate import runs_as_tuner
 from mas_rukf_env.tuners import tuner_names
@@ -389,7 +390,10 @@ def episode_job(job: dict[str, Any]) -> dict[str, Any]:
         tuner = run.make_tuner()  # a fresh tuner (tabular: the saved tables) for every episode
         if job.get("learn") is not None:
             tuner.learn = bool(job["learn"])  # tabular Q: frozen or still learning online
-        res = run_policy(cfg, tuner, job["seed"], reward_mode=run.args.reward_mode)
+        # the run's env as config.json has it (its run name is only a label)
+        res = run_policy(
+            cfg, tuner, job["seed"], reward_mode=run.args.reward_mode, obs_history=run.args.obs_history
+        )
         policy = True
     elif runs_as_tuner(kind):  # a tuner of the registry (heuristic, ..., a plugin's)
         from mas_rukf_env.agents import make_tuner
@@ -477,9 +481,14 @@ def parse_learner(spec: str) -> tuple[str, str, int]:
     part ``hK`` sets the observation history (``"ppo:shared:h4"`` -> ("ppo", "shared", 4))."""
     algo, _, rest = spec.partition(":")
     sharing, _, hist = rest.partition(":")
-    if hist and not (hist[0] == "h" and hist[1:].isdigit() and int(hist[1:]) >= 1):
+    if not hist:
+        return algo, sharing or "shared", 1
+    if not (hist[0] == "h" and hist[1:].isdigit()):
         raise ValueError(f"learners: {spec!r}: the third part must be hK, the observation history (h4)")
-    return algo, sharing or "shared", int(hist[1:]) if hist else 1
+    try:
+        return algo, sharing or "shared", check_obs_history(int(hist[1:]))
+    except ValueError as e:
+        raise ValueError(f"learners: {spec!r}: {e}") from None
 
 
 def _train_one(targs: Any) -> dict[str, Any]:

@@ -188,3 +188,56 @@ def test_a_config_without_obs_history_loads_with_one_period(tmp_path: Path) -> N
     r = load_run(str(run))
     assert r.args.obs_history == 1 and r.label == "ppo-shared"
     assert mre.simulate(CFG, r.make_tuner(), seed=0).cells.shape == (20, 6, 2)
+
+
+def test_evaluate_takes_obs_history_from_the_config_not_the_run_name(tmp_path: Path, monkeypatch) -> None:
+    """A run named without ``-h4`` whose config.json says obs_history=4 evaluates on an env of
+    four periods: nothing reads the history from the folder's name."""
+    from mas_rukf_env.agents.base import core_of
+    from mas_rukf_env.train import evaluate
+
+    run = _train(
+        tmp_path, "--algo", "ppo", "--obs-history", "4", "--total-timesteps", "64", "--n-steps", "32",
+        "--run-name", "plain-name",
+    )  # fmt: skip
+    assert (
+        run.name == "plain-name" and json.loads((run / "config.json").read_text())["args"]["obs_history"] == 4
+    )
+    seen: list[int] = []
+    reset = SB3PolicyTuner.reset
+    monkeypatch.setattr(
+        SB3PolicyTuner,
+        "reset",
+        lambda self, env: (seen.append(core_of(env).obs_history), reset(self, env))[1],
+    )
+    job = {"kind": "run", "run_dir": str(run), "scenario": "default/uncertain-dynamics",
+           "overrides": {"plant__horizon": 2.0}, "condition": "test", "group": "g", "tuner": "t",
+           "family": "learner", "seed": 0, "penalty": 10.0}  # fmt: skip
+    row = evaluate.episode_job(job)
+    assert seen == [4] and row["tuner"] == "t"
+
+
+def test_run_policy_takes_the_history_it_is_given_and_checks_it() -> None:
+    """``run_policy(obs_history=k)`` builds the env with k periods whatever the policy says;
+    a bad k is refused by the one check (envs.base.check_obs_history)."""
+    from mas_rukf_env.policy_runner import run_policy
+
+    class Stay:
+        obs_history = 1
+
+        def reset(self, env: Any) -> None:
+            self.k = env.core.obs_history
+
+        def act(self, obs: dict[str, Any], infos: dict[str, Any]) -> dict[str, int]:
+            assert all(np.shape(o) == (self.k * OBS_DIM,) for o in obs.values())
+            return {a: 4 for a in obs}
+
+    p = Stay()
+    run_policy(CFG, p, 0, obs_history=3)
+    assert p.k == 3
+    run_policy(CFG, p, 0)
+    assert p.k == 1
+    with pytest.raises(ValueError, match="obs_history=0: must be an integer >= 1"):
+        run_policy(CFG, p, 0, obs_history=0)
+    with pytest.raises(ValueError, match="learners: 'ppo:shared:h0': obs_history=0"):
+        parse_learner("ppo:shared:h0")
