@@ -3,6 +3,10 @@
 :func:`train_tabular` runs :class:`mas_rukf_env.agents.tabular_q.TabularQTuner` over whole training
 episodes (its tables carry across episodes) through the same run-folder machinery as the SB3 loop
 (:mod:`mas_rukf_env.train.run_folder`): checkpoints, held-out evaluation, the monitor CSV and the stop flag.
+It learns in whole episodes, so its progress bar counts to the timestep the last of them ends at
+(:func:`planned_episodes`), and TensorBoard gets what the SB3 loop logs: ``eval/rmse`` (m),
+``eval/survival`` and ``eval/return`` at each evaluation's timestep, and the run's
+hyperparameters with those three as the HParams metrics.
 """
 
 from __future__ import annotations
@@ -10,6 +14,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import sys
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -18,10 +23,49 @@ import numpy as np
 from mas_rukf_env.atomic import load_state, save_state
 
 from .run_folder import make_progress_bar, open_results_writer, writer_offset
+from .sb3_loop import EVAL_METRICS
 from .train_base import run_label, train_seed
 
 if TYPE_CHECKING:
     from .run_folder import Run, StopFlag
+    from .train_base import TrainArgs
+
+
+def planned_episodes(total: int, per_episode: int) -> int:
+    """The whole episodes of ``per_episode`` timesteps (decision periods x agents) that cover
+    ``total`` timesteps asked. An episode that loses the plant ends early, and the run with it,
+    by the periods it did not run."""
+    return max(math.ceil(total / per_episode), 0)
+
+
+def episode_note(args: TrainArgs, periods: int, agents: int, n_episodes: int) -> str | None:
+    """The line that says why a run ends past ``--total-timesteps`` (None where it does not)."""
+    planned = n_episodes * periods * agents
+    if planned == args.total_timesteps:
+        return None
+    return (
+        f"{run_label(args)}: {args.total_timesteps} timesteps asked; tabular Q learns in whole "
+        f"episodes of {periods * agents} timesteps ({periods} decision periods x {agents} agents), "
+        f"so the run ends after {n_episodes} episodes, at timestep {planned}"
+    )
+
+
+def tabular_hparams(args: TrainArgs, cfg: Any) -> dict[str, float | int | str | bool]:
+    """The run's hyperparameters for TensorBoard's HParams tab: the options the tabular learner
+    uses and its learning rate, discount and exploration (from the scenario's tuning config,
+    which :class:`~mas_rukf_env.agents.tabular_q.TabularQTuner` reads)."""
+    return {
+        "algo": args.algo,
+        "scenario": args.scenario,
+        "sharing": args.sharing,
+        "reward_mode": args.reward_mode,
+        "seed": args.seed,
+        "total_timesteps": args.total_timesteps,
+        "overrides": " ".join(args.overrides),
+        "alpha": float(cfg.tuning.alpha),
+        "gamma": float(cfg.tuning.gamma),
+        "epsilon": float(cfg.tuning.epsilon),
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -30,7 +74,7 @@ if TYPE_CHECKING:
 
 def train_tabular(run: Run, ckpt: dict[str, Any] | None, stop: StopFlag) -> dict[str, Any]:
     from mas_rukf_env.agents.tabular_q import TabularQTuner, load_q_tables, save_q_tables
-    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.logger import HParam, configure
 
     from mas_rukf_env.envs.parallel import MasRukfParallelEnv
 
@@ -38,8 +82,9 @@ def train_tabular(run: Run, ckpt: dict[str, Any] | None, stop: StopFlag) -> dict
     cfg = run.cfg_train
     env = MasRukfParallelEnv(scenario=cfg, action_mode="move", reward_mode=args.reward_mode)
     A = cfg.n_agents
-    per_episode = env.core.episode_length * A
-    n_episodes = math.ceil(args.total_timesteps / per_episode)
+    periods = env.core.episode_length
+    per_episode = periods * A
+    n_episodes = planned_episodes(args.total_timesteps, per_episode)
     tuner = TabularQTuner(shared=args.sharing == "shared", seed=args.seed)
     episode, timesteps, env_s = 0, 0, 0.0
     state: dict[str, Any] | None = None
@@ -61,7 +106,15 @@ def train_tabular(run: Run, ckpt: dict[str, Any] | None, stop: StopFlag) -> dict
         run.monitor_path, None if state is None else state["monitor_offset"], "tabular-q"
     )
     logger = configure(run.tb_dir, ["tensorboard"]) if run.tb_dir else None
+    if logger is not None:
+        logger.record("hparams", HParam(tabular_hparams(args, cfg), dict(EVAL_METRICS)))
     env_s0 = env_s
+
+    def record_eval(r: dict[str, float]) -> None:
+        if logger is not None:
+            logger.record("eval/rmse", r["rmse"])
+            logger.record("eval/survival", r["survival"])
+            logger.record("eval/return", r["return"])
 
     def make_eval_tuner() -> Any:
         t = TabularQTuner(shared=tuner.shared, learn=True, seed=args.seed)
@@ -86,7 +139,13 @@ def train_tabular(run: Run, ckpt: dict[str, Any] | None, stop: StopFlag) -> dict
             },
         )
 
-    bar = make_progress_bar(args.total_timesteps, timesteps, run_label(args), args.progress_bar)
+    note = episode_note(args, periods, A, n_episodes) if episode < n_episodes else None
+    if note:
+        print(note, file=sys.stderr)
+    # to the end of the last episode: past episodes as they ran, the rest in full
+    bar = make_progress_bar(
+        timesteps + (n_episodes - episode) * per_episode, timesteps, run_label(args), args.progress_bar
+    )
     t_start = time.perf_counter()
     t_mon = time.time()
     stopped = False
@@ -111,16 +170,14 @@ def train_tabular(run: Run, ckpt: dict[str, Any] | None, stop: StopFlag) -> dict
             n += 1
         episode += 1
         timesteps += n * A
+        bar.total -= per_episode - n * A  # an episode that lost the plant ended early
         for a in range(A):
             writer.write_row({"r": round(float(ret[a]), 6), "l": n, "t": round(time.time() - t_mon, 6)})
         if logger is not None:
             logger.record("rollout/ep_rew_mean", float(ret.mean()))
         if run.eval_due(timesteps):
-            r = run.evaluate(make_eval_tuner, timesteps)
+            record_eval(run.evaluate(make_eval_tuner, timesteps))
             run.advance_eval(timesteps)
-            if logger is not None:
-                logger.record("eval/rmse", r["rmse"])
-                logger.record("eval/return", r["return"])
         if logger is not None:
             logger.dump(timesteps)
         if run.ckpt_due(timesteps) or episode == n_episodes:
@@ -130,7 +187,9 @@ def train_tabular(run: Run, ckpt: dict[str, Any] | None, stop: StopFlag) -> dict
     learn_s = time.perf_counter() - t_start
     if not stopped:
         if args.eval_episodes > 0 and (not run.evals["timesteps"] or run.evals["timesteps"][-1] < timesteps):
-            run.evaluate(make_eval_tuner, timesteps)
+            record_eval(run.evaluate(make_eval_tuner, timesteps))
+            if logger is not None:
+                logger.dump(timesteps)
         if tuner.tables is not None:
             save_q_tables(os.path.join(run.dir, "final_q_tables.npz"), tuner, {"timesteps": timesteps})
             run.write_final(timesteps, {"q_tables": "final_q_tables.npz"})

@@ -117,6 +117,43 @@ def test_tabular_q_run_folder_and_resume(tmp_path: Path) -> None:
     assert (copy / "monitor" / "train.monitor.csv").read_text().splitlines()[2:] != []
 
 
+def test_tabular_q_bar_ends_at_its_last_episode_and_tb_gets_the_evaluations(tmp_path: Path, capsys) -> None:
+    """300 asked, episodes of 120 timesteps (20 periods x 6 agents): the run says it ends after 3
+    episodes at 360, its bar ends there at 100%, and TensorBoard gets eval/rmse, eval/survival
+    and eval/return at each evaluation's timestep, with the HParams."""
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    run = _train(
+        tmp_path, "--algo", "tabular-q", "--total-timesteps", "300", "--eval-freq", "200", "--progress-bar"
+    )
+    err = capsys.readouterr().err
+    assert (
+        "tabular-q: 300 timesteps asked; tabular Q learns in whole episodes of 120 timesteps "
+        "(20 decision periods x 6 agents), so the run ends after 3 episodes, at timestep 360" in err
+    )
+    last = [x for x in re.split(r"[\r\n]", err) if x.startswith("tabular-q:") and "|" in x][-1]
+    assert re.search(r"100%\|.*\| 360/360 ", last), last
+    assert json.loads((run / "timing.json").read_text())["timesteps"] == 360
+    with np.load(run / "evaluations.npz") as z:
+        steps, rmse, surv, ret = z["timesteps"], z["rmse"], z["survived"], z["results"]
+    assert steps.tolist() == [240, 360]  # the first episode end past 200, and the end
+    (events,) = (run / "tb").rglob("events.out.tfevents.*")
+    acc = EventAccumulator(str(events))
+    acc.Reload()
+    for tag, want in (("eval/rmse", rmse), ("eval/survival", surv), ("eval/return", ret)):
+        got = acc.Scalars(tag)
+        assert [e.step for e in got] == steps.tolist(), tag
+        np.testing.assert_allclose([e.value for e in got], want.mean(axis=1), rtol=1e-5)
+    content = acc.PluginTagToContent("hparams")
+    start = plugin_data_pb2.HParamsPluginData.FromString(content["_hparams_/session_start_info"])
+    hp = start.session_start_info.hparams
+    assert hp["algo"].string_value == "tabular-q" and hp["alpha"].number_value == pytest.approx(0.2)
+    exp = plugin_data_pb2.HParamsPluginData.FromString(content["_hparams_/experiment"]).experiment
+    assert {m.name.tag for m in exp.metric_infos} == {"eval/rmse", "eval/survival", "eval/return"}
+
+
 def test_ppo_centralised_runs(tmp_path: Path) -> None:
     run = _train(
         tmp_path, "--algo", "ppo", "--sharing", "centralised", "--action-mode", "cell",
