@@ -117,15 +117,27 @@ def fixed_cell(name: str, arg: str = "estimator") -> tuple[int, int] | None:
     return i, j
 
 
+def _resolve(path: str) -> Any:
+    """The object ``module:attr`` names, imported now. The built-in tuners live in
+    :mod:`mas_rukf_env.agents`, which stands above this table (its ``registry`` imports it): the
+    table holds their paths as data and no import statement of this package names ``agents``."""
+    mod, _, attr = path.partition(":")
+    return getattr(importlib.import_module(mod), attr)
+
+
 def _lazy(path: str) -> Callable[[], Any]:
     """A factory that imports ``module:attr`` when first called (the registry imports no tuner)."""
-    mod, _, attr = path.partition(":")
+    attr = path.partition(":")[2]
 
     def factory() -> Any:
-        return getattr(importlib.import_module(mod), attr)()
+        return _resolve(path)()
 
     factory.__qualname__ = factory.__name__ = attr
     return factory
+
+
+FIXED_CELL_TUNER = "mas_rukf_env.agents.baselines:FixedCellTuner"
+"""The class of the pattern ``fixed:i,j`` (called with the cell ``(i, j)``)."""
 
 
 def _builtin(name: str, path: str, mode: str, family: str, description: str) -> TunerEntry:
@@ -259,7 +271,5 @@ def make_tuner(name: str, arg: str = "name") -> tuple[Any, str]:
 
     cell = fixed_cell(name, arg)
     if cell is not None:
-        from mas_rukf_env.agents import FixedCellTuner
-
-        return FixedCellTuner(cell), "cell"
+        return _resolve(FIXED_CELL_TUNER)(cell), "cell"
     return tuner_entry(name, arg).make()

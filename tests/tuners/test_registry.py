@@ -108,3 +108,37 @@ def test_evaluate_and_reproduce_run_the_heuristic_as_before():
     ref2 = summarise(mre.simulate(base, NisBandTuner(), seed=4), base.plant.horizon)
     for k in ("rmse_0_50", "rmse_5_15", "aem_true_peak", "aem_50", "survived"):
         np.testing.assert_array_equal(rep[k], ref2[k], err_msg=k)
+
+
+def test_the_library_imports_no_agent_module():
+    """The arrow runs agents -> library only: no import statement of ``mas_rukf_env/`` (module
+    level, TYPE_CHECKING or inside a function) names ``mas_rukf_env.agents``; the registry
+    holds the built-in tuners as ``module:attr`` paths, and each path names its class."""
+    import ast
+    import importlib
+    from pathlib import Path
+
+    from mas_rukf_env import tuners
+
+    root = Path(tuners.__file__).parent
+    found = []
+    for p in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(p.read_text())):
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [("." * node.level) + (node.module or "")]
+                if isinstance(node, ast.ImportFrom)
+                else []
+            )
+            top = p.parent == root
+            found += [
+                f"{p.relative_to(root)}:{node.lineno}"
+                for n in names
+                if n.startswith("mas_rukf_env.agents") or (top and n.startswith(".agents"))
+            ]
+    assert found == []
+    mod, _, attr = tuners.FIXED_CELL_TUNER.partition(":")
+    assert getattr(importlib.import_module(mod), attr) is FixedCellTuner
+    tuner, mode = make_tuner("fixed:0,1")
+    assert isinstance(tuner, FixedCellTuner) and tuner.cell == (0, 1) and mode == "cell"
