@@ -106,7 +106,7 @@ def test_a_lost_episode_counts_in_survival_not_in_accuracy() -> None:
     v1 = B.penalised(rows, {TASK: CELL}, 10.0, (TASK,), ("train",))
     assert v1["lossy"]["train"] < -50  # three 10 m episodes against a 0.3 mm-scale headroom
     warn = B.board.warnings_of(board, threshold=0.2)
-    assert any(w.startswith("lossy lost 3 of 12") for w in warn)
+    assert any(w.startswith("lossy lost most episodes on sensor-degradation train (3/12)") for w in warn)
 
 
 def test_run_level_probability_of_improvement_is_rliable_s() -> None:
@@ -519,8 +519,11 @@ def test_a_tampered_agent_is_refused(tmp_path) -> None:
 
 def test_open_loop_schedules_score_near_zero_on_every_task_and_condition() -> None:
     """The shipped reference: neither v1's schedule nor the best clock schedule fitted on the
-    scan beats the best constant by more than 2 % on any task and condition, and neither's
-    run-level P(X > best constant) is above 0.5 in the aggregate."""
+    scan beats the best constant by more than 2 % on an event task (their timing is random), and
+    neither's run-level P(X > best constant) is above 0.5 on any condition. On the stationary
+    control the clock schedule keeps a few per cent (docs/benchmark.md: the start-up transient
+    and the quiet end after the last switch, both at times every episode shares): bounded here
+    at 5 %, so that a change that lets a clock earn more is caught."""
     rows, meta = B.load_reference()
     board = B.scores(rows, meta["best_cells"], n_boot=200)
     for name in (B.V1, B.CLOCK):
@@ -528,7 +531,9 @@ def test_open_loop_schedules_score_near_zero_on_every_task_and_condition() -> No
             c = board["tuners"][name]["conditions"][cond]
             assert len(c["tasks"]) == len(B.TASKS)
             for task, e in c["tasks"].items():
-                assert e["gain"][0] < 2.0, (name, cond, task, e["gain"])
+                bound = 5.0 if task == "bench/uncertain-dynamics" else 2.0
+                assert e["gain"][0] < bound, (name, cond, task, e["gain"])
+            assert c["aggregate"]["gain"][0] < 0.0, (name, cond)
             assert c["aggregate"]["vs"][B.BEST]["p_improve"][0] <= 0.5, (name, cond)
 
 

@@ -47,18 +47,18 @@ def _order(board: dict[str, Any], cond: str) -> list[str]:
 
 
 def warnings_of(board: dict[str, Any], threshold: float = 0.5) -> list[str]:
-    """A line per (tuner, task, condition) where the tuner lost more than ``threshold`` of the
-    episodes: its accuracy then rests on the few it kept."""
+    """A line per tuner that lost more than ``threshold`` of the episodes of some (task,
+    condition): its accuracy there rests on the few it kept."""
     out = []
     for n, r in board["tuners"].items():
+        bad = []
         for cond, c in r["conditions"].items():
             for task, e in c["tasks"].items():
                 k, m = e["survival"][:2]
                 if m and (m - k) / m > threshold:
-                    out.append(
-                        f"{n} lost {m - k} of {m} episodes on {_short(task)} ({cond}): its gain there "
-                        f"rests on {e['joint_episodes']} episodes"
-                    )
+                    bad.append(f"{_short(task)} {cond} ({m - k}/{m})")
+        if bad:
+            out.append(f"{n} lost most episodes on {', '.join(bad)}: its gain there rests on the few it kept")
     return out
 
 

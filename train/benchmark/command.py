@@ -39,7 +39,7 @@ __all__ = ["REFERENCE_BASELINES", "BenchmarkArgs", "best_cell", "run_benchmark",
 REFERENCE_BASELINES = (RUKF, "heuristic", EVENT_ORACLE, V1, CLOCK, "aukf", "sage-husa", "vb-akf")
 """What ``--build-reference`` runs besides every fixed cell (the best constant, the hindsight-best
 cell and the ceiling are computed from those)."""
-COMPARE = (RUKF, "huber (tuned)", "imm")
+COMPARE = (RUKF, CLOCK, "huber (tuned)")
 
 
 @dataclass(frozen=True)

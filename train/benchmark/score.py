@@ -194,7 +194,17 @@ def _p_improve(x: np.ndarray, y: np.ndarray) -> float:
 # the score table
 
 
-def scores(
+def scores(*args: Any, **kwargs: Any) -> dict[str, Any]:
+    """The v2 score table (see :func:`_scores` for the arguments); the empty-slice warnings of
+    tuners that kept no episode are silenced (their entries are nan, and the board says so)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _scores(*args, **kwargs)
+
+
+def _scores(
     rows: list[dict[str, Any]],
     best_cells: dict[str, Any],
     tasks: tuple[str, ...] = TASKS,
@@ -252,6 +262,7 @@ def scores(
             per: dict[str, Any] = {}
             boots: dict[str, np.ndarray] = {}
             seed_L: dict[str, np.ndarray] = {}
+            seed_boot: dict[str, np.ndarray] = {}
             p_boot: dict[str, dict[str, np.ndarray]] = defaultdict(dict)
             for task in tasks:
                 rf = ref.get((task, cond))
@@ -273,6 +284,7 @@ def scores(
                 mean_b = np.nanmean(smb, axis=1)
                 boots[task] = mean_b
                 seed_L[task] = sm
+                seed_boot[task] = smb
                 k, n = int(V.sum()), V.size
                 e: dict[str, Any] = {
                     "train_seeds": S,
@@ -321,7 +333,7 @@ def scores(
             allsc = np.concatenate([v for v in seed_L.values()])
             if np.isfinite(allsc).all():
                 # the IQM's bootstrap: per task, the seeds' means resampled with that task's draws
-                ag["iqm_gain"] = _gain_ci(_ci(float(stats.iqm(allsc)), _iqm_boot(seed_L, n_boot, rng)))
+                ag["iqm_gain"] = _gain_ci(_ci(float(stats.iqm(allsc)), _iqm_boot(seed_boot, n_boot)))
             k = sum(v["survival"][0] for v in per.values())
             n = sum(v["survival"][1] for v in per.values())
             ag["survival"] = (k, n, *wilson(k, n))
@@ -372,11 +384,13 @@ def _subset(
     }
 
 
-def _iqm_boot(seed_L: dict[str, np.ndarray], n_boot: int, rng: np.random.Generator) -> np.ndarray:
+def _iqm_boot(seed_boot: dict[str, np.ndarray], n_boot: int) -> np.ndarray:
+    """The IQM of the per-(task, seed) mean log ratios in each bootstrap draw (each task's seeds
+    and episodes resampled by that task's own draws: stratified by task)."""
     out = np.empty(n_boot)
-    vals = [v[np.isfinite(v)] for v in seed_L.values()]
     for q in range(n_boot):
-        out[q] = stats.iqm(np.concatenate([v[rng.integers(0, v.size, v.size)] for v in vals if v.size]))
+        v = np.concatenate([b[q] for b in seed_boot.values()])
+        out[q] = stats.iqm(v[np.isfinite(v)]) if np.isfinite(v).any() else np.nan
     return out
 
 
