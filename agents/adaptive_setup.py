@@ -128,7 +128,7 @@ def tune_adaptive(
     elif cells is None:
         cells = [(i, j) for i in range(C) for j in range(D)]
     else:
-        cells = [tuple(c) for c in cells]
+        cells = [(int(c[0]), int(c[1])) for c in cells]
     horizon = cfg.plant.horizon
     scores: dict[float, list[CellScore]] = {}
     best: tuple[Any, ...] | None = None

@@ -226,6 +226,10 @@ def figure(board: dict[str, Any], path: str, highlight: tuple[str, ...] = ()) ->
             if r is None:
                 continue
             m, lo, hi = r["aggregate"]["gain"]
+            if not np.isfinite(m):
+                k, tot = r["aggregate"]["survival"][:2]
+                ax.text(lo_x + 1, y, f"kept {k} of {tot} episodes: no gain", va="center", fontsize=6)
+                continue
             priv = board["tuners"][n]["family"] in _PRIVILEGED
             color = "#c44e52" if n in highlight else ("#bbbbbb" if priv else "#4c72b0")
             ax.barh(y, float(np.clip(m, lo_x, hi_x)), color=color, alpha=0.85)

@@ -95,8 +95,8 @@ def tuned_entries(
     for label, per_task in picks.items():
         for task, pick in per_task.items():
             spec = pick if isinstance(pick, str) else pick["estimator"]
-            ov = {} if isinstance(pick, str) else dict(pick.get("overrides", {}))
-            ov = {k: tuple(v) if isinstance(v, list) else v for k, v in ov.items()}
+            raw: dict[str, Any] = {} if isinstance(pick, str) else dict(pick.get("overrides", {}))
+            ov = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
             if task not in TASKS:
                 raise ValueError(f"tuned baseline {label!r}: {task!r} is not a task of the suite")
             if not _is_cell_estimator(spec) and spec not in compiled_estimators():
