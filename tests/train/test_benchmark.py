@@ -490,7 +490,11 @@ def test_shipped_agents_rescore_to_their_rows(which: int) -> None:
     folder = agents[which]
     _, meta = B.load_reference()
     seeds = [B.EVAL_SEED0 + k for k in range(3)]
-    for entry in B.resolve_tuners([folder]):
+    rows, _ = B.load_reference()
+    shipped = {r["tuner"] for r in rows}
+    entries = [e for e in B.resolve_tuners([folder]) if e.label in shipped]  # (tabular Q: online only)
+    assert entries
+    for entry in entries:
         for cond in B.CONDITIONS:
             got = EP.job({"entry": entry, "task": entry.task, "condition": cond, "seeds": seeds,
                           "best": meta["best_cells"][entry.task]})  # fmt: skip

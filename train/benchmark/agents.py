@@ -30,7 +30,7 @@ import numpy as np
 
 __all__ = ["AGENTS", "AgentRun", "export_agent", "is_agent", "load_agent", "shipped_agents"]
 
-AGENTS_DIR = "agents"
+AGENTS_DIR = "shipped-agents"  # (not an identifier: setuptools would take it for a package)
 
 
 def _agents_root() -> str:

@@ -190,7 +190,7 @@ def markdown(
                 )
     if len(per_seed) > 2:
         lines += ["", "Learners per training seed:", "", *per_seed]
-    if rows is not None:
+    if rows is not None and conds:
         lines += [
             "",
             "The deployable tuners' order under v1's score (a lost episode counted as 10 m or 1 m, "
@@ -271,6 +271,8 @@ def profiles_figure(
     taus = np.linspace(-60, 60, 121)
     fig, axes = plt.subplots(1, max(len(conds), 1), figsize=(5.2 * max(len(conds), 1), 3.8), squeeze=False)
     bc = board["best_cells"]
+    palette = plt.get_cmap("tab10").colors
+    colours: dict[str, Any] = {}
     for ax, c in zip(axes[0], conds, strict=False):
         order = [n for n in _order(board, c) if board["tuners"][n]["family"] not in _PRIVILEGED and n != BEST]
         pick = [n for n in show if n in order] or [n for n in order if n != RUKF][:5] + (
@@ -283,7 +285,8 @@ def profiles_figure(
                 taus, np.nanmin(P, 0), np.nanmax(P, 0), color="#dddddd", label=f"{len(rest)} others"
             )
         for n in pick[:6]:
-            ax.plot(taus, performance_profile(rows, bc, n, c, taus), lw=1.5, label=n)
+            colour = colours.setdefault(n, palette[len(colours) % len(palette)])  # one colour per tuner
+            ax.plot(taus, performance_profile(rows, bc, n, c, taus), lw=1.5, label=n, color=colour)
         ax.axvline(0, color="grey", lw=0.8)
         ax.set_xlabel("gain over the best constant, tau (%)")
         ax.set_ylabel("fraction of episodes with gain >= tau")

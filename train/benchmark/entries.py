@@ -66,9 +66,9 @@ class Entry:
 
 def compiled_estimators() -> tuple[str, ...]:
     """The estimator names ``simulate`` runs compiled (built-ins and the adaptive registry)."""
-    from mas_rukf_env.modes import ADAPTIVE_FILTERS
+    from mas_rukf_env.modes import ADAPTIVE_FILTERS, MULTIPLE_MODEL
 
-    return ("rukf", "nominal", "oracle", *ADAPTIVE_FILTERS.names)
+    return ("rukf", "nominal", "oracle", *ADAPTIVE_FILTERS.names, *MULTIPLE_MODEL.names)
 
 
 def _is_cell_estimator(spec: str) -> bool:

@@ -178,9 +178,14 @@ def seed_user_reference(folder: str, source: str = REFERENCE) -> None:
 
 
 def merge_rows(old: list[dict[str, Any]], new: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """``old`` with the (tuner, training seed, task) groups that ``new`` has replaced by ``new``'s."""
-    replaced = {(r["tuner"], r["task"], r["train_seed"]) for r in new}
-    kept = [r for r in old if (r["tuner"], r["task"], r["train_seed"]) not in replaced]
+    """``old`` with the episodes that ``new`` has (same tuner, training seed, task, condition and
+    seed) replaced by ``new``'s; every other episode of ``old`` is kept."""
+
+    def key(r: dict[str, Any]) -> tuple[Any, ...]:
+        return (r["tuner"], r["task"], r["train_seed"], r["condition"], r["seed"])
+
+    replaced = {key(r) for r in new}
+    kept = [r for r in old if key(r) not in replaced]
     return sorted(
         kept + new, key=lambda r: (r["task"], r["tuner"], r["train_seed"], r["condition"], r["seed"])
     )

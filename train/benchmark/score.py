@@ -29,6 +29,7 @@ best constant and the ceiling), kept to show how the ordering depends on the pen
 from __future__ import annotations
 
 import math
+import zlib
 from collections import defaultdict
 from typing import Any
 
@@ -257,6 +258,8 @@ def _scores(
                 "ceiling_gain": gain(float(np.nanmean(cL))) if np.isfinite(cL).any() else float("nan"),
             }
     for t in names:
+        # each tuner's own draws (keyed by its name): adding a tuner moves no other's interval
+        rng = np.random.default_rng([seed, zlib.crc32(t.encode())])
         res: dict[str, Any] = {"family": family.get(t, "baseline"), "conditions": {}}
         for cond in conditions:
             per: dict[str, Any] = {}
