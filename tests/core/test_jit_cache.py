@@ -15,7 +15,6 @@ from pathlib import Path
 import pytest
 
 from mas_rukf_env.core import _jit
-from mas_rukf_env.core._numba_compat import ENABLED
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -282,32 +281,86 @@ def test_sim_step_calls_the_kernel_without_dispatch():
 
 
 _POOL = """
-import os, sys, warnings
-import gymnasium as gym, numba, mas_rukf_env
-from mas_rukf_env.core import _numba_compat as compat, threads
+import ctypes, os, sys
+import gymnasium as gym, mas_rukf_env
+print("import", os.environ.get("OMP_WAIT_POLICY"), os.environ.get("GOMP_SPINCOUNT"))  # what torch would see
 env = gym.make_vec(mas_rukf_env.ENV_ID, num_envs=16, vectorization_mode="vector_entry_point")
 env.reset(seed=0)
-env.step(env.action_space.sample())  # 16 scenarios on 2 threads: run_chunks, no OpenMP
-print(compat.pool_started(), threads.num_threads(), os.environ.get("OMP_WAIT_POLICY"), os.environ.get("GOMP_SPINCOUNT"))
-numba.set_num_threads(1)  # starts numba's pool; num_threads follows it
-print(compat.pool_started(), threads.num_threads())
-with warnings.catch_warnings(record=True) as w:
-    warnings.simplefilter("always")
-    threads.SPIN_COUNT, threads.launch
-print(len(w), all(issubclass(x.category, DeprecationWarning) for x in w))
+env.step(env.action_space.sample())  # 16 scenarios: the parallel kernel starts numba's pool
+print("env", os.environ.get("OMP_WAIT_POLICY"), os.environ.get("GOMP_SPINCOUNT"))
+sys.stdout.flush()
+ctypes.CDLL("libgomp.so.1").omp_display_env(1)  # what numba's libgomp runs with, on stderr
 """
 
 
-@pytest.mark.skipif(not ENABLED, reason="the pool's state is told through numba's private names")
-def test_the_package_starts_no_openmp_pool_and_sets_no_openmp_variables() -> None:
-    """Nothing in the package runs on numba's OpenMP pool: a threaded vector step leaves it
-    unstarted and the OpenMP variables unset (torch's runtime sees the user's); the thread count
-    is NUMBA_NUM_THREADS until numba.set_num_threads; the old names warn."""
-    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
-    env["NUMBA_NUM_THREADS"] = "2"
+def _pool(**env_vars: str) -> tuple[list[str], dict[str, str]]:
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "MAS_RUKF_OMP_SPIN")
+    }
+    env.update(NUMBA_NUM_THREADS="2", **env_vars)
     out = subprocess.run([sys.executable, "-c", _POOL], capture_output=True, text=True, env=env, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.split() == ["False", "2", "None", "None", "True", "1", "2", "True"]
+    icv = {}
+    for line in out.stderr.splitlines():
+        k, sep, v = line.strip().partition(" = ")
+        if sep:
+            icv[k] = v.strip("'")
+    return out.stdout.split(), icv
+
+
+@pytest.mark.skipif(
+    sys.platform != "linux", reason="libgomp's omp_display_env (numba's OpenMP layer on Linux)"
+)
+def test_numba_pool_spins_a_while_then_sleeps_and_the_environment_is_left_as_it_was() -> None:
+    """The pool's idle workers spin threads.SPIN_COUNT turns, then sleep; torch's own OpenMP
+    runtime never sees the setting (os.environ is put back)."""
+    from mas_rukf_env.core.threads import SPIN_COUNT
+
+    printed, icv = _pool()
+    assert printed == ["import", "None", "None", "env", "None", "None"]
+    assert icv["OMP_WAIT_POLICY"] == "PASSIVE" and icv["GOMP_SPINCOUNT"] == str(SPIN_COUNT)
+    _, icv = _pool(MAS_RUKF_OMP_SPIN="0")  # sleep at once
+    assert icv["OMP_WAIT_POLICY"] == "PASSIVE" and icv["GOMP_SPINCOUNT"] == "0"
+
+
+@pytest.mark.skipif(
+    sys.platform != "linux", reason="libgomp's omp_display_env (numba's OpenMP layer on Linux)"
+)
+def test_a_pool_started_by_set_num_threads_after_the_import_gets_the_same_settings() -> None:
+    from mas_rukf_env.core.threads import SPIN_COUNT
+
+    code = "import ctypes, numba, mas_rukf_env; numba.set_num_threads(2); ctypes.CDLL('libgomp.so.1').omp_display_env(1)"
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "MAS_RUKF_OMP_SPIN")
+    }
+    env["NUMBA_NUM_THREADS"] = "2"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert f"GOMP_SPINCOUNT = '{SPIN_COUNT}'" in out.stderr
+
+
+@pytest.mark.skipif(
+    sys.platform != "linux", reason="libgomp's omp_display_env (numba's OpenMP layer on Linux)"
+)
+def test_numba_pool_keeps_the_users_openmp_settings() -> None:
+    printed, icv = _pool(OMP_WAIT_POLICY="ACTIVE")
+    assert printed == ["import", "ACTIVE", "None", "env", "ACTIVE", "None"]
+    assert icv["OMP_WAIT_POLICY"] == "ACTIVE" and int(icv["GOMP_SPINCOUNT"]) > 10**9  # libgomp's "for ever"
+    _, icv = _pool(GOMP_SPINCOUNT="1234")
+    assert icv["GOMP_SPINCOUNT"] == "1234"
+
+
+def test_a_bad_spin_count_is_refused_with_the_variable_named(monkeypatch: pytest.MonkeyPatch) -> None:
+    from mas_rukf_env.core import threads
+
+    for bad in ("-1", "lots"):
+        monkeypatch.setenv(threads.SPIN_VAR, bad)
+        with pytest.raises(ValueError, match=f"MAS_RUKF_OMP_SPIN={bad!r}"):
+            threads._pool_settings()
 
 
 _ADD_ONE = """
