@@ -94,6 +94,8 @@ def _is_valid_junk(cls: type, field: str, label: str) -> bool:
     default = getattr(cls(), field)
     if label == "bool" and isinstance(default, bool):
         return True
+    if label == "none" and default is None:  # an optional field (e.g. start_cell: the nominal start)
+        return True
     return cls is ScenarioConfig and field == "name" and label == "str"
 
 

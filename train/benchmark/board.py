@@ -138,13 +138,13 @@ def markdown(
             "",
             f"**{c} condition** ({'held-out episodes of the training distribution' if c == 'train' else 'the test split: shifted noise, faults and dynamics'}). "
             "Gain: geometric-mean RMSE reduction against the best constant on the episodes both kept, "
-            "mean over tasks [95 % CI]; P(X > Y): rliable's run-level probability of improvement [95 % CI]; "
+            "mean over the tasks it was run on (`tasks`: compare rows with the same tasks) [95 % CI]; P(X > Y): rliable's run-level probability of improvement [95 % CI]; "
             "win share: paired episodes won.",
             "",
-            "| tuner | family | seeds | survival [95 % CI] | gain % [95 % CI] | IQM gain % | "
+            "| tuner | family | seeds | tasks | survival [95 % CI] | gain % [95 % CI] | IQM gain % | "
             + " | ".join(f"P(X > {y}) | win share vs {y}" for y in vs)
             + " |",
-            "|---|---|---|---|---|---|" + "---|---|" * len(vs),
+            "|---|---|---|---|---|---|---|" + "---|---|" * len(vs),
         ]
         for n in _order(board, c):
             r = board["tuners"][n]
@@ -158,7 +158,7 @@ def markdown(
                 cells += ["—", "—"] if v is None else [_ci(v["p_improve"], 2), _f(v["win_share"], 2)]
             name = f"**{n}**" if n in highlight else n
             lines.append(
-                f"| {name} | {r['family']} | {seeds} | {_surv(ag['survival'])} | {_ci(ag['gain'])} | "
+                f"| {name} | {r['family']} | {seeds} | {ag['tasks']} | {_surv(ag['survival'])} | {_ci(ag['gain'])} | "
                 f"{_ci(ag.get('iqm_gain'))} | " + " | ".join(cells) + " |"
             )
         lines += [
