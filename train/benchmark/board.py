@@ -271,7 +271,7 @@ def profiles_figure(
     taus = np.linspace(-60, 60, 121)
     fig, axes = plt.subplots(1, max(len(conds), 1), figsize=(5.2 * max(len(conds), 1), 3.8), squeeze=False)
     bc = board["best_cells"]
-    palette = plt.get_cmap("tab10").colors
+    palette = [plt.get_cmap("tab10")(k) for k in range(10)]
     colours: dict[str, Any] = {}
     for ax, c in zip(axes[0], conds, strict=False):
         order = [n for n in _order(board, c) if board["tuners"][n]["family"] not in _PRIVILEGED and n != BEST]
