@@ -34,7 +34,17 @@ def _checkout(tmp_path: Path, stamp: bool) -> Path:
 
 def _plan(root: Path, target: str) -> list[str]:
     """The commands `make -n <target>` would run (none is run)."""
-    out = subprocess.run(["make", "-n", target], cwd=root, capture_output=True, text=True, timeout=60)
+    # a fresh make, not a sub-make of the `make test` that may be running this test: without
+    # MAKELEVEL/MAKEFLAGS it prints no "make[1]: Entering directory" line
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKELEVEL", "MAKEFLAGS", "MFLAGS")}
+    out = subprocess.run(
+        ["make", "--no-print-directory", "-n", target],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+    )
     assert out.returncode == 0, out.stderr
     return out.stdout.splitlines()
 
