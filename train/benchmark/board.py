@@ -214,7 +214,7 @@ def figure(board: dict[str, Any], path: str, highlight: tuple[str, ...] = ()) ->
 
     conds = [c for c in ("train", "test") if any(c in r["conditions"] for r in board["tuners"].values())]
     names = list(reversed(_order(board, conds[0]))) if conds else []
-    lo_x, hi_x = -60.0, 40.0
+    lo_x, hi_x = -60.0, 60.0
     fig, axes = plt.subplots(
         1, max(len(conds), 1), figsize=(5.0 * max(len(conds), 1) + 1.5, 0.32 * max(len(names), 3) + 1.8),
         sharey=True, squeeze=False,
