@@ -72,7 +72,9 @@ __all__ = [
     "load_run",
     "load_sb3_model",
     "parse_overrides",
+    "policy_tuner",
     "run_train",
+    "tabular_tuner",
 ]
 
 
@@ -541,12 +543,7 @@ class TrainedRun:
 
     def make_tuner(self) -> Any:
         if self.args.algo == "tabular-q":
-            from mas_rukf_env.agents.tabular_q import TabularQTuner, load_q_tables
-
-            tuner = TabularQTuner(shared=self.args.sharing == "shared", learn=True, seed=self.args.seed)
-            return load_q_tables(self.model_path, tuner)
-        from mas_rukf_env.agents.sb3_policy import SB3PolicyTuner
-
+            return tabular_tuner(self.args, self.model_path)
         if self._model is None:
             cfg, _ = scenario_configs(self.args, f"{self.run_dir}: ")
             spaces = make_base_env(dataclasses.replace(self.args, num_envs=1), cfg)
@@ -555,10 +552,23 @@ class TrainedRun:
             if self.norm_path is not None:
                 self._norm = load_vecnormalize(self.norm_path)
                 self._norm.training = False
-        sharing = "centralised" if self.args.sharing == "centralised" else "shared"
-        return SB3PolicyTuner(
-            self._model, True, sharing, self.args.action_mode, self._norm, self.args.obs_history
-        )
+        return policy_tuner(self.args, self._model, self._norm)
+
+
+def tabular_tuner(args: TrainArgs, path: str) -> Any:
+    """A fresh tabular-Q tuner of run ``args`` with the Q tables of file ``path``."""
+    from mas_rukf_env.agents.tabular_q import TabularQTuner, load_q_tables
+
+    tuner = TabularQTuner(shared=args.sharing == "shared", learn=True, seed=args.seed)
+    return load_q_tables(path, tuner)
+
+
+def policy_tuner(args: TrainArgs, model: Any, norm: Any) -> Any:
+    """A fresh deterministic tuner of run ``args``'s SB3 ``model`` (observations through ``norm``)."""
+    from mas_rukf_env.agents.sb3_policy import SB3PolicyTuner
+
+    sharing = "centralised" if args.sharing == "centralised" else "shared"
+    return SB3PolicyTuner(model, True, sharing, args.action_mode, norm, args.obs_history)
 
 
 def run_status(run_dir: str) -> tuple[str, str]:

@@ -134,16 +134,13 @@ class AgentRun:
         return effective_overrides(self.args)
 
     def make_tuner(self) -> Any:
-        if self.args.algo == "tabular-q":
-            from mas_rukf_env.agents.tabular_q import TabularQTuner, load_q_tables
+        from ..train import policy_tuner, scenario_configs, tabular_tuner
 
-            tuner = TabularQTuner(shared=self.args.sharing == "shared", learn=True, seed=self.args.seed)
-            return load_q_tables(os.path.join(self.folder, "q_tables.npz"), tuner)
+        if self.args.algo == "tabular-q":
+            return tabular_tuner(self.args, os.path.join(self.folder, "q_tables.npz"))
         import torch
-        from mas_rukf_env.agents.sb3_policy import SB3PolicyTuner
 
         from ..sb3_loop import make_base_env, make_model
-        from ..train import scenario_configs
 
         if self._model is None:
             cfg, _ = scenario_configs(self.args, f"{self.folder}: ")
@@ -161,10 +158,7 @@ class AgentRun:
             if os.path.exists(p):
                 with np.load(p, allow_pickle=False) as z:
                     self._norm = _ObsNorm(z)
-        sharing = "centralised" if self.args.sharing == "centralised" else "shared"
-        return SB3PolicyTuner(
-            self._model, True, sharing, self.args.action_mode, self._norm, self.args.obs_history
-        )
+        return policy_tuner(self.args, self._model, self._norm)
 
 
 def load_agent(folder: str) -> AgentRun:
