@@ -292,17 +292,18 @@ def run_scenarios(
                 LI, bk, l - bk * NB, lane_i[l], lane_f[l], b, lane_f[l] == OUT and adapt[b] != ADAPT_NONE,
                 Qnom, Rnom, Qa, Ra, fade, Q_probe, Q_out, R_probe, R_out,
             )  # fmt: skip
+        # the time-periodic inputs (disturbance, communication faults) are read at t + shift;
+        # the switches are the episode's, shifted alike (both 0 / the config's without
+        # randomization.random_times: then ts == t and swt holds plant.switch_times); once per
+        # scenario and period, not per plant step
+        for c_ in range(3):
+            swt[c_] = ep_switch[b, c_] + ep_shift[b]
         for step in range(T):
             kk = k0 + step
             if kk >= n_total:
                 break
             t = kk * dt
-            # the time-periodic inputs (disturbance, communication faults) are read at t + shift;
-            # the switches are the episode's, shifted alike (both 0 / the config's without
-            # randomization.random_times: then ts == t and swt holds plant.switch_times)
             ts = t + ep_shift[b]
-            for c_ in range(3):
-                swt[c_] = ep_switch[b, c_] + ep_shift[b]
             sc = fscale[b]
             # ---- communication: delayed, possibly dropped neighbour data -------------------
             for i in range(A):
