@@ -146,15 +146,28 @@ for _name in [n for n in _PRESETS if n.startswith("default/") and "+" not in n]:
 # the disturbance and the communication faults (RandomizationConfig.random_times), and the
 # events may start from 5 s on instead of after the fixed 15 s fault, so that neither the clock
 # nor a count of decisions tells a tuner when the dynamics fault or an event comes.
+#
+# On the stationary control the switches are its only non-stationarity, so there they are spread
+# over the whole horizon (first in 2-30 s, then 3-12 s apart, so the last one comes anywhere from
+# 8 s to past the 50 s end): with every switch before 34 s (the other tasks' ranges) the end of
+# every episode was quiet and a clock-keyed schedule fitted on the scan gained +4.6 % over the
+# best constant there, against +0.2 % with the spread times (docs/benchmark.md). On the event
+# tasks the clock already gains nothing (-0.4 % and below), so their ranges stay those of v2's
+# first release and their reference rows and shipped agents stay valid.
 BENCH_TASKS = ("sensor-degradation", "measurement-outliers", "process-bursts", "uncertain-dynamics")
 BENCH_EVENT_EARLIEST = 5.0
+BENCH_TIMING: dict[str, dict[str, tuple[float, float]]] = {
+    "uncertain-dynamics": {"switch_first": (2.0, 30.0), "switch_gap": (3.0, 12.0)},
+}
+"""Per-task RandomizationConfig timing ranges (s) that differ from the field defaults."""
 
 
 def _bench(cfg: ScenarioConfig, name: str) -> ScenarioConfig:
     ev = cfg.events
     if ev.enabled or ev.process_events:
         ev = dataclasses.replace(ev, event_earliest=BENCH_EVENT_EARLIEST)
-    rnd = dataclasses.replace(cfg.randomization, random_times=True)
+    timing = BENCH_TIMING.get(name.removeprefix("bench/"), {})
+    rnd = dataclasses.replace(cfg.randomization, random_times=True, **timing)
     return dataclasses.replace(cfg, name=name, events=ev, randomization=rnd)
 
 

@@ -11,7 +11,7 @@ import pytest
 import mas_rukf_env as mre
 from mas_rukf_env.core import sim
 from mas_rukf_env.core.rng import SOURCES, make_streams
-from mas_rukf_env.scenarios import BENCH_EVENT_EARLIEST, BENCH_TASKS
+from mas_rukf_env.scenarios import BENCH_EVENT_EARLIEST, BENCH_TASKS, BENCH_TIMING
 
 SHORT = {"plant__horizon": 4.0}
 
@@ -43,6 +43,22 @@ def test_switch_times_and_shift_differ_per_episode_within_their_ranges() -> None
     assert len(np.unique(sw[:, 0])) == 40 and len(np.unique(sh)) == 40
     # the same seed draws the same times
     np.testing.assert_array_equal(_init(cfg, [7]).switch, _init(cfg, [7]).switch)
+
+
+def test_stationary_control_spreads_its_switches_over_the_horizon() -> None:
+    """bench/uncertain-dynamics draws its switches from wider ranges than the event tasks, so
+    that the end of an episode is not always quiet (the last switch after 34 s, the event tasks'
+    latest, in a good share of episodes; some never make the third switch within 50 s)."""
+    ud = mre.get_scenario("bench/uncertain-dynamics", randomization__enabled=True)
+    sd = mre.get_scenario("bench/sensor-degradation", randomization__enabled=True)
+    assert ud.randomization.switch_first == BENCH_TIMING["uncertain-dynamics"]["switch_first"]
+    assert sd.randomization.switch_first == (2.0, 20.0) and sd.randomization.switch_gap == (3.0, 7.0)
+    last_ud = _init(ud, range(200)).switch[:, 2]
+    last_sd = _init(sd, range(200)).switch[:, 2]
+    assert last_sd.max() <= 34.0
+    assert 0.2 < np.mean(last_ud > 34.0) < 0.8
+    assert np.any(last_ud > ud.plant.horizon)
+    assert last_ud.min() >= 8.0
 
 
 def test_fixed_times_without_random_times() -> None:
