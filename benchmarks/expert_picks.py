@@ -7,12 +7,16 @@ then geometric-mean RMSE), and each adaptive filter's start cell and memory
 ``mas-rukf benchmark --tuned FILE`` reads:
 
     python benchmarks/expert_picks.py --seeds 20 --adaptive-seeds 10 --out benchmarks/data/expert_picks.json
+
+``--tasks`` re-picks only those tasks and keeps the other tasks' picks of an existing ``--out``
+(after one task's definition changed).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 from mas_rukf_env.agents.adaptive_setup import FACTORS, tune_adaptive
@@ -41,11 +45,24 @@ def main() -> None:
         "--adaptive-seeds", type=int, default=10, help="scan episodes of the adaptive filters' scan"
     )
     p.add_argument("--out", default="benchmarks/data/expert_picks.json")
+    p.add_argument("--tasks", nargs="+", default=list(B.TASKS), help="tasks to (re)pick")
     a = p.parse_args()
+    unknown = sorted(set(a.tasks) - set(B.TASKS))
+    if unknown:
+        p.error(f"--tasks {unknown}: not tasks of the suite {list(B.TASKS)}")
     picks: dict[str, dict[str, object]] = {"huber (tuned)": {}}
     for name in FACTORS:
         picks[f"{name} (tuned)"] = {}
-    for task in B.TASKS:
+    if set(a.tasks) != set(B.TASKS) and os.path.exists(a.out):
+        with open(a.out) as f:
+            old = json.load(f)
+        if (old["seeds"], old["adaptive_seeds"]) != (a.seeds, a.adaptive_seeds):
+            p.error(
+                f"--out {a.out}: picked on {old['seeds']}/{old['adaptive_seeds']} scan episodes; pass those"
+            )
+        for label, per_task in old["picks"].items():
+            picks.setdefault(label, {}).update({t: v for t, v in per_task.items() if t not in a.tasks})
+    for task in a.tasks:
         t0 = time.perf_counter()
         seeds = [B.SCAN_SEED0 + k for k in range(a.seeds)]
         i, j = huber_cell(task, seeds)
@@ -63,6 +80,7 @@ def main() -> None:
             f"{task}: {json.dumps({k: v[task] for k, v in picks.items()})} ({time.perf_counter() - t0:.0f} s)",
             flush=True,
         )
+    picks = {label: {t: per[t] for t in B.TASKS if t in per} for label, per in picks.items()}
     with open(a.out, "w") as f:
         json.dump(
             {"seeds": a.seeds, "adaptive_seeds": a.adaptive_seeds, "seed0": B.SCAN_SEED0, "picks": picks},

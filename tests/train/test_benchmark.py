@@ -299,6 +299,32 @@ def test_a_reference_whose_files_do_not_belong_together_is_refused(tmp_path) -> 
         B.load_reference(str(tmp_path))
 
 
+def test_rebuilding_one_task_keeps_the_others_whole(tmp_path, capsys) -> None:
+    """``--build-reference --tasks T`` into a folder that holds a reference: the other tasks'
+    rows, scan and settings stay; T's rows (its learners' too) and settings go, to be rebuilt."""
+    from mas_rukf_env.train.benchmark.command import _kept_by_rebuild
+
+    a, b = B.TASKS[0], B.TASKS[3]
+    rows = [r for t in (a, b) for r in _rows(B.RUKF, [0.1, 0.2], task=t)]
+    rows += [r for t in (a, b) for r in _rows("ppo", [0.1, 0.1], family="learner", task=t, train_seed=0)]
+    scan = [{"task": t, "seed": 30000, "cell": (1, 1), "rmse": 0.1, "survived": 1.0, "t_div": math.inf}
+            for t in (a, b)]  # fmt: skip
+    per_task = {t: [1, 1] for t in (a, b)}
+    meta = {"best_cells": per_task, "stability": per_task, "clock": per_task, "scan_seeds": 2, "seeds": 2}
+    B.write_reference(str(tmp_path), rows, scan, meta)
+    args = B.BenchmarkArgs(tasks=(b,), scan_seeds=2, seeds=2, reference=str(tmp_path), progress_bar=False)
+    kept, got = _kept_by_rebuild(str(tmp_path), args)
+    assert {r["task"] for r in kept} == {a} and len(kept) == 4
+    assert {r["task"] for r in got["scan"]} == {a}
+    assert all(set(got[k]) == {a} for k in ("best_cells", "stability", "clock"))
+    assert "learner rows are dropped (ppo)" in capsys.readouterr().err
+    # built on other seed counts: nothing is kept, and it says so
+    other = B.BenchmarkArgs(tasks=(b,), scan_seeds=100, seeds=2, reference=str(tmp_path), progress_bar=False)
+    assert _kept_by_rebuild(str(tmp_path), other) == ([], {})
+    assert "rebuilding every task" in capsys.readouterr().err
+    assert _kept_by_rebuild(str(tmp_path / "empty"), args) == ([], {})
+
+
 def test_tuner_specs_resolve() -> None:
     got = B.resolve_tuners(
         ["rukf", "fixed:1,2", "heuristic", "event-oracle", "v1-schedule", "clock-schedule"]

@@ -208,6 +208,38 @@ def _scan(args: BenchmarkArgs, meta: dict[str, Any]) -> tuple[list[dict[str, Any
     return scan, info
 
 
+def _kept_by_rebuild(folder: str | None, args: BenchmarkArgs) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """What ``--build-reference`` keeps of the reference already in ``folder``: every row, scan row
+    and per-task setting of the tasks it does not rebuild (``--tasks``), nothing of those it does
+    (their learners' rows too: evaluate the learners again after the rebuild); nothing at all when
+    the folder has none or was built with other scan or evaluation seed counts."""
+    rows, meta = load_reference(folder) if folder else ([], {})
+    if not rows:
+        return [], {}
+    if (meta.get("scan_seeds"), meta.get("seeds")) != (args.scan_seeds, args.seeds):
+        print(
+            f"benchmark: --reference {folder}: built with {meta.get('scan_seeds')} scan and "
+            f"{meta.get('seeds')} evaluation episodes, not {args.scan_seeds} and {args.seeds}; "
+            "rebuilding every task",
+            file=sys.stderr,
+        )
+        return [], {}
+    redo = set(args.tasks)
+    kept = [r for r in rows if r["task"] not in redo]
+    dropped = sorted({r["tuner"] for r in rows if r["task"] in redo and r["family"].startswith("learner")})
+    if dropped:
+        print(
+            f"benchmark: the rebuilt tasks' learner rows are dropped ({', '.join(dropped)}); evaluate them again",
+            file=sys.stderr,
+        )
+    out = {
+        k: {t: v for t, v in meta.get(k, {}).items() if t not in redo}
+        for k in ("best_cells", "stability", "clock")
+    }
+    out["scan"] = [r for r in meta.get("scan", []) if r["task"] not in redo]
+    return kept, out
+
+
 def _check_outputs(args: BenchmarkArgs, ref_out: str | None) -> None:
     """Every folder and file this run writes, checked before the first episode."""
     check_writable_folder(args.out, "--out")
@@ -304,7 +336,10 @@ def run_benchmark(args: BenchmarkArgs) -> dict[str, Any]:
     if write_to is not None and args.reference is None and not args.build_reference:
         seed_user_reference(write_to)
         read_from = write_to
-    ref_rows, meta = load_reference(read_from) if not args.build_reference else ([], {})
+    if args.build_reference:
+        ref_rows, meta = _kept_by_rebuild(write_to, args)
+    else:
+        ref_rows, meta = load_reference(read_from)
     if not args.build_reference and not ref_rows:
         raise ValueError(
             f"reference {read_from}: no reference results there (build them with --build-reference)"
@@ -312,7 +347,10 @@ def run_benchmark(args: BenchmarkArgs) -> dict[str, Any]:
     if args.build_reference:
         entries = resolve_tuners(REFERENCE_BASELINES) + entries
         scan, info = _scan(args, meta)
-        meta = {**info, "scan": scan, "scan_seeds": args.scan_seeds, "scan_seed0": SCAN_SEED0}
+        for k in ("best_cells", "stability", "clock"):
+            info[k] = {**meta.get(k, {}), **info[k]}
+        meta = {**info, "scan": meta.get("scan", []) + scan, "scan_seeds": args.scan_seeds,
+                "scan_seed0": SCAN_SEED0}  # fmt: skip
     missing = [t for t in args.tasks if t not in meta.get("best_cells", {})]
     if missing:
         raise ValueError(
@@ -344,8 +382,7 @@ def run_benchmark(args: BenchmarkArgs) -> dict[str, Any]:
     new = [r for rs in _pmap(_dispatch, jobs, args, "benchmark episodes") for r in rs]
     new_labels = {r["tuner"] for r in new if r["family"] != "constant"}
     if write_to is not None:
-        keep = [r for r in ref_rows if not args.build_reference or r["family"].startswith("learner")]
-        merged = merge_rows(keep, new)
+        merged = merge_rows(ref_rows, new)
         scan_rows = meta.get("scan", [])
         out_meta = {
             **{k: v for k, v in meta.items() if k != "scan"},
