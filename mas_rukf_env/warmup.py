@@ -124,36 +124,44 @@ def record_helpers(path: Path = HELPERS_FILE) -> int:
 
 
 def _run_stages(
-    indices: tuple[int, ...], say: Callable[[str], None], t0: float
+    indices: tuple[int, ...], say: Callable[[str], None], t0: float, verbose: bool, quiet_loads: bool = False
 ) -> list[tuple[str, int, float]]:
+    """Run ``STAGES[k]`` for each of ``indices``; ``say`` one line as each ends (with
+    ``quiet_loads``, only if it compiled anything), and with ``verbose`` one as it starts and one
+    per signature as its compilation starts."""
+
     def on_compile(name: str, sig: Any) -> None:
         say(f"  compiling {name}{tuple(sig)} ({time.perf_counter() - t0:.0f} s)")
 
     stages: list[tuple[str, int, float]] = []
-    COMPILE_LISTENERS.append(on_compile)
+    if verbose:
+        COMPILE_LISTENERS.append(on_compile)
     try:
         with forced("off"):  # warmup is there to fill the cache: no plain-Python twins
             for pos, k in enumerate(indices, 1):
                 name, run = STAGES[k]
-                say(f"[{pos}/{len(indices)}] {name}")
+                if verbose:
+                    say(f"[{pos}/{len(indices)}] {name}")
                 s0, c0 = time.perf_counter(), cache_stats()["compiled"]
                 run()
                 done = cache_stats()["compiled"] - c0
                 stages.append((name, done, time.perf_counter() - s0))
-                say(f"[{pos}/{len(indices)}] {name}: {done} signatures compiled in {stages[-1][2]:.1f} s")
+                if verbose or done or not quiet_loads:
+                    say(f"[{pos}/{len(indices)}] {name}: {done} signatures compiled in {stages[-1][2]:.1f} s")
     finally:
-        COMPILE_LISTENERS.remove(on_compile)
+        if verbose:
+            COMPILE_LISTENERS.remove(on_compile)
     return stages
 
 
-def _workers(cache: str, say: Callable[[str], None]) -> list[dict[str, Any]]:
+def _workers(cache: str, say: Callable[[str], None], verbose: bool = False) -> list[dict[str, Any]]:
     """Run the stages in worker processes side by side, each filling the keyed folder ``cache``
     (given to them as ``MAS_RUKF_CACHE_DIR``, an absolute path), isolated from the current folder
     (:mod:`._child`); their progress lines come through ``say`` with the worker's number.
     Returns each worker's summary."""
     procs = []
     for indices in _WORKER_STAGES:
-        cmd = _child.command("mas_rukf_env.warmup", *map(str, indices))
+        cmd = _child.command("mas_rukf_env.warmup", *(["--verbose"] if verbose else []), *map(str, indices))
         env = {
             **os.environ,
             "MAS_RUKF_OMP_SPIN": os.environ.get("MAS_RUKF_OMP_SPIN", "0"),
@@ -195,12 +203,16 @@ def _workers(cache: str, say: Callable[[str], None]) -> list[dict[str, Any]]:
     return out
 
 
-def warmup(progress: Callable[[str], None] | None = None, jobs: int = 1) -> dict[str, Any]:
+def warmup(
+    progress: Callable[[str], None] | None = None, jobs: int = 1, verbose: bool = False
+) -> dict[str, Any]:
     """Run the compiled paths once (a built-in estimator's whole episode, one step of each
     environment kind) and report where they are cached.
 
-    ``progress``, when given, is called with one line per stage (with its signatures compiled
-    and seconds) and one per signature as its compilation starts. ``jobs=2`` first runs the
+    ``progress``, when given, is called with one line as each stage ends (with its signatures
+    compiled and seconds; after the workers, only for a stage that still compiled anything), and
+    with ``verbose`` also as each starts and once per signature as its compilation starts
+    (``mas-rukf warmup`` prints under ten lines, ``--verbose`` a hundred). ``jobs=2`` first runs the
     stages in two worker processes side by side (only with a writable cache, without which
     their work would be lost, and where the cache's save lock exists: not on Windows), then
     every stage here, which then loads from the cache.
@@ -217,10 +229,13 @@ def warmup(progress: Callable[[str], None] | None = None, jobs: int = 1) -> dict
     workers: list[dict[str, Any]] = []
     # without the save lock two workers' saves could mix up their files
     if jobs > 1 and SAVE_LOCK and loc.path is not None and loc.writable:
-        say(f"compiling in {len(_WORKER_STAGES)} worker processes side by side")
-        workers = _workers(loc.path, say)
+        say(
+            f"compiling in {len(_WORKER_STAGES)} worker processes side by side "
+            "(about a minute on an empty cache on 2 cores; a line as each stage ends)"
+        )
+        workers = _workers(loc.path, say, verbose)
         say(f"workers done in {time.perf_counter() - t0:.1f} s; loading every stage here")
-    stages = _run_stages(_MAIN_STAGES, say, t0)
+    stages = _run_stages(_MAIN_STAGES, say, t0, verbose, quiet_loads=bool(workers))
     after = cache_stats()
     return {
         "path": loc.path,
@@ -237,17 +252,18 @@ def warmup(progress: Callable[[str], None] | None = None, jobs: int = 1) -> dict
 
 
 def _worker_main(argv: list[str]) -> int:
-    """``python -m mas_rukf_env.warmup 0 2``: run those stages, progress on stderr, a JSON
+    """``python -m mas_rukf_env.warmup [--verbose] 0 2``: run those stages, progress on stderr, a JSON
     summary as the last line of stdout (what :func:`warmup`'s workers run).
     ``--record-helpers``: :func:`record_helpers` (for a developer, after a change of the
     kernels' helper signatures; with ``MAS_RUKF_CACHE_DIR`` at an empty folder)."""
     if argv == ["--record-helpers"]:
         print(f"{record_helpers()} helper signatures -> {HELPERS_FILE}")
         return 0
-    indices = tuple(int(a) for a in argv)
+    verbose = "--verbose" in argv
+    indices = tuple(int(a) for a in argv if a != "--verbose")
     t0 = time.perf_counter()
     before = cache_stats()["compiled"]
-    stages = _run_stages(indices, lambda line: print(line, file=sys.stderr, flush=True), t0)
+    stages = _run_stages(indices, lambda line: print(line, file=sys.stderr, flush=True), t0, verbose)
     summary = {
         "compiled": cache_stats()["compiled"] - before,
         "seconds": time.perf_counter() - t0,

@@ -82,11 +82,17 @@ def test_warmup_reports_the_cache(capsys):
     out = capsys.readouterr().out
     loc = mre.cache_info()
     assert out.startswith("numba cache: ") and (loc.path is None or loc.path in out)
-    assert main(["warmup"]) == 0
+    assert main(["warmup", "--jobs", "1"]) == 0
     out, err = capsys.readouterr()
     assert "warmed up in" in out and "signatures compiled" in out
-    # progress on stderr: each stage as it starts and ends, with its count and time
-    for k, stage in enumerate(["the whole-episode kernel", "the per-period kernel", "a batched step"]):
+    # progress on stderr: each stage as it ends, with its count and time; no more by default
+    stages = ["the whole-episode kernel", "the per-period kernel", "a batched step"]
+    for k, stage in enumerate(stages):
+        assert f"[{k + 1}/3] {stage}: " in err and f"[{k + 1}/3] {stage}\n" not in err
+    assert len((out + err).splitlines()) <= 10
+    assert main(["warmup", "--jobs", "1", "--verbose"]) == 0  # and as each starts
+    err = capsys.readouterr().err
+    for k, stage in enumerate(stages):
         assert f"[{k + 1}/3] {stage}\n" in err and f"[{k + 1}/3] {stage}: " in err
     # what warmup promises: the compiled episode, the per-period kernel and the draws' refill
     # are ready
@@ -102,7 +108,7 @@ def test_warmup_jobs_runs_the_stages_in_two_workers(capsys):
     from mas_rukf_env.warmup import STAGES, warmup
 
     lines: list[str] = []
-    out = warmup(progress=lines.append, jobs=2)
+    out = warmup(progress=lines.append, jobs=2, verbose=True)
     if out["path"] is None or not out["writable"]:
         assert out["workers"] == []  # no cache to fill: everything runs here
         return
@@ -165,7 +171,8 @@ def test_warmup_fills_an_empty_cache_for_the_next_process(tmp_path):
     run = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900, check=True)
     first = run.stdout
     assert str(tmp_path) in first and " 0 signatures compiled" not in first
-    assert "  compiling run_episode(" in run.stderr  # one line per signature as it starts
+    assert len((run.stdout + run.stderr).splitlines()) <= 10, run.stderr  # the default: short
+    assert "compiling run_episode(" not in run.stderr
     second = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900, check=True).stdout
     assert " 0 signatures compiled" in second
 

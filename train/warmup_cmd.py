@@ -20,6 +20,10 @@ class WarmupArgs:
             "default 2 where the machine has two or more cores, else 1"
         },
     )
+    verbose: bool = field(
+        default=False,
+        metadata={"help": "also a line as each stage starts and one per signature as it compiles"},
+    )
     cache_dir: str | None = field(
         default=None,
         metadata={
@@ -77,7 +81,7 @@ def _in_cache_dir(args: WarmupArgs) -> dict:
     why = _cache_dir_problem(folder, bool(args.info))
     if why is not None:
         raise ValueError(f"--cache-dir {args.cache_dir}: {why}")
-    request = json.dumps({"info": bool(args.info), "jobs": args.jobs})
+    request = json.dumps({"info": bool(args.info), "jobs": args.jobs, "verbose": bool(args.verbose)})
     env = {**os.environ, "MAS_RUKF_CACHE_DIR": folder}
     proc = subprocess.run(
         _child.command("mas_rukf_env.train.warmup_cmd", request),
@@ -104,7 +108,7 @@ def _child_main(request: str) -> int:
     import json
 
     req = json.loads(request)
-    out = run_warmup(WarmupArgs(info=bool(req["info"]), jobs=req["jobs"]))
+    out = run_warmup(WarmupArgs(info=bool(req["info"]), jobs=req["jobs"], verbose=bool(req.get("verbose"))))
     print("\n" + json.dumps({k: out[k] for k in ("path", "source", "writable")}), flush=True)
     return 0
 
@@ -133,7 +137,9 @@ def run_warmup(args: WarmupArgs) -> dict:
         raise ValueError(f"--jobs {jobs}: must be at least 1")
     loc = dataclasses.asdict(cache_info())
     print(f"numba cache: {_describe(loc)}", flush=True)
-    out = warmup(progress=lambda line: print(line, file=sys.stderr, flush=True), jobs=jobs)
+    out = warmup(
+        progress=lambda line: print(line, file=sys.stderr, flush=True), jobs=jobs, verbose=args.verbose
+    )
     for source, path, why in out["tried"]:
         print(f"  skipped {source} {path}: {why}")
     print(
