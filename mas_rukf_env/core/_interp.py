@@ -62,7 +62,7 @@ import time
 import types as pytypes
 from collections import deque
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba.extending import is_jitted
@@ -455,15 +455,29 @@ class _Background:
         return self._idle.wait(timeout)
 
 
-def _child_cache() -> str | None:
-    """The cache folder a child compiler can fill for this process: writable, and with the
-    save lock (without it, Windows, the child's saves could mix with this process's)."""
-    from ._jit import SAVE_LOCK, cache_info, may_use
+class CacheHooks(NamedTuple):
+    """What this module asks of the cache (:mod:`._jit`, which imports this one and hands them
+    over with :func:`bind_cache` when it is imported, so that neither imports the other back)."""
 
-    where = cache_info()
-    if where.path is None or not where.writable or not SAVE_LOCK:
-        return None
-    return where.path if may_use(where.path) else None  # (checked again now: the child loads too)
+    child_cache: Callable[[], str | None]
+    """The cache folder a child compiler can fill for this process (writable, with the save
+    lock, trusted now), or ``None``."""
+    is_cached: Callable[[Any], bool]
+    """Whether a dispatcher's machine code is saved in the cache."""
+
+
+_cache_hooks: CacheHooks | None = None
+
+
+def bind_cache(hooks: CacheHooks) -> None:
+    """Connect the cache's queries (:class:`CacheHooks`); until then no child compiles."""
+    global _cache_hooks
+    _cache_hooks = hooks
+
+
+def _child_cache() -> str | None:
+    """The cache folder a child compiler can fill for this process (:class:`CacheHooks`)."""
+    return _cache_hooks.child_cache() if _cache_hooks is not None else None
 
 
 def _child_env(cache: str) -> dict[str, str]:
@@ -504,10 +518,8 @@ def _start_helpers() -> None:
 def job_for(disp: Any, sig: tuple[Any, ...]) -> tuple[str, str, tuple[Any, ...]] | None:
     """``(module, global name, signature)`` by which a child process finds ``disp`` (``None``
     for a function it could not find, or whose machine code is not cached)."""
-    from ._jit import is_cached
-
     mod = sys.modules.get(disp.py_func.__module__)
-    if mod is None or not is_cached(disp):
+    if mod is None or _cache_hooks is None or not _cache_hooks.is_cached(disp):
         return None
     for name, value in vars(mod).items():
         if value is disp:

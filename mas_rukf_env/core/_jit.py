@@ -555,6 +555,19 @@ def is_cached(disp: Any) -> bool:
     return _FunctionCache is not None and compat.has_cache(disp, _FunctionCache)
 
 
+def child_cache() -> str | None:
+    """The cache folder a child compiler can fill for this process: writable, and with the
+    save lock (without it, Windows, the child's saves could mix with this process's), trusted
+    now (checked again at each call: the child loads from it too)."""
+    where = cache_info()
+    if where.path is None or not where.writable or not SAVE_LOCK:
+        return None
+    return where.path if may_use(where.path) else None
+
+
+_interp.bind_cache(_interp.CacheHooks(child_cache=child_cache, is_cached=is_cached))
+
+
 def cache_stats() -> dict[str, int]:
     """Compiled signatures of the core functions so far in this process: ``loaded`` from the
     cache, ``compiled`` (not in the cache), over ``functions`` dispatchers."""
