@@ -6,7 +6,7 @@ true R of 1e-3 to 1e-1) read the 5-10 s dynamics fault as measurement noise and 
 memory on data. :func:`tune_adaptive` does that on *training* episodes only: every
 (forgetting factor, start cell) candidate runs on the same training seeds, and the candidates
 are ranked by the rule that picks the best constant cell
-(:func:`mas_rukf_env.train.selection.cell_scores`: survival, then the survivors' whole-episode
+(:func:`mas_rukf_env.train.study.selection.cell_scores`: survival, then the survivors' whole-episode
 RMSE, then the time lost, then the index), so the tuned filter and the best constant are chosen
 alike. The multiple-model banks (IMM, MMAE) start from every cell at once; for them the
 scan picks the switching probability ``stay`` (IMM) or the probability floor (MMAE).
@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-from mas_rukf_env.train.selection import CellScore, cell_scores
+from mas_rukf_env.train.study.selection import CellScore, cell_scores
 
 from mas_rukf_env.config import ScenarioConfig
 from mas_rukf_env.modes import ADAPTIVE_FILTERS, MULTIPLE_MODEL
@@ -55,7 +55,7 @@ class AdaptiveSetup:
     """The chosen setup of one adaptive filter.
 
     ``config`` is the scenario with the filter's section set (``start_cell``, the factor);
-    ``scores[f]`` are the :class:`~mas_rukf_env.train.selection.CellScore` of every start cell
+    ``scores[f]`` are the :class:`~mas_rukf_env.train.study.selection.CellScore` of every start cell
     with factor ``f`` on the training seeds ``seeds``."""
 
     name: str

@@ -19,8 +19,8 @@ import json
 import time
 
 import numpy as np
-from mas_rukf_env.train import selection
 from mas_rukf_env.train.benchmark import PENALTY, episode_row
+from mas_rukf_env.train.study import selection
 
 import mas_rukf_env as mre
 from mas_rukf_env.envs.base import make_config

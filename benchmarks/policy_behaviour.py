@@ -26,7 +26,7 @@ from collections import Counter
 
 import numpy as np
 from mas_rukf_env.train import benchmark as B
-from mas_rukf_env.train.train import load_run
+from mas_rukf_env.train.learn.train import load_run
 
 from mas_rukf_env.envs.parallel import MasRukfParallelEnv
 

@@ -24,8 +24,8 @@ from collections import defaultdict
 from mas_rukf_env.train import benchmark as B
 from mas_rukf_env.train import sweep
 from mas_rukf_env.train.args import add_dataclass_args, from_namespace
-from mas_rukf_env.train.train import TrainArgs, resolve_args
-from mas_rukf_env.train.train_base import run_label
+from mas_rukf_env.train.learn.train import TrainArgs, resolve_args
+from mas_rukf_env.train.learn.train_base import run_label
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 

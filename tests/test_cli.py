@@ -235,8 +235,8 @@ def _help(cmd, capsys, monkeypatch):
 
 
 def test_options_with_fixed_values_list_them_and_refuse_others(capsys, monkeypatch):
-    from mas_rukf_env.train.evaluate import BASELINES
-    from mas_rukf_env.train.reproduce import ESTIMATORS
+    from mas_rukf_env.train.study.evaluate import BASELINES
+    from mas_rukf_env.train.study.reproduce import ESTIMATORS
 
     from mas_rukf_env.core.rewards import REWARD_MODES
 
@@ -263,7 +263,7 @@ def test_reproduce_takes_simulates_name_rukf_and_the_old_rukf_safe():
     import argparse
 
     from mas_rukf_env.train.args import add_dataclass_args, from_namespace
-    from mas_rukf_env.train.reproduce import ESTIMATORS, ReproduceArgs, estimator_setup
+    from mas_rukf_env.train.study.reproduce import ESTIMATORS, ReproduceArgs, estimator_setup
 
     assert "rukf" in ESTIMATORS and "rukf-safe" not in ESTIMATORS
     parser = argparse.ArgumentParser()
@@ -306,7 +306,7 @@ def test_missing_extra_is_a_clear_error(cmd, extra, monkeypatch, capsys):
 def test_training_without_tensorboard_logs_the_rest(monkeypatch, capsys):
     import sys
 
-    from mas_rukf_env.train.run_folder import has_tensorboard
+    from mas_rukf_env.train.learn.run_folder import has_tensorboard
 
     monkeypatch.setitem(sys.modules, "tensorboard", None)  # [rl] without [tensorboard]
     assert has_tensorboard() is False

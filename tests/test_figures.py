@@ -6,9 +6,9 @@ import struct
 
 import numpy as np
 import pytest
-from mas_rukf_env.train import selection
-from mas_rukf_env.train.evaluate import markdown_table
-from mas_rukf_env.train.figures import check_figure_args, figure_path, save_figure
+from mas_rukf_env.train.study import selection
+from mas_rukf_env.train.study.evaluate import markdown_table
+from mas_rukf_env.train.study.figures import check_figure_args, figure_path, save_figure
 
 
 def _png_size(path) -> tuple[int, int]:
@@ -111,7 +111,7 @@ def captured(monkeypatch):
     """The figures that reproduce's and evaluate's figure functions would save, kept open."""
     pytest.importorskip("matplotlib")
     import matplotlib.pyplot as plt
-    from mas_rukf_env.train import eval_figures, reproduce
+    from mas_rukf_env.train.study import eval_figures, reproduce
 
     figs: list = []
     for mod in (reproduce, eval_figures):
@@ -153,8 +153,8 @@ def _drawn_lines(ax) -> list[str]:
 def test_reproduce_figures_label_every_axis_and_draw_at_most_six_lines(captured):
     import warnings
 
-    from mas_rukf_env.train import reproduce
-    from mas_rukf_env.train.figures import MAX_LINES
+    from mas_rukf_env.train.study import reproduce
+    from mas_rukf_env.train.study.figures import MAX_LINES
 
     rng = np.random.default_rng(0)
     names = list(reproduce.ESTIMATORS)
@@ -215,7 +215,7 @@ def test_reproduce_figures_label_every_axis_and_draw_at_most_six_lines(captured)
 def test_evaluate_figures_say_when_a_panel_is_empty_without_warnings(captured, tmp_path):
     import warnings
 
-    from mas_rukf_env.train import eval_figures
+    from mas_rukf_env.train.study import eval_figures
 
     run = tmp_path / "ppo@0"
     (run / "monitor").mkdir(parents=True)
@@ -256,7 +256,7 @@ def test_evaluate_figures_say_when_a_panel_is_empty_without_warnings(captured, t
 
 def test_cell_text_reads_on_its_colour():
     import matplotlib
-    from mas_rukf_env.train.figures import text_color
+    from mas_rukf_env.train.study.figures import text_color
 
     viridis = matplotlib.colormaps["viridis"]
     assert text_color(viridis(1.0)) == "k" and text_color(viridis(0.0)) == "w"  # yellow, purple
@@ -264,8 +264,8 @@ def test_cell_text_reads_on_its_colour():
 
 
 def test_a_crowded_panel_draws_six_lines_and_a_band(monkeypatch):
-    from mas_rukf_env.train import eval_figures
-    from mas_rukf_env.train.figures import MAX_LINES, split_lines
+    from mas_rukf_env.train.study import eval_figures
+    from mas_rukf_env.train.study.figures import MAX_LINES, split_lines
 
     assert split_lines(["c", "a", "b"], {"a": 0, "b": 1, "c": 2}.get) == (["c", "a", "b"], [])
     many = [f"t{k}" for k in range(9)]
@@ -293,8 +293,8 @@ def test_a_crowded_panel_draws_six_lines_and_a_band(monkeypatch):
 def test_scan_numbers_are_black_on_light_cells(monkeypatch):
     from types import SimpleNamespace
 
-    from mas_rukf_env.train import eval_figures
-    from mas_rukf_env.train.figures import text_color
+    from mas_rukf_env.train.study import eval_figures
+    from mas_rukf_env.train.study.figures import text_color
 
     figs = []
     monkeypatch.setattr(eval_figures, "save_figure", lambda fig, path, dpi=0: figs.append(fig))

@@ -59,7 +59,8 @@ def test_configs_accept_exactly_the_registry(cls, field, axis):
 
 
 def test_derived_name_lists():
-    from mas_rukf_env.train import benchmark, evaluate, reproduce
+    from mas_rukf_env.train import benchmark
+    from mas_rukf_env.train.study import evaluate, reproduce
 
     assert simulate_mod.COMPILED_ESTIMATORS == modes.ESTIMATORS.names
     for name in modes.ADAPTIVE_FILTERS.names:

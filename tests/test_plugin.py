@@ -50,8 +50,8 @@ def test_a_registered_tuner_runs_by_name_in_its_mode(clean_registries):
     ref = mre.simulate(cfg, StayInCell(), seed=1)
     np.testing.assert_array_equal(res.x_hat, ref.x_hat)
     assert "stay-in-cell" in tuners.tuner_names()
-    from mas_rukf_env.train.evaluate import BASELINE_CHOICES
-    from mas_rukf_env.train.reproduce import ESTIMATOR_CHOICES
+    from mas_rukf_env.train.study.evaluate import BASELINE_CHOICES
+    from mas_rukf_env.train.study.reproduce import ESTIMATOR_CHOICES
 
     assert "stay-in-cell" in BASELINE_CHOICES and "stay-in-cell" in ESTIMATOR_CHOICES
     assert "no-such-tuner" not in BASELINE_CHOICES

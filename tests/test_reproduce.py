@@ -7,7 +7,7 @@ import os
 
 import numpy as np
 from mas_rukf_env.train.cli import main
-from mas_rukf_env.train.reproduce import bootstrap_ci
+from mas_rukf_env.train.study.reproduce import bootstrap_ci
 
 
 def test_reproduce_tiny_budget_writes_every_figure_and_table(tmp_path):

@@ -249,7 +249,7 @@ def test_a_crashed_train_job_resumes_in_its_own_folder(tmp_path, capsys):
     import threading
     import time
 
-    from mas_rukf_env.train.evaluate import EvaluateArgs, discover_runs
+    from mas_rukf_env.train.study.evaluate import EvaluateArgs, discover_runs
 
     total = 2304
     args = {"num-envs": 1, "progress-bar": False, "eval-episodes": 0, "overrides": ["plant__horizon=2.0"],

@@ -33,8 +33,8 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
         ),
         "bench": (BenchArgs, run_bench, "time whole episodes of the closed-loop core"),
     }
-    from .evaluate import EvaluateArgs, run_evaluate
-    from .train import TrainArgs, run_train
+    from .learn.train import TrainArgs, run_train
+    from .study.evaluate import EvaluateArgs, run_evaluate
 
     cmds["train"] = (TrainArgs, run_train, "train a covariance tuner: PPO, A2C, DQN, SAC (SB3) or tabular Q")
     cmds["evaluate"] = (
@@ -42,9 +42,9 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
         run_evaluate,
         "evaluate trained tuners and baselines on held-out seeds and noise levels",
     )
-    from .alignment import AlignmentArgs, run_alignment
     from .benchmark import BenchmarkArgs, run_benchmark
-    from .headroom import HeadroomArgs, run_headroom
+    from .study.alignment import AlignmentArgs, run_alignment
+    from .study.headroom import HeadroomArgs, run_headroom
 
     cmds["headroom"] = (
         HeadroomArgs,
@@ -62,7 +62,7 @@ def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
         "measure how well each reward mode ranks the grid cells by true estimation error",
     )
     from .dataset_cmd import DatasetArgs, run_dataset
-    from .reproduce import ReproduceArgs, run_reproduce
+    from .study.reproduce import ReproduceArgs, run_reproduce
     from .sweep import SweepArgs, run_sweep
     from .warmup_cmd import WarmupArgs, run_warmup
 

@@ -164,11 +164,11 @@ def _command_fields(cmd: str) -> dict[str, tuple[type, bool]]:
     from .args import base_type
 
     if cmd == "train":
-        from .train_base import TrainArgs as cls
+        from .learn.train_base import TrainArgs as cls
     elif cmd == "simulate":
         from .simulate_cmd import SimulateArgs as cls  # type: ignore[assignment]
     elif cmd == "reproduce":
-        from .reproduce import ReproduceArgs as cls  # type: ignore[assignment]
+        from .study.reproduce import ReproduceArgs as cls  # type: ignore[assignment]
     else:
         from .bench import BenchArgs as cls  # type: ignore[assignment]
     hints = typing.get_type_hints(cls)

@@ -79,7 +79,7 @@ def test_one_period_blocks_are_sim_step_s_own_draws(monkeypatch: pytest.MonkeyPa
 def test_a_checkpoint_inside_a_block_resumes_the_same_draws(
     how: str, tmp_path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from mas_rukf_env.train.checkpoints import state_classes
+    from mas_rukf_env.train.learn.checkpoints import state_classes
 
     cfg = _cfg("dropouts")
     core = _core(cfg, 3, 16, monkeypatch)

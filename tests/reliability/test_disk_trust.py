@@ -268,7 +268,7 @@ def _copy(ref: Path, tmp_path: Path) -> Path:
 
 
 def test_a_config_json_edited_to_another_scenario_is_damaged(ref, tmp_path):
-    from mas_rukf_env.train.train import load_run, run_status
+    from mas_rukf_env.train.learn.train import load_run, run_status
 
     assert run_status(str(ref)) == ("complete", "")
     run = _copy(ref, tmp_path)
@@ -284,7 +284,7 @@ def test_a_config_json_edited_to_another_scenario_is_damaged(ref, tmp_path):
 
 
 def test_a_config_json_with_edited_overrides_is_damaged(ref, tmp_path):
-    from mas_rukf_env.train.train import run_status
+    from mas_rukf_env.train.learn.train import run_status
 
     run = _copy(ref, tmp_path)
     _edit_config(run, lambda d: d["args"].update(overrides=["plant__horizon=4.0"]))
@@ -295,7 +295,7 @@ def test_a_config_json_with_edited_overrides_is_damaged(ref, tmp_path):
 
 
 def test_any_edit_of_config_json_after_the_run_is_seen_by_its_digest(ref, tmp_path):
-    from mas_rukf_env.train.train import run_status
+    from mas_rukf_env.train.learn.train import run_status
 
     run = _copy(ref, tmp_path)
     _edit_config(run, lambda d: d.update(created="2020-01-01 00:00:00"))  # consistent, but edited
@@ -308,7 +308,7 @@ def test_any_edit_of_config_json_after_the_run_is_seen_by_its_digest(ref, tmp_pa
 def test_a_final_json_of_another_format_is_damaged(ref, tmp_path):
     import json
 
-    from mas_rukf_env.train.train import run_status
+    from mas_rukf_env.train.learn.train import run_status
 
     run = _copy(ref, tmp_path)
     fin = json.loads((run / "final.json").read_text())

@@ -129,7 +129,7 @@ def test_train_counts_obs_history_in_its_memory_check(tmp_path, capsys):
 _CLI = "import sys\nfrom mas_rukf_env.train.cli import main\n{prelude}\nsys.exit(main(sys.argv[1:]))"
 # fails the subprocess at once if the command gets as far as computing
 _NO_WORK = (
-    "import mas_rukf_env.dataset as _d, mas_rukf_env.train.train as _t\n"
+    "import mas_rukf_env.dataset as _d, mas_rukf_env.train.learn.train as _t\n"
     "_d._episode = lambda *a, **k: sys.exit('computed an episode')\n"
     "_t._warm_up = lambda *a, **k: sys.exit('warmed up the kernels')\n"
 )
@@ -192,7 +192,7 @@ def test_a_dataset_out_in_a_read_only_folder_is_refused_before_any_episode(tmp_p
 
 
 def test_a_runs_dir_or_run_name_that_is_a_file_is_a_clear_error(tmp_path, capsys, monkeypatch):
-    import mas_rukf_env.train.train as train_mod
+    import mas_rukf_env.train.learn.train as train_mod
     from mas_rukf_env.train.cli import main
 
     monkeypatch.setattr(train_mod, "_warm_up", lambda *a: pytest.fail("compiled before the check"))
@@ -253,7 +253,7 @@ def test_an_os_error_of_any_command_is_one_line(tmp_path, capsys, monkeypatch):
 
 
 def _policy(run: Path) -> dict[str, np.ndarray]:
-    from mas_rukf_env.train.train import load_run
+    from mas_rukf_env.train.learn.train import load_run
 
     r = load_run(str(run))
     r.make_tuner()
@@ -263,7 +263,7 @@ def _policy(run: Path) -> dict[str, np.ndarray]:
 def test_a_full_disk_during_training_says_how_to_resume(tmp_path, capsys, monkeypatch):
     import errno
 
-    import mas_rukf_env.train.run_folder as run_folder
+    import mas_rukf_env.train.learn.run_folder as run_folder
     from mas_rukf_env.train.cli import main
 
     argv = [*TINY, *PPO, "--total-timesteps", "384"]

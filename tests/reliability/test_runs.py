@@ -27,8 +27,8 @@ import numpy as np
 import pytest
 import torch
 from mas_rukf_env.train.cli import main
-from mas_rukf_env.train.evaluate import EvaluateArgs, discover_runs
-from mas_rukf_env.train.train import TrainArgs, find_checkpoint, load_run, load_sb3_model, run_train
+from mas_rukf_env.train.learn.train import TrainArgs, find_checkpoint, load_run, load_sb3_model, run_train
+from mas_rukf_env.train.study.evaluate import EvaluateArgs, discover_runs
 
 from mas_rukf_env.atomic import (
     FolderLock,
@@ -312,7 +312,7 @@ def test_a_crafted_sb3_zip_runs_no_code(ref: Path, tmp_path: Path) -> None:
     # the same on resume: the checkpoint's model zip
     args = load_run(str(ref)).args
     with pytest.raises(ValueError, match="gift"):
-        from mas_rukf_env.train.train import make_base_env, scenario_configs
+        from mas_rukf_env.train.learn.train import make_base_env, scenario_configs
 
         load_sb3_model(str(run / "final_model.zip"), args, make_base_env(args, scenario_configs(args)[0]))
     assert not marker.exists()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from mas_rukf_env.train.alignment import AlignmentArgs, alignment_episode, run_alignment, spearman
+from mas_rukf_env.train.study.alignment import AlignmentArgs, alignment_episode, run_alignment, spearman
 
 
 def test_spearman_known_values_and_ties() -> None:
@@ -61,7 +61,7 @@ def test_alignment_table_end_to_end(tmp_path) -> None:
 
 
 def test_schedule_study_prints_every_late_cell(capsys) -> None:
-    from mas_rukf_env.train.schedule_study import LATE_CELLS, late_switch, main
+    from mas_rukf_env.train.study.schedule_study import LATE_CELLS, late_switch, main
 
     main(["--seeds", "1"])
     out = capsys.readouterr().out

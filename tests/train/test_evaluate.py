@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mas_rukf_env.train import selection
 from mas_rukf_env.train.cli import main
-from mas_rukf_env.train.evaluate import (
+from mas_rukf_env.train.study import selection
+from mas_rukf_env.train.study.evaluate import (
     EvaluateArgs,
     comparisons,
     condition_config,
@@ -23,7 +23,7 @@ from mas_rukf_env.train.evaluate import (
     run_evaluate,
     split_description,
 )
-from mas_rukf_env.train.stats import wilson_interval
+from mas_rukf_env.train.study.stats import wilson_interval
 
 import mas_rukf_env as mre
 
@@ -119,8 +119,8 @@ def test_best_fixed_cell_where_nothing_survives_and_ties() -> None:
 
 
 def test_evaluate_and_reproduce_share_the_rule() -> None:
-    import mas_rukf_env.train.evaluate as ev
-    import mas_rukf_env.train.reproduce as rp
+    import mas_rukf_env.train.study.evaluate as ev
+    import mas_rukf_env.train.study.reproduce as rp
 
     assert rp.best_fixed_cell is selection.best_fixed_cell
     rows = [_scan_row((0, 0), 1.0, 0.3, r15=0.01), _scan_row((0, 1), 1.0, 0.1, r15=0.2)]

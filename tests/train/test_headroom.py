@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mas_rukf_env.train.cli import main
-from mas_rukf_env.train.headroom import HeadroomArgs, run_headroom, summarise
+from mas_rukf_env.train.study.headroom import HeadroomArgs, run_headroom, summarise
 
 SHORT = ("plant__horizon=2.0", "events__event_earliest=0.2", "events__burst_duration=[0.3, 0.6]")
 
@@ -55,7 +55,7 @@ def test_headroom_rejects_unknown_scenarios(tmp_path: Path) -> None:
 
 
 def test_docs_section_is_replaced_not_appended(tmp_path: Path) -> None:
-    from mas_rukf_env.train.headroom import BEGIN, END, docs_block
+    from mas_rukf_env.train.study.headroom import BEGIN, END, docs_block
 
     doc = tmp_path / "results.md"
     doc.write_text("# Results\n\nkept text\n")

@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 from mas_rukf_env.agents import SB3PolicyTuner
 from mas_rukf_env.train.cli import main
-from mas_rukf_env.train.evaluate import parse_learner
-from mas_rukf_env.train.train import TrainArgs, latest_checkpoint, load_run, resolve_args
-from mas_rukf_env.train.train_base import is_deep_rl, run_label
+from mas_rukf_env.train.learn.train import TrainArgs, latest_checkpoint, load_run, resolve_args
+from mas_rukf_env.train.learn.train_base import is_deep_rl, run_label
+from mas_rukf_env.train.study.evaluate import parse_learner
 
 import mas_rukf_env as mre
 from mas_rukf_env.atomic import load_state
@@ -54,7 +54,7 @@ def test_recurrent_ppo_trains_checkpoints_resumes_and_loads(tmp_path: Path) -> N
     # the checkpoint holds the LSTM states of the last step: (layers, 6 sub-envs, hidden)
     ck = latest_checkpoint(str(run))
     assert ck is not None
-    from mas_rukf_env.train.checkpoints import state_classes
+    from mas_rukf_env.train.learn.checkpoints import state_classes
 
     st = load_state(str(run / "checkpoints" / ck["files"]["state"]), state_classes(), "sb3-checkpoint")
     h, c = st["sb3"]["lstm"]["pi"]
@@ -77,7 +77,7 @@ def test_recurrent_ppo_trains_checkpoints_resumes_and_loads(tmp_path: Path) -> N
 
 
 def test_resume_refuses_a_recurrent_checkpoint_without_lstm_states(tmp_path: Path) -> None:
-    from mas_rukf_env.train.checkpoints import restore_sb3_extra
+    from mas_rukf_env.train.learn.checkpoints import restore_sb3_extra
 
     run = _train(tmp_path, "--algo", "recurrent-ppo", "--total-timesteps", "192", "--n-steps", "32")
     r = load_run(str(run))
@@ -194,7 +194,7 @@ def test_evaluate_takes_obs_history_from_the_config_not_the_run_name(tmp_path: P
     """A run named without ``-h4`` whose config.json says obs_history=4 evaluates on an env of
     four periods: nothing reads the history from the folder's name."""
     from mas_rukf_env.agents.base import core_of
-    from mas_rukf_env.train import evaluate
+    from mas_rukf_env.train.study import evaluate
 
     run = _train(
         tmp_path, "--algo", "ppo", "--obs-history", "4", "--total-timesteps", "64", "--n-steps", "32",

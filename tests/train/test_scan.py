@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from mas_rukf_env.train import evaluate, reproduce, selection
 from mas_rukf_env.train.parallel import pmap
+from mas_rukf_env.train.study import evaluate, reproduce, selection
 
 
 def test_scan_jobs_cover_every_cell_and_seed_in_order() -> None:

@@ -1,4 +1,4 @@
-"""mas_rukf_env.train.stats against synthetic data with known answers."""
+"""mas_rukf_env.train.study.stats against synthetic data with known answers."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from mas_rukf_env.train.stats import (
+from mas_rukf_env.train.study.stats import (
     hierarchical_bootstrap_ci,
     iqm,
     iqm_weights,

@@ -16,7 +16,7 @@ import pytest
 import torch
 from mas_rukf_env.agents import SB3PolicyTuner, TabularQTuner, load_q_tables
 from mas_rukf_env.train.cli import main
-from mas_rukf_env.train.train import (
+from mas_rukf_env.train.learn.train import (
     TrainArgs,
     latest_checkpoint,
     load_run,
@@ -322,7 +322,7 @@ def test_every_algorithm_trains_resumes_and_evaluates(tmp_path: Path, extra: tup
     ],
 )
 def test_obs_history_defaults_to_4_on_event_scenarios(scenario, algo, want):
-    from mas_rukf_env.train.train import TrainArgs, resolve_args
+    from mas_rukf_env.train.learn.train import TrainArgs, resolve_args
 
     args = resolve_args(TrainArgs(scenario=scenario, algo=algo))
     assert args.obs_history == want
@@ -332,7 +332,7 @@ def test_obs_history_defaults_to_4_on_event_scenarios(scenario, algo, want):
 
 
 def test_obs_history_default_follows_overrides_that_switch_events_off():
-    from mas_rukf_env.train.train import TrainArgs, resolve_args
+    from mas_rukf_env.train.learn.train import TrainArgs, resolve_args
 
     args = TrainArgs(scenario="default/sensor-degradation", overrides=("events__degradation_windows=0",))
     assert resolve_args(args).obs_history == 1
@@ -343,7 +343,7 @@ def test_obs_history_default_follows_overrides_that_switch_events_off():
 def test_a_registered_reward_mode_is_a_valid_training_reward():
     """check_args takes the reward modes of the registry (built-in, registered, entry points)."""
     import numpy as np
-    from mas_rukf_env.train.train import TrainArgs, check_args
+    from mas_rukf_env.train.learn.train import TrainArgs, check_args
 
     from mas_rukf_env.reward_modes import _REGISTERED, register_reward_mode
 
@@ -374,7 +374,7 @@ def test_progress_bar_ends_at_the_timestep_the_run_ends_at(tmp_path: Path, capsy
 
 
 def test_planned_timesteps_counts_whole_chunks() -> None:
-    from mas_rukf_env.train.sb3_loop import planned_timesteps
+    from mas_rukf_env.train.learn.sb3_loop import planned_timesteps
     from stable_baselines3 import DQN, PPO
 
     from mas_rukf_env.envs.sb3 import make_sb3_env

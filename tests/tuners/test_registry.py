@@ -86,15 +86,15 @@ def test_the_registry_tuners_equal_the_ones_built_by_hand():
 def test_evaluate_and_reproduce_run_the_heuristic_as_before():
     """The heuristic of ``mas-rukf evaluate`` and ``mas-rukf reproduce`` is the NIS-band tuner
     with its defaults in "move" mode, as it was when both built it by hand."""
-    from mas_rukf_env.train.evaluate import episode_job, episode_metrics
-    from mas_rukf_env.train.reproduce import estimator_setup, reproduce_episode, summarise
+    from mas_rukf_env.train.study.evaluate import episode_job, episode_metrics
+    from mas_rukf_env.train.study.reproduce import estimator_setup, reproduce_episode, summarise
 
     sc = "default/uncertain-dynamics"
     overrides = {"plant__horizon": 6.0}
     job = {"group": sc, "scenario": sc, "overrides": overrides, "condition": "test", "tuner": "heuristic",
            "family": "baseline", "seed": 3, "penalty": 10.0, "kind": "heuristic"}  # fmt: skip
     row = episode_job(job)
-    from mas_rukf_env.train.evaluate import condition_config
+    from mas_rukf_env.train.study.evaluate import condition_config
 
     cfg = condition_config(sc, overrides, "test")
     ref = episode_metrics(run_policy(cfg, NisBandTuner(), 3), cfg, 10.0, True)

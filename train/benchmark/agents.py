@@ -62,8 +62,8 @@ def _sha(path: str) -> str:
 
 def export_agent(run_dir: str, root: str) -> str:
     """Write the artifact of the finished run ``run_dir`` under ``root``; returns its folder."""
-    from ..checkpoints import load_vecnormalize
-    from ..train import load_run
+    from ..learn.checkpoints import load_vecnormalize
+    from ..learn.train import load_run
 
     run = load_run(run_dir)
     task = run.args.scenario.split("/")[-1]
@@ -118,7 +118,7 @@ class _ObsNorm:
 
 @dataclasses.dataclass
 class AgentRun:
-    """A shipped agent, with the part of :class:`~mas_rukf_env.train.train.TrainedRun` the
+    """A shipped agent, with the part of :class:`~mas_rukf_env.train.learn.train.TrainedRun` the
     benchmark reads (``args``, ``label``, ``overrides``, ``make_tuner()``)."""
 
     folder: str
@@ -129,18 +129,18 @@ class AgentRun:
 
     @property
     def overrides(self) -> dict[str, Any]:
-        from ..train_base import effective_overrides
+        from ..learn.train_base import effective_overrides
 
         return effective_overrides(self.args)
 
     def make_tuner(self) -> Any:
-        from ..train import policy_tuner, scenario_configs, tabular_tuner
+        from ..learn.train import policy_tuner, scenario_configs, tabular_tuner
 
         if self.args.algo == "tabular-q":
             return tabular_tuner(self.args, os.path.join(self.folder, "q_tables.npz"))
         import torch
 
-        from ..sb3_loop import make_base_env, make_model
+        from ..learn.sb3_loop import make_base_env, make_model
 
         if self._model is None:
             cfg, _ = scenario_configs(self.args, f"{self.folder}: ")
@@ -164,8 +164,8 @@ class AgentRun:
 def load_agent(folder: str) -> AgentRun:
     """The agent of an artifact folder; a file whose checksum differs from ``agent.json``'s, or a
     config that no longer fits the code, is a ``ValueError`` naming it."""
-    from ..train import args_from_config
-    from ..train_base import run_label
+    from ..learn.train import args_from_config
+    from ..learn.train_base import run_label
 
     with open(os.path.join(folder, "agent.json")) as f:
         meta = json.load(f)

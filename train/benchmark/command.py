@@ -17,7 +17,7 @@ import numpy as np
 
 from mas_rukf_env.atomic import check_writable_folder
 
-from .. import selection
+from ..study import selection
 from . import board as BD
 from . import episodes as EP
 from .entries import CLOCK, EVENT_ORACLE, RUKF, V1, resolve_tuners, tuned_entries

@@ -131,7 +131,7 @@ def make_factory_tuner(spec: str) -> Any:
 
 
 def _run_entries(d: str, notes: list[str]) -> list[Entry]:
-    from ..train import load_run, run_status
+    from ..learn.train import load_run, run_status
     from .agents import is_agent, load_agent
 
     if is_agent(d):
@@ -206,7 +206,7 @@ def resolve_tuners(
     if runs_dir is not None:
         if not os.path.isdir(runs_dir):
             raise ValueError(f"runs_dir={runs_dir!r}: not a folder")
-        from ..train import run_status
+        from ..learn.train import run_status
         from .agents import is_agent
 
         for name in sorted(os.listdir(runs_dir)):

@@ -70,7 +70,7 @@ class _Timed:
 
 
 def _load(d: str) -> Any:
-    from ..train import load_run
+    from ..learn.train import load_run
     from .agents import is_agent, load_agent
 
     if d not in _RUNS:

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import stats
+from ..study import stats
 from .entries import BEST, CEILING, EVENT_ORACLE, HINDSIGHT, RUKF
 from .tasks import CONDITIONS, TASKS
 

@@ -2,8 +2,8 @@
 
 Reads top to bottom:
 1. a fixed-cell scan of the grid per scenario (RMSE and survival per cell, heatmaps; laid out
-   and tabulated by :mod:`mas_rukf_env.train.selection`, as ``mas-rukf evaluate``'s) that also
-   picks the best fixed cell by the rule of :mod:`mas_rukf_env.train.selection` (survival, then whole-episode
+   and tabulated by :mod:`mas_rukf_env.train.study.selection`, as ``mas-rukf evaluate``'s) that also
+   picks the best fixed cell by the rule of :mod:`mas_rukf_env.train.study.selection` (survival, then whole-episode
    true RMSE, then time lost to divergence, then the cell index; the rule of
    ``mas-rukf evaluate`` too);
 2. a tabular-Q warm start per scenario: the safe learner trained over a few episodes;
@@ -32,8 +32,9 @@ from mas_rukf_env.modes import ADAPTIVE_FILTERS, SENSORS
 from mas_rukf_env.simulate import runs_as_tuner
 from mas_rukf_env.tuners import tuner_names
 
+from ..args import Choices
+from ..parallel import pmap
 from . import stats
-from .args import Choices
 from .figures import (
     DEFAULT_DPI,
     FIG_FORMATS,
@@ -47,7 +48,6 @@ from .figures import (
     split_lines,
     text_color,
 )
-from .parallel import pmap
 from .selection import best_fixed_cell, fault_window, scan_jobs, scan_table
 
 __all__ = ["ESTIMATORS", "ReproduceArgs", "bootstrap_ci", "run_reproduce"]
@@ -243,7 +243,7 @@ def bootstrap_ci(
     values: np.ndarray, n_boot: int = 2000, level: float = 0.95, seed: int = 0
 ) -> tuple[float, float, float]:
     """Mean and percentile-bootstrap CI of the mean of the finite ``values`` (nan if none):
-    :func:`mas_rukf_env.train.stats.stratified_bootstrap_ci` of one stratum (the same draws)."""
+    :func:`mas_rukf_env.train.study.stats.stratified_bootstrap_ci` of one stratum (the same draws)."""
     v = np.asarray(values, dtype=np.float64)
     v = v[np.isfinite(v)]
     if v.size == 0:

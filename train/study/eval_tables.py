@@ -2,7 +2,7 @@
 
 Per tuner, scenario group and condition, :func:`aggregate` computes IQM and mean RMSE with their
 intervals (a stratified bootstrap over the evaluation episodes, hierarchical over training seeds
-then episodes where a tuner has several, :mod:`mas_rukf_env.train.stats`), survival, peak AEM and
+then episodes where a tuner has several, :mod:`mas_rukf_env.train.study.stats`), survival, peak AEM and
 the rest of a table row; :func:`improvement` the paired differences and win rates on the primary
 metric (:data:`PRIMARY`) for the pairs :func:`comparisons` picks; :func:`markdown_table` writes them.
 """
@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from ..learn.train_base import SB3_ALGOS, is_deep_rl
 from . import selection, stats
-from .train_base import SB3_ALGOS, is_deep_rl
 
 PRIMARY = "rmse_0_50_pen"  # the metric of every paired comparison
 DEEP_RL = SB3_ALGOS  # the algorithms of the deep-RL learners (labels: train_base.is_deep_rl)
@@ -261,7 +261,7 @@ def markdown_table(
     splits: dict[str, str] | None = None,
     windows: dict[str, dict[str, str]] | None = None,
 ) -> str:
-    """``windows``: per scenario group, :func:`mas_rukf_env.train.selection.window_labels` of its horizon
+    """``windows``: per scenario group, :func:`mas_rukf_env.train.study.selection.window_labels` of its horizon
     (default: a 50 s horizon's)."""
     lines = []
     for g in sorted({a["scenario"] for a in aggs}):

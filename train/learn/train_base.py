@@ -4,7 +4,7 @@ The algorithm and sharing names, the seed bases, the checkpoint format; the ``--
 effective overrides of a run (with :data:`SAFE_WIRING`), the run label and the training seed of a run seed,
 the JSON helpers of the run folder, and :class:`TrainArgs` with :func:`check_args` (the arguments of
 a run and their checks). It imports no other training module at import time, so
-:mod:`mas_rukf_env.train.train` and the modules below it can all import it without a cycle.
+:mod:`mas_rukf_env.train.learn.train` and the modules below it can all import it without a cycle.
 """
 
 from __future__ import annotations

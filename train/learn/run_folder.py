@@ -2,7 +2,7 @@
 
 Creating and locking ``runs/{scenario}__{algo}__{seed}__{YYYYmmdd-HHMMSS}`` (:func:`new_run_dir`),
 :class:`Run` (``config.json``, the evaluation history, checkpoints through the manifests of
-:mod:`mas_rukf_env.train.checkpoints`, ``final.json`` and ``timing.json``), the monitor CSV writers, the
+:mod:`mas_rukf_env.train.learn.checkpoints`, ``final.json`` and ``timing.json``), the monitor CSV writers, the
 progress bar and the Ctrl-C / SIGTERM stop flag shared by the SB3 and the tabular training loops.
 """
 

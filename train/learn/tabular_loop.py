@@ -2,7 +2,7 @@
 
 :func:`train_tabular` runs :class:`mas_rukf_env.agents.tabular_q.TabularQTuner` over whole training
 episodes (its tables carry across episodes) through the same run-folder machinery as the SB3 loop
-(:mod:`mas_rukf_env.train.run_folder`): checkpoints, held-out evaluation, the monitor CSV and the stop flag.
+(:mod:`mas_rukf_env.train.learn.run_folder`): checkpoints, held-out evaluation, the monitor CSV and the stop flag.
 It learns in whole episodes, so its progress bar counts to the timestep the last of them ends at
 (:func:`planned_episodes`), and TensorBoard gets what the SB3 loop logs: ``eval/rmse`` (m),
 ``eval/survival`` and ``eval/return`` at each evaluation's timestep, and the run's

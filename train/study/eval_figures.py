@@ -4,7 +4,7 @@ IQM bars with their intervals (:func:`fig_bars`), performance profiles (:func:`f
 against RMSE (:func:`fig_return_vs_rmse`), the fixed-cell scan (:func:`fig_scan`), learning curves from
 the runs' monitor CSVs (:func:`read_monitor`, :func:`fig_learning_curves`) and chosen-cell trajectories
 (:func:`fig_cells`); matplotlib is imported lazily (Agg backend) and files are written through
-:func:`mas_rukf_env.train.figures.save_figure`.
+:func:`mas_rukf_env.train.study.figures.save_figure`.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from ..learn.train_base import is_deep_rl
 from . import selection
 from .figures import (
     DEFAULT_DPI,
@@ -30,7 +31,6 @@ from .figures import (
     text_color,
     wrap,
 )
-from .train_base import is_deep_rl
 
 # ---------------------------------------------------------------------------------------------
 # 5. figures

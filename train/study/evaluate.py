@@ -7,7 +7,7 @@ Reads top to bottom:
    reward) and different training seeds are *one* tuner: its intervals cover the training
    seeds as well as the evaluation episodes;
 2. per scenario, a fixed-cell scan on the *training* distribution picks the best fixed cell by
-   the rule of :mod:`mas_rukf_env.train.selection` (survival, then whole-episode true RMSE, then time lost to
+   the rule of :mod:`mas_rukf_env.train.study.selection` (survival, then whole-episode true RMSE, then time lost to
    divergence, then the cell index), the same rule as ``mas-rukf reproduce``;
 3. every tuner runs the same evaluation seeds under each condition, so that all tuners see the
    same episode noise for a seed and every comparison is paired: ``train`` (held-out seeds of
@@ -21,7 +21,7 @@ Reads top to bottom:
    episode (0-50 s, the primary metric), the fault window (5-15 s) and after settling
    (15-50 s), with 95 % intervals (a stratified bootstrap over the evaluation episodes; for a
    tuner with several training seeds a hierarchical bootstrap, training seeds then the shared
-   evaluation episodes, :func:`mas_rukf_env.train.stats.hierarchical_bootstrap_ci`), the spread of the
+   evaluation episodes, :func:`mas_rukf_env.train.study.stats.hierarchical_bootstrap_ci`), the spread of the
    per-training-seed means, survival, the peak true AEM, AEM_est/REM_est at the end, return,
    chosen cells, wall time. Paired comparisons on the penalised 0-50 s RMSE: every learner
    against every baseline, and learners against each other only when they were trained on the
@@ -57,8 +57,10 @@ from mas_rukf_env.modes import ADAPTIVE_FILTERS
 from mas_rukf_env.simulate import runs_as_tuner
 from mas_rukf_env.tuners import tuner_names
 
+from ..args import Choices
+from ..learn.train_base import is_deep_rl
+from ..parallel import pmap
 from . import selection
-from .args import Choices
 from .eval_figures import (
     fig_bars,
     fig_cells,
@@ -70,8 +72,6 @@ from .eval_figures import (
 )
 from .eval_tables import PRIMARY, aggregate, comparisons, improvement, markdown_table
 from .figures import DEFAULT_DPI, FIG_FORMATS, check_figure_args, figure_path
-from .parallel import pmap
-from .train_base import is_deep_rl
 
 __all__ = ["BASELINES", "EvaluateArgs", "run_evaluate"]
 
@@ -209,7 +209,7 @@ def discover_runs(args: EvaluateArgs) -> list[str]:
     a sweep job that was retried in a second folder) are skipped and reported on stderr."""
     import sys
 
-    from .train import args_from_config, run_status
+    from ..learn.train import args_from_config, run_status
 
     if args.runs:
         dirs = list(args.runs)
@@ -312,7 +312,7 @@ def _peak(series: np.ndarray, t: np.ndarray, t0: float) -> float:
 def episode_metrics(res: Any, cfg: Any, penalty: float, is_policy: bool) -> dict[str, Any]:
     """The per-episode metrics of a :class:`~mas_rukf_env.simulate.SimResult`.
 
-    RMSE windows (:mod:`mas_rukf_env.train.selection`): ``0_50`` the whole episode, ``5_15`` the fault window,
+    RMSE windows (:mod:`mas_rukf_env.train.study.selection`): ``0_50`` the whole episode, ``5_15`` the fault window,
     ``15_50`` after settling; ``*_pen`` count a diverged episode with ``penalty``. The peak true
     AEM is over the whole episode (``aem_true_peak``; its start is the initial condition's
     transient, the same for every tuner) and from the fault window's start on
@@ -357,7 +357,7 @@ def episode_metrics(res: Any, cfg: Any, penalty: float, is_policy: bool) -> dict
 
 
 def hindsight_best(cfg: Any, seed: int, penalty: float) -> tuple[Any, tuple[int, int]]:
-    """The episode ``seed`` of ``cfg`` with every fixed cell; the best by :mod:`mas_rukf_env.train.selection`
+    """The episode ``seed`` of ``cfg`` with every fixed cell; the best by :mod:`mas_rukf_env.train.study.selection`
     on this one episode (the lowest penalised 0-50 s RMSE). Returns ``(result, cell)``."""
     import mas_rukf_env as mre
 
@@ -381,7 +381,7 @@ def episode_job(job: dict[str, Any]) -> dict[str, Any]:
     kind = job["kind"]
     extra: dict[str, Any] = {}
     if kind == "run":
-        from .train import load_run
+        from ..learn.train import load_run
 
         d = job["run_dir"]
         if d not in _RUN_CACHE:
@@ -441,7 +441,7 @@ def pmap_with_threads(
 
 
 def best_fixed_cell(rows: list[dict[str, Any]], shape: tuple[int, int], horizon: float) -> tuple[int, int]:
-    """The best cell of a scan: :func:`mas_rukf_env.train.selection.best_fixed_cell` (one rule for every command)."""
+    """The best cell of a scan: :func:`mas_rukf_env.train.study.selection.best_fixed_cell` (one rule for every command)."""
     return selection.best_fixed_cell(rows, shape, horizon)
 
 
@@ -461,7 +461,7 @@ def _scan_job(job: dict[str, Any]) -> dict[str, Any]:
 
 def scan_table(rows: list[dict[str, Any]], shape: tuple[int, int]) -> dict[str, np.ndarray]:
     """Per cell ``(C, D)``: survival, mean RMSE 0-50 s and 15-50 s of the survivors
-    (:func:`mas_rukf_env.train.selection.scan_table`), mean env reward per decision (the
+    (:func:`mas_rukf_env.train.study.selection.scan_table`), mean env reward per decision (the
     quantity a policy trained on the env's reward maximises)."""
     C, D = shape
     out = selection.scan_table(rows, shape) | {"reward": np.full((C, D), np.nan)}
@@ -493,7 +493,7 @@ def parse_learner(spec: str) -> tuple[str, str, int]:
 
 def _train_one(targs: Any) -> dict[str, Any]:
     """One training run in a worker process, with its wall time (spawned: a fresh interpreter)."""
-    from .train import run_train
+    from ..learn.train import run_train
 
     t0 = time.perf_counter()
     out = run_train(targs)
@@ -511,7 +511,7 @@ def train_learners(
 
     from tqdm import tqdm
 
-    from .train import TrainArgs
+    from ..learn.train import TrainArgs
 
     if n_seeds < 1:
         raise ValueError(f"train_seeds={n_seeds!r}: must be >= 1")
@@ -613,7 +613,7 @@ def _tuner_specs(
 def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
     import mas_rukf_env as mre
 
-    from .train import load_run
+    from ..learn.train import load_run
 
     t_start = time.perf_counter()
     for b in args.baselines:

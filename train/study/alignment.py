@@ -14,7 +14,7 @@ Reads top to bottom:
    penalty in the period the loop is lost, as an agent trained on it would see it);
 3. per mode: the Spearman rank correlation of the cells' mean reward with minus their penalised
    RMSE, and the reward-maximising cell's RMSE relative to the best cell (the best cell by
-   :func:`mas_rukf_env.train.selection.best_fixed_cell`: survival first, then RMSE);
+   :func:`mas_rukf_env.train.study.selection.best_fixed_cell`: survival first, then RMSE);
 4. a markdown table (``--out``/table.md, and ``docs/rewards.md`` with ``--docs``) and a CSV.
 
 A reward mode is *aligned* when its argmax cell is the best cell (0 %) and its Spearman is high:

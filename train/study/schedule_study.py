@@ -1,6 +1,6 @@
 """How strongly does a reward mode pay for the late low-gain schedule that the privileged PPO finds?
 
-``python -m mas_rukf_env.train.schedule_study [--seeds N]``: on the randomised training distribution of
+``python -m mas_rukf_env.train.study.schedule_study [--seeds N]``: on the randomised training distribution of
 ``default/uncertain-dynamics``, every agent holds cell (3, 3) (high q, high r) for the first 20 s
 and then one "late" cell; over 20-50 s it prints each reward mode's mean reward per decision
 next to the true RMSE, and the spread (standard deviation) of the per-period, per-agent reward,
