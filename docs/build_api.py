@@ -123,7 +123,8 @@ def modules(package: str = "mas_rukf_env") -> list[str]:
     """The module specifications for pdoc: the package and its subpackages (including
     ``mas_rukf_env.agents`` and ``.train``, which a checkout keeps outside the package folder),
     plus every module whose parent package defines ``__all__`` (pdoc then documents the listed
-    names only and does not descend into that parent's submodules itself)."""
+    names only and does not descend into that parent's submodules itself), less the
+    deprecated :func:`aliases`."""
     import importlib
 
     from mas_rukf_env._source_tree import SUBPACKAGES
@@ -139,7 +140,17 @@ def modules(package: str = "mas_rukf_env") -> list[str]:
                 continue  # private, reached by pdoc's own descent, or already named
             if parent_name in names:
                 names.append(info.name)
-    return names
+    return names + [f"!{re.escape(name)}$" for name in aliases(package)]
+
+
+def aliases(package: str = "mas_rukf_env") -> list[str]:
+    """The deprecated old paths of the modules that moved into a wing of ``train/``
+    (``mas_rukf_env.train._moved``): each is the moved module under its old name, so the
+    reference leaves them out (``!`` specifications; importing one would also warn)."""
+    import importlib
+
+    moved = importlib.import_module(f"{package}.train._moved").MOVED
+    return [f"{package}.train.{old}" for old in moved]
 
 
 def configure() -> None:
@@ -165,7 +176,8 @@ def main(argv: list[str] | None = None) -> int:
         pdoc.pdoc(*names, output_directory=Path(args.out))
     for w in caught:
         print(f"warning: {w.category.__name__}: {w.message} ({w.filename}:{w.lineno})", file=sys.stderr)
-    print(f"API reference: {len(names)} modules -> {Path(args.out) / 'index.html'}; {len(caught)} warnings")
+    n = sum(not name.startswith("!") for name in names)
+    print(f"API reference: {n} modules -> {Path(args.out) / 'index.html'}; {len(caught)} warnings")
     return 1 if caught else 0
 
 

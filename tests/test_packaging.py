@@ -107,6 +107,8 @@ def test_wheel_has_one_top_level_name_and_no_torch(tmp_path):
     tops = {n.split("/")[0] for n in names}
     assert {t for t in tops if not t.endswith(".dist-info")} == {"mas_rukf_env"}
     assert "mas_rukf_env/agents/tabular_q.py" in names and "mas_rukf_env/train/cli.py" in names
+    # the wings of train/ (pyproject lists every package)
+    assert "mas_rukf_env/train/learn/train.py" in names and "mas_rukf_env/train/study/evaluate.py" in names
     assert "mas-rukf = mas_rukf_env.train.cli:main" in eps
     assert "License-Expression: MIT" in meta
     assert "License-File: LICENSE" in meta
