@@ -111,10 +111,10 @@ def captured(monkeypatch):
     """The figures that reproduce's and evaluate's figure functions would save, kept open."""
     pytest.importorskip("matplotlib")
     import matplotlib.pyplot as plt
-    from mas_rukf_env.train.study import eval_figures, reproduce
+    from mas_rukf_env.train.study import eval_figures, reproduce_figures
 
     figs: list = []
-    for mod in (reproduce, eval_figures):
+    for mod in (reproduce_figures, eval_figures):
         monkeypatch.setattr(mod, "save_figure", lambda fig, path, dpi=150: figs.append(fig))
     yield figs
     for f in figs:

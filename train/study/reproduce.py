@@ -13,7 +13,11 @@ Reads top to bottom:
    then the 5-15 s fault window and 15-50 s, and the peak true AEM), CSV and JSON beside the
    figures.
 
-The same seeds reproduce the same numbers (all randomness comes from per-run seeds).
+The same seeds reproduce the same numbers (all randomness comes from per-run seeds). This module
+runs the steps and writes the files; the estimators and their episodes are in
+:mod:`~mas_rukf_env.train.study.reproduce_episodes`, the aggregates, tables and claims in
+:mod:`~mas_rukf_env.train.study.reproduce_tables`, the figures in
+:mod:`~mas_rukf_env.train.study.reproduce_figures`.
 """
 
 from __future__ import annotations
@@ -28,50 +32,37 @@ from typing import Any
 
 import numpy as np
 
-from mas_rukf_env.modes import ADAPTIVE_FILTERS, SENSORS
-from mas_rukf_env.simulate import runs_as_tuner
-from mas_rukf_env.tuners import tuner_names
+from mas_rukf_env.modes import SENSORS
 
-from ..args import Choices
 from ..parallel import pmap
-from . import stats
-from .figures import (
-    DEFAULT_DPI,
-    FIG_FORMATS,
-    GRID_Q_LABEL,
-    GRID_R_LABEL,
-    MAX_LINES,
-    check_figure_args,
-    empty_panel,
-    figure_path,
-    save_figure,
-    split_lines,
-    text_color,
+from .figures import DEFAULT_DPI, FIG_FORMATS, check_figure_args, figure_path
+from .reproduce_episodes import (
+    ESTIMATOR_ALIASES,
+    ESTIMATOR_CHOICES,
+    ESTIMATORS,
+    _scan_job,
+    _train_job,
+    estimator_setup,
+    reproduce_episode,
 )
-from .selection import best_fixed_cell, fault_window, scan_jobs, scan_table
+from .reproduce_episodes import summarise as summarise
+from .reproduce_figures import fig_errors, fig_metrics, fig_scan
+from .reproduce_tables import (
+    ADAPTIVE,
+    _agg,
+    adaptive_findings,
+    adaptive_table,
+    aggregate,
+    bootstrap_ci,
+    claims,
+    markdown_table,
+)
+from .selection import best_fixed_cell, scan_jobs, scan_table
 
 __all__ = ["ESTIMATORS", "ReproduceArgs", "bootstrap_ci", "run_reproduce"]
 
 FAMILIES = ("paper", "default")
 FAULTS = ("uncertain-dynamics", "comm-uncertainty", "comm-delay")
-ESTIMATORS = (
-    "nominal",
-    "oracle",
-    "best-fixed",
-    *ADAPTIVE_FILTERS.names,
-    "rukf-literal",
-    "rukf",
-    "heuristic",
-    "tabular-q",
-)
-# old names still accepted (``mas-rukf reproduce --estimators rukf-safe``): rukf is simulate's name
-ESTIMATOR_ALIASES = {"rukf-safe": "rukf"}
-# --estimators: the table's rows, the registry's other tuners (listed) and any plugin's (accepted)
-ESTIMATOR_CHOICES = Choices(
-    (*ESTIMATORS, *(n for n in tuner_names(plugins=False) if n not in ESTIMATORS and runs_as_tuner(n))),
-    ESTIMATOR_ALIASES,
-    accept=runs_as_tuner,
-)
 MEASUREMENTS = tuple(m for m in SENSORS.names if m != "linear")  # linear needs an H: not a preset
 FIG_TITLES = {
     "uncertain-dynamics": "uncertain dynamics",
@@ -117,373 +108,6 @@ class ReproduceArgs:
     def __post_init__(self) -> None:
         names = tuple(ESTIMATOR_ALIASES.get(e, e) for e in self.estimators)
         object.__setattr__(self, "estimators", tuple(dict.fromkeys(names)))
-
-
-# ---------------------------------------------------------------------------------------------
-# estimators as (config override, simulate estimator)
-
-
-def estimator_setup(name: str, cfg: Any, best_cell: tuple[int, int] | None) -> tuple[Any, Any]:
-    """Config variant and ``simulate`` estimator for a table row name."""
-    import mas_rukf_env as mre
-
-    if name in ("nominal", "oracle") or name in ADAPTIVE_FILTERS:
-        return cfg, name
-    if name == "best-fixed":
-        if best_cell is None:
-            raise ValueError("best-fixed needs the scan")
-        return cfg, f"fixed:{best_cell[0]},{best_cell[1]}"
-    if name == "rukf-literal":
-        return mre.get_scenario(
-            cfg, tuning__mode="literal", tuning__reward="paper", tuning__epsilon=0.1
-        ), "rukf"
-    name = ESTIMATOR_ALIASES.get(name, name)
-    if name in ("rukf", "tabular-q"):
-        return mre.get_scenario(
-            cfg, tuning__mode="safe", tuning__reward="log-ratio", tuning__probe="random-move"
-        ), "rukf"
-    if runs_as_tuner(name):  # heuristic, ...: simulate runs the registry's tuner in its mode
-        return cfg, name
-    raise ValueError(f"estimator {name!r}: must be one of {ESTIMATORS} or a registered tuner")
-
-
-def summarise(res: Any, horizon: float) -> dict[str, float]:
-    f0, f1 = fault_window(horizon)
-    late = res.aem_true[res.t >= f0 - 1e-9]
-    late = late[np.isfinite(late)]
-    return {
-        "rmse_0_50": res.window_rms("rmse", 0.0, horizon),
-        "rmse_5_15": res.window_rms("rmse", f0, f1),
-        "rmse_15_50": res.window_rms("rmse", 15.0, horizon),
-        # the peak true AEM from the fault on (before it: the initial transient, equal for all)
-        "aem_true_peak": float(late.max()) if late.size else float("nan"),
-        "aem_5": res.at("aem", 5.0),
-        "aem_15": res.at("aem", 15.0),
-        "aem_30": res.at("aem", 30.0),
-        "aem_50": res.at("aem", horizon),
-        "rem_15": res.at("rem", 15.0),
-        "rem_50": res.at("rem", horizon),
-        "aem_true_50": res.at("aem_true", horizon),
-        "tracking_15_50": res.window_rms("tracking", 15.0, horizon),
-        "survived": float(not res.diverged),
-        "t_div": res.t_div,
-        "wall_s": res.wall_time,
-        # compute per simulated second: comparable between runs that lost the plant early and not
-        "ms_per_sim_s": 1e3
-        * res.wall_time
-        / max(len(res.t) * (res.t[1] - res.t[0] if len(res.t) > 1 else 1.0), 1e-9),
-    }
-
-
-def reproduce_episode(job: dict) -> dict:
-    """One episode (runs in a worker)."""
-    import mas_rukf_env as mre
-
-    cfg = mre.get_scenario(job["scenario"])
-    cfg_e, est = estimator_setup(job["estimator"], cfg, job.get("best_cell"))
-    q_table = np.array(job["q_table"]) if job.get("q_table") is not None else None
-    res = mre.simulate(cfg_e, est, seed=job["seed"], record=True, q_table=q_table)
-    row = {
-        "scenario": job["scenario"],
-        "estimator": job["estimator"],
-        "seed": job["seed"],
-        **summarise(res, cfg.plant.horizon),
-    }
-    if job.get("series"):
-        k = 5  # keep every 5th step for the figures
-        row["series"] = {
-            "t": res.t[::k].tolist(),
-            "aem": res.aem[::k].tolist(),
-            "rem": res.rem[::k].tolist(),
-            "aem_true": res.aem_true[::k].tolist(),
-            "rem_true": res.rem_true[::k].tolist(),
-            "rmse": res.rmse[::k].tolist(),
-            "tracking": res.tracking[::k].tolist(),
-            "e_est": (res.x_hat[::k, :, :2] - res.x0[::k, None, :]).tolist(),
-            "e_true": (res.x_hat[::k, :, :2] - res.x[::k, :, :2]).tolist(),
-            "e_track": (res.x[::k, :, :2] - res.x0[::k, None, :]).tolist(),
-        }
-    if job.get("return_table") and res.q_table is not None:
-        row["q_table"] = res.q_table.tolist()
-    return row
-
-
-def _scan_job(job: dict) -> dict:
-    import mas_rukf_env as mre
-
-    cfg = mre.get_scenario(job["scenario"])
-    i, j = job["cell"]
-    res = mre.simulate(cfg, f"fixed:{i},{j}", seed=job["seed"], record=True)
-    return {
-        "scenario": job["scenario"],
-        "cell": [i, j],
-        "seed": job["seed"],
-        **summarise(res, cfg.plant.horizon),
-    }
-
-
-def _train_job(job: dict) -> dict:
-    """Tabular-Q warm start: the safe learner over ``episodes`` training episodes."""
-    import mas_rukf_env as mre
-
-    cfg = mre.get_scenario(job["scenario"])
-    cfg_e, _ = estimator_setup("tabular-q", cfg, None)
-    table = None
-    for ep in range(job["episodes"]):
-        res = mre.simulate(cfg_e, "rukf", seed=job["seed0"] + ep, record=False, q_table=table)
-        table = res.q_table
-    return {"scenario": job["scenario"], "q_table": None if table is None else table.tolist()}
-
-
-# ---------------------------------------------------------------------------------------------
-# statistics
-
-
-def bootstrap_ci(
-    values: np.ndarray, n_boot: int = 2000, level: float = 0.95, seed: int = 0
-) -> tuple[float, float, float]:
-    """Mean and percentile-bootstrap CI of the mean of the finite ``values`` (nan if none):
-    :func:`mas_rukf_env.train.study.stats.stratified_bootstrap_ci` of one stratum (the same draws)."""
-    v = np.asarray(values, dtype=np.float64)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return float("nan"), float("nan"), float("nan")
-    return stats.stratified_bootstrap_ci(v, stats.mean, n_boot=n_boot, level=level, seed=seed)
-
-
-METRICS = (
-    "rmse_0_50",
-    "rmse_5_15",
-    "rmse_15_50",
-    "aem_true_peak",
-    "aem_5",
-    "aem_15",
-    "aem_30",
-    "aem_50",
-    "rem_15",
-    "rem_50",
-    "tracking_15_50",
-    "survived",
-    "t_div",
-    "wall_s",
-    "ms_per_sim_s",
-)
-
-
-def aggregate(rows: list[dict]) -> list[dict]:
-    out = []
-    keys = sorted(
-        {(r["scenario"], r["estimator"]) for r in rows},
-        key=lambda k: (k[0], ESTIMATORS.index(k[1]) if k[1] in ESTIMATORS else 99),
-    )
-    for sc, est in keys:
-        sel = [r for r in rows if r["scenario"] == sc and r["estimator"] == est]
-        agg: dict[str, Any] = {"scenario": sc, "estimator": est, "n": len(sel)}
-        for m in METRICS:
-            vals = np.array([r[m] for r in sel], dtype=np.float64)
-            mean, lo, hi = bootstrap_ci(vals)
-            agg[m] = mean
-            agg[m + "_lo"] = lo
-            agg[m + "_hi"] = hi
-            agg[m + "_n"] = int(np.isfinite(vals).sum())
-        out.append(agg)
-    return out
-
-
-def _fmt(agg: dict, m: str, digits: int = 3) -> str:
-    mean = agg[m]
-    if not np.isfinite(mean):
-        return "—"
-    if m == "survived":
-        return f"{mean:.2f}"
-    s = f"{mean:.{digits}f} [{agg[m + '_lo']:.{digits}f}, {agg[m + '_hi']:.{digits}f}]"
-    if agg[m + "_n"] < agg["n"]:
-        s += f" (n={agg[m + '_n']})"
-    return s
-
-
-def markdown_table(aggs: list[dict]) -> str:
-    head = (
-        "| scenario | estimator | survival | t_div (s) | RMSE 0-50 | RMSE 5-15 | RMSE 15-50 "
-        "| peak AEM_true | AEM_est 15 s | AEM_est 50 s "
-        "| REM_est 15 s | REM_est 50 s | time/episode (s) |"
-    )
-    lines = [head, "|" + "---|" * 13]
-    for a in aggs:
-        lines.append(
-            f"| {a['scenario']} | {a['estimator']} | {_fmt(a, 'survived')} | {_fmt(a, 't_div', 2)} "
-            f"| {_fmt(a, 'rmse_0_50')} | {_fmt(a, 'rmse_5_15')} | {_fmt(a, 'rmse_15_50')} "
-            f"| {_fmt(a, 'aem_true_peak', 2)} | {_fmt(a, 'aem_15')} | {_fmt(a, 'aem_50')} "
-            f"| {_fmt(a, 'rem_15')} | {_fmt(a, 'rem_50')} | {_fmt(a, 'wall_s')} |"
-        )
-    return "\n".join(lines)
-
-
-# ---------------------------------------------------------------------------------------------
-# figures
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-# the state's first two entries are the position in the plane, x and y (m)
-POSITION_AXES = ("x", "y")
-
-
-def _band(ax: Any, t: np.ndarray, v: np.ndarray, label: str) -> None:
-    """One grey min-max band for the rows of ``v`` that are not drawn as lines."""
-    with np.errstate(invalid="ignore"):
-        ax.fill_between(t, np.nanmin(v, axis=0), np.nanmax(v, axis=0), color="0.75", lw=0, label=label)
-
-
-def fig_errors(series: dict, title: str, path: str, dpi: int = DEFAULT_DPI) -> None:
-    """Figures 3/4: e_x_hat = x_hat - x0 per agent (the paper's panels) plus the true errors, for
-    the x and y position (m); at most ``MAX_LINES`` agents as lines, the others as one band; the
-    legend below the panels."""
-    plt = _plt()
-    t = np.array(series["t"])
-    fig, axes = plt.subplots(3, 2, figsize=(11, 9.5), sharex=True, layout="constrained")
-    for row, (key, label, short) in enumerate(
-        (
-            ("e_est", r"$\hat x_i - x_0$ (paper, on estimates)", r"$\hat x_i - x_0$"),
-            ("e_true", r"$\hat x_i - x_i$ (true estimation error)", r"$\hat x_i - x_i$"),
-            ("e_track", r"$x_i - x_0$ (true tracking error)", r"$x_i - x_0$"),
-        )
-    ):
-        e = np.array(series[key])
-        for comp, axis in enumerate(POSITION_AXES):
-            ax = axes[row, comp]
-            if e.size:
-                n_agents = e.shape[1]
-                for a in range(min(n_agents, MAX_LINES)):
-                    ax.plot(t, e[:, a, comp], lw=0.8, color=f"C{a}", label=f"agent {a + 1}")
-                if n_agents > MAX_LINES:
-                    rest = f"agents {MAX_LINES + 1}-{n_agents} (min-max)"
-                    _band(ax, t, e[:, MAX_LINES:, comp].T, rest)
-            else:
-                empty_panel(ax, "no samples recorded")
-            ax.set_title(f"{label}, {axis} position", fontsize=9)
-            ax.set_ylabel(f"{short}, {axis} (m)")
-            ax.grid(alpha=0.3)
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    if handles:
-        fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 7), fontsize=8)
-    for ax in axes[-1]:
-        ax.set_xlabel("t (s)")
-    fig.suptitle(title)
-    save_figure(fig, path, dpi)
-
-
-# the y-axes of Figures 5-7: (series key, panel title, axis label)
-METRIC_PANELS = (
-    ("aem", "AEM_est (Eq. 28, on estimates)", "AEM_est (m)"),
-    ("rem", "REM_est (Eq. 29, on estimates)", "REM_est (m)"),
-    ("aem_true", "AEM on true states", "AEM_true (m)"),
-    ("rmse", "true position estimation RMSE", "RMSE (m)"),
-)
-
-
-def fig_metrics(
-    series_by_est: dict[str, dict],
-    title: str,
-    path: str,
-    dpi: int = DEFAULT_DPI,
-    highlight: tuple[str, ...] = ("aukf", "rukf-literal", "rukf", "best-fixed"),
-) -> None:
-    """Figures 5-7: AEM_est and REM_est, plus true AEM, REM and RMSE, for seed 0.
-
-    Ten raw lines on top of each other show nothing, so each panel draws at most ``MAX_LINES``
-    lines: the ``highlight`` estimators (the paper's comparison, AUKF against RUKF, and the best
-    fixed cell), then those that kept the plant to the end; the others that kept it form one
-    grey min-max band, and of each other estimator that lost the plant only a cross marks where
-    it lost it. Colours follow the drawing order, so a highlighted estimator has the same colour
-    in Figures 5-7; the legend sits below the panels."""
-    plt = _plt()
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True, layout="constrained")
-    runs = {est: s for est, s in series_by_est.items() if len(s["t"])}
-    n_end = max((len(s["t"]) for s in runs.values()), default=0)
-    kept = [est for est, s in runs.items() if len(s["t"]) == n_end]
-    marked = [est for est in highlight if est in runs]
-    candidates = marked + [est for est in kept if est not in marked]
-    lines, band = split_lines(candidates, lambda est: 0 if est in marked else 1)
-    lost = [est for est in runs if est not in kept and est not in lines]
-    for ax, (key, label, ylabel) in zip(axes.flat, METRIC_PANELS):
-        ax.set_title(label, fontsize=9)
-        ax.set_ylabel(ylabel)
-        ax.grid(alpha=0.3)
-        if not runs:
-            empty_panel(ax, "no estimator recorded a series")
-            continue
-        if band:
-            t = np.array(runs[band[0]]["t"])
-            v = np.array([runs[e][key] for e in band], dtype=np.float64)
-            _band(ax, t, v, "min-max of " + ", ".join(band) + " (kept the plant)")
-        for k, est in enumerate(lines):
-            t, v = np.array(runs[est]["t"]), np.array(runs[est][key], dtype=np.float64)
-            ax.plot(t, v, lw=0.9, alpha=0.9, color=f"C{k}", label=est)
-            if est not in kept:
-                ax.plot(t[-1:], v[-1:], "x", color=f"C{k}", ms=7, mew=1.8)
-        for est in lost:
-            t, v = np.array(runs[est]["t"]), np.array(runs[est][key], dtype=np.float64)
-            ax.plot(t[-1:], v[-1:], "x", color="0.35", ms=6, mew=1.2)
-        if lost:  # one legend entry for the crosses
-            ax.plot([], [], "x", color="0.35", ls="none", label="lost the plant here: " + ", ".join(lost))
-        ax.set_yscale("log")
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    if handles:
-        fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 4), fontsize=8)
-    for ax in axes[-1]:
-        ax.set_xlabel("t (s)")
-    fig.suptitle(title + " (seed 0; a line that ends in x lost the plant)")
-    save_figure(fig, path, dpi)
-
-
-def fig_scan(scan: dict[str, np.ndarray], cfg: Any, title: str, path: str, dpi: int = DEFAULT_DPI) -> None:
-    """The fixed-cell scan: log10 RMSE of the survivors and the survival fraction per (q, r)
-    cell, each number in black or white as its cell's colour calls for ("—": no survivor)."""
-    plt = _plt()
-    rmse, surv = scan["rmse"], scan["survival"]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    q = cfg.grid.q_values
-    r = cfg.grid.r_values
-    for ax, data, label, unit in (
-        (
-            axes[0],
-            np.log10(rmse),
-            "log10 RMSE 0-50 s of the survivors (the selection metric; —: none survived)",
-            "log10(RMSE / 1 m)",
-        ),
-        (axes[1], surv, "survival fraction", "fraction of the scan's seeds (0-1)"),
-    ):
-        im = ax.imshow(data, origin="lower", cmap="viridis")
-        ax.set_xticks(range(len(r)), [f"{v:.2g}" for v in r])
-        ax.set_yticks(range(len(q)), [f"{v:.2g}" for v in q])
-        ax.set_xlabel(GRID_R_LABEL)
-        ax.set_ylabel(GRID_Q_LABEL)
-        ax.set_title(label, fontsize=9)
-        for i in range(data.shape[0]):
-            for j in range(data.shape[1]):
-                val = data[i, j]
-                finite = bool(np.isfinite(val))
-                ax.text(
-                    j,
-                    i,
-                    f"{val:.2f}" if finite else "—",
-                    ha="center",
-                    va="center",
-                    color=text_color(im.cmap(im.norm(val))) if finite else "0.3",
-                    fontsize=8,
-                )
-        fig.colorbar(im, ax=ax, label=unit)
-    fig.suptitle(title)
-    fig.tight_layout()
-    save_figure(fig, path, dpi)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -646,10 +270,6 @@ def run_reproduce(args: ReproduceArgs) -> dict:
 # docs/results.md
 
 
-def _agg(aggs: list[dict], sc: str, est: str) -> dict | None:
-    return next((a for a in aggs if a["scenario"] == sc and a["estimator"] == est), None)
-
-
 def episode_cpu_time(cfg: Any, estimator: Any, repeats: int) -> float:
     """CPU time (s) of one whole ``simulate`` episode of ``cfg.plant.horizon`` (setup included):
     the fastest of ``repeats`` runs, seeds 0..repeats-1, after a warm-up run, per simulated second
@@ -687,11 +307,6 @@ def compute_ratio(
     }
 
 
-# the adaptive output filters of the results' adaptive section, and what they are compared with
-ADAPTIVE = ADAPTIVE_FILTERS.names
-ADAPTIVE_REFERENCES = ("rukf", "best-fixed")
-
-
 def adaptive_timing(
     scenario: str, names: list[str], horizon: float = 5.0, repeats: int = 7
 ) -> dict[str, float]:
@@ -701,119 +316,6 @@ def adaptive_timing(
 
     base = mre.get_scenario(scenario, plant__horizon=horizon)
     return {name: episode_cpu_time(base, name, repeats) for name in [*names, "nominal"]}
-
-
-def _num(v: float, digits: int = 3) -> str:
-    return f"{v:.{digits}f}" if np.isfinite(v) else "—"
-
-
-def claims(aggs: list[dict], scenarios: list[str], timing: dict[str, dict]) -> list[str]:
-    """The paper's three claims, checked against the measured aggregates (plain sentences)."""
-    out = []
-    # 1. RUKF beats AUKF
-    for sc in scenarios:
-        rukf_name = "rukf-literal" if sc.startswith("paper/") else "rukf"
-        r, a = _agg(aggs, sc, rukf_name), _agg(aggs, sc, "aukf")
-        if r is None or a is None:
-            continue
-        if r["survived"] > a["survived"]:
-            verdict = "holds (RUKF keeps the plant more often)"
-        elif r["survived"] == a["survived"] == 0:
-            verdict = "does not hold: both lose the plant on every seed"
-        elif r["survived"] == a["survived"]:
-            better = np.isfinite(r["rmse_0_50"]) and r["rmse_0_50"] < a["rmse_0_50"]
-            verdict = "holds on RMSE" if better else "does not hold on RMSE"
-        else:
-            verdict = "does not hold (AUKF survives more often)"
-        out.append(
-            f"RUKF beats AUKF on `{sc}` ({rukf_name} vs aukf): {verdict}; survival {r['survived']:.2f} vs "
-            f"{a['survived']:.2f}, divergence time {_num(r['t_div'], 2)} vs {_num(a['t_div'], 2)} s (mean over "
-            f"diverged runs), true RMSE 0-50 s {_num(r['rmse_0_50'])} vs {_num(a['rmse_0_50'])} m "
-            f"(5-15 s, the fault: {_num(r['rmse_5_15'])} vs {_num(a['rmse_5_15'])} m)."
-        )
-    # 2. AEM/REM converge after ~15 s
-    for sc in scenarios:
-        rukf_name = "rukf-literal" if sc.startswith("paper/") else "rukf"
-        r = _agg(aggs, sc, rukf_name)
-        if r is None:
-            continue
-        if r["survived"] == 0:
-            out.append(
-                f"AEM_est/REM_est converge after ~15 s on `{sc}` ({rukf_name}): does not hold, the loop is "
-                f"lost at {r['t_div']:.2f} s on every seed."
-            )
-        else:
-            out.append(
-                f"AEM_est/REM_est converge after ~15 s on `{sc}` ({rukf_name}): AEM_est {r['aem_15']:.3f} at 15 s, "
-                f"{r['aem_30']:.3f} at 30 s, {r['aem_50']:.3f} at 50 s; REM_est {r['rem_15']:.3f} / {r['rem_50']:.3f}; "
-                f"true tracking error 15-50 s {r['tracking_15_50']:.3f} m (survivors, survival "
-                f"{r['survived']:.2f}). They settle to a noise floor, not to zero."
-            )
-    # 3. RUKF needs 5% less computation than AUKF (timed on equal-length episodes, see compute_ratio)
-    for sc, t in sorted(timing.items()):
-        q = t["rukf_s"] / t["aukf_s"]
-        out.append(
-            f"RUKF needs 5% less computation than AUKF on `{sc}`: {'holds' if q <= 0.95 else 'does not hold'}. "
-            f"The RUKF runs three UKFs per agent, the AUKF one; over the first {t['horizon']:g} s (before either "
-            f"loses the plant), CPU time, fastest of {t['repeats']} runs, whole closed loop: RUKF {1e3 * t['rukf_s']:.1f} ms, "
-            f"AUKF {1e3 * t['aukf_s']:.1f} ms, ratio {q:.2f}."
-        )
-    return out
-
-
-def adaptive_table(aggs: list[dict], scenarios: list[str]) -> str:
-    """Survival, RMSE over the whole episode and the fault window, peak true AEM and compute
-    (ms per simulated second) of the adaptive filters beside the RUKF and the best fixed cell."""
-    head = (
-        "| scenario | estimator | survival | RMSE 0-50 | RMSE 5-15 | peak AEM_true | t_div (s) "
-        "| ms per simulated s |"
-    )
-    lines = [head, "|" + "---|" * 8]
-    for sc in scenarios:
-        for est in (*ADAPTIVE, *ADAPTIVE_REFERENCES):
-            a = _agg(aggs, sc, est)
-            if a is None:
-                continue
-            lines.append(
-                f"| {sc} | {est} | {_fmt(a, 'survived')} | {_fmt(a, 'rmse_0_50')} | {_fmt(a, 'rmse_5_15')} "
-                f"| {_fmt(a, 'aem_true_peak', 2)} | {_fmt(a, 't_div', 2)} | {_fmt(a, 'ms_per_sim_s', 2)} |"
-            )
-    return "\n".join(lines)
-
-
-def adaptive_findings(aggs: list[dict], scenarios: list[str]) -> list[str]:
-    """Per new adaptive filter, where it beats the untrained RUKF and the best fixed cell: more
-    survivors, or the same survival (all seeds) and a lower whole-episode RMSE whose CIs do not
-    overlap (plain sentences)."""
-    out = []
-    for est in ADAPTIVE[1:]:
-        wins: dict[str, list[str]] = {ref: [] for ref in ADAPTIVE_REFERENCES}
-        n_sc = 0
-        survived = 0.0
-        for sc in scenarios:
-            a = _agg(aggs, sc, est)
-            if a is None:
-                continue
-            n_sc += 1
-            survived += a["survived"]
-            for ref in ADAPTIVE_REFERENCES:
-                r = _agg(aggs, sc, ref)
-                if r is None:
-                    continue
-                if a["survived"] > r["survived"]:
-                    wins[ref].append(f"`{sc}` (survival {a['survived']:.2f} vs {r['survived']:.2f})")
-                elif a["survived"] == r["survived"] == 1.0 and a["rmse_0_50_hi"] < r["rmse_0_50_lo"]:
-                    wins[ref].append(
-                        f"`{sc}` (RMSE 0-50 s {a['rmse_0_50']:.3f} vs {r['rmse_0_50']:.3f} m, CIs apart)"
-                    )
-        if n_sc == 0:
-            continue
-        parts = [f"`{est}` keeps the plant in {survived / n_sc:.2f} of its episodes over {n_sc} presets"]
-        for ref in ADAPTIVE_REFERENCES:
-            w = wins[ref]
-            parts.append(f"it plainly beats `{ref}` on {len(w)} of them" + (": " + ", ".join(w) if w else ""))
-        out.append("; ".join(parts) + ".")
-    return out
 
 
 def write_results_md(
