@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from .evaluate import pmap_with_threads
+from .eval_episodes import pmap_with_threads
 from .selection import cell_scores
 
 __all__ = ["AlignmentArgs", "run_alignment", "spearman"]

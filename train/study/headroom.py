@@ -161,7 +161,7 @@ def _scenario(
     from mas_rukf_env.modes import ADAPTIVE_FILTERS
     from mas_rukf_env.policy_runner import run_policy
 
-    from .evaluate import condition_config
+    from .eval_episodes import condition_config
 
     cfg = condition_config(scenario, overrides, "train")
     C, D = cfg.grid.shape
