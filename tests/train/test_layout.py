@@ -16,7 +16,11 @@ ROOT = Path(__file__).resolve().parents[2]
 TRAIN = ROOT / "train"
 PKG = "mas_rukf_env.train"
 # what stays at the top of train/: the command line, the sweep and its jobs, the small commands
-STAYS = {"cli", "sweep", "job", "args", "parallel", "bench", "simulate_cmd", "dataset_cmd", "warmup_cmd"}
+STAYS = {
+    *("cli", "args", "parallel"),
+    *("sweep", "sweep_config", "job"),
+    *("bench", "simulate_cmd", "dataset_cmd", "warmup_cmd"),
+}
 OLD = sorted(MOVED)
 
 
