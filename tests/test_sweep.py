@@ -242,6 +242,26 @@ def test_a_job_held_by_a_surviving_process_is_not_started_beside_it(tmp_path):
     assert run_job(job, str(folder), retries=0, lock_wait=10.0)["status"] == "done"
 
 
+def test_the_job_entry_point_of_earlier_versions_still_runs_a_job():
+    """``python -m mas_rukf_env.train.sweep --child SWEEP_PID COMMAND ...`` (what a sweep started
+    before an upgrade runs) becomes the job process of mas_rukf_env.train.job."""
+    import subprocess
+    import sys
+
+    argv = [
+        sys.executable,
+        "-m",
+        "mas_rukf_env.train.sweep",
+        "--child",
+        str(os.getpid()),
+        "simulate",
+        "--help",
+    ]
+    out = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("usage: mas-rukf simulate")
+
+
 def test_a_crashed_train_job_resumes_in_its_own_folder(tmp_path, capsys):
     """A train job killed by SIGSEGV after its first checkpoint is retried with --resume in the
     same folder: no second folder, no doubled monitor rows, evaluate sees one run."""

@@ -359,6 +359,6 @@ def run_sweep(args: SweepArgs) -> dict[str, Any]:
 if __name__ == "__main__":  # the job entry point of earlier versions (a sweep started before an upgrade)
     if len(sys.argv) < 3 or sys.argv[1] != "--child":
         sys.exit("usage: python -m mas_rukf_env.train.job SWEEP_PID COMMAND [ARGS ...]")
-    from mas_rukf_env.train.job import child_main
-
-    sys.exit(child_main(sys.argv[2:]))
+    # become that job's process (the same pid, parent and process group): the sweep runs its jobs as
+    # processes and imports neither the job module nor the command line it runs
+    os.execv(sys.executable, [sys.executable, "-m", "mas_rukf_env.train.job", *sys.argv[2:]])

@@ -108,3 +108,46 @@ def test_nothing_in_the_repository_imports_an_old_path():
             if target in old or target.rpartition(".")[0] in old:
                 found.append(f"{rel}:{line}: {target}")
     assert not found, found
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Module -> the modules of train/ it imports, at any depth and under ``TYPE_CHECKING``."""
+    modules = {_module_name(p): p for p in TRAIN.rglob("*.py") if "__pycache__" not in p.parts}
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        graph[name] = set()
+        for _, target in _imports(path, name):
+            while target and target not in modules:
+                target = target.rpartition(".")[0]  # module.name -> module
+            if target and target != name:
+                graph[name].add(target)
+    return graph
+
+
+def test_no_import_cycle_in_train():
+    graph = _import_graph()
+    done: set[str] = set()
+    cycles = []
+
+    def visit(node: str, path: list[str]) -> None:
+        if node in path:
+            cycles.append(" -> ".join(path[path.index(node) :] + [node]))
+            return
+        if node in done:
+            return
+        for nxt in sorted(graph[node]):
+            visit(nxt, [*path, node])
+        done.add(node)
+
+    for node in sorted(graph):
+        visit(node, [])
+    assert not cycles, cycles
+
+
+def test_no_module_of_train_over_600_lines():
+    long = {
+        str(p.relative_to(ROOT)): n
+        for p in TRAIN.rglob("*.py")
+        if "__pycache__" not in p.parts and (n := len(p.read_text(encoding="utf-8").splitlines())) > 600
+    }
+    assert not long, long
