@@ -150,7 +150,7 @@ for _name in [n for n in _PRESETS if n.startswith("default/") and "+" not in n]:
 # On the stationary control the switches are its only non-stationarity, so there they are spread
 # over the whole horizon (first in 2-30 s, then 3-12 s apart, so the last one comes anywhere from
 # 8 s to past the 50 s end): with every switch before 34 s (the other tasks' ranges) the end of
-# every episode was quiet and a clock-keyed schedule fitted on the scan gained +4.6 % over the
+# every episode was quiet and a clock-keyed schedule fitted on the scan gained +4.4 % over the
 # best constant there, against +0.2 % with the spread times (docs/benchmark.md). On the event
 # tasks the clock already gains nothing (-0.4 % and below), so their ranges stay those of v2's
 # first release and their reference rows and shipped agents stay valid.

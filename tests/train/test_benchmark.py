@@ -549,11 +549,10 @@ def test_a_tampered_agent_is_refused(tmp_path) -> None:
 
 def test_open_loop_schedules_score_near_zero_on_every_task_and_condition() -> None:
     """The shipped reference: neither v1's schedule nor the best clock schedule fitted on the
-    scan beats the best constant by more than 2 % on an event task (their timing is random), and
-    neither's run-level P(X > best constant) is above 0.5 on any condition. On the stationary
-    control the clock schedule keeps a few per cent (docs/benchmark.md: the start-up transient
-    and the quiet end after the last switch, both at times every episode shares): bounded here
-    at 5 %, so that a change that lets a clock earn more is caught."""
+    scan beats the best constant by more than 2 % on any task and condition (their timing is
+    random; on the stationary control the switches are spread over the whole horizon, without
+    which the clock kept +4.4 % there: docs/benchmark.md), and neither's run-level
+    P(X > best constant) is above 0.5 on any condition."""
     rows, meta = B.load_reference()
     board = B.scores(rows, meta["best_cells"], n_boot=200)
     for name in (B.V1, B.CLOCK):
@@ -561,8 +560,7 @@ def test_open_loop_schedules_score_near_zero_on_every_task_and_condition() -> No
             c = board["tuners"][name]["conditions"][cond]
             assert len(c["tasks"]) == len(B.TASKS)
             for task, e in c["tasks"].items():
-                bound = 5.0 if task == "bench/uncertain-dynamics" else 2.0
-                assert e["gain"][0] < bound, (name, cond, task, e["gain"])
+                assert e["gain"][0] < 2.0, (name, cond, task, e["gain"])
             assert c["aggregate"]["gain"][0] < 0.0, (name, cond)
             assert c["aggregate"]["vs"][B.BEST]["p_improve"][0] <= 0.5, (name, cond)
 

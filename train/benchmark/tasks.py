@@ -44,7 +44,7 @@ TASK_NOTES = {
     "bench/sensor-degradation": "R rises 10-100x in two windows per agent (4-10 s each, from 5 s on)",
     "bench/measurement-outliers": "bursts of 10-sigma outliers (20 % of steps, two windows per agent)",
     "bench/process-bursts": "process-noise bursts (variance x 10^3.25-3.75) on every agent at once",
-    "bench/uncertain-dynamics": "stationary control: no noise events, the dynamics switch at random times",
+    "bench/uncertain-dynamics": "stationary control: no noise events, the dynamics switch at random times over the whole episode",
 }
 CONDITIONS = ("train", "test")
 EVAL_SEED0 = 50_000
