@@ -166,8 +166,13 @@ def _bench(cfg: ScenarioConfig, name: str) -> ScenarioConfig:
     ev = cfg.events
     if ev.enabled or ev.process_events:
         ev = dataclasses.replace(ev, event_earliest=BENCH_EVENT_EARLIEST)
-    timing = BENCH_TIMING.get(name.removeprefix("bench/"), {})
-    rnd = dataclasses.replace(cfg.randomization, random_times=True, **timing)
+    rc, timing = cfg.randomization, BENCH_TIMING.get(name.removeprefix("bench/"), {})
+    rnd = dataclasses.replace(
+        rc,
+        random_times=True,
+        switch_first=timing.get("switch_first", rc.switch_first),
+        switch_gap=timing.get("switch_gap", rc.switch_gap),
+    )
     return dataclasses.replace(cfg, name=name, events=ev, randomization=rnd)
 
 

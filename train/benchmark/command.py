@@ -232,7 +232,7 @@ def _kept_by_rebuild(folder: str | None, args: BenchmarkArgs) -> tuple[list[dict
             f"benchmark: the rebuilt tasks' learner rows are dropped ({', '.join(dropped)}); evaluate them again",
             file=sys.stderr,
         )
-    out = {
+    out: dict[str, Any] = {
         k: {t: v for t, v in meta.get(k, {}).items() if t not in redo}
         for k in ("best_cells", "stability", "clock")
     }
