@@ -1,0 +1,120 @@
+"""The plain-Python twins, decided by measurement: cold starts with and without them.
+
+Each case runs in a new interpreter on an empty cache (``MAS_RUKF_CACHE_DIR`` a fresh temporary
+folder), once with the default ``MAS_RUKF_INTERPRET=auto`` (the twins run while a child process
+compiles) and once with ``off`` (the caller compiles first), and times:
+
+* ``full speed``: an RL user's first process: a PettingZoo env, stepped until its steps run as
+  machine code (with the twins: until the child has compiled), then 100 steps;
+* ``ppo 3000``: ``mas-rukf train --algo ppo --total-timesteps 3000`` (the whole process);
+* ``eval 10``: ten episodes of a fixed-cell tuner through the env (``run_policy``).
+
+    python benchmarks/bench_twins.py [--json benchmarks/data/twins.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.common import ROOT, machine, table, write_json
+
+FULL_SPEED = r"""
+import time
+t0 = time.perf_counter()
+import mas_rukf_env as mre
+from mas_rukf_env.core import _interp
+env = mre.parallel_env()
+env.reset(seed=0)
+env.step({a: 4 for a in env.agents})
+t1 = time.perf_counter()
+n = 1
+while _interp.background.busy:
+    env.step({a: 4 for a in env.agents})
+    n += 1
+    if not env.agents:
+        env.reset(seed=n)
+t2 = time.perf_counter()
+for _ in range(100):
+    env.step({a: 4 for a in env.agents})
+    if not env.agents:
+        env.reset(seed=0)
+t3 = time.perf_counter()
+print(f"RESULT first_step_s={t1 - t0} full_speed_s={t2 - t0} steps_before={n} then_100_s={t3 - t2}")
+"""
+
+EVAL = r"""
+import mas_rukf_env as mre
+from mas_rukf_env.agents import FixedCellTuner
+from mas_rukf_env.policy_runner import run_policy
+cfg = mre.get_scenario("default/uncertain-dynamics")
+for s in range(10):
+    run_policy(cfg, FixedCellTuner((2, 1)), seed=s)
+print("RESULT")
+"""
+
+
+def _run(cmd: list[str], mode: str) -> tuple[float, str]:
+    with tempfile.TemporaryDirectory() as d:
+        env = dict(os.environ, MAS_RUKF_CACHE_DIR=d, NUMBA_CACHE_DIR=d, MAS_RUKF_INTERPRET=mode)
+        t0 = time.perf_counter()
+        out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=d if "train" in cmd else ROOT)
+        wall = time.perf_counter() - t0
+        if out.returncode != 0:
+            raise RuntimeError(f"{cmd[:3]} ({mode}) failed:\n{out.stderr[-2000:]}")
+        line = next((ln for ln in out.stdout.splitlines() if ln.startswith("RESULT")), "")
+        return wall, line
+
+
+def run() -> dict:
+    rows = []
+    py = sys.executable
+    mas = [py, "-m", "mas_rukf_env.train.cli"]
+    for mode in ("auto", "off"):
+        wall, line = _run([py, "-c", FULL_SPEED], mode)
+        fields = dict(kv.split("=") for kv in line.split()[1:])
+        row = {"mode": mode, **{k: float(v) for k, v in fields.items()}, "full_speed_process_s": wall}
+        with tempfile.TemporaryDirectory() as runs:
+            row["ppo3000_s"], _ = _run(
+                [*mas, "train", "--algo", "ppo", "--total-timesteps", "3000", "--runs-dir", runs,
+                 "--no-progress-bar", "--eval-episodes", "0"],
+                mode,
+            )  # fmt: skip
+        row["eval10_s"], _ = _run([py, "-c", EVAL], mode)
+        rows.append(row)
+        print(row, flush=True)
+    return {"machine": machine(), "twins": rows}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    out = run()
+    print(
+        table(
+            out["twins"],
+            [
+                ("mode", "MAS_RUKF_INTERPRET", ""),
+                ("first_step_s", "1st env step s", ".2f"),
+                ("full_speed_s", "full speed after s", ".1f"),
+                ("steps_before", "steps before", ".0f"),
+                ("then_100_s", "then 100 steps s", ".2f"),
+                ("ppo3000_s", "ppo 3000 steps s", ".1f"),
+                ("eval10_s", "10 episodes s", ".1f"),
+            ],
+        )
+    )
+    write_json(a.json, out)
+    return out
+
+
+if __name__ == "__main__":
+    main()
