@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["UnknownArgumentError"]
+__all__ = ["TunerError", "UnknownArgumentError"]
 
 
 class UnknownArgumentError(TypeError, ValueError):
@@ -14,3 +14,9 @@ class UnknownArgumentError(TypeError, ValueError):
     and a ``ValueError``, which these errors were before, so that existing ``except ValueError``
     callers keep working.
     """
+
+
+class TunerError(Exception):
+    """A tuner broke the benchmark's contract: it peeked at the simulator's truth
+    (:class:`~mas_rukf_env.envs.view.PeekError`) or took longer than the per-decision limit. The
+    command line reports it in one line, naming the tuner, not as a traceback."""

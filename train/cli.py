@@ -7,6 +7,8 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from mas_rukf_env.errors import TunerError
+
 from .args import add_dataclass_args, from_namespace, plain
 
 # command -> (the extras it needs, the modules it imports from them); checked before it runs
@@ -108,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     except ModuleNotFoundError as err:
         print(f"mas-rukf {ns.command}: error: {err}", file=sys.stderr)
         return 2
-    except (ValueError, KeyError) as err:
+    except (ValueError, KeyError, TunerError) as err:
         print(f"mas-rukf {ns.command}: error: {err}", file=sys.stderr)
         return 2
     except OSError as err:  # the file system (read-only, full, ...): one line, not a traceback

@@ -25,6 +25,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from ..errors import TunerError
+
 __all__ = [
     "PRIVILEGED_INFO_KEYS",
     "DeployableCore",
@@ -39,7 +41,7 @@ PRIVILEGED_INFO_KEYS = ("rmse", "tracking_error")
 filters' innovations, the estimates, the actions and the clock)."""
 
 
-class PeekError(AttributeError):
+class PeekError(AttributeError, TunerError):
     """A tuner asked the view for something a deployed tuner could not know."""
 
 

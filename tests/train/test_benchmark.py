@@ -238,7 +238,7 @@ def peekers(tmp_path, monkeypatch):
 def test_a_peeking_tuner_is_refused_and_a_declared_one_ranks_with_the_ceilings(peekers) -> None:
     cfg = make_config(TASK, True, "train", plant__horizon=2.0)
     (state,) = B.resolve_tuners([f"{peekers}:ReadsTheState"])
-    with pytest.raises(PeekError, match=r"core.state: not deployable"):
+    with pytest.raises(PeekError, match=r"^tuner 'peekers:ReadsTheState': core.state: not deployable"):
         B.benchmark_episode(state, cfg, 50000, CELL)
     (err,) = B.resolve_tuners([f"{peekers}:ReadsTheError"])
     with pytest.raises(KeyError, match="rmse"):
@@ -246,6 +246,19 @@ def test_a_peeking_tuner_is_refused_and_a_declared_one_ranks_with_the_ceilings(p
     (dec,) = B.resolve_tuners([f"{peekers}:Declared"])
     assert dec.privileged and dec.family == "user (privileged)"
     assert B.benchmark_episode(dec, cfg, 50000, CELL)["survived"] == 1.0
+
+
+def test_a_peeking_tuner_is_one_line_at_the_command_line(peekers, tmp_path, capsys) -> None:
+    from mas_rukf_env.train.cli import main
+
+    argv = ["benchmark", f"{peekers}:ReadsTheState", "--tasks", TASK, "--conditions", "train",
+            "--seeds", "2", "--workers", "1", "--no-progress-bar", "--out", str(tmp_path / "o")]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(
+        "mas-rukf benchmark: error: tuner 'peekers:ReadsTheState': core.state: not deployable"
+    )
+    assert not any("Traceback" in line for line in err)
 
 
 def test_a_slow_decision_and_a_failing_factory_are_one_line_errors(peekers) -> None:

@@ -14,6 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from mas_rukf_env.envs.view import PeekError
+from mas_rukf_env.errors import TunerError
+
 from .entries import CLOCK, V1, Entry, make_factory_tuner
 from .schedules import V1_SCHEDULE, ScheduleTuner
 from .tasks import WINDOW, episode_row, task_config
@@ -31,7 +34,7 @@ __all__ = [
 _RUNS: dict[str, Any] = {}
 
 
-class DecisionTimeout(RuntimeError):
+class DecisionTimeout(RuntimeError, TunerError):
     """A tuner's decision took longer than the benchmark's per-decision limit."""
 
 
@@ -49,7 +52,10 @@ class _Timed:
 
     def _call(self, name: str, *a: Any) -> Any:
         t0 = time.perf_counter()
-        out = getattr(self._tuner, name)(*a)
+        try:
+            out = getattr(self._tuner, name)(*a)
+        except PeekError as e:
+            raise PeekError(f"tuner {self._label!r}: {e}") from None
         dt = time.perf_counter() - t0
         if self._limit is not None and dt > self._limit:
             raise DecisionTimeout(
