@@ -333,13 +333,13 @@ class _Background:
             with self._lock:
                 if not self._queue:
                     self._end_child()  # it has answered every batch: it exits at once
-                    self._idle.set()
-                    if self.compiled:
+                    if self.compiled:  # (before the waiters wake: one may exit at once)
                         LOG.warning(
                             "mas_rukf_env: background compilation done in %.1f s; the kernels "
                             "run as machine code from now on",
                             time.perf_counter() - self._started,
                         )
+                    self._idle.set()
                     return
                 batch = list(self._queue)
                 self._queue.clear()
