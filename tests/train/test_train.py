@@ -117,6 +117,21 @@ def test_tabular_q_run_folder_and_resume(tmp_path: Path) -> None:
     assert (copy / "monitor" / "train.monitor.csv").read_text().splitlines()[2:] != []
 
 
+def test_tabular_q_training_learns_from_each_episodes_last_period(tmp_path: Path, monkeypatch) -> None:
+    """Training calls the tuner's finish() once per episode, as the benchmark's online evaluation
+    does, so the last period's Q update is not skipped."""
+    calls: list[int] = []
+    orig = TabularQTuner.finish
+
+    def finish(self, infos):
+        calls.append(len(infos))
+        orig(self, infos)
+
+    monkeypatch.setattr(TabularQTuner, "finish", finish)
+    _train(tmp_path, "--algo", "tabular-q", "--total-timesteps", "480", "--eval-episodes", "0")
+    assert len(calls) == 480 // 120 and all(n == 6 for n in calls)
+
+
 def test_tabular_q_bar_ends_at_its_last_episode_and_tb_gets_the_evaluations(tmp_path: Path, capsys) -> None:
     """300 asked, episodes of 120 timesteps (20 periods x 6 agents): the run says it ends after 3
     episodes at 360, its bar ends there at 100%, and TensorBoard gets eval/rmse, eval/survival

@@ -168,6 +168,7 @@ def train_tabular(run: Run, ckpt: dict[str, Any] | None, stop: StopFlag) -> dict
             env_s += time.perf_counter() - t0
             ret += [rew[a] for a in env.possible_agents]
             n += 1
+        tuner.finish(infos)  # the Q update of the last period (its infos come after the last act)
         episode += 1
         timesteps += n * A
         bar.total -= per_episode - n * A  # an episode that lost the plant ended early
