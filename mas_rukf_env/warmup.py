@@ -1,17 +1,12 @@
 """Compile every kernel into the cache now: ``mas-rukf warmup``, for container images and setup scripts.
 
-A fresh cache costs the first process 55-65 s of compilation on a 2-vCPU machine (a first
-``simulate``; a first env step runs at once, as plain Python, while it compiles:
-``benchmarks/bench_startup.py``), and :func:`warmup` about 71 s for every signature in one
-process, 55-57 s in two (2026-12-24); after it a new process loads them in well under a second.
-With ``jobs=2`` (``mas-rukf warmup``'s default on a machine with two or more cores) two worker
-processes fill the same cache side by side: one compiles the whole episode, whose chain of
-compilations (the helpers, then the per-period kernel, then the episode) is the critical path;
-the other compiles the helpers from the far end of that chain first (their signatures recorded
-in :data:`HELPERS_FILE`), so that the first loads them from the cache when it gets there, then
-the per-period stages. A last pass in this process loads every stage (and compiles whatever a
-worker's save lost). Where the cache is, and how to
-share one prebuilt cache between users, is in ``docs/install.md``.
+A fresh cache costs the first process 45-60 s of compilation on a quiet 2-core machine (a first
+env step, ``benchmarks/bench_twins.py``, or a first ``simulate``); after :func:`warmup` a new process
+loads every kernel in well under a second. With ``jobs=2`` (``mas-rukf warmup``'s default on a
+machine with two or more cores) two worker processes fill the same cache side by side: one
+compiles the whole-episode kernel, the other the per-period kernel and a batched step. A last
+pass in this process loads every stage (and compiles whatever a worker's save lost). Where the
+cache is, and how to share one prebuilt cache between users, is in ``docs/install.md``.
 """
 
 from __future__ import annotations
@@ -22,16 +17,15 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from . import _child
-from .core._compile_worker import HELPERS_FILE, compile_helpers
-from .core._interp import forced
 from .core._jit import COMPILE_LISTENERS, SAVE_LOCK, cache_info, cache_stats
 
-__all__ = ["HELPERS_FILE", "STAGES", "compile_helpers", "record_helpers", "warmup"]
+__all__ = ["STAGES", "warmup"]
 
 
 def _config() -> Any:
@@ -74,53 +68,13 @@ STAGES: tuple[tuple[str, Callable[[], object]], ...] = (
     ("the whole-episode kernel", _episode),
     ("the per-period kernel", _period_kernel),
     ("a batched step", _batch),
-    ("the kernels' helpers, last first", compile_helpers),
 )
-"""What :func:`warmup` can run: (name, function); this process runs the first three."""
+"""What :func:`warmup` runs: (name, function)."""
 
 _MAIN_STAGES = (0, 1, 2)
 # the stages each worker runs when jobs > 1: the compiled episode alone (the longest chain);
-# the helpers from the far end (so the episode loads them), then the rest
-_WORKER_STAGES = ((0,), (3, 1, 2))
-
-
-def record_helpers(path: Path = HELPERS_FILE) -> int:
-    """Compile the whole episode in this process (its cache must be empty) and write
-    :data:`HELPERS_FILE`: every helper signature it compiled, in the reverse of the order the
-    compilation asked for them. Returns how many."""
-    import pickle
-
-    import numba
-
-    from .core._interp import job_for
-    from .core._jit import dispatchers
-
-    order: list[tuple[str, str]] = []
-    COMPILE_LISTENERS.append(lambda name, sig: order.append((name, str(tuple(sig)))))
-    try:
-        with forced("off"):
-            _episode()
-    finally:
-        COMPILE_LISTENERS.pop()
-    if cache_stats()["loaded"]:
-        raise RuntimeError("record_helpers needs an empty cache: set MAS_RUKF_CACHE_DIR to a new folder")
-    top = {"run_episode", "run_scenarios"}
-    rank = {key: i for i, key in reversed(list(enumerate(order)))}
-    jobs = []
-    for disp in dispatchers():
-        if disp.py_func.__name__ in top:
-            continue
-        for sig in disp.signatures:
-            job = job_for(disp, tuple(sig))
-            key = (disp.py_func.__name__, str(tuple(sig)))
-            if job is not None and key in rank:
-                jobs.append((rank[key], job))
-    jobs.sort(key=lambda j: -j[0])
-    payload = {"numba": numba.__version__, "python": sys.version.split()[0], "jobs": [j for _, j in jobs]}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as f:
-        pickle.dump(payload, f, protocol=4)
-    return len(jobs)
+# the per-period kernel and the batched step
+_WORKER_STAGES = ((0,), (1, 2))
 
 
 def _run_stages(
@@ -137,17 +91,16 @@ def _run_stages(
     if verbose:
         COMPILE_LISTENERS.append(on_compile)
     try:
-        with forced("off"):  # warmup is there to fill the cache: no plain-Python twins
-            for pos, k in enumerate(indices, 1):
-                name, run = STAGES[k]
-                if verbose:
-                    say(f"[{pos}/{len(indices)}] {name}")
-                s0, c0 = time.perf_counter(), cache_stats()["compiled"]
-                run()
-                done = cache_stats()["compiled"] - c0
-                stages.append((name, done, time.perf_counter() - s0))
-                if verbose or done or not quiet_loads:
-                    say(f"[{pos}/{len(indices)}] {name}: {done} signatures compiled in {stages[-1][2]:.1f} s")
+        for pos, k in enumerate(indices, 1):
+            name, run = STAGES[k]
+            if verbose:
+                say(f"[{pos}/{len(indices)}] {name}")
+            s0, c0 = time.perf_counter(), cache_stats()["compiled"]
+            run()
+            done = cache_stats()["compiled"] - c0
+            stages.append((name, done, time.perf_counter() - s0))
+            if verbose or done or not quiet_loads:
+                say(f"[{pos}/{len(indices)}] {name}: {done} signatures compiled in {stages[-1][2]:.1f} s")
     finally:
         if verbose:
             COMPILE_LISTENERS.remove(on_compile)
@@ -163,7 +116,7 @@ def _workers(cache: str, say: Callable[[str], None], verbose: bool = False) -> l
     for indices in _WORKER_STAGES:
         cmd = _child.command("mas_rukf_env.warmup", *(["--verbose"] if verbose else []), *map(str, indices))
         env = {
-            **os.environ,
+            **{k: v for k, v in os.environ.items() if k != "MAS_RUKF_INTERPRET"},  # (warned here)
             "MAS_RUKF_OMP_SPIN": os.environ.get("MAS_RUKF_OMP_SPIN", "0"),
             "MAS_RUKF_CACHE_DIR": os.path.dirname(os.path.abspath(cache)),
         }
@@ -253,12 +206,7 @@ def warmup(
 
 def _worker_main(argv: list[str]) -> int:
     """``python -m mas_rukf_env.warmup [--verbose] 0 2``: run those stages, progress on stderr, a JSON
-    summary as the last line of stdout (what :func:`warmup`'s workers run).
-    ``--record-helpers``: :func:`record_helpers` (for a developer, after a change of the
-    kernels' helper signatures; with ``MAS_RUKF_CACHE_DIR`` at an empty folder)."""
-    if argv == ["--record-helpers"]:
-        print(f"{record_helpers()} helper signatures -> {HELPERS_FILE}")
-        return 0
+    summary as the last line of stdout (what :func:`warmup`'s workers run)."""
     verbose = "--verbose" in argv
     indices = tuple(int(a) for a in argv if a != "--verbose")
     t0 = time.perf_counter()
@@ -271,6 +219,31 @@ def _worker_main(argv: list[str]) -> int:
     }
     print(json.dumps(summary), flush=True)
     return 0
+
+
+_GONE = {
+    "HELPERS_FILE": "the recorded helpers (warmup_helpers.pkl) are gone: worker 2 compiles the per-period "
+    "stages instead",
+    "compile_helpers": "the recorded helpers (warmup_helpers.pkl) are gone: it compiles nothing",
+    "record_helpers": "the recorded helpers (warmup_helpers.pkl) are gone: it records nothing",
+}
+
+
+def _gone_helpers(*args: Any, **kwargs: Any) -> int:
+    return 0
+
+
+def __getattr__(name: str) -> Any:
+    """The names of the removed helpers' pickle, for one release: each access warns
+    (``DeprecationWarning``) and gives a no-op (``HELPERS_FILE``: a path that does not exist)."""
+    if name not in _GONE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    warnings.warn(
+        f"mas_rukf_env.warmup.{name} is deprecated: {_GONE[name]}", DeprecationWarning, stacklevel=2
+    )
+    if name == "HELPERS_FILE":
+        return Path(__file__).resolve().parent / "data" / "warmup_helpers.pkl"
+    return _gone_helpers
 
 
 if __name__ == "__main__":

@@ -11,9 +11,6 @@ os.environ.setdefault("MAS_RUKF_CHECK_SIGNATURES", "1")
 # the suite runs two pytest workers on two cores: numba's idle workers sleep at once instead of
 # spinning (a spinner descheduled by the other worker holds up the next parallel region)
 os.environ.setdefault("MAS_RUKF_OMP_SPIN", "0")
-# a first call compiles in the caller, as numba does (tests/core/test_interpreted.py runs the
-# interpreted start, the default, in child processes): cache and timing tests see every compile
-os.environ.setdefault("MAS_RUKF_INTERPRET", "off")
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -113,41 +113,29 @@ def test_warmup_jobs_runs_the_stages_in_two_workers(capsys):
         assert out["workers"] == []  # no cache to fill: everything runs here
         return
     names = [name for name, _ in STAGES]
-    assert [len(w["stages"]) for w in out["workers"]] == [1, 3]
-    # worker 2 starts with the recorded helpers, last first, then the per-period stages
-    assert [st[0] for w in out["workers"] for st in w["stages"]] == [names[0], names[3], names[1], names[2]]
+    assert [len(w["stages"]) for w in out["workers"]] == [1, 2]
+    # worker 1: the whole episode; worker 2: the per-period kernel, then the batched step
+    assert [st[0] for w in out["workers"] for st in w["stages"]] == names
     assert any(line.startswith("  worker 1: [1/1] the whole-episode") for line in lines)
-    assert any(line.startswith("  worker 2: [1/3] the kernels' helpers") for line in lines)
-    assert [st[0] for st in out["stages"]] == names[:3]  # here: every stage but the helpers
+    assert any(line.startswith("  worker 2: [1/2] the per-period kernel") for line in lines)
+    assert [st[0] for st in out["stages"]] == names  # here: every stage again (loads)
     assert out["compiled"] >= sum(w["compiled"] for w in out["workers"])
     assert main(["warmup", "--jobs", "0"]) == 2
     assert "--jobs 0: must be at least 1" in capsys.readouterr().err
 
 
-def test_the_recorded_helpers_name_compiled_functions():
-    """warmup_helpers.pkl (``python -m mas_rukf_env.warmup --record-helpers``): it loads, and
-    every job names a core dispatcher; most of its signatures are ones the kernels compile (a
-    stale file only costs the second worker time, but a file gone stale everywhere is useless:
-    record it again after changing the helpers' signatures)."""
-    import importlib
-    import pickle
+def test_the_removed_helpers_names_warn_and_do_nothing():
+    """warmup_helpers.pkl is gone: its names stay for one release as no-ops that warn."""
+    from mas_rukf_env import warmup as W
 
-    from numba.core.dispatcher import Dispatcher
-
-    from mas_rukf_env.warmup import HELPERS_FILE
-
-    with open(HELPERS_FILE, "rb") as f:
-        payload = pickle.load(f)
-    jobs = payload["jobs"]
-    assert len(jobs) > 40
-    for module, name, sig in jobs:
-        assert module.startswith("mas_rukf_env.core."), module
-        disp = getattr(importlib.import_module(module), name)
-        assert isinstance(disp, Dispatcher), (module, name)
-        assert isinstance(sig, tuple), sig
-    names = {n for _, n, _ in jobs}
-    assert {"ukf_update_h", "predict_block", "update_block", "rk4_soa"} <= names, names
-    assert not names & {"run_episode", "run_scenarios"}  # the chain worker 1 compiles
+    for name in ("compile_helpers", "record_helpers"):
+        with pytest.warns(DeprecationWarning, match=f"warmup.{name} is deprecated"):
+            assert getattr(W, name)() == 0
+    with pytest.warns(DeprecationWarning, match="HELPERS_FILE is deprecated"):
+        assert not W.HELPERS_FILE.exists()
+    with pytest.raises(AttributeError):
+        _ = W.no_such_name
+    assert set(W.__all__) == {"STAGES", "warmup"}
 
 
 def test_warmup_without_a_cache_runs_no_workers(monkeypatch):

@@ -110,6 +110,11 @@ def test_wheel_has_one_top_level_name_and_no_torch(tmp_path):
     # the wings of train/ (pyproject lists every package)
     assert "mas_rukf_env/train/learn/train.py" in names and "mas_rukf_env/train/study/evaluate.py" in names
     assert "mas-rukf = mas_rukf_env.train.cli:main" in eps
+    # the plain-Python twins went, with their modules and the recorded helpers' pickle; the
+    # benchmark's shipped data stays
+    assert not {"mas_rukf_env/core/_interp.py", "mas_rukf_env/core/_compile_worker.py"} & set(names)
+    assert not any(n.endswith(".pkl") and "warmup_helpers" in n for n in names)
+    assert any(n.startswith("mas_rukf_env/data/benchmark/") for n in names)
     assert "License-Expression: MIT" in meta
     assert "License-File: LICENSE" in meta
     assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)

@@ -53,9 +53,9 @@ The first compilation of a process (a signature the cache does not hold) logs on
 through the ``mas_rukf_env.compile`` logger (level WARNING; silence it with
 ``logging.getLogger("mas_rukf_env.compile").setLevel(logging.ERROR)``): what is compiled, about
 how long it takes, and where it is cached, so that a first run does not look like a hang.
-By default that caller does not wait: it runs the functions' plain-Python twins (the same
-bits) while a child process compiles them into the cache (:mod:`._interp`,
-``$MAS_RUKF_INTERPRET``).
+The caller waits for the compiler, as with numba's own ``njit``: the plain-Python twins that
+once ran meanwhile were removed after measuring them (``docs/performance.md``), and
+``$MAS_RUKF_INTERPRET``, their switch, is ignored with one warning.
 """
 
 from __future__ import annotations
@@ -63,6 +63,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
+import logging
 import os
 import stat
 import sys
@@ -77,7 +78,6 @@ import numba
 import numpy as np
 
 from .._version import __version__
-from . import _interp
 from . import _numba_compat as compat
 
 __all__ = [
@@ -102,7 +102,11 @@ __all__ = [
 ENV_VAR = "MAS_RUKF_CACHE_DIR"
 CHECK_VAR = "MAS_RUKF_CHECK_SIGNATURES"
 
-_OFF = _interp.OFF
+OFF = ("off", "none", "no", "false", "0")
+"""The values that turn an ``$MAS_RUKF_...`` switch off."""
+_OFF = OFF
+INTERPRET_VAR = "MAS_RUKF_INTERPRET"
+"""The switch of the removed plain-Python twins: set, it is ignored with one warning."""
 CORE_DIR = Path(__file__).resolve().parent
 
 
@@ -471,8 +475,26 @@ _FunctionCache: type | None = (
 
 
 _DISPATCHERS: list[Any] = []
-COMPILE_LOG = _interp.LOG
+COMPILE_LOG = logging.getLogger("mas_rukf_env.compile")
+"""The compile logger: one line when a process starts compiling."""
 _announced = threading.Event()
+
+
+def _interpret_gone() -> bool:
+    """Log one warning when ``$MAS_RUKF_INTERPRET`` (the removed twins' switch) is set; it is
+    otherwise ignored. Returns whether it was set."""
+    if os.environ.get(INTERPRET_VAR) is None:
+        return False
+    COMPILE_LOG.warning(
+        "mas_rukf_env: MAS_RUKF_INTERPRET is gone: the kernels always compile first (docs/install.md); "
+        "ignoring MAS_RUKF_INTERPRET=%s",
+        os.environ[INTERPRET_VAR],
+    )
+    return True
+
+
+_interpret_gone()
+
 # called with (function name, signature) at every cache miss, just before numba compiles it
 COMPILE_LISTENERS: list[Callable[[str, Any], None]] = []
 
@@ -504,8 +526,6 @@ def _announce_misses(disp: Any) -> None:
         def load_overload(sig: Any, target_context: Any) -> Any:
             data = load(sig, target_context)
             if data is None:
-                if _interp.probing(disp):
-                    _interp.raise_miss()  # the caller runs the twin; a background thread compiles
                 _announce_compile(disp.py_func.__name__)
                 for listener in list(COMPILE_LISTENERS):
                     listener(disp.py_func.__name__, sig)
@@ -516,16 +536,15 @@ def _announce_misses(disp: Any) -> None:
     compat.wrap_load_overload(disp, wrap)
 
 
-def njit(*args: Any, cache: bool = False, interpret: bool = True, **options: Any) -> Any:
+def njit(*args: Any, cache: bool = False, **options: Any) -> Any:
     """``numba.njit`` whose ``cache=True`` caches in :func:`cache_info`'s directory (no cache
     when there is none) instead of numba's locations. Used as ``@njit`` or ``@njit(**options)``.
 
-    A call from Python that finds no machine code runs the function's plain-Python twin while a
-    background thread compiles it (:mod:`._interp`); ``interpret=False`` (a function whose one
-    call runs a whole episode) compiles in the calling thread instead.
+    A call from Python that finds no machine code (in memory or in the cache) compiles it in the
+    calling thread, as numba does.
 
     With a numba :mod:`._numba_compat` does not know (``compat.ENABLED`` false) this is plain
-    ``numba.njit(**options)``: no cache, no twins (one warning at import said so)."""
+    ``numba.njit(**options)``: no cache of the package's own (one warning at import said so)."""
 
     def decorate(func: Callable[..., Any]) -> Any:
         disp = numba.njit(**options)(func)
@@ -535,7 +554,6 @@ def njit(*args: Any, cache: bool = False, interpret: bool = True, **options: Any
         if cache and cache_info().path is not None:
             compat.set_cache(disp, _FunctionCache(disp.py_func))
         _announce_misses(disp)
-        compat.wrap_compile_for_args(disp, lambda orig: _interp.route(disp, orig, interpret))
         return disp
 
     if args:
@@ -553,19 +571,6 @@ def dispatchers() -> list[Any]:
 def is_cached(disp: Any) -> bool:
     """Whether ``disp`` saves its machine code to this package's cache."""
     return _FunctionCache is not None and compat.has_cache(disp, _FunctionCache)
-
-
-def child_cache() -> str | None:
-    """The cache folder a child compiler can fill for this process: writable, and with the
-    save lock (without it, Windows, the child's saves could mix with this process's), trusted
-    now (checked again at each call: the child loads from it too)."""
-    where = cache_info()
-    if where.path is None or not where.writable or not SAVE_LOCK:
-        return None
-    return where.path if may_use(where.path) else None
-
-
-_interp.bind_cache(_interp.CacheHooks(child_cache=child_cache, is_cached=is_cached))
 
 
 def cache_stats() -> dict[str, int]:
@@ -618,7 +623,7 @@ class DirectCall:
             sig = self._signature(args)
             compiled = self.dispatcher.overloads.get(sig)
             if compiled is None:
-                return out  # the twin ran (:mod:`._interp`): the machine code is not ready
+                return out  # (no overload for these exact types: the next call goes through numba again)
             self._entry = compiled.entry_point
             self._sig = sig
             self._check = os.environ.get(CHECK_VAR, "").lower() not in ("", *_OFF)

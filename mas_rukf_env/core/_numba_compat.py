@@ -22,15 +22,13 @@ private name                                           used for           checke
 ``Cache.load_overload`` / ``save_overload`` (overridden
 and wrapped per dispatcher)                            trust, misses      0.59.1, 0.68.1
 ``Dispatcher._cache``                                  our cache          0.59.1, 0.68.1
-``Dispatcher._compile_for_args``                       the twins' route   0.59.1, 0.68.1
-``compiler_lock.global_compiler_lock._lock``           ``fork``           0.59.1, 0.68.1
 ``numba.np.ufunc.parallel._launch_threads``,
 ``._is_initialized``                                   the OpenMP pool    0.59.1, 0.68.1
 =====================================================  =================  =======================
 
 A numba outside :data:`TESTED`, or one that lacks any of these names, is not an import error:
 :data:`ENABLED` is ``False``, one ``RuntimeWarning`` says so, and the package compiles with plain
-``numba.njit`` (no cache of its own, no plain-Python twins: every process compiles again), and
+``numba.njit`` (no cache of its own: every process compiles again), and
 starts numba's pool through the public ``numba.get_num_threads``.
 """
 
@@ -50,14 +48,12 @@ __all__ = [
     "ENABLED",
     "PROBLEM",
     "TESTED",
-    "compiler_lock",
     "function_cache_class",
     "has_cache",
     "launch_threads",
     "pool_started",
     "set_cache",
     "version_problem",
-    "wrap_compile_for_args",
     "wrap_load_overload",
 ]
 
@@ -87,8 +83,6 @@ def _missing() -> str | None:
     """The first private name of the module docstring this numba lacks, or None."""
     try:
         from numba.core import caching
-        from numba.core.compiler_lock import global_compiler_lock
-        from numba.core.dispatcher import Dispatcher
         from numba.np.ufunc import parallel
     except ImportError as e:
         return f"numba lacks a module ({e})"
@@ -99,8 +93,6 @@ def _missing() -> str | None:
         (caching.IndexDataCacheFile, "_open_for_write"),
         (caching.Cache, "load_overload"),
         (caching.Cache, "save_overload"),
-        (Dispatcher, "_compile_for_args"),
-        (global_compiler_lock, "_lock"),
         (parallel, "_launch_threads"),
         (parallel, "_is_initialized"),
     ]
@@ -113,12 +105,12 @@ def _missing() -> str | None:
 PROBLEM = version_problem() or _missing()
 """Why the package does not use numba's private names here, or None (it does)."""
 ENABLED = PROBLEM is None
-"""Whether the package's own cache, the twins and the pool settings are on (:data:`PROBLEM`)."""
+"""Whether the package's own cache and the pool settings are on (:data:`PROBLEM`)."""
 
 if not ENABLED:
     warnings.warn(
-        f"mas_rukf_env: {PROBLEM}: compiling with plain numba (no cache of the package's own, no "
-        "plain-Python twins: every process compiles the kernels again, 30-60 s); install a tested "
+        f"mas_rukf_env: {PROBLEM}: compiling with plain numba (no cache of the package's own: "
+        "every process compiles the kernels again, 30-60 s); install a tested "
         f"numba: pip install 'numba>={TESTED[0][0]}.{TESTED[0][1]},<{TESTED[1][0]}.{TESTED[1][1] + 1}'",
         RuntimeWarning,
         stacklevel=2,
@@ -235,21 +227,6 @@ def wrap_load_overload(disp: Any, wrap: Callable[[Callable[..., Any]], Callable[
     """Replace ``disp``'s cache lookup ``load_overload(sig, target_context)`` by ``wrap(it)``."""
     cache = disp._cache
     cache.load_overload = wrap(cache.load_overload)
-
-
-def wrap_compile_for_args(disp: Any, wrap: Callable[[Callable[..., Any]], Callable[..., Any]]) -> None:
-    """Replace ``disp``'s ``_compile_for_args`` (what numba calls when no compiled overload
-    matches a call's argument types; it returns the callable then called) by ``wrap(it)``."""
-    disp._compile_for_args = wrap(disp._compile_for_args)
-
-
-def compiler_lock() -> Any:
-    """numba's global compiler lock (an ``RLock``), or None when not :data:`ENABLED`."""
-    if not ENABLED:
-        return None
-    from numba.core.compiler_lock import global_compiler_lock
-
-    return global_compiler_lock._lock
 
 
 def launch_threads() -> None:

@@ -66,7 +66,7 @@ def _set_cell(Q, R, i, c0, c1, q_values, r_values, Q_shape, R_shape):  # type: i
             R[0, i, a, b] = r * R_shape[a, b]
 
 
-@njit(cache=True, nogil=True, interpret=False)
+@njit(cache=True, nogil=True)
 def run_episode(
     n_periods: int,
     T: int,

@@ -15,7 +15,6 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-from ._interp import py_fma, register_python
 from ._jit import njit
 
 # ---------------------------------------------------------------------------------------------
@@ -64,7 +63,6 @@ def _fma(typingctx, a, b, c):  # type: ignore[no-untyped-def]
 
 
 fma = cast("Callable[[float, float, float], float]", _fma)
-register_python(_fma, py_fma)  # the twins' fma (:mod:`._interp`)
 
 
 @njit(cache=True, error_model="numpy")

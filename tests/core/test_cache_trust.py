@@ -89,7 +89,6 @@ def test_a_cache_swapped_after_the_import_is_refused_before_any_load(tmp_path):
     env = {
         **os.environ,
         "MAS_RUKF_CACHE_DIR": str(root),
-        "MAS_RUKF_INTERPRET": "off",
         "PYTHONPATH": str(ROOT),
     }
     fill = "from mas_rukf_env.core import fasttrig; fasttrig.max2(1.0, 2.0)"

@@ -1,5 +1,5 @@
 """Every child process of the package runs isolated from the current folder: a package planted
-there by another user never runs, and the compile child's jobs never pass through the temp folder.
+there by another user never runs (``mas-rukf warmup``'s workers included).
 
 Each test reproduces a hole of issue 35 (the code before it failed each one).
 """
@@ -8,16 +8,13 @@ from __future__ import annotations
 
 import json
 import os
-import pickle
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
 from mas_rukf_env import _child
-from mas_rukf_env.core import _interp
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -78,22 +75,6 @@ def test_a_child_refuses_a_package_that_resolves_elsewhere(tmp_path):
     assert not marker.exists()
 
 
-def test_the_compile_child_runs_none_of_a_planted_package(planted, tmp_path):
-    """The hole: ``python -m mas_rukf_env.core._compile_worker`` from the planted folder ran the
-    planted ``__init__.py``. Now the child serves a batch and answers, from the real package."""
-    cache = tmp_path / "cache" / "keyed"
-    cache.mkdir(parents=True)
-    bg = _interp._Background()
-    child = bg._child_for(str(cache))
-    assert child.stdin is not None and child.stdout is not None
-    pickle.dump([], child.stdin)
-    child.stdin.flush()
-    assert child.stdout.readline().strip() == b"ok", bg._child_err_tail()
-    bg._end_child()
-    assert child.wait(timeout=60) == 0
-    assert not planted.exists(), planted.read_text()
-
-
 def test_warmup_children_run_none_of_a_planted_package(planted, tmp_path, monkeypatch, capsys):
     """The hole: ``mas-rukf warmup --cache-dir`` ran ``python -c`` from the planted folder, and
     its workers ``python -m``. Both now run the real package."""
@@ -107,61 +88,3 @@ def test_warmup_children_run_none_of_a_planted_package(planted, tmp_path, monkey
     out = W._workers(str(tmp_path / "cache" / "keyed"), lambda line: None)
     assert [w["compiled"] for w in out] == [0, 0]
     assert not planted.exists(), planted.read_text()
-
-
-_EXITS_EARLY = r"""
-import sys, time
-from numba import types as t
-from mas_rukf_env.core import _interp, fasttrig
-sigs = [(t.float64, t.float64), (t.int64, t.int64), (t.float32, t.float32),
-        (t.int32, t.int32), (t.int64, t.float64), (t.float64, t.int64)]
-bg = _interp.background
-bg.submit(fasttrig.max2, sigs[0])
-while bg.child is None:  # the child has the first batch
-    time.sleep(0.01)
-for s in sigs[1:]:  # queued behind it when the script exits
-    bg.submit(fasttrig.max2, s)
-print(bg.child.pid, flush=True)
-"""
-
-
-def _gone(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] == "Z"  # a zombie nobody reaps
-    except FileNotFoundError:
-        return True
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-def test_a_script_that_exits_early_leaves_the_whole_queue_compiled_and_nothing_in_temp(tmp_path):
-    """The hole: the child only saved the batch it had (3 -> 7 -> 16 of 129 files over three
-    runs), and every run left a ``mas-rukf-jobs-*.pkl`` in the temp folder."""
-    tmpdir = tmp_path / "tmp"
-    tmpdir.mkdir()
-    env = {
-        **os.environ,
-        "TMPDIR": str(tmpdir),
-        "MAS_RUKF_CACHE_DIR": str(tmp_path / "cache"),
-        "MAS_RUKF_INTERPRET": "auto",
-        "PYTHONPATH": str(ROOT),
-    }
-    out = subprocess.run(
-        [sys.executable, "-c", _EXITS_EARLY],
-        env=env,
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert "compiles the 6 signatures asked so far" in out.stderr, out.stderr[-3000:]
-    pid = int(out.stdout.split()[0])
-    deadline = time.monotonic() + 300
-    while not _gone(pid) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert _gone(pid), "the compile child still runs after 300 s"
-    (keyed,) = (tmp_path / "cache").iterdir()
-    data = [n for n in os.listdir(keyed) if n.startswith("fasttrig.max2") and n.endswith(".nbc")]
-    assert len(data) == 6, sorted(os.listdir(keyed))
-    assert os.listdir(tmpdir) == []
