@@ -5,14 +5,9 @@ Each case runs in a new interpreter with ``MAS_RUKF_CACHE_DIR`` pointing at a te
 the first ``simulate(default/uncertain-dynamics, rukf)`` (compiles or loads the kernel and the
 compiled episode), a first ``sim.step`` (the kernel's Python entry), a second episode and a
 first PettingZoo env step. A third process starts cold with an env step (an RL user who never
-calls ``simulate``: the compiled episode is not compiled). These three run with
-``MAS_RUKF_INTERPRET=off``: they time the compiler.
-
-The default start (``MAS_RUKF_INTERPRET=auto``) runs plain-Python twins while a child process
-compiles (``mas_rukf_env.core._interp``). Two more cold processes time it: an env step first
-(the PettingZoo env, then steps until the machine code takes over, then 100 steps), and a
-16-scenario vector env on 2 threads; a last one times a first ``simulate`` in the default mode
-(the compiled episode is compiled in the caller, as before).
+calls ``simulate``: the compiled episode is not compiled), and a last one with a 16-scenario
+vector env on 2 threads. Every first call compiles in the caller (the plain-Python twins that
+once ran meanwhile were removed: ``benchmarks/bench_twins.py``).
 
     python benchmarks/bench_startup.py [--json out.json]
 """
@@ -63,7 +58,6 @@ _ENV_FIRST = r"""
 import json, time
 t0 = time.perf_counter()
 import mas_rukf_env as mre
-from mas_rukf_env.core import _interp
 t1 = time.perf_counter()
 env = mre.parallel_env()
 env.reset(seed=0)
@@ -78,63 +72,24 @@ print(json.dumps({"import_s": t1 - t0, "first_env_step_s": t2 - t1}))
 )
 
 
-# the default start: an env step first, the steps run while the kernels compile in a child
-AUTO_SNIPPET = (
-    _ENV_FIRST
-    + r"""
-n = 1
-while _interp.background.busy:
-    obs, rew, term, trunc, info = env.step({a: 4 for a in env.agents})
-    n += 1
-    if not env.agents:
-        env.reset(seed=n)
-t3 = time.perf_counter()
-for _ in range(100):
-    env.step({a: 4 for a in env.agents})
-    if not env.agents:
-        env.reset(seed=0)
-t4 = time.perf_counter()
-print(json.dumps({"import_s": t1 - t0, "first_env_step_s": t2 - t1, "compiled_after_s": t3 - t0,
-                  "steps_while_compiling": n, "then_100_steps_s": t4 - t3}))
-"""
-)
-
 VECTOR_SNIPPET = r"""
 import json, time
 t0 = time.perf_counter()
 import gymnasium as gym
 import mas_rukf_env as mre
-from mas_rukf_env.core import _interp
 t1 = time.perf_counter()
 env = gym.make_vec(mre.ENV_ID, num_envs=16, vectorization_mode="vector_entry_point")
 env.reset(seed=0)
 env.action_space.seed(0)
 env.step(env.action_space.sample())
 t2 = time.perf_counter()
-_interp.wait_compiled()
-t3 = time.perf_counter()
-print(json.dumps({"import_s": t1 - t0, "first_env_step_s": t2 - t1, "compiled_after_s": t3 - t0}))
-"""
-
-SIMULATE_SNIPPET = r"""
-import json, time
-t0 = time.perf_counter()
-import mas_rukf_env as mre
-t1 = time.perf_counter()
-mre.simulate("default/uncertain-dynamics", "rukf", seed=0, record=False)
-t2 = time.perf_counter()
-print(json.dumps({"import_s": t1 - t0, "first_episode_s": t2 - t1}))
+print(json.dumps({"import_s": t1 - t0, "first_env_step_s": t2 - t1}))
 """
 
 
-def _start(cache_dir: str, snippet: str = SNIPPET, mode: str = "off", threads: str = "1") -> dict:
-    env = dict(
-        os.environ,
-        MAS_RUKF_CACHE_DIR=cache_dir,
-        NUMBA_CACHE_DIR=cache_dir,
-        NUMBA_NUM_THREADS=threads,
-        MAS_RUKF_INTERPRET=mode,
-    )
+def _start(cache_dir: str, snippet: str = SNIPPET, threads: str = "1") -> dict:
+    env = dict(os.environ, MAS_RUKF_CACHE_DIR=cache_dir, NUMBA_CACHE_DIR=cache_dir, NUMBA_NUM_THREADS=threads)
+    env.pop("MAS_RUKF_INTERPRET", None)
     out = subprocess.run(
         [sys.executable, "-c", snippet], capture_output=True, text=True, env=env, check=True, cwd=ROOT
     )
@@ -148,18 +103,12 @@ def run() -> dict:
     with tempfile.TemporaryDirectory() as d:
         env_first = _start(d, ENV_SNIPPET)
     with tempfile.TemporaryDirectory() as d:
-        auto = _start(d, AUTO_SNIPPET, mode="auto")
-    with tempfile.TemporaryDirectory() as d:
-        vec = _start(d, VECTOR_SNIPPET, mode="auto", threads="2")
-    with tempfile.TemporaryDirectory() as d:
-        sim_auto = _start(d, SIMULATE_SNIPPET, mode="auto")
+        vec = _start(d, VECTOR_SNIPPET, threads="2")
     rows = [
         {"start": "cold (empty cache), compiler first", **cold},
         {"start": "warm (cache hit)", **warm},
         {"start": "cold, env step first, compiler first", **env_first},
-        {"start": "cold, env step first, default (twins)", **auto},
-        {"start": "cold, vector env 16 on 2 threads, default", **vec},
-        {"start": "cold, simulate first, default", **sim_auto},
+        {"start": "cold, vector env 16 on 2 threads", **vec},
     ]
     return {"machine": machine(), "startup": rows}
 
@@ -179,9 +128,6 @@ def main(argv: list[str] | None = None) -> dict:
                 ("first_step_s", "1st sim.step s", ".3f"),
                 ("second_episode_s", "2nd episode s", ".3f"),
                 ("first_env_step_s", "1st env step s", ".3f"),
-                ("compiled_after_s", "compiled after s", ".1f"),
-                ("steps_while_compiling", "steps meanwhile", "d"),
-                ("then_100_steps_s", "then 100 steps s", ".3f"),
             ],
         )
     )

@@ -1,15 +1,19 @@
 """The plain-Python twins, decided by measurement: cold starts with and without them.
 
+The twins (plain-Python copies of the compiled kernels that ran while a child process compiled,
+``MAS_RUKF_INTERPRET=auto``) were removed after this measurement: ``benchmarks/data/twins.json``
+holds its two rows, ``auto`` (with them, commit 725787c) and ``off`` (the caller compiles
+first, the one path now). Run today, the script times the path there is (one row, ``off``).
+
 Each case runs in a new interpreter on an empty cache (``MAS_RUKF_CACHE_DIR`` a fresh temporary
-folder), once with the default ``MAS_RUKF_INTERPRET=auto`` (the twins run while a child process
-compiles) and once with ``off`` (the caller compiles first), and times:
+folder) and times:
 
 * ``full speed``: an RL user's first process: a PettingZoo env, stepped until its steps run as
-  machine code (with the twins: until the child has compiled), then 100 steps;
+  machine code (the first step compiles them), then 100 steps;
 * ``ppo 3000``: ``mas-rukf train --algo ppo --total-timesteps 3000`` (the whole process);
 * ``eval 10``: ten episodes of a fixed-cell tuner through the env (``run_policy``).
 
-    python benchmarks/bench_twins.py [--json benchmarks/data/twins.json]
+    python benchmarks/bench_twins.py [--json out.json]
 """
 
 from __future__ import annotations
@@ -30,17 +34,11 @@ FULL_SPEED = r"""
 import time
 t0 = time.perf_counter()
 import mas_rukf_env as mre
-from mas_rukf_env.core import _interp
 env = mre.parallel_env()
 env.reset(seed=0)
 env.step({a: 4 for a in env.agents})
 t1 = time.perf_counter()
 n = 1
-while _interp.background.busy:
-    env.step({a: 4 for a in env.agents})
-    n += 1
-    if not env.agents:
-        env.reset(seed=n)
 t2 = time.perf_counter()
 for _ in range(100):
     env.step({a: 4 for a in env.agents})
@@ -63,7 +61,8 @@ print("RESULT")
 
 def _run(cmd: list[str], mode: str) -> tuple[float, str]:
     with tempfile.TemporaryDirectory() as d:
-        env = dict(os.environ, MAS_RUKF_CACHE_DIR=d, NUMBA_CACHE_DIR=d, MAS_RUKF_INTERPRET=mode)
+        env = dict(os.environ, MAS_RUKF_CACHE_DIR=d, NUMBA_CACHE_DIR=d)
+        env.pop("MAS_RUKF_INTERPRET", None)
         t0 = time.perf_counter()
         out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=d if "train" in cmd else ROOT)
         wall = time.perf_counter() - t0
@@ -77,7 +76,7 @@ def run() -> dict:
     rows = []
     py = sys.executable
     mas = [py, "-m", "mas_rukf_env.train.cli"]
-    for mode in ("auto", "off"):
+    for mode in ("off",):  # ("auto", the twins, is gone)
         wall, line = _run([py, "-c", FULL_SPEED], mode)
         fields = dict(kv.split("=") for kv in line.split()[1:])
         row = {"mode": mode, **{k: float(v) for k, v in fields.items()}, "full_speed_process_s": wall}
@@ -102,7 +101,7 @@ def main(argv: list[str] | None = None) -> dict:
         table(
             out["twins"],
             [
-                ("mode", "MAS_RUKF_INTERPRET", ""),
+                ("mode", "mode", ""),
                 ("first_step_s", "1st env step s", ".2f"),
                 ("full_speed_s", "full speed after s", ".1f"),
                 ("steps_before", "steps before", ".0f"),

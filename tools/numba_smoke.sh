@@ -42,7 +42,7 @@ for v in "$@"; do
   # checkout between the two runs would give the second an empty folder
   mkdir "$work/src" && cp -r "$ROOT/mas_rukf_env" "$work/src/"
   run() {
-    (cd "$work" && PYTHONPATH="$work/src" MAS_RUKF_CACHE_DIR="$work/cache" MAS_RUKF_INTERPRET=off \
+    (cd "$work" && PYTHONPATH="$work/src" MAS_RUKF_CACHE_DIR="$work/cache" \
       "$work/venv/bin/python" -c "$SMOKE" "$1")
   }
   first=$(run save | tail -n 1)
