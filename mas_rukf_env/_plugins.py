@@ -12,9 +12,17 @@ from __future__ import annotations
 
 import importlib.metadata as md
 import re
-from typing import Any
+from collections.abc import Callable, Collection, Mapping
+from typing import Any, TypeVar
 
-__all__ = ["PluginError", "check_name", "entry_point_names", "load_entry_point"]
+__all__ = [
+    "PluginError",
+    "check_name",
+    "entry_point_names",
+    "find_entry",
+    "load_entry_point",
+    "registry_names",
+]
 
 # a registered name: no ":" (``fixed:i,j``, ``module:callable``), no space, not empty
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
@@ -105,3 +113,70 @@ def load_callable(group: str, name: str, expected: str) -> tuple[Any, str] | Non
 def refresh() -> None:
     """Forget the entry points read so far (after installing a distribution in this process)."""
     _CACHE.clear()
+
+
+E = TypeVar("E")
+
+
+def find_entry(
+    name: Any,
+    builtin: Mapping[str, E],
+    registered: dict[str, E],
+    group: str,
+    expected: str,
+    make: Callable[[Any, str], E],
+    reserved: Collection[str] = (),
+) -> E | None:
+    """A registry's entry for ``name``: its built-in one, a registered one, else the entry point
+    of that name of ``group`` (imported the first time, built by ``make(obj, source)`` and kept
+    in ``registered``); ``None`` when there is none, or for a name that is not a string, is
+    ``reserved`` or could not be registered."""
+    if not isinstance(name, str):
+        return None
+    entry = builtin.get(name) or registered.get(name)
+    if entry is not None or name in reserved or not _NAME.match(name):
+        return entry
+    found = load_callable(group, name, expected)
+    if found is None:
+        return None
+    obj, dist = found
+    entry = make(obj, f"entry point of {dist}")
+    registered[name] = entry
+    return entry
+
+
+def registry_names(
+    builtin: Mapping[str, Any],
+    registered: Mapping[str, Any],
+    group: str,
+    plugins: bool,
+    reserved: Collection[str] = (),
+) -> list[str]:
+    """A registry's names: the built-in ones, the registered ones, and (``plugins``) the entry
+    points' of ``group`` (read, not imported), without the ``reserved`` ones."""
+    names = [*builtin, *registered]
+    if plugins:
+        names += [n for n in entry_point_names(group) if n not in names and n not in reserved]
+    return names
+
+
+def register(
+    kind: str,
+    name: Any,
+    obj: Any,
+    taken: Callable[[str], bool],
+    what: str,
+    registered: dict[str, E],
+    replace: bool,
+    make: Callable[[str], E],
+) -> E:
+    """Add ``make(name)`` to ``registered`` under ``name`` (checked by :func:`check_name`), after
+    checking that ``obj`` is callable and the name is free (``taken(name)``: a built-in or
+    reserved ``what``; an entry already registered unless ``replace``: :func:`check_free`)."""
+    name = check_name(kind, name)
+    if not callable(obj):
+        raise ValueError(f"{kind} {name!r}: {obj!r} is not callable")
+    check_free(kind, name, taken(name), what, registered, replace)
+    entry = make(name)
+    registered[name] = entry
+    return entry

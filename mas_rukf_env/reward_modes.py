@@ -102,38 +102,34 @@ def register_reward_mode(
     Registration lasts for this process; an entry point of the group ``mas_rukf_env.reward_modes``
     reaches every process.
     """
-    name = _plugins.check_name("reward mode", name)
-    if not callable(fn):
-        raise ValueError(f"reward mode {name!r}: fn={fn!r} is not callable")
-    _plugins.check_free("reward mode", name, name in BUILTIN, "mode", _REGISTERED, replace)
-    entry = RewardMode(name, fn, bool(privileged), str(description), "register_reward_mode")
-    _REGISTERED[name] = entry
-    return entry
+    return _plugins.register(
+        "reward mode",
+        name,
+        fn,
+        lambda n: n in BUILTIN,
+        "mode",
+        _REGISTERED,
+        replace,
+        lambda n: RewardMode(n, fn, bool(privileged), str(description), "register_reward_mode"),
+    )
 
 
 def _find(name: Any) -> RewardMode | None:
-    if not isinstance(name, str):
-        return None
-    entry = BUILTIN.get(name) or _REGISTERED.get(name)
-    if entry is not None or not _plugins._NAME.match(name):
-        return entry
-    found = _plugins.load_callable(GROUP, name, "a function fn(out, cfg, adv) -> (B, A) rewards")
-    if found is None:
-        return None
-    fn, dist = found
-    entry = RewardMode(
-        name, fn, bool(getattr(fn, "privileged", False)), fn.__doc__ or "", f"entry point of {dist}"
+    return _plugins.find_entry(
+        name,
+        BUILTIN,
+        _REGISTERED,
+        GROUP,
+        "a function fn(out, cfg, adv) -> (B, A) rewards",
+        lambda fn, source: RewardMode(
+            name, fn, bool(getattr(fn, "privileged", False)), fn.__doc__ or "", source
+        ),
     )
-    _REGISTERED[name] = entry
-    return entry
 
 
 def reward_mode_names(plugins: bool = True) -> tuple[str, ...]:
     """The built-in modes, the registered ones and the entry points' (``plugins``; not imported)."""
-    names = [*BUILTIN, *_REGISTERED]
-    if plugins:
-        names += [n for n in _plugins.entry_point_names(GROUP) if n not in names]
-    return tuple(names)
+    return tuple(_plugins.registry_names(BUILTIN, _REGISTERED, GROUP, plugins))
 
 
 def reward_mode(name: Any, arg: str = "reward_mode") -> RewardMode:

@@ -207,35 +207,35 @@ def register_tuner(
     (:data:`RESERVED`) or one already registered (unless ``replace``) is a ``ValueError``.
     Registration lasts for this process (see the module docstring for worker processes).
     """
-    name = _plugins.check_name("tuner", name)
-    if not callable(factory):
-        raise ValueError(f"tuner {name!r}: factory={factory!r} is not callable")
     if action_mode is not None:
         from .envs.base import ACTION_MODES
 
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode={action_mode!r}: must be one of {list(ACTION_MODES)} or None")
-    _plugins.check_free("tuner", name, name in BUILTIN or name in RESERVED, "name", _REGISTERED, replace)
-    entry = TunerEntry(name, factory, action_mode, str(family), str(description), "register_tuner")
-    _REGISTERED[name] = entry
-    return entry
+    return _plugins.register(
+        "tuner",
+        name,
+        factory,
+        lambda n: n in BUILTIN or n in RESERVED,
+        "name",
+        _REGISTERED,
+        replace,
+        lambda n: TunerEntry(n, factory, action_mode, str(family), str(description), "register_tuner"),
+    )
 
 
 def _find(name: str) -> TunerEntry | None:
-    if not isinstance(name, str):
-        return None
-    entry = BUILTIN.get(name) or _REGISTERED.get(name)
-    if entry is not None or name in RESERVED or not _plugins._NAME.match(name):
-        return entry
-    found = _plugins.load_callable(GROUP, name, "a zero-argument callable returning a tuner")
-    if found is None:
-        return None
-    factory, dist = found
-    entry = TunerEntry(
-        name, factory, None, "user", getattr(factory, "__doc__", None) or "", f"entry point of {dist}"
+    return _plugins.find_entry(
+        name,
+        BUILTIN,
+        _REGISTERED,
+        GROUP,
+        "a zero-argument callable returning a tuner",
+        lambda factory, source: TunerEntry(
+            name, factory, None, "user", getattr(factory, "__doc__", None) or "", source
+        ),
+        RESERVED,
     )
-    _REGISTERED[name] = entry
-    return entry
 
 
 def is_tuner(name: Any) -> bool:
@@ -247,10 +247,7 @@ def is_tuner(name: Any) -> bool:
 def tuner_names(plugins: bool = True) -> tuple[str, ...]:
     """Every tuner name: the built-in ones, the registered ones, the entry points' (``plugins``;
     read, not imported) and the pattern ``fixed:i,j``, in that order."""
-    names = [*BUILTIN, *_REGISTERED]
-    if plugins:
-        names += [n for n in _plugins.entry_point_names(GROUP) if n not in names and n not in RESERVED]
-    return (*names, *PATTERNS)
+    return (*_plugins.registry_names(BUILTIN, _REGISTERED, GROUP, plugins, RESERVED), *PATTERNS)
 
 
 def tuner_entry(name: str, arg: str = "name") -> TunerEntry:
