@@ -22,13 +22,10 @@ A period step runs these stages in order (the ``# ----`` sections of :func:`run_
 communication, controller, NEES, plant and filter time updates, process noise, consensus sums,
 measurements and measurement updates, the lane-by-lane commit with the adaptive output filter's
 noise update (AUKF, Sage-Husa or VB by ``SimState.adapt``, :mod:`~.adaptive`), history,
-records and divergence. The controller and AUKF sections stay inline: as functions (even
-numba-inlined ones) they cost the AUKF episode 5-6 %; measured again for the AUKF section as a
-function of ``core/adaptive.py`` taking the kernel's arrays and indices (no views), the AUKF
-episode went from 8.31-8.47 to 8.97-9.06 ms (best of 60, 4 alternating runs, one thread): +7 %. The communication stage's neighbour read
-is :func:`~.faults.delayed_read` itself, called with indices rather than views: measured against
-the inlined copy it replaced (6 alternating runs each, one thread), a RUKF episode 50.8 against
-51.5 ms (median), a comm-delay episode 51.5 against 51.6 ms, ``sim.step`` 170 against 168 us.
+records and divergence. The controller and AUKF sections stay inline (as functions they cost
+the AUKF episode 5-7 %); the communication stage's neighbour read is
+:func:`~.faults.delayed_read` itself, called with indices (measured: ``docs/performance.md``,
+"Why some kernel stages stay inline").
 
 Layout (batch first, agents next): true states ``x (B, A, 4)``, filters ``xf (B, A, 3, 4)`` and
 ``Pf (B, A, 3, 4, 4)`` with filter index ``NOM = 0`` (nominal UKF), ``PROBE = 1`` (grid UKF),
