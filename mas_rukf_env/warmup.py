@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from . import _child
-from .core._jit import COMPILE_LISTENERS, SAVE_LOCK, cache_info, cache_stats
+from .core._jit import COMPILE_LISTENERS, INTERPRET_VAR, SAVE_LOCK, cache_info, cache_stats
 
 __all__ = ["STAGES", "warmup"]
 
@@ -116,7 +116,7 @@ def _workers(cache: str, say: Callable[[str], None], verbose: bool = False) -> l
     for indices in _WORKER_STAGES:
         cmd = _child.command("mas_rukf_env.warmup", *(["--verbose"] if verbose else []), *map(str, indices))
         env = {
-            **{k: v for k, v in os.environ.items() if k != "MAS_RUKF_INTERPRET"},  # (warned here)
+            **{k: v for k, v in os.environ.items() if k != INTERPRET_VAR},  # (warned here)
             "MAS_RUKF_OMP_SPIN": os.environ.get("MAS_RUKF_OMP_SPIN", "0"),
             "MAS_RUKF_CACHE_DIR": os.path.dirname(os.path.abspath(cache)),
         }

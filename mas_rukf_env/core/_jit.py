@@ -104,7 +104,6 @@ CHECK_VAR = "MAS_RUKF_CHECK_SIGNATURES"
 
 OFF = ("off", "none", "no", "false", "0")
 """The values that turn an ``$MAS_RUKF_...`` switch off."""
-_OFF = OFF
 INTERPRET_VAR = "MAS_RUKF_INTERPRET"
 """The switch of the removed plain-Python twins: set, it is ignored with one warning."""
 CORE_DIR = Path(__file__).resolve().parent
@@ -327,7 +326,7 @@ def choose(roots: Iterable[tuple[str, str]], key: str, version: str = __version_
     """
     tried: list[tuple[str, str, str]] = []
     for source, root in roots:
-        if source == ENV_VAR and root.strip().lower() in _OFF:
+        if source == ENV_VAR and root.strip().lower() in OFF:
             return CacheLocation(None, "off", key, False, tuple(tried))
         # the real folder (symbolic links resolved once, here): a link re-pointed later is not
         # followed again, and the real path's parents are what trust_problem checks
@@ -626,7 +625,7 @@ class DirectCall:
                 return out  # (no overload for these exact types: the next call goes through numba again)
             self._entry = compiled.entry_point
             self._sig = sig
-            self._check = os.environ.get(CHECK_VAR, "").lower() not in ("", *_OFF)
+            self._check = os.environ.get(CHECK_VAR, "").lower() not in ("", *OFF)
             return out
         if self._check:
             sig = self._signature(args)
