@@ -59,37 +59,36 @@ print("RESULT")
 """
 
 
-def _run(cmd: list[str], mode: str) -> tuple[float, str]:
+def _run(cmd: list[str], cwd: str = str(ROOT)) -> tuple[float, str]:
+    """``cmd``'s wall time on an empty cache, and its ``RESULT`` line (empty if none); an empty
+    ``cwd``: the temporary folder (a training's run folders go there)."""
     with tempfile.TemporaryDirectory() as d:
         env = dict(os.environ, MAS_RUKF_CACHE_DIR=d, NUMBA_CACHE_DIR=d)
         env.pop("MAS_RUKF_INTERPRET", None)
         t0 = time.perf_counter()
-        out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=d if "train" in cmd else ROOT)
+        out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd or d)
         wall = time.perf_counter() - t0
         if out.returncode != 0:
-            raise RuntimeError(f"{cmd[:3]} ({mode}) failed:\n{out.stderr[-2000:]}")
+            raise RuntimeError(f"{cmd[:3]} failed:\n{out.stderr[-2000:]}")
         line = next((ln for ln in out.stdout.splitlines() if ln.startswith("RESULT")), "")
         return wall, line
 
 
 def run() -> dict:
-    rows = []
+    """One row, ``mode`` ``off`` (the one path there is; ``auto`` rows are in twins.json)."""
     py = sys.executable
-    mas = [py, "-m", "mas_rukf_env.train.cli"]
-    for mode in ("off",):  # ("auto", the twins, is gone)
-        wall, line = _run([py, "-c", FULL_SPEED], mode)
-        fields = dict(kv.split("=") for kv in line.split()[1:])
-        row = {"mode": mode, **{k: float(v) for k, v in fields.items()}, "full_speed_process_s": wall}
-        with tempfile.TemporaryDirectory() as runs:
-            row["ppo3000_s"], _ = _run(
-                [*mas, "train", "--algo", "ppo", "--total-timesteps", "3000", "--runs-dir", runs,
-                 "--no-progress-bar", "--eval-episodes", "0"],
-                mode,
-            )  # fmt: skip
-        row["eval10_s"], _ = _run([py, "-c", EVAL], mode)
-        rows.append(row)
-        print(row, flush=True)
-    return {"machine": machine(), "twins": rows}
+    wall, line = _run([py, "-c", FULL_SPEED])
+    fields = dict(kv.split("=") for kv in line.split()[1:])
+    row = {"mode": "off", **{k: float(v) for k, v in fields.items()}, "full_speed_process_s": wall}
+    with tempfile.TemporaryDirectory() as runs:
+        row["ppo3000_s"], _ = _run(
+            [py, "-m", "mas_rukf_env.train.cli", "train", "--algo", "ppo", "--total-timesteps", "3000",
+             "--runs-dir", runs, "--no-progress-bar", "--eval-episodes", "0"],
+            cwd="",
+        )  # fmt: skip
+    row["eval10_s"], _ = _run([py, "-c", EVAL])
+    print(row, flush=True)
+    return {"machine": machine(), "twins": [row]}
 
 
 def main(argv: list[str] | None = None) -> dict:
