@@ -13,8 +13,9 @@ for any count).
 
 The paired speed-up steps one env in one more process per count, in blocks that alternate
 between 1 and n threads (``--pairs``): neighbouring blocks see the same load of a shared
-machine. Beside each block a compute-bound ``prange`` loop is timed for about as long (the
-``busy-loop speed-up``): what the cores gave at that moment, the ceiling of the others.
+machine. Beside each block a compute-bound loop on the same thread pool as the env's kernel
+is timed for about as long (the ``busy-loop speed-up``): what the cores gave at that moment,
+the ceiling of the others.
 
     python benchmarks/bench_threads.py [--threads 1 2] [--batch 64] [--pairs 40] [--json out.json]
 """
@@ -130,17 +131,25 @@ def _worker(threads: int, batch: int, steps: int, blocks: int) -> dict:
 
 
 def _busy_loop():  # type: ignore[no-untyped-def]
-    """A compute-bound ``prange`` loop of 64 equal iterations (no memory traffic): what the
-    machine's cores give at this moment, the ceiling of any speed-up measured beside it."""
-    from numba import njit, prange
+    """A compute-bound loop of 64 equal iterations (no memory traffic) in chunks on the package's
+    own thread pool (``threads.run_chunks`` over a ``nogil`` function, as the env's kernel runs):
+    what the machine's cores give at this moment, the ceiling of any speed-up measured beside it.
+    ``busy(x, n, threads)``. (It was a ``prange`` loop until 2026-12-25: its OpenMP workers spun
+    on after it, into the env's next 2-thread block, and took that block's second core.)"""
+    from numba import njit
 
-    @njit(parallel=True, cache=True)
-    def busy(x, n):  # type: ignore[no-untyped-def]
-        for c in prange(x.shape[0]):
+    from mas_rukf_env.core.threads import run_chunks
+
+    @njit(nogil=True, cache=True)
+    def chunk(x, n, lo, hi):  # type: ignore[no-untyped-def]
+        for c in range(lo, hi):
             s = 0.0
             for i in range(n):
                 s += np.sin(s + i * 1e-3)
             x[c] = s
+
+    def busy(x, n, threads):  # type: ignore[no-untyped-def]
+        run_chunks(lambda lo, hi: chunk(x, n, lo, hi), x.shape[0], threads)
 
     return busy
 
@@ -156,21 +165,21 @@ def _paired(threads: int, batch: int, steps: int, pairs: int) -> list[tuple[floa
     numba.set_num_threads(threads)
     env = _Vector(batch, steps)
     busy, x = _busy_loop(), np.zeros(64)
-    busy(x, 10)
+    busy(x, 10, threads)
 
-    def timed(n: int) -> float:
+    def timed(n: int, k: int) -> float:
         t0 = time.perf_counter()
-        busy(x, n)
+        busy(x, n, k)
         return time.perf_counter() - t0
 
     numba.set_num_threads(1)
-    n = max(10, int(10_000 * env.block() * steps / max(timed(10_000), 1e-9)))  # as long as a block
+    n = max(10, int(10_000 * env.block() * steps / max(timed(10_000, 1), 1e-9)))  # as long as a block
     out = []
     for _ in range(pairs):
         numba.set_num_threads(1)
-        one, b1 = env.block(), timed(n)
+        one, b1 = env.block(), timed(n, 1)
         numba.set_num_threads(threads)
-        out.append((one / env.block(), b1 / timed(n)))
+        out.append((one / env.block(), b1 / timed(n, threads)))
     env.env.close()
     return out
 

@@ -117,7 +117,6 @@ def _workers(cache: str, say: Callable[[str], None], verbose: bool = False) -> l
         cmd = _child.command("mas_rukf_env.warmup", *(["--verbose"] if verbose else []), *map(str, indices))
         env = {
             **{k: v for k, v in os.environ.items() if k != INTERPRET_VAR},  # (warned here)
-            "MAS_RUKF_OMP_SPIN": os.environ.get("MAS_RUKF_OMP_SPIN", "0"),
             "MAS_RUKF_CACHE_DIR": os.path.dirname(os.path.abspath(cache)),
         }
         procs.append(

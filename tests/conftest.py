@@ -8,9 +8,6 @@ import pytest
 
 # every DirectCall (sim.step's kernel call) checks that its argument types never change
 os.environ.setdefault("MAS_RUKF_CHECK_SIGNATURES", "1")
-# the suite runs two pytest workers on two cores: numba's idle workers sleep at once instead of
-# spinning (a spinner descheduled by the other worker holds up the next parallel region)
-os.environ.setdefault("MAS_RUKF_OMP_SPIN", "0")
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -22,14 +22,13 @@ private name                                           used for           checke
 ``Cache.load_overload`` / ``save_overload`` (overridden
 and wrapped per dispatcher)                            trust, misses      0.59.1, 0.68.1
 ``Dispatcher._cache``                                  our cache          0.59.1, 0.68.1
-``numba.np.ufunc.parallel._launch_threads``,
-``._is_initialized``                                   the OpenMP pool    0.59.1, 0.68.1
 =====================================================  =================  =======================
 
 A numba outside :data:`TESTED`, or one that lacks any of these names, is not an import error:
 :data:`ENABLED` is ``False``, one ``RuntimeWarning`` says so, and the package compiles with plain
-``numba.njit`` (no cache of its own: every process compiles again), and
-starts numba's pool through the public ``numba.get_num_threads``.
+``numba.njit`` (no cache of its own: every process compiles again). (Until 2026-12-25 the
+package also started numba's OpenMP pool through ``numba.np.ufunc.parallel._launch_threads``
+with spin settings of its own; it runs nothing on that pool now, ``core/threads.py``.)
 """
 
 from __future__ import annotations
@@ -50,8 +49,6 @@ __all__ = [
     "TESTED",
     "function_cache_class",
     "has_cache",
-    "launch_threads",
-    "pool_started",
     "set_cache",
     "version_problem",
     "wrap_load_overload",
@@ -83,7 +80,6 @@ def _missing() -> str | None:
     """The first private name of the module docstring this numba lacks, or None."""
     try:
         from numba.core import caching
-        from numba.np.ufunc import parallel
     except ImportError as e:
         return f"numba lacks a module ({e})"
     need = [
@@ -93,8 +89,6 @@ def _missing() -> str | None:
         (caching.IndexDataCacheFile, "_open_for_write"),
         (caching.Cache, "load_overload"),
         (caching.Cache, "save_overload"),
-        (parallel, "_launch_threads"),
-        (parallel, "_is_initialized"),
     ]
     for obj, name in need:
         if not hasattr(obj, name):
@@ -105,7 +99,7 @@ def _missing() -> str | None:
 PROBLEM = version_problem() or _missing()
 """Why the package does not use numba's private names here, or None (it does)."""
 ENABLED = PROBLEM is None
-"""Whether the package's own cache and the pool settings are on (:data:`PROBLEM`)."""
+"""Whether the package's own cache is on (:data:`PROBLEM`)."""
 
 if not ENABLED:
     warnings.warn(
@@ -227,22 +221,3 @@ def wrap_load_overload(disp: Any, wrap: Callable[[Callable[..., Any]], Callable[
     """Replace ``disp``'s cache lookup ``load_overload(sig, target_context)`` by ``wrap(it)``."""
     cache = disp._cache
     cache.load_overload = wrap(cache.load_overload)
-
-
-def launch_threads() -> None:
-    """Start numba's thread pool now."""
-    if ENABLED:
-        from numba.np.ufunc import parallel
-
-        parallel._launch_threads()
-    else:
-        numba.get_num_threads()  # (it starts the pool first)
-
-
-def pool_started() -> bool:
-    """Whether numba's thread pool has started (``False`` when it cannot be told)."""
-    if not ENABLED:
-        return False
-    from numba.np.ufunc import parallel
-
-    return bool(getattr(parallel, "_is_initialized", False))

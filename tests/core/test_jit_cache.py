@@ -281,19 +281,21 @@ def test_sim_step_calls_the_kernel_without_dispatch():
 
 
 _POOL = """
-import ctypes, os, sys
-import gymnasium as gym, mas_rukf_env
-print("import", os.environ.get("OMP_WAIT_POLICY"), os.environ.get("GOMP_SPINCOUNT"))  # what torch would see
+import ctypes, os, sys, threading
+import gymnasium as gym, numba, mas_rukf_env
+print("import", os.environ.get("OMP_WAIT_POLICY"), os.environ.get("GOMP_SPINCOUNT"))
 env = gym.make_vec(mas_rukf_env.ENV_ID, num_envs=16, vectorization_mode="vector_entry_point")
 env.reset(seed=0)
-env.step(env.action_space.sample())  # 16 scenarios: the parallel kernel starts numba's pool
-print("env", os.environ.get("OMP_WAIT_POLICY"), os.environ.get("GOMP_SPINCOUNT"))
+for _ in range(3):
+    env.step(env.action_space.sample())  # 16 scenarios: chunks on the package's Python threads
+print("env", os.environ.get("OMP_WAIT_POLICY"), os.environ.get("GOMP_SPINCOUNT"), numba.get_num_threads())
+print("threads", *sorted(t.name.split("_")[0] for t in threading.enumerate()))
 sys.stdout.flush()
 ctypes.CDLL("libgomp.so.1").omp_display_env(1)  # what numba's libgomp runs with, on stderr
 """
 
 
-def _pool(**env_vars: str) -> tuple[list[str], dict[str, str]]:
+def _pool(**env_vars: str) -> tuple[list[str], dict[str, str], str]:
     env = {
         k: v
         for k, v in os.environ.items()
@@ -307,60 +309,38 @@ def _pool(**env_vars: str) -> tuple[list[str], dict[str, str]]:
         k, sep, v = line.strip().partition(" = ")
         if sep:
             icv[k] = v.strip("'")
-    return out.stdout.split(), icv
+    return out.stdout.split(), icv, out.stderr
 
 
 @pytest.mark.skipif(
     sys.platform != "linux", reason="libgomp's omp_display_env (numba's OpenMP layer on Linux)"
 )
-def test_numba_pool_spins_a_while_then_sleeps_and_the_environment_is_left_as_it_was() -> None:
-    """The pool's idle workers spin threads.SPIN_COUNT turns, then sleep; torch's own OpenMP
-    runtime never sees the setting (os.environ is put back)."""
-    from mas_rukf_env.core.threads import SPIN_COUNT
+def test_the_package_leaves_numbas_openmp_pool_and_its_settings_alone() -> None:
+    """No OpenMP variable is set, before or after a threaded vector step (libgomp runs with its
+    own defaults), and the step's second thread is the package's pool thread."""
+    printed, icv, _ = _pool()
+    assert printed[:8] == ["import", "None", "None", "env", "None", "None", "2", "threads"]
+    assert printed[8:] == ["MainThread", "mas-rukf"]
+    plain = subprocess.run(  # libgomp's defaults, numba alone
+        [sys.executable, "-c", "import ctypes, numba; numba.get_num_threads(); ctypes.CDLL('libgomp.so.1').omp_display_env(1)"],
+        capture_output=True, text=True, timeout=300,
+        env={k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")},
+    ).stderr  # fmt: skip
+    for k in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT"):
+        assert f"{k} = '{icv[k]}'" in plain, (k, icv[k], plain)
+    _, user, _ = _pool(OMP_WAIT_POLICY="ACTIVE", GOMP_SPINCOUNT="1234")  # the user's own, as they are
+    assert user["OMP_WAIT_POLICY"] == "ACTIVE" and user["GOMP_SPINCOUNT"] == "1234"
 
-    printed, icv = _pool()
-    assert printed == ["import", "None", "None", "env", "None", "None"]
-    assert icv["OMP_WAIT_POLICY"] == "PASSIVE" and icv["GOMP_SPINCOUNT"] == str(SPIN_COUNT)
-    _, icv = _pool(MAS_RUKF_OMP_SPIN="0")  # sleep at once
-    assert icv["OMP_WAIT_POLICY"] == "PASSIVE" and icv["GOMP_SPINCOUNT"] == "0"
 
-
-@pytest.mark.skipif(
-    sys.platform != "linux", reason="libgomp's omp_display_env (numba's OpenMP layer on Linux)"
-)
-def test_a_pool_started_by_set_num_threads_after_the_import_gets_the_same_settings() -> None:
-    from mas_rukf_env.core.threads import SPIN_COUNT
-
-    code = "import ctypes, numba, mas_rukf_env; numba.set_num_threads(2); ctypes.CDLL('libgomp.so.1').omp_display_env(1)"
-    env = {
-        k: v
-        for k, v in os.environ.items()
-        if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "MAS_RUKF_OMP_SPIN")
-    }
-    env["NUMBA_NUM_THREADS"] = "2"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+def test_the_removed_spin_switch_is_ignored_with_one_warning() -> None:
+    code = "import mas_rukf_env.core.threads as t, importlib; t._warn_spin_gone(); t._warn_spin_gone()"
+    env = {**os.environ, "MAS_RUKF_OMP_SPIN": "0"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert f"GOMP_SPINCOUNT = '{SPIN_COUNT}'" in out.stderr
-
-
-@pytest.mark.skipif(
-    sys.platform != "linux", reason="libgomp's omp_display_env (numba's OpenMP layer on Linux)"
-)
-def test_numba_pool_keeps_the_users_openmp_settings() -> None:
-    printed, icv = _pool(OMP_WAIT_POLICY="ACTIVE")
-    assert printed == ["import", "ACTIVE", "None", "env", "ACTIVE", "None"]
-    assert icv["OMP_WAIT_POLICY"] == "ACTIVE" and int(icv["GOMP_SPINCOUNT"]) > 10**9  # libgomp's "for ever"
-    _, icv = _pool(GOMP_SPINCOUNT="1234")
-    assert icv["GOMP_SPINCOUNT"] == "1234"
-
-
-def test_a_bad_spin_count_is_refused_with_the_variable_named(monkeypatch: pytest.MonkeyPatch) -> None:
-    from mas_rukf_env.core import threads
-
-    for bad in ("-1", "lots"):
-        monkeypatch.setenv(threads.SPIN_VAR, bad)
-        with pytest.raises(ValueError, match=f"MAS_RUKF_OMP_SPIN={bad!r}"):
-            threads._pool_settings()
+    assert out.stderr.count("MAS_RUKF_OMP_SPIN is gone") == 1, out.stderr
+    env.pop("MAS_RUKF_OMP_SPIN")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert "MAS_RUKF_OMP_SPIN" not in out.stderr
 
 
 _ADD_ONE = """
