@@ -46,7 +46,7 @@ def _cache_dir_problem(folder: str, info: bool) -> str | None:
     it (mode 0755) when it and its parents pass."""
     import os
 
-    from mas_rukf_env.core._jit import ENV_VAR, chain_problem, choose, core_sources, source_key
+    from mas_rukf_env.core._jit import ENV_VAR, chain_problem, choose, env_key
 
     existing = folder
     while not os.path.exists(existing):
@@ -56,7 +56,7 @@ def _cache_dir_problem(folder: str, info: bool) -> str | None:
     why = chain_problem(existing)
     if why is not None:
         return f"refused: {why}; its pickles could run another user's code (chmod go-w, or another folder)"
-    loc = choose([(ENV_VAR, folder)], source_key(core_sources()))
+    loc = choose([(ENV_VAR, folder)], env_key())
     if loc.path is None:
         return f"not usable as a cache: {loc.tried[-1][2] if loc.tried else loc.source}"
     if not loc.writable and not info:

@@ -13,14 +13,21 @@ file. For this package that fails three ways:
   change).
 
 So every cached function of the core goes, through :func:`njit`, into one directory per
-*cache key*::
+environment::
 
-    <root>/<version>-<key>/
+    <root>/<version>-<env key>/
 
-``key`` (:func:`source_key`) hashes the package version, numba's and Python's versions and the
-bytes of every source file of ``mas_rukf_env/core``: an edit of any core file gives a new, empty
-directory, and a copy of the same sources elsewhere (another install, a container image) the same
-key. ``<root>`` is the first usable of (:func:`candidates`):
+``env key`` (:func:`env_key`) hashes the package version, numba's, numpy's and Python's versions
+and the platform. In it every function has its own key (:func:`function_key`): its compile
+options, its own bytecode and, recursively, what it names (the keys of the compiled functions it
+calls, the constants it reads, the classes of the package it uses). The key stamps the
+function's index and names its files, so an edit of one stage recompiles that stage and the
+functions that call it, and loads the rest; a function moved down a file by an edit above it
+keeps its key. (Until 2026-12-25 one key hashed the bytes of every core file: any edit of any
+stage recompiled everything. The fused kernels call almost every stage, so an edit of a stage
+still recompiles them: ``docs/performance.md``, "Compile time".) A copy of the same sources
+elsewhere (another install, a container image) computes the same keys.
+``<root>`` is the first usable of (:func:`candidates`):
 
 1. ``$MAS_RUKF_CACHE_DIR`` (set it to ``off`` to compile in memory, without a cache);
 2. ``$NUMBA_CACHE_DIR/mas-rukf-env``;
@@ -90,12 +97,12 @@ __all__ = [
     "candidates",
     "chain_problem",
     "choose",
-    "core_sources",
     "dispatchers",
+    "env_key",
+    "function_key",
     "is_cached",
     "may_use",
     "njit",
-    "source_key",
     "trust_problem",
 ]
 
@@ -132,21 +139,155 @@ class CacheLocation:
     tried: tuple[tuple[str, str, str], ...] = ()
 
 
-def core_sources(core_dir: Path = CORE_DIR) -> list[Path]:
-    """The source files the cache key hashes: every ``*.py`` of the core package, by name."""
-    return sorted(core_dir.glob("*.py"), key=lambda p: p.name)
-
-
-def source_key(files: Iterable[Path], version: str = __version__) -> str:
-    """The cache key: a digest of ``version``, numba's and Python's versions and the bytes of
-    ``files`` (by file name and content, not by path)."""
+def env_key(version: str = __version__) -> str:
+    """The cache folder's key: a digest of ``version``, numba's, numpy's and Python's versions
+    and the platform (what every function's machine code depends on besides its own sources)."""
     h = hashlib.sha256()
-    for part in (version, numba.__version__, f"{sys.version_info[0]}.{sys.version_info[1]}", sys.platform):
+    parts = (version, numba.__version__, np.__version__, f"{sys.version_info[0]}.{sys.version_info[1]}")
+    for part in (*parts, sys.platform, KEY_SCHEME):
         h.update(part.encode() + b"\0")
-    for p in sorted(files, key=lambda p: p.name):
-        data = Path(p).read_bytes()
-        h.update(p.name.encode() + b"\0" + len(data).to_bytes(8, "little") + data)
     return h.hexdigest()[:24]
+
+
+KEY_SCHEME = "per-function-1"
+"""The version of :func:`function_key`'s recipe (a new recipe gives every function a new key)."""
+PACKAGE = __name__.split(".")[0]
+
+_FUNCTION_KEYS: dict[tuple[Any, str], str] = {}  # (py_func, its options) -> key
+_KEYING: set[Any] = set()
+_UNKNOWN: dict[str, set[str]] = {}
+"""Per function (module.qualname): the globals :func:`function_key` could not classify, keyed
+by the whole defining module's bytes instead (the tests require none)."""
+
+
+def _code_names(code: Any) -> set[str]:
+    """Every global or attribute name ``code`` and the code objects nested in it name."""
+    names = set(code.co_names)
+    for const in code.co_consts:
+        if hasattr(const, "co_names"):
+            names |= _code_names(const)
+    return names
+
+
+def _file_digest(module_name: str) -> str:
+    mod = sys.modules.get(module_name)
+    path = getattr(mod, "__file__", None)
+    if not path:
+        return f"module:{module_name}"
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _const_digest(const: Any) -> str:
+    """A code object's constant as text that is the same in every process (a frozenset's
+    elements sorted: their order follows the string hash seed)."""
+    if hasattr(const, "co_code"):
+        return _code_digest(const)
+    if isinstance(const, tuple):
+        return "(" + ",".join(_const_digest(c) for c in const) + ")"
+    if isinstance(const, frozenset):
+        return "frozenset(" + ",".join(sorted(_const_digest(c) for c in const)) + ")"
+    return f"{type(const).__name__}:{const!r}"
+
+
+def _code_digest(code: Any) -> str:
+    """What numba compiles of a code object: its bytecode, constants (nested code objects
+    digested alike) and names; not its line numbers (a function moved down keeps its key)."""
+    h = hashlib.sha256(code.co_code)
+    for const in code.co_consts:
+        h.update(_const_digest(const).encode() + b"\0")
+    for part in (code.co_names, code.co_varnames, code.co_freevars, code.co_cellvars):
+        h.update(repr(part).encode())
+    h.update(
+        repr((code.co_argcount, code.co_posonlyargcount, code.co_kwonlyargcount, code.co_flags)).encode()
+    )
+    return h.hexdigest()
+
+
+def _source(obj: Any) -> str:
+    if hasattr(obj, "__code__"):
+        return "code:" + _code_digest(obj.__code__)
+    import inspect
+
+    try:
+        return inspect.getsource(obj)
+    except (OSError, TypeError):
+        return _file_digest(getattr(obj, "__module__", "") or "")
+
+
+def _value_digest(value: Any, names: set[str], owner: str) -> str:
+    """What of ``value`` (a global or closure value a compiled function names) its machine code
+    depends on, as text. ``names``: every name the function uses (for a module's attributes)."""
+    if hasattr(value, "py_func") and hasattr(value, "targetoptions"):  # a numba dispatcher
+        return "dispatcher:" + function_key(value.py_func, value.targetoptions)
+    if isinstance(value, bool | int | float | complex | str | bytes | type(None)):
+        return f"{type(value).__name__}:{value!r}"
+    if isinstance(value, np.ndarray):
+        data = hashlib.sha256(np.ascontiguousarray(value).tobytes()).hexdigest()
+        return f"array:{value.dtype.str}:{value.shape}:{data}"
+    if isinstance(value, np.generic):
+        return f"{value.dtype.str}:{value!r}"
+    if isinstance(value, tuple | list):
+        return "(" + ",".join(_value_digest(v, names, owner) for v in value) + ")"
+    module = getattr(value, "__module__", None) or ""
+    if isinstance(value, type(sys)):  # a module: the attributes the function names
+        if not value.__name__.startswith(PACKAGE + "."):
+            return f"module:{value.__name__}"  # numpy, math, numba: their versions are in env_key
+        attrs = sorted(n for n in names if hasattr(value, n))
+        return (
+            f"module:{value.__name__}{{"
+            + ";".join(f"{n}={_value_digest(getattr(value, n), names, owner)}" for n in attrs)
+            + "}"
+        )
+    if isinstance(value, type) or (callable(value) and hasattr(value, "__code__")):
+        if not module.startswith(PACKAGE):
+            return f"{module}.{getattr(value, '__qualname__', type(value).__name__)}"
+        return f"source:{module}:{_source(value)}"
+    if module.startswith(("numba", "numpy", "math", "builtins", "llvmlite")) or type(
+        value
+    ).__module__.startswith(("numba.core.types", "numpy")):
+        return f"{type(value).__module__}.{type(value).__qualname__}:{value!s}"
+    # an intrinsic, an overload: keyed by the whole module that defines it
+    where = module if module.startswith(PACKAGE) else type(value).__module__
+    _UNKNOWN.setdefault(owner, set()).add(f"{type(value).__module__}.{type(value).__qualname__}")
+    return f"file:{where}:{_file_digest(where)}"
+
+
+def function_key(py_func: Callable[..., Any], options: Any = None) -> str:
+    """The cache key of compiled function ``py_func``: :func:`env_key`, its compile options, its
+    own source and, recursively, what it names: the keys of the compiled functions it calls,
+    the values of the constants, the sources of the classes and functions of this package it
+    uses (through module attributes, closures and defaults too). An edit of one stage gives a
+    new key to that stage and to the functions that call it, and to nothing else (the former
+    key hashed every core file: any edit recompiled everything). Computed at the function's
+    first cache lookup, when every callee is defined."""
+    opts = repr(sorted((options or {}).items()))
+    memo = _FUNCTION_KEYS.get((py_func, opts))
+    if memo is not None:
+        return memo
+    owner = f"{py_func.__module__}.{py_func.__qualname__}"
+    if py_func in _KEYING:  # (recursion: the function's own key is being computed above)
+        return f"self:{owner}"
+    _KEYING.add(py_func)
+    try:
+        h = hashlib.sha256()
+        h.update(env_key().encode() + b"\0" + owner.encode() + b"\0")
+        h.update(opts.encode() + b"\0")
+        h.update(_source(py_func).encode() + b"\0")
+        code = py_func.__code__
+        names = _code_names(code)
+        glb = py_func.__globals__
+        for n in sorted(names):
+            if n in glb:
+                h.update(f"{n}={_value_digest(glb[n], names, owner)}".encode() + b"\0")
+        for n, cell in zip(code.co_freevars, py_func.__closure__ or ()):
+            h.update(f"closure {n}={_value_digest(cell.cell_contents, names, owner)}".encode() + b"\0")
+        for i, d in enumerate(py_func.__defaults__ or ()):
+            h.update(f"default {i}={_value_digest(d, names, owner)}".encode() + b"\0")
+        key = h.hexdigest()[:24]
+    finally:
+        _KEYING.discard(py_func)
+    _FUNCTION_KEYS[(py_func, opts)] = key
+    return key
 
 
 def _uid() -> str:
@@ -363,9 +504,9 @@ def cache_info() -> CacheLocation:
     with _lock:
         if _location is None and not compat.ENABLED:
             # (plain numba.njit: nothing is cached; the compat module's warning said why)
-            _location = CacheLocation(None, "plain-numba", source_key(core_sources()), False)
+            _location = CacheLocation(None, "plain-numba", env_key(), False)
         if _location is None:
-            _location = choose(candidates(), source_key(core_sources()))
+            _location = choose(candidates(), env_key())
             if _location.source == "untrusted":
                 source, _, why = _location.tried[-1]
                 _warn_once(
@@ -444,9 +585,10 @@ def _save_lock(folder: str) -> Iterator[None]:
 
 
 def _locate(py_func: Callable[..., Any]) -> tuple[str, str] | None:
-    """The keyed folder and the key (the index's stamp) that ``py_func`` caches under."""
+    """The keyed folder and the function's own key (the index's stamp) that ``py_func`` caches
+    under."""
     loc = cache_info()
-    return None if loc.path is None else (loc.path, loc.key)
+    return None if loc.path is None else (loc.path, function_key(py_func, _OPTIONS.get(py_func)))
 
 
 def _save_failed(folder: str, e: OSError) -> None:
@@ -474,6 +616,7 @@ _FunctionCache: type | None = (
 
 
 _DISPATCHERS: list[Any] = []
+_OPTIONS: dict[Any, Any] = {}  # py_func -> its dispatcher's compile options (its key hashes them)
 COMPILE_LOG = logging.getLogger("mas_rukf_env.compile")
 """The compile logger: one line when a process starts compiling."""
 _announced = threading.Event()
@@ -551,7 +694,9 @@ def njit(*args: Any, cache: bool = False, **options: Any) -> Any:
         if _FunctionCache is None:
             return disp
         if cache and cache_info().path is not None:
-            compat.set_cache(disp, _FunctionCache(disp.py_func))
+            _OPTIONS[disp.py_func] = disp.targetoptions
+            maker = _FunctionCache
+            compat.set_cache(disp, compat.LazyCache(lambda: maker(disp.py_func)))
         _announce_misses(disp)
         return disp
 

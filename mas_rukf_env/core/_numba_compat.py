@@ -36,6 +36,7 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import threading
 import uuid
 import warnings
 from collections.abc import Callable, Iterator
@@ -47,6 +48,7 @@ __all__ = [
     "ENABLED",
     "PROBLEM",
     "TESTED",
+    "LazyCache",
     "function_cache_class",
     "has_cache",
     "set_cache",
@@ -123,7 +125,7 @@ def function_cache_class(
     save_failed: Callable[[str, OSError], None],
 ) -> type:
     """A ``numba.core.caching.FunctionCache`` subclass that caches in ``locate(py_func)``'s
-    ``(folder, key)`` (the key stamps the index), writes its files mode 0644 less the umask
+    ``(folder, key)`` (the key stamps the index and names the files), writes its files mode 0644 less the umask
     under ``save_lock(folder)``, loads and saves only while ``may_use(folder)`` and reports a
     failed save to ``save_failed`` (then keeps the machine code in memory). Only when
     :data:`ENABLED`."""
@@ -131,7 +133,6 @@ def function_cache_class(
 
     class Locator(caching._CacheLocator):
         def __init__(self, py_func: Callable[..., Any], path: str, key: str) -> None:
-            self._lineno = py_func.__code__.co_firstlineno
             self._py_file = py_func.__code__.co_filename  # numba's "cannot cache" warning names it
             self._path = path
             self._key = key
@@ -143,7 +144,9 @@ def function_cache_class(
             return self._key
 
         def get_disambiguator(self) -> str:
-            return str(self._lineno)
+            # the function's own key, not numba's line number: an edit above a function moves
+            # it down without changing its machine code (the files of each key stay apart)
+            return self._key[:16]
 
         @classmethod
         def from_function(cls, py_func: Callable[..., Any], py_file: str) -> Any:
@@ -207,14 +210,41 @@ def function_cache_class(
     return FunctionCache
 
 
+class LazyCache:
+    """Stands in for a dispatcher's numba cache until its first lookup, then builds it with
+    ``make()`` (the function's key needs every callee defined: see ``_jit.function_key``)."""
+
+    def __init__(self, make: Callable[[], Any]) -> None:
+        self._make = make
+        self._real: Any = None
+        self._lock = threading.Lock()
+
+    def real(self) -> Any:
+        if self._real is None:
+            with self._lock:
+                if self._real is None:
+                    self._real = self._make()
+        return self._real
+
+    def load_overload(self, sig: Any, target_context: Any) -> Any:
+        return self.real().load_overload(sig, target_context)
+
+    def save_overload(self, sig: Any, data: Any) -> None:
+        self.real().save_overload(sig, data)
+
+    def __getattr__(self, name: str) -> Any:  # anything else numba asks of its cache
+        return getattr(self.real(), name)
+
+
 def set_cache(disp: Any, cache: Any) -> None:
     """Make dispatcher ``disp`` load and save through ``cache``."""
     disp._cache = cache
 
 
 def has_cache(disp: Any, cls: type) -> bool:
-    """Whether ``disp`` caches through an instance of ``cls``."""
-    return isinstance(getattr(disp, "_cache", None), cls)
+    """Whether ``disp`` caches through an instance of ``cls`` (or a :class:`LazyCache` of one)."""
+    cache = getattr(disp, "_cache", None)
+    return isinstance(cache, LazyCache) or isinstance(cache, cls)
 
 
 def wrap_load_overload(disp: Any, wrap: Callable[[Callable[..., Any]], Callable[..., Any]]) -> None:

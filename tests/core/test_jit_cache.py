@@ -1,4 +1,4 @@
-"""The numba cache: keyed by every core source, a writable location found in order, read-only
+"""The numba cache: keyed per function on its own code and its callees', a writable location found in order, read-only
 installs and no-HOME users."""
 
 from __future__ import annotations
@@ -19,42 +19,128 @@ from mas_rukf_env.core import _jit
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _copy_core(dst: Path) -> Path:
-    dst.mkdir()
-    for p in _jit.core_sources():
-        shutil.copy2(p, dst / p.name)
-    return dst
+_KEYS = """
+import json, sys
+import mas_rukf_env.core.episode, mas_rukf_env.core.kernel
+from mas_rukf_env.core import _jit
+keys = {f"{d.py_func.__module__}.{d.py_func.__qualname__}": _jit.function_key(d.py_func, d.targetoptions)
+        for d in _jit.dispatchers()}
+print(json.dumps({"keys": keys, "unknown": {k: sorted(v) for k, v in _jit._UNKNOWN.items()}}))
+"""
 
 
-def test_key_covers_every_core_source(tmp_path):
-    names = {p.name for p in _jit.core_sources()}
-    # the kernel spans these files; a helper edited in any of them must give a new key
-    assert {
-        "kernel.py",
-        "layout.py",
-        "lanes.py",
-        "ukf.py",
-        "episode.py",
-        "rewards.py",
-        "qlearning.py",
-        "_jit.py",
-    } <= names
-    core = _copy_core(tmp_path / "core")
-    base = _jit.source_key(_jit.core_sources(core))
-    assert base == _jit.source_key(_jit.core_sources()), "the key depends on the bytes, not on the path"
-    keys = {base}
-    for name in ("kernel.py", "episode.py", "rewards.py", "grid.py"):
-        p = core / name
-        orig = p.read_bytes()
-        p.write_bytes(orig.replace(b"def ", b"def  ", 1))  # one byte more, in one helper's file
-        k = _jit.source_key(_jit.core_sources(core))
-        assert k not in keys, name
-        keys.add(k)
-        p.write_bytes(orig)
-        assert _jit.source_key(_jit.core_sources(core)) == base
-    assert _jit.source_key(_jit.core_sources(core), version="9.9.9") != base
-    (core / "new_helper.py").write_text("X = 1\n")
-    assert _jit.source_key(_jit.core_sources(core)) != base
+def _keys(package_root: Path, hash_seed: str = "0") -> dict:
+    """Every core function's key, computed in a fresh process that imports the package from
+    ``package_root``."""
+    env = {**os.environ, "PYTHONPATH": str(package_root), "PYTHONHASHSEED": hash_seed}
+    out = subprocess.run(
+        [sys.executable, "-c", _KEYS], capture_output=True, text=True, env=env, cwd=package_root, timeout=300
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _copy_package(dst: Path) -> Path:
+    shutil.copytree(ROOT / "mas_rukf_env", dst / "mas_rukf_env", ignore=shutil.ignore_patterns("__pycache__"))
+    return dst / "mas_rukf_env" / "core"
+
+
+@pytest.fixture(scope="module")
+def base_keys() -> dict:
+    return _keys(ROOT)
+
+
+def test_each_function_has_its_own_key_the_same_in_every_process(base_keys):
+    keys = base_keys["keys"]
+    assert len(keys) > 60 and len(set(keys.values())) == len(keys)
+    assert _keys(ROOT, hash_seed="12345")["keys"] == keys  # a frozenset's order, say, does not leak in
+    # every global a compiled function names is classified; only the fma intrinsic's users are
+    # keyed by its whole module (numba hides an intrinsic's source behind private names)
+    assert set(base_keys["unknown"]) <= {
+        "mas_rukf_env.core.fasttrig._reduce_pi",
+        "mas_rukf_env.core.fasttrig._sin_poly",
+    }
+    assert all(v == ["numba.core.extending._Intrinsic"] for v in base_keys["unknown"].values())
+
+
+def test_an_edit_of_one_stage_changes_its_key_and_its_callers_only(tmp_path, base_keys):
+    base = base_keys["keys"]
+    core = _copy_package(tmp_path)
+    assert _keys(tmp_path)["keys"] == base, "the key depends on the code, not on the path"
+    controller = core / "controller.py"
+    text = controller.read_text()
+    # a comment and a blank line above every function: they move down, their code is the same
+    controller.write_text("# a comment\n\n" + text)
+    assert _keys(tmp_path)["keys"] == base
+    # one stage's arithmetic: that stage and what calls it, nothing else
+    edited = text.replace(
+        "    return l1 * a + l2 * sg * a * a\n", "    return l1 * a + l2 * sg * a * a + 0.0\n"
+    )
+    assert edited != text
+    controller.write_text(edited)
+    keys = _keys(tmp_path)["keys"]
+    changed = {k for k in base if keys[k] != base[k]}
+    assert "mas_rukf_env.core.controller.beta_fast" in changed
+    assert {"mas_rukf_env.core.kernel.run_scenarios", "mas_rukf_env.core.episode.run_episode"} <= changed
+    assert "mas_rukf_env.core.linalg.wrap_angle" not in changed
+    assert len(changed) <= len(base) // 4, sorted(changed)
+    controller.write_text(text)
+    # a constant the compiled code reads (frozen into the machine code): its readers change
+    fasttrig = core / "fasttrig.py"
+    src = fasttrig.read_text()
+    assert "FAST_TRIG_LIMIT = 1e5" in src
+    fasttrig.write_text(src.replace("FAST_TRIG_LIMIT = 1e5", "FAST_TRIG_LIMIT = 2e5"))
+    changed = {k for k, v in _keys(tmp_path)["keys"].items() if v != base[k]}
+    assert "mas_rukf_env.core.kernel.run_scenarios" in changed and len(changed) < len(base)
+
+
+def test_compile_options_are_part_of_the_key():
+    from mas_rukf_env.core import linalg
+
+    f = linalg.wrap_angle.py_func
+    assert _jit.function_key(f, {"nogil": True}) != _jit.function_key(f, {})
+
+
+_TWO = """
+from mas_rukf_env.core._jit import njit
+
+
+@njit(cache=True)
+def kept(x):
+    return x + 1.0
+
+
+@njit(cache=True)
+def edited(x):
+    return x + EDIT
+"""
+
+
+def test_after_an_edit_the_untouched_function_loads_from_the_cache(tmp_path):
+    """End to end: two functions of one module cached; one edited; the next process loads the
+    other and compiles the edited one only."""
+    code = (
+        "import json, mod_two as m; print(json.dumps([m.kept(1.0), m.edited(1.0), "
+        "sum(m.kept.stats.cache_hits.values()), sum(m.edited.stats.cache_hits.values())]))"
+    )
+    env = {
+        **os.environ,
+        "PYTHONPATH": f"{tmp_path}{os.pathsep}{ROOT}",
+        "MAS_RUKF_CACHE_DIR": str(tmp_path / "cache"),
+    }
+
+    def run(edit: str) -> list:
+        (tmp_path / "mod_two.py").write_text(_TWO.replace("EDIT", edit))
+        out = subprocess.run(
+            [sys.executable, "-c", code], env=env, cwd=tmp_path, capture_output=True, text=True, timeout=300
+        )
+        assert out.returncode == 0, out.stderr[-2000:]
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    assert run("1.0") == [2.0, 2.0, 0, 0]  # both compiled
+    assert run("1.0") == [2.0, 2.0, 1, 1]  # both loaded
+    assert run("2.0") == [2.0, 3.0, 1, 0]  # the untouched one loaded, the edited one compiled
+    assert run("1.0") == [2.0, 2.0, 1, 1]  # the first version's files are still there
 
 
 def _unusable(tmp_path: Path, name: str) -> str:
@@ -212,7 +298,11 @@ def test_no_home_falls_back_to_a_private_temp_dir(tmp_path):
     assert info["path"].startswith(str(tmp_path / "tmp" / f"mas-rukf-env-{os.getuid()}"))
     assert [t[0] for t in info["tried"]] == ["user"]
     assert info["compiled"] == 1 and info["loaded"] == 0
-    assert any(n.startswith("linalg.wrap_angle") and n.endswith(".nbi") for n in os.listdir(info["path"]))
+    from mas_rukf_env.core import linalg
+
+    own = _jit.function_key(linalg.wrap_angle.py_func, linalg.wrap_angle.targetoptions)[:16]
+    tag = f"py{sys.version_info[0]}{sys.version_info[1]}"
+    assert f"linalg.wrap_angle-{own}.{tag}.nbi" in os.listdir(info["path"])  # named by its own key
     again, _ = _probe(env, tmp_path)  # a second process loads what the first compiled
     assert again["path"] == info["path"] and again["loaded"] == 1 and again["compiled"] == 0
 

@@ -118,12 +118,14 @@ def test_a_planted_index_in_a_shared_numba_cache_dir_never_runs(tmp_path):
     """The attack: another user pre-creates the keyed folder under NUMBA_CACHE_DIR=/tmp-like
     root and plants a pickle as numba's index of a compiled function."""
     shared = tmp_path / "shared"
-    key = _jit.source_key(_jit.core_sources())
-    keyed = shared / "mas-rukf-env" / f"{_jit.__version__}-{key}"
+    from mas_rukf_env.core import linalg
+
+    keyed = shared / "mas-rukf-env" / f"{_jit.__version__}-{_jit.env_key()}"
     keyed.mkdir(parents=True)
     marker = tmp_path / "PWNED"
     tag = f"py{sys.version_info[0]}{sys.version_info[1]}"
-    with open(keyed / f"linalg.wrap_angle-16.{tag}.nbi", "wb") as f:
+    own = _jit.function_key(linalg.wrap_angle.py_func, linalg.wrap_angle.targetoptions)[:16]
+    with open(keyed / f"linalg.wrap_angle-{own}.{tag}.nbi", "wb") as f:  # the index numba reads
         pickle.dump(_Planted(str(marker)), f)
     for p in (shared, keyed.parent, keyed, *keyed.iterdir()):
         os.chown(p, OTHER_UID, OTHER_UID)
