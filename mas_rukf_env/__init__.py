@@ -39,6 +39,7 @@ from .config import (
 )
 from .core._jit import cache_info
 from .envs.parallel import env, parallel_env, raw_env
+from .envs.spec import TuningSpec
 from .errors import UnknownArgumentError
 from .reward_modes import register_reward_mode
 from .scenarios import get_scenario, list_scenarios, register_scenario
@@ -71,6 +72,7 @@ __all__ = [
     "ScenarioConfig",
     "SimResult",
     "TuningConfig",
+    "TuningSpec",
     "UnknownArgumentError",
     "__version__",
     "cache_info",

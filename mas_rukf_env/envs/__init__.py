@@ -1,4 +1,5 @@
-"""Environment front ends, all thin adapters over :class:`~mas_rukf_env.envs.base.TuningCore`.
+"""Environment front ends, all thin adapters over :class:`~mas_rukf_env.envs.base.TuningCore`,
+each built from one :class:`~mas_rukf_env.envs.spec.TuningSpec` (its keyword constructor makes it).
 
 * :class:`MasRukfParallelEnv` (PettingZoo ``ParallelEnv``), :func:`parallel_env`, :func:`env`,
   :func:`raw_env` (AEC).
@@ -25,6 +26,7 @@ from .base import (
 )
 from .gym_env import CovarianceTuningEnv
 from .parallel import MasRukfParallelEnv, env, parallel_env, raw_env
+from .spec import TuningSpec
 from .vector import CovarianceTuningVectorEnv
 
 __all__ = [
@@ -38,6 +40,7 @@ __all__ = [
     "CovarianceTuningVectorEnv",
     "MasRukfParallelEnv",
     "TuningCore",
+    "TuningSpec",
     "env",
     "make_config",
     "parallel_env",

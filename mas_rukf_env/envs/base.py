@@ -25,9 +25,6 @@ numbers as drawing period by period.
 
 from __future__ import annotations
 
-import dataclasses
-import math
-import numbers
 from collections.abc import Sequence
 from typing import Any
 
@@ -55,7 +52,14 @@ from ..core.rng import NoiseStreams, make_streams
 from ..errors import UnknownArgumentError
 from ..reward_modes import python_rewards
 from ..reward_modes import reward_mode as _reward_mode
-from ..scenarios import get_scenario
+from .spec import (
+    ACTION_MODES,
+    DEFAULT_SCENARIO,
+    TuningSpec,
+    _is_int,
+    check_obs_history,
+    make_config,
+)
 
 __all__ = [
     "ACTION_MODES",
@@ -77,8 +81,6 @@ __all__ = [
     "repeat_frame",
 ]
 
-DEFAULT_SCENARIO = "default/uncertain-dynamics"
-ACTION_MODES = ("move", "cell", "continuous")
 
 # Per-agent observation layout (index: name, bounds). Values are clipped into the bounds.
 OBS_FEATURES = (
@@ -136,66 +138,14 @@ AGENT_INFO_KEYS = (
 )
 
 
-def make_config(
-    scenario: str | ScenarioConfig = DEFAULT_SCENARIO,
-    randomize: bool | None = None,
-    split: str | None = None,
-    **overrides: Any,
-) -> ScenarioConfig:
-    """The scenario an environment runs: a preset name or a config, with overrides applied.
+def build_core(spec: TuningSpec, record: bool = False) -> TuningCore:
+    """The :class:`TuningCore` of a :class:`~mas_rukf_env.envs.spec.TuningSpec` (every env builds
+    its core here): the spec's estimated memory is checked
+    (:func:`~mas_rukf_env.envs.memory.check_env_memory`) before anything is allocated."""
+    from .memory import check_env_memory
 
-    ``overrides`` are :func:`mas_rukf_env.scenarios.get_scenario` keys (``plant__horizon=2.0``);
-    ``randomize`` and ``split`` (``"train"``/``"test"``), when given, override
-    ``cfg.randomization.enabled`` and ``cfg.randomization.split``.
-    """
-    if not isinstance(scenario, str | ScenarioConfig):
-        raise ValueError(f"scenario={scenario!r}: must be a preset name or a ScenarioConfig")
-    cfg = get_scenario(scenario, **overrides)
-    if split is not None and (not isinstance(split, str) or split not in ("train", "test")):
-        raise ValueError(f"split={split!r}: must be 'train', 'test' or None")
-    if randomize is not None and not isinstance(randomize, bool | np.bool_):
-        raise ValueError(f"randomize={randomize!r}: must be a bool or None")
-    rnd = cfg.randomization
-    if randomize is not None:
-        rnd = dataclasses.replace(rnd, enabled=bool(randomize))
-    if split is not None:
-        rnd = dataclasses.replace(rnd, split=split)
-    if rnd is not cfg.randomization:
-        cfg = dataclasses.replace(cfg, randomization=rnd)
-    return cfg
-
-
-def build_core(
-    scenario: str | ScenarioConfig,
-    num_envs: int,
-    action_mode: str,
-    reward_mode: str,
-    randomize: bool | None,
-    split: str | None,
-    divergence_penalty: float,
-    nis_target: float,
-    max_cycles: int | None,
-    obs_history: int,
-    overrides: dict[str, Any],
-    before: Any = None,
-) -> TuningCore:
-    """The :class:`TuningCore` of an environment's constructor arguments (every env builds its
-    core here): :func:`make_config` of ``scenario``, ``randomize``, ``split`` and ``overrides``,
-    then ``before(cfg)`` (for example a memory check) before anything is allocated.
-    ``action_mode`` is the core's (``move``, ``cell`` or ``continuous``)."""
-    cfg = make_config(scenario, randomize, split, **overrides)
-    if before is not None:
-        before(cfg)
-    return TuningCore(
-        cfg,
-        num_envs,
-        action_mode,
-        reward_mode,
-        divergence_penalty,
-        nis_target,
-        max_cycles,
-        obs_history=obs_history,
-    )
+    check_env_memory(spec.cfg, spec.num_envs, spec.obs_history, spec.max_memory_gb, "max_memory_gb")
+    return TuningCore.from_spec(spec, record=record)
 
 
 def _whole(m: np.ndarray, idx: np.ndarray, B: int) -> np.ndarray:
@@ -204,11 +154,6 @@ def _whole(m: np.ndarray, idx: np.ndarray, B: int) -> np.ndarray:
     out = np.zeros((B, *m.shape[1:]))
     out[idx] = m
     return out
-
-
-def _is_int(v: Any) -> bool:
-    """An integer that is not a bool."""
-    return isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_)
 
 
 def check_seed(seed: Any) -> int | None:
@@ -233,14 +178,6 @@ def check_reset_options(options: Any, allowed: Sequence[str] = ()) -> dict[str, 
     return options
 
 
-def check_obs_history(obs_history: Any) -> int:
-    """``obs_history``: the number k of decision periods an observation holds, an integer >= 1
-    (not a bool); ``ValueError`` otherwise."""
-    if not _is_int(obs_history) or obs_history < 1:
-        raise ValueError(f"obs_history={obs_history!r}: must be an integer >= 1 (1: the last period only)")
-    return int(obs_history)
-
-
 def repeat_frame(frame: np.ndarray, k: int) -> np.ndarray:
     """The history at an episode start: ``frame (..., D)`` repeated k times, ``(..., k * D)``.
 
@@ -256,16 +193,6 @@ def push_frame(stack: np.ndarray, frame: np.ndarray) -> np.ndarray:
     D = frame.shape[-1]
     assert stack.shape[:-1] == frame.shape[:-1] and stack.shape[-1] % D == 0, (stack.shape, frame.shape)
     return np.concatenate([stack[..., D:], frame], axis=-1)
-
-
-def _real_arg(name: str, value: Any) -> float:
-    """A finite real constructor argument (int or float; not bool, str or None)."""
-    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name}={value!r}: must be a number, got {type(value).__name__}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f"{name}={value!r}: must be finite")
-    return v
 
 
 def _affine(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -298,6 +225,10 @@ class TuningCore:
             (:func:`push_frame`); at reset the reset features are repeated k times
             (:func:`repeat_frame`). 1 (default): the last period only.
 
+    The arguments are validated by the :class:`~mas_rukf_env.envs.spec.TuningSpec` they make
+    (``batch_size`` is its ``num_envs``), kept as ``spec``; :meth:`from_spec` builds a core of a
+    spec (:func:`build_core` checks its memory first).
+
     Arrays (B scenarios, A agents, D = :data:`OBS_DIM`, k = ``obs_history``): ``obs (B, A, k * D)``
     float32 (``obs_dim = k * D``), ``frame (B, A, D)`` float32 (the last period's features);
     ``cells, probe_cells, prev_cells (B, A, 2)`` int; ``log_scales (B, A, 2)`` (log10 q, log10 r)
@@ -318,28 +249,41 @@ class TuningCore:
     ) -> None:
         if not isinstance(cfg, ScenarioConfig):
             raise ValueError(f"cfg={cfg!r}: must be a ScenarioConfig")
-        if not _is_int(batch_size) or batch_size < 1:
-            raise ValueError(f"batch_size={batch_size!r}: must be an integer >= 1")
-        if not isinstance(action_mode, str) or action_mode not in ACTION_MODES:
+        if isinstance(action_mode, str) and action_mode not in ACTION_MODES:  # the spec allows joint-cell
             raise ValueError(f"action_mode={action_mode!r}: must be one of {list(ACTION_MODES)}")
+        # every value is validated by the spec, once
+        spec = TuningSpec(
+            scenario=cfg, action_mode=action_mode, reward_mode=reward_mode, obs_history=obs_history,
+            num_envs=batch_size, divergence_penalty=divergence_penalty, nis_target=nis_target,
+            max_cycles=max_cycles,
+        )  # fmt: skip
+        self._setup(spec, record)
+
+    @classmethod
+    def from_spec(cls, spec: TuningSpec, record: bool = False) -> TuningCore:
+        """The core of ``spec`` (a batch of ``spec.num_envs``, in ``spec.core_action_mode``), with
+        no memory check (:func:`build_core` has it)."""
+        if not isinstance(spec, TuningSpec):
+            raise ValueError(f"spec={spec!r}: must be a TuningSpec")
+        core = cls.__new__(cls)
+        core._setup(spec, record)
+        return core
+
+    def _setup(self, spec: TuningSpec, record: bool) -> None:
+        """Everything of the constructor but the validation, which ``spec`` did."""
+        self.spec = spec
+        self.cfg = cfg = spec.cfg
         # a compiled built-in mode (fn None) or a registered Python one
-        self._reward = _reward_mode(reward_mode)
-        pen = _real_arg("divergence_penalty", divergence_penalty)
-        tgt = _real_arg("nis_target", nis_target)
-        if tgt < 0:
-            raise ValueError(f"nis_target={nis_target!r}: must be finite and >= 0")
-        self.cfg = cfg
-        self.batch_size = B = int(batch_size)
+        self._reward = _reward_mode(spec.reward_mode)
+        self.batch_size = B = spec.num_envs
         self.n_agents = A = cfg.n_agents
-        self.action_mode = action_mode
-        self.reward_mode = reward_mode
-        self.divergence_penalty = pen
-        self.nis_target = tgt
-        if max_cycles is not None and (not _is_int(max_cycles) or max_cycles < 1):
-            raise ValueError(f"max_cycles={max_cycles!r}: must be an integer >= 1 or None")
-        self.max_cycles = max_cycles
+        self.action_mode = action_mode = spec.core_action_mode
+        self.reward_mode = spec.reward_mode
+        self.divergence_penalty = spec.divergence_penalty
+        self.nis_target = spec.nis_target
+        self.max_cycles = spec.max_cycles
         self.record = bool(record)
-        self.obs_history = k = check_obs_history(obs_history)
+        self.obs_history = k = spec.obs_history
         self.obs_dim = k * OBS_DIM
         # the PeriodOutput of the last step() (rows: the scenarios that call stepped)
         self._last_output: sim.PeriodOutput | None = None
@@ -402,6 +346,13 @@ class TuningCore:
             self._cell_tables()
         if "_reward" not in state:
             self._reward = _reward_mode(self.reward_mode)
+        if "spec" not in state:  # ... or before the spec: the one its values describe
+            self.spec = TuningSpec(
+                scenario=self.cfg, action_mode=self.action_mode, reward_mode=self.reward_mode,
+                obs_history=self.obs_history, num_envs=self.batch_size,
+                divergence_penalty=self.divergence_penalty, nis_target=self.nis_target,
+                max_cycles=self.max_cycles,
+            )  # fmt: skip
 
     def _cell_tables(self) -> None:
         """The :class:`~mas_rukf_env.core.cells.CellTables` and probe code of

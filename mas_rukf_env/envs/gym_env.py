@@ -21,12 +21,10 @@ from .base import (
     check_reset_options,
     check_seed,
 )
-from .memory import check_env_memory
 from .render import RENDER_MODES, Renderer, check_render_mode
+from .spec import CENTRAL_ACTION_MODES, TuningSpec, spec_of
 
 __all__ = ["CENTRAL_ACTION_MODES", "CovarianceTuningEnv", "central_spaces", "to_core_actions"]
-
-CENTRAL_ACTION_MODES = ("move", "cell", "joint-cell", "continuous")
 
 
 def central_spaces(core: TuningCore, action_mode: str) -> tuple[spaces.Box, spaces.Space]:
@@ -62,10 +60,14 @@ def to_core_actions(core: TuningCore, action_mode: str, actions: Any, n: int) ->
     return np.repeat(arr[:, None], core.n_agents, axis=1)
 
 
-def check_action_mode(action_mode: str) -> str:
-    if not isinstance(action_mode, str) or action_mode not in CENTRAL_ACTION_MODES:
-        raise ValueError(f"action_mode={action_mode!r}: must be one of {list(CENTRAL_ACTION_MODES)}")
-    return "cell" if action_mode == "joint-cell" else action_mode
+def check_single(spec: TuningSpec, kind: str) -> TuningSpec:
+    """``spec`` for a single (batch-of-one) environment ``kind``: ``num_envs`` must be 1."""
+    if spec.num_envs != 1:
+        raise ValueError(
+            f"num_envs={spec.num_envs}: {kind} runs one scenario (num_envs=1); the vector env runs "
+            "a batch (CovarianceTuningVectorEnv.from_spec)"
+        )
+    return spec
 
 
 class CovarianceTuningEnv(gym.Env):
@@ -127,8 +129,14 @@ class CovarianceTuningEnv(gym.Env):
                    action_mode="move", reward_mode="energy", render_mode=None,
                    randomize=None, split=None, divergence_penalty=-10.0, nis_target=2.0,
                    max_cycles=None, obs_history=1, max_memory_gb=None,
-                   **overrides)
+                   tuning_spec=None, **overrides)
+    CovarianceTuningEnv.from_spec(spec, render_mode=None)
     ```
+
+    Every argument but ``render_mode`` describes the env: they make one
+    :class:`~mas_rukf_env.envs.spec.TuningSpec` (validated there, kept as ``tuning_spec``).
+    ``tuning_spec=spec`` (or :meth:`from_spec`) passes a spec instead; the other arguments must
+    then be left at their defaults. The same spec builds the parallel and the vector env.
 
     ``max_memory_gb`` caps the estimated memory (:func:`~mas_rukf_env.envs.vector.estimate_memory`;
     default ``$MAS_RUKF_MAX_ENV_MEMORY_GB``, else min(4 GiB, half the RAM)): a longer
@@ -159,22 +167,32 @@ class CovarianceTuningEnv(gym.Env):
         max_cycles: int | None = None,
         obs_history: int = 1,
         max_memory_gb: float | None = None,
+        tuning_spec: TuningSpec | None = None,
         **overrides: Any,
     ) -> None:
-
         self.render_mode = check_render_mode(render_mode)
-        self.action_mode = action_mode
-        core_mode = check_action_mode(action_mode)
-        self.core = build_core(
-            scenario, 1, core_mode, reward_mode, randomize, split, divergence_penalty, nis_target,
-            max_cycles, obs_history, overrides,
-            # refuse a history that would not fit before allocating it
-            before=lambda cfg: check_env_memory(cfg, 1, obs_history, max_memory_gb, "max_memory_gb"),
+        spec = spec_of(
+            tuning_spec, overrides, scenario=scenario, action_mode=action_mode, reward_mode=reward_mode,
+            randomize=randomize, split=split, divergence_penalty=divergence_penalty, nis_target=nis_target,
+            max_cycles=max_cycles, obs_history=obs_history, max_memory_gb=max_memory_gb,
         )  # fmt: skip
+        check_single(spec, "CovarianceTuningEnv")
+        self.action_mode = spec.action_mode
+        self.core = build_core(spec)
         self.cfg = self.core.cfg
         self.n_agents = self.cfg.n_agents
-        self.observation_space, self.action_space = central_spaces(self.core, action_mode)
+        self.observation_space, self.action_space = central_spaces(self.core, self.action_mode)
         self._renderer = Renderer(self.render_mode)
+
+    @property
+    def tuning_spec(self) -> TuningSpec:
+        """The :class:`~mas_rukf_env.envs.spec.TuningSpec` this env was built from."""
+        return self.core.spec
+
+    @classmethod
+    def from_spec(cls, spec: TuningSpec, render_mode: str | None = None) -> CovarianceTuningEnv:
+        """The env of ``spec`` (``spec.num_envs`` must be 1)."""
+        return cls(render_mode=render_mode, tuning_spec=spec)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None

@@ -1,7 +1,7 @@
 """How much memory an environment will need, checked before anything is allocated.
 
 :func:`estimate_memory` sizes ``num_envs`` scenario copies; :func:`check_env_memory` (called by
-every env's constructor) raises a ``ValueError`` that names the arguments when the estimate
+every env's constructor, through ``build_core``) raises a ``ValueError`` that names the arguments when the estimate
 exceeds the limit (``max_memory_gb``, ``$MAS_RUKF_MAX_ENV_MEMORY_GB``, or min(4 GiB, half the
 RAM)). Re-exported by :mod:`mas_rukf_env.envs.vector`, their home before.
 """
@@ -9,10 +9,9 @@ RAM)). Re-exported by :mod:`mas_rukf_env.envs.vector`, their home before.
 from __future__ import annotations
 
 import os
-from typing import Any
 
 from ..config import ScenarioConfig
-from .base import OBS_DIM, check_obs_history
+from .base import OBS_DIM
 
 __all__ = [
     "MEMORY_LIMIT_ENV",
@@ -114,12 +113,13 @@ def check_memory(
 
 
 def check_env_memory(
-    cfg: ScenarioConfig, num_envs: int, obs_history: Any, limit_gb: float | None, how: str | None
+    cfg: ScenarioConfig, num_envs: int, obs_history: int, limit_gb: float | None, how: str | None
 ) -> None:
-    """:func:`check_memory` of :func:`estimate_memory` for an environment's constructor
-    arguments, before anything is allocated; ``what`` names ``num_envs`` (when above 1) and
-    ``obs_history`` (when above 1)."""
-    k = check_obs_history(obs_history)
+    """:func:`check_memory` of :func:`estimate_memory` for an environment's
+    :class:`~mas_rukf_env.envs.spec.TuningSpec` (which validated ``num_envs`` and
+    ``obs_history``), before anything is allocated; ``what`` names ``num_envs`` (when above 1)
+    and ``obs_history`` (when above 1)."""
+    k = obs_history
     parts = ([f"num_envs={num_envs}"] if num_envs > 1 or k == 1 else []) + (
         [f"obs_history={k}"] if k > 1 else []
     )

@@ -23,8 +23,8 @@ from .base import (
     build_core,
     check_reset_options,
 )
-from .memory import check_env_memory
 from .render import RENDER_MODES, Renderer, check_render_mode
+from .spec import ACTION_MODES, TuningSpec, spec_of
 
 __all__ = ["MasRukfParallelEnv", "env", "parallel_env", "raw_env"]
 
@@ -146,8 +146,14 @@ class MasRukfParallelEnv(ParallelEnv):
                               reward_mode="energy", render_mode=None, randomize=None,
                               split=None, divergence_penalty=-10.0, nis_target=2.0,
                               max_cycles=None, obs_history=1, max_memory_gb=None,
-                              **overrides)
+                              tuning_spec=None, **overrides)
+    MasRukfParallelEnv.from_spec(spec, render_mode=None)
     ```
+
+    Every argument but ``render_mode`` describes the env: they make one
+    :class:`~mas_rukf_env.envs.spec.TuningSpec` (validated there, kept as ``tuning_spec``);
+    ``tuning_spec=spec`` (or :meth:`from_spec`) passes a spec instead, with the other arguments
+    left at their defaults.
 
     ``max_memory_gb`` caps the estimated memory (:func:`~mas_rukf_env.envs.vector.estimate_memory`;
     default ``$MAS_RUKF_MAX_ENV_MEMORY_GB``, else min(4 GiB, half the RAM)): a longer
@@ -184,16 +190,21 @@ class MasRukfParallelEnv(ParallelEnv):
         max_cycles: int | None = None,
         obs_history: int = 1,
         max_memory_gb: float | None = None,
+        tuning_spec: TuningSpec | None = None,
         **overrides: Any,
     ) -> None:
+        from .gym_env import check_single
 
         self.render_mode = check_render_mode(render_mode)
-        self.core = build_core(
-            scenario, 1, action_mode, reward_mode, randomize, split, divergence_penalty, nis_target,
-            max_cycles, obs_history, overrides,
-            # refuse a history that would not fit before allocating it
-            before=lambda cfg: check_env_memory(cfg, 1, obs_history, max_memory_gb, "max_memory_gb"),
+        spec = spec_of(
+            tuning_spec, overrides, scenario=scenario, action_mode=action_mode, reward_mode=reward_mode,
+            randomize=randomize, split=split, divergence_penalty=divergence_penalty, nis_target=nis_target,
+            max_cycles=max_cycles, obs_history=obs_history, max_memory_gb=max_memory_gb,
         )  # fmt: skip
+        if spec.action_mode not in ACTION_MODES:  # one action per agent: no joint-cell
+            raise ValueError(f"action_mode={spec.action_mode!r}: must be one of {list(ACTION_MODES)}")
+        check_single(spec, "MasRukfParallelEnv")
+        self.core = build_core(spec)
         self.cfg = self.core.cfg
         self.possible_agents = [f"agent_{i}" for i in range(self.cfg.n_agents)]
         self.agents: list[str] = []
@@ -205,6 +216,16 @@ class MasRukfParallelEnv(ParallelEnv):
             np.tile(self._obs_space.low, A), np.tile(self._obs_space.high, A), dtype=np.float32
         )
         self._renderer = Renderer(self.render_mode)
+
+    @property
+    def tuning_spec(self) -> TuningSpec:
+        """The :class:`~mas_rukf_env.envs.spec.TuningSpec` this env was built from."""
+        return self.core.spec
+
+    @classmethod
+    def from_spec(cls, spec: TuningSpec, render_mode: str | None = None) -> MasRukfParallelEnv:
+        """The env of ``spec`` (``spec.num_envs`` must be 1; ``action_mode`` not ``"joint-cell"``)."""
+        return cls(render_mode=render_mode, tuning_spec=spec)
 
     @property
     def max_cycles(self) -> int | None:

@@ -7,6 +7,7 @@ vectorization_mode="vector_entry_point")`` creates it. Sub-environment b equals 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
@@ -22,7 +23,7 @@ from .base import (
     check_reset_options,
     check_seed,
 )
-from .gym_env import central_spaces, check_action_mode, to_core_actions
+from .gym_env import central_spaces, to_core_actions
 from .memory import (  # noqa: F401  (re-exported: their home before envs/memory.py)
     MEMORY_LIMIT_ENV,
     OBS_COPIES,
@@ -32,6 +33,7 @@ from .memory import (  # noqa: F401  (re-exported: their home before envs/memory
     estimate_memory,
 )
 from .render import RENDER_MODES, Renderer, check_render_mode
+from .spec import TuningSpec, spec_of
 
 __all__ = [
     "OBS_COPIES",
@@ -93,8 +95,15 @@ class CovarianceTuningVectorEnv(VectorEnv):
                               action_mode="move", reward_mode="energy", render_mode=None,
                               autoreset_mode=AutoresetMode.NEXT_STEP, randomize=None, split=None,
                               divergence_penalty=-10.0, nis_target=2.0, max_cycles=None,
-                              max_memory_gb=None, obs_history=1, **overrides)
+                              max_memory_gb=None, obs_history=1, tuning_spec=None, **overrides)
+    CovarianceTuningVectorEnv.from_spec(spec, render_mode=None, autoreset_mode=AutoresetMode.NEXT_STEP)
     ```
+
+    Every argument but ``render_mode`` and ``autoreset_mode`` describes the env: they make one
+    :class:`~mas_rukf_env.envs.spec.TuningSpec` (``num_envs`` is its batch size; validated
+    there, kept as ``tuning_spec``). ``tuning_spec=spec`` (or :meth:`from_spec`) passes a spec
+    instead, with the other arguments left at their defaults; ``gymnasium.make_vec(...,
+    num_envs=N, tuning_spec=spec)`` takes N when the spec's ``num_envs`` is 1 or N.
 
     ``max_memory_gb`` caps the estimated memory of the batch (:func:`estimate_memory`; default
     ``$MAS_RUKF_MAX_ENV_MEMORY_GB``, else min(4 GiB, half the RAM)): a larger ``num_envs`` or
@@ -126,14 +135,22 @@ class CovarianceTuningVectorEnv(VectorEnv):
         max_cycles: int | None = None,
         max_memory_gb: float | None = None,
         obs_history: int = 1,
+        tuning_spec: TuningSpec | None = None,
         **overrides: Any,
     ) -> None:
-        if (
-            not isinstance(num_envs, int | np.integer)
-            or isinstance(num_envs, bool | np.bool_)
-            or num_envs < 1
-        ):
-            raise ValueError(f"num_envs={num_envs!r}: must be an integer >= 1")
+        self.render_mode = check_render_mode(render_mode)
+        batch = {} if tuning_spec is not None else {"num_envs": num_envs}
+        spec = spec_of(
+            tuning_spec, overrides, scenario=scenario, action_mode=action_mode, reward_mode=reward_mode,
+            randomize=randomize, split=split, divergence_penalty=divergence_penalty, nis_target=nis_target,
+            max_cycles=max_cycles, obs_history=obs_history, max_memory_gb=max_memory_gb, **batch,
+        )  # fmt: skip
+        if tuning_spec is not None and num_envs != spec.num_envs:
+            # gymnasium.make_vec passes num_envs: it sizes a spec of one
+            if spec.num_envs != 1 and num_envs != 1:
+                raise ValueError(f"num_envs={num_envs!r}: the tuning_spec has num_envs={spec.num_envs}")
+            if num_envs != 1:
+                spec = dataclasses.replace(spec, num_envs=num_envs)
         try:
             mode = (
                 autoreset_mode if isinstance(autoreset_mode, AutoresetMode) else AutoresetMode(autoreset_mode)
@@ -142,25 +159,33 @@ class CovarianceTuningVectorEnv(VectorEnv):
             raise ValueError(
                 f"autoreset_mode={autoreset_mode!r}: must be one of {[m.value for m in AutoresetMode]}"
             ) from None
-        self.num_envs = int(num_envs)
-        self.render_mode = check_render_mode(render_mode)
-        self.action_mode = action_mode
-        n = self.num_envs
-        self.core = build_core(
-            scenario, n, check_action_mode(action_mode), reward_mode, randomize, split, divergence_penalty,
-            nis_target, max_cycles, obs_history, overrides,
-            # refuse a batch that would not fit before allocating it (estimate_memory)
-            before=lambda cfg: check_env_memory(cfg, n, obs_history, max_memory_gb, "max_memory_gb"),
-        )  # fmt: skip
+        self.num_envs = spec.num_envs
+        self.action_mode = spec.action_mode
+        self.core = build_core(spec)
         self.cfg = self.core.cfg
         self.n_agents = self.cfg.n_agents
         self.autoreset_mode = mode
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
-        self.single_observation_space, self.single_action_space = central_spaces(self.core, action_mode)
+        self.single_observation_space, self.single_action_space = central_spaces(self.core, self.action_mode)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._renderers = [Renderer(self.render_mode) for _ in range(self.num_envs)]
+
+    @property
+    def tuning_spec(self) -> TuningSpec:
+        """The :class:`~mas_rukf_env.envs.spec.TuningSpec` this env was built from."""
+        return self.core.spec
+
+    @classmethod
+    def from_spec(
+        cls,
+        spec: TuningSpec,
+        render_mode: str | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+    ) -> CovarianceTuningVectorEnv:
+        """The vector env of ``spec``: a batch of ``spec.num_envs``."""
+        return cls(render_mode=render_mode, autoreset_mode=autoreset_mode, tuning_spec=spec)
 
     # ------------------------------------------------------------------ reset
     def _seeds(self, seed: int | Sequence[int | None] | None) -> list[int | None]:

@@ -166,12 +166,14 @@ def state_classes() -> list[type]:
     from mas_rukf_env.envs.gym_env import CovarianceTuningEnv
     from mas_rukf_env.envs.render import Renderer
     from mas_rukf_env.envs.sb3 import SB3ParameterSharingVecEnv
+    from mas_rukf_env.envs.spec import TuningSpec
     from mas_rukf_env.envs.vector import CovarianceTuningVectorEnv
 
     configs = [c for _, c in inspect.getmembers(C, inspect.isclass) if c.__module__ == C.__name__]
     return [
         *configs,
         TuningCore,
+        TuningSpec,
         SimState,
         PeriodOutput,
         NoiseStreams,
