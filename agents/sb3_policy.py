@@ -41,8 +41,9 @@ class SB3PolicyTuner:
             centralised only, ``"joint-cell"``; ``None`` infers it from the model's action space.
         obs_normalizer: the training run's ``VecNormalize`` (its ``normalize_obs`` is applied to
             every observation; statistics are not updated) or ``None``.
-        obs_history: the ``obs_history`` of the training env (periods per observation); the
-            env the tuner runs must have the same (``run_policy`` builds it so).
+        obs_history: the ``obs_history`` of the training env (periods per observation, from the
+            run's ``config.json``); the env the tuner runs must have the same (``run_policy``
+            builds it so, and its :class:`~mas_rukf_env.envs.spec.TuningSpec` validates it).
 
     ``action_mode`` (read by :func:`mas_rukf_env.simulate`) is the mode of the ParallelEnv to
     run: ``"joint-cell"`` becomes ``"cell"`` with the same cell for every agent.
@@ -58,15 +59,14 @@ class SB3PolicyTuner:
         obs_normalizer: Any = None,
         obs_history: int = 1,
     ) -> None:
-        from mas_rukf_env.envs.base import check_obs_history
-
         if sharing not in SHARINGS:
             raise ValueError(f"sharing={sharing!r}: must be one of {list(SHARINGS)}")
         self.model = model
         self.deterministic = bool(deterministic)
         self.sharing = sharing
         self.obs_normalizer = obs_normalizer
-        self.obs_history = check_obs_history(obs_history)
+        # checked where it is used: the env run_policy builds for it validates it (its TuningSpec)
+        self.obs_history = obs_history
         self.train_mode = action_mode or self._infer_mode(model.action_space, sharing)
         allowed = ("move", "cell", "continuous") + (("joint-cell",) if sharing == "centralised" else ())
         if self.train_mode not in allowed:

@@ -36,7 +36,7 @@ def run_policy(
     ``action_mode`` defaults to the policy's ``action_mode`` attribute, else ``"move"``.
     ``obs_history`` (periods per observation) defaults to the policy's ``obs_history``
     attribute, else 1; a trained run's comes from its ``config.json`` (``mas-rukf evaluate``
-    passes it). The env checks it (:func:`~mas_rukf_env.envs.base.check_obs_history`).
+    passes it). The env's :class:`~mas_rukf_env.envs.spec.TuningSpec` validates it.
     ``filter_records`` also keeps, in the result's ``extra``, what the output filter saw and
     believed (N plant steps run, P periods, A agents): the measurements ``y`` ``(N, A, 2)`` and
     their mask ``y_mask`` ``(N, A)`` (False where one dropped out), its covariance at the end of

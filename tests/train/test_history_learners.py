@@ -190,6 +190,29 @@ def test_a_config_without_obs_history_loads_with_one_period(tmp_path: Path) -> N
     assert mre.simulate(CFG, r.make_tuner(), seed=0).cells.shape == (20, 6, 2)
 
 
+def test_an_old_config_without_obs_history_takes_the_models_saved_observation_shape(tmp_path: Path) -> None:
+    """A run folder of a version before obs_history (no key in config.json) gets its history
+    from the observation shape its model saved, not from its name nor from today's default:
+    a run on an event scenario (default 4) trained with 2 periods, named without -h2, loads
+    with 2; its args then round-trip through config.json as written by today's version."""
+    from mas_rukf_env.train.learn.run_args import args_from_config
+
+    run = _train(
+        tmp_path, "--algo", "ppo", "--obs-history", "2", "--total-timesteps", "64", "--n-steps", "32",
+        "--run-name", "plain-name", "--scenario", "default/sensor-degradation",
+    )  # fmt: skip
+    assert args_from_config(str(run)).obs_history == 2  # from config.json
+    p = run / "config.json"
+    doc = json.loads(p.read_text())
+    del doc["args"]["obs_history"]
+    p.write_text(json.dumps(doc))
+    assert resolve_args(TrainArgs(scenario="default/sensor-degradation")).obs_history == 4  # not this
+    assert args_from_config(str(run)).obs_history == 2
+    (run / "final_model.zip").rename(run / "elsewhere.bin")
+    shutil.rmtree(run / "checkpoints")
+    assert args_from_config(str(run)).obs_history == 1  # no model left: those versions' only history
+
+
 def test_evaluate_takes_obs_history_from_the_config_not_the_run_name(tmp_path: Path, monkeypatch) -> None:
     """A run named without ``-h4`` whose config.json says obs_history=4 evaluates on an env of
     four periods: nothing reads the history from the folder's name."""

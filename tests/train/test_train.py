@@ -351,7 +351,10 @@ def test_obs_history_default_follows_overrides_that_switch_events_off():
 
     args = TrainArgs(scenario="default/sensor-degradation", overrides=("events__degradation_windows=0",))
     assert resolve_args(args).obs_history == 1
-    with pytest.raises(ValueError, match="obs_history=0: must be >= 1"):
+    # the run's env spec is the one check (TuningSpec), with its message
+    with pytest.raises(
+        ValueError, match=r"^obs_history=0: must be an integer >= 1 \(1: the last period only\)$"
+    ):
         resolve_args(TrainArgs(obs_history=0))
 
 

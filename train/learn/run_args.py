@@ -39,10 +39,11 @@ def default_obs_history(algo: str, cfg: Any) -> int:
 
 
 def resolve_args(args: TrainArgs, where: str = "") -> TrainArgs:
-    """Validate ``args`` and fill the per-algorithm defaults (a new, frozen ``TrainArgs``)."""
+    """Validate ``args`` and fill the per-algorithm defaults (a new, frozen ``TrainArgs``); the
+    env arguments are validated by the run's :func:`env_spec`."""
     check_args(args, where)
+    cfg_train, _ = scenario_configs(args, where)
     if args.obs_history is None:
-        cfg_train, _ = scenario_configs(args, where)
         args = dataclasses.replace(args, obs_history=default_obs_history(args.algo, cfg_train))
     central = args.sharing == "centralised"
     mode = args.action_mode
@@ -103,7 +104,27 @@ def resolve_args(args: TrainArgs, where: str = "") -> TrainArgs:
     fill = {k: v for k, v in defaults.items() if getattr(args, k) is None}
     if args.algo in ("ppo", "recurrent-ppo", "a2c") and args.ent_coef is None:
         fill["ent_coef"] = 0.0
-    return dataclasses.replace(args, action_mode=mode, resume=None, restart=False, **fill)
+    out = dataclasses.replace(args, action_mode=mode, resume=None, restart=False, **fill)
+    env_spec(out, cfg_train, where)  # the env's arguments (obs_history included): their one check
+    return out
+
+
+def env_spec(args: TrainArgs, cfg: Any, where: str = "") -> Any:
+    """The :class:`~mas_rukf_env.envs.spec.TuningSpec` of a run's training env on ``cfg``
+    (``args.obs_history`` resolved): the one validation of the env's arguments, a
+    ``ValueError`` prefixed by ``where``."""
+    from mas_rukf_env.envs.spec import TuningSpec
+
+    try:
+        return TuningSpec(
+            scenario=cfg,
+            action_mode=args.action_mode or "move",
+            reward_mode=args.reward_mode,
+            obs_history=args.obs_history,  # type: ignore[arg-type]
+            num_envs=args.num_envs,
+        )
+    except ValueError as e:
+        raise ValueError(f"{where}{e}") from None
 
 
 def scenario_configs(args: TrainArgs, where: str = "") -> tuple[Any, Any]:
@@ -208,9 +229,42 @@ def args_from_config(run_dir: str) -> TrainArgs:
     }
     kw: dict[str, Any] = {k: tuple(v) if k in seq and isinstance(v, list) else v for k, v in saved.items()}
     args = TrainArgs(**kw)
+    if "obs_history" not in saved:  # a run of a version before obs_history
+        args = dataclasses.replace(args, obs_history=saved_obs_history(run_dir, args))
     args = resolve_args(dataclasses.replace(args, resume=None, restart=False), where=f"{p}: args.")
     _check_scenario_config(p, doc, args)
     return args
+
+
+def saved_obs_history(run_dir: str, args: TrainArgs) -> int:
+    """The ``obs_history`` of a run whose ``config.json`` predates the field: read from the
+    observation shape its SB3 model saved (``final_model.zip``, else a checkpoint's zip; the
+    plain JSON ``observation_space._shape`` of SB3's ``data``, nothing unpickled), else 1, the
+    only history of those versions (tabular-q's always). Never from the run's name.
+
+    Today's default (:func:`default_obs_history`: 4 on a scenario with noise events) would give
+    such a run an env its model cannot read."""
+    import glob
+    import json
+    import zipfile
+
+    from mas_rukf_env.envs.base import OBS_DIM
+
+    if args.algo == "tabular-q":
+        return 1
+    zips = [os.path.join(run_dir, "final_model.zip")]
+    zips += sorted(glob.glob(os.path.join(run_dir, "**", "*.zip"), recursive=True), reverse=True)
+    per_period = OBS_DIM * (scenario_configs(args)[0].n_agents if args.sharing == "centralised" else 1)
+    for z in zips:
+        try:
+            with zipfile.ZipFile(z) as f:
+                shape = json.loads(f.read("data"))["observation_space"]["_shape"]
+            width = int(shape[-1])
+        except (OSError, KeyError, TypeError, ValueError, IndexError, zipfile.BadZipFile):
+            continue
+        if width > 0 and width % per_period == 0:
+            return width // per_period
+    return 1
 
 
 def _check_scenario_config(p: str, doc: dict[str, Any], args: TrainArgs) -> None:

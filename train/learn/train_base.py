@@ -327,8 +327,6 @@ def check_args(args: TrainArgs, where: str = "") -> None:
     reward_mode(args.reward_mode, f"{where}reward_mode")  # built-in, registered or a plugin's
     if args.wiring not in ("safe", "scenario"):
         raise ValueError(f"{where}wiring={args.wiring!r}: must be 'safe' or 'scenario'")
-    if args.obs_history is not None and args.obs_history < 1:
-        raise ValueError(f"{where}obs_history={args.obs_history!r}: must be >= 1 (or None for the default)")
     for name in (
         "total_timesteps",
         "num_envs",

@@ -55,7 +55,7 @@ from typing import Any
 
 import numpy as np
 
-from mas_rukf_env.envs.base import check_obs_history
+from mas_rukf_env.envs.spec import check_obs_history
 
 from ..learn.train_base import is_deep_rl
 from . import selection
