@@ -6,6 +6,7 @@ Public API::
     mre.list_scenarios()
     cfg = mre.get_scenario("default/uncertain-dynamics", tuning__period=10)
     res = mre.simulate(cfg, estimator="rukf", seed=0)
+    mre.resolve("fixed:1,2")                  # what a name is: compiled estimator or tuner
     par = mre.parallel_env(scenario="paper/comm-delay", action_mode="move")   # PettingZoo
     env = gymnasium.make("mas_rukf_env/CovarianceTuning-v0", action_mode="cell")
 
@@ -40,6 +41,7 @@ from .config import (
 from .core._jit import cache_info
 from .envs.parallel import env, parallel_env, raw_env
 from .errors import UnknownArgumentError
+from .resolver import Resolved, resolve
 from .reward_modes import register_reward_mode
 from .scenarios import get_scenario, list_scenarios, register_scenario
 from .simulate import SimResult, simulate, simulate_many
@@ -68,6 +70,7 @@ __all__ = [
     "MeasurementConfig",
     "PlantConfig",
     "RandomizationConfig",
+    "Resolved",
     "ScenarioConfig",
     "SimResult",
     "TuningConfig",
@@ -82,6 +85,7 @@ __all__ = [
     "register_reward_mode",
     "register_scenario",
     "register_tuner",
+    "resolve",
     "simulate",
     "simulate_many",
 ]

@@ -91,11 +91,11 @@ def fault_signals(
 
 
 def _episode(cfg: ScenarioConfig, estimator: str, seed: int) -> dict[str, np.ndarray]:
-    """One episode of the tuner ``estimator`` (:func:`mas_rukf_env.tuners.make_tuner`) through
+    """One episode of the tuner ``estimator`` (:func:`mas_rukf_env.resolver.make_tuner`) through
     :func:`~mas_rukf_env.policy_runner.run_policy`: its steps ``(n, A, .)`` and periods
     ``(P', A, .)`` as far as the episode ran, and the episode's constants."""
     from .policy_runner import run_policy
-    from .tuners import make_tuner
+    from .resolver import make_tuner
 
     tuner, mode = make_tuner(estimator, "estimator")
     res = run_policy(cfg, tuner, seed, action_mode=mode, filter_records=True)

@@ -23,11 +23,12 @@ Estimators:
     a tuner name   a tuner of the registry (:mod:`mas_rukf_env.tuners`: ``"heuristic"``,
                    ``"random"``, ``"nearest-oracle"``, ``"tabular-q"``, a name given to
                    :func:`mas_rukf_env.register_tuner` or by an entry point), run through the
-                   PettingZoo environment in its action mode; ``"rukf"`` and ``"fixed:i,j"``
-                   stay the compiled estimators above.
+                   PettingZoo environment in its action mode.
     a policy       any object with ``act(observations, infos) -> actions`` (and optionally
                    ``reset(env)``), run through the PettingZoo environment.
 
+:func:`mas_rukf_env.resolve` reads the name, once (:mod:`mas_rukf_env.resolver` has the rule: a
+compiled estimator's name wins, so ``"rukf"`` and ``"fixed:i,j"`` are always the compiled ones).
 The built-in estimators run as one compiled call per episode (:mod:`mas_rukf_env.core.episode`),
 which is a loop of one :func:`mas_rukf_env.core.sim.step` per decision period without the Python
 between periods; the tests keep that loop as an oracle (``tests/core/stepwise.py``) and hold the
@@ -42,7 +43,7 @@ episode releases the GIL, so the episodes run side by side in threads, each the 
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+import warnings
 from typing import Any
 
 import numpy as np
@@ -57,10 +58,11 @@ from .core.layout import ADAPT_NONE, Draws, EpisodeResults, KernelOptions, Learn
 from .core.rewards import REWARD_FORMS, reference_filter
 from .core.rng import make_streams
 from .core.threads import num_threads
-from .modes import ADAPTIVE_FILTERS, ESTIMATORS
+from .modes import ESTIMATORS
+from .resolver import Resolved, is_registry_tuner, resolve
 from .results import SimResult, make_result
 from .scenarios import get_scenario
-from .tuners import fixed_cell, is_tuner, make_tuner, tuner_names
+from .tuners import fixed_cell
 
 __all__ = [
     "COMPILED_ESTIMATORS",
@@ -76,73 +78,53 @@ __all__ = [
 COMPILED_ESTIMATORS = ESTIMATORS.names
 
 
-def _cell_name(estimator: str) -> tuple[str, tuple[int, int]] | None:
-    """``"fixed:i,j"`` -> ("fixed", (i, j)), ``"huber:i,j"`` -> ("huber", (i, j)),
-    ``"sage-husa@i,j"`` -> ("sage-husa", (i, j)) for an adaptive filter's name; ``None`` for a
-    name of none of these forms."""
-    cell = fixed_cell(estimator)
-    if cell is not None:
-        return "fixed", cell
-    if estimator.startswith("huber:"):
-        cell = fixed_cell("fixed:" + estimator[6:])
-        assert cell is not None
-        return "huber", cell
-    base, sep, rest = estimator.partition("@")
-    if not sep or base not in ADAPTIVE_FILTERS:
-        return None
-    try:
-        i, j = (int(v) for v in rest.split(","))
-    except ValueError:
-        raise ValueError(f"estimator={estimator!r}: expected '{base}@i,j' with integers") from None
-    return base, (i, j)
+def _deprecated(old: str, new: str) -> None:
+    warnings.warn(f"{old} is deprecated; use {new}", DeprecationWarning, stacklevel=3)
 
 
 def parse_estimator(estimator: str, cfg: ScenarioConfig) -> tuple[str, tuple[int, int] | None]:
-    """Validate a compiled estimator's name; ``"fixed:i,j"`` -> ("fixed", (i, j)),
-    ``"huber:i,j"`` -> ("huber", (i, j)), ``"sage-husa@i,j"`` -> ("sage-husa", (i, j)) (the
-    start cell of an adaptive filter)."""
-    if estimator in COMPILED_ESTIMATORS:
-        return estimator, None
-    parsed = _cell_name(estimator)
-    if parsed is not None:
-        kind, (i, j) = parsed
-        C, D = cfg.grid.shape
-        if not (0 <= i < C and 0 <= j < D):
-            raise ValueError(f"estimator={estimator!r}: cell outside the {C}x{D} grid")
-        return kind, (i, j)
-    tuners = [n for n in tuner_names() if n not in COMPILED_ESTIMATORS]
-    raise ValueError(
-        f"estimator={estimator!r}: must be one of {', '.join(COMPILED_ESTIMATORS)}, a tuner name "
-        f"({', '.join(tuners)}) or a policy"
-    )
-
-
-def _is_compiled(estimator: Any) -> bool:
-    if not isinstance(estimator, str):
-        return False
-    return (
-        estimator in COMPILED_ESTIMATORS
-        or estimator.startswith("fixed:")
-        or _cell_name(estimator) is not None
-    )
+    """Deprecated: ``mas_rukf_env.resolve(estimator, cfg)`` (its ``kind`` and ``cell``). A
+    compiled estimator's kind and cell, checked against ``cfg``'s grid; any other name is a
+    ``ValueError``."""
+    _deprecated("parse_estimator(estimator, cfg)", "mas_rukf_env.resolve(estimator, cfg)")
+    found = resolve(estimator, cfg)
+    if not found.compiled:
+        raise ValueError(f"estimator={estimator!r}: a tuner, not a compiled estimator")
+    return found.kind, found.cell
 
 
 def runs_as_tuner(estimator: Any) -> bool:
-    """Whether ``simulate(cfg, estimator)`` runs the name ``estimator`` as a registered tuner
-    through the env (a tuner name that is not a compiled estimator); loads a plugin of that name."""
-    return isinstance(estimator, str) and not _is_compiled(estimator) and is_tuner(estimator)
+    """Deprecated: ``not mas_rukf_env.resolve(estimator).compiled``. Whether ``simulate`` runs
+    the name as a registry tuner through the env (``False`` for any other name)."""
+    _deprecated("runs_as_tuner(estimator)", "not mas_rukf_env.resolve(estimator).compiled")
+    return is_registry_tuner(estimator)
 
 
-def _run_tuner(cfg: ScenarioConfig, name: str, seed: int, q_table: np.ndarray | None) -> SimResult:
-    """The registered tuner ``name`` through the PettingZoo env, in its action mode."""
+def _run_tuner(cfg: ScenarioConfig, found: Resolved, seed: int, q_table: np.ndarray | None) -> SimResult:
+    """The registered tuner through the PettingZoo env, in its action mode."""
     from .policy_runner import run_policy
 
     if q_table is not None:
-        raise ValueError(f"q_table: only the compiled 'rukf' takes one, not the tuner {name!r}")
-    tuner, mode = make_tuner(name, "estimator")
+        raise ValueError(f"q_table: only the compiled 'rukf' takes one, not the tuner {found.name!r}")
+    tuner, mode = found.make_tuner("estimator")
     res: SimResult = run_policy(cfg, tuner, seed, action_mode=mode)
-    res.estimator = name
+    res.estimator = found.name
     return res
+
+
+def _check_seed(seed: Any) -> None:
+    if isinstance(seed, bool | np.bool_) or (isinstance(seed, int | np.integer) and seed < 0):
+        raise ValueError(f"seed={seed!r}: must be a non-negative integer")
+
+
+def _run(
+    cfg: ScenarioConfig, found: Resolved, seed: int, record: bool, q_table: np.ndarray | None
+) -> SimResult:
+    """One episode of the resolved name: compiled, or the registry's tuner through the env."""
+    if found.estimator is None:  # not compiled
+        return _run_tuner(cfg, found, seed, q_table)
+    cfg_k, kind = found.kernel(cfg)  # checks the cell against cfg's grid
+    return _simulate_compiled(cfg_k, found.name, kind, found.cell, seed, record, q_table)
 
 
 def simulate(
@@ -155,31 +137,21 @@ def simulate(
     """Run one whole episode of ``cfg`` with ``estimator`` (see module docstring).
 
     ``q_table`` (``(A, C, D, 5)``) warm-starts the ``rukf`` learners (learning across episodes).
-    A tuner name (not a compiled estimator) runs like ``simulate(cfg, tuner)`` with the
-    registry's tuner and action mode (:func:`mas_rukf_env.tuners.make_tuner`).
+    The name is read once by :func:`mas_rukf_env.resolve` (checked against ``cfg``'s grid); a
+    tuner name runs like ``simulate(cfg, tuner)`` with the registry's tuner in its action mode.
 
     The built-in estimators run as one compiled call (:func:`mas_rukf_env.core.episode.run_episode`):
     a loop of one :func:`mas_rukf_env.core.sim.step` per period (the tests' oracle) without its
     per-period Python work, with the same draws and the same result, bit for bit.
     """
-    if isinstance(seed, bool | np.bool_) or (isinstance(seed, int | np.integer) and seed < 0):
-        raise ValueError(f"seed={seed!r}: must be a non-negative integer")
+    _check_seed(seed)
     if isinstance(cfg, str):
         cfg = get_scenario(cfg)
     if not isinstance(estimator, str):
         from .policy_runner import run_policy
 
         return run_policy(cfg, estimator, seed)
-    if runs_as_tuner(estimator):
-        return _run_tuner(cfg, estimator, seed, q_table)
-    kind, cell = parse_estimator(estimator, cfg)
-    if kind in ADAPTIVE_FILTERS and cell is not None:
-        section = ADAPTIVE_FILTERS[kind].config
-        cfg = replace(cfg, **{section: replace(getattr(cfg, section), start_cell=cell)})
-    elif kind == "huber":
-        cfg = replace(cfg, robust=replace(cfg.robust, update="huber"))
-        kind = "fixed"
-    return _simulate_compiled(cfg, estimator, kind, cell, seed, record, q_table)
+    return _run(cfg, resolve(estimator), seed, record, q_table)
 
 
 def simulate_many(
@@ -203,12 +175,15 @@ def simulate_many(
     n = num_threads() if threads is None else int(threads)
     if n < 1:
         raise ValueError(f"threads={threads!r}: must be >= 1")
-    compiled = _is_compiled(estimator)
+    if not isinstance(estimator, str):
+        return [simulate(cfg, estimator, seed=s, record=record, q_table=q_table) for s in seeds]
+    found = resolve(estimator)  # once for every seed
 
     def one(seed: int) -> SimResult:
-        return simulate(cfg, estimator, seed=seed, record=record, q_table=q_table)
+        _check_seed(seed)
+        return _run(cfg, found, seed, record, q_table)
 
-    if n == 1 or not compiled or len(seeds) < 2:
+    if n == 1 or not found.compiled or len(seeds) < 2:
         return [one(s) for s in seeds]
     from concurrent.futures import ThreadPoolExecutor
 

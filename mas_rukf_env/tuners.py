@@ -17,19 +17,21 @@ Three sources, looked up in this order:
    zero-argument callable that returns a tuner (which may declare ``action_mode``), imported the
    first time its name is asked for (:mod:`mas_rukf_env._plugins`).
 
-Besides the names, the pattern ``fixed:i,j`` is the :class:`~mas_rukf_env.agents.FixedCellTuner`
-on cell (i, j), ``"cell"`` mode.
-
-Every command that takes a tuner by name goes through :func:`make_tuner`: ``simulate(cfg,
-name)`` and ``mas-rukf simulate --estimator`` (names that are not a compiled estimator of
-:data:`mas_rukf_env.simulate.COMPILED_ESTIMATORS`), ``mas-rukf dataset --estimator``,
-``mas-rukf evaluate --baselines``, ``mas-rukf reproduce --estimators`` and ``mas-rukf
-benchmark``. Their name lists and ``--help`` come from :func:`tuner_names`.
+What a name is (a compiled estimator of :data:`mas_rukf_env.modes.ESTIMATORS` or a tuner of
+this table) is decided by :func:`mas_rukf_env.resolver.resolve`, and every command that takes a
+name asks it: ``simulate(cfg, name)``, ``mas-rukf simulate --estimator``, ``mas-rukf dataset
+--estimator`` (:func:`mas_rukf_env.resolver.make_tuner`), ``mas-rukf evaluate --baselines``,
+``mas-rukf reproduce --estimators`` and ``mas-rukf benchmark``. Their name lists and ``--help``
+come from :func:`tuner_names`. The entry ``rukf`` is the env twin of the compiled estimator
+``rukf`` (the resolver's rule), built only where a tuner object is needed; the env-run learner's
+own name is ``tabular-q``. The pattern ``fixed:i,j`` (the :class:`~mas_rukf_env.agents.FixedCellTuner`
+on cell (i, j), ``"cell"`` mode) is listed with the names.
 """
 
 from __future__ import annotations
 
 import importlib
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -43,8 +45,10 @@ __all__ = [
     "PATTERNS",
     "RESERVED",
     "TunerEntry",
+    "find_tuner",
     "fixed_cell",
     "is_tuner",
+    "load_path",
     "make_tuner",
     "register_tuner",
     "tuner_entry",
@@ -53,13 +57,16 @@ __all__ = [
 
 GROUP = "mas_rukf_env.tuners"  # the entry-point group of plugin tuners
 PATTERNS = ("fixed:i,j",)
-# names the commands give to estimators that are not tuners: a registered tuner cannot take them
+# the compiled estimators' names and those the commands give to rows that are not tuners: a
+# registered tuner cannot take them (the built-in "rukf" entry is the compiled rukf's env twin)
 RESERVED = (
-    *(n for n in ESTIMATORS.names if ":" not in n and n != "rukf"),  # rukf is also a tuner
+    *(n for n in ESTIMATORS.names if not n.endswith("i,j")),
     "best-fixed",
     "best-constant",
     "hindsight-best",
     "event-oracle",
+    "v1-schedule",
+    "clock-schedule",
     "rukf-literal",
     "rukf-safe",
     "ceiling",
@@ -102,22 +109,22 @@ class TunerEntry:
         return tuner, str(mode)
 
 
-def fixed_cell(name: str, arg: str = "estimator") -> tuple[int, int] | None:
-    """The cell ``(i, j)`` of a ``"fixed:i,j"`` name, ``None`` for a name without the prefix.
+def _deprecated(old: str, new: str) -> None:
+    warnings.warn(f"{old} is deprecated; use {new}", DeprecationWarning, stacklevel=3)
 
-    The one reader of the syntax (``simulate`` and :func:`mas_rukf_env.agents.make_tuner`);
-    ``arg`` names the argument in the error of a malformed cell.
-    """
+
+def fixed_cell(name: str, arg: str = "estimator") -> tuple[int, int] | None:
+    """Deprecated: ``mas_rukf_env.resolve(name).cell``. The cell ``(i, j)`` of a ``"fixed:i,j"``
+    name, ``None`` for a name without the prefix."""
+    _deprecated("fixed_cell(name)", "mas_rukf_env.resolve(name).cell")
     if not (isinstance(name, str) and name.startswith("fixed:")):
         return None
-    try:
-        i, j = (int(v) for v in name[6:].split(","))
-    except ValueError:
-        raise ValueError(f"{arg}={name!r}: expected 'fixed:i,j' with integers") from None
-    return i, j
+    from .resolver import resolve  # the deprecated names are the one import up (docs/architecture.md)
+
+    return resolve(name, arg=arg).cell
 
 
-def _resolve(path: str) -> Any:
+def load_path(path: str) -> Any:
     """The object ``module:attr`` names, imported now. The built-in tuners live in
     :mod:`mas_rukf_env.agents`, which stands above this table (its ``registry`` imports it): the
     table holds their paths as data and no import statement of this package names ``agents``."""
@@ -130,7 +137,7 @@ def _lazy(path: str) -> Callable[[], Any]:
     attr = path.partition(":")[2]
 
     def factory() -> Any:
-        return _resolve(path)()
+        return load_path(path)()
 
     factory.__qualname__ = factory.__name__ = attr
     return factory
@@ -153,15 +160,16 @@ BUILTIN: dict[str, TunerEntry] = {
             "mas_rukf_env.agents.tabular_q:TabularQTuner",
             "move",
             "baseline",
-            "the grid Q-learner of Algorithm 1, untrained (safe or literal wiring as cfg.tuning says); "
-            "simulate() runs its compiled twin",
+            "the env twin of the compiled estimator rukf: the grid Q-learner of Algorithm 1, "
+            "untrained (safe or literal wiring as cfg.tuning says); built only where a tuner "
+            "object is needed (make_tuner, mas-rukf dataset), simulate() runs the compiled rukf",
         ),
         _builtin(
             "tabular-q",
             "mas_rukf_env.agents.tabular_q:TabularQTuner",
             "move",
             "baseline",
-            "the same learner through the env (mas-rukf reproduce: warm-started tables)",
+            "the same learner run through the env by simulate() (mas-rukf reproduce: warm-started tables)",
         ),
         _builtin(
             "heuristic",
@@ -224,7 +232,9 @@ def register_tuner(
     )
 
 
-def _find(name: str) -> TunerEntry | None:
+def find_tuner(name: Any) -> TunerEntry | None:
+    """The :class:`TunerEntry` of ``name``, ``None`` when the registry has none; an entry point
+    of that name is loaded (and a :class:`~mas_rukf_env._plugins.PluginError` if it fails)."""
     return _plugins.find_entry(
         name,
         BUILTIN,
@@ -239,9 +249,10 @@ def _find(name: str) -> TunerEntry | None:
 
 
 def is_tuner(name: Any) -> bool:
-    """Whether ``name`` is a registered tuner name (not a ``fixed:i,j`` pattern); an entry point
-    of that name is loaded (and a :class:`~mas_rukf_env._plugins.PluginError` if it fails)."""
-    return _find(name) is not None
+    """Deprecated: ``mas_rukf_env.resolve(name)`` says what a name is. Whether ``name`` is a
+    registered tuner name (``rukf``, the compiled estimator's twin, included; not ``fixed:i,j``)."""
+    _deprecated("is_tuner(name)", "mas_rukf_env.resolve(name)")
+    return find_tuner(name) is not None
 
 
 def tuner_names(plugins: bool = True) -> tuple[str, ...]:
@@ -253,20 +264,15 @@ def tuner_names(plugins: bool = True) -> tuple[str, ...]:
 def tuner_entry(name: str, arg: str = "name") -> TunerEntry:
     """The :class:`TunerEntry` of ``name``; a ``ValueError`` naming the argument ``arg`` and
     listing the names when there is none."""
-    entry = _find(name)
+    entry = find_tuner(name)
     if entry is None:
         raise ValueError(f"{arg}={name!r}: not a tuner name; must be one of {', '.join(tuner_names())}")
     return entry
 
 
 def make_tuner(name: str, arg: str = "name") -> tuple[Any, str]:
-    """A fresh tuner for ``name`` (one of :func:`tuner_names`) and its action mode.
+    """Deprecated: :func:`mas_rukf_env.resolver.make_tuner` (also ``mas_rukf_env.agents.make_tuner``)."""
+    _deprecated("mas_rukf_env.tuners.make_tuner", "mas_rukf_env.resolver.make_tuner")
+    from .resolver import make_tuner as make
 
-    ``arg`` names the caller's argument in the ``ValueError`` of an unknown name, which lists
-    the valid names. The cell of ``fixed:i,j`` is checked against the grid at ``reset(env)``.
-    """
-
-    cell = fixed_cell(name, arg)
-    if cell is not None:
-        return _resolve(FIXED_CELL_TUNER)(cell), "cell"
-    return tuner_entry(name, arg).make()
+    return make(name, arg)

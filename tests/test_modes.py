@@ -78,7 +78,9 @@ def test_every_compiled_estimator_parses():
     cfg = mre.get_scenario("default/uncertain-dynamics")
     for name in modes.ESTIMATORS.names:
         concrete = name.replace("i,j", "1,1")
-        kind, cell = simulate_mod.parse_estimator(concrete, cfg)
+        found = mre.resolve(concrete, cfg)
+        kind, cell = found.kind, found.cell
+        assert found.compiled and found.estimator is not None and found.estimator.name == name
         if "i,j" in name:  # fixed:i,j, sage-husa@i,j, ...: the name's base and the cell
             assert (kind, cell) == (name.split(":")[0].split("@")[0], (1, 1))
         else:

@@ -74,7 +74,7 @@ def test_register_tuner_refuses_what_it_cannot_take(clean_registries):
     mre.register_tuner("x", StayInCell, action_mode="cell", replace=True)
     mre.register_tuner("not-a-tuner", lambda: 3)
     with pytest.raises(TypeError, match="has no reset"):
-        tuners.make_tuner("not-a-tuner")
+        mre.resolve("not-a-tuner").make_tuner()
 
 
 def test_a_registered_reward_mode_is_the_env_reward_clipped_and_penalised(clean_registries):

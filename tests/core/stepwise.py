@@ -21,9 +21,10 @@ from mas_rukf_env.core import qlearning as QL
 from mas_rukf_env.core import sim, wiring
 from mas_rukf_env.core.layout import OUT
 from mas_rukf_env.core.rewards import probe_advantage
+from mas_rukf_env.resolver import resolve
 from mas_rukf_env.results import SimResult, make_result
 from mas_rukf_env.scenarios import get_scenario
-from mas_rukf_env.simulate import _fixed_matrices, _start, parse_estimator
+from mas_rukf_env.simulate import _fixed_matrices, _start
 
 __all__ = ["simulate_stepwise"]
 
@@ -38,7 +39,9 @@ def simulate_stepwise(
     """:func:`mas_rukf_env.simulate` as a Python loop with one ``sim.step`` per period."""
     if isinstance(cfg, str):
         cfg = get_scenario(cfg)
-    kind, cell = parse_estimator(estimator, cfg)
+    found = resolve(estimator, cfg)
+    cfg, kind = found.kernel(cfg)
+    cell = found.cell
     A = cfg.n_agents
     C, D = cfg.grid.shape
     streams, state, table = _start(cfg, kind, seed, q_table)

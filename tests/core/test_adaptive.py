@@ -30,7 +30,8 @@ from mas_rukf_env.core.layout import (
     Q_FORM_GAIN,
 )
 from mas_rukf_env.core.rng import make_streams
-from mas_rukf_env.simulate import parse_estimator, simulate
+from mas_rukf_env.resolver import resolve
+from mas_rukf_env.simulate import simulate
 
 from .linear_model import kinematic
 
@@ -297,7 +298,7 @@ def test_vb_iterate_one_iteration_gives_the_prior_r() -> None:
 def test_modes_and_names() -> None:
     cfg = mre.get_scenario("default/uncertain-dynamics", plant__horizon=1.0)
     for name, code in (("aukf", ADAPT_AUKF), ("sage-husa", ADAPT_SAGE_HUSA), ("vb-akf", ADAPT_VB)):
-        assert parse_estimator(name, cfg) == (name, None)
+        assert (resolve(name, cfg).kind, resolve(name, cfg).cell) == (name, None)
         assert sim.init(cfg, [make_streams(0)], adapt=name).adapt[0] == code
     assert sim.init(cfg, [make_streams(0)]).adapt[0] == ADAPT_NONE
     assert sim.init(cfg, [make_streams(0)], aukf=True).adapt[0] == ADAPT_AUKF

@@ -18,7 +18,7 @@ from mas_rukf_env.core import sim
 from mas_rukf_env.core.layout import OUT
 from mas_rukf_env.core.rng import make_streams
 from mas_rukf_env.modes import ADAPTIVE_FILTERS, ESTIMATORS
-from mas_rukf_env.simulate import parse_estimator
+from mas_rukf_env.resolver import resolve
 
 from .test_adaptive import _linear_cfg, _reference, _run
 
@@ -81,7 +81,8 @@ def test_cell_start_equals_the_numpy_reference_started_there(est: str) -> None:
 
 def test_the_at_name_is_the_config_start() -> None:
     cfg = mre.get_scenario("default/sensor-degradation", plant__horizon=3.0)
-    assert parse_estimator("vb-akf@2,1", cfg) == ("vb-akf", (2, 1))
+    found = resolve("vb-akf@2,1", cfg)
+    assert (found.kind, found.cell, found.compiled) == ("vb-akf", (2, 1), True)
     assert "vb-akf@i,j" in ESTIMATORS
     a = mre.simulate(cfg, "vb-akf@2,1", seed=3)
     b = mre.simulate(replace(cfg, vb=replace(cfg.vb, start_cell=(2, 1))), "vb-akf", seed=3)

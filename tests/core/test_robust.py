@@ -17,7 +17,7 @@ from mas_rukf_env.core.layout import POSITION, Unscented, ukf_work
 from mas_rukf_env.core.robust import huber_r
 from mas_rukf_env.core.ukf import ukf_update_h, ut_weights
 from mas_rukf_env.modes import ESTIMATORS
-from mas_rukf_env.simulate import parse_estimator
+from mas_rukf_env.resolver import resolve
 
 
 def _psi(r: np.ndarray, c: float) -> np.ndarray:
@@ -109,9 +109,9 @@ def test_closed_loop_equals_the_plain_ukf_without_outliers() -> None:
 def test_names_and_validation() -> None:
     cfg = mre.get_scenario("default/measurement-outliers")
     assert "huber:i,j" in ESTIMATORS
-    assert parse_estimator("huber:2,1", cfg) == ("huber", (2, 1))
+    assert (resolve("huber:2,1", cfg).kind, resolve("huber:2,1", cfg).cell) == ("huber", (2, 1))
     with pytest.raises(ValueError, match="outside the 4x4 grid"):
-        parse_estimator("huber:9,1", cfg)
+        resolve("huber:9,1", cfg)
     with pytest.raises(ValueError, match=r"RobustConfig.update='student'"):
         mre.get_scenario("default/measurement-outliers", robust__update="student")
     with pytest.raises(ValueError, match=r"RobustConfig\.threshold"):
