@@ -214,6 +214,9 @@ def test_the_package_itself_calls_no_deprecated_helper(cfg):
         warnings.simplefilter("error", DeprecationWarning)
         for name in ("rukf", "fixed:1,1", "huber:1,1", "sage-husa@1,1", "heuristic"):
             mre.simulate_many(cfg, name, seeds=(0, 1), threads=2)
+        from mas_rukf_env.train.benchmark import resolve_tuners
+
+        resolve_tuners(["rukf", "fixed:1,2", "heuristic", "huber:1,2"])
 
 
 def test_the_variants_a_name_stands_for(cfg):

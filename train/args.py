@@ -35,7 +35,7 @@ class Choices(tuple):
     old names that are accepted too but not listed (``Choices(("rukf",), {"rukf-safe": "rukf"})``).
     The dataclass maps an alias to its name (``canonical``). ``accept``: a test of further
     values that are accepted but not listed (a registry's names, plugins included, looked up only
-    when given: :func:`mas_rukf_env.tuners.is_tuner`)."""
+    when given: :func:`mas_rukf_env.resolver.is_registry_tuner`)."""
 
     aliases: dict[str, str]
     accept: Callable[[str], bool] | None

@@ -1,8 +1,8 @@
 """``mas-rukf simulate``: one episode of an estimator or a tuner, its headline metrics.
 
-``--estimator`` is a compiled estimator (:data:`mas_rukf_env.simulate.COMPILED_ESTIMATORS`) or
-a tuner of the registry (:mod:`mas_rukf_env.tuners`: the built-in ones, those of installed
-``mas_rukf_env.tuners`` entry points), as ``simulate(cfg, estimator)`` takes them.
+``--estimator`` is a compiled estimator or a tuner of the registry (the built-in ones, those of
+installed ``mas_rukf_env.tuners`` entry points), as :func:`mas_rukf_env.resolve` reads them for
+``simulate(cfg, estimator)``.
 
 ``--json-out`` is strict JSON (RFC 8259), written atomically: a metric that is NaN (e.g. an
 RMSE window after a divergence) or infinite (``t_div`` of an episode that never diverged) is
@@ -14,10 +14,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from mas_rukf_env.atomic import atomic_json
-from mas_rukf_env.simulate import COMPILED_ESTIMATORS
-from mas_rukf_env.tuners import tuner_names
+from mas_rukf_env.resolver import estimator_names
 
-_TUNERS = [n for n in tuner_names(plugins=False) if n not in COMPILED_ESTIMATORS]
+_COMPILED, _TUNERS = estimator_names(plugins=False)
 
 __all__ = ["SimulateArgs", "run_simulate"]
 
@@ -28,7 +27,7 @@ class SimulateArgs:
     estimator: str = field(
         default="rukf",
         metadata={
-            "help": f"a compiled estimator ({' | '.join(COMPILED_ESTIMATORS)}) or a tuner "
+            "help": f"a compiled estimator ({' | '.join(_COMPILED)}) or a tuner "
             f"({' | '.join(_TUNERS)} | a plugin's name)"
         },
     )

@@ -48,7 +48,7 @@ _PRIVILEGED_SIMULATE = ("oracle",)
 
 @dataclass(frozen=True)
 class Entry:
-    """One tuner to evaluate. ``kind``: ``simulate`` (a compiled estimator or ``fixed:i,j``),
+    """One tuner to evaluate. ``kind``: ``simulate`` (a compiled estimator, ``fixed:i,j`` included),
     ``policy`` (a registered tuner), ``event`` (the event oracle), ``schedule`` (an open-loop
     schedule), ``factory`` (module:callable), ``run`` (a trained run or shipped agent folder;
     ``learn`` for tabular Q). ``privileged`` entries read the truth: they get the env itself."""
@@ -65,23 +65,19 @@ class Entry:
 
 
 def compiled_estimators() -> tuple[str, ...]:
-    """The estimator names ``simulate`` runs compiled (built-ins and the adaptive registry)."""
-    from mas_rukf_env.modes import ADAPTIVE_FILTERS, MULTIPLE_MODEL
+    """The estimator names ``simulate`` runs compiled, the cell forms as ``fixed:i,j``
+    (:func:`mas_rukf_env.resolver.estimator_names`)."""
+    from mas_rukf_env.resolver import estimator_names
 
-    return ("rukf", "nominal", "oracle", *ADAPTIVE_FILTERS.names, *MULTIPLE_MODEL.names)
+    return estimator_names(plugins=False)[0]
 
 
-def _is_cell_estimator(spec: str) -> bool:
-    """Whether ``spec`` is a compiled estimator on a grid cell (``huber:i,j``, ``vb-akf@i,j``)."""
-    from mas_rukf_env.simulate import parse_estimator
+def _resolve(spec: str) -> Any:
+    """:func:`mas_rukf_env.resolver.lookup` of ``spec`` against the suite's grid: ``None`` for a
+    spec that is no estimator or tuner name (a malformed cell form is a ``ValueError``)."""
+    from mas_rukf_env.resolver import lookup
 
-    if ":" not in spec and "@" not in spec:
-        return False
-    try:
-        parse_estimator(spec, task_config(TASKS[0], "train"))
-    except ValueError:
-        return False
-    return True
+    return lookup(spec, task_config(TASKS[0], "train"), "tuner")
 
 
 def tuned_entries(
@@ -99,7 +95,8 @@ def tuned_entries(
             ov = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
             if task not in TASKS:
                 raise ValueError(f"tuned baseline {label!r}: {task!r} is not a task of the suite")
-            if not _is_cell_estimator(spec) and spec not in compiled_estimators():
+            found = _resolve(spec) if isinstance(spec, str) else None
+            if found is None or not found.compiled:
                 raise ValueError(f"tuned baseline {label!r}: {spec!r} is not a compiled estimator")
             task_config(task, "train", tuple(ov.items()))  # a bad override fails now
             out.append(Entry(label, family, "simulate", spec, task=task, overrides=tuple(sorted(ov.items()))))
@@ -163,33 +160,30 @@ def resolve_tuners(
     """The :class:`Entry` list of tuner specs and of every finished run under ``runs_dir``; an
     unknown spec is a ``ValueError`` naming it; an off-suite run is skipped with a line in
     ``notes``."""
-    from mas_rukf_env.simulate import fixed_cell, runs_as_tuner
-    from mas_rukf_env.tuners import tuner_entry
-
     notes = [] if notes is None else notes
-    simulate = compiled_estimators()
     out: list[Entry] = []
     for spec in specs:
         if not isinstance(spec, str) or not spec:
             raise ValueError(f"tuner {spec!r}: must be a non-empty string")
-        if spec in simulate or _is_cell_estimator(spec):
+        if spec in DERIVED:
+            raise ValueError(
+                f"tuner {spec!r}: computed from the reference's fixed-cell rows on every run, not run on its own"
+            )
+        if spec == EVENT_ORACLE:
+            out.append(Entry(spec, "ceiling (privileged)", "event", spec, privileged=True))
+            continue
+        if spec in (V1, CLOCK):
+            out.append(Entry(spec, "open-loop", "schedule", spec))
+            continue
+        found = _resolve(spec)
+        # a fixed:i,j named here is a baseline of the board; the scan's own rows are "constant"
+        if found is not None and found.compiled:
             priv = spec in _PRIVILEGED_SIMULATE
             out.append(
                 Entry(spec, "ceiling (privileged)" if priv else "baseline", "simulate", spec, privileged=priv)
             )
-        elif spec.startswith("fixed:"):
-            fixed_cell(spec, "tuner")
-            out.append(Entry(spec, "constant", "simulate", spec))
-        elif spec in DERIVED:
-            raise ValueError(
-                f"tuner {spec!r}: computed from the reference's fixed-cell rows on every run, not run on its own"
-            )
-        elif spec == EVENT_ORACLE:
-            out.append(Entry(spec, "ceiling (privileged)", "event", spec, privileged=True))
-        elif spec in (V1, CLOCK):
-            out.append(Entry(spec, "open-loop", "schedule", spec))
-        elif runs_as_tuner(spec):  # a tuner of the registry: heuristic, ..., a plugin's
-            fam = tuner_entry(spec).family
+        elif found is not None:  # a tuner of the registry: heuristic, ..., a plugin's
+            fam = str(found.family)
             priv = "privileged" in fam
             out.append(Entry(spec, "ceiling (privileged)" if priv else fam, "policy", spec, privileged=priv))
         elif os.path.isdir(spec):
@@ -200,7 +194,7 @@ def resolve_tuners(
             out.append(Entry(spec, "user (privileged)" if priv else "user", "factory", spec, privileged=priv))
         else:
             raise ValueError(
-                f"tuner {spec!r}: not a built-in name ({', '.join((*simulate, 'fixed:i,j', EVENT_ORACLE, V1, CLOCK))}), "
+                f"tuner {spec!r}: not a built-in name ({', '.join((*compiled_estimators(), EVENT_ORACLE, V1, CLOCK))}), "
                 "a registered tuner, a run folder or a module:callable factory"
             )
     if runs_dir is not None:

@@ -12,8 +12,7 @@ from dataclasses import dataclass, field
 
 from mas_rukf_env.core.rewards import REWARD_MODES
 from mas_rukf_env.modes import ADAPTIVE_FILTERS
-from mas_rukf_env.simulate import runs_as_tuner
-from mas_rukf_env.tuners import tuner_names
+from mas_rukf_env.resolver import estimator_names, is_registry_tuner
 
 from ..args import Choices
 from .figures import DEFAULT_DPI, FIG_FORMATS
@@ -29,8 +28,8 @@ BASELINES = (
 )
 # --baselines: the defaults, the registry's other tuners (listed) and any plugin's (accepted)
 BASELINE_CHOICES = Choices(
-    (*BASELINES, *(n for n in tuner_names(plugins=False) if n not in BASELINES and runs_as_tuner(n))),
-    accept=runs_as_tuner,
+    (*BASELINES, *(n for n in estimator_names(plugins=False)[1] if n not in BASELINES)),
+    accept=is_registry_tuner,
 )
 BASELINE_LABELS = {"rukf": "rukf (untrained, online)", "hindsight-best": "hindsight-best fixed (ceiling)"}
 CONDITIONS = ("train", "test")

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from mas_rukf_env.simulate import runs_as_tuner
+from mas_rukf_env.resolver import resolve
 
 from ..parallel import pmap
 from . import selection
@@ -232,19 +232,13 @@ def episode_job(job: dict[str, Any]) -> dict[str, Any]:
             cfg, tuner, job["seed"], reward_mode=run.args.reward_mode, obs_history=run.args.obs_history
         )
         policy = True
-    elif runs_as_tuner(kind):  # a tuner of the registry (heuristic, ..., a plugin's)
-        from mas_rukf_env.agents import make_tuner
-
-        tuner, mode = make_tuner(kind)
-        res = run_policy(cfg, tuner, job["seed"], action_mode=mode)
-        policy = True
     elif kind == "hindsight-best":
         res, cell = hindsight_best(cfg, job["seed"], job["penalty"])
         extra["hindsight_cell"] = f"{cell[0]},{cell[1]}"
         policy = False
-    else:
+    else:  # a compiled estimator, or a tuner of the registry (heuristic, ..., a plugin's)
         res = mre.simulate(cfg, kind, seed=job["seed"], record=True)
-        policy = False
+        policy = not resolve(kind).compiled
     row = {
         "scenario": job["group"],
         "condition": job["condition"],

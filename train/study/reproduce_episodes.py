@@ -14,8 +14,7 @@ from typing import Any
 import numpy as np
 
 from mas_rukf_env.modes import ADAPTIVE_FILTERS
-from mas_rukf_env.simulate import runs_as_tuner
-from mas_rukf_env.tuners import tuner_names
+from mas_rukf_env.resolver import estimator_names, is_registry_tuner
 
 from ..args import Choices
 from .selection import fault_window
@@ -34,9 +33,9 @@ ESTIMATORS = (
 ESTIMATOR_ALIASES = {"rukf-safe": "rukf"}
 # --estimators: the table's rows, the registry's other tuners (listed) and any plugin's (accepted)
 ESTIMATOR_CHOICES = Choices(
-    (*ESTIMATORS, *(n for n in tuner_names(plugins=False) if n not in ESTIMATORS and runs_as_tuner(n))),
+    (*ESTIMATORS, *(n for n in estimator_names(plugins=False)[1] if n not in ESTIMATORS)),
     ESTIMATOR_ALIASES,
-    accept=runs_as_tuner,
+    accept=is_registry_tuner,
 )
 
 
@@ -63,7 +62,7 @@ def estimator_setup(name: str, cfg: Any, best_cell: tuple[int, int] | None) -> t
         return mre.get_scenario(
             cfg, tuning__mode="safe", tuning__reward="log-ratio", tuning__probe="random-move"
         ), "rukf"
-    if runs_as_tuner(name):  # heuristic, ...: simulate runs the registry's tuner in its mode
+    if is_registry_tuner(name):  # heuristic, ...: simulate runs the registry's tuner in its mode
         return cfg, name
     raise ValueError(f"estimator {name!r}: must be one of {ESTIMATORS} or a registered tuner")
 
