@@ -122,38 +122,38 @@ __all__ = ["run_period", "run_scenarios"]
 @njit(cache=True, error_model="numpy")
 def run_period(
     T: int,
-    prm: KernelParams,
-    adp: AdaptParams,
-    cov: FilterCov,
-    drw: Draws,
-    kst: SimState,
-    buf: PeriodBuffers,
-    opt: KernelOptions,
+    params: KernelParams,
+    adapt_params: AdaptParams,
+    covariances: FilterCov,
+    draws: Draws,
+    state: SimState,
+    buffers: PeriodBuffers,
+    options: KernelOptions,
 ) -> None:
     """Advance every live scenario of the batch by T plant steps, on one thread
     (:func:`run_scenarios` over the whole batch)."""
-    run_scenarios(T, prm, adp, cov, drw, kst, buf, opt, 0, kst.x.shape[0])
+    run_scenarios(T, params, adapt_params, covariances, draws, state, buffers, options, 0, state.x.shape[0])
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def run_scenarios(
     T: int,
-    prm: KernelParams,
-    adp: AdaptParams,
-    cov: FilterCov,
-    drw: Draws,
-    kst: SimState,
-    buf: PeriodBuffers,
-    opt: KernelOptions,
+    params: KernelParams,
+    adapt_params: AdaptParams,
+    covariances: FilterCov,
+    draws: Draws,
+    state: SimState,
+    buffers: PeriodBuffers,
+    options: KernelOptions,
     b0: int,
     b1: int,
 ) -> None:
     """Advance the live scenarios ``b0 <= b < b1`` of the batch by T plant steps.
 
-    The records are those of :mod:`mas_rukf_env.core.layout`: ``prm`` what the config fixes
-    (``adp`` its Sage-Husa and VB settings), ``cov`` the period's covariances of the grid UKF
-    and the output filter, ``drw`` the period's draws, ``kst`` the state (its evolving arrays
-    advanced in place, ``k`` by the steps run; its per-episode constants read), ``buf`` the outputs, ``opt`` what the call runs. The outputs are as
+    The records are those of :mod:`mas_rukf_env.core.layout`: ``params`` what the config fixes
+    (``adapt_params`` its Sage-Husa and VB settings), ``covariances`` the period's covariances of the grid UKF
+    and the output filter, ``draws`` the period's draws, ``state`` the state (its evolving arrays
+    advanced in place, ``k`` by the steps run; its per-episode constants read), ``buffers`` the outputs, ``options`` what the call runs. The outputs are as
     :class:`mas_rukf_env.core.sim.PeriodOutput` reports them (sums over the period divided by
     the measurements received or the steps run, non-finite values replaced by +-1e12):
     energy (B, A, 3) sum of nu'nu; nis (B, A, 3) mean NIS; logdet (B, A, 3) mean log det S (so
@@ -170,29 +170,41 @@ def run_scenarios(
     lane so that a side filter that broke restarts from the output filter's previous posterior.
     """
     # the records' fields as locals (the body reads them as plain variables)
-    dt, n_total, h1, h2, gains = prm.dt, prm.n_total, prm.h1, prm.h2, prm.gains
-    damp, dfreq, fmode, fdist, bound = prm.damp, prm.dfreq, prm.fmode, prm.fdist, prm.bound
-    mtype, Hm, p_meas_drop, adj, bl = prm.mtype, prm.Hm, prm.p_meas_drop, prm.adj, prm.bl
-    fault_mode, fprof, p_link_drop, nu_c = prm.fault_mode, prm.fprof, prm.p_link_drop, prm.nu_c
-    sigma1, sigma2, mu, K1, K2, krob = prm.sigma1, prm.sigma2, prm.mu, prm.K1, prm.K2, prm.krob
-    eps, k_u, delta, order, cnorm, cclip = prm.eps, prm.k_u, prm.delta, prm.order, prm.cnorm, prm.cclip
-    wmin, wmax, epsw, true_fb, Wm, Wc = prm.wmin, prm.wmax, prm.epsw, prm.true_fb, prm.Wm, prm.Wc
-    csig, jitter, redraw, cgain, Qnom = prm.csig, prm.jitter, prm.redraw, prm.cgain, prm.Qnom
-    Rnom, a_win, a_thr, a_fmax = prm.Rnom, prm.a_win, prm.a_thr, prm.a_fmax
-    LQ, LR, fscale, dscale, adapt = kst.LQ, kst.LR, kst.fault_scale, kst.dynamics_scale, kst.adapt
-    vscale, wscale, ep_switch, ep_shift = kst.vscale, kst.wscale, kst.switch, kst.time_shift
+    dt, n_total, h1, h2, gains = params.dt, params.n_total, params.h1, params.h2, params.gains
+    damp, dfreq, fmode, fdist, bound = params.damp, params.dfreq, params.fmode, params.fdist, params.bound
+    mtype, Hm, p_meas_drop, adj, bl = params.mtype, params.Hm, params.p_meas_drop, params.adj, params.bl
+    fault_mode, fprof, p_link_drop = params.fault_mode, params.fprof, params.p_link_drop
+    nu_c = params.nu_c
+    sigma1, sigma2, mu, K1, K2 = params.sigma1, params.sigma2, params.mu, params.K1, params.K2
+    krob = params.krob
+    eps, k_u, delta, order, cnorm = params.eps, params.k_u, params.delta, params.order, params.cnorm
+    cclip = params.cclip
+    wmin, wmax, epsw, true_fb, Wm = params.wmin, params.wmax, params.epsw, params.true_fb, params.Wm
+    Wc = params.Wc
+    csig, jitter, redraw, cgain = params.csig, params.jitter, params.redraw, params.cgain
+    Qnom = params.Qnom
+    Rnom, a_win, a_thr, a_fmax = params.Rnom, params.a_win, params.a_thr, params.a_fmax
+    LQ, LR, fscale, dscale = state.LQ, state.LR, state.fault_scale, state.dynamics_scale
+    adapt = state.adapt
+    vscale, wscale, ep_switch, ep_shift = state.vscale, state.wscale, state.switch, state.time_shift
     ev_v = vscale.shape[1] > 1
     ev_w = wscale.shape[1] > 1
-    Q_probe, Q_out, R_probe, R_out = cov.Q_probe, cov.Q_out, cov.R_probe, cov.R_out
-    wz, vz, mu_drop, lu_drop = drw.wz, drw.vz, drw.mu_drop, drw.lu_drop
-    k, x, W, xf, Pf, hist, recv, Qa = kst.k, kst.x, kst.W, kst.xf, kst.Pf, kst.hist, kst.recv, kst.Qa
-    Ra, win, wcount, fade, ig, status = kst.Ra, kst.win, kst.wcount, kst.fade, kst.ig, kst.status
-    t_div, resets = kst.t_div, kst.resets
-    bank_x, bank_P, bank_mu = kst.bank_x, kst.bank_P, kst.bank_mu
-    energy, nis, logdet, n_meas, msgs = buf.energy, buf.nis, buf.logdet, buf.n_meas, buf.msgs
-    postfit, hph, rmse, nees, steps, rec_x = buf.postfit, buf.hph, buf.rmse, buf.nees, buf.steps, buf.rec_x
-    rec_xh, rec_u = buf.rec_xh, buf.rec_u
-    run_nom, run_probe, record, fast_trig = opt.run_nom, opt.run_probe, opt.record, opt.fast_trig
+    Q_probe, Q_out, R_probe = covariances.Q_probe, covariances.Q_out, covariances.R_probe
+    R_out = covariances.R_out
+    wz, vz, mu_drop, lu_drop = draws.wz, draws.vz, draws.mu_drop, draws.lu_drop
+    k, x, W, xf, Pf, hist, recv = state.k, state.x, state.W, state.xf, state.Pf, state.hist, state.recv
+    Qa = state.Qa
+    Ra, win, wcount, fade, ig = state.Ra, state.win, state.wcount, state.fade, state.ig
+    status = state.status
+    t_div, resets = state.t_div, state.resets
+    bank_x, bank_P, bank_mu = state.bank_x, state.bank_P, state.bank_mu
+    energy, nis, logdet, n_meas = buffers.energy, buffers.nis, buffers.logdet, buffers.n_meas
+    msgs = buffers.msgs
+    postfit, hph, rmse, nees = buffers.postfit, buffers.hph, buffers.rmse, buffers.nees
+    steps, rec_x = buffers.steps, buffers.rec_x
+    rec_xh, rec_u = buffers.rec_xh, buffers.rec_u
+    run_nom, run_probe, record = options.run_nom, options.run_probe, options.record
+    fast_trig = options.fast_trig
     A = x.shape[1]
     H = hist.shape[1]
     Nb = W.shape[3]
@@ -247,9 +259,11 @@ def run_scenarios(
     bl2 = (nu_c - 1.0) * mu ** (nu_c - 2.0)
 
     # ---- filter lanes: (agent, filter) pairs in blocks of NB (see lanes.lane_blocks) -------
-    lane_i, lane_f, nlp, LI, LO, SX, SY, SU, SB = lane_blocks(A, run_nom, run_probe, h1, h2)
+    lane_i, lane_f, lanes_padded, lane_in, lane_out, sig_x, sig_moved, sig_inputs, rk4_scratch = lane_blocks(
+        A, run_nom, run_probe, h1, h2
+    )
     nl = lane_i.shape[0]
-    nblk = nlp.shape[0]
+    nblk = lanes_padded.shape[0]
     vec_update = mtype == POSITION and redraw
     # the plant's A points
     NA = ((A + 7) // 8) * 8
@@ -286,7 +300,7 @@ def run_scenarios(
         for l in range(nl):
             bk = l // NB
             lane_qr(
-                LI, bk, l - bk * NB, lane_i[l], lane_f[l], b, lane_f[l] == OUT and adapt[b] != ADAPT_NONE,
+                lane_in, bk, l - bk * NB, lane_i[l], lane_f[l], b, lane_f[l] == OUT and adapt[b] != ADAPT_NONE,
                 Qnom, Rnom, Qa, Ra, fade, Q_probe, Q_out, R_probe, R_out,
             )  # fmt: skip
         # the time-periodic inputs (disturbance, communication faults) are read at t + shift;
@@ -417,24 +431,52 @@ def run_scenarios(
                 bk = l // NB
                 ll = l - bk * NB
                 for q in range(NX):
-                    LI[bk, (LI_X + q) * NB + ll] = xf[b, i, f, q]
+                    lane_in[bk, (LI_X + q) * NB + ll] = xf[b, i, f, q]
                 # cholesky_jitter symmetrises P first (in place; the result is overwritten)
                 for e in range(10):
                     pa = TRI_A[e]
                     pb = TRI_B[e]
                     if pa == pb:
-                        LI[bk, (LI_P + e) * NB + ll] = Pf[b, i, f, pa, pa]
+                        lane_in[bk, (LI_P + e) * NB + ll] = Pf[b, i, f, pa, pa]
                     else:
-                        LI[bk, (LI_P + e) * NB + ll] = 0.5 * (Pf[b, i, f, pa, pb] + Pf[b, i, f, pb, pa])
+                        lane_in[bk, (LI_P + e) * NB + ll] = 0.5 * (Pf[b, i, f, pa, pb] + Pf[b, i, f, pb, pa])
                 if f == OUT and adapt[b] != ADAPT_NONE:  # adaptive Q, R (and fading) change every step
                     lane_qr(
-                        LI, bk, ll, i, f, b, True, Qnom, Rnom, Qa, Ra, fade, Q_probe, Q_out, R_probe, R_out
+                        lane_in,
+                        bk,
+                        ll,
+                        i,
+                        f,
+                        b,
+                        True,
+                        Qnom,
+                        Rnom,
+                        Qa,
+                        Ra,
+                        fade,
+                        Q_probe,
+                        Q_out,
+                        R_probe,
+                        R_out,
                     )
-                LI[bk, LI_U * NB + ll] = u[i, 0]
-                LI[bk, (LI_U + 1) * NB + ll] = u[i, 1]
+                lane_in[bk, LI_U * NB + ll] = u[i, 0]
+                lane_in[bk, (LI_U + 1) * NB + ll] = u[i, 1]
             for bk in range(nblk):
                 predict_block(
-                    nlp[bk], LI[bk], LO[bk], SX, SY[bk], SU, SB, csig, Wm, Wc, dt, Gf, Df, fast_trig
+                    lanes_padded[bk],
+                    lane_in[bk],
+                    lane_out[bk],
+                    sig_x,
+                    sig_moved[bk],
+                    sig_inputs,
+                    rk4_scratch,
+                    csig,
+                    Wm,
+                    Wc,
+                    dt,
+                    Gf,
+                    Df,
+                    fast_trig,
                 )
             # ---- plant: process noise ---------------------------------------------------------
             bad = False
@@ -473,10 +515,10 @@ def run_scenarios(
                 for l in range(nl):
                     bk = l // NB
                     ll = l - bk * NB
-                    LI[bk, LI_Y * NB + ll] = ya[lane_i[l], 0]
-                    LI[bk, (LI_Y + 1) * NB + ll] = ya[lane_i[l], 1]
+                    lane_in[bk, LI_Y * NB + ll] = ya[lane_i[l], 0]
+                    lane_in[bk, (LI_Y + 1) * NB + ll] = ya[lane_i[l], 1]
                 for bk in range(nblk):
-                    update_block(nlp[bk], LI[bk], LO[bk], SX, csig, Wm, Wc)
+                    update_block(lanes_padded[bk], lane_in[bk], lane_out[bk], sig_x, csig, Wm, Wc)
             # ---- commit lane by lane, in the scalar loop's order -------------------------------
             l = 0
             for i in range(A):
@@ -495,7 +537,7 @@ def run_scenarios(
                     use_new = use_adapt and not use_aukf
                     use_vb = use_new and adapt[b] == ADAPT_VB
                     # the Huber update of a non-adaptive output filter (core/robust.py)
-                    use_huber = f == OUT and adp.rb_c > 0.0 and adapt[b] == ADAPT_NONE
+                    use_huber = f == OUT and adapt_params.rb_c > 0.0 and adapt[b] == ADAPT_NONE
                     # the bank of an IMM / MMAE output filter (core/bank.py) replaces its update
                     use_bank = f == OUT and (adapt[b] == ADAPT_IMM or adapt[b] == ADAPT_MMAE)
                     use_new = use_new and not use_bank
@@ -506,7 +548,7 @@ def run_scenarios(
                     nis_v = 0.0
                     bk = l // NB
                     ll = l - bk * NB
-                    if LO[bk, LO_OKA * NB + ll] == 0.0:
+                    if lane_out[bk, LO_OKA * NB + ll] == 0.0:
                         # the scalar time update: jitter fallback, libm sin/cos
                         filter_qr(
                             Qf,
@@ -542,7 +584,7 @@ def run_scenarios(
                         )
                         scalar_update = True
                     else:
-                        vec_ok = vec_update and LO[bk, LO_OKB * NB + ll] != 0.0
+                        vec_ok = vec_update and lane_out[bk, LO_OKB * NB + ll] != 0.0
                         scalar_update = use_vb or not vec_ok
                         vb_block = use_vb and vec_ok
                         if scalar_update or f == OUT:
@@ -565,17 +607,17 @@ def run_scenarios(
                             )
                         if scalar_update or not has_y:  # else the posterior overwrites the prior
                             for q in range(NX):
-                                xf[b, i, f, q] = LO[bk, (LO_XM + q) * NB + ll]
+                                xf[b, i, f, q] = lane_out[bk, (LO_XM + q) * NB + ll]
                             for e in range(10):
-                                v = LO[bk, (LO_PM + e) * NB + ll]
+                                v = lane_out[bk, (LO_PM + e) * NB + ll]
                                 Pf[b, i, f, TRI_A[e], TRI_B[e]] = v
                                 Pf[b, i, f, TRI_B[e], TRI_A[e]] = v
                         if scalar_update and not redraw:
                             for s in range(NSIG):
                                 for q in range(NX):
-                                    Xf[s, q] = SY[bk, q * NPT + point_offset(s, nlp[bk]) + ll]
+                                    Xf[s, q] = sig_moved[bk, q * NPT + point_offset(s, lanes_padded[bk]) + ll]
                     if use_vb and ok:
-                        vb_forget(ig[b, i], adp.vb_rho)
+                        vb_forget(ig[b, i], adapt_params.vb_rho)
                     if ok and has_y:
                         if (use_new or use_huber) and scalar_update:  # xf, Pf hold the prior
                             for p in range(NX):
@@ -584,23 +626,23 @@ def run_scenarios(
                                     Pm[p, q] = Pf[b, i, f, p, q]
                         elif use_new:  # the lane block's prior
                             for q in range(NX):
-                                xm[q] = LO[bk, (LO_XM + q) * NB + ll]
+                                xm[q] = lane_out[bk, (LO_XM + q) * NB + ll]
                             for e in range(10):
-                                v = LO[bk, (LO_PM + e) * NB + ll]
+                                v = lane_out[bk, (LO_PM + e) * NB + ll]
                                 Pm[TRI_A[e], TRI_B[e]] = v
                                 Pm[TRI_B[e], TRI_A[e]] = v
                         if use_vb:
-                            vb_prior_r(ig[b, i], adp.vb_r_floor, Rf)
+                            vb_prior_r(ig[b, i], adapt_params.vb_r_floor, Rf)
                         if vb_block:
                             # Sarkka-Nummenmaa iterations in measurement space on the block's nu and
                             # Pzz (they do not depend on R), then one update with the last R
-                            nu[0] = LO[bk, LO_NU * NB + ll]
-                            nu[1] = LO[bk, (LO_NU + 1) * NB + ll]
-                            Pzz[0, 0] = LO[bk, LO_PZZ * NB + ll]
-                            Pzz[0, 1] = LO[bk, (LO_PZZ + 1) * NB + ll]
+                            nu[0] = lane_out[bk, LO_NU * NB + ll]
+                            nu[1] = lane_out[bk, (LO_NU + 1) * NB + ll]
+                            Pzz[0, 0] = lane_out[bk, LO_PZZ * NB + ll]
+                            Pzz[0, 1] = lane_out[bk, (LO_PZZ + 1) * NB + ll]
                             Pzz[1, 0] = Pzz[0, 1]
-                            Pzz[1, 1] = LO[bk, (LO_PZZ + 2) * NB + ll]
-                            vb_iterate(ig[b, i], nu, Pzz, adp.vb_iters, adp.vb_r_floor, Rf)
+                            Pzz[1, 1] = lane_out[bk, (LO_PZZ + 2) * NB + ll]
+                            vb_iterate(ig[b, i], nu, Pzz, adapt_params.vb_iters, adapt_params.vb_r_floor, Rf)
                         if scalar_update:
                             ok, nis_v = ukf_update_h(
                                 xf[b, i, f],
@@ -617,8 +659,10 @@ def run_scenarios(
                             if ok and use_vb and not vb_block:
                                 # the same iterations on the scalar update's nu and Pzz, then the
                                 # update again with the last iteration's R
-                                vb_iterate(ig[b, i], nu, Pzz, adp.vb_iters, adp.vb_r_floor, Rf)
-                                if adp.vb_iters > 1:
+                                vb_iterate(
+                                    ig[b, i], nu, Pzz, adapt_params.vb_iters, adapt_params.vb_r_floor, Rf
+                                )
+                                if adapt_params.vb_iters > 1:
                                     for p in range(NX):
                                         xf[b, i, f, p] = xm[p]
                                         for q in range(NX):
@@ -629,26 +673,30 @@ def run_scenarios(
                                     )  # fmt: skip
                         else:
                             for q in range(NX):
-                                xf[b, i, f, q] = LO[bk, (LO_XP + q) * NB + ll]
-                                dxv[q] = LO[bk, (LO_DX + q) * NB + ll]
+                                xf[b, i, f, q] = lane_out[bk, (LO_XP + q) * NB + ll]
+                                dxv[q] = lane_out[bk, (LO_DX + q) * NB + ll]
                             for e in range(10):
-                                v = LO[bk, (LO_PP + e) * NB + ll]
+                                v = lane_out[bk, (LO_PP + e) * NB + ll]
                                 Pf[b, i, f, TRI_A[e], TRI_B[e]] = v
                                 Pf[b, i, f, TRI_B[e], TRI_A[e]] = v
-                            nu[0] = LO[bk, LO_NU * NB + ll]
-                            nu[1] = LO[bk, (LO_NU + 1) * NB + ll]
-                            S[0, 0] = LO[bk, LO_S * NB + ll]
-                            S[0, 1] = LO[bk, (LO_S + 1) * NB + ll]
-                            S[1, 0] = LO[bk, (LO_S + 1) * NB + ll]
-                            S[1, 1] = LO[bk, (LO_S + 2) * NB + ll]
-                            Pzz[0, 0] = LO[bk, LO_PZZ * NB + ll]
-                            Pzz[0, 1] = LO[bk, (LO_PZZ + 1) * NB + ll]
-                            Pzz[1, 0] = LO[bk, (LO_PZZ + 1) * NB + ll]
-                            Pzz[1, 1] = LO[bk, (LO_PZZ + 2) * NB + ll]
-                            post[0] = LO[bk, LO_POST * NB + ll]
-                            post[1] = LO[bk, (LO_POST + 1) * NB + ll]
-                            nis_v = LO[bk, LO_NIS * NB + ll]
-                        if ok and use_huber and huber_r(nu, Pzz, Rf, adp.rb_c, adp.rb_iters, Rh) > 0:
+                            nu[0] = lane_out[bk, LO_NU * NB + ll]
+                            nu[1] = lane_out[bk, (LO_NU + 1) * NB + ll]
+                            S[0, 0] = lane_out[bk, LO_S * NB + ll]
+                            S[0, 1] = lane_out[bk, (LO_S + 1) * NB + ll]
+                            S[1, 0] = lane_out[bk, (LO_S + 1) * NB + ll]
+                            S[1, 1] = lane_out[bk, (LO_S + 2) * NB + ll]
+                            Pzz[0, 0] = lane_out[bk, LO_PZZ * NB + ll]
+                            Pzz[0, 1] = lane_out[bk, (LO_PZZ + 1) * NB + ll]
+                            Pzz[1, 0] = lane_out[bk, (LO_PZZ + 1) * NB + ll]
+                            Pzz[1, 1] = lane_out[bk, (LO_PZZ + 2) * NB + ll]
+                            post[0] = lane_out[bk, LO_POST * NB + ll]
+                            post[1] = lane_out[bk, (LO_POST + 1) * NB + ll]
+                            nis_v = lane_out[bk, LO_NIS * NB + ll]
+                        if (
+                            ok
+                            and use_huber
+                            and huber_r(nu, Pzz, Rf, adapt_params.rb_c, adapt_params.rb_iters, Rh) > 0
+                        ):
                             # an outlier: the update again from the prior with the re-weighted R
                             for p in range(NX):
                                 if scalar_update:
@@ -656,10 +704,10 @@ def run_scenarios(
                                     for q in range(NX):
                                         Pf[b, i, f, p, q] = Pm[p, q]
                                 else:
-                                    xf[b, i, f, p] = LO[bk, (LO_XM + p) * NB + ll]
+                                    xf[b, i, f, p] = lane_out[bk, (LO_XM + p) * NB + ll]
                             if not scalar_update:
                                 for e in range(10):
-                                    v = LO[bk, (LO_PM + e) * NB + ll]
+                                    v = lane_out[bk, (LO_PM + e) * NB + ll]
                                     Pf[b, i, f, TRI_A[e], TRI_B[e]] = v
                                     Pf[b, i, f, TRI_B[e], TRI_A[e]] = v
                             ok, nis_v = ukf_update_h(
@@ -679,8 +727,8 @@ def run_scenarios(
                                     Rf[p, q] = Rh[p, q]
                     if use_bank:
                         ok, nis_v = bank_step(
-                            bank_x[b, i], bank_P[b, i], bank_mu[b, i], adp.mm_Q, adp.mm_R, adp.mm_pi,
-                            adp.mm_floor, adapt[b] == ADAPT_IMM, has_y, y, u[i, 0], u[i, 1], h1[i], h2[i],
+                            bank_x[b, i], bank_P[b, i], bank_mu[b, i], adapt_params.mm_Q, adapt_params.mm_R, adapt_params.mm_pi,
+                            adapt_params.mm_floor, adapt[b] == ADAPT_IMM, has_y, y, u[i, 0], u[i, 1], h1[i], h2[i],
                             dt, Gf, Df, mtype, Hm, ut, redraw, wk, cgain, csum[i], ncount[i],
                             xf[b, i, f], Pf[b, i, f], Rf, mm_x, mm_P, mm_c, mm_ll, mm_nu, mm_S,
                         )  # fmt: skip
@@ -719,14 +767,28 @@ def run_scenarios(
                     if use_new and has_y:
                         # Sage-Husa / VB noise estimates (core/adaptive.py)
                         if use_vb:
-                            ig_to_r(ig[b, i], adp.vb_r_floor, Ra[b, i])
+                            ig_to_r(ig[b, i], adapt_params.vb_r_floor, Ra[b, i])
                             q_match(
-                                Qa[b, i], Pm, Pf[b, i, f], dxv, adp.vb_q_weight, adp.vb_q_form, adp.vb_q_floor
+                                Qa[b, i],
+                                Pm,
+                                Pf[b, i, f],
+                                dxv,
+                                adapt_params.vb_q_weight,
+                                adapt_params.vb_q_form,
+                                adapt_params.vb_q_floor,
                             )
                         else:
-                            d_k = sage_husa_weight(adp.sh_b, wcount[b, i])
-                            r_match(Ra[b, i], nu, Pzz, S, post, d_k, adp.sh_r_floor)
-                            q_match(Qa[b, i], Pm, Pf[b, i, f], dxv, d_k, adp.sh_q_form, adp.sh_q_floor)
+                            d_k = sage_husa_weight(adapt_params.sh_b, wcount[b, i])
+                            r_match(Ra[b, i], nu, Pzz, S, post, d_k, adapt_params.sh_r_floor)
+                            q_match(
+                                Qa[b, i],
+                                Pm,
+                                Pf[b, i, f],
+                                dxv,
+                                d_k,
+                                adapt_params.sh_q_form,
+                                adapt_params.sh_q_floor,
+                            )
                         wcount[b, i] += 1
                     if use_aukf and has_y:
                         # windowed covariance matching (diagonal), then the fading factor
