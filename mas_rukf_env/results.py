@@ -14,13 +14,16 @@ from typing import Any
 import numpy as np
 
 from .core import metrics as M
+from .core.layout import PeriodSeries
 
 __all__ = ["SimResult"]
 
 
 @dataclass
-class SimResult:
-    """Time series of one episode (N plant steps actually run, P periods, A agents).
+class SimResult(PeriodSeries):
+    """Time series of one episode (N plant steps actually run, P periods, A agents). The first
+    six fields (cells to nees) are :class:`~mas_rukf_env.core.layout.PeriodSeries`, the compiled
+    episode's :class:`~mas_rukf_env.core.layout.EpisodeResults` too.
 
     t ``(N,)``; x, x_hat ``(N, A, 4)`` true and output-filter states; u ``(N, A, 2)``;
     x0 ``(N, 2)`` leader; aem, rem ``(N,)`` AEM_est/REM_est (Eqs. 28-29, on estimates);
@@ -50,12 +53,6 @@ class SimResult:
     rem_true: np.ndarray
     rmse: np.ndarray
     tracking: np.ndarray
-    cells: np.ndarray
-    probe_cells: np.ndarray
-    rewards: np.ndarray
-    nis: np.ndarray
-    nll: np.ndarray
-    nees: np.ndarray
     diverged: bool
     t_div: float
     wall_time: float

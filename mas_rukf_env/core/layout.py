@@ -19,16 +19,21 @@ unless said otherwise, Python ``float``/``int``/``bool`` scalars.
 * :class:`SimState`: a batch's state, what evolves (modified in place by the kernel) and the
   per-episode constants (true noise factors, scales, the output filter's adaptive mode
   ``ADAPT_*``); also the Python side's state (``sim.step``).
-* :class:`PeriodBuffers`: the period's outputs, filled in place.
+* :class:`PeriodBuffers`: the period's outputs, filled in place: the fields of
+  :class:`PeriodStats` (declared once, also the leading fields of ``sim.PeriodOutput``) and the
+  records.
 * :class:`KernelOptions`: what a call runs (side filters, records, fast trig).
 * :class:`LearnerArgs`, :class:`EpisodeResults`: the learner and the per-period results of
-  :func:`mas_rukf_env.core.episode.run_episode` (whose :class:`Draws` have a leading period axis).
+  :func:`mas_rukf_env.core.episode.run_episode` (whose :class:`Draws` have a leading period axis);
+  the results' leading fields are :class:`PeriodSeries` (declared once, also ``SimResult``'s).
 
 Shapes: B scenarios, A agents, T steps, H history slots, Nb CNN basis, Nw AUKF window.
 """
 
+import collections
 from collections.abc import Sequence
-from typing import NamedTuple
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -71,6 +76,8 @@ __all__ = [
     "KernelParams",
     "LearnerArgs",
     "PeriodBuffers",
+    "PeriodSeries",
+    "PeriodStats",
     "SimState",
     "UKFWork",
     "Unscented",
@@ -355,10 +362,13 @@ EPISODE_CONSTANTS = frozenset(
 """The fields of :class:`SimState` fixed for an episode (drawn by ``sim.init``)."""
 
 
-class PeriodBuffers(NamedTuple):
-    """The period's outputs, as :class:`mas_rukf_env.core.sim.PeriodOutput` reports them:
-    energy, nis, logdet (B, A, 3); n_meas, msgs, postfit, hph, rmse, nees (B, A); steps (B,) int;
-    rec_x, rec_xh (B, T, A, 4), rec_u (B, T, A, 2) (filled with ``record``)."""
+@dataclass(frozen=True)
+class PeriodStats:
+    """The period's statistics (B scenarios, A agents), declared once: the leading fields of
+    :class:`PeriodBuffers` (the kernel fills them in place) and of
+    :class:`mas_rukf_env.core.sim.PeriodOutput` (which reports them; its docstring says what
+    each one means): energy, nis, logdet (B, A, 3); n_meas, msgs, postfit, hph, rmse, nees
+    (B, A); steps (B,) int."""
 
     energy: np.ndarray
     nis: np.ndarray
@@ -370,9 +380,53 @@ class PeriodBuffers(NamedTuple):
     rmse: np.ndarray
     nees: np.ndarray
     steps: np.ndarray
-    rec_x: np.ndarray
-    rec_xh: np.ndarray
-    rec_u: np.ndarray
+
+
+@dataclass
+class PeriodSeries:
+    """The per-period series of an episode (P periods, A agents), declared once: the leading
+    fields of :class:`EpisodeResults` (the compiled episode fills them in place) and of
+    :class:`mas_rukf_env.results.SimResult` (which reports them): cells, probe_cells (P, A, 2)
+    int; rewards, nis, nll, nees (P, A)."""
+
+    cells: np.ndarray
+    probe_cells: np.ndarray
+    rewards: np.ndarray
+    nis: np.ndarray
+    nll: np.ndarray
+    nees: np.ndarray
+
+
+def _kernel_record(name: str, head: type, tail: tuple[str, ...], doc: str) -> Any:
+    """A ``NamedTuple`` (what numba takes) whose fields are the dataclass ``head``'s, then
+    ``tail``: the field list is ``head``'s declaration, not a copy of it."""
+    names = [f.name for f in fields(head)] + list(tail)
+    rec = collections.namedtuple(name, names, module=__name__)  # type: ignore[misc]
+    rec.__doc__ = doc
+    return rec
+
+
+_PERIOD_BUFFERS_DOC = """The period's outputs, filled in place: the fields of :class:`PeriodStats`, then
+rec_x, rec_xh (B, T, A, 4), rec_u (B, T, A, 2) (filled with ``record``)."""
+_EPISODE_RESULTS_DOC = """Per-period results of :func:`mas_rukf_env.core.episode.run_episode`, filled in
+place: the fields of :class:`PeriodSeries` (cells and probe_cells in the learner modes), then
+steps (P,) int; rec_x, rec_xh (P, 1, T, A, 4), rec_u (P, 1, T, A, 2) (filled with ``record``);
+model_prob (P, A, M) the multiple-model output filter's model probabilities at the end of each
+period (M = 0 without one)."""
+
+if TYPE_CHECKING:  # built from the dataclasses above, which mypy cannot follow
+    PeriodBuffers = Any
+    EpisodeResults = Any
+else:
+    PeriodBuffers = _kernel_record(
+        "PeriodBuffers", PeriodStats, ("rec_x", "rec_xh", "rec_u"), _PERIOD_BUFFERS_DOC
+    )
+    EpisodeResults = _kernel_record(
+        "EpisodeResults",
+        PeriodSeries,
+        ("steps", "rec_x", "rec_xh", "rec_u", "model_prob"),
+        _EPISODE_RESULTS_DOC,
+    )
 
 
 class KernelOptions(NamedTuple):
@@ -453,23 +507,3 @@ class LearnerArgs(NamedTuple):
     gamma: float
     reward_form: int
     ref_filter: int
-
-
-class EpisodeResults(NamedTuple):
-    """Per-period results of :func:`mas_rukf_env.core.episode.run_episode`, filled in place:
-    cells, probe_cells (P, A, 2) int (learner modes); rewards, nis, nll (mean innovation NLL),
-    nees (P, A) of the output filter; steps (P,) int; rec_x, rec_xh (P, 1, T, A, 4), rec_u
-    (P, 1, T, A, 2) (filled with ``record``); model_prob (P, A, M) the multiple-model output
-    filter's model probabilities at the end of each period (M = 0 without one)."""
-
-    cells: np.ndarray
-    probe_cells: np.ndarray
-    rewards: np.ndarray
-    nis: np.ndarray
-    nll: np.ndarray
-    nees: np.ndarray
-    steps: np.ndarray
-    rec_x: np.ndarray
-    rec_xh: np.ndarray
-    rec_u: np.ndarray
-    model_prob: np.ndarray

@@ -42,6 +42,7 @@ from .layout import (
     KernelOptions,
     KernelParams,
     PeriodBuffers,
+    PeriodStats,
     SimState,
 )
 from .rng import NoiseStreams
@@ -235,8 +236,10 @@ class FilterChoice:
 
 
 @dataclass(frozen=True)
-class PeriodOutput:
+class PeriodOutput(PeriodStats):
     """What happened in one period. All values are finite (sanitised after divergence).
+    The first ten fields (energy to steps) are :class:`~mas_rukf_env.core.layout.PeriodStats`,
+    the kernel's :class:`~mas_rukf_env.core.layout.PeriodBuffers` too.
 
     energy: ``(B, A, 3)`` sum of nu' nu per filter; nis: ``(B, A, 3)`` mean NIS;
     logdet: ``(B, A, 3)`` mean log det S per filter (:attr:`nll` = nis + logdet is the mean
@@ -255,16 +258,6 @@ class PeriodOutput:
     standard deviation (1 outside events; see :class:`~mas_rukf_env.config.EventsConfig`).
     """
 
-    energy: np.ndarray
-    nis: np.ndarray
-    logdet: np.ndarray
-    n_meas: np.ndarray
-    msgs: np.ndarray
-    postfit: np.ndarray
-    hph: np.ndarray
-    rmse: np.ndarray
-    nees: np.ndarray
-    steps: np.ndarray
     diverged: np.ndarray
     newly_diverged: np.ndarray
     t_div: np.ndarray
