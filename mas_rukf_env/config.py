@@ -12,6 +12,7 @@ covariance is read as its diagonal. ``as_array`` turns them back into ``numpy`` 
 
 from __future__ import annotations
 
+import inspect
 import math
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -73,7 +74,7 @@ from .config_adaptive import (  # noqa: F401  (re-exported)
     SageHusaConfig,
     VBConfig,
 )
-from .modes import FAULT_MODES, FILTER_MODELS, SENSORS
+from .modes import ADAPTIVE_FILTERS, FAULT_MODES, FILTER_MODELS, SENSORS, AdaptiveFilter
 
 # their public home, and the name that run folders store them under (mas_rukf_env.atomic)
 for _cls in (AUKFConfig, SageHusaConfig, VBConfig, RobustConfig, MultipleModelConfig):
@@ -764,7 +765,34 @@ class RandomizationConfig:
         }
 
 
+_ADAPTIVE_SECTIONS: dict[str, type] = {
+    m.config: m.settings for m in ADAPTIVE_FILTERS if isinstance(m, AdaptiveFilter)
+}
+"""The adaptive output filters' sections of :class:`ScenarioConfig` by field name, from the one
+registry (:data:`mas_rukf_env.modes.ADAPTIVE_FILTERS`)."""
+
+
+def _with_adaptive_sections(cls: type) -> type:
+    """Give ``cls`` a field (default: the section's defaults) for every section of
+    :data:`_ADAPTIVE_SECTIONS` it does not declare, after the last one it declares. The
+    built-in filters' sections stay declared in the class body, so that type checkers see
+    them; a declared one must have the registry's type (a ``TypeError`` says which is not)."""
+    ann = dict(inspect.get_annotations(cls))
+    for name, settings in _ADAPTIVE_SECTIONS.items():
+        if name in ann and cls.__dict__[name].default_factory is not settings:
+            raise TypeError(f"ScenarioConfig.{name}: declared with another type than {settings.__name__}")
+    declared = [n for n in ann if n in _ADAPTIVE_SECTIONS]
+    extra = {n: t.__name__ for n, t in _ADAPTIVE_SECTIONS.items() if n not in ann}
+    at = list(ann).index(declared[-1]) + 1 if declared else len(ann)
+    items = list(ann.items())
+    cls.__annotations__ = dict(items[:at] + list(extra.items()) + items[at:])
+    for name in extra:
+        setattr(cls, name, field(default_factory=_ADAPTIVE_SECTIONS[name]))
+    return cls
+
+
 @dataclass(frozen=True)
+@_with_adaptive_sections
 class ScenarioConfig:
     """One whole scenario. ``name`` is informational; everything else defines the system."""
 
@@ -777,6 +805,8 @@ class ScenarioConfig:
     filter: FilterConfig = field(default_factory=FilterConfig)
     grid: GridConfig = field(default_factory=GridConfig)
     tuning: TuningConfig = field(default_factory=TuningConfig)
+    # the adaptive output filters' sections (their registry: modes.ADAPTIVE_FILTERS; a section
+    # registered but not declared here is added after these by _with_adaptive_sections)
     aukf: AUKFConfig = field(default_factory=AUKFConfig)
     sage_husa: SageHusaConfig = field(default_factory=SageHusaConfig)
     vb: VBConfig = field(default_factory=VBConfig)
@@ -798,9 +828,7 @@ class ScenarioConfig:
             "filter": FilterConfig,
             "grid": GridConfig,
             "tuning": TuningConfig,
-            "aukf": AUKFConfig,
-            "sage_husa": SageHusaConfig,
-            "vb": VBConfig,
+            **_ADAPTIVE_SECTIONS,
             "robust": RobustConfig,
             "bank": MultipleModelConfig,
             "randomization": RandomizationConfig,
@@ -832,7 +860,7 @@ class ScenarioConfig:
                 f"{MAX_DELAY_STEPS} plant steps of dt={self.plant.dt}",
             )
         C, D = len(self.grid.q_values), len(self.grid.r_values)
-        for name in ("aukf", "sage_husa", "vb"):
+        for name in _ADAPTIVE_SECTIONS:
             sc = getattr(self, name).start_cell
             if sc is not None and not (sc[0] < C and sc[1] < D):
                 fail(o, f"{name}.start_cell", sc, f"must be a cell of the {C}x{D} grid")

@@ -31,6 +31,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+from . import config_adaptive as CA
 from .core import layout as L
 
 __all__ = [
@@ -41,6 +42,7 @@ __all__ = [
     "FILTER_MODELS",
     "MULTIPLE_MODEL",
     "SENSORS",
+    "AdaptiveFilter",
     "Axis",
     "Mode",
     "markdown",
@@ -186,33 +188,49 @@ FAULT_MODES = Axis(
     ),
 )
 
+
+@dataclass(frozen=True)
+class AdaptiveFilter(Mode):
+    """An :data:`ADAPTIVE_FILTERS` entry: a :class:`Mode` whose ``config`` is the name of its
+    :class:`~mas_rukf_env.config.ScenarioConfig` section and ``settings`` that section's frozen,
+    validated dataclass (``start_cell`` included). ``ScenarioConfig`` takes the section, its
+    type check and its ``start_cell`` grid check from here: a new filter's settings need no
+    edit of ``config.py``."""
+
+    settings: type
+
+
 ADAPTIVE_FILTERS = Axis(
     "adaptive filters",
     "estimator",
     (
-        Mode(
+        AdaptiveFilter(
             "aukf",
             L.ADAPT_AUKF,
             "aukf",
             "core.kernel.run_scenarios (AUKF section)",
             "innovation-window covariance matching of the output filter",
+            CA.AUKFConfig,
         ),
-        Mode(
+        AdaptiveFilter(
             "sage-husa",
             L.ADAPT_SAGE_HUSA,
             "sage_husa",
             "core.adaptive.r_match, q_match",
             "Sage-Husa fading-memory noise estimates",
+            CA.SageHusaConfig,
         ),
-        Mode(
+        AdaptiveFilter(
             "vb-akf",
             L.ADAPT_VB,
             "vb",
             "core.adaptive.vb_iterate",
             "variational-Bayes (inverse-Gamma) measurement noise",
+            CA.VBConfig,
         ),
     ),
 )
+"""The adaptive output filters (:class:`AdaptiveFilter` entries)."""
 
 MULTIPLE_MODEL = Axis(
     "multiple-model filters",
