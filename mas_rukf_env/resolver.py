@@ -110,29 +110,8 @@ class Resolved:
         """A fresh tuner object and its action mode: the registry's, or the env twin of a
         compiled estimator; a ``ValueError`` listing the tuner names for a name with neither."""
         if self.tuner is None:
-            raise ValueError(_not_a_tuner(self.name, arg))
+            raise ValueError(tuners.not_a_tuner(self.name, arg))
         return self.tuner.make()
-
-
-def _not_a_tuner(name: Any, arg: str) -> str:
-    return f"{arg}={name!r}: not a tuner name; must be one of {', '.join(tuners.tuner_names())}"
-
-
-def _cell(name: str, rest: str, form: str, arg: str) -> tuple[int, int]:
-    try:
-        i, j = (int(v) for v in rest.split(","))
-    except ValueError:
-        raise ValueError(f"{arg}={name!r}: expected {form!r} with integers") from None
-    if i < 0 or j < 0:
-        raise ValueError(f"{arg}={name!r}: a grid cell's indices are >= 0")
-    return i, j
-
-
-def _fixed_twin(name: str, cell: tuple[int, int]) -> tuners.TunerEntry:
-    def factory() -> Any:
-        return tuners.load_path(tuners.FIXED_CELL_TUNER)(cell)
-
-    return tuners.TunerEntry(name, factory, "cell", "constant", f"FixedCellTuner{cell}", "built-in")
 
 
 def lookup(name: Any, cfg: ScenarioConfig | None = None, arg: str = "estimator") -> Resolved | None:
@@ -146,9 +125,9 @@ def lookup(name: Any, cfg: ScenarioConfig | None = None, arg: str = "estimator")
         return Resolved(name, name, None, mode, twin)
     for prefix, mode in _CELL_FORMS.items():
         if name.startswith(prefix):
-            cell = _cell(name, name[len(prefix) :], mode.name, arg)
+            cell = tuners.parse_cell(name, name[len(prefix) :], mode.name, arg)
             kind = prefix[:-1]
-            twin = _fixed_twin(name, cell) if kind == "fixed" else None
+            twin = tuners.fixed_cell_twin(name, cell) if kind == "fixed" else None
             found = Resolved(name, kind, cell, mode, twin)
             return found if cfg is None else found.check(cfg, arg)
     entry = tuners.find_tuner(name)
@@ -199,5 +178,5 @@ def make_tuner(name: Any, arg: str = "name") -> tuple[Any, str]:
     checked against the grid at ``reset(env)``."""
     found = lookup(name, None, arg)
     if found is None:
-        raise ValueError(_not_a_tuner(name, arg))
+        raise ValueError(tuners.not_a_tuner(name, arg))
     return found.make_tuner(arg)

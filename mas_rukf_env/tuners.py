@@ -119,9 +119,34 @@ def fixed_cell(name: str, arg: str = "estimator") -> tuple[int, int] | None:
     _deprecated("fixed_cell(name)", "mas_rukf_env.resolve(name).cell")
     if not (isinstance(name, str) and name.startswith("fixed:")):
         return None
-    from .resolver import resolve  # the deprecated names are the one import up (docs/architecture.md)
+    return parse_cell(name, name[len("fixed:") :], "fixed:i,j", arg)
 
-    return resolve(name, arg=arg).cell
+
+def parse_cell(name: str, rest: str, form: str, arg: str) -> tuple[int, int]:
+    """The cell ``(i, j)`` that ``rest`` (the part of ``name`` after a cell form's prefix, say
+    ``"2,1"``) names; a ``ValueError`` naming ``arg`` and ``form`` for anything else (the one
+    reading of a cell form: :func:`mas_rukf_env.resolver.resolve` uses it too)."""
+    try:
+        i, j = (int(v) for v in rest.split(","))
+    except ValueError:
+        raise ValueError(f"{arg}={name!r}: expected {form!r} with integers") from None
+    if i < 0 or j < 0:
+        raise ValueError(f"{arg}={name!r}: a grid cell's indices are >= 0")
+    return i, j
+
+
+def fixed_cell_twin(name: str, cell: tuple[int, int]) -> TunerEntry:
+    """The env twin of the compiled ``fixed:i,j``: a :class:`TunerEntry` of ``FixedCellTuner(cell)``."""
+
+    def factory() -> Any:
+        return load_path(FIXED_CELL_TUNER)(cell)
+
+    return TunerEntry(name, factory, "cell", "constant", f"FixedCellTuner{cell}", "built-in")
+
+
+def not_a_tuner(name: Any, arg: str) -> str:
+    """The error of a name that is no tuner, listing the tuner names."""
+    return f"{arg}={name!r}: not a tuner name; must be one of {', '.join(tuner_names())}"
 
 
 def load_path(path: str) -> Any:
@@ -273,6 +298,12 @@ def tuner_entry(name: str, arg: str = "name") -> TunerEntry:
 def make_tuner(name: str, arg: str = "name") -> tuple[Any, str]:
     """Deprecated: :func:`mas_rukf_env.resolver.make_tuner` (also ``mas_rukf_env.agents.make_tuner``)."""
     _deprecated("mas_rukf_env.tuners.make_tuner", "mas_rukf_env.resolver.make_tuner")
-    from .resolver import make_tuner as make
-
-    return make(name, arg)
+    if isinstance(name, str) and name.startswith("fixed:"):
+        entry: TunerEntry | None = fixed_cell_twin(
+            name, parse_cell(name, name[len("fixed:") :], "fixed:i,j", arg)
+        )
+    else:
+        entry = find_tuner(name)
+    if entry is None:
+        raise ValueError(not_a_tuner(name, arg))
+    return entry.make()

@@ -1,6 +1,6 @@
 """The env's observation frame of a period in one compiled pass (``TuningCore.step``).
 
-Feature order (``OBS_DIM`` = 14, ``mas_rukf_env.envs.base``): the output filter's cell (or log
+Feature order (:data:`OBS_FEATURES`, ``OBS_DIM`` = 14; re-exported by ``mas_rukf_env.envs.base``): the output filter's cell (or log
 scales) mapped to [-1, 1] (2), the probe's (2), log10 mean innovation energy of the output,
 probe and nominal filters (3), mean NIS of the output and probe filters (2), the period's reward
 (1), the episode's elapsed fraction (1), measurements received per step (1, or 1 for a period
@@ -17,7 +17,33 @@ from ._jit import DirectCall, c64, njit
 from .layout import OUT, PROBE
 from .metrics import sanitise
 
-__all__ = ["frame"]
+__all__ = ["OBS_DIM", "OBS_FEATURES", "OBS_HIGH", "OBS_LOW", "frame"]
+
+# Per-agent observation layout (index: name, bounds). Values are clipped into the bounds.
+OBS_FEATURES = (
+    "cell_q",  # 0: output cell's Q index normalised to [-1, 1] (continuous: normalised log10 q)
+    "cell_r",  # 1: output cell's R index normalised to [-1, 1] (continuous: normalised log10 r)
+    "probe_q",  # 2: probe cell's Q index, normalised the same way
+    "probe_r",  # 3: probe cell's R index
+    "log_energy_out",  # 4: log10 mean innovation energy nu'nu per measurement, output filter
+    "log_energy_probe",  # 5: ... probe (grid) UKF
+    "log_energy_nom",  # 6: ... nominal UKF
+    "nis_out",  # 7: mean NIS of the output filter over the period
+    "nis_probe",  # 8: mean NIS of the probe
+    # 9: this agent's last ``energy`` reward, whatever the env's reward mode: an observation never
+    # depends on the reward mode (under "error" the reward is the true error, which a deployed
+    # tuner cannot see)
+    "last_energy_reward",
+    "time",  # 10: fraction of the episode elapsed
+    "meas_frac",  # 11: fraction of the period's plant steps with a measurement
+    "logdet_out",  # 12: mean log det S of the output filter (with nis_out: its innovation NLL)
+    "logdet_probe",  # 13: ... probe (grid) UKF
+)
+OBS_DIM = len(OBS_FEATURES)
+OBS_LOW = np.array([-1, -1, -1, -1, -10, -10, -10, 0, 0, -100, 0, 0, -50, -50], dtype=np.float32)
+OBS_HIGH = np.array([1, 1, 1, 1, 10, 10, 10, 100, 100, 100, 1, 1, 50, 50], dtype=np.float32)
+OBS_LOW.setflags(write=False)
+OBS_HIGH.setflags(write=False)
 
 
 @njit(cache=True, error_model="numpy")

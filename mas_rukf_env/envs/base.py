@@ -38,6 +38,7 @@ from ..core import observe, sim, wiring
 from ..core.cells import PROBE_KINDS, cell_tables, period_cells
 from ..core.drawahead import DrawAhead
 from ..core.layout import NOM, OUT, PROBE
+from ..core.observe import OBS_DIM, OBS_FEATURES, OBS_HIGH, OBS_LOW
 from ..core.rewards import (
     DEFAULT_REWARD_MODE,
     PRIVILEGED_REWARD_MODES,
@@ -82,31 +83,6 @@ __all__ = [
 ]
 
 
-# Per-agent observation layout (index: name, bounds). Values are clipped into the bounds.
-OBS_FEATURES = (
-    "cell_q",  # 0: output cell's Q index normalised to [-1, 1] (continuous: normalised log10 q)
-    "cell_r",  # 1: output cell's R index normalised to [-1, 1] (continuous: normalised log10 r)
-    "probe_q",  # 2: probe cell's Q index, normalised the same way
-    "probe_r",  # 3: probe cell's R index
-    "log_energy_out",  # 4: log10 mean innovation energy nu'nu per measurement, output filter
-    "log_energy_probe",  # 5: ... probe (grid) UKF
-    "log_energy_nom",  # 6: ... nominal UKF
-    "nis_out",  # 7: mean NIS of the output filter over the period
-    "nis_probe",  # 8: mean NIS of the probe
-    # 9: this agent's last ``energy`` reward, whatever the env's reward mode: an observation never
-    # depends on the reward mode (under "error" the reward is the true error, which a deployed
-    # tuner cannot see)
-    "last_energy_reward",
-    "time",  # 10: fraction of the episode elapsed
-    "meas_frac",  # 11: fraction of the period's plant steps with a measurement
-    "logdet_out",  # 12: mean log det S of the output filter (with nis_out: its innovation NLL)
-    "logdet_probe",  # 13: ... probe (grid) UKF
-)
-OBS_DIM = len(OBS_FEATURES)
-OBS_LOW = np.array([-1, -1, -1, -1, -10, -10, -10, 0, 0, -100, 0, 0, -50, -50], dtype=np.float32)
-OBS_HIGH = np.array([1, 1, 1, 1, 10, 10, 10, 100, 100, 100, 1, 1, 50, 50], dtype=np.float32)
-OBS_LOW.setflags(write=False)
-OBS_HIGH.setflags(write=False)
 _OBS_LOW64 = OBS_LOW.astype(np.float64)
 _OBS_HIGH64 = OBS_HIGH.astype(np.float64)
 

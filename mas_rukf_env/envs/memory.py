@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 
 from ..config import ScenarioConfig
-from .base import OBS_DIM
+from ..core.observe import OBS_DIM
 
 __all__ = [
     "MEMORY_LIMIT_ENV",
