@@ -7,6 +7,7 @@ Module functions follow the PettingZoo convention: :func:`parallel_env` (this cl
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -234,6 +235,8 @@ class MasRukfParallelEnv(ParallelEnv):
 
     @max_cycles.setter
     def max_cycles(self, value: int | None) -> None:
+        # the spec says what the env runs: a new spec, validated as every spec is
+        self.core.spec = dataclasses.replace(self.core.spec, max_cycles=value)
         self.core.max_cycles = value
 
     def observation_space(self, agent: str) -> spaces.Space:

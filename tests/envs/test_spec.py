@@ -174,3 +174,18 @@ def test_a_spec_is_a_frozen_value() -> None:
     assert "ScenarioConfig 'default/uncertain-dynamics'" in repr(TuningSpec(scenario=a.cfg))
     with pytest.raises(ValueError, match="obs_history=0"):
         dataclasses.replace(a, obs_history=0)
+
+
+def test_setting_max_cycles_keeps_the_spec_true_and_validated() -> None:
+    import mas_rukf_env as mre
+
+    env = mre.parallel_env()
+    env.max_cycles = 3
+    assert env.tuning_spec.max_cycles == 3 and env.core.max_cycles == 3
+    env.reset(seed=0)
+    for _ in range(3):
+        _, _, _, trunc, _ = env.step({a: 4 for a in env.agents})
+    assert all(trunc.values())
+    with pytest.raises(ValueError, match="max_cycles=0"):
+        env.max_cycles = 0
+    assert env.tuning_spec.max_cycles == 3
