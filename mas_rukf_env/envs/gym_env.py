@@ -6,23 +6,16 @@ with ``vectorization_mode="vector_entry_point"`` gives :class:`CovarianceTuningV
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ..config import ScenarioConfig
-from .base import (
-    DEFAULT_REWARD_MODE,
-    DEFAULT_SCENARIO,
-    TuningCore,
-    build_core,
-    check_reset_options,
-    check_seed,
-)
-from .render import RENDER_MODES, Renderer, check_render_mode
-from .spec import CENTRAL_ACTION_MODES, TuningSpec, spec_of
+from .base import TuningCore, build_core, check_reset_options, check_seed
+from .render import RENDER_MODES
+from .single import SingleEnv, check_single
+from .spec import CENTRAL_ACTION_MODES, TuningSpec
 
 __all__ = ["CENTRAL_ACTION_MODES", "CovarianceTuningEnv", "central_spaces", "to_core_actions"]
 
@@ -60,17 +53,7 @@ def to_core_actions(core: TuningCore, action_mode: str, actions: Any, n: int) ->
     return np.repeat(arr[:, None], core.n_agents, axis=1)
 
 
-def check_single(spec: TuningSpec, kind: str) -> TuningSpec:
-    """``spec`` for a single (batch-of-one) environment ``kind``: ``num_envs`` must be 1."""
-    if spec.num_envs != 1:
-        raise ValueError(
-            f"num_envs={spec.num_envs}: {kind} runs one scenario (num_envs=1); the vector env runs "
-            "a batch (CovarianceTuningVectorEnv.from_spec)"
-        )
-    return spec
-
-
-class CovarianceTuningEnv(gym.Env):
+class CovarianceTuningEnv(SingleEnv, gym.Env):
     """## Description
 
     The centralised view of :class:`mas_rukf_env.envs.parallel.MasRukfParallelEnv`: one policy
@@ -153,46 +136,19 @@ class CovarianceTuningEnv(gym.Env):
     """
 
     metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 10}  # noqa: RUF012
+    action_mode: str
+    n_agents: int
 
-    def __init__(
-        self,
-        scenario: str | ScenarioConfig = DEFAULT_SCENARIO,
-        action_mode: str = "move",
-        reward_mode: str = DEFAULT_REWARD_MODE,
-        render_mode: str | None = None,
-        randomize: bool | None = None,
-        split: str | None = None,
-        divergence_penalty: float = -10.0,
-        nis_target: float = 2.0,
-        max_cycles: int | None = None,
-        obs_history: int = 1,
-        max_memory_gb: float | None = None,
-        tuning_spec: TuningSpec | None = None,
-        **overrides: Any,
-    ) -> None:
-        self.render_mode = check_render_mode(render_mode)
-        spec = spec_of(
-            tuning_spec, overrides, scenario=scenario, action_mode=action_mode, reward_mode=reward_mode,
-            randomize=randomize, split=split, divergence_penalty=divergence_penalty, nis_target=nis_target,
-            max_cycles=max_cycles, obs_history=obs_history, max_memory_gb=max_memory_gb,
-        )  # fmt: skip
+    if not TYPE_CHECKING:  # the page of this class shows its own constructor (pdoc); a type
+        __init__ = SingleEnv.__init__  # checker reads the inherited one, the same function
+
+    def _build(self, spec: TuningSpec) -> None:
         check_single(spec, "CovarianceTuningEnv")
         self.action_mode = spec.action_mode
         self.core = build_core(spec)
         self.cfg = self.core.cfg
         self.n_agents = self.cfg.n_agents
         self.observation_space, self.action_space = central_spaces(self.core, self.action_mode)
-        self._renderer = Renderer(self.render_mode)
-
-    @property
-    def tuning_spec(self) -> TuningSpec:
-        """The :class:`~mas_rukf_env.envs.spec.TuningSpec` this env was built from."""
-        return self.core.spec
-
-    @classmethod
-    def from_spec(cls, spec: TuningSpec, render_mode: str | None = None) -> CovarianceTuningEnv:
-        """The env of ``spec`` (``spec.num_envs`` must be 1)."""
-        return cls(render_mode=render_mode, tuning_spec=spec)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -236,11 +192,3 @@ class CovarianceTuningEnv(gym.Env):
     def state(self) -> np.ndarray:
         """The current observation (a copy); the centralised env's state for a critic."""
         return self.core.obs[0].reshape(self.n_agents * self.core.obs_dim).copy()
-
-    def render(self) -> np.ndarray | str | None:
-        if not self.core.started:
-            raise RuntimeError("render() before reset()")
-        return self._renderer.render(self.core, 0)
-
-    def close(self) -> None:
-        self._renderer.close()

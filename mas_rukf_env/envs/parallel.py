@@ -7,7 +7,7 @@ Module functions follow the PettingZoo convention: :func:`parallel_env` (this cl
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from gymnasium import spaces
@@ -15,21 +15,15 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
-from ..config import ScenarioConfig
-from .base import (
-    DEFAULT_REWARD_MODE,
-    DEFAULT_SCENARIO,
-    TuningCore,
-    build_core,
-    check_reset_options,
-)
-from .render import RENDER_MODES, Renderer, check_render_mode
-from .spec import ACTION_MODES, TuningSpec, spec_of
+from .base import TuningCore, build_core, check_reset_options
+from .render import RENDER_MODES
+from .single import SingleEnv, check_single
+from .spec import ACTION_MODES, TuningSpec
 
 __all__ = ["MasRukfParallelEnv", "env", "parallel_env", "raw_env"]
 
 
-class MasRukfParallelEnv(ParallelEnv):
+class MasRukfParallelEnv(SingleEnv, ParallelEnv):
     """## Description
 
     Each of the A agents of the leader-following consensus-tracking system (a CNN + terminal
@@ -176,38 +170,21 @@ class MasRukfParallelEnv(ParallelEnv):
         "is_parallelizable": True,
         "render_fps": 10,
     }
+    possible_agents: list[str]
+    agents: list[str]
+    state_space: spaces.Box
 
-    def __init__(
-        self,
-        scenario: str | ScenarioConfig = DEFAULT_SCENARIO,
-        action_mode: str = "move",
-        reward_mode: str = DEFAULT_REWARD_MODE,
-        render_mode: str | None = None,
-        randomize: bool | None = None,
-        split: str | None = None,
-        divergence_penalty: float = -10.0,
-        nis_target: float = 2.0,
-        max_cycles: int | None = None,
-        obs_history: int = 1,
-        max_memory_gb: float | None = None,
-        tuning_spec: TuningSpec | None = None,
-        **overrides: Any,
-    ) -> None:
-        from .gym_env import check_single
+    if not TYPE_CHECKING:  # the page of this class shows its own constructor (pdoc); a type
+        __init__ = SingleEnv.__init__  # checker reads the inherited one, the same function
 
-        self.render_mode = check_render_mode(render_mode)
-        spec = spec_of(
-            tuning_spec, overrides, scenario=scenario, action_mode=action_mode, reward_mode=reward_mode,
-            randomize=randomize, split=split, divergence_penalty=divergence_penalty, nis_target=nis_target,
-            max_cycles=max_cycles, obs_history=obs_history, max_memory_gb=max_memory_gb,
-        )  # fmt: skip
+    def _build(self, spec: TuningSpec) -> None:
         if spec.action_mode not in ACTION_MODES:  # one action per agent: no joint-cell
             raise ValueError(f"action_mode={spec.action_mode!r}: must be one of {list(ACTION_MODES)}")
         check_single(spec, "MasRukfParallelEnv")
         self.core = build_core(spec)
         self.cfg = self.core.cfg
         self.possible_agents = [f"agent_{i}" for i in range(self.cfg.n_agents)]
-        self.agents: list[str] = []
+        self.agents = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self._obs_space = self.core.agent_observation_space
         self._act_space = self.core.agent_action_space
@@ -215,17 +192,6 @@ class MasRukfParallelEnv(ParallelEnv):
         self.state_space = spaces.Box(
             np.tile(self._obs_space.low, A), np.tile(self._obs_space.high, A), dtype=np.float32
         )
-        self._renderer = Renderer(self.render_mode)
-
-    @property
-    def tuning_spec(self) -> TuningSpec:
-        """The :class:`~mas_rukf_env.envs.spec.TuningSpec` this env was built from."""
-        return self.core.spec
-
-    @classmethod
-    def from_spec(cls, spec: TuningSpec, render_mode: str | None = None) -> MasRukfParallelEnv:
-        """The env of ``spec`` (``spec.num_envs`` must be 1; ``action_mode`` not ``"joint-cell"``)."""
-        return cls(render_mode=render_mode, tuning_spec=spec)
 
     @property
     def max_cycles(self) -> int | None:
@@ -320,14 +286,6 @@ class MasRukfParallelEnv(ParallelEnv):
     def state(self) -> np.ndarray:
         """All agents' current observations concatenated, ``(A * k * 14,)`` float32."""
         return self.core.obs[0].reshape(self.cfg.n_agents * self.core.obs_dim).copy()
-
-    def render(self) -> np.ndarray | str | None:
-        if not self.core.started:
-            raise RuntimeError("render() before reset()")
-        return self._renderer.render(self.core, 0)
-
-    def close(self) -> None:
-        self._renderer.close()
 
 
 def parallel_env(**kwargs: Any) -> MasRukfParallelEnv:

@@ -33,6 +33,7 @@ from .memory import (  # noqa: F401  (re-exported: their home before envs/memory
     estimate_memory,
 )
 from .render import RENDER_MODES, Renderer, check_render_mode
+from .single import SpecBuilt
 from .spec import TuningSpec, spec_of
 
 __all__ = [
@@ -45,7 +46,7 @@ __all__ = [
 ]
 
 
-class CovarianceTuningVectorEnv(VectorEnv):
+class CovarianceTuningVectorEnv(SpecBuilt, VectorEnv):
     """## Description
 
     ``num_envs`` independent copies of :class:`~mas_rukf_env.envs.gym_env.CovarianceTuningEnv`
@@ -171,11 +172,6 @@ class CovarianceTuningVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._renderers = [Renderer(self.render_mode) for _ in range(self.num_envs)]
-
-    @property
-    def tuning_spec(self) -> TuningSpec:
-        """The :class:`~mas_rukf_env.envs.spec.TuningSpec` this env was built from."""
-        return self.core.spec
 
     @classmethod
     def from_spec(
