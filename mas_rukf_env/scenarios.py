@@ -40,30 +40,38 @@ _FAULTS = {
 _RB_R = ((1e-2, 0.0), (0.0, 2.5e-3))
 
 
-def _paper(fault: FaultConfig, name: str) -> ScenarioConfig:
+def _preset(fault: FaultConfig, name: str, grid: GridConfig, tuning: TuningConfig) -> ScenarioConfig:
+    """A preset of the paper's plant with position measurements (R_true = 1e-2 I2)."""
     return ScenarioConfig(
         name=name,
         plant=PlantConfig(),
         measurement=MeasurementConfig(model="position", R_true=((1e-2, 0.0), (0.0, 1e-2))),
         fault=fault,
-        grid=GridConfig(),  # q*I4, r*I2 with q, r in logspace(-5, 2, 4)
-        tuning=TuningConfig(mode="literal", period=10, reward="paper", alpha=0.2, gamma=0.9, epsilon=0.1),
+        grid=grid,
+        tuning=tuning,
+    )
+
+
+def _paper(fault: FaultConfig, name: str) -> ScenarioConfig:
+    return _preset(
+        fault,
+        name,
+        GridConfig(),  # q*I4, r*I2 with q, r in logspace(-5, 2, 4)
+        TuningConfig(mode="literal", period=10, reward="paper", alpha=0.2, gamma=0.9, epsilon=0.1),
     )
 
 
 def _default(fault: FaultConfig, name: str) -> ScenarioConfig:
-    return ScenarioConfig(
-        name=name,
-        plant=PlantConfig(),
-        measurement=MeasurementConfig(model="position", R_true=((1e-2, 0.0), (0.0, 1e-2))),
-        fault=fault,
-        grid=GridConfig(
+    return _preset(
+        fault,
+        name,
+        GridConfig(
             q_values=(1e-4, 1e-3, 1e-2, 1e-1),
             r_values=tuple(float(v) for v in np.logspace(-3, -1.5, 4)),
             Q_shape=((1e-2, 0, 0, 0), (0, 1e-2, 0, 0), (0, 0, 1.0, 0), (0, 0, 0, 1.0)),
             init_cell=(0, 3),
         ),
-        tuning=TuningConfig(
+        TuningConfig(
             mode="safe", period=10, reward="log-ratio", probe="random-move", alpha=0.2, gamma=0.9, epsilon=0.0
         ),
     )
