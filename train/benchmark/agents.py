@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from ..learn.tuner_source import TunerSource
+
 __all__ = ["AGENTS", "AgentRun", "export_agent", "is_agent", "load_agent", "shipped_agents"]
 
 AGENTS_DIR = "shipped-agents"  # (not an identifier: setuptools would take it for a package)
@@ -117,9 +119,10 @@ class _ObsNorm:
 
 
 @dataclasses.dataclass
-class AgentRun:
+class AgentRun(TunerSource):
     """A shipped agent, with the part of :class:`~mas_rukf_env.train.learn.train.TrainedRun` the
-    benchmark reads (``args``, ``label``, ``overrides``, ``make_tuner()``)."""
+    benchmark reads (``args``, ``label``, ``overrides``, ``make_tuner()``: both are a
+    :class:`~mas_rukf_env.train.learn.tuner_source.TunerSource`)."""
 
     folder: str
     args: Any
@@ -127,38 +130,31 @@ class AgentRun:
     _model: Any = None
     _norm: Any = None
 
-    @property
-    def overrides(self) -> dict[str, Any]:
-        from ..learn.train_base import effective_overrides
+    def _q_tables(self) -> str:
+        return os.path.join(self.folder, "q_tables.npz")
 
-        return effective_overrides(self.args)
-
-    def make_tuner(self) -> Any:
-        from ..learn.train import policy_tuner, scenario_configs, tabular_tuner
-
-        if self.args.algo == "tabular-q":
-            return tabular_tuner(self.args, os.path.join(self.folder, "q_tables.npz"))
+    def _load_policy(self) -> tuple[Any, Any]:
         import torch
 
         from ..learn.sb3_loop import make_base_env, make_model
+        from ..learn.train import scenario_configs
 
-        if self._model is None:
-            cfg, _ = scenario_configs(self.args, f"{self.folder}: ")
-            env = make_base_env(dataclasses.replace(self.args, num_envs=1), cfg)
-            model = make_model(dataclasses.replace(self.args, num_envs=1, verbose=0), env, None)
-            with np.load(os.path.join(self.folder, "policy.npz"), allow_pickle=False) as z:
-                sd = {k: torch.as_tensor(z[k]) for k in z.files}
-            try:
-                model.policy.load_state_dict(sd, strict=True)
-            except RuntimeError as e:
-                raise ValueError(f"{self.folder}: policy.npz does not fit the run's network ({e})") from None
-            model.env = None
-            self._model = model
-            p = os.path.join(self.folder, "obs_norm.npz")
-            if os.path.exists(p):
-                with np.load(p, allow_pickle=False) as z:
-                    self._norm = _ObsNorm(z)
-        return policy_tuner(self.args, self._model, self._norm)
+        cfg, _ = scenario_configs(self.args, f"{self.folder}: ")
+        env = make_base_env(dataclasses.replace(self.args, num_envs=1), cfg)
+        model = make_model(dataclasses.replace(self.args, num_envs=1, verbose=0), env, None)
+        with np.load(os.path.join(self.folder, "policy.npz"), allow_pickle=False) as z:
+            sd = {k: torch.as_tensor(z[k]) for k in z.files}
+        try:
+            model.policy.load_state_dict(sd, strict=True)
+        except RuntimeError as e:
+            raise ValueError(f"{self.folder}: policy.npz does not fit the run's network ({e})") from None
+        model.env = None
+        norm = None
+        p = os.path.join(self.folder, "obs_norm.npz")
+        if os.path.exists(p):
+            with np.load(p, allow_pickle=False) as z:
+                norm = _ObsNorm(z)
+        return model, norm
 
 
 def load_agent(folder: str) -> AgentRun:

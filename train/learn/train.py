@@ -58,6 +58,7 @@ from .train_base import SESSION_FIELDS as SESSION_FIELDS
 from .train_base import TrainArgs as TrainArgs
 from .train_base import check_args as check_args
 from .train_base import train_seed as train_seed
+from .tuner_source import TunerSource, policy_tuner, tabular_tuner
 
 __all__ = [
     "ALGOS",
@@ -305,7 +306,7 @@ def run_train(args: TrainArgs) -> dict[str, Any]:
 
 
 @dataclass
-class TrainedRun:
+class TrainedRun(TunerSource):
     """A run folder, ready to evaluate: ``make_tuner()`` gives a fresh tuner per episode."""
 
     run_dir: str
@@ -317,38 +318,19 @@ class TrainedRun:
     _model: Any = None
     _norm: Any = None
 
-    @property
-    def overrides(self) -> dict[str, Any]:
-        return effective_overrides(self.args)
+    def _q_tables(self) -> str:
+        return self.model_path
 
-    def make_tuner(self) -> Any:
-        if self.args.algo == "tabular-q":
-            return tabular_tuner(self.args, self.model_path)
-        if self._model is None:
-            cfg, _ = scenario_configs(self.args, f"{self.run_dir}: ")
-            spaces = make_base_env(dataclasses.replace(self.args, num_envs=1), cfg)
-            self._model = load_sb3_model(self.model_path, self.args, spaces, "cpu")
-            self._model.env = None  # the model only predicts
-            if self.norm_path is not None:
-                self._norm = load_vecnormalize(self.norm_path)
-                self._norm.training = False
-        return policy_tuner(self.args, self._model, self._norm)
-
-
-def tabular_tuner(args: TrainArgs, path: str) -> Any:
-    """A fresh tabular-Q tuner of run ``args`` with the Q tables of file ``path``."""
-    from mas_rukf_env.agents.tabular_q import TabularQTuner, load_q_tables
-
-    tuner = TabularQTuner(shared=args.sharing == "shared", learn=True, seed=args.seed)
-    return load_q_tables(path, tuner)
-
-
-def policy_tuner(args: TrainArgs, model: Any, norm: Any) -> Any:
-    """A fresh deterministic tuner of run ``args``'s SB3 ``model`` (observations through ``norm``)."""
-    from mas_rukf_env.agents.sb3_policy import SB3PolicyTuner
-
-    sharing = "centralised" if args.sharing == "centralised" else "shared"
-    return SB3PolicyTuner(model, True, sharing, args.action_mode, norm, args.obs_history)
+    def _load_policy(self) -> tuple[Any, Any]:
+        cfg, _ = scenario_configs(self.args, f"{self.run_dir}: ")
+        spaces = make_base_env(dataclasses.replace(self.args, num_envs=1), cfg)
+        model = load_sb3_model(self.model_path, self.args, spaces, "cpu")
+        model.env = None  # the model only predicts
+        norm = None
+        if self.norm_path is not None:
+            norm = load_vecnormalize(self.norm_path)
+            norm.training = False
+        return model, norm
 
 
 def run_status(run_dir: str) -> tuple[str, str]:
