@@ -64,6 +64,15 @@ class Choices(tuple):
         return self.aliases.get(value, value)
 
 
+def check_each(name: str, values: Sequence[Any], allowed: Any, rule: str | None = None) -> None:
+    """Each of ``values`` (the field ``name`` of an args dataclass) must be ``in allowed``;
+    ``ValueError("{name}: {value!r} {rule}")`` for the first that is not (``rule``, by default,
+    ``is not one of {allowed}``)."""
+    for v in values:
+        if v not in allowed:
+            raise ValueError(f"{name}: {v!r} {f'is not one of {allowed}' if rule is None else rule}")
+
+
 def _show(value: Any) -> str:
     """A default as the user would type it on the command line."""
     if isinstance(value, tuple | list):

@@ -17,6 +17,7 @@ import numpy as np
 
 from mas_rukf_env.atomic import check_writable_folder
 
+from ..args import check_each
 from ..study import selection
 from . import board as BD
 from . import episodes as EP
@@ -111,12 +112,8 @@ class BenchmarkArgs:
     def __post_init__(self) -> None:
         if isinstance(self.tuners, str):
             object.__setattr__(self, "tuners", (self.tuners,))
-        for t in self.tasks:
-            if t not in TASKS:
-                raise ValueError(f"tasks: {t!r} is not a task of the suite; must be among {list(TASKS)}")
-        for c in self.conditions:
-            if c not in CONDITIONS:
-                raise ValueError(f"conditions: {c!r} must be one of {list(CONDITIONS)}")
+        check_each("tasks", self.tasks, TASKS, f"is not a task of the suite; must be among {list(TASKS)}")
+        check_each("conditions", self.conditions, CONDITIONS, f"must be one of {list(CONDITIONS)}")
         for name in ("seeds", "scan_seeds"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 2:

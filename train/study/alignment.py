@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from ..args import check_each
 from .eval_episodes import pmap_with_threads
 from .selection import cell_scores
 
@@ -227,9 +228,7 @@ def markdown(summary: list[dict[str, Any]], args: AlignmentArgs, windows: dict[s
 def run_alignment(args: AlignmentArgs) -> dict[str, Any]:
     import mas_rukf_env as mre
 
-    for s in args.settings:
-        if s not in SETTINGS:
-            raise ValueError(f"settings: {s!r} is not one of {SETTINGS}")
+    check_each("settings", args.settings, SETTINGS)
     if args.fixed_seeds < 1 or args.random_seeds < 1:
         raise ValueError("fixed_seeds and random_seeds must be >= 1")
     t0 = time.perf_counter()

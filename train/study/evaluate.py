@@ -57,6 +57,7 @@ import numpy as np
 
 from mas_rukf_env.envs.spec import check_obs_history
 
+from ..args import check_each
 from ..learn.train_base import is_deep_rl
 from . import selection
 from .eval_args import (
@@ -240,15 +241,14 @@ def run_evaluate(args: EvaluateArgs) -> dict[str, Any]:
     from ..learn.train import load_run
 
     t_start = time.perf_counter()
-    for b in args.baselines:
-        if b not in BASELINE_CHOICES:
-            raise ValueError(f"baselines: {b!r} is not one of {BASELINE_CHOICES} nor a registered tuner")
-    for c in args.conditions:
-        if c not in CONDITIONS:
-            raise ValueError(f"conditions: {c!r} is not one of {CONDITIONS}")
-    for m in args.tabular_modes:
-        if m not in TABULAR_MODES:
-            raise ValueError(f"tabular_modes: {m!r} is not one of {TABULAR_MODES}")
+    check_each(
+        "baselines",
+        args.baselines,
+        BASELINE_CHOICES,
+        f"is not one of {BASELINE_CHOICES} nor a registered tuner",
+    )
+    check_each("conditions", args.conditions, CONDITIONS)
+    check_each("tabular_modes", args.tabular_modes, TABULAR_MODES)
     if args.seeds < 1:
         raise ValueError(f"seeds={args.seeds!r}: must be >= 1")
     if args.protocol and args.quick:
