@@ -66,6 +66,20 @@ def _color(tuner: str) -> str:
     return "tab:blue" if tuner.startswith("tabular") else "0.6"
 
 
+def _finish_panel(
+    fig: Any, ax: Any, xlabel: str, ylabel: str, title: str, path: str, dpi: int, legend_size: int
+) -> None:
+    """A one-panel figure's end: axis labels, the title (wrapped at 80, size 10), a light grid,
+    the legend outside (font size ``legend_size``), then saved to ``path``."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(wrap(title, 80), fontsize=10)
+    ax.grid(alpha=0.3)
+    legend_outside(ax, fontsize=legend_size)
+    fig.tight_layout()
+    save_figure(fig, path, dpi)
+
+
 def fig_bars(
     aggs: list[dict[str, Any]],
     group: str,
@@ -174,13 +188,16 @@ def fig_profiles(
     ]
     ax.set_xticks(ticks, [f"{v:g}" for v in ticks])
     ax.minorticks_off()
-    ax.set_xlabel(rf"$\tau$: true position RMSE {window} (m); a diverged episode never counts")
-    ax.set_ylabel(r"fraction of episodes with RMSE $\leq \tau$ (0-1)")
-    ax.set_title(wrap(f"{group}: performance profiles (train and test conditions pooled)", 80), fontsize=10)
-    ax.grid(alpha=0.3)
-    legend_outside(ax, fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path, dpi)
+    _finish_panel(
+        fig,
+        ax,
+        rf"$\tau$: true position RMSE {window} (m); a diverged episode never counts",
+        r"fraction of episodes with RMSE $\leq \tau$ (0-1)",
+        f"{group}: performance profiles (train and test conditions pooled)",
+        path,
+        dpi,
+        legend_size=8,
+    )
 
 
 def fig_return_vs_rmse(
@@ -207,13 +224,16 @@ def fig_return_vs_rmse(
         ax.set_yscale("log")
     else:
         empty_panel(ax, "no surviving episode with an env return (only tuners run through the env have one)")
-    ax.set_xlabel("return: sum over decisions of the env reward, mean over agents (no unit)")
-    ax.set_ylabel(f"true position RMSE {window} (m)")
-    ax.set_title(wrap(f"{group}: return against true error, one point per episode", 80), fontsize=10)
-    ax.grid(alpha=0.3)
-    legend_outside(ax, fontsize=7)
-    fig.tight_layout()
-    save_figure(fig, path, dpi)
+    _finish_panel(
+        fig,
+        ax,
+        "return: sum over decisions of the env reward, mean over agents (no unit)",
+        f"true position RMSE {window} (m)",
+        f"{group}: return against true error, one point per episode",
+        path,
+        dpi,
+        legend_size=7,
+    )
 
 
 def fig_scan(
