@@ -167,29 +167,22 @@ def check_config(cfg: Any, where: str = "config: ") -> None:
         if cmd not in _OUTPUT_FLAGS:
             raise ValueError(f"{where}groups[{gi}].command={cmd!r}: must be one of {sorted(_OUTPUT_FLAGS)}")
         fields = _command_fields(cmd)
-        grid = g.get("grid", {})
-        if not isinstance(grid, dict):
-            raise ValueError(
-                f"{where}groups[{gi}].grid: must map option names to non-empty lists, got "
-                f"{type(grid).__name__}"
-            )
-        for k, vals in grid.items():
-            name = _option(cmd, k, fields, f"{where}groups[{gi}].grid: ")
-            if not isinstance(vals, list) or not vals:
-                raise ValueError(
-                    f"{where}groups[{gi}].grid.{k}: must be a non-empty list of values, got {vals!r}"
-                )
-            for v in vals:
-                _check_value(cmd, name, v, fields, f"{where}groups[{gi}].grid.")
-        args = g.get("args", {})
-        if not isinstance(args, dict):
-            raise ValueError(
-                f"{where}groups[{gi}].args: must map option names to values (an object/table), got "
-                f"{type(args).__name__}"
-            )
-        for k, v in args.items():
-            name = _option(cmd, k, fields, f"{where}groups[{gi}].args: ")
-            _check_value(cmd, name, v, fields, f"{where}groups[{gi}].args.")
+        # grid: option -> a non-empty list of values (one run each); args: option -> one value
+        tables: dict[str, dict[str, Any]] = {}
+        for key, holds in (("grid", "non-empty lists"), ("args", "values (an object/table)")):
+            sec = f"{where}groups[{gi}].{key}"
+            table = tables[key] = g.get(key, {})
+            if not isinstance(table, dict):
+                raise ValueError(f"{sec}: must map option names to {holds}, got {type(table).__name__}")
+            for k, vals in table.items():
+                name = _option(cmd, k, fields, f"{sec}: ")
+                if key == "args":
+                    vals = [vals]
+                elif not isinstance(vals, list) or not vals:
+                    raise ValueError(f"{sec}.{k}: must be a non-empty list of values, got {vals!r}")
+                for v in vals:
+                    _check_value(cmd, name, v, fields, f"{sec}.")
+        grid, args = tables["grid"], tables["args"]
         names = [str(k).replace("-", "_") for k in itertools.chain(grid, args)]
         dup = [k for k, n in Counter(names).items() if n > 1]
         if dup:
