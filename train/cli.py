@@ -23,67 +23,49 @@ REQUIRES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
 }
 
 
-def _commands() -> dict[str, tuple[type, Callable[[Any], Any], str]]:
+# command -> its one-line help, in the order --help lists the commands
+HELP: dict[str, str] = {
+    "simulate": "run one episode of an estimator or a registered tuner and print its metrics",
+    "bench": "time whole episodes of the closed-loop core",
+    "train": "train a covariance tuner: PPO, A2C, DQN, SAC (SB3) or tabular Q",
+    "evaluate": "evaluate trained tuners and baselines on held-out seeds and noise levels",
+    "headroom": "measure the best constant cell, the hindsight-best cell and adaptive tuners per scenario",
+    "benchmark": "rank tuners on the suite where adaptation pays, against shipped reference results",
+    "alignment": "measure how well each reward mode ranks the grid cells by true estimation error",
+    "reproduce": "regenerate the paper's figures and results table",
+    "dataset": "export trajectories (states, measurements, estimates) as .npz",
+    "sweep": "run a grid of mas-rukf jobs locally or on Ray, skipping finished ones",
+    "warmup": "compile the kernels into the cache now (for container images), or show where it is (--info)",
+}
+
+
+def _commands() -> dict[str, tuple[type, Callable[[Any], Any]]]:
+    """command -> (its args dataclass, its run function), imported when the parser is built."""
     from .bench import BenchArgs, run_bench
-    from .simulate_cmd import SimulateArgs, run_simulate
-
-    cmds: dict[str, tuple[type, Callable[[Any], Any], str]] = {
-        "simulate": (
-            SimulateArgs,
-            run_simulate,
-            "run one episode of an estimator or a registered tuner and print its metrics",
-        ),
-        "bench": (BenchArgs, run_bench, "time whole episodes of the closed-loop core"),
-    }
-    from .learn.train import TrainArgs, run_train
-    from .study.evaluate import EvaluateArgs, run_evaluate
-
-    cmds["train"] = (TrainArgs, run_train, "train a covariance tuner: PPO, A2C, DQN, SAC (SB3) or tabular Q")
-    cmds["evaluate"] = (
-        EvaluateArgs,
-        run_evaluate,
-        "evaluate trained tuners and baselines on held-out seeds and noise levels",
-    )
     from .benchmark import BenchmarkArgs, run_benchmark
-    from .study.alignment import AlignmentArgs, run_alignment
-    from .study.headroom import HeadroomArgs, run_headroom
-
-    cmds["headroom"] = (
-        HeadroomArgs,
-        run_headroom,
-        "measure the best constant cell, the hindsight-best cell and adaptive tuners per scenario",
-    )
-    cmds["benchmark"] = (
-        BenchmarkArgs,
-        run_benchmark,
-        "rank tuners on the suite where adaptation pays, against shipped reference results",
-    )
-    cmds["alignment"] = (
-        AlignmentArgs,
-        run_alignment,
-        "measure how well each reward mode ranks the grid cells by true estimation error",
-    )
     from .dataset_cmd import DatasetArgs, run_dataset
+    from .learn.train import TrainArgs, run_train
+    from .simulate_cmd import SimulateArgs, run_simulate
+    from .study.alignment import AlignmentArgs, run_alignment
+    from .study.evaluate import EvaluateArgs, run_evaluate
+    from .study.headroom import HeadroomArgs, run_headroom
     from .study.reproduce import ReproduceArgs, run_reproduce
     from .sweep import SweepArgs, run_sweep
     from .warmup_cmd import WarmupArgs, run_warmup
 
-    cmds["reproduce"] = (ReproduceArgs, run_reproduce, "regenerate the paper's figures and results table")
-    cmds["dataset"] = (
-        DatasetArgs,
-        run_dataset,
-        "export trajectories (states, measurements, estimates) as .npz",
-    )
-    cmds["sweep"] = (
-        SweepArgs,
-        run_sweep,
-        "run a grid of mas-rukf jobs locally or on Ray, skipping finished ones",
-    )
-    cmds["warmup"] = (
-        WarmupArgs,
-        run_warmup,
-        "compile the kernels into the cache now (for container images), or show where it is (--info)",
-    )
+    cmds: dict[str, tuple[type, Callable[[Any], Any]]] = {
+        "simulate": (SimulateArgs, run_simulate),
+        "bench": (BenchArgs, run_bench),
+        "train": (TrainArgs, run_train),
+        "evaluate": (EvaluateArgs, run_evaluate),
+        "headroom": (HeadroomArgs, run_headroom),
+        "benchmark": (BenchmarkArgs, run_benchmark),
+        "alignment": (AlignmentArgs, run_alignment),
+        "reproduce": (ReproduceArgs, run_reproduce),
+        "dataset": (DatasetArgs, run_dataset),
+        "sweep": (SweepArgs, run_sweep),
+        "warmup": (WarmupArgs, run_warmup),
+    }
     return cmds
 
 
@@ -92,13 +74,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="mas-rukf", description=plain(__doc__ or ""))
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     subparsers = {}
-    for name, (cls, _, help_) in cmds.items():
-        subparsers[name] = p = sub.add_parser(name, help=help_, description=help_)
+    for name, (cls, _) in cmds.items():
+        subparsers[name] = p = sub.add_parser(name, help=HELP[name], description=HELP[name])
         add_dataclass_args(p, cls)
     ns, unknown = parser.parse_known_args(argv)
     if unknown:  # the sub-command's usage, not the top-level one
         subparsers[ns.command].error(f"unrecognized arguments: {' '.join(unknown)}")
-    cls, fn, _ = cmds[ns.command]
+    cls, fn = cmds[ns.command]
     try:
         if ns.command in REQUIRES:
             from mas_rukf_env._extras import require
