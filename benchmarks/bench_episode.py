@@ -21,7 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import mas_rukf_env as mre
-from benchmarks.common import machine, one_thread, table, write_json
+from benchmarks.common import cli_main, machine, one_thread, table
 from tests.core.stepwise import simulate_stepwise
 
 SCENARIOS = ("default/uncertain-dynamics", "paper/uncertain-dynamics")
@@ -71,32 +71,34 @@ def run(repeats: int = 7, stepwise_repeats: int = 3, scenarios=SCENARIOS, estima
     return {"machine": machine(), "episodes": rows}
 
 
-def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+COLUMNS = [
+    ("scenario", "scenario", ""),
+    ("estimator", "estimator", ""),
+    ("path", "path", ""),
+    ("filters", "filters", "d"),
+    ("median_s", "median s", ".4f"),
+    ("min_s", "min s", ".4f"),
+    ("cpu_median_s", "cpu s", ".4f"),
+    ("steps", "steps", ".0f"),
+    ("us_per_filter_step", "us/filter-step", ".3f"),
+    ("survived", "survived", ""),
+]
+
+
+def _options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--repeats", type=int, default=7, help="episodes per estimator (compiled path)")
     ap.add_argument("--stepwise-repeats", type=int, default=3, help="episodes per estimator (stepwise path)")
-    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
-    a = ap.parse_args(argv)
-    out = run(a.repeats, a.stepwise_repeats)
-    print(
-        table(
-            out["episodes"],
-            [
-                ("scenario", "scenario", ""),
-                ("estimator", "estimator", ""),
-                ("path", "path", ""),
-                ("filters", "filters", "d"),
-                ("median_s", "median s", ".4f"),
-                ("min_s", "min s", ".4f"),
-                ("cpu_median_s", "cpu s", ".4f"),
-                ("steps", "steps", ".0f"),
-                ("us_per_filter_step", "us/filter-step", ".3f"),
-                ("survived", "survived", ""),
-            ],
-        )
+
+
+def main(argv: list[str] | None = None) -> dict:
+    return cli_main(
+        argv,
+        __doc__,
+        lambda a: run(a.repeats, a.stepwise_repeats),
+        lambda out: [table(out["episodes"], COLUMNS)],
+        _options,
+        json_help="write the figures to this JSON file",
     )
-    write_json(a.json, out)
-    return out
 
 
 if __name__ == "__main__":

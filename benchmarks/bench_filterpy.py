@@ -22,7 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.common import machine, one_thread, table, write_json
+from benchmarks.common import cli_main, machine, one_thread, table
 from benchmarks.reference_loop import reference_run
 from mas_rukf_env import get_scenario
 from mas_rukf_env.core import grid as G
@@ -89,29 +89,28 @@ def run(steps: int = 100, ref_repeats: int = 3, kernel_repeats: int = 30, seed: 
     }
 
 
-def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+COLUMNS = [
+    ("loop", "loop", ""),
+    ("repeats", "reps", "d"),
+    ("s", "median s", ".4f"),
+    ("us", "us/filter-step", ".3f"),
+]
+
+
+def _options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--steps", type=int, default=100, help="plant steps (a multiple of the period)")
     ap.add_argument("--ref-repeats", type=int, default=3)
-    ap.add_argument("--json", default=None)
-    a = ap.parse_args(argv)
-    out = run(a.steps, a.ref_repeats)
-    print(
-        table(
-            out["rows"],
-            [
-                ("loop", "loop", ""),
-                ("repeats", "reps", "d"),
-                ("s", "median s", ".4f"),
-                ("us", "us/filter-step", ".3f"),
-            ],
-        )
-    )
-    print(
-        f"FilterPy loop / kernel: {out['ratio']:.0f}x   largest |x, x_hat| difference: {out['max_abs_diff']:.1e}"
-    )
-    write_json(a.json, out)
-    return out
+
+
+def _show(out: dict) -> list[str]:
+    return [
+        table(out["rows"], COLUMNS),
+        f"FilterPy loop / kernel: {out['ratio']:.0f}x   largest |x, x_hat| difference: {out['max_abs_diff']:.1e}",
+    ]
+
+
+def main(argv: list[str] | None = None) -> dict:
+    return cli_main(argv, __doc__, lambda a: run(a.steps, a.ref_repeats), _show, _options)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.common import ROOT, machine, table, write_json
+from benchmarks.common import ROOT, cli_main, machine, table
 
 PEAK = r"""
 import json, resource, sys
@@ -117,30 +117,28 @@ def run(batch: int = 1024, periods: int = 5, episodes: int = 1000, steps: int = 
     }
 
 
-def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def _options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--periods", type=int, default=5)
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--steps", type=int, default=5, help="sim.step periods per B = 1 episode")
-    ap.add_argument("--json", default=None)
-    a = ap.parse_args(argv)
-    out = run(a.batch, a.periods, a.episodes, a.steps)
-    p = out["peak"]
-    print(
+
+
+def _show(out: dict) -> list[str]:
+    p, f = out["peak"], out["flat"]
+    return [
         f"B = {p['batch']} batch ({p['periods']} periods, records on): peak RSS {p['peak_mib']:.0f} MiB "
-        f"({p['base_mib']:.0f} MiB before the batch: the batch adds {p['batch_mib']:.0f} MiB)"
-    )
-    f = out["flat"]
-    print(
+        f"({p['base_mib']:.0f} MiB before the batch: the batch adds {p['batch_mib']:.0f} MiB)",
         table(
             [{"episodes": e, "rss": m} for e, m in f["samples"]],
             [("episodes", "episodes", "d"), ("rss", "RSS MiB", ".1f")],
-        )
-    )
-    print(f"RSS range after the first samples: {f['growth_mib']:.2f} MiB over {f['episodes']} episodes")
-    write_json(a.json, out)
-    return out
+        ),
+        f"RSS range after the first samples: {f['growth_mib']:.2f} MiB over {f['episodes']} episodes",
+    ]
+
+
+def main(argv: list[str] | None = None) -> dict:
+    return cli_main(argv, __doc__, lambda a: run(a.batch, a.periods, a.episodes, a.steps), _show, _options)
 
 
 if __name__ == "__main__":

@@ -14,7 +14,6 @@ once ran meanwhile were removed: ``benchmarks/bench_twins.py``).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
@@ -24,7 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.common import ROOT, machine, table, write_json
+from benchmarks.common import ROOT, cli_main, machine, table
 
 SNIPPET = r"""
 import json, time
@@ -113,26 +112,18 @@ def run() -> dict:
     return {"machine": machine(), "startup": rows}
 
 
+COLUMNS = [
+    ("start", "start", ""),
+    ("import_s", "import s", ".2f"),
+    ("first_episode_s", "1st episode s", ".2f"),
+    ("first_step_s", "1st sim.step s", ".3f"),
+    ("second_episode_s", "2nd episode s", ".3f"),
+    ("first_env_step_s", "1st env step s", ".3f"),
+]
+
+
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--json", default=None)
-    a = ap.parse_args(argv)
-    out = run()
-    print(
-        table(
-            out["startup"],
-            [
-                ("start", "start", ""),
-                ("import_s", "import s", ".2f"),
-                ("first_episode_s", "1st episode s", ".2f"),
-                ("first_step_s", "1st sim.step s", ".3f"),
-                ("second_episode_s", "2nd episode s", ".3f"),
-                ("first_env_step_s", "1st env step s", ".3f"),
-            ],
-        )
-    )
-    write_json(a.json, out)
-    return out
+    return cli_main(argv, __doc__, lambda a: run(), lambda out: [table(out["startup"], COLUMNS)])
 
 
 if __name__ == "__main__":

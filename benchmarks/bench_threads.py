@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.common import machine, table, write_json
+from benchmarks.common import cli_main, machine, table
 
 # (key, header, format) of the printed table and of docs/benchmarks.md's (benchmarks/run_all.py)
 COLUMNS = [
@@ -271,32 +271,34 @@ def run(
     }  # fmt: skip
 
 
-def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def _options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--steps", type=int, default=40, help="env steps per timed block")
     ap.add_argument("--repeats", type=int, default=15, help="timed blocks per process")
     ap.add_argument("--rounds", type=int, default=3, help="processes per thread count, taking turns")
     ap.add_argument("--pairs", type=int, default=40, help="block pairs of the paired speed-up")
-    ap.add_argument("--json", default=None)
     ap.add_argument("--paired", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
-    a = ap.parse_args(argv)
+
+
+def _run(a: argparse.Namespace) -> dict | None:
+    """The measurement, or (``--worker``, ``--paired``: a child process) one JSON line printed."""
     if a.worker is not None:
         import json
 
         print(json.dumps(_worker(a.worker, a.batch, a.steps, a.repeats)))
-        return {}
+        return None
     if a.paired is not None:
         import json
 
         print(json.dumps(_paired(a.paired, a.batch, a.steps, a.repeats)))
-        return {}
-    out = run(tuple(a.threads), a.batch, a.steps, a.repeats, a.rounds, a.pairs)
-    print(table(out["threads"], COLUMNS))
-    write_json(a.json, out)
-    return out
+        return None
+    return run(tuple(a.threads), a.batch, a.steps, a.repeats, a.rounds, a.pairs)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    return cli_main(argv, __doc__, _run, lambda out: [table(out["threads"], COLUMNS)], _options)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,6 @@ folder) and times:
 
 from __future__ import annotations
 
-import argparse
 import os
 import subprocess
 import sys
@@ -28,7 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.common import ROOT, machine, table, write_json
+from benchmarks.common import ROOT, cli_main, machine, table
 
 FULL_SPEED = r"""
 import time
@@ -91,27 +90,19 @@ def run() -> dict:
     return {"machine": machine(), "twins": [row]}
 
 
+COLUMNS = [
+    ("mode", "mode", ""),
+    ("first_step_s", "1st env step s", ".2f"),
+    ("full_speed_s", "full speed after s", ".1f"),
+    ("steps_before", "steps before", ".0f"),
+    ("then_100_s", "then 100 steps s", ".2f"),
+    ("ppo3000_s", "ppo 3000 steps s", ".1f"),
+    ("eval10_s", "10 episodes s", ".1f"),
+]
+
+
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--json", default=None)
-    a = ap.parse_args(argv)
-    out = run()
-    print(
-        table(
-            out["twins"],
-            [
-                ("mode", "mode", ""),
-                ("first_step_s", "1st env step s", ".2f"),
-                ("full_speed_s", "full speed after s", ".1f"),
-                ("steps_before", "steps before", ".0f"),
-                ("then_100_s", "then 100 steps s", ".2f"),
-                ("ppo3000_s", "ppo 3000 steps s", ".1f"),
-                ("eval10_s", "10 episodes s", ".1f"),
-            ],
-        )
-    )
-    write_json(a.json, out)
-    return out
+    return cli_main(argv, __doc__, lambda a: run(), lambda out: [table(out["twins"], COLUMNS)])
 
 
 if __name__ == "__main__":

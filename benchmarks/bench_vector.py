@@ -22,7 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.common import machine, one_thread, ring_scenario, table, write_json
+from benchmarks.common import cli_main, machine, one_thread, ring_scenario, table
 from mas_rukf_env.core import grid as G
 from mas_rukf_env.core import sim
 from mas_rukf_env.core.rng import make_streams
@@ -93,32 +93,33 @@ def run(batches=(1, 16, 64, 256, 1024), agents=(6, 24, 96), budget_s: float = 0.
     return {"machine": machine(), "vector": rows}
 
 
-def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+COLUMNS = [
+    ("A", "agents", "d"),
+    ("B", "batch", "d"),
+    ("repeats", "reps", "d"),
+    ("step_ms", "sim.step ms", ".3f"),
+    ("kernel_ms", "kernel ms", ".3f"),
+    ("overhead_pct", "python %", ".1f"),
+    ("us_per_filter_step", "us/filter-step", ".3f"),
+    ("M_filter_steps_per_s", "M filter-steps/s", ".2f"),
+    ("kernel_M_filter_steps_per_s", "kernel M/s", ".2f"),
+]
+
+
+def _options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 16, 64, 256, 1024])
     ap.add_argument("--agents", type=int, nargs="+", default=[6, 24, 96])
     ap.add_argument("--budget", type=float, default=0.6, help="seconds of repeats per (B, A)")
-    ap.add_argument("--json", default=None)
-    a = ap.parse_args(argv)
-    out = run(tuple(a.batches), tuple(a.agents), a.budget)
-    print(
-        table(
-            out["vector"],
-            [
-                ("A", "agents", "d"),
-                ("B", "batch", "d"),
-                ("repeats", "reps", "d"),
-                ("step_ms", "sim.step ms", ".3f"),
-                ("kernel_ms", "kernel ms", ".3f"),
-                ("overhead_pct", "python %", ".1f"),
-                ("us_per_filter_step", "us/filter-step", ".3f"),
-                ("M_filter_steps_per_s", "M filter-steps/s", ".2f"),
-                ("kernel_M_filter_steps_per_s", "kernel M/s", ".2f"),
-            ],
-        )
+
+
+def main(argv: list[str] | None = None) -> dict:
+    return cli_main(
+        argv,
+        __doc__,
+        lambda a: run(tuple(a.batches), tuple(a.agents), a.budget),
+        lambda out: [table(out["vector"], COLUMNS)],
+        _options,
     )
-    write_json(a.json, out)
-    return out
 
 
 if __name__ == "__main__":

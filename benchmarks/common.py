@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
@@ -10,6 +11,7 @@ import statistics
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -118,6 +120,32 @@ def write_json(path: str | None, payload: dict) -> None:
         with open(path, "w") as f:
             json.dump(payload, f, indent=2, default=float)
         print(f"wrote {path}")
+
+
+def cli_main(
+    argv: list[str] | None,
+    doc: str | None,
+    run: Callable[[argparse.Namespace], dict | None],
+    show: Callable[[dict], Sequence[str]],
+    options: Callable[[argparse.ArgumentParser], Any] | None = None,
+    json_help: str | None = None,
+) -> dict:
+    """A benchmark script's ``main``: parse ``argv`` (the script's ``options``, then ``--json``),
+    ``out = run(args)``, print each text of ``show(out)`` (its tables and lines), write ``out`` to
+    ``--json`` when given; returns ``out``. ``run`` returning ``None`` (a worker process that
+    printed its own line) ends it there, returning ``{}``."""
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    if options is not None:
+        options(ap)
+    ap.add_argument("--json", default=None, help=json_help)
+    a = ap.parse_args(argv)
+    out = run(a)
+    if out is None:
+        return {}
+    for text in show(out):
+        print(text)
+    write_json(a.json, out)
+    return out
 
 
 def one_thread() -> None:

@@ -19,6 +19,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.bench_threads import COLUMNS as THREAD_COLUMNS
+from benchmarks.bench_vector import COLUMNS as VECTOR_COLUMNS
 from benchmarks.common import ROOT, machine
 
 SCRIPTS = {
@@ -109,19 +110,7 @@ def render(res: dict, elapsed: dict[str, float]) -> str:
             "One `sim.step` call (10 plant steps) on B scenarios of a ring of A agents, each with the",
             "RUKF trio (3 filters per agent). `python %` is the share of the call outside the kernel.",
             "",
-            _md_table(
-                res["vector"]["vector"],
-                [
-                    ("A", "agents", "d"),
-                    ("B", "batch", "d"),
-                    ("step_ms", "sim.step ms", ".3f"),
-                    ("kernel_ms", "kernel ms", ".3f"),
-                    ("overhead_pct", "python %", ".1f"),
-                    ("us_per_filter_step", "us/filter-step", ".3f"),
-                    ("M_filter_steps_per_s", "M filter-steps/s", ".2f"),
-                    ("kernel_M_filter_steps_per_s", "kernel M/s", ".2f"),
-                ],
-            ),
+            _md_table(res["vector"]["vector"], [c for c in VECTOR_COLUMNS if c[0] != "repeats"]),
             "",
         ]
     if "filterpy" in res:
