@@ -17,6 +17,7 @@ from typing import Any, TypeVar
 
 __all__ = [
     "PluginError",
+    "call",
     "check_name",
     "entry_point_names",
     "find_entry",
@@ -116,6 +117,18 @@ def refresh() -> None:
 
 
 E = TypeVar("E")
+
+
+def call(kind: str, name: str, source: str, fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)`` for the registry entry ``name`` of ``kind`` (``"tuner"``, ``"reward mode"``);
+    an exception of an entry point's code becomes a :class:`PluginError` naming its
+    distribution (``source``), one of the user's own passes unchanged."""
+    try:
+        return fn(*args)
+    except Exception as e:
+        if source.startswith("entry point"):
+            raise PluginError(f"{kind} {name!r} ({source}): {type(e).__name__}: {e}") from e
+        raise
 
 
 def find_entry(

@@ -147,14 +147,10 @@ def python_rewards(mode: RewardMode, out: Any, cfg: Any, adv: np.ndarray, penalt
     a scenario that diverged (the built-in modes' rules)."""
     assert mode.fn is not None
     B, A = out.n_meas.shape
-    try:
-        r = np.asarray(mode.fn(out, cfg, adv), dtype=np.float64)
-    except Exception as e:
-        if mode.source.startswith("entry point"):
-            raise _plugins.PluginError(
-                f"reward mode {mode.name!r} ({mode.source}): {type(e).__name__}: {e}"
-            ) from e
-        raise
+    fn = mode.fn
+    r = _plugins.call(
+        "reward mode", mode.name, mode.source, lambda: np.asarray(fn(out, cfg, adv), dtype=np.float64)
+    )
     if r.shape != (B, A):
         try:
             r = np.broadcast_to(r, (B, A))

@@ -88,14 +88,7 @@ class TunerEntry:
         """A fresh tuner and the action mode of the env it runs in."""
         from .envs.base import ACTION_MODES
 
-        try:
-            tuner = self.factory()
-        except Exception as e:
-            if self.source.startswith("entry point"):
-                raise _plugins.PluginError(
-                    f"tuner {self.name!r} ({self.source}): {type(e).__name__}: {e}"
-                ) from e
-            raise
+        tuner = _plugins.call("tuner", self.name, self.source, self.factory)
         if not (hasattr(tuner, "reset") and hasattr(tuner, "act")):
             raise TypeError(
                 f"tuner {self.name!r} ({self.source}): its factory returned {tuner!r}, which has no "
