@@ -1,7 +1,8 @@
 """Branch-free sin/cos (:func:`fast_sin`, :func:`fast_cos`) whose loops LLVM vectorises, and the
 ``fma`` intrinsic they use.
 
-Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`), which re-exports its names.
+Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`, which calls it and exports only its
+entry points): import these names from this module.
 """
 
 from __future__ import annotations

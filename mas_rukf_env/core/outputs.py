@@ -1,7 +1,8 @@
 """The period's outputs: the sums of a scenario's period turned into the reported means, with
 non-finite values replaced (what :class:`mas_rukf_env.core.sim.PeriodOutput` promises).
 
-Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`), which re-exports its names.
+Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`, which calls it and exports only its
+entry points): import these names from this module.
 """
 
 from __future__ import annotations
