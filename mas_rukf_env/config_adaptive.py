@@ -10,7 +10,7 @@ compares) or from a grid cell's Q and R (``start_cell=(i, j)``, how a practition
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -23,6 +23,16 @@ from ._validate import (
     fail,
     set_field,
 )
+from .core.layout import Q_FORM_FULL, Q_FORM_GAIN, Q_FORM_NONE
+
+
+class AUKFParams(NamedTuple):
+    """:class:`AUKFConfig` for the kernel (``AdaptParams.filters.aukf``): window N, threshold,
+    fading_max."""
+
+    window: int
+    threshold: float
+    fading_max: float
 
 
 @dataclass(frozen=True)
@@ -54,8 +64,13 @@ class AUKFConfig:
         set_field(self, "fading_max", fm)
         set_field(self, "start_cell", check_start_cell(o, self.start_cell))
 
+    def kernel_params(self) -> AUKFParams:
+        """The kernel's record of these settings (``AdaptParams.filters.aukf``)."""
+        return AUKFParams(self.window, self.threshold, self.fading_max)
+
 
 Q_FORMS = ("full", "gain", "none")
+_Q_FORM_CODES = {"full": Q_FORM_FULL, "gain": Q_FORM_GAIN, "none": Q_FORM_NONE}
 
 
 def check_start_cell(owner: str, value: Any) -> tuple[int, int] | None:
@@ -77,6 +92,17 @@ def _open_unit(owner: str, name: str, value: Any) -> float:
     if not (0.0 < v < 1.0):
         fail(owner, name, value, "must be in (0, 1)")
     return v
+
+
+class SageHusaParams(NamedTuple):
+    """:class:`SageHusaConfig` for the kernel (``AdaptParams.filters.sage_husa``): the fading
+    factor b of the weights d_k = (1 - b) / (1 - b^(k+1)), q_form (``Q_FORM_*``), the floors of
+    the diagonals of R and Q."""
+
+    b: float
+    q_form: int
+    r_floor: float
+    q_floor: float
 
 
 @dataclass(frozen=True)
@@ -111,6 +137,24 @@ class SageHusaConfig:
         set_field(self, "r_floor", check_positive(o, "r_floor", self.r_floor))
         set_field(self, "q_floor", check_positive(o, "q_floor", self.q_floor))
         set_field(self, "start_cell", check_start_cell(o, self.start_cell))
+
+    def kernel_params(self) -> SageHusaParams:
+        """The kernel's record of these settings (``AdaptParams.filters.sage_husa``)."""
+        return SageHusaParams(self.b, _Q_FORM_CODES[self.q_form], self.r_floor, self.q_floor)
+
+
+class VBParams(NamedTuple):
+    """:class:`VBConfig` for the kernel (``AdaptParams.filters.vb``): rho the forgetting of the
+    inverse-Gamma parameters, iters the fixed-point iterations per measurement, q_form
+    (``Q_FORM_*``), q_weight the weight 1 - rho_q of a step's Q evidence, the floors of the
+    diagonals of R and Q."""
+
+    rho: float
+    iters: int
+    q_form: int
+    q_weight: float
+    r_floor: float
+    q_floor: float
 
 
 @dataclass(frozen=True)
@@ -157,6 +201,17 @@ class VBConfig:
         set_field(self, "r_floor", check_positive(o, "r_floor", self.r_floor))
         set_field(self, "q_floor", check_positive(o, "q_floor", self.q_floor))
         set_field(self, "start_cell", check_start_cell(o, self.start_cell))
+
+    def kernel_params(self) -> VBParams:
+        """The kernel's record of these settings (``AdaptParams.filters.vb``)."""
+        return VBParams(
+            self.rho,
+            self.iterations,
+            _Q_FORM_CODES[self.q_form],
+            1.0 - self.rho_q,
+            self.r_floor,
+            self.q_floor,
+        )
 
 
 ROBUST_UPDATES = ("gaussian", "huber")

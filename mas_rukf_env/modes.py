@@ -28,8 +28,10 @@ added here, not from a plugin (``docs/architecture.md`` lists the files to touch
 
 from __future__ import annotations
 
+import collections
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 from . import config_adaptive as CA
 from .core import layout as L
@@ -43,8 +45,10 @@ __all__ = [
     "MULTIPLE_MODEL",
     "SENSORS",
     "AdaptiveFilter",
+    "AdaptiveSettings",
     "Axis",
     "Mode",
+    "adaptive_settings",
     "markdown",
 ]
 
@@ -191,11 +195,15 @@ FAULT_MODES = Axis(
 
 @dataclass(frozen=True)
 class AdaptiveFilter(Mode):
-    """An :data:`ADAPTIVE_FILTERS` entry: a :class:`Mode` whose ``config`` is the name of its
-    :class:`~mas_rukf_env.config.ScenarioConfig` section and ``settings`` that section's frozen,
-    validated dataclass (``start_cell`` included). ``ScenarioConfig`` takes the section, its
-    type check and its ``start_cell`` grid check from here: a new filter's settings need no
-    edit of ``config.py``."""
+    """An :data:`ADAPTIVE_FILTERS` entry: a :class:`Mode` whose ``code`` is the filter's kernel
+    code (``SimState.adapt``; this entry is where it is declared, the kernel reads it from here),
+    ``config`` the name of its :class:`~mas_rukf_env.config.ScenarioConfig` section and
+    ``settings`` that section's frozen, validated dataclass (``start_cell`` included), whose
+    ``kernel_params()`` gives the kernel's record of it (a ``NamedTuple``, declared next to the
+    settings). ``ScenarioConfig`` takes the section, its type check and its ``start_cell`` grid
+    check from here, and ``core/sim.py`` the record (:func:`adaptive_settings`, nested in
+    ``AdaptParams.filters`` under the section's name): a new filter's settings need no edit of
+    ``config.py``, ``core/layout.py`` or ``core/sim.py``."""
 
     settings: type
 
@@ -206,7 +214,7 @@ ADAPTIVE_FILTERS = Axis(
     (
         AdaptiveFilter(
             "aukf",
-            L.ADAPT_AUKF,
+            1,  # the kernel's ADAPT_AUKF
             "aukf",
             "core.kernel.run_scenarios (AUKF section)",
             "innovation-window covariance matching of the output filter",
@@ -214,7 +222,7 @@ ADAPTIVE_FILTERS = Axis(
         ),
         AdaptiveFilter(
             "sage-husa",
-            L.ADAPT_SAGE_HUSA,
+            2,  # the kernel's ADAPT_SAGE_HUSA
             "sage_husa",
             "core.adaptive.r_match, q_match",
             "Sage-Husa fading-memory noise estimates",
@@ -222,7 +230,7 @@ ADAPTIVE_FILTERS = Axis(
         ),
         AdaptiveFilter(
             "vb-akf",
-            L.ADAPT_VB,
+            3,  # the kernel's ADAPT_VB
             "vb",
             "core.adaptive.vb_iterate",
             "variational-Bayes (inverse-Gamma) measurement noise",
@@ -285,6 +293,32 @@ ESTIMATORS = Axis(
         Mode("rukf", None, "tuning", "core.episode.run_episode", "the paper's RUKF, online tabular Q"),
     ),
 )
+
+_codes = [L.ADAPT_NONE, *ADAPTIVE_FILTERS.codes().values(), *MULTIPLE_MODEL.codes().values()]
+if len(set(_codes)) != len(_codes):
+    raise ValueError(f"the output filters' kernel codes must be distinct (ADAPT_NONE = 0 included): {_codes}")
+
+
+def _settings_record(entries: Axis) -> Any:
+    """The kernel's record of the adaptive filters' settings: a ``NamedTuple`` (what numba
+    takes) with one field per entry, named by its config section, holding the section's
+    ``kernel_params()``. Built once, here, so that the kernel keeps one compiled signature."""
+    return collections.namedtuple("AdaptiveSettings", [m.config for m in entries], module=__name__)  # type: ignore[misc]
+
+
+if TYPE_CHECKING:  # built from the registry, which mypy cannot follow
+    AdaptiveSettings = Any
+else:
+    AdaptiveSettings = _settings_record(ADAPTIVE_FILTERS)
+    AdaptiveSettings.__doc__ = """``AdaptParams.filters``: one field per :data:`ADAPTIVE_FILTERS` entry, named by
+its config section (``aukf``, ``sage_husa``, ``vb``), holding the section's ``kernel_params()``."""
+
+
+def adaptive_settings(cfg: Any) -> Any:
+    """The :class:`AdaptiveSettings` of the :class:`~mas_rukf_env.config.ScenarioConfig` ``cfg``
+    (``AdaptParams.filters``): every registered filter's ``kernel_params()``."""
+    return AdaptiveSettings(*(getattr(cfg, name).kernel_params() for name in AdaptiveSettings._fields))
+
 
 AXES = (SENSORS, FILTER_MODELS, FAULT_MODES, ADAPTIVE_FILTERS, MULTIPLE_MODEL, ESTIMATORS)
 

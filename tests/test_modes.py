@@ -11,6 +11,7 @@ import pytest
 import mas_rukf_env as mre
 from mas_rukf_env import modes
 from mas_rukf_env.config import FaultConfig, MeasurementConfig, PlantConfig
+from mas_rukf_env.core import kernel as K
 from mas_rukf_env.core import layout as L
 from mas_rukf_env.core import sim
 from mas_rukf_env.tuners import RESERVED
@@ -25,7 +26,9 @@ def test_kernel_codes_are_distinct_per_axis_and_match_the_layout():
         assert len(codes) == len(set(codes)), axis.name
     assert modes.SENSORS.code("range-bearing") == L.RANGE_BEARING
     assert modes.FAULT_MODES.code("delay") == L.FAULT_DELAY
-    assert modes.ADAPTIVE_FILTERS.code("vb-akf") == L.ADAPT_VB
+    # the adaptive filters' codes are declared in their entries; the kernel reads them there
+    assert modes.ADAPTIVE_FILTERS.codes() == {"aukf": 1, "sage-husa": 2, "vb-akf": 3}
+    assert (K.ADAPT_AUKF, K.ADAPT_SAGE_HUSA, K.ADAPT_VB) == (1, 2, 3)
     assert modes.FILTER_MODELS.code("kinematic") == L.FM_KINEMATIC
     # the kernel codes the simulator sends are the registry's
     assert sim.ADAPT_MODES == {**modes.ADAPTIVE_FILTERS.codes(), **modes.MULTIPLE_MODEL.codes()}

@@ -48,6 +48,7 @@ import math
 
 import numpy as np
 
+from ..modes import ADAPTIVE_FILTERS
 from ._jit import njit
 from .adaptive import ig_to_r, q_match, r_match, sage_husa_weight, vb_forget, vb_iterate, vb_prior_r
 from .bank import bank_step
@@ -81,11 +82,9 @@ from .lanes import (
     update_block,
 )
 from .layout import (
-    ADAPT_AUKF,
     ADAPT_IMM,
     ADAPT_MMAE,
     ADAPT_NONE,
-    ADAPT_VB,
     FAULT_DELAY,
     FAULT_PHASE,
     FAULT_UNCERTAINTY,
@@ -117,6 +116,11 @@ from .robust import huber_r
 from .ukf import hph_trace, measure_noisy, pzz_s_inv, ukf_predict_staged, ukf_update_h
 
 __all__ = ["run_period", "run_scenarios"]
+
+# the adaptive output filters' codes (SimState.adapt), declared in their registry entries
+ADAPT_AUKF = ADAPTIVE_FILTERS.code("aukf")
+ADAPT_SAGE_HUSA = ADAPTIVE_FILTERS.code("sage-husa")
+ADAPT_VB = ADAPTIVE_FILTERS.code("vb-akf")
 
 
 @njit(cache=True, error_model="numpy")
@@ -183,7 +187,10 @@ def run_scenarios(
     Wc = params.Wc
     csig, jitter, redraw, cgain = params.csig, params.jitter, params.redraw, params.cgain
     Qnom = params.Qnom
-    Rnom, a_win, a_thr, a_fmax = params.Rnom, params.a_win, params.a_thr, params.a_fmax
+    Rnom = params.Rnom
+    # the adaptive output filters' settings (their records, by config section)
+    aukf, sh, vb = adapt_params.filters.aukf, adapt_params.filters.sage_husa, adapt_params.filters.vb
+    a_win, a_thr, a_fmax = aukf.window, aukf.threshold, aukf.fading_max
     LQ, LR, fscale, dscale = state.LQ, state.LR, state.fault_scale, state.dynamics_scale
     adapt = state.adapt
     vscale, wscale, ep_switch, ep_shift = state.vscale, state.wscale, state.switch, state.time_shift
@@ -617,7 +624,7 @@ def run_scenarios(
                                 for q in range(NX):
                                     Xf[s, q] = sig_moved[bk, q * NPT + point_offset(s, lanes_padded[bk]) + ll]
                     if use_vb and ok:
-                        vb_forget(ig[b, i], adapt_params.vb_rho)
+                        vb_forget(ig[b, i], vb.rho)
                     if ok and has_y:
                         if (use_new or use_huber) and scalar_update:  # xf, Pf hold the prior
                             for p in range(NX):
@@ -632,7 +639,7 @@ def run_scenarios(
                                 Pm[TRI_A[e], TRI_B[e]] = v
                                 Pm[TRI_B[e], TRI_A[e]] = v
                         if use_vb:
-                            vb_prior_r(ig[b, i], adapt_params.vb_r_floor, Rf)
+                            vb_prior_r(ig[b, i], vb.r_floor, Rf)
                         if vb_block:
                             # Sarkka-Nummenmaa iterations in measurement space on the block's nu and
                             # Pzz (they do not depend on R), then one update with the last R
@@ -642,7 +649,7 @@ def run_scenarios(
                             Pzz[0, 1] = lane_out[bk, (LO_PZZ + 1) * NB + ll]
                             Pzz[1, 0] = Pzz[0, 1]
                             Pzz[1, 1] = lane_out[bk, (LO_PZZ + 2) * NB + ll]
-                            vb_iterate(ig[b, i], nu, Pzz, adapt_params.vb_iters, adapt_params.vb_r_floor, Rf)
+                            vb_iterate(ig[b, i], nu, Pzz, vb.iters, vb.r_floor, Rf)
                         if scalar_update:
                             ok, nis_v = ukf_update_h(
                                 xf[b, i, f],
@@ -659,10 +666,8 @@ def run_scenarios(
                             if ok and use_vb and not vb_block:
                                 # the same iterations on the scalar update's nu and Pzz, then the
                                 # update again with the last iteration's R
-                                vb_iterate(
-                                    ig[b, i], nu, Pzz, adapt_params.vb_iters, adapt_params.vb_r_floor, Rf
-                                )
-                                if adapt_params.vb_iters > 1:
+                                vb_iterate(ig[b, i], nu, Pzz, vb.iters, vb.r_floor, Rf)
+                                if vb.iters > 1:
                                     for p in range(NX):
                                         xf[b, i, f, p] = xm[p]
                                         for q in range(NX):
@@ -767,27 +772,27 @@ def run_scenarios(
                     if use_new and has_y:
                         # Sage-Husa / VB noise estimates (core/adaptive.py)
                         if use_vb:
-                            ig_to_r(ig[b, i], adapt_params.vb_r_floor, Ra[b, i])
+                            ig_to_r(ig[b, i], vb.r_floor, Ra[b, i])
                             q_match(
                                 Qa[b, i],
                                 Pm,
                                 Pf[b, i, f],
                                 dxv,
-                                adapt_params.vb_q_weight,
-                                adapt_params.vb_q_form,
-                                adapt_params.vb_q_floor,
+                                vb.q_weight,
+                                vb.q_form,
+                                vb.q_floor,
                             )
-                        else:
-                            d_k = sage_husa_weight(adapt_params.sh_b, wcount[b, i])
-                            r_match(Ra[b, i], nu, Pzz, S, post, d_k, adapt_params.sh_r_floor)
+                        elif adapt[b] == ADAPT_SAGE_HUSA:
+                            d_k = sage_husa_weight(sh.b, wcount[b, i])
+                            r_match(Ra[b, i], nu, Pzz, S, post, d_k, sh.r_floor)
                             q_match(
                                 Qa[b, i],
                                 Pm,
                                 Pf[b, i, f],
                                 dxv,
                                 d_k,
-                                adapt_params.sh_q_form,
-                                adapt_params.sh_q_floor,
+                                sh.q_form,
+                                sh.q_floor,
                             )
                         wcount[b, i] += 1
                     if use_aukf and has_y:

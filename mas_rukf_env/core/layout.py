@@ -12,13 +12,14 @@ unless said otherwise, Python ``float``/``int``/``bool`` scalars.
 
 * :class:`KernelParams`: everything the config fixes (built once per config,
   :func:`mas_rukf_env.core.sim.core_params`; its arrays are read-only but ``fprof``).
-* :class:`AdaptParams`: the settings of the adaptive output filters (Sage-Husa, VB), flat in
-  :class:`KernelParams` and rebuilt as one record inside the kernel.
+* :class:`AdaptParams`: the settings of the output filters: the adaptive ones (AUKF, Sage-Husa,
+  VB; one record per filter, declared beside its settings and nested in ``filters`` by the
+  registry :data:`mas_rukf_env.modes.ADAPTIVE_FILTERS`), the robust and the multiple-model one.
 * :class:`FilterCov`: the period's covariances of the grid UKF and the output filter.
 * :class:`Draws`: the period's random draws.
 * :class:`SimState`: a batch's state, what evolves (modified in place by the kernel) and the
-  per-episode constants (true noise factors, scales, the output filter's adaptive mode
-  ``ADAPT_*``); also the Python side's state (``sim.step``).
+  per-episode constants (true noise factors, scales, the output filter's adaptive mode:
+  ``ADAPT_NONE`` or a registry code); also the Python side's state (``sim.step``).
 * :class:`PeriodBuffers`: the period's outputs, filled in place: the fields of
   :class:`PeriodStats` (declared once, also the leading fields of ``sim.PeriodOutput``) and the
   records.
@@ -38,12 +39,9 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 __all__ = [
-    "ADAPT_AUKF",
     "ADAPT_IMM",
     "ADAPT_MMAE",
     "ADAPT_NONE",
-    "ADAPT_SAGE_HUSA",
-    "ADAPT_VB",
     "EPISODE_CONSTANTS",
     "FAULT_DELAY",
     "FAULT_NONE",
@@ -99,9 +97,9 @@ FAULT_NONE, FAULT_UNCERTAINTY, FAULT_DELAY, FAULT_PHASE = 0, 1, 2, 3
 # status bits of a scenario (ST_PAUSED: set by sim.step around the kernel for the scenarios a
 # call does not step; the kernel skips any scenario whose status is not ST_OK)
 ST_OK, ST_NONFINITE, ST_BOUND, ST_PAUSED = 0, 1, 2, 4
-# adaptive modes of the output filter (SimState.adapt): none (the period's Q_out, R_out),
-# the AUKF (windowed covariance matching + fading), Sage-Husa, variational Bayes
-ADAPT_NONE, ADAPT_AUKF, ADAPT_SAGE_HUSA, ADAPT_VB = 0, 1, 2, 3
+# the output filter's mode (SimState.adapt) without adaptation: the period's Q_out, R_out; the
+# adaptive filters' codes are declared in their registry entries (modes.ADAPTIVE_FILTERS)
+ADAPT_NONE = 0
 # the multiple-model output filters (a bank of UKFs over grid cells, core/bank.py)
 ADAPT_IMM, ADAPT_MMAE = 4, 5
 # the process-noise estimate of Sage-Husa / VB (core/adaptive.py:q_match): K nu nu' K' + P+ - P- + Q
@@ -110,14 +108,12 @@ Q_FORM_FULL, Q_FORM_GAIN, Q_FORM_NONE = 0, 1, 2
 
 
 class AdaptParams(NamedTuple):
-    """The adaptive output filters' settings (``SageHusaConfig``, ``VBConfig``;
-    ``docs/adaptive.md``).
+    """The output filters' settings (``docs/adaptive.md``).
 
-    Sage-Husa: sh_b fading factor b of the weights d_k = (1 - b) / (1 - b^(k+1)); sh_q_form
-    (``Q_FORM_*``); sh_r_floor, sh_q_floor the floors of the diagonals of R, Q.
-    VB: vb_rho forgetting of the inverse-Gamma parameters; vb_iters fixed-point iterations per
-    measurement; vb_q_form (``Q_FORM_*``); vb_q_weight the weight 1 - rho_q of a step's Q
-    evidence; vb_r_floor, vb_q_floor floors.
+    filters: the adaptive output filters' (:class:`mas_rukf_env.modes.AdaptiveSettings`): one
+    record per :data:`~mas_rukf_env.modes.ADAPTIVE_FILTERS` entry, named by its config section
+    and declared beside its settings (``filters.aukf``: ``AUKFParams``, ``filters.sage_husa``:
+    ``SageHusaParams``, ``filters.vb``: ``VBParams`` of :mod:`mas_rukf_env.config_adaptive`).
     Robust output filter (``RobustConfig``, :mod:`~mas_rukf_env.core.robust`): rb_c Huber's
     threshold c (0: the Gaussian update), rb_iters its IRLS iterations.
     Multiple-model output filter (``MultipleModelConfig``, :mod:`~mas_rukf_env.core.bank`):
@@ -125,16 +121,7 @@ class AdaptParams(NamedTuple):
     mm_floor the floor of the model probabilities.
     """
 
-    sh_b: float
-    sh_q_form: int
-    sh_r_floor: float
-    sh_q_floor: float
-    vb_rho: float
-    vb_iters: int
-    vb_q_form: int
-    vb_q_weight: float
-    vb_r_floor: float
-    vb_q_floor: float
+    filters: Any
     rb_c: float
     rb_iters: int
     mm_Q: np.ndarray
@@ -144,9 +131,9 @@ class AdaptParams(NamedTuple):
 
 
 class KernelParams(NamedTuple):
-    """Everything the config fixes (the old ``CoreParams.kernel_args``, plus the AUKF's settings;
-    Sage-Husa's and VB's are :class:`AdaptParams`, the kernel's next argument: a record nested in
-    this one could not go through numba's ``prange`` gufunc wrapper, which a parallel kernel used).
+    """Everything the config fixes but the output filters' settings (the old
+    ``CoreParams.kernel_args``; the output filters' are :class:`AdaptParams`, the kernel's next
+    argument).
 
     h1, h2 (A,); gains (4, 2); switch (3,); Hm (2, 4); adj (A, A); bl (A,); fprof (A, 3) fault
     profile (amp, freq, phase); K1, K2 (2,); Wm, Wc (9,) unscented weights; Qnom (4, 4),
@@ -203,10 +190,6 @@ class KernelParams(NamedTuple):
     cgain: float
     Qnom: np.ndarray
     Rnom: np.ndarray
-    # AUKF
-    a_win: int
-    a_thr: float
-    a_fmax: float
 
 
 class FilterCov(NamedTuple):
@@ -263,8 +246,8 @@ class SimState(NamedTuple):
 
     The per-episode constants (:data:`EPISODE_CONSTANTS`; shared, not copied, by
     :meth:`evolve`):
-        adapt: ``(B,)`` int, the output filter's adaptive mode (``ADAPT_NONE``,
-            ``ADAPT_AUKF``, ``ADAPT_SAGE_HUSA``, ``ADAPT_VB``).
+        adapt: ``(B,)`` int, the output filter's mode (``ADAPT_NONE``, or the code of an
+            entry of ``modes.ADAPTIVE_FILTERS`` or ``modes.MULTIPLE_MODEL``).
         Q_true, R_true: ``(B, 4, 4)``, ``(B, 2, 2)`` this episode's true noise; LQ, LR their
             Cholesky factors.
         fault_scale: ``(B,)`` communication-fault scale.

@@ -23,17 +23,13 @@ from functools import lru_cache
 import numpy as np
 
 from ..config import ScenarioConfig, as_array
-from ..modes import ADAPTIVE_FILTERS, FAULT_MODES, FILTER_MODELS, MULTIPLE_MODEL, SENSORS
+from ..modes import ADAPTIVE_FILTERS, FAULT_MODES, FILTER_MODELS, MULTIPLE_MODEL, SENSORS, adaptive_settings
 from . import kernel as K
 from ._jit import DirectCall, c64, njit
 from .bank import bank_models
 from .grid import cell_matrices
 from .layout import (
-    ADAPT_AUKF,
     ADAPT_NONE,
-    Q_FORM_FULL,
-    Q_FORM_GAIN,
-    Q_FORM_NONE,
     ST_OK,
     ST_PAUSED,
     AdaptParams,
@@ -68,9 +64,9 @@ FAST_TRIG = True
 
 _MEAS = SENSORS.codes()
 _FMODEL = FILTER_MODELS.codes()
-_QFORM = {"full": Q_FORM_FULL, "gain": Q_FORM_GAIN, "none": Q_FORM_NONE}
 # the output filter's adaptive modes by estimator name (simulate's built-in adaptive estimators)
 ADAPT_MODES = {**ADAPTIVE_FILTERS.codes(), **MULTIPLE_MODEL.codes()}
+_ADAPT_AUKF = ADAPTIVE_FILTERS.code("aukf")
 _FAULT = FAULT_MODES.codes()
 
 
@@ -96,7 +92,7 @@ class CoreParams:
     kernel_args: KernelParams | None = None
     """run_period's :class:`~mas_rukf_env.core.layout.KernelParams`: everything the config fixes."""
     adapt_args: AdaptParams | None = None
-    """run_period's :class:`~mas_rukf_env.core.layout.AdaptParams`: the Sage-Husa and VB settings."""
+    """run_period's :class:`~mas_rukf_env.core.layout.AdaptParams`: the output filters' settings."""
 
 
 _PARAMS: dict[int, tuple[ScenarioConfig, CoreParams]] = {}
@@ -197,21 +193,9 @@ def _core_params(cfg: ScenarioConfig) -> CoreParams:
         cfg.filter.consensus_gain,
         out.Qnom,
         out.Rnom,
-        cfg.aukf.window,
-        cfg.aukf.threshold,
-        cfg.aukf.fading_max,
     )
     adapt_args = AdaptParams(
-        cfg.sage_husa.b,
-        _QFORM[cfg.sage_husa.q_form],
-        cfg.sage_husa.r_floor,
-        cfg.sage_husa.q_floor,
-        cfg.vb.rho,
-        cfg.vb.iterations,
-        _QFORM[cfg.vb.q_form],
-        1.0 - cfg.vb.rho_q,
-        cfg.vb.r_floor,
-        cfg.vb.q_floor,
+        adaptive_settings(cfg),  # every registered adaptive filter's record (modes.ADAPTIVE_FILTERS)
         cfg.robust.threshold if cfg.robust.update == "huber" else 0.0,
         cfg.robust.iterations,
         *bank_models(cfg)[1:],
@@ -459,7 +443,7 @@ def init(
     Each scenario draws its episode noise levels (domain randomisation) from ``streams[b].domain``,
     its noise events (``cfg.events``) from ``streams[b].events`` and its initial estimation error
     from ``streams[b].init``. The output filter's adaptive mode per scenario is ``adapt``
-    (``layout.ADAPT_*``, or an estimator name of :data:`ADAPT_MODES`), else ``ADAPT_AUKF`` where
+    (the codes of :data:`ADAPT_MODES`, or their estimator names), else the AUKF's where
     ``aukf`` is true and ``ADAPT_NONE`` elsewhere.
     """
     B = len(streams)
@@ -497,7 +481,7 @@ def init(
     else:  # nothing to carry: every step reads every neighbour afresh
         recv = np.zeros((B, 0, 0, 4))
     if adapt is None:
-        mode = np.where(np.broadcast_to(np.asarray(aukf, dtype=bool), (B,)), ADAPT_AUKF, ADAPT_NONE)
+        mode = np.where(np.broadcast_to(np.asarray(aukf, dtype=bool), (B,)), _ADAPT_AUKF, ADAPT_NONE)
     else:
         items = [adapt] if isinstance(adapt, str | int) else list(adapt)
         unknown = [a for a in items if isinstance(a, str) and a not in ADAPT_MODES]

@@ -20,11 +20,9 @@ import pytest
 import mas_rukf_env as mre
 from mas_rukf_env.core import adaptive as AD
 from mas_rukf_env.core import sim
+from mas_rukf_env.core.kernel import ADAPT_AUKF, ADAPT_SAGE_HUSA, ADAPT_VB
 from mas_rukf_env.core.layout import (
-    ADAPT_AUKF,
     ADAPT_NONE,
-    ADAPT_SAGE_HUSA,
-    ADAPT_VB,
     OUT,
     Q_FORM_FULL,
     Q_FORM_GAIN,
