@@ -1,6 +1,7 @@
 """A new adaptive output filter's settings come from its registry entry alone
 (mas_rukf_env.modes.ADAPTIVE_FILTERS): ScenarioConfig picks the section up, checks its type and
-its start cell, without an edit of config.py."""
+its start cell, without an edit of config.py; the kernel's record of them (AdaptParams.filters)
+is built from the registry too, without an edit of core/layout.py or core/sim.py."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ import textwrap
 import pytest
 
 from mas_rukf_env import config, modes
+from mas_rukf_env.core import layout as L
+from mas_rukf_env.core import sim
 
 
 def test_every_registered_filter_has_its_section_of_its_type():
@@ -80,3 +83,25 @@ def test_a_toy_filter_needs_only_its_module_and_the_registry():
     run = subprocess.run([sys.executable, "-c", TOY], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-3000:]
     assert run.stdout.strip().endswith("ok")
+
+
+def test_the_kernel_record_of_the_settings_is_the_registry_s():
+    cfg = config.ScenarioConfig(sage_husa=config.SageHusaConfig(b=0.9, q_form="gain"))
+    rec = modes.adaptive_settings(cfg)
+    assert rec._fields == tuple(m.config for m in modes.ADAPTIVE_FILTERS)
+    for m in modes.ADAPTIVE_FILTERS:
+        part = getattr(rec, m.config)
+        assert part == getattr(cfg, m.config).kernel_params(), m.name
+        # a record of scalars of one type each: the kernel keeps one compiled signature
+        assert all(type(v) in (int, float) for v in part), (m.name, part)
+    assert rec.sage_husa.b == 0.9 and rec.sage_husa.q_form == L.Q_FORM_GAIN
+    assert rec.vb.q_weight == 1.0 - cfg.vb.rho_q
+    assert sim.core_params(cfg).adapt_args.filters == rec
+    # one record class for every config: a second config does not make a new kernel type
+    assert type(modes.adaptive_settings(config.ScenarioConfig())) is type(rec)
+
+
+def test_the_filters_codes_are_distinct_and_not_adapt_none():
+    codes = [*modes.ADAPTIVE_FILTERS.codes().values(), *modes.MULTIPLE_MODEL.codes().values()]
+    assert L.ADAPT_NONE not in codes
+    assert len(set(codes)) == len(codes)
