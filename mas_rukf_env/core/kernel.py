@@ -191,6 +191,10 @@ def run_scenarios(
     # the adaptive output filters' settings (their records, by config section)
     aukf, sh, vb = adapt_params.filters.aukf, adapt_params.filters.sage_husa, adapt_params.filters.vb
     a_win, a_thr, a_fmax = aukf.window, aukf.threshold, aukf.fading_max
+    # scalars, not record reads, in the step loop (measured: vb-akf ran up to 40 % slower)
+    vb_rho, vb_iters, vb_q_form, vb_q_weight = vb.rho, vb.iters, vb.q_form, vb.q_weight
+    vb_r_floor, vb_q_floor = vb.r_floor, vb.q_floor
+    sh_b, sh_q_form, sh_r_floor, sh_q_floor = sh.b, sh.q_form, sh.r_floor, sh.q_floor
     LQ, LR, fscale, dscale = state.LQ, state.LR, state.fault_scale, state.dynamics_scale
     adapt = state.adapt
     vscale, wscale, ep_switch, ep_shift = state.vscale, state.wscale, state.switch, state.time_shift
@@ -624,7 +628,7 @@ def run_scenarios(
                                 for q in range(NX):
                                     Xf[s, q] = sig_moved[bk, q * NPT + point_offset(s, lanes_padded[bk]) + ll]
                     if use_vb and ok:
-                        vb_forget(ig[b, i], vb.rho)
+                        vb_forget(ig[b, i], vb_rho)
                     if ok and has_y:
                         if (use_new or use_huber) and scalar_update:  # xf, Pf hold the prior
                             for p in range(NX):
@@ -639,7 +643,7 @@ def run_scenarios(
                                 Pm[TRI_A[e], TRI_B[e]] = v
                                 Pm[TRI_B[e], TRI_A[e]] = v
                         if use_vb:
-                            vb_prior_r(ig[b, i], vb.r_floor, Rf)
+                            vb_prior_r(ig[b, i], vb_r_floor, Rf)
                         if vb_block:
                             # Sarkka-Nummenmaa iterations in measurement space on the block's nu and
                             # Pzz (they do not depend on R), then one update with the last R
@@ -649,7 +653,7 @@ def run_scenarios(
                             Pzz[0, 1] = lane_out[bk, (LO_PZZ + 1) * NB + ll]
                             Pzz[1, 0] = Pzz[0, 1]
                             Pzz[1, 1] = lane_out[bk, (LO_PZZ + 2) * NB + ll]
-                            vb_iterate(ig[b, i], nu, Pzz, vb.iters, vb.r_floor, Rf)
+                            vb_iterate(ig[b, i], nu, Pzz, vb_iters, vb_r_floor, Rf)
                         if scalar_update:
                             ok, nis_v = ukf_update_h(
                                 xf[b, i, f],
@@ -666,8 +670,8 @@ def run_scenarios(
                             if ok and use_vb and not vb_block:
                                 # the same iterations on the scalar update's nu and Pzz, then the
                                 # update again with the last iteration's R
-                                vb_iterate(ig[b, i], nu, Pzz, vb.iters, vb.r_floor, Rf)
-                                if vb.iters > 1:
+                                vb_iterate(ig[b, i], nu, Pzz, vb_iters, vb_r_floor, Rf)
+                                if vb_iters > 1:
                                     for p in range(NX):
                                         xf[b, i, f, p] = xm[p]
                                         for q in range(NX):
@@ -772,27 +776,27 @@ def run_scenarios(
                     if use_new and has_y:
                         # Sage-Husa / VB noise estimates (core/adaptive.py)
                         if use_vb:
-                            ig_to_r(ig[b, i], vb.r_floor, Ra[b, i])
+                            ig_to_r(ig[b, i], vb_r_floor, Ra[b, i])
                             q_match(
                                 Qa[b, i],
                                 Pm,
                                 Pf[b, i, f],
                                 dxv,
-                                vb.q_weight,
-                                vb.q_form,
-                                vb.q_floor,
+                                vb_q_weight,
+                                vb_q_form,
+                                vb_q_floor,
                             )
                         elif adapt[b] == ADAPT_SAGE_HUSA:
-                            d_k = sage_husa_weight(sh.b, wcount[b, i])
-                            r_match(Ra[b, i], nu, Pzz, S, post, d_k, sh.r_floor)
+                            d_k = sage_husa_weight(sh_b, wcount[b, i])
+                            r_match(Ra[b, i], nu, Pzz, S, post, d_k, sh_r_floor)
                             q_match(
                                 Qa[b, i],
                                 Pm,
                                 Pf[b, i, f],
                                 dxv,
                                 d_k,
-                                sh.q_form,
-                                sh.q_floor,
+                                sh_q_form,
+                                sh_q_floor,
                             )
                         wcount[b, i] += 1
                     if use_aukf and has_y:
