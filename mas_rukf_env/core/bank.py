@@ -32,6 +32,7 @@ import numpy as np
 from ._jit import njit
 from .grid import cell_matrices
 from .layout import NX, NZ, UKFWork, Unscented
+from .linalg import weighted_mean
 from .ukf import ukf_predict_staged, ukf_update_h
 
 __all__ = ["bank_models", "bank_step", "transition_matrix"]
@@ -194,11 +195,7 @@ def bank_step(
         for j in range(M):
             mu[j] /= tot
     # ---- 4. the combined estimate -----------------------------------------------------------
-    for p in range(NX):
-        s = 0.0
-        for j in range(M):
-            s += mu[j] * bx[j, p]
-        x[p] = s
+    weighted_mean(mu, bx, x)
     for p in range(NX):
         for q in range(NX):
             s = 0.0

@@ -22,7 +22,10 @@ from .layout import (
     Unscented,
 )
 from .linalg import (
+    chol2_forward,
+    chol2_solve,
     cholesky_jitter,
+    weighted_mean,
     wrap_angle,
 )
 from .plant import (
@@ -131,18 +134,13 @@ def ukf_predict_staged(
     L = wk.L
     X = wk.X
     Xf = wk.Xf
-    Wm = ut.Wm
     Wc = ut.Wc
     if not cholesky_jitter(P, L, ut.jitter):
         return False
     sigma_points(x, L, ut.c, X)
     for i in range(NSIG):
         rk4_staged(X[i], Xf[i], dt, u1, u2, h1, h2, G, D)
-    for k in range(NX):
-        s = 0.0
-        for i in range(NSIG):
-            s += Wm[i] * Xf[i, k]
-        x[k] = s
+    weighted_mean(ut.Wm, Xf, x)
     for a in range(NX):
         for b in range(a + 1):
             s = 0.0
@@ -265,8 +263,7 @@ def ukf_update_h(
     if mtype == RANGE_BEARING:
         nu[1] = wrap_angle(nu[1])
     # whitened innovation
-    w0 = nu[0] / l00
-    w1 = (nu[1] - l10 * w0) / l11
+    w0, w1 = chol2_forward(l00, l10, l11, nu[0], nu[1])
     nis = w0 * w0 + w1 * w1
     # Pxz, then K = Pxz S^-1 row by row via the Cholesky factor
     for a in range(NX):
@@ -277,12 +274,7 @@ def ukf_update_h(
             p0 += da * Z[i, 0]
             p1 += da * Z[i, 1]
         # solve K_a S = Pxz_a  <=>  S K_a' = Pxz_a'
-        g0 = p0 / l00
-        g1 = (p1 - l10 * g0) / l11
-        k1 = g1 / l11
-        k0 = (g0 - l10 * k1) / l00
-        K[a, 0] = k0
-        K[a, 1] = k1
+        K[a, 0], K[a, 1] = chol2_solve(l00, l10, l11, p0, p1)
     for a in range(NX):
         dx[a] = K[a, 0] * nu[0] + K[a, 1] * nu[1]
         x[a] += dx[a]
