@@ -145,6 +145,29 @@ def point_offset(s: int, nlp: int) -> int:
     return (s // 3) * (3 * NB) + (s % 3) * nlp
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _mean_lanes(nlp: int, W: np.ndarray, S: np.ndarray, n: int, LO: np.ndarray, acc: int) -> None:
+    """Add sum_s W_s S_s of the first ``n`` coordinates of every lane's sigma points ``S`` to
+    the zeroed fields from ``LO[acc]``, in the scalar loop's order over s."""
+    for s in range(NSIG):
+        w = W[s]
+        o = point_offset(s, nlp)
+        for k in range(n):
+            for l in range(nlp):
+                LO[acc + k * NB + l] += w * S[k * NPT + o + l]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _residual(S: np.ndarray, p: int, LO: np.ndarray, m: int) -> tuple[float, float, float, float]:
+    """Sigma point ``p`` of ``S`` less the lane's mean state at ``LO[m + k NB]``: dX_i = X_i - x."""
+    return (
+        S[p] - LO[m],
+        S[NPT + p] - LO[m + NB],
+        S[2 * NPT + p] - LO[m + 2 * NB],
+        S[3 * NPT + p] - LO[m + 3 * NB],
+    )
+
+
 @njit(cache=True, error_model="numpy")
 def _rk4_points(
     nlp: int, SX: np.ndarray, SU: np.ndarray, SY: np.ndarray, SB: np.ndarray, dt: float, Gt, Dt, fast: bool
@@ -223,14 +246,10 @@ def predict_block(
     xo = LO_XM * NB
     _zero_fields(nlp, LO, xo, NX)
     _zero_fields(nlp, LO, LO_BIG * NB, 1)
+    _mean_lanes(nlp, Wm, SY, NX, LO, xo)
     for s in range(NSIG):
-        w = Wm[s]
         o = point_offset(s, nlp)
         for l in range(nlp):
-            LO[xo + l] += w * SY[o + l]
-            LO[xo + NB + l] += w * SY[NPT + o + l]
-            LO[xo + 2 * NB + l] += w * SY[2 * NPT + o + l]
-            LO[xo + 3 * NB + l] += w * SY[3 * NPT + o + l]
             bg = SB[o + l]
             cur = LO[LO_BIG * NB + l]
             LO[LO_BIG * NB + l] = bg if bg > cur else cur
@@ -241,10 +260,7 @@ def predict_block(
         w = Wc[s]
         o = point_offset(s, nlp)
         for l in range(nlp):
-            e0 = SY[o + l] - LO[xo + l]
-            e1 = SY[NPT + o + l] - LO[xo + NB + l]
-            e2 = SY[2 * NPT + o + l] - LO[xo + 2 * NB + l]
-            e3 = SY[3 * NPT + o + l] - LO[xo + 3 * NB + l]
+            e0, e1, e2, e3 = _residual(SY, o + l, LO, xo + l)
             LO[po + l] += w * e0 * e0
             LO[po + NB + l] += w * e1 * e0
             LO[po + 2 * NB + l] += w * e1 * e1
@@ -308,12 +324,7 @@ def update_block(
     # predicted measurement h(x) = (x1, x2), then Pzz and Pxz from the residuals
     ac = LO_AC * NB
     _zero_fields(nlp, LO, ac, 13)
-    for s in range(NSIG):
-        w = Wm[s]
-        o = point_offset(s, nlp)
-        for l in range(nlp):
-            LO[ac + l] += w * SX[o + l]
-            LO[ac + NB + l] += w * SX[NPT + o + l]
+    _mean_lanes(nlp, Wm, SX, NZ, LO, ac)
     for s in range(NSIG):
         w = Wc[s]
         o = point_offset(s, nlp)
@@ -323,10 +334,11 @@ def update_block(
             LO[ac + 2 * NB + l] += w * z0 * z0
             LO[ac + 3 * NB + l] += w * z0 * z1
             LO[ac + 4 * NB + l] += w * z1 * z1
-            d0 = w * (SX[o + l] - LO[xo + l])
-            d1 = w * (SX[NPT + o + l] - LO[xo + NB + l])
-            d2 = w * (SX[2 * NPT + o + l] - LO[xo + 2 * NB + l])
-            d3 = w * (SX[3 * NPT + o + l] - LO[xo + 3 * NB + l])
+            e0, e1, e2, e3 = _residual(SX, o + l, LO, xo + l)
+            d0 = w * e0
+            d1 = w * e1
+            d2 = w * e2
+            d3 = w * e3
             LO[ac + 5 * NB + l] += d0 * z0
             LO[ac + 6 * NB + l] += d1 * z0
             LO[ac + 7 * NB + l] += d2 * z0
