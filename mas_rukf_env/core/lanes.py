@@ -7,6 +7,8 @@ Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`), which re-exports its
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ._jit import njit
@@ -23,9 +25,6 @@ from .layout import (
 from .linalg import (
     TRI_A,
     TRI_B,
-    chol2,
-    chol2_forward,
-    chol2_solve,
     chol4,
 )
 from .plant import (
@@ -70,14 +69,6 @@ LO_NIS = 45
 LO_L = 46  # Cholesky factor, row-major 4x4 with its zero upper triangle (16)
 LO_AC = 62  # update accumulators: predicted measurement (2), Pzz (3), Pxz[:, 0] (4), Pxz[:, 1] (4)
 N_LO = 75
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _zero_fields(nlp: int, LO: np.ndarray, o: int, n: int) -> None:
-    """Zero the ``n`` lane fields from ``LO[o]`` (the accumulators of a moment)."""
-    for e in range(n):
-        for l in range(nlp):
-            LO[o + e * NB + l] = 0.0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -143,29 +134,6 @@ def _sigma_lanes(nlp: int, xs: np.ndarray, xo: int, LO: np.ndarray, c: float, SX
 def point_offset(s: int, nlp: int) -> int:
     """Offset of sigma point s in the point arrays: three chains of three points, NPT // 3 apart."""
     return (s // 3) * (3 * NB) + (s % 3) * nlp
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _mean_lanes(nlp: int, W: np.ndarray, S: np.ndarray, n: int, LO: np.ndarray, acc: int) -> None:
-    """Add sum_s W_s S_s of the first ``n`` coordinates of every lane's sigma points ``S`` to
-    the zeroed fields from ``LO[acc]``, in the scalar loop's order over s."""
-    for s in range(NSIG):
-        w = W[s]
-        o = point_offset(s, nlp)
-        for k in range(n):
-            for l in range(nlp):
-                LO[acc + k * NB + l] += w * S[k * NPT + o + l]
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _residual(S: np.ndarray, p: int, LO: np.ndarray, m: int) -> tuple[float, float, float, float]:
-    """Sigma point ``p`` of ``S`` less the lane's mean state at ``LO[m + k NB]``: dX_i = X_i - x."""
-    return (
-        S[p] - LO[m],
-        S[NPT + p] - LO[m + NB],
-        S[2 * NPT + p] - LO[m + 2 * NB],
-        S[3 * NPT + p] - LO[m + 3 * NB],
-    )
 
 
 @njit(cache=True, error_model="numpy")
@@ -244,23 +212,44 @@ def predict_block(
     _rk4_points(nlp, SX, SU, SY, SB, dt, Gt, Dt, fast)
     # x^- = sum_i Wm_i X_i, in the scalar loop's order; the largest trig argument
     xo = LO_XM * NB
-    _zero_fields(nlp, LO, xo, NX)
-    _zero_fields(nlp, LO, LO_BIG * NB, 1)
-    _mean_lanes(nlp, Wm, SY, NX, LO, xo)
+    for l in range(nlp):
+        LO[xo + l] = 0.0
+        LO[xo + NB + l] = 0.0
+        LO[xo + 2 * NB + l] = 0.0
+        LO[xo + 3 * NB + l] = 0.0
+        LO[LO_BIG * NB + l] = 0.0
     for s in range(NSIG):
+        w = Wm[s]
         o = point_offset(s, nlp)
         for l in range(nlp):
+            LO[xo + l] += w * SY[o + l]
+            LO[xo + NB + l] += w * SY[NPT + o + l]
+            LO[xo + 2 * NB + l] += w * SY[2 * NPT + o + l]
+            LO[xo + 3 * NB + l] += w * SY[3 * NPT + o + l]
             bg = SB[o + l]
             cur = LO[LO_BIG * NB + l]
             LO[LO_BIG * NB + l] = bg if bg > cur else cur
     # P^- = fade sum_i Wc_i dX_i dX_i' + (Q + Q') / 2
     po = LO_PM * NB
-    _zero_fields(nlp, LO, po, 10)
+    for l in range(nlp):
+        LO[po + l] = 0.0
+        LO[po + NB + l] = 0.0
+        LO[po + 2 * NB + l] = 0.0
+        LO[po + 3 * NB + l] = 0.0
+        LO[po + 4 * NB + l] = 0.0
+        LO[po + 5 * NB + l] = 0.0
+        LO[po + 6 * NB + l] = 0.0
+        LO[po + 7 * NB + l] = 0.0
+        LO[po + 8 * NB + l] = 0.0
+        LO[po + 9 * NB + l] = 0.0
     for s in range(NSIG):
         w = Wc[s]
         o = point_offset(s, nlp)
         for l in range(nlp):
-            e0, e1, e2, e3 = _residual(SY, o + l, LO, xo + l)
+            e0 = SY[o + l] - LO[xo + l]
+            e1 = SY[NPT + o + l] - LO[xo + NB + l]
+            e2 = SY[2 * NPT + o + l] - LO[xo + 2 * NB + l]
+            e3 = SY[3 * NPT + o + l] - LO[xo + 3 * NB + l]
             LO[po + l] += w * e0 * e0
             LO[po + NB + l] += w * e1 * e0
             LO[po + 2 * NB + l] += w * e1 * e1
@@ -323,8 +312,15 @@ def update_block(
     _sigma_lanes(nlp, LO, xo, LO, csig, SX)
     # predicted measurement h(x) = (x1, x2), then Pzz and Pxz from the residuals
     ac = LO_AC * NB
-    _zero_fields(nlp, LO, ac, 13)
-    _mean_lanes(nlp, Wm, SX, NZ, LO, ac)
+    for l in range(nlp):
+        for e in range(13):
+            LO[ac + e * NB + l] = 0.0
+    for s in range(NSIG):
+        w = Wm[s]
+        o = point_offset(s, nlp)
+        for l in range(nlp):
+            LO[ac + l] += w * SX[o + l]
+            LO[ac + NB + l] += w * SX[NPT + o + l]
     for s in range(NSIG):
         w = Wc[s]
         o = point_offset(s, nlp)
@@ -334,11 +330,10 @@ def update_block(
             LO[ac + 2 * NB + l] += w * z0 * z0
             LO[ac + 3 * NB + l] += w * z0 * z1
             LO[ac + 4 * NB + l] += w * z1 * z1
-            e0, e1, e2, e3 = _residual(SX, o + l, LO, xo + l)
-            d0 = w * e0
-            d1 = w * e1
-            d2 = w * e2
-            d3 = w * e3
+            d0 = w * (SX[o + l] - LO[xo + l])
+            d1 = w * (SX[NPT + o + l] - LO[xo + NB + l])
+            d2 = w * (SX[2 * NPT + o + l] - LO[xo + 2 * NB + l])
+            d3 = w * (SX[3 * NPT + o + l] - LO[xo + 3 * NB + l])
             LO[ac + 5 * NB + l] += d0 * z0
             LO[ac + 6 * NB + l] += d1 * z0
             LO[ac + 7 * NB + l] += d2 * z0
@@ -356,14 +351,20 @@ def update_block(
         S00 = s00 + LI[LI_R * NB + l]
         S01 = s01 + LI[(LI_R + 1) * NB + l]
         S11 = s11 + LI[(LI_R + 2) * NB + l]
-        ok, l00, l10, l11 = chol2(S00, S01, S11)
+        ok = S00 > 0.0
+        l00 = math.sqrt(S00)
+        l10 = S01 / l00
+        dd = S11 - l10 * l10
+        ok = ok & (dd > 0.0)
+        l11 = math.sqrt(dd)
         if not ok:
             LO[LO_OKB * NB + l] = 0.0
         y0 = LI[LI_Y * NB + l]
         y1 = LI[(LI_Y + 1) * NB + l]
         nu0 = y0 - zh0
         nu1 = y1 - zh1
-        w0, w1 = chol2_forward(l00, l10, l11, nu0, nu1)
+        w0 = nu0 / l00
+        w1 = (nu1 - l10 * w0) / l11
         LO[LO_NIS * NB + l] = w0 * w0 + w1 * w1
         LO[LO_NU * NB + l] = nu0
         LO[(LO_NU + 1) * NB + l] = nu1
@@ -374,10 +375,22 @@ def update_block(
         LO[(LO_PZZ + 1) * NB + l] = s01
         LO[(LO_PZZ + 2) * NB + l] = s11
         # K = Pxz S^-1 row by row, via the Cholesky factor of S
-        k00, k01 = chol2_solve(l00, l10, l11, LO[ac + 5 * NB + l], LO[ac + 9 * NB + l])
-        k10, k11 = chol2_solve(l00, l10, l11, LO[ac + 6 * NB + l], LO[ac + 10 * NB + l])
-        k20, k21 = chol2_solve(l00, l10, l11, LO[ac + 7 * NB + l], LO[ac + 11 * NB + l])
-        k30, k31 = chol2_solve(l00, l10, l11, LO[ac + 8 * NB + l], LO[ac + 12 * NB + l])
+        g0 = LO[ac + 5 * NB + l] / l00
+        g1 = (LO[ac + 9 * NB + l] - l10 * g0) / l11
+        k01 = g1 / l11
+        k00 = (g0 - l10 * k01) / l00
+        g0 = LO[ac + 6 * NB + l] / l00
+        g1 = (LO[ac + 10 * NB + l] - l10 * g0) / l11
+        k11 = g1 / l11
+        k10 = (g0 - l10 * k11) / l00
+        g0 = LO[ac + 7 * NB + l] / l00
+        g1 = (LO[ac + 11 * NB + l] - l10 * g0) / l11
+        k21 = g1 / l11
+        k20 = (g0 - l10 * k21) / l00
+        g0 = LO[ac + 8 * NB + l] / l00
+        g1 = (LO[ac + 12 * NB + l] - l10 * g0) / l11
+        k31 = g1 / l11
+        k30 = (g0 - l10 * k31) / l00
         dx0 = k00 * nu0 + k01 * nu1
         dx1 = k10 * nu0 + k11 * nu1
         dx2 = k20 * nu0 + k21 * nu1
@@ -415,38 +428,40 @@ def update_block(
         LO[(LO_POST + 1) * NB + l] = y1 - xp1
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def _filter_entry(M_nom, M_a, M_probe, M_out, i, f, b, use_aukf, p, q):  # type: ignore[no-untyped-def]
-    """Entry (p, q) of filter f of agent i's Q or R in scenario b, the one place the source is
-    chosen: the nominal ``M_nom (n, n)`` for NOM, else the AUKF's ``M_a``, else the probe's or
-    the outer loop's ``(B, A, n, n)``."""
-    if f == NOM:
-        return M_nom[p, q]
-    if use_aukf:
-        return M_a[b, i, p, q]
-    if f == PROBE:
-        return M_probe[b, i, p, q]
-    return M_out[b, i, p, q]
-
-
 @njit(cache=True, error_model="numpy")
 def lane_qr(LI, bk, ll, i, f, b, use_aukf, Qnom, Rnom, Qa, Ra, fade, Q_probe, Q_out, R_probe, R_out):  # type: ignore[no-untyped-def]
     """Lane (bk, ll)'s (Q + Q') / 2, R and fading factor: filter f of agent i in scenario b."""
     for e in range(10):
         pa = TRI_A[e]
         pb = TRI_B[e]
-        qv = 0.5 * (
-            _filter_entry(Qnom, Qa, Q_probe, Q_out, i, f, b, use_aukf, pa, pb)
-            + _filter_entry(Qnom, Qa, Q_probe, Q_out, i, f, b, use_aukf, pb, pa)
-        )
+        if f == NOM:
+            qv = 0.5 * (Qnom[pa, pb] + Qnom[pb, pa])
+        elif use_aukf:
+            qv = 0.5 * (Qa[b, i, pa, pb] + Qa[b, i, pb, pa])
+        elif f == PROBE:
+            qv = 0.5 * (Q_probe[b, i, pa, pb] + Q_probe[b, i, pb, pa])
+        else:
+            qv = 0.5 * (Q_out[b, i, pa, pb] + Q_out[b, i, pb, pa])
         LI[bk, (LI_Q + e) * NB + ll] = qv
-    r01 = 0.5 * (
-        _filter_entry(Rnom, Ra, R_probe, R_out, i, f, b, use_aukf, 0, 1)
-        + _filter_entry(Rnom, Ra, R_probe, R_out, i, f, b, use_aukf, 1, 0)
-    )
-    LI[bk, LI_R * NB + ll] = _filter_entry(Rnom, Ra, R_probe, R_out, i, f, b, use_aukf, 0, 0)
+    if f == NOM:
+        r00 = Rnom[0, 0]
+        r01 = 0.5 * (Rnom[0, 1] + Rnom[1, 0])
+        r11 = Rnom[1, 1]
+    elif use_aukf:
+        r00 = Ra[b, i, 0, 0]
+        r01 = 0.5 * (Ra[b, i, 0, 1] + Ra[b, i, 1, 0])
+        r11 = Ra[b, i, 1, 1]
+    elif f == PROBE:
+        r00 = R_probe[b, i, 0, 0]
+        r01 = 0.5 * (R_probe[b, i, 0, 1] + R_probe[b, i, 1, 0])
+        r11 = R_probe[b, i, 1, 1]
+    else:
+        r00 = R_out[b, i, 0, 0]
+        r01 = 0.5 * (R_out[b, i, 0, 1] + R_out[b, i, 1, 0])
+        r11 = R_out[b, i, 1, 1]
+    LI[bk, LI_R * NB + ll] = r00
     LI[bk, (LI_R + 1) * NB + ll] = r01
-    LI[bk, (LI_R + 2) * NB + ll] = _filter_entry(Rnom, Ra, R_probe, R_out, i, f, b, use_aukf, 1, 1)
+    LI[bk, (LI_R + 2) * NB + ll] = r11
     LI[bk, LI_FADE * NB + ll] = fade[b, i] if use_aukf else 1.0
 
 
@@ -456,10 +471,24 @@ def filter_qr(Qf, Rf, want_q, i, f, b, use_aukf, Qnom, Rnom, Qa, Ra, Q_probe, Q_
     if want_q:
         for p in range(NX):
             for q in range(NX):
-                Qf[p, q] = _filter_entry(Qnom, Qa, Q_probe, Q_out, i, f, b, use_aukf, p, q)
+                if f == NOM:
+                    Qf[p, q] = Qnom[p, q]
+                elif use_aukf:
+                    Qf[p, q] = Qa[b, i, p, q]
+                elif f == PROBE:
+                    Qf[p, q] = Q_probe[b, i, p, q]
+                else:
+                    Qf[p, q] = Q_out[b, i, p, q]
     for p in range(NZ):
         for q in range(NZ):
-            Rf[p, q] = _filter_entry(Rnom, Ra, R_probe, R_out, i, f, b, use_aukf, p, q)
+            if f == NOM:
+                Rf[p, q] = Rnom[p, q]
+            elif use_aukf:
+                Rf[p, q] = Ra[b, i, p, q]
+            elif f == PROBE:
+                Rf[p, q] = R_probe[b, i, p, q]
+            else:
+                Rf[p, q] = R_out[b, i, p, q]
 
 
 @njit(cache=True, error_model="numpy")

@@ -55,41 +55,6 @@ def plant_rate(
     )
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def rk4_first(X, U, g1, g2, d1, d2, fast):  # type: ignore[no-untyped-def]
-    """RK4 stage 1 of the point ``X = (x1, x2, v1, v2)`` with inputs ``U = (u1, u2, h1 / 2,
-    h2 / 2)``: (its rate (v1', v2'), the larger |sin/cos argument|)."""
-    b1, b2, big = plant_rate(X[0], X[1], X[2], X[3], g1, g2, d1, d2, U[0], U[1], U[2], U[3], fast)
-    return (b1, b2), big
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def rk4_stage(X, U, s, r, big, h, g1, g2, d1, d2, fast):  # type: ignore[no-untyped-def]
-    """RK4 stage 2, 3 or 4 of the point ``X = (x1, x2, v1, v2)`` with inputs
-    ``U = (u1, u2, h1 / 2, h2 / 2)``: the stage velocity w = v + h r and its rate
-    :func:`plant_rate` at x + h s, where ``s``, ``r`` are the previous stage's velocity and rate
-    (2-tuples) and h is dt / 2 or dt. Returns (w, w', max2(big, |sin/cos argument|))."""
-    w1 = X[2] + h * r[0]
-    w2 = X[3] + h * r[1]
-    a1, a2, m = plant_rate(
-        X[0] + h * s[0], X[1] + h * s[1], w1, w2, g1, g2, d1, d2, U[0], U[1], U[2], U[3], fast
-    )
-    return (w1, w2), (a1, a2), max2(big, m)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def rk4_sum(X, b, c, d, e, f, g, k, h6, big):  # type: ignore[no-untyped-def]
-    """The RK4 step from the stage velocities (v, c, e, g) and rates (b, d, f, k), h6 = dt / 6:
-    (x1, x2, v1, v2, big)."""
-    return (
-        X[0] + h6 * (X[2] + 2.0 * c[0] + 2.0 * e[0] + g[0]),
-        X[1] + h6 * (X[3] + 2.0 * c[1] + 2.0 * e[1] + g[1]),
-        X[2] + h6 * (b[0] + 2.0 * d[0] + 2.0 * f[0] + k[0]),
-        X[3] + h6 * (b[1] + 2.0 * d[1] + 2.0 * f[1] + k[1]),
-        big,
-    )
-
-
 @njit(cache=True)
 def interval(t: float, switch: np.ndarray) -> int:
     if t <= switch[0]:
@@ -205,14 +170,35 @@ def rk4_point(
     ``G``, ``D``: the stage inputs of :func:`stage_inputs` flattened row-major. Also returns the
     largest |sin/cos argument| (compared with :data:`FAST_TRIG_LIMIT` by the caller).
     """
-    X = (x1, x2, v1, v2)
-    U = (u1, u2, hh1, hh2)
-    h = 0.5 * dt
-    b, big = rk4_first(X, U, G[0], G[1], D[0], D[1], fast)  # t
-    c, d, big = rk4_stage(X, U, (v1, v2), b, big, h, G[2], G[3], D[2], D[3], fast)  # t + dt/2
-    e, f, big = rk4_stage(X, U, c, d, big, h, G[2], G[3], D[2], D[3], fast)  # t + dt/2
-    g, k, big = rk4_stage(X, U, e, f, big, dt, G[4], G[5], D[4], D[5], fast)  # t + dt
-    return rk4_sum(X, b, c, d, e, f, g, k, dt / 6.0, big)
+    # stage 1 (t)
+    b1, b2, big = plant_rate(x1, x2, v1, v2, G[0], G[1], D[0], D[1], u1, u2, hh1, hh2, fast)
+    # stage 2 (t + dt/2)
+    c1 = v1 + 0.5 * dt * b1
+    c2 = v2 + 0.5 * dt * b2
+    d1, d2, m = plant_rate(
+        x1 + 0.5 * dt * v1, x2 + 0.5 * dt * v2, c1, c2, G[2], G[3], D[2], D[3], u1, u2, hh1, hh2, fast
+    )
+    big = max2(big, m)
+    # stage 3 (t + dt/2)
+    e1 = v1 + 0.5 * dt * d1
+    e2 = v2 + 0.5 * dt * d2
+    f1, f2, m = plant_rate(
+        x1 + 0.5 * dt * c1, x2 + 0.5 * dt * c2, e1, e2, G[2], G[3], D[2], D[3], u1, u2, hh1, hh2, fast
+    )
+    big = max2(big, m)
+    # stage 4 (t + dt)
+    g1 = v1 + dt * f1
+    g2 = v2 + dt * f2
+    k1, k2, m = plant_rate(x1 + dt * e1, x2 + dt * e2, g1, g2, G[4], G[5], D[4], D[5], u1, u2, hh1, hh2, fast)
+    big = max2(big, m)
+    h6 = dt / 6.0
+    return (
+        x1 + h6 * (v1 + 2.0 * c1 + 2.0 * e1 + g1),
+        x2 + h6 * (v2 + 2.0 * c2 + 2.0 * e2 + g2),
+        v1 + h6 * (b1 + 2.0 * d1 + 2.0 * f1 + k1),
+        v2 + h6 * (b2 + 2.0 * d2 + 2.0 * f2 + k2),
+        big,
+    )
 
 
 @njit(cache=True, error_model="numpy")
@@ -265,22 +251,6 @@ def rk4_soa(
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _column(S, p, npt):  # type: ignore[no-untyped-def]
-    """Point ``p`` of a structure-of-arrays block of 4 rows ``npt`` long, as a 4-tuple."""
-    return S[p], S[npt + p], S[2 * npt + p], S[3 * npt + p]
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def rk4_stage_x3(X3, U3, s3, r3, big3, h, g1, g2, d1, d2, fast):  # type: ignore[no-untyped-def]
-    """:func:`rk4_stage` of the three points of :func:`rk4_x3` side by side (3-tuples of its
-    arguments and results)."""
-    wa, aa, ma = rk4_stage(X3[0], U3[0], s3[0], r3[0], big3[0], h, g1, g2, d1, d2, fast)
-    wb, ab, mb = rk4_stage(X3[1], U3[1], s3[1], r3[1], big3[1], h, g1, g2, d1, d2, fast)
-    wc, ac, mc = rk4_stage(X3[2], U3[2], s3[2], r3[2], big3[2], h, g1, g2, d1, d2, fast)
-    return (wa, wb, wc), (aa, ab, ac), (ma, mb, mc)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
 def rk4_x3(SX, SU, p, T3, npt, G, D, dt, fast):  # type: ignore[no-untyped-def]
     """3 independent RK4 steps (:func:`rk4_point`), interleaved stage by stage for ILP.
 
@@ -289,29 +259,69 @@ def rk4_x3(SX, SU, p, T3, npt, G, D, dt, fast):  # type: ignore[no-untyped-def]
     (x1, x2, v1, v2, largest |sin/cos argument|) per point. One long RK4 is a chain of 8
     dependent sin/cos; three chains side by side give the out-of-order core independent work.
     """
-    Xa = _column(SX, p, npt)
-    Xb = _column(SX, p + T3, npt)
-    Xc = _column(SX, p + 2 * T3, npt)
-    X3 = (Xa, Xb, Xc)
-    Ua = _column(SU, p, npt)
-    Ub = _column(SU, p + T3, npt)
-    Uc = _column(SU, p + 2 * T3, npt)
-    U3 = (Ua, Ub, Uc)
+    pb = p + T3
+    pc = p + 2 * T3
+    xa1, xa2, va1, va2 = SX[p], SX[npt + p], SX[2 * npt + p], SX[3 * npt + p]
+    ua1, ua2, ha1, ha2 = SU[p], SU[npt + p], SU[2 * npt + p], SU[3 * npt + p]
+    xb1, xb2, vb1, vb2 = SX[pb], SX[npt + pb], SX[2 * npt + pb], SX[3 * npt + pb]
+    ub1, ub2, hb1, hb2 = SU[pb], SU[npt + pb], SU[2 * npt + pb], SU[3 * npt + pb]
+    xc1, xc2, vc1, vc2 = SX[pc], SX[npt + pc], SX[2 * npt + pc], SX[3 * npt + pc]
+    uc1, uc2, hc1, hc2 = SU[pc], SU[npt + pc], SU[2 * npt + pc], SU[3 * npt + pc]
     g0, g1, g2, g3, g4, g5 = G
     d0, d1, d2, d3, d4, d5 = D
     h = 0.5 * dt
     # stage 1 (t)
-    ba, ma = rk4_first(Xa, Ua, g0, g1, d0, d1, fast)
-    bb, mb = rk4_first(Xb, Ub, g0, g1, d0, d1, fast)
-    bc, mc = rk4_first(Xc, Uc, g0, g1, d0, d1, fast)
-    B3 = (ba, bb, bc)
-    V3 = ((Xa[2], Xa[3]), (Xb[2], Xb[3]), (Xc[2], Xc[3]))
-    C3, D3, M3 = rk4_stage_x3(X3, U3, V3, B3, (ma, mb, mc), h, g2, g3, d2, d3, fast)  # t + dt/2
-    E3, F3, M3 = rk4_stage_x3(X3, U3, C3, D3, M3, h, g2, g3, d2, d3, fast)  # t + dt/2
-    G3, K3, M3 = rk4_stage_x3(X3, U3, E3, F3, M3, dt, g4, g5, d4, d5, fast)  # t + dt
+    ba1, ba2, ma = plant_rate(xa1, xa2, va1, va2, g0, g1, d0, d1, ua1, ua2, ha1, ha2, fast)
+    bb1, bb2, mb = plant_rate(xb1, xb2, vb1, vb2, g0, g1, d0, d1, ub1, ub2, hb1, hb2, fast)
+    bc1, bc2, mc = plant_rate(xc1, xc2, vc1, vc2, g0, g1, d0, d1, uc1, uc2, hc1, hc2, fast)
+    # stage 2 (t + dt/2)
+    ca1, ca2, cb1, cb2 = va1 + h * ba1, va2 + h * ba2, vb1 + h * bb1, vb2 + h * bb2
+    cc1, cc2 = vc1 + h * bc1, vc2 + h * bc2
+    da1, da2, m = plant_rate(xa1 + h * va1, xa2 + h * va2, ca1, ca2, g2, g3, d2, d3, ua1, ua2, ha1, ha2, fast)
+    ma = max2(ma, m)
+    db1, db2, m = plant_rate(xb1 + h * vb1, xb2 + h * vb2, cb1, cb2, g2, g3, d2, d3, ub1, ub2, hb1, hb2, fast)
+    mb = max2(mb, m)
+    dc1, dc2, m = plant_rate(xc1 + h * vc1, xc2 + h * vc2, cc1, cc2, g2, g3, d2, d3, uc1, uc2, hc1, hc2, fast)
+    mc = max2(mc, m)
+    # stage 3 (t + dt/2)
+    ea1, ea2, eb1, eb2 = va1 + h * da1, va2 + h * da2, vb1 + h * db1, vb2 + h * db2
+    ec1, ec2 = vc1 + h * dc1, vc2 + h * dc2
+    fa1, fa2, m = plant_rate(xa1 + h * ca1, xa2 + h * ca2, ea1, ea2, g2, g3, d2, d3, ua1, ua2, ha1, ha2, fast)
+    ma = max2(ma, m)
+    fb1, fb2, m = plant_rate(xb1 + h * cb1, xb2 + h * cb2, eb1, eb2, g2, g3, d2, d3, ub1, ub2, hb1, hb2, fast)
+    mb = max2(mb, m)
+    fc1, fc2, m = plant_rate(xc1 + h * cc1, xc2 + h * cc2, ec1, ec2, g2, g3, d2, d3, uc1, uc2, hc1, hc2, fast)
+    mc = max2(mc, m)
+    # stage 4 (t + dt)
+    ga1, ga2, gb1, gb2 = va1 + dt * fa1, va2 + dt * fa2, vb1 + dt * fb1, vb2 + dt * fb2
+    gc1, gc2 = vc1 + dt * fc1, vc2 + dt * fc2
+    ka1, ka2, m = plant_rate(
+        xa1 + dt * ea1, xa2 + dt * ea2, ga1, ga2, g4, g5, d4, d5, ua1, ua2, ha1, ha2, fast
+    )
+    ma = max2(ma, m)
+    kb1, kb2, m = plant_rate(
+        xb1 + dt * eb1, xb2 + dt * eb2, gb1, gb2, g4, g5, d4, d5, ub1, ub2, hb1, hb2, fast
+    )
+    mb = max2(mb, m)
+    kc1, kc2, m = plant_rate(
+        xc1 + dt * ec1, xc2 + dt * ec2, gc1, gc2, g4, g5, d4, d5, uc1, uc2, hc1, hc2, fast
+    )
+    mc = max2(mc, m)
     h6 = dt / 6.0
     return (
-        rk4_sum(Xa, B3[0], C3[0], D3[0], E3[0], F3[0], G3[0], K3[0], h6, M3[0])
-        + rk4_sum(Xb, B3[1], C3[1], D3[1], E3[1], F3[1], G3[1], K3[1], h6, M3[1])
-        + rk4_sum(Xc, B3[2], C3[2], D3[2], E3[2], F3[2], G3[2], K3[2], h6, M3[2])
+        xa1 + h6 * (va1 + 2.0 * ca1 + 2.0 * ea1 + ga1),
+        xa2 + h6 * (va2 + 2.0 * ca2 + 2.0 * ea2 + ga2),
+        va1 + h6 * (ba1 + 2.0 * da1 + 2.0 * fa1 + ka1),
+        va2 + h6 * (ba2 + 2.0 * da2 + 2.0 * fa2 + ka2),
+        ma,
+        xb1 + h6 * (vb1 + 2.0 * cb1 + 2.0 * eb1 + gb1),
+        xb2 + h6 * (vb2 + 2.0 * cb2 + 2.0 * eb2 + gb2),
+        vb1 + h6 * (bb1 + 2.0 * db1 + 2.0 * fb1 + kb1),
+        vb2 + h6 * (bb2 + 2.0 * db2 + 2.0 * fb2 + kb2),
+        mb,
+        xc1 + h6 * (vc1 + 2.0 * cc1 + 2.0 * ec1 + gc1),
+        xc2 + h6 * (vc2 + 2.0 * cc2 + 2.0 * ec2 + gc2),
+        vc1 + h6 * (bc1 + 2.0 * dc1 + 2.0 * fc1 + kc1),
+        vc2 + h6 * (bc2 + 2.0 * dc2 + 2.0 * fc2 + kc2),
+        mc,
     )
