@@ -2,8 +2,7 @@
 and :func:`mas_rukf_env.core.episode.run_episode` take.
 
 A leaf module (numpy only): every stage module of the core and the Python side
-(:mod:`mas_rukf_env.core.sim`, :mod:`mas_rukf_env.simulate`) import the names from here, and
-:mod:`mas_rukf_env.core.kernel` re-exports them.
+(:mod:`mas_rukf_env.core.sim`, :mod:`mas_rukf_env.simulate`) import the names from here.
 
 The records are ``NamedTuple`` s of arrays and scalars, which numba passes to and builds in
 compiled functions (``nopython`` mode) as plain structs; a field is read as ``rec.name``. Their

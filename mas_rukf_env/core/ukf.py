@@ -2,7 +2,8 @@
 measurement updates of one filter (scalar helpers, tested against FilterPy; the jitter
 fallback of the fused kernel's lanes).
 
-Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`), which re-exports its names.
+Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`, which calls it and exports only its
+entry points): import these names from this module.
 """
 
 from __future__ import annotations
