@@ -127,7 +127,7 @@ class CacheLocation:
             first existing keyed directory failed :func:`trust_problem`, see ``tried``), ``"none"`` (no
             candidate was usable) or ``"plain-numba"`` (a numba outside the tested range:
             :mod:`._numba_compat`).
-        key: the cache key (:func:`source_key`).
+        key: the cache folder's key (:func:`env_key`; each function has its own, :func:`function_key`).
         writable: whether new compilations are saved (``False`` for a read-only prebuilt cache).
         tried: the candidates skipped before it, as ``(source, directory, reason)``.
     """
