@@ -1,8 +1,7 @@
 """The controller's helpers: the Chebyshev neural network basis, the terminal sliding mode's
 signed power and its patch near 0, the weight projection (Eq. (7), (27), (C.20)-(C.21)).
 
-Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`, which calls it and exports only its
-entry points): import these names from this module.
+Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`); import these names from here.
 """
 
 from __future__ import annotations

@@ -1,8 +1,7 @@
 """Branch-free sin/cos (:func:`fast_sin`, :func:`fast_cos`) whose loops LLVM vectorises, and the
 ``fma`` intrinsic they use.
 
-Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`, which calls it and exports only its
-entry points): import these names from this module.
+Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`); import these names from here.
 """
 
 from __future__ import annotations

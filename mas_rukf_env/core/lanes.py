@@ -2,8 +2,7 @@
 Cholesky and sigma points of a block, the time update (:func:`predict_block`) and the
 measurement update (:func:`update_block`), the lanes' Q and R.
 
-Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`, which calls it and exports only its
-entry points): import these names from this module.
+Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`); import these names from here.
 """
 
 from __future__ import annotations

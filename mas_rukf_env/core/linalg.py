@@ -2,8 +2,7 @@
 unrolled 2x2 and 4x4 Cholesky of the lane blocks, weighted means, the packed lower triangle,
 angle wrapping.
 
-Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`, which calls it and exports only its
-entry points): import these names from this module.
+Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`); import these names from here.
 """
 
 from __future__ import annotations

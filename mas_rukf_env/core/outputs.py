@@ -1,8 +1,7 @@
 """The period's outputs: the sums of a scenario's period turned into the reported means, with
 non-finite values replaced (what :class:`mas_rukf_env.core.sim.PeriodOutput` promises).
 
-Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`, which calls it and exports only its
-entry points): import these names from this module.
+Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`); import these names from here.
 """
 
 from __future__ import annotations

@@ -2,8 +2,7 @@
 the staged RK4 of one state, the structure-of-arrays RK4 of the plant's points and the
 three-point RK4 of the lane blocks' sigma points.
 
-Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`, which calls it and exports only its
-entry points): import these names from this module.
+Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`); import these names from here.
 """
 
 from __future__ import annotations

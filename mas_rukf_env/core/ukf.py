@@ -2,8 +2,7 @@
 measurement updates of one filter (scalar helpers, tested against FilterPy; the jitter
 fallback of the fused kernel's lanes).
 
-Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`, which calls it and exports only its
-entry points): import these names from this module.
+Part of the fused kernel (:mod:`mas_rukf_env.core.kernel`); import these names from here.
 """
 
 from __future__ import annotations
