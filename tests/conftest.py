@@ -17,3 +17,12 @@ def _sb3_logs_in_a_temporary_folder(tmp_path_factory):
     mp.setenv("SB3_LOGDIR", str(tmp_path_factory.mktemp("sb3_logs")))
     yield
     mp.undo()
+
+
+@pytest.fixture
+def clean_registries(monkeypatch):
+    """The tuner and reward-mode registries empty of registered entries for one test."""
+    from mas_rukf_env import reward_modes, tuners
+
+    monkeypatch.setattr(tuners, "_REGISTERED", {})
+    monkeypatch.setattr(reward_modes, "_REGISTERED", {})

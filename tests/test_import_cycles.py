@@ -4,8 +4,9 @@
 
 from __future__ import annotations
 
-import ast
 from pathlib import Path
+
+from import_graph import cycles, imports
 
 ROOT = Path(__file__).resolve().parents[1]
 TREES = {
@@ -28,53 +29,17 @@ def _modules() -> dict[str, Path]:
     return out
 
 
-def _targets(path: Path, name: str) -> list[str]:
-    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
-    out = []
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
-        if isinstance(node, ast.Import):
-            out += [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")
-                base = base[: len(base) - (node.level - 1)]
-                mod = ".".join(base + ([node.module] if node.module else []))
-            else:
-                mod = node.module or ""
-            out += [f"{mod}.{a.name}" for a in node.names]
-    return out
-
-
 def _graph() -> dict[str, set[str]]:
     modules = _modules()
     graph: dict[str, set[str]] = {}
     for name, path in modules.items():
         graph[name] = set()
-        for target in _targets(path, name):
+        for _, target in imports(path, name):
             while target and target not in modules:
                 target = target.rpartition(".")[0]  # module.name -> module
             if target and target != name and not name.startswith(target + "."):
                 graph[name].add(target)  # (a module's own package is imported before it: no edge)
     return graph
-
-
-def cycles(graph: dict[str, set[str]]) -> list[str]:
-    done: set[str] = set()
-    found: list[str] = []
-
-    def visit(node: str, path: list[str]) -> None:
-        if node in path:
-            found.append(" -> ".join(path[path.index(node) :] + [node]))
-            return
-        if node in done:
-            return
-        for nxt in sorted(graph[node]):
-            visit(nxt, [*path, node])
-        done.add(node)
-
-    for node in sorted(graph):
-        visit(node, [])
-    return found
 
 
 def test_the_checker_finds_a_cycle() -> None:

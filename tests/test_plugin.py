@@ -12,29 +12,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tuner_helpers import StayInCell
 
 import mas_rukf_env as mre
-from mas_rukf_env import reward_modes, tuners
+from mas_rukf_env import tuners
 from mas_rukf_env.core.layout import OUT
 
 PLUGIN = Path(__file__).parent.parent / "examples" / "plugin"
 SHORT = {"plant__horizon": 0.5}  # five decision periods
-
-
-@pytest.fixture
-def clean_registries(monkeypatch):
-    monkeypatch.setattr(tuners, "_REGISTERED", {})
-    monkeypatch.setattr(reward_modes, "_REGISTERED", {})
-
-
-class StayInCell:
-    action_mode = "cell"
-
-    def reset(self, env):
-        self.agents = list(env.possible_agents)
-
-    def act(self, observations, infos):
-        return dict.fromkeys(observations, 5)  # cell (1, 1) of the 4x4 grid
 
 
 def test_a_registered_tuner_runs_by_name_in_its_mode(clean_registries):

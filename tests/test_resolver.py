@@ -10,6 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from tuner_helpers import StayInCell
 
 import mas_rukf_env as mre
 from mas_rukf_env import modes, resolver, tuners
@@ -21,21 +22,6 @@ SHORT = {"plant__horizon": 1.0}  # ten decision periods
 @pytest.fixture
 def cfg():
     return mre.get_scenario("default/uncertain-dynamics", **SHORT)
-
-
-@pytest.fixture
-def clean_registry(monkeypatch):
-    monkeypatch.setattr(tuners, "_REGISTERED", {})
-
-
-class StayInCell:
-    action_mode = "cell"
-
-    def reset(self, env):
-        self.agents = list(env.possible_agents)
-
-    def act(self, observations, infos):
-        return dict.fromkeys(observations, 5)  # cell (1, 1) of the 4x4 grid
 
 
 @pytest.mark.parametrize(
@@ -163,7 +149,7 @@ def test_a_negative_cell_is_refused_without_a_grid():
         resolve("fixed:-1,0")
 
 
-def test_a_registered_tuner_resolves_as_a_tuner(clean_registry, cfg):
+def test_a_registered_tuner_resolves_as_a_tuner(clean_registries, cfg):
     assert lookup("stay-in-cell") is None
     entry = mre.register_tuner("stay-in-cell", StayInCell, family="mine")
     found = resolve("stay-in-cell", cfg)

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from import_graph import cycles, imports
 from mas_rukf_env.train._moved import MOVED
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -29,25 +30,6 @@ def _module_name(path: Path) -> str:
     if parts[-1] == "__init__":
         parts = parts[:-1]
     return ".".join([PKG, *parts])
-
-
-def _imports(path: Path, name: str) -> list[tuple[int, str]]:
-    """(line, absolute module or ``module.name``) of every import of ``path`` (module ``name``),
-    at any depth: module level, inside functions, under ``TYPE_CHECKING``."""
-    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
-    out: list[tuple[int, str]] = []
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
-        if isinstance(node, ast.Import):
-            out += [(node.lineno, a.name) for a in node.names]
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")
-                base = base[: len(base) - (node.level - 1)]
-                mod = ".".join(base + ([node.module] if node.module else []))
-            else:
-                mod = node.module or ""
-            out += [(node.lineno, f"{mod}.{a.name}") for a in node.names]
-    return out
 
 
 @pytest.mark.parametrize("old", OLD)
@@ -104,7 +86,7 @@ def test_nothing_in_the_repository_imports_an_old_path():
             name = _module_name(path)
         else:
             name = ".".join(rel.with_suffix("").parts)  # relative imports outside train/ stay outside
-        for line, target in _imports(path, name):
+        for line, target in imports(path, name):
             if target in old or target.rpartition(".")[0] in old:
                 found.append(f"{rel}:{line}: {target}")
     assert not found, found
@@ -116,7 +98,7 @@ def _import_graph() -> dict[str, set[str]]:
     graph: dict[str, set[str]] = {}
     for name, path in modules.items():
         graph[name] = set()
-        for _, target in _imports(path, name):
+        for _, target in imports(path, name):
             while target and target not in modules:
                 target = target.rpartition(".")[0]  # module.name -> module
             if target and target != name:
@@ -125,23 +107,8 @@ def _import_graph() -> dict[str, set[str]]:
 
 
 def test_no_import_cycle_in_train():
-    graph = _import_graph()
-    done: set[str] = set()
-    cycles = []
-
-    def visit(node: str, path: list[str]) -> None:
-        if node in path:
-            cycles.append(" -> ".join(path[path.index(node) :] + [node]))
-            return
-        if node in done:
-            return
-        for nxt in sorted(graph[node]):
-            visit(nxt, [*path, node])
-        done.add(node)
-
-    for node in sorted(graph):
-        visit(node, [])
-    assert not cycles, cycles
+    found = cycles(_import_graph())
+    assert not found, found
 
 
 def test_no_module_of_train_over_600_lines():
