@@ -28,7 +28,7 @@ from collections.abc import Callable
 
 import numba
 
-__all__ = ["SPIN_VAR", "launch", "num_threads", "run_chunks"]
+__all__ = ["SPIN_VAR", "num_threads", "run_chunks"]
 
 SPIN_VAR = "MAS_RUKF_OMP_SPIN"
 """The removed OpenMP spin switch: set, it is ignored with one warning."""
@@ -46,12 +46,6 @@ def _warn_spin_gone() -> None:
             'alone (docs/performance.md, "Threads")',
             SPIN_VAR,
         )
-
-
-def launch() -> None:
-    """Start numba's thread pool now (numba's public ``get_num_threads`` does). Kept for callers
-    of the former import-time start; the package needs no call."""
-    numba.get_num_threads()
 
 
 def num_threads() -> int:
